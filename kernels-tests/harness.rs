@@ -1,0 +1,152 @@
+//! Shared machinery for kernel-vs-CPU tests (DESIGN §3): seeded random inputs whose seed is
+//! printed on failure, NaN-poisoned GPU outputs, and a relative-L2 tolerance stated per test.
+
+use std::sync::{Arc, OnceLock};
+
+use autojoin::gpu::Gpu;
+use autojoin::ops::{Backend, BufId, DType, Op, View};
+use rand::{Rng, SeedableRng};
+
+/// The one device every test shares (pipelines compile once per process). A missing adapter
+/// fails the test: CI must run these, not skip them.
+pub fn gpu() -> Arc<Gpu> {
+    static GPU: OnceLock<Arc<Gpu>> = OnceLock::new();
+    GPU.get_or_init(|| match Gpu::new() {
+        Ok(gpu) => Arc::new(gpu),
+        Err(e) => panic!("kernel tests need a GPU adapter (lavapipe is enough): {e}"),
+    })
+    .clone()
+}
+
+/// The base seed: `AUTOJOIN_TEST_SEED` replays a failure or explores new inputs.
+pub fn base_seed() -> u64 {
+    std::env::var("AUTOJOIN_TEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0x5eed)
+}
+
+/// The seed of case `test`, derived from the base seed.
+pub fn seed(test: u64) -> u64 {
+    base_seed() ^ test.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// How a failure names its inputs.
+pub fn describe_seed(seed: u64) -> String {
+    format!("seed {seed}, AUTOJOIN_TEST_SEED={}", base_seed())
+}
+
+/// How a buffer starts.
+#[derive(Clone, Copy, Debug)]
+pub enum Init {
+    /// Uniform in [lo, hi), the same values on both backends.
+    Random(f32, f32),
+    /// An output: NaN on the GPU so unwritten elements show; zero on the CPU.
+    Output,
+}
+
+/// The same buffers on the CPU reference and the GPU.
+pub struct Pair {
+    pub cpu: Backend,
+    pub gpu: Backend,
+    pub bufs: Vec<BufId>,
+    pub seed: u64,
+}
+
+impl Pair {
+    pub fn new(seed: u64, specs: &[(usize, Init)]) -> Pair {
+        let mut cpu = Backend::cpu();
+        let mut gpu_backend = Backend::gpu(gpu()).expect("GPU backend");
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut bufs = Vec::new();
+        for &(len, init) in specs {
+            let c = cpu.alloc(len, DType::F32, "test").unwrap();
+            let g = gpu_backend.alloc(len, DType::F32, "test").unwrap();
+            assert_eq!(c, g, "both backends number buffers alike");
+            let (host, device) = match init {
+                Init::Random(lo, hi) => {
+                    let v: Vec<f32> = (0..len).map(|_| rng.random_range(lo..hi)).collect();
+                    (v.clone(), v)
+                }
+                Init::Output => (vec![0.0; len], vec![f32::NAN; len]),
+            };
+            cpu.write_f32(c, 0, &host).unwrap();
+            gpu_backend.write_f32(g, 0, &device).unwrap();
+            bufs.push(c);
+        }
+        Pair {
+            cpu,
+            gpu: gpu_backend,
+            bufs,
+            seed,
+        }
+    }
+
+    pub fn view(&self, i: usize) -> View {
+        View::whole(self.bufs[i])
+    }
+
+    pub fn at(&self, i: usize, offset: usize) -> View {
+        View::at(self.bufs[i], offset)
+    }
+
+    pub fn run(&self, ops: &[Op]) {
+        self.cpu
+            .execute(ops)
+            .unwrap_or_else(|e| panic!("cpu ({}): {e}", describe_seed(self.seed)));
+        self.gpu
+            .execute(ops)
+            .unwrap_or_else(|e| panic!("gpu ({}): {e}", describe_seed(self.seed)));
+    }
+
+    /// Compare buffer `i` on both backends over `range`: no NaN, and
+    /// ‖gpu − cpu‖ / ‖cpu‖ ≤ `tolerance` (absolute when the reference is all zeros).
+    pub fn assert_close(
+        &self,
+        i: usize,
+        range: std::ops::Range<usize>,
+        tolerance: f64,
+        what: &str,
+    ) {
+        let cpu = self.cpu.read_f32(self.bufs[i]).unwrap();
+        let gpu = self.gpu.read_f32(self.bufs[i]).unwrap();
+        let (cpu, gpu) = (&cpu[range.clone()], &gpu[range.clone()]);
+        assert_close(
+            cpu,
+            gpu,
+            tolerance,
+            &format!("{what} ({})", describe_seed(self.seed)),
+        );
+    }
+}
+
+pub fn assert_close(reference: &[f32], actual: &[f32], tolerance: f64, what: &str) {
+    assert_eq!(reference.len(), actual.len(), "{what}: lengths differ");
+    if let Some(i) = actual.iter().position(|v| !v.is_finite()) {
+        panic!(
+            "{what}: element {i} is {} (unwritten or overflowed); reference {}",
+            actual[i], reference[i]
+        );
+    }
+    let diff: f64 = reference
+        .iter()
+        .zip(actual)
+        .map(|(&r, &a)| ((r - a) as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let norm: f64 = reference
+        .iter()
+        .map(|&r| (r as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let error = if norm > 0.0 { diff / norm } else { diff };
+    assert!(
+        error <= tolerance,
+        "{what}: relative error {error:.3e} exceeds {tolerance:.0e}"
+    );
+}
+
+/// Elementwise ops: ‖gpu−cpu‖/‖cpu‖ ≤ 1e-5.
+pub const ELEMENTWISE_TOLERANCE: f64 = 1e-5;
+/// Reductions and matrix products (different summation orders): ≤ 1e-4.
+pub const REDUCTION_TOLERANCE: f64 = 1e-4;

@@ -1,0 +1,9 @@
+//! GPU kernels against their CPU references. Needs an adapter (lavapipe is enough).
+
+mod harness;
+
+mod activation;
+mod elementwise;
+mod errors;
+mod matmul;
+mod reduce;

@@ -1,0 +1,70 @@
+use autojoin::ops::Op;
+use autojoin::ops::reduce::SumAxis;
+
+use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
+
+/// (outer, mid, inner): total sums short and long (the long one is split over workgroups),
+/// row sums, column sums (one invocation per output), and a conv-bias-like middle axis.
+const SHAPES: [(usize, usize, usize); 7] = [
+    (1, 1, 1),
+    (1, 1, 1_000_003),
+    (1, 37, 501),
+    (129, 4_161, 1),
+    (5, 3, 1_001),
+    (128, 24, 3_038),
+    (3, 7, 1),
+];
+
+#[test]
+fn sum_axis_matches_cpu() {
+    for (t, &(outer, mid, inner)) in SHAPES.iter().enumerate() {
+        for accumulate in [false, true] {
+            let p = Pair::new(
+                seed(t as u64 * 2 + accumulate as u64),
+                &[
+                    (outer * mid * inner + 2, Init::Random(-1.0, 1.0)),
+                    (
+                        mid + 1,
+                        if accumulate {
+                            Init::Random(-1.0, 1.0)
+                        } else {
+                            Init::Output
+                        },
+                    ),
+                ],
+            );
+            let op = Op::SumAxis(SumAxis {
+                x: p.at(0, 2),
+                out: p.at(1, 1),
+                outer,
+                mid,
+                inner,
+                scale: 0.5,
+                accumulate,
+            });
+            p.run(&[op]);
+            p.assert_close(
+                1,
+                1..mid + 1,
+                TOL,
+                &format!("sum {outer}x{mid}x{inner} accumulate={accumulate}"),
+            );
+        }
+    }
+}
+
+#[test]
+fn mean_of_a_known_sequence() {
+    // 1 + 2 + ... + n = n (n + 1) / 2, so the mean is (n + 1) / 2; every partial sum is an
+    // integer below 2^24 for this n, hence exact in f32 in any order.
+    let n = 4_097;
+    let p = Pair::new(seed(50), &[(n, Init::Output), (1, Init::Output)]);
+    let values: Vec<f32> = (1..=n).map(|v| v as f32).collect();
+    let mut p = p;
+    p.cpu.write_f32(p.bufs[0], 0, &values).unwrap();
+    p.gpu.write_f32(p.bufs[0], 0, &values).unwrap();
+    p.run(&[SumAxis::total(p.view(0), p.view(1), n, 1.0 / n as f32)]);
+    let gpu = p.gpu.read_f32(p.bufs[1]).unwrap()[0];
+    assert_eq!(gpu, 2_049.0, "mean");
+    p.assert_close(1, 0..1, TOL, "mean");
+}

@@ -1,0 +1,77 @@
+// Activations and their backward passes. Backward uses the forward *output* y, which determines
+// the derivative for all three (ELU with alpha = 1: y > 0 ? 1 : y + 1).
+struct Params {
+    n: u32,
+    out_off: u32,
+    x_off: u32,     // forward: input x; backward: forward output y
+    dy_off: u32,
+    accumulate: u32, // backward: add into out instead of overwriting
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> dy: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+override WG: u32 = 256u;
+
+fn elu(v: f32) -> f32 { return select(exp(v) - 1.0, v, v > 0.0); }
+fn relu(v: f32) -> f32 { return max(v, 0.0); }
+fn sigmoid(v: f32) -> f32 { return 1.0 / (1.0 + exp(-v)); }
+fn elu_grad(y: f32) -> f32 { return select(y + 1.0, 1.0, y > 0.0); }
+fn relu_grad(y: f32) -> f32 { return select(0.0, 1.0, y > 0.0); }
+fn sigmoid_grad(y: f32) -> f32 { return y * (1.0 - y); }
+
+fn index(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
+    return linear_workgroup(wid, nwg) * WG + lid.x;
+}
+
+fn store_grad(i: u32, g: f32) {
+    let o = p.out_off + i;
+    out[o] = select(g, out[o] + g, p.accumulate != 0u);
+}
+
+@compute @workgroup_size(WG)
+fn elu_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { out[p.out_off + i] = elu(x[p.x_off + i]); }
+}
+
+@compute @workgroup_size(WG)
+fn relu_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { out[p.out_off + i] = relu(x[p.x_off + i]); }
+}
+
+@compute @workgroup_size(WG)
+fn sigmoid_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                   @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { out[p.out_off + i] = sigmoid(x[p.x_off + i]); }
+}
+
+@compute @workgroup_size(WG)
+fn elu_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { store_grad(i, dy[p.dy_off + i] * elu_grad(x[p.x_off + i])); }
+}
+
+@compute @workgroup_size(WG)
+fn relu_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { store_grad(i, dy[p.dy_off + i] * relu_grad(x[p.x_off + i])); }
+}
+
+@compute @workgroup_size(WG)
+fn sigmoid_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                    @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { store_grad(i, dy[p.dy_off + i] * sigmoid_grad(x[p.x_off + i])); }
+}

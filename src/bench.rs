@@ -1,0 +1,287 @@
+//! `autojoin bench kernels`: throughput of each kernel on the chosen adapter and of the same op
+//! on the CPU reference, at the sizes training uses.
+
+use rand::{Rng, SeedableRng};
+
+use crate::error::{Error, Result};
+use crate::gpu::median;
+use crate::ops::activation::{Activation, Kind};
+use crate::ops::elementwise::Elementwise;
+use crate::ops::linear::Linear;
+use crate::ops::matmul::{Matmul, Tiling};
+use crate::ops::reduce::SumAxis;
+use crate::ops::{Backend, DType, Op, View};
+
+/// One batch of 128 images of 3x66x200, the size elementwise work runs at in training.
+pub const BATCH_PIXELS: usize = 128 * 3 * 66 * 200;
+
+/// What a measurement counts: floating-point operations or bytes moved.
+#[derive(Clone, Copy, Debug)]
+pub enum Work {
+    Flops(f64),
+    Bytes(f64),
+}
+
+#[derive(Clone, Debug)]
+pub struct KernelFigure {
+    pub name: String,
+    pub shape: String,
+    pub work: Work,
+    pub gpu_seconds: Option<f64>,
+    pub cpu_seconds: Option<f64>,
+}
+
+impl KernelFigure {
+    /// GFLOP/s or GB/s (both 1e9 per second) of a timing.
+    pub fn rate(&self, seconds: Option<f64>) -> Option<f64> {
+        let amount = match self.work {
+            Work::Flops(f) | Work::Bytes(f) => f,
+        };
+        seconds.map(|s| amount / s / 1e9)
+    }
+
+    pub fn unit(&self) -> &'static str {
+        match self.work {
+            Work::Flops(_) => "GFLOP/s",
+            Work::Bytes(_) => "GB/s",
+        }
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        let key = match self.work {
+            Work::Flops(_) => "gflops",
+            Work::Bytes(_) => "gbps",
+        };
+        let mut o = serde_json::Map::new();
+        o.insert("name".into(), self.name.clone().into());
+        o.insert("shape".into(), self.shape.clone().into());
+        o.insert(key.into(), self.rate(self.gpu_seconds).into());
+        o.insert(format!("cpu_{key}"), self.rate(self.cpu_seconds).into());
+        o.insert("gpu_ms".into(), self.gpu_seconds.map(|s| s * 1e3).into());
+        o.insert("cpu_ms".into(), self.cpu_seconds.map(|s| s * 1e3).into());
+        serde_json::Value::Object(o)
+    }
+}
+
+/// A benchmark case: buffers to allocate (random-filled) and the op over them.
+struct Case {
+    name: &'static str,
+    shape: String,
+    work: Work,
+    buffers: Vec<usize>,
+    op: fn(&[View]) -> Op,
+}
+
+fn cases() -> Vec<Case> {
+    let n = BATCH_PIXELS;
+    let bytes = |k: usize| Work::Bytes((k * n * 4) as f64);
+    let mm = |m: usize, nn: usize, k: usize| Work::Flops(2.0 * (m * nn * k) as f64);
+    vec![
+        Case {
+            name: "fill",
+            shape: format!("{n}"),
+            work: bytes(1),
+            buffers: vec![n],
+            op: |v| Elementwise::fill(v[0], BATCH_PIXELS, 0.5),
+        },
+        Case {
+            name: "scale",
+            shape: format!("{n}"),
+            work: bytes(2),
+            buffers: vec![n, n],
+            op: |v| Elementwise::scale(v[0], v[1], BATCH_PIXELS, 2.0),
+        },
+        Case {
+            name: "add",
+            shape: format!("{n}"),
+            work: bytes(3),
+            buffers: vec![n, n, n],
+            op: |v| Elementwise::add(v[0], v[1], v[2], BATCH_PIXELS, 1.0, 1.0),
+        },
+        Case {
+            name: "axpy",
+            shape: format!("{n}"),
+            work: bytes(3),
+            buffers: vec![n, n],
+            op: |v| Elementwise::axpy(v[0], v[1], BATCH_PIXELS, 0.5),
+        },
+        Case {
+            name: "elu_forward",
+            shape: format!("{n}"),
+            work: bytes(2),
+            buffers: vec![n, n],
+            op: |v| Activation::forward(Kind::Elu, v[0], v[1], BATCH_PIXELS),
+        },
+        Case {
+            name: "sigmoid_backward",
+            shape: format!("{n}"),
+            work: bytes(3),
+            buffers: vec![n, n, n],
+            op: |v| Activation::backward(Kind::Sigmoid, v[0], v[1], v[2], BATCH_PIXELS, false),
+        },
+        Case {
+            name: "sum_total",
+            shape: format!("{n}"),
+            work: bytes(1),
+            buffers: vec![n, 1],
+            op: |v| SumAxis::total(v[0], v[1], BATCH_PIXELS, 1.0),
+        },
+        Case {
+            name: "sum_columns",
+            shape: "128x4160".into(),
+            work: Work::Bytes((128 * 4160 * 4) as f64),
+            buffers: vec![128 * 4160, 4160],
+            op: |v| SumAxis::columns(v[0], v[1], 128, 4160, false),
+        },
+        Case {
+            name: "matmul",
+            shape: "512x512x512".into(),
+            work: mm(512, 512, 512),
+            buffers: vec![512 * 512, 512 * 512, 512 * 512],
+            op: |v| Matmul::new(v[0], v[1], v[2], 512, 512, 512).op(),
+        },
+        Case {
+            name: "linear_forward fc1",
+            shape: "128x1152 -> 100".into(),
+            work: mm(128, 100, 1152),
+            buffers: vec![128 * 1152, 100 * 1152, 100, 128 * 100],
+            op: |v| fc1(v).forward(v[0], v[3]),
+        },
+        Case {
+            name: "linear_backward_input fc1",
+            shape: "128x100 -> 1152".into(),
+            work: mm(128, 1152, 100),
+            buffers: vec![128 * 100, 100 * 1152, 100, 128 * 1152],
+            op: |v| fc1(v).backward_input(v[0], v[3], false),
+        },
+        Case {
+            name: "linear_backward_weight fc1",
+            shape: "100x1152 over 128".into(),
+            work: mm(100, 1152, 128),
+            buffers: vec![128 * 1152, 128 * 100, 100 * 1152, 100],
+            op: |v| {
+                let [dw, _] =
+                    fc1(&[v[0], v[2], v[3]]).backward_params(v[0], v[1], v[2], v[3], false);
+                dw
+            },
+        },
+        Case {
+            name: "linear_forward decoder fc",
+            shape: "128x50 -> 4160".into(),
+            work: mm(128, 4160, 50),
+            buffers: vec![128 * 50, 4160 * 50, 4160, 128 * 4160],
+            op: |v| {
+                Linear {
+                    batch: 128,
+                    inputs: 50,
+                    outputs: 4160,
+                    weight: v[1],
+                    bias: v[2],
+                }
+                .forward(v[0], v[3])
+            },
+        },
+    ]
+}
+
+fn fc1(v: &[View]) -> Linear {
+    Linear {
+        batch: 128,
+        inputs: 1152,
+        outputs: 100,
+        weight: v[1],
+        bias: v[2],
+    }
+}
+
+fn time_case(backend: &mut Backend, case: &Case, reps: usize) -> Result<f64> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let mut views = Vec::new();
+    for &len in &case.buffers {
+        let id = backend.alloc(len, DType::F32, case.name)?;
+        let data: Vec<f32> = (0..len).map(|_| rng.random_range(-1.0..1.0)).collect();
+        backend.write_f32(id, 0, &data)?;
+        views.push(View::whole(id));
+    }
+    let program = backend.compile(&[(case.op)(&views)])?;
+    match backend {
+        Backend::Gpu(mem) => {
+            let dispatches = program.dispatches();
+            mem.gpu.time(&dispatches, 2)?; // warm-up: first runs include the driver's compilation
+            Ok(median(&mem.gpu.time(&dispatches, reps)?))
+        }
+        Backend::Cpu(_) => {
+            let mut samples = Vec::new();
+            for _ in 0..reps {
+                let start = std::time::Instant::now();
+                backend.run(&program)?;
+                samples.push(start.elapsed().as_secs_f64());
+            }
+            Ok(median(&samples))
+        }
+    }
+}
+
+/// Time every kernel on `gpu` (if any) and on the CPU reference.
+pub fn kernels(gpu: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFigure>> {
+    let mut cpu = Backend::cpu();
+    let mut gpu = gpu;
+    if let Some(b) = &gpu {
+        if !b.is_gpu() {
+            return Err(Error::invalid(
+                "bench kernels needs a GPU backend for the GPU column",
+            ));
+        }
+    }
+    let mut figures = Vec::new();
+    for case in cases() {
+        let gpu_seconds = match gpu.as_deref_mut() {
+            Some(b) => Some(time_case(b, &case, 7)?),
+            None => None,
+        };
+        let cpu_seconds = if with_cpu {
+            Some(time_case(&mut cpu, &case, 1)?)
+        } else {
+            None
+        };
+        figures.push(KernelFigure {
+            name: case.name.into(),
+            shape: case.shape,
+            work: case.work,
+            gpu_seconds,
+            cpu_seconds,
+        });
+    }
+    Ok(figures)
+}
+
+/// Matmul GFLOP/s of a square product under several tilings (for tuning on a new adapter).
+pub fn matmul_tilings(
+    backend: &mut Backend,
+    size: usize,
+    tilings: &[Tiling],
+) -> Result<Vec<(Tiling, f64)>> {
+    let mut out = Vec::new();
+    let mut ids = Vec::new();
+    for _ in 0..3 {
+        let id = backend.alloc(size * size, DType::F32, "matmul tuning")?;
+        backend.write_f32(id, 0, &vec![0.5; size * size])?;
+        ids.push(View::whole(id));
+    }
+    let Backend::Gpu(mem) = &*backend else {
+        return Err(Error::invalid("tiling needs a GPU backend"));
+    };
+    for &tiling in tilings {
+        let op = Matmul {
+            tiling,
+            ..Matmul::new(ids[0], ids[1], ids[2], size, size, size)
+        }
+        .op();
+        let program = backend.compile(&[op])?;
+        let dispatches = program.dispatches();
+        mem.gpu.time(&dispatches, 1)?;
+        let s = median(&mem.gpu.time(&dispatches, 5)?);
+        out.push((tiling, 2.0 * (size as f64).powi(3) / s / 1e9));
+    }
+    Ok(out)
+}

@@ -1,0 +1,477 @@
+//! The GPU runtime: adapter and device, storage buffers, a pipeline cache, dispatch and readback.
+//!
+//! Nothing here knows about neural networks. A [`Kernel`] names a WGSL entry point and the
+//! bindings it expects; [`Gpu::dispatch`] turns a kernel plus buffers into a [`Dispatch`] that can
+//! be replayed many times; [`Gpu::run`] records a list of dispatches into one compute pass and
+//! submits it once.
+
+pub mod adapter;
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use wgpu::util::DeviceExt;
+
+use crate::error::{Error, Result};
+pub use adapter::AdapterSummary;
+
+/// The most workgroups one dispatch dimension may have (WebGPU's minimum guarantee).
+pub const MAX_GROUPS_PER_DIM: u32 = 65535;
+
+/// How a kernel uses one binding. Binding `i` of group 0 is `bindings[i]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Access {
+    Read,
+    ReadWrite,
+    Uniform,
+}
+
+/// A compute entry point and its bindings. `sources` are concatenated in order (shared snippets
+/// from `shaders/lib/` first), which is the only preprocessing WGSL gets.
+pub struct Kernel {
+    pub name: &'static str,
+    pub sources: &'static [&'static str],
+    pub entry: &'static str,
+    pub bindings: &'static [Access],
+}
+
+impl Kernel {
+    pub fn source(&self) -> String {
+        self.sources.concat()
+    }
+}
+
+/// A ready-to-record dispatch: pipeline, bound buffers and grid, built once and replayed.
+pub struct Dispatch {
+    pipeline: Arc<wgpu::ComputePipeline>,
+    bind_group: wgpu::BindGroup,
+    groups: [u32; 3],
+    label: &'static str,
+}
+
+impl Dispatch {
+    pub fn label(&self) -> &'static str {
+        self.label
+    }
+}
+
+/// Spread `count` workgroups over x, y and z so that no dimension exceeds 65535. Shaders recover
+/// the linear workgroup index with `linear_workgroup` from `shaders/lib/index.wgsl` and must
+/// ignore indices past their size.
+pub fn linear_grid(count: u64) -> Result<[u32; 3]> {
+    let max = MAX_GROUPS_PER_DIM as u64;
+    if count <= max {
+        return Ok([count.max(1) as u32, 1, 1]);
+    }
+    let y = count.div_ceil(max);
+    if y <= max {
+        return Ok([max as u32, y as u32, 1]);
+    }
+    let z = y.div_ceil(max);
+    if z > max {
+        return Err(Error::invalid(format!(
+            "{count} workgroups do not fit one dispatch"
+        )));
+    }
+    Ok([max as u32, max as u32, z as u32])
+}
+
+type PipelineKey = (&'static str, &'static str, String);
+
+pub struct Gpu {
+    pub summary: AdapterSummary,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    limits: wgpu::Limits,
+    timestamps: bool,
+    modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
+    pipelines: Mutex<HashMap<PipelineKey, (Arc<wgpu::ComputePipeline>, wgpu::BindGroupLayout)>>,
+    uncaptured: Arc<Mutex<Vec<String>>>,
+}
+
+impl Gpu {
+    /// Open the adapter [`adapter::choose`] picks.
+    pub fn new() -> Result<Gpu> {
+        let instance = adapter::instance();
+        let adapters = adapter::enumerate(&instance);
+        let index = adapter::choose(&adapters)?;
+        Gpu::open(
+            adapters
+                .into_iter()
+                .nth(index)
+                .expect("chosen index is valid"),
+        )
+    }
+
+    /// Open a device on `adapter` with the adapter's full limits (wgpu's defaults cap a storage
+    /// binding at 128 MiB) and timestamp queries where available.
+    pub fn open(adapter: wgpu::Adapter) -> Result<Gpu> {
+        let summary = AdapterSummary::of(&adapter);
+        let limits = adapter.limits();
+        let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
+        let features = if timestamps {
+            wgpu::Features::TIMESTAMP_QUERY
+        } else {
+            wgpu::Features::empty()
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("autojoin"),
+            required_features: features,
+            required_limits: limits.clone(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            ..Default::default()
+        }))
+        .map_err(|e| Error::NoAdapter(format!("could not open {}: {e}", summary.name)))?;
+        let uncaptured = Arc::new(Mutex::new(Vec::new()));
+        let sink = uncaptured.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            sink.lock().unwrap().push(e.to_string());
+        }));
+        Ok(Gpu {
+            summary,
+            device,
+            queue,
+            limits,
+            timestamps,
+            modules: Mutex::new(HashMap::new()),
+            pipelines: Mutex::new(HashMap::new()),
+            uncaptured,
+        })
+    }
+
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.limits
+    }
+
+    pub fn has_timestamps(&self) -> bool {
+        self.timestamps
+    }
+
+    /// Turn the first error wgpu reported outside an error scope into a Rust error.
+    pub fn check(&self) -> Result<()> {
+        let mut errors = self.uncaptured.lock().unwrap();
+        if errors.is_empty() {
+            return Ok(());
+        }
+        let all = errors.drain(..).collect::<Vec<_>>().join("\n");
+        Err(Error::Gpu(all))
+    }
+
+    /// Run `f` inside validation and out-of-memory error scopes and report what they caught.
+    fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let value = f();
+        let validation = pollster::block_on(validation.pop());
+        let oom = pollster::block_on(oom.pop());
+        match (validation, oom) {
+            (Some(e), _) | (None, Some(e)) => Err(Error::Gpu(format!("{what}: {e}"))),
+            (None, None) => Ok(value),
+        }
+    }
+
+    fn check_size(&self, bytes: u64, what: &str) -> Result<()> {
+        if bytes > self.limits.max_buffer_size
+            || bytes > self.limits.max_storage_buffer_binding_size as u64
+        {
+            return Err(Error::invalid(format!(
+                "{what} needs {bytes} bytes; {} allows at most {} per buffer and {} per binding",
+                self.summary.name,
+                self.limits.max_buffer_size,
+                self.limits.max_storage_buffer_binding_size
+            )));
+        }
+        Ok(())
+    }
+
+    /// A storage buffer of `bytes` bytes (rounded up to 4), zero-filled.
+    pub fn storage(&self, bytes: u64, label: &str) -> Result<wgpu::Buffer> {
+        let size = bytes.max(4).next_multiple_of(4);
+        self.check_size(size, label)?;
+        self.scoped(label, || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        })
+    }
+
+    /// A storage buffer holding `data`.
+    pub fn storage_from<T: bytemuck::Pod>(&self, data: &[T], label: &str) -> Result<wgpu::Buffer> {
+        let buffer = self.storage(std::mem::size_of_val(data) as u64, label)?;
+        self.write(&buffer, 0, data);
+        Ok(buffer)
+    }
+
+    /// A uniform buffer holding one parameter struct.
+    pub fn uniform<T: bytemuck::Pod>(&self, params: &T, label: &str) -> wgpu::Buffer {
+        self.device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(label),
+                contents: bytemuck::bytes_of(params),
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            })
+    }
+
+    /// Queue a host-to-device copy; it lands before the next submitted work runs.
+    pub fn write<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, offset_bytes: u64, data: &[T]) {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        if bytes.len() % 4 == 0 {
+            self.queue.write_buffer(buffer, offset_bytes, bytes);
+        } else {
+            let mut padded = bytes.to_vec();
+            padded.resize(bytes.len().next_multiple_of(4), 0);
+            self.queue.write_buffer(buffer, offset_bytes, &padded);
+        }
+    }
+
+    /// Read `count` elements of `T` from the start of `buffer` (waits for all queued work).
+    pub fn read<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, count: usize) -> Result<Vec<T>> {
+        let bytes = (count * std::mem::size_of::<T>()) as u64;
+        let size = bytes.next_multiple_of(4).max(4);
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(buffer, 0, &staging, 0, size);
+        self.queue.submit([encoder.finish()]);
+        let slice = staging.slice(..);
+        let (sender, receiver) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = sender.send(r);
+        });
+        self.wait()?;
+        receiver
+            .recv()
+            .map_err(|e| Error::Gpu(format!("readback: {e}")))?
+            .map_err(|e| Error::Gpu(format!("readback: {e}")))?;
+        let view = slice
+            .get_mapped_range()
+            .map_err(|e| Error::Gpu(format!("readback: {e}")))?;
+        let data = bytemuck::cast_slice::<u8, T>(&view[..bytes as usize]).to_vec();
+        drop(view);
+        staging.unmap();
+        Ok(data)
+    }
+
+    /// Block until the queue is idle, then report any error wgpu raised meanwhile.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Gpu(format!("waiting for the GPU: {e}")))?;
+        self.check()
+    }
+
+    /// The pipeline for `kernel` specialised by `overrides`, compiled once per process.
+    fn pipeline(
+        &self,
+        kernel: &Kernel,
+        overrides: &[(&str, f64)],
+    ) -> Result<(Arc<wgpu::ComputePipeline>, wgpu::BindGroupLayout)> {
+        let key: PipelineKey = (kernel.name, kernel.entry, format!("{overrides:?}"));
+        if let Some((p, l)) = self.pipelines.lock().unwrap().get(&key) {
+            return Ok((p.clone(), l.clone()));
+        }
+        let module = {
+            let mut modules = self.modules.lock().unwrap();
+            match modules.get(kernel.name) {
+                Some(m) => m.clone(),
+                None => {
+                    let m = self.scoped(&format!("compiling shader {}", kernel.name), || {
+                        self.device
+                            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                                label: Some(kernel.name),
+                                source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
+                            })
+                    })?;
+                    modules.insert(kernel.name, m.clone());
+                    m
+                }
+            }
+        };
+        let entries: Vec<wgpu::BindGroupLayoutEntry> = kernel
+            .bindings
+            .iter()
+            .enumerate()
+            .map(|(i, access)| wgpu::BindGroupLayoutEntry {
+                binding: i as u32,
+                visibility: wgpu::ShaderStages::COMPUTE,
+                ty: wgpu::BindingType::Buffer {
+                    ty: match access {
+                        Access::Read => wgpu::BufferBindingType::Storage { read_only: true },
+                        Access::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
+                        Access::Uniform => wgpu::BufferBindingType::Uniform,
+                    },
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            })
+            .collect();
+        let what = format!("building pipeline {}::{}", kernel.name, kernel.entry);
+        let (pipeline, layout) = self.scoped(&what, || {
+            let layout = self
+                .device
+                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some(kernel.name),
+                    entries: &entries,
+                });
+            let pipeline_layout =
+                self.device
+                    .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                        label: Some(kernel.name),
+                        bind_group_layouts: &[Some(&layout)],
+                        immediate_size: 0,
+                    });
+            let pipeline = self
+                .device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(kernel.entry),
+                    layout: Some(&pipeline_layout),
+                    module: &module,
+                    entry_point: Some(kernel.entry),
+                    compilation_options: wgpu::PipelineCompilationOptions {
+                        constants: overrides,
+                        zero_initialize_workgroup_memory: false,
+                    },
+                    cache: None,
+                });
+            (Arc::new(pipeline), layout)
+        })?;
+        self.pipelines
+            .lock()
+            .unwrap()
+            .insert(key, (pipeline.clone(), layout.clone()));
+        Ok((pipeline, layout))
+    }
+
+    /// Bind `buffers` (in binding order) to `kernel` and fix its grid.
+    pub fn dispatch(
+        &self,
+        kernel: &Kernel,
+        overrides: &[(&str, f64)],
+        buffers: &[&wgpu::Buffer],
+        groups: [u32; 3],
+    ) -> Result<Dispatch> {
+        if buffers.len() != kernel.bindings.len() {
+            return Err(Error::invalid(format!(
+                "kernel {}::{} takes {} buffers, got {}",
+                kernel.name,
+                kernel.entry,
+                kernel.bindings.len(),
+                buffers.len()
+            )));
+        }
+        if let Some(g) = groups.iter().find(|&&g| g > MAX_GROUPS_PER_DIM) {
+            return Err(Error::invalid(format!(
+                "{}: {g} workgroups in one dimension",
+                kernel.entry
+            )));
+        }
+        let (pipeline, layout) = self.pipeline(kernel, overrides)?;
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        let bind_group = self.scoped(&format!("binding buffers of {}", kernel.entry), || {
+            self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(kernel.entry),
+                layout: &layout,
+                entries: &entries,
+            })
+        })?;
+        Ok(Dispatch {
+            pipeline,
+            bind_group,
+            groups,
+            label: kernel.entry,
+        })
+    }
+
+    fn record(pass: &mut wgpu::ComputePass<'_>, dispatches: &[&Dispatch]) {
+        for d in dispatches {
+            pass.set_pipeline(&d.pipeline);
+            pass.set_bind_group(0, &d.bind_group, &[]);
+            pass.dispatch_workgroups(d.groups[0], d.groups[1], d.groups[2]);
+        }
+    }
+
+    /// Record `dispatches` into one compute pass and submit them (does not wait).
+    pub fn run(&self, dispatches: &[&Dispatch]) {
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            Self::record(&mut pass, dispatches);
+        }
+        self.queue.submit([encoder.finish()]);
+    }
+
+    /// Seconds each of `reps` submissions of `dispatches` took on the GPU, from timestamp queries
+    /// where the adapter has them and from wall time around a wait otherwise.
+    pub fn time(&self, dispatches: &[&Dispatch], reps: usize) -> Result<Vec<f64>> {
+        let mut seconds = Vec::with_capacity(reps);
+        if !self.timestamps {
+            for _ in 0..reps {
+                let start = std::time::Instant::now();
+                self.run(dispatches);
+                self.wait()?;
+                seconds.push(start.elapsed().as_secs_f64());
+            }
+            return Ok(seconds);
+        }
+        let queries = self.device.create_query_set(&wgpu::QuerySetDescriptor {
+            label: Some("timing"),
+            ty: wgpu::QueryType::Timestamp,
+            count: 2,
+        });
+        let resolved = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("timing"),
+            size: 16,
+            usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        let period = self.queue.get_timestamp_period() as f64;
+        for _ in 0..reps {
+            let mut encoder = self.device.create_command_encoder(&Default::default());
+            {
+                let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("timed"),
+                    timestamp_writes: Some(wgpu::ComputePassTimestampWrites {
+                        query_set: &queries,
+                        beginning_of_pass_write_index: Some(0),
+                        end_of_pass_write_index: Some(1),
+                    }),
+                });
+                Self::record(&mut pass, dispatches);
+            }
+            encoder.resolve_query_set(&queries, 0..2, &resolved, 0);
+            self.queue.submit([encoder.finish()]);
+            let ticks: Vec<u64> = self.read(&resolved, 2)?;
+            seconds.push(ticks[1].saturating_sub(ticks[0]) as f64 * period * 1e-9);
+        }
+        Ok(seconds)
+    }
+}
+
+/// The median of a non-empty sample.
+pub fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}

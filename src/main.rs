@@ -1,0 +1,171 @@
+//! The `autojoin` command line: parses arguments and calls the library, nothing more.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use autojoin::bench::{self, KernelFigure};
+use autojoin::device::DeviceChoice;
+use autojoin::gpu::{AdapterSummary, adapter};
+use autojoin::ops::matmul::Tiling;
+use autojoin::{Error, Result};
+
+#[derive(Parser)]
+#[command(
+    name = "autojoin",
+    version,
+    about = "AutoJoin robust steering models on the GPU"
+)]
+struct Cli {
+    /// Where to run: gpu, cpu (the reference backend) or auto (GPU when an adapter exists).
+    #[arg(long, global = true, default_value = "auto")]
+    device: DeviceChoice,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List GPU adapters and say which one autojoin uses.
+    Info,
+    /// Measure throughput.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// GFLOP/s or GB/s of each kernel on the adapter and on the CPU reference.
+    Kernels {
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Skip the (slow) CPU reference column.
+        #[arg(long)]
+        no_cpu: bool,
+        /// Also time the matmul under several register-block/workgroup shapes.
+        #[arg(long)]
+        tilings: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Info => info(cli.device),
+        Command::Bench(BenchCommand::Kernels {
+            json,
+            no_cpu,
+            tilings,
+        }) => bench_kernels(cli.device, json, !no_cpu, tilings),
+    }
+}
+
+fn info(device: DeviceChoice) -> Result<()> {
+    let instance = adapter::instance();
+    let adapters = adapter::enumerate(&instance);
+    for (i, a) in adapters.iter().enumerate() {
+        print_adapter(i, &AdapterSummary::of(a));
+    }
+    if device == DeviceChoice::Cpu {
+        println!("using: the CPU reference backend (--device cpu)");
+        return Ok(());
+    }
+    let chosen = adapter::choose(&adapters)?;
+    println!(
+        "using: adapter {chosen} ({})",
+        adapters[chosen].get_info().name
+    );
+    Ok(())
+}
+
+fn print_adapter(index: usize, a: &AdapterSummary) {
+    println!("adapter {index}: {}", a.name);
+    println!(
+        "  backend: {}, type: {}, driver: {}",
+        a.backend, a.device_type, a.driver
+    );
+    println!(
+        "  max storage binding: {} MiB, max buffer: {} MiB",
+        a.max_storage_binding_size >> 20,
+        a.max_buffer_size >> 20
+    );
+    let [x, y, z] = a.max_workgroup_size;
+    println!(
+        "  max workgroup size: {x}x{y}x{z} ({} invocations), timestamps: {}",
+        a.max_invocations_per_workgroup,
+        if a.timestamps { "yes" } else { "no" }
+    );
+}
+
+fn bench_kernels(device: DeviceChoice, json: bool, with_cpu: bool, tilings: bool) -> Result<()> {
+    let mut backend = match device {
+        DeviceChoice::Cpu => None,
+        _ => Some(DeviceChoice::Gpu.open()?),
+    };
+    let name = backend
+        .as_ref()
+        .map_or("none (--device cpu)".to_string(), |b| b.name());
+    if !json {
+        eprintln!("benchmarking kernels on {name}");
+    }
+    let with_cpu = with_cpu || backend.is_none();
+    let figures = bench::kernels(backend.as_mut(), with_cpu)?;
+    let tiling_figures = match (&mut backend, tilings) {
+        (Some(b), true) => bench::matmul_tilings(b, 512, &candidate_tilings())?,
+        _ => Vec::new(),
+    };
+    if json {
+        let report = serde_json::json!({
+            "adapter": name,
+            "kernels": figures.iter().map(KernelFigure::to_json).collect::<Vec<_>>(),
+            "matmul_tilings": tiling_figures.iter().map(|(t, g)| serde_json::json!({
+                "wg": [t.wg_x, t.wg_y], "gflops": g
+            })).collect::<Vec<_>>(),
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?
+        );
+        return Ok(());
+    }
+    println!(
+        "{:<28} {:<20} {:>12} {:>12} {:>9}",
+        "kernel", "shape", "gpu", "cpu ref", "unit"
+    );
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    for f in &figures {
+        println!(
+            "{:<28} {:<20} {:>12} {:>12} {:>9}",
+            f.name,
+            f.shape,
+            fmt(f.rate(f.gpu_seconds)),
+            fmt(f.rate(f.cpu_seconds)),
+            f.unit()
+        );
+    }
+    for (t, g) in &tiling_figures {
+        println!(
+            "matmul 512^3 workgroup {}x{}: {g:.2} GFLOP/s",
+            t.wg_x, t.wg_y
+        );
+    }
+    Ok(())
+}
+
+fn candidate_tilings() -> Vec<Tiling> {
+    [(8, 8), (16, 4), (4, 16), (32, 1), (16, 16), (32, 8)]
+        .into_iter()
+        .map(|(wg_x, wg_y)| Tiling { wg_x, wg_y })
+        .collect()
+}

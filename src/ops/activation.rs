@@ -1,0 +1,200 @@
+//! ELU (alpha = 1), ReLU and Sigmoid, forward and backward.
+//!
+//! Backward reads the forward output `y`: for all three the derivative is a function of it.
+
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use crate::error::Result;
+use crate::gpu::{Access, Dispatch, Kernel};
+
+const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATION];
+const BINDINGS: &[Access] = &[
+    Access::Uniform,
+    Access::Read,
+    Access::Read,
+    Access::ReadWrite,
+];
+
+const fn kernel(entry: &'static str) -> Kernel {
+    Kernel {
+        name: "activation",
+        sources: SOURCES,
+        entry,
+        bindings: BINDINGS,
+    }
+}
+
+pub static ELU_FORWARD: Kernel = kernel("elu_forward");
+pub static RELU_FORWARD: Kernel = kernel("relu_forward");
+pub static SIGMOID_FORWARD: Kernel = kernel("sigmoid_forward");
+pub static ELU_BACKWARD: Kernel = kernel("elu_backward");
+pub static RELU_BACKWARD: Kernel = kernel("relu_backward");
+pub static SIGMOID_BACKWARD: Kernel = kernel("sigmoid_backward");
+pub static KERNELS: [&Kernel; 6] = [
+    &ELU_FORWARD,
+    &RELU_FORWARD,
+    &SIGMOID_FORWARD,
+    &ELU_BACKWARD,
+    &RELU_BACKWARD,
+    &SIGMOID_BACKWARD,
+];
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    Elu,
+    Relu,
+    Sigmoid,
+}
+
+impl Kind {
+    pub fn apply(self, x: f32) -> f32 {
+        match self {
+            Kind::Elu => {
+                if x > 0.0 {
+                    x
+                } else {
+                    x.exp() - 1.0
+                }
+            }
+            Kind::Relu => x.max(0.0),
+            Kind::Sigmoid => 1.0 / (1.0 + (-x).exp()),
+        }
+    }
+
+    /// d output / d input, as a function of the output.
+    pub fn derivative_from_output(self, y: f32) -> f32 {
+        match self {
+            Kind::Elu => {
+                if y > 0.0 {
+                    1.0
+                } else {
+                    y + 1.0
+                }
+            }
+            Kind::Relu => {
+                if y > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Kind::Sigmoid => y * (1.0 - y),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Direction {
+    /// out = f(x)
+    Forward { x: View },
+    /// out (+)= dy * f'(y), with y the forward output
+    Backward { y: View, dy: View, accumulate: bool },
+}
+
+#[derive(Clone, Debug)]
+pub struct Activation {
+    pub kind: Kind,
+    pub direction: Direction,
+    pub out: View,
+    pub n: usize,
+}
+
+impl Activation {
+    pub fn forward(kind: Kind, x: View, out: View, n: usize) -> Op {
+        Op::Activation(Activation {
+            kind,
+            direction: Direction::Forward { x },
+            out,
+            n,
+        })
+    }
+    pub fn backward(kind: Kind, y: View, dy: View, dx: View, n: usize, accumulate: bool) -> Op {
+        Op::Activation(Activation {
+            kind,
+            direction: Direction::Backward { y, dy, accumulate },
+            out: dx,
+            n,
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    n: u32,
+    out_off: u32,
+    x_off: u32,
+    dy_off: u32,
+    accumulate: u32,
+    _pad: [u32; 3],
+}
+
+impl OpImpl for Activation {
+    fn extents(&self) -> Vec<(View, usize)> {
+        match self.direction {
+            Direction::Forward { x } => vec![(x, self.n), (self.out, self.n)],
+            Direction::Backward { y, dy, .. } => {
+                vec![(y, self.n), (dy, self.n), (self.out, self.n)]
+            }
+        }
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let (n, o) = (self.n, self.out.offset);
+        match self.direction {
+            Direction::Forward { x } => {
+                let xs = mem.f32(x.buf)[x.offset..x.offset + n].to_vec();
+                for (out, x) in mem.f32_mut(self.out.buf)[o..o + n].iter_mut().zip(xs) {
+                    *out = self.kind.apply(x);
+                }
+            }
+            Direction::Backward { y, dy, accumulate } => {
+                let ys = mem.f32(y.buf)[y.offset..y.offset + n].to_vec();
+                let dys = mem.f32(dy.buf)[dy.offset..dy.offset + n].to_vec();
+                let mut out = mem.f32_mut(self.out.buf);
+                for i in 0..n {
+                    let g = dys[i] * self.kind.derivative_from_output(ys[i]);
+                    out[o + i] = if accumulate { out[o + i] + g } else { g };
+                }
+            }
+        }
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        let (kernel, x, dy, accumulate) = match (self.direction, self.kind) {
+            (Direction::Forward { x }, Kind::Elu) => (&ELU_FORWARD, x, None, false),
+            (Direction::Forward { x }, Kind::Relu) => (&RELU_FORWARD, x, None, false),
+            (Direction::Forward { x }, Kind::Sigmoid) => (&SIGMOID_FORWARD, x, None, false),
+            (Direction::Backward { y, dy, accumulate }, Kind::Elu) => {
+                (&ELU_BACKWARD, y, Some(dy), accumulate)
+            }
+            (Direction::Backward { y, dy, accumulate }, Kind::Relu) => {
+                (&RELU_BACKWARD, y, Some(dy), accumulate)
+            }
+            (Direction::Backward { y, dy, accumulate }, Kind::Sigmoid) => {
+                (&SIGMOID_BACKWARD, y, Some(dy), accumulate)
+            }
+        };
+        let params = Params {
+            n: u32_of(self.n, "n")?,
+            out_off: u32_of(self.out.offset, "offset")?,
+            x_off: u32_of(x.offset, "offset")?,
+            dy_off: u32_of(dy.map_or(0, |v| v.offset), "offset")?,
+            accumulate: accumulate as u32,
+            _pad: [0; 3],
+        };
+        let uniform = mem.gpu.uniform(&params, kernel.entry);
+        let dy_buf = dy.map_or(mem.dummy(), |v| mem.buffer(v.buf));
+        let d = mem.gpu.dispatch(
+            kernel,
+            &[],
+            &[
+                &uniform,
+                mem.buffer(x.buf),
+                dy_buf,
+                mem.buffer(self.out.buf),
+            ],
+            linear_groups(self.n)?,
+        )?;
+        Ok(vec![d])
+    }
+}

@@ -1,0 +1,453 @@
+//! Ops: each pairs a WGSL kernel with a plain-Rust CPU reference, side by side in its module.
+//!
+//! Code above this layer describes work as a list of [`Op`] values over buffers named by
+//! [`BufId`]. A [`Backend`] owns the buffers and runs such a list: the CPU backend interprets it
+//! with the reference loops on every run; the GPU backend compiles it once into dispatches
+//! ([`Program`]) and replays them, so shapes, pipelines and bind groups are fixed up front.
+
+pub mod activation;
+pub mod elementwise;
+pub mod linear;
+pub mod matmul;
+pub mod reduce;
+
+use std::cell::RefCell;
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::gpu::{Dispatch, Gpu, Kernel};
+
+/// A buffer owned by a [`Backend`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct BufId(pub usize);
+
+/// A tensor inside a buffer: its elements start `offset` elements in. Parameters live in one
+/// flat buffer, so most tensors are views at an offset.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct View {
+    pub buf: BufId,
+    pub offset: usize,
+}
+
+impl View {
+    pub fn whole(buf: BufId) -> View {
+        View { buf, offset: 0 }
+    }
+    pub fn at(buf: BufId, offset: usize) -> View {
+        View { buf, offset }
+    }
+}
+
+/// One unit of work. Every variant is implemented on both backends.
+#[derive(Clone, Debug)]
+pub enum Op {
+    Elementwise(elementwise::Elementwise),
+    Activation(activation::Activation),
+    Matmul(matmul::Matmul),
+    SumAxis(reduce::SumAxis),
+}
+
+/// What each op family provides: the extents it touches (validated before running), its CPU
+/// reference and its GPU launcher.
+pub trait OpImpl {
+    /// Every (view, element count) the op reads or writes.
+    fn extents(&self) -> Vec<(View, usize)>;
+    fn run_cpu(&self, mem: &CpuMemory);
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>>;
+}
+
+impl Op {
+    fn imp(&self) -> &dyn OpImpl {
+        match self {
+            Op::Elementwise(op) => op,
+            Op::Activation(op) => op,
+            Op::Matmul(op) => op,
+            Op::SumAxis(op) => op,
+        }
+    }
+}
+
+/// Every kernel the crate launches, for validation and for warming the pipeline cache.
+pub fn all_kernels() -> Vec<&'static Kernel> {
+    let mut kernels = Vec::new();
+    kernels.extend(elementwise::KERNELS);
+    kernels.extend(activation::KERNELS);
+    kernels.extend(matmul::KERNELS);
+    kernels.extend(reduce::KERNELS);
+    kernels
+}
+
+/// Every WGSL file, by path under `shaders/`, and its text (for the naga test).
+pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
+    vec![
+        ("lib/index.wgsl", shaders::INDEX),
+        ("elementwise.wgsl", shaders::ELEMENTWISE),
+        ("activation.wgsl", shaders::ACTIVATION),
+        ("matmul.wgsl", shaders::MATMUL),
+        ("reduce.wgsl", shaders::REDUCE),
+    ]
+}
+
+/// The WGSL sources, embedded at build time.
+pub mod shaders {
+    pub const INDEX: &str = include_str!("../../shaders/lib/index.wgsl");
+    pub const ELEMENTWISE: &str = include_str!("../../shaders/elementwise.wgsl");
+    pub const ACTIVATION: &str = include_str!("../../shaders/activation.wgsl");
+    pub const MATMUL: &str = include_str!("../../shaders/matmul.wgsl");
+    pub const REDUCE: &str = include_str!("../../shaders/reduce.wgsl");
+}
+
+/// Element type of a buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DType {
+    F32,
+    U32,
+}
+
+/// Host storage of the CPU backend.
+#[derive(Clone, Debug)]
+pub enum HostData {
+    F32(Vec<f32>),
+    U32(Vec<u32>),
+}
+
+impl HostData {
+    fn len(&self) -> usize {
+        match self {
+            HostData::F32(v) => v.len(),
+            HostData::U32(v) => v.len(),
+        }
+    }
+}
+
+/// The CPU backend's buffers. Ops borrow inputs shared and outputs exclusively; an op never
+/// names the same buffer as both an input and its output unless it reads and writes it in
+/// place (axpy, accumulating backward ops).
+#[derive(Default)]
+pub struct CpuMemory {
+    bufs: Vec<RefCell<HostData>>,
+}
+
+impl CpuMemory {
+    pub fn f32(&self, id: BufId) -> std::cell::Ref<'_, [f32]> {
+        std::cell::Ref::map(self.bufs[id.0].borrow(), |d| match d {
+            HostData::F32(v) => v.as_slice(),
+            HostData::U32(_) => panic!("buffer {} holds u32, not f32", id.0),
+        })
+    }
+    pub fn f32_mut(&self, id: BufId) -> std::cell::RefMut<'_, [f32]> {
+        std::cell::RefMut::map(self.bufs[id.0].borrow_mut(), |d| match d {
+            HostData::F32(v) => v.as_mut_slice(),
+            HostData::U32(_) => panic!("buffer {} holds u32, not f32", id.0),
+        })
+    }
+    pub fn u32(&self, id: BufId) -> std::cell::Ref<'_, [u32]> {
+        std::cell::Ref::map(self.bufs[id.0].borrow(), |d| match d {
+            HostData::U32(v) => v.as_slice(),
+            HostData::F32(_) => panic!("buffer {} holds f32, not u32", id.0),
+        })
+    }
+}
+
+/// The GPU backend's buffers plus a 4-byte dummy bound where a kernel has an unused input.
+pub struct GpuMemory {
+    pub gpu: Arc<Gpu>,
+    bufs: Vec<(wgpu::Buffer, DType, usize)>,
+    dummy: wgpu::Buffer,
+}
+
+impl GpuMemory {
+    pub fn buffer(&self, id: BufId) -> &wgpu::Buffer {
+        &self.bufs[id.0].0
+    }
+    pub fn dummy(&self) -> &wgpu::Buffer {
+        &self.dummy
+    }
+}
+
+/// Where ops run.
+pub enum Backend {
+    Cpu(CpuMemory),
+    Gpu(GpuMemory),
+}
+
+/// A compiled op list, ready to run on the backend that compiled it.
+pub enum Program {
+    Cpu(Vec<Op>),
+    Gpu(Vec<Dispatch>),
+}
+
+impl Program {
+    pub fn dispatches(&self) -> Vec<&Dispatch> {
+        match self {
+            Program::Cpu(_) => Vec::new(),
+            Program::Gpu(d) => d.iter().collect(),
+        }
+    }
+}
+
+impl Backend {
+    pub fn cpu() -> Backend {
+        Backend::Cpu(CpuMemory::default())
+    }
+
+    pub fn gpu(gpu: Arc<Gpu>) -> Result<Backend> {
+        let dummy = gpu.storage(4, "dummy")?;
+        Ok(Backend::Gpu(GpuMemory {
+            gpu,
+            bufs: Vec::new(),
+            dummy,
+        }))
+    }
+
+    pub fn name(&self) -> String {
+        match self {
+            Backend::Cpu(_) => "cpu (reference)".to_string(),
+            Backend::Gpu(m) => format!("gpu ({}, {})", m.gpu.summary.name, m.gpu.summary.backend),
+        }
+    }
+
+    pub fn is_gpu(&self) -> bool {
+        matches!(self, Backend::Gpu(_))
+    }
+
+    /// A zero-filled buffer of `len` elements.
+    pub fn alloc(&mut self, len: usize, dtype: DType, label: &str) -> Result<BufId> {
+        match self {
+            Backend::Cpu(m) => {
+                m.bufs.push(RefCell::new(match dtype {
+                    DType::F32 => HostData::F32(vec![0.0; len]),
+                    DType::U32 => HostData::U32(vec![0; len]),
+                }));
+                Ok(BufId(m.bufs.len() - 1))
+            }
+            Backend::Gpu(m) => {
+                let buffer = m.gpu.storage(len as u64 * 4, label)?;
+                m.bufs.push((buffer, dtype, len));
+                Ok(BufId(m.bufs.len() - 1))
+            }
+        }
+    }
+
+    pub fn len(&self, id: BufId) -> usize {
+        match self {
+            Backend::Cpu(m) => m.bufs[id.0].borrow().len(),
+            Backend::Gpu(m) => m.bufs[id.0].2,
+        }
+    }
+
+    fn check_write(&self, id: BufId, offset: usize, count: usize, dtype: DType) -> Result<()> {
+        let len = self.len(id);
+        let actual = match self {
+            Backend::Cpu(m) => match &*m.bufs[id.0].borrow() {
+                HostData::F32(_) => DType::F32,
+                HostData::U32(_) => DType::U32,
+            },
+            Backend::Gpu(m) => m.bufs[id.0].1,
+        };
+        if actual != dtype {
+            return Err(Error::invalid(format!(
+                "buffer {} holds {actual:?}, not {dtype:?}",
+                id.0
+            )));
+        }
+        if offset + count > len {
+            return Err(Error::invalid(format!(
+                "{count} elements at offset {offset} overrun buffer {} of {len}",
+                id.0
+            )));
+        }
+        Ok(())
+    }
+
+    pub fn write_f32(&mut self, id: BufId, offset: usize, data: &[f32]) -> Result<()> {
+        self.check_write(id, offset, data.len(), DType::F32)?;
+        match self {
+            Backend::Cpu(m) => m.f32_mut(id)[offset..offset + data.len()].copy_from_slice(data),
+            Backend::Gpu(m) => m.gpu.write(&m.bufs[id.0].0, offset as u64 * 4, data),
+        }
+        Ok(())
+    }
+
+    pub fn write_u32(&mut self, id: BufId, offset: usize, data: &[u32]) -> Result<()> {
+        self.check_write(id, offset, data.len(), DType::U32)?;
+        match self {
+            Backend::Cpu(m) => match &mut *m.bufs[id.0].borrow_mut() {
+                HostData::U32(v) => v[offset..offset + data.len()].copy_from_slice(data),
+                HostData::F32(_) => unreachable!("dtype checked above"),
+            },
+            Backend::Gpu(m) => m.gpu.write(&m.bufs[id.0].0, offset as u64 * 4, data),
+        }
+        Ok(())
+    }
+
+    /// The whole buffer as f32 (waits for queued GPU work).
+    pub fn read_f32(&self, id: BufId) -> Result<Vec<f32>> {
+        self.check_write(id, 0, 0, DType::F32)?;
+        match self {
+            Backend::Cpu(m) => Ok(m.f32(id).to_vec()),
+            Backend::Gpu(m) => m.gpu.read(&m.bufs[id.0].0, m.bufs[id.0].2),
+        }
+    }
+
+    pub fn read_u32(&self, id: BufId) -> Result<Vec<u32>> {
+        self.check_write(id, 0, 0, DType::U32)?;
+        match self {
+            Backend::Cpu(m) => Ok(m.u32(id).to_vec()),
+            Backend::Gpu(m) => m.gpu.read(&m.bufs[id.0].0, m.bufs[id.0].2),
+        }
+    }
+
+    /// Check every op's extents against its buffers, then prepare it for [`Backend::run`].
+    pub fn compile(&self, ops: &[Op]) -> Result<Program> {
+        for op in ops {
+            for (view, count) in op.imp().extents() {
+                if view.buf.0 >= self.buffer_count() {
+                    return Err(Error::invalid(format!(
+                        "{op:?} names unknown buffer {}",
+                        view.buf.0
+                    )));
+                }
+                let len = self.len(view.buf);
+                if view.offset + count > len {
+                    return Err(Error::invalid(format!(
+                        "{op:?} touches {count} elements at offset {} of buffer {} which holds {len}",
+                        view.offset, view.buf.0
+                    )));
+                }
+            }
+        }
+        match self {
+            Backend::Cpu(_) => Ok(Program::Cpu(ops.to_vec())),
+            Backend::Gpu(m) => {
+                let mut dispatches = Vec::new();
+                for op in ops {
+                    dispatches.extend(op.imp().compile_gpu(m)?);
+                }
+                Ok(Program::Gpu(dispatches))
+            }
+        }
+    }
+
+    fn buffer_count(&self) -> usize {
+        match self {
+            Backend::Cpu(m) => m.bufs.len(),
+            Backend::Gpu(m) => m.bufs.len(),
+        }
+    }
+
+    /// Run a compiled program: on the GPU one compute pass, one submission, no wait.
+    pub fn run(&self, program: &Program) -> Result<()> {
+        match (self, program) {
+            (Backend::Cpu(m), Program::Cpu(ops)) => {
+                for op in ops {
+                    op.imp().run_cpu(m);
+                }
+                Ok(())
+            }
+            (Backend::Gpu(m), Program::Gpu(dispatches)) => {
+                m.gpu.run(&dispatches.iter().collect::<Vec<_>>());
+                Ok(())
+            }
+            _ => Err(Error::invalid("program was compiled for another backend")),
+        }
+    }
+
+    /// Compile and run in one go (tests, one-off work).
+    pub fn execute(&self, ops: &[Op]) -> Result<()> {
+        let program = self.compile(ops)?;
+        self.run(&program)?;
+        self.sync()
+    }
+
+    /// Wait for queued work and surface any GPU error.
+    pub fn sync(&self) -> Result<()> {
+        match self {
+            Backend::Cpu(_) => Ok(()),
+            Backend::Gpu(m) => m.gpu.wait(),
+        }
+    }
+}
+
+/// Elements per invocation group for 1-D kernels.
+pub const LINEAR_WG: u32 = 256;
+
+/// A uniform parameter buffer and the standard 1-D grid for `n` elements.
+pub(crate) fn linear_groups(n: usize) -> Result<[u32; 3]> {
+    crate::gpu::linear_grid((n as u64).div_ceil(LINEAR_WG as u64))
+}
+
+/// Offsets and sizes go to kernels as u32.
+pub(crate) fn u32_of(v: usize, what: &str) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::invalid(format!("{what} = {v} exceeds u32")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn validate(name: &str, source: &str) {
+        let module = naga::front::wgsl::parse_str(source)
+            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::all(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
+    }
+
+    /// Every kernel as it is compiled (its snippets concatenated), validated by naga: no device.
+    #[test]
+    fn every_kernel_parses_and_validates() {
+        for kernel in all_kernels() {
+            validate(
+                &format!("{}::{}", kernel.name, kernel.entry),
+                &kernel.source(),
+            );
+        }
+        for (path, source) in all_shader_files()
+            .into_iter()
+            .filter(|(p, _)| p.starts_with("lib/"))
+        {
+            validate(path, source);
+        }
+    }
+
+    /// Each file in `shaders/` is registered, so none escapes validation, and each is used.
+    #[test]
+    fn every_shader_file_is_registered_and_used() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+        let mut on_disk = Vec::new();
+        let mut stack = vec![root.clone()];
+        while let Some(dir) = stack.pop() {
+            for entry in std::fs::read_dir(&dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.is_dir() {
+                    stack.push(path);
+                } else if path.extension().is_some_and(|e| e == "wgsl") {
+                    on_disk.push(
+                        path.strip_prefix(&root)
+                            .unwrap()
+                            .to_string_lossy()
+                            .replace('\\', "/"),
+                    );
+                }
+            }
+        }
+        on_disk.sort();
+        let mut registered: Vec<String> = all_shader_files()
+            .iter()
+            .map(|(p, _)| p.to_string())
+            .collect();
+        registered.sort();
+        assert_eq!(on_disk, registered);
+        let kernels = all_kernels();
+        for (path, source) in all_shader_files() {
+            assert!(
+                kernels.iter().any(|k| k.sources.contains(&source)),
+                "{path} is used by no kernel"
+            );
+        }
+    }
+}

@@ -1,0 +1,189 @@
+//! Sums over all axes of a `[outer, mid, inner]` view but the middle one (see `reduce.wgsl`).
+
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
+use crate::error::Result;
+use crate::gpu::{Access, Dispatch, Kernel, linear_grid};
+
+const SUM_AXIS_FIELDS: Kernel = Kernel {
+    name: "reduce",
+    sources: &[shaders::INDEX, shaders::REDUCE],
+    entry: "sum_axis",
+    bindings: &[Access::Uniform, Access::Read, Access::ReadWrite],
+};
+pub static SUM_AXIS: Kernel = SUM_AXIS_FIELDS;
+pub static SUM_AXIS_SERIAL: Kernel = Kernel {
+    entry: "sum_axis_serial",
+    ..SUM_AXIS_FIELDS
+};
+pub static KERNELS: [&Kernel; 2] = [&SUM_AXIS, &SUM_AXIS_SERIAL];
+
+/// Threads per workgroup (a power of two, at most the shader's MAX_WG).
+const WG: u32 = 256;
+/// Terms one workgroup sums before the reduction is split over several workgroups.
+const TERMS_PER_GROUP: usize = 64 * WG as usize;
+/// Up to this many terms per output, one invocation sums an output alone.
+const SERIAL_TERMS: usize = 1024;
+
+/// `out[j] = scale * sum_{o,i} x[o, j, i]`, plus `out[j]` if `accumulate`.
+#[derive(Clone, Debug)]
+pub struct SumAxis {
+    pub x: View,
+    pub out: View,
+    pub outer: usize,
+    pub mid: usize,
+    pub inner: usize,
+    pub scale: f32,
+    pub accumulate: bool,
+}
+
+impl SumAxis {
+    /// Sum of all `n` elements (times `scale`) into one value.
+    pub fn total(x: View, out: View, n: usize, scale: f32) -> Op {
+        Op::SumAxis(SumAxis {
+            x,
+            out,
+            outer: 1,
+            mid: 1,
+            inner: n,
+            scale,
+            accumulate: false,
+        })
+    }
+    /// Sums of each row of a `[rows, cols]` matrix.
+    pub fn rows(x: View, out: View, rows: usize, cols: usize) -> Op {
+        Op::SumAxis(SumAxis {
+            x,
+            out,
+            outer: 1,
+            mid: rows,
+            inner: cols,
+            scale: 1.0,
+            accumulate: false,
+        })
+    }
+    /// Sums of each column of a `[rows, cols]` matrix.
+    pub fn columns(x: View, out: View, rows: usize, cols: usize, accumulate: bool) -> Op {
+        Op::SumAxis(SumAxis {
+            x,
+            out,
+            outer: rows,
+            mid: cols,
+            inner: 1,
+            scale: 1.0,
+            accumulate,
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    outer: u32,
+    mid: u32,
+    inner: u32,
+    splits: u32,
+    x_off: u32,
+    out_off: u32,
+    accumulate: u32,
+    scale: f32,
+}
+
+impl OpImpl for SumAxis {
+    fn extents(&self) -> Vec<(View, usize)> {
+        vec![
+            (self.x, self.outer * self.mid * self.inner),
+            (self.out, self.mid),
+        ]
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let data = mem.f32(self.x.buf);
+        let x = &data[self.x.offset..];
+        let mut sums = vec![0.0f64; self.mid];
+        for o in 0..self.outer {
+            for (j, sum) in sums.iter_mut().enumerate() {
+                let row = &x[(o * self.mid + j) * self.inner..][..self.inner];
+                *sum += row.iter().map(|&v| v as f64).sum::<f64>();
+            }
+        }
+        drop(data);
+        let mut out = mem.f32_mut(self.out.buf);
+        for (j, sum) in sums.into_iter().enumerate() {
+            let v = self.scale * sum as f32;
+            let o = &mut out[self.out.offset + j];
+            *o = if self.accumulate { *o + v } else { v };
+        }
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        let terms = self.outer * self.inner;
+        let splits = terms.div_ceil(TERMS_PER_GROUP).max(1);
+        let mut params = Params {
+            outer: u32_of(self.outer, "outer")?,
+            mid: u32_of(self.mid, "mid")?,
+            inner: u32_of(self.inner, "inner")?,
+            splits: u32_of(splits, "splits")?,
+            x_off: u32_of(self.x.offset, "offset")?,
+            out_off: u32_of(self.out.offset, "offset")?,
+            accumulate: self.accumulate as u32,
+            scale: self.scale,
+        };
+        let overrides = [("WG", WG as f64)];
+        let groups = |count: usize| linear_grid(count as u64);
+        if terms <= SERIAL_TERMS {
+            let uniform = mem.gpu.uniform(&params, "sum_axis_serial");
+            let d = mem.gpu.dispatch(
+                &SUM_AXIS_SERIAL,
+                &overrides,
+                &[&uniform, mem.buffer(self.x.buf), mem.buffer(self.out.buf)],
+                groups(self.mid.div_ceil(WG as usize))?,
+            )?;
+            return Ok(vec![d]);
+        }
+        if splits == 1 {
+            let uniform = mem.gpu.uniform(&params, "sum_axis");
+            let d = mem.gpu.dispatch(
+                &SUM_AXIS,
+                &overrides,
+                &[&uniform, mem.buffer(self.x.buf), mem.buffer(self.out.buf)],
+                groups(self.mid)?,
+            )?;
+            return Ok(vec![d]);
+        }
+        // Stage 1: `splits` partial sums per output; stage 2: sum the partials of each output.
+        let partials = mem
+            .gpu
+            .storage((self.mid * splits * 4) as u64, "sum_axis partials")?;
+        let (final_scale, accumulate) = (params.scale, params.accumulate);
+        params.scale = 1.0;
+        params.accumulate = 0;
+        params.out_off = 0;
+        let stage1 = mem.gpu.uniform(&params, "sum_axis stage 1");
+        let stage2 = mem.gpu.uniform(
+            &Params {
+                outer: 1,
+                mid: params.mid,
+                inner: params.splits,
+                splits: 1,
+                x_off: 0,
+                out_off: u32_of(self.out.offset, "offset")?,
+                accumulate,
+                scale: final_scale,
+            },
+            "sum_axis stage 2",
+        );
+        let first = mem.gpu.dispatch(
+            &SUM_AXIS,
+            &overrides,
+            &[&stage1, mem.buffer(self.x.buf), &partials],
+            groups(self.mid * splits)?,
+        )?;
+        let second = mem.gpu.dispatch(
+            &SUM_AXIS,
+            &overrides,
+            &[&stage2, &partials, mem.buffer(self.out.buf)],
+            groups(self.mid)?,
+        )?;
+        Ok(vec![first, second])
+    }
+}
