@@ -3,6 +3,7 @@
 mod harness;
 
 mod activation;
+mod conv;
 mod elementwise;
 mod errors;
 mod matmul;

@@ -273,7 +273,7 @@ pub fn matmul_tilings(
     };
     for &tiling in tilings {
         let op = Matmul {
-            tiling,
+            tiling: Some(tiling),
             ..Matmul::new(ids[0], ids[1], ids[2], size, size, size)
         }
         .op();

@@ -6,7 +6,7 @@ use crate::gpu::{Access, Dispatch, Kernel};
 
 pub static MATMUL: Kernel = Kernel {
     name: "matmul",
-    sources: &[shaders::MATMUL],
+    sources: &[shaders::GEMM, shaders::MATMUL],
     entry: "matmul",
     bindings: &[
         Access::Uniform,
@@ -29,9 +29,14 @@ pub struct Tiling {
     pub wg_y: u32,
 }
 
-impl Default for Tiling {
-    fn default() -> Self {
-        Tiling { wg_x: 8, wg_y: 8 }
+/// Workgroup shape for a GEMM with `rows` rows: 8x8, narrowed so that few rows are wasted when
+/// there are fewer than 64 (conv1 has 24 output channels, the head's last layer one).
+pub fn tiling_for_rows(rows: usize) -> Tiling {
+    let blocks = rows.div_ceil(BLOCK).max(1);
+    let wg_y = blocks.next_power_of_two().min(8) as u32;
+    Tiling {
+        wg_x: 64 / wg_y,
+        wg_y,
     }
 }
 
@@ -83,7 +88,8 @@ pub struct Matmul {
     pub bias: Option<View>,
     pub alpha: f32,
     pub accumulate: bool,
-    pub tiling: Tiling,
+    /// `None` picks [`tiling_for_rows`].
+    pub tiling: Option<Tiling>,
 }
 
 impl Matmul {
@@ -104,7 +110,7 @@ impl Matmul {
             bias: None,
             alpha: 1.0,
             accumulate: false,
-            tiling: Tiling::default(),
+            tiling: None,
         }
     }
 
@@ -207,7 +213,7 @@ impl OpImpl for Matmul {
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        let t = self.tiling;
+        let t = self.tiling.unwrap_or_else(|| tiling_for_rows(self.m));
         if t.wg_x == 0 || t.wg_y == 0 {
             return Err(Error::invalid(
                 "matmul workgroup dimensions must be positive",

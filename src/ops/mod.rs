@@ -6,6 +6,7 @@
 //! ([`Program`]) and replays them, so shapes, pipelines and bind groups are fixed up front.
 
 pub mod activation;
+pub mod conv;
 pub mod elementwise;
 pub mod linear;
 pub mod matmul;
@@ -45,6 +46,7 @@ pub enum Op {
     Activation(activation::Activation),
     Matmul(matmul::Matmul),
     SumAxis(reduce::SumAxis),
+    Conv(conv::ConvOp),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -63,6 +65,7 @@ impl Op {
             Op::Activation(op) => op,
             Op::Matmul(op) => op,
             Op::SumAxis(op) => op,
+            Op::Conv(op) => op,
         }
     }
 }
@@ -74,6 +77,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(activation::KERNELS);
     kernels.extend(matmul::KERNELS);
     kernels.extend(reduce::KERNELS);
+    kernels.extend(conv::KERNELS);
     kernels
 }
 
@@ -83,8 +87,13 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("lib/index.wgsl", shaders::INDEX),
         ("elementwise.wgsl", shaders::ELEMENTWISE),
         ("activation.wgsl", shaders::ACTIVATION),
+        ("lib/gemm.wgsl", shaders::GEMM),
         ("matmul.wgsl", shaders::MATMUL),
         ("reduce.wgsl", shaders::REDUCE),
+        ("lib/conv.wgsl", shaders::CONV),
+        ("conv_forward.wgsl", shaders::CONV_FORWARD),
+        ("conv_backward_input.wgsl", shaders::CONV_BACKWARD_INPUT),
+        ("conv_backward_weight.wgsl", shaders::CONV_BACKWARD_WEIGHT),
     ]
 }
 
@@ -93,8 +102,13 @@ pub mod shaders {
     pub const INDEX: &str = include_str!("../../shaders/lib/index.wgsl");
     pub const ELEMENTWISE: &str = include_str!("../../shaders/elementwise.wgsl");
     pub const ACTIVATION: &str = include_str!("../../shaders/activation.wgsl");
+    pub const GEMM: &str = include_str!("../../shaders/lib/gemm.wgsl");
     pub const MATMUL: &str = include_str!("../../shaders/matmul.wgsl");
     pub const REDUCE: &str = include_str!("../../shaders/reduce.wgsl");
+    pub const CONV: &str = include_str!("../../shaders/lib/conv.wgsl");
+    pub const CONV_FORWARD: &str = include_str!("../../shaders/conv_forward.wgsl");
+    pub const CONV_BACKWARD_INPUT: &str = include_str!("../../shaders/conv_backward_input.wgsl");
+    pub const CONV_BACKWARD_WEIGHT: &str = include_str!("../../shaders/conv_backward_weight.wgsl");
 }
 
 /// Element type of a buffer.
@@ -398,6 +412,7 @@ mod tests {
     }
 
     /// Every kernel as it is compiled (its snippets concatenated), validated by naga: no device.
+    /// Snippets are checked as part of the kernels that include them (see the next test).
     #[test]
     fn every_kernel_parses_and_validates() {
         for kernel in all_kernels() {

@@ -116,6 +116,19 @@ impl OpImpl for SumAxis {
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        self.dispatches(mem, mem.buffer(self.x.buf), mem.buffer(self.out.buf))
+    }
+}
+
+impl SumAxis {
+    /// The dispatches of this reduction with `x` and `out` in the given buffers (ops that reduce
+    /// their own scratch buffers call this directly).
+    pub(crate) fn dispatches(
+        &self,
+        mem: &GpuMemory,
+        x: &wgpu::Buffer,
+        out: &wgpu::Buffer,
+    ) -> Result<Vec<Dispatch>> {
         let terms = self.outer * self.inner;
         let splits = terms.div_ceil(TERMS_PER_GROUP).max(1);
         let mut params = Params {
@@ -135,7 +148,7 @@ impl OpImpl for SumAxis {
             let d = mem.gpu.dispatch(
                 &SUM_AXIS_SERIAL,
                 &overrides,
-                &[&uniform, mem.buffer(self.x.buf), mem.buffer(self.out.buf)],
+                &[&uniform, x, out],
                 groups(self.mid.div_ceil(WG as usize))?,
             )?;
             return Ok(vec![d]);
@@ -145,7 +158,7 @@ impl OpImpl for SumAxis {
             let d = mem.gpu.dispatch(
                 &SUM_AXIS,
                 &overrides,
-                &[&uniform, mem.buffer(self.x.buf), mem.buffer(self.out.buf)],
+                &[&uniform, x, out],
                 groups(self.mid)?,
             )?;
             return Ok(vec![d]);
@@ -175,13 +188,13 @@ impl OpImpl for SumAxis {
         let first = mem.gpu.dispatch(
             &SUM_AXIS,
             &overrides,
-            &[&stage1, mem.buffer(self.x.buf), &partials],
+            &[&stage1, x, &partials],
             groups(self.mid * splits)?,
         )?;
         let second = mem.gpu.dispatch(
             &SUM_AXIS,
             &overrides,
-            &[&stage2, &partials, mem.buffer(self.out.buf)],
+            &[&stage2, &partials, out],
             groups(self.mid)?,
         )?;
         Ok(vec![first, second])

@@ -1,0 +1,50 @@
+// Conv2d weight gradient (and ConvTranspose2d's, with x and dy swapped) as an implicit GEMM:
+//   dw[o, i, ky, kx] = sum_{b, oy, ox} dy[b, o, oy, ox] * x[b, i, oy*stride - pad_top + ky, ...]
+// Rows = output channels o, columns = (i, ky, kx), k = (b, oy, ox). The reduction is long
+// (conv1: 128 * 31 * 98 terms), so it is split over the grid's z dimension: split z sums
+// k in [z * k_split, (z + 1) * k_split) into its own slice of out, and the launcher sums the
+// slices. in0 = x, in1 = dy; out = dw (one split) or the partial slices.
+
+struct GemmRow { dy: u32 }                   // offset of channel o in an image of dy
+struct GemmCol { x: u32, ky: i32, kx: i32 }  // channel offset in an image of x, tap
+struct GemmK { dy: u32, x: u32, iy: i32, ix: i32 }
+
+fn gemm_row(row: u32) -> GemmRow { return GemmRow(cv.in1_off + row * cv.oh * cv.ow); }
+
+fn gemm_col(col: u32) -> GemmCol {
+    let taps = cv.kh * cv.kw;
+    let i = col / taps;
+    let t = col - i * taps;
+    let ky = t / cv.kw;
+    return GemmCol(cv.in0_off + i * cv.h * cv.w, i32(ky), i32(t - ky * cv.kw));
+}
+
+fn gemm_k(k: u32) -> GemmK {
+    let pixels = cv.oh * cv.ow;
+    let b = k / pixels;
+    let pix = k - b * pixels;
+    let oy = pix / cv.ow;
+    let ox = pix - oy * cv.ow;
+    return GemmK(b * cv.co * pixels + pix, b * cv.ci * cv.h * cv.w,
+                 i32(oy * cv.stride) - cv.pad_top, i32(ox * cv.stride) - cv.pad_left);
+}
+
+fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1[r.dy + k.dy]; }
+fn gemm_b(c: GemmCol, k: GemmK) -> f32 { return load_2d(c.x + k.x, k.iy + c.ky, k.ix + c.kx, cv.h, cv.w); }
+
+var<private> split: u32;
+
+fn gemm_store(row: u32, col: u32, value: f32) {
+    let per_split = cv.co * cv.ci * cv.kh * cv.kw;
+    store_out(split * per_split + row * cv.ci * cv.kh * cv.kw + col, 0u, value);
+}
+
+@compute @workgroup_size(WG_X, WG_Y)
+fn conv_backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    split = wid.z;
+    let terms = cv.n * cv.oh * cv.ow;
+    let begin = split * cv.k_split;
+    let end = min(begin + cv.k_split, terms);
+    let origin = gemm_origin(wid, lid);
+    gemm_block(cv.co, cv.ci * cv.kh * cv.kw, origin.x, origin.y, begin, max(begin, end));
+}

@@ -1,0 +1,485 @@
+//! Conv2d and ConvTranspose2d: forward, input gradient, weight gradient (bias gradients are
+//! [`SumAxis`] reductions over batch and pixels).
+//!
+//! One geometry, [`ConvGeom`], describes a convolution from x `[n, ci, h, w]` to y
+//! `[n, co, oh, ow]` with weight `[co, ci, kh, kw]`. A transposed convolution is the same map run
+//! backwards: its forward pass is the input gradient of the equivalent convolution, its input
+//! gradient is that convolution's forward pass, and PyTorch's ConvTranspose2d weight layout
+//! `[in, out, kh, kw]` is exactly that convolution's `[co, ci, kh, kw]`.
+
+use super::matmul::{Tiling, tiling_for_rows};
+use super::reduce::SumAxis;
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
+use crate::error::{Error, Result};
+use crate::gpu::{Access, Dispatch, Kernel};
+
+const BINDINGS: &[Access] = &[
+    Access::Uniform,
+    Access::Read,
+    Access::Read,
+    Access::Read,
+    Access::ReadWrite,
+];
+
+pub static FORWARD: Kernel = Kernel {
+    name: "conv_forward",
+    sources: &[shaders::GEMM, shaders::CONV, shaders::CONV_FORWARD],
+    entry: "conv_forward",
+    bindings: BINDINGS,
+};
+pub static BACKWARD_INPUT: Kernel = Kernel {
+    name: "conv_backward_input",
+    sources: &[shaders::GEMM, shaders::CONV, shaders::CONV_BACKWARD_INPUT],
+    entry: "conv_backward_input",
+    bindings: BINDINGS,
+};
+pub static BACKWARD_WEIGHT: Kernel = Kernel {
+    name: "conv_backward_weight",
+    sources: &[shaders::GEMM, shaders::CONV, shaders::CONV_BACKWARD_WEIGHT],
+    entry: "conv_backward_weight",
+    bindings: BINDINGS,
+};
+pub static KERNELS: [&Kernel; 3] = [&FORWARD, &BACKWARD_INPUT, &BACKWARD_WEIGHT];
+
+/// Reduction terms per split of the weight gradient before it is split over more workgroups.
+const WEIGHT_TERMS_PER_SPLIT: usize = 2048;
+const MAX_WEIGHT_SPLITS: usize = 512;
+
+/// The shape of a convolution from x `[n, ci, h, w]` to y `[n, co, oh, ow]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvGeom {
+    pub n: usize,
+    pub ci: usize,
+    pub h: usize,
+    pub w: usize,
+    pub co: usize,
+    pub kh: usize,
+    pub kw: usize,
+    pub stride: usize,
+    pub pad_top: isize,
+    pub pad_left: isize,
+    pub oh: usize,
+    pub ow: usize,
+}
+
+impl ConvGeom {
+    /// A Conv2d with per-side padding `[top, bottom, left, right]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv(
+        n: usize,
+        ci: usize,
+        h: usize,
+        w: usize,
+        co: usize,
+        kernel: [usize; 2],
+        stride: usize,
+        pad: [usize; 4],
+    ) -> Result<ConvGeom> {
+        let [kh, kw] = kernel;
+        let [top, bottom, left, right] = pad;
+        if stride == 0 || kh == 0 || kw == 0 || h + top + bottom < kh || w + left + right < kw {
+            return Err(Error::invalid(format!(
+                "conv of a {h}x{w} input with a {kh}x{kw} kernel, stride {stride}, padding {pad:?} has no output"
+            )));
+        }
+        let oh = (h + top + bottom - kh) / stride + 1;
+        let ow = (w + left + right - kw) / stride + 1;
+        Ok(ConvGeom {
+            n,
+            ci,
+            h,
+            w,
+            co,
+            kh,
+            kw,
+            stride,
+            pad_top: top as isize,
+            pad_left: left as isize,
+            oh,
+            ow,
+        })
+    }
+
+    /// The convolution whose input gradient is a ConvTranspose2d from `[n, ci, h, w]` with
+    /// `co` output channels, symmetric `padding` per axis and `output_padding`, as PyTorch
+    /// defines them. The transposed layer's output is this geometry's x: `[n, co, h', w']`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn transposed(
+        n: usize,
+        ci: usize,
+        h: usize,
+        w: usize,
+        co: usize,
+        kernel: [usize; 2],
+        stride: usize,
+        padding: [usize; 2],
+        output_padding: [usize; 2],
+    ) -> Result<ConvGeom> {
+        let [kh, kw] = kernel;
+        let out = |size: usize, k: usize, p: usize, op: usize| -> Option<usize> {
+            ((size - 1) * stride + k + op)
+                .checked_sub(2 * p)
+                .filter(|&v| v > 0)
+        };
+        if stride == 0 || h == 0 || w == 0 || output_padding.iter().any(|&op| op >= stride.max(1)) {
+            return Err(Error::invalid(format!(
+                "transposed conv: stride {stride} and output padding {output_padding:?} (must be below the stride)"
+            )));
+        }
+        let (Some(th), Some(tw)) = (
+            out(h, kh, padding[0], output_padding[0]),
+            out(w, kw, padding[1], output_padding[1]),
+        ) else {
+            return Err(Error::invalid(format!(
+                "transposed conv of {h}x{w} with padding {padding:?} has no output"
+            )));
+        };
+        Ok(ConvGeom {
+            n,
+            ci: co,
+            h: th,
+            w: tw,
+            co: ci,
+            kh,
+            kw,
+            stride,
+            pad_top: padding[0] as isize,
+            pad_left: padding[1] as isize,
+            oh: h,
+            ow: w,
+        })
+    }
+
+    pub fn x_len(&self) -> usize {
+        self.n * self.ci * self.h * self.w
+    }
+    pub fn y_len(&self) -> usize {
+        self.n * self.co * self.oh * self.ow
+    }
+    pub fn weight_len(&self) -> usize {
+        self.co * self.ci * self.kh * self.kw
+    }
+    /// Multiply-adds of the forward pass (the input and weight gradients cost the same).
+    pub fn macs(&self) -> usize {
+        self.y_len() * self.ci * self.kh * self.kw
+    }
+
+    /// Input position of output `o` and tap `k` along one axis, if inside the input.
+    fn source(&self, o: usize, k: usize, pad: isize, size: usize) -> Option<usize> {
+        let v = (o * self.stride + k) as isize - pad;
+        (v >= 0 && (v as usize) < size).then_some(v as usize)
+    }
+
+    /// Call `f(x_index, y_index, w_index)` for every multiply of the convolution (CPU reference).
+    fn for_each_tap(&self, mut f: impl FnMut(usize, usize, usize)) {
+        for b in 0..self.n {
+            for o in 0..self.co {
+                for oy in 0..self.oh {
+                    for ox in 0..self.ow {
+                        let y_index = ((b * self.co + o) * self.oh + oy) * self.ow + ox;
+                        for i in 0..self.ci {
+                            for ky in 0..self.kh {
+                                let Some(iy) = self.source(oy, ky, self.pad_top, self.h) else {
+                                    continue;
+                                };
+                                for kx in 0..self.kw {
+                                    let Some(ix) = self.source(ox, kx, self.pad_left, self.w)
+                                    else {
+                                        continue;
+                                    };
+                                    let x_index = ((b * self.ci + i) * self.h + iy) * self.w + ix;
+                                    let w_index = ((o * self.ci + i) * self.kh + ky) * self.kw + kx;
+                                    f(x_index, y_index, w_index);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn params(&self) -> Result<ConvParams> {
+        let i = |v: isize| i32::try_from(v).map_err(|_| Error::invalid("conv padding exceeds i32"));
+        Ok(ConvParams {
+            n: u32_of(self.n, "batch")?,
+            ci: u32_of(self.ci, "channels")?,
+            h: u32_of(self.h, "height")?,
+            w: u32_of(self.w, "width")?,
+            co: u32_of(self.co, "channels")?,
+            kh: u32_of(self.kh, "kernel")?,
+            kw: u32_of(self.kw, "kernel")?,
+            stride: u32_of(self.stride, "stride")?,
+            pad_top: i(self.pad_top)?,
+            pad_left: i(self.pad_left)?,
+            oh: u32_of(self.oh, "height")?,
+            ow: u32_of(self.ow, "width")?,
+            ..ConvParams::zeroed()
+        })
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ConvParams {
+    n: u32,
+    ci: u32,
+    h: u32,
+    w: u32,
+    co: u32,
+    kh: u32,
+    kw: u32,
+    stride: u32,
+    pad_top: i32,
+    pad_left: i32,
+    oh: u32,
+    ow: u32,
+    in0_off: u32,
+    in1_off: u32,
+    bias_off: u32,
+    out_off: u32,
+    flags: u32,
+    k_split: u32,
+    _pad: [u32; 2],
+}
+
+impl ConvParams {
+    fn zeroed() -> Self {
+        bytemuck::Zeroable::zeroed()
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Pass {
+    /// y (+)= conv(x, weight) (+ bias[co])
+    Forward {
+        x: View,
+        weight: View,
+        bias: Option<View>,
+        y: View,
+    },
+    /// dx (+)= conv_input_grad(dy, weight) (+ bias[ci]: a transposed conv's forward)
+    BackwardInput {
+        dy: View,
+        weight: View,
+        bias: Option<View>,
+        dx: View,
+    },
+    /// dweight (+)= conv_weight_grad(x, dy)
+    BackwardWeight { x: View, dy: View, dweight: View },
+}
+
+#[derive(Clone, Debug)]
+pub struct ConvOp {
+    pub geom: ConvGeom,
+    pub pass: Pass,
+    pub accumulate: bool,
+}
+
+impl ConvOp {
+    pub fn op(geom: ConvGeom, pass: Pass, accumulate: bool) -> Op {
+        Op::Conv(ConvOp {
+            geom,
+            pass,
+            accumulate,
+        })
+    }
+}
+
+impl OpImpl for ConvOp {
+    fn extents(&self) -> Vec<(View, usize)> {
+        let g = &self.geom;
+        match self.pass {
+            Pass::Forward { x, weight, bias, y } => {
+                let mut e = vec![(x, g.x_len()), (weight, g.weight_len()), (y, g.y_len())];
+                e.extend(bias.map(|b| (b, g.co)));
+                e
+            }
+            Pass::BackwardInput {
+                dy,
+                weight,
+                bias,
+                dx,
+            } => {
+                let mut e = vec![(dy, g.y_len()), (weight, g.weight_len()), (dx, g.x_len())];
+                e.extend(bias.map(|b| (b, g.ci)));
+                e
+            }
+            Pass::BackwardWeight { x, dy, dweight } => {
+                vec![(x, g.x_len()), (dy, g.y_len()), (dweight, g.weight_len())]
+            }
+        }
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let g = self.geom;
+        let slice = |v: View, len: usize| mem.f32(v.buf)[v.offset..v.offset + len].to_vec();
+        // Inputs are copied out first so an output may share a buffer with nothing borrowed.
+        let (out_view, len, mut result) = match self.pass {
+            Pass::Forward { x, weight, bias, y } => {
+                let (x, w) = (slice(x, g.x_len()), slice(weight, g.weight_len()));
+                let mut r = vec![0.0f32; g.y_len()];
+                g.for_each_tap(|xi, yi, wi| r[yi] += w[wi] * x[xi]);
+                if let Some(bias) = bias.map(|b| slice(b, g.co)) {
+                    let pixels = g.oh * g.ow;
+                    r.iter_mut()
+                        .enumerate()
+                        .for_each(|(i, v)| *v += bias[(i / pixels) % g.co]);
+                }
+                (y, g.y_len(), r)
+            }
+            Pass::BackwardInput {
+                dy,
+                weight,
+                bias,
+                dx,
+            } => {
+                let (dy, w) = (slice(dy, g.y_len()), slice(weight, g.weight_len()));
+                let mut r = vec![0.0f32; g.x_len()];
+                g.for_each_tap(|xi, yi, wi| r[xi] += w[wi] * dy[yi]);
+                if let Some(bias) = bias.map(|b| slice(b, g.ci)) {
+                    let pixels = g.h * g.w;
+                    r.iter_mut()
+                        .enumerate()
+                        .for_each(|(i, v)| *v += bias[(i / pixels) % g.ci]);
+                }
+                (dx, g.x_len(), r)
+            }
+            Pass::BackwardWeight { x, dy, dweight } => {
+                let (x, dy) = (slice(x, g.x_len()), slice(dy, g.y_len()));
+                let mut r = vec![0.0f32; g.weight_len()];
+                g.for_each_tap(|xi, yi, wi| r[wi] += x[xi] * dy[yi]);
+                (dweight, g.weight_len(), r)
+            }
+        };
+        let mut out = mem.f32_mut(out_view.buf);
+        let out = &mut out[out_view.offset..out_view.offset + len];
+        if self.accumulate {
+            result.iter_mut().zip(out.iter()).for_each(|(r, o)| *r += o);
+        }
+        out.copy_from_slice(&result);
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        let g = &self.geom;
+        let mut params = g.params()?;
+        let flag = |bias: bool| bias as u32 | (self.accumulate as u32) << 1;
+        let bm = super::matmul::BLOCK;
+        let grid = |t: Tiling, cols: usize, rows: usize, z: usize| -> Result<[u32; 3]> {
+            Ok([
+                u32_of(cols.div_ceil(t.wg_x as usize * bm), "conv grid")?,
+                u32_of(rows.div_ceil(t.wg_y as usize * bm), "conv grid")?,
+                u32_of(z, "conv grid")?,
+            ])
+        };
+        let overrides = |t: Tiling| [("WG_X", t.wg_x as f64), ("WG_Y", t.wg_y as f64)];
+        let off = |v: View| u32_of(v.offset, "offset");
+        match self.pass {
+            Pass::Forward { x, weight, bias, y } => {
+                (params.in0_off, params.in1_off, params.out_off) = (off(x)?, off(weight)?, off(y)?);
+                params.bias_off = bias.map_or(Ok(0), off)?;
+                params.flags = flag(bias.is_some());
+                let t = tiling_for_rows(g.co);
+                let uniform = mem.gpu.uniform(&params, "conv_forward");
+                let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
+                let buffers = [
+                    &uniform,
+                    mem.buffer(x.buf),
+                    mem.buffer(weight.buf),
+                    bias,
+                    mem.buffer(y.buf),
+                ];
+                let groups = grid(t, g.n * g.oh * g.ow, g.co, 1)?;
+                Ok(vec![mem.gpu.dispatch(
+                    &FORWARD,
+                    &overrides(t),
+                    &buffers,
+                    groups,
+                )?])
+            }
+            Pass::BackwardInput {
+                dy,
+                weight,
+                bias,
+                dx,
+            } => {
+                (params.in0_off, params.in1_off, params.out_off) =
+                    (off(dy)?, off(weight)?, off(dx)?);
+                params.bias_off = bias.map_or(Ok(0), off)?;
+                params.flags = flag(bias.is_some());
+                let t = tiling_for_rows(g.ci);
+                let uniform = mem.gpu.uniform(&params, "conv_backward_input");
+                let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
+                let buffers = [
+                    &uniform,
+                    mem.buffer(dy.buf),
+                    mem.buffer(weight.buf),
+                    bias,
+                    mem.buffer(dx.buf),
+                ];
+                // The grid covers the largest phase; smaller phases skip the extra columns.
+                let phase_pixels = g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride);
+                let groups = grid(t, g.n * phase_pixels, g.ci, g.stride * g.stride)?;
+                Ok(vec![mem.gpu.dispatch(
+                    &BACKWARD_INPUT,
+                    &overrides(t),
+                    &buffers,
+                    groups,
+                )?])
+            }
+            Pass::BackwardWeight { x, dy, dweight } => {
+                let terms = g.n * g.oh * g.ow;
+                let splits = terms
+                    .div_ceil(WEIGHT_TERMS_PER_SPLIT)
+                    .clamp(1, MAX_WEIGHT_SPLITS);
+                params.k_split = u32_of(terms.div_ceil(splits), "conv split")?;
+                (params.in0_off, params.in1_off) = (off(x)?, off(dy)?);
+                let t = tiling_for_rows(g.co);
+                let cols = g.ci * g.kh * g.kw;
+                let groups = grid(t, cols, g.co, splits)?;
+                let inputs = [mem.buffer(x.buf), mem.buffer(dy.buf)];
+                if splits == 1 {
+                    params.out_off = off(dweight)?;
+                    params.flags = flag(false);
+                    let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
+                    let buffers = [
+                        &uniform,
+                        inputs[0],
+                        inputs[1],
+                        mem.dummy(),
+                        mem.buffer(dweight.buf),
+                    ];
+                    return Ok(vec![mem.gpu.dispatch(
+                        &BACKWARD_WEIGHT,
+                        &overrides(t),
+                        &buffers,
+                        groups,
+                    )?]);
+                }
+                // Each split writes its own slice; a column sum over the slices finishes the job.
+                let partials = mem
+                    .gpu
+                    .storage((splits * g.weight_len() * 4) as u64, "conv weight partials")?;
+                let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
+                let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), &partials];
+                let mut dispatches =
+                    vec![
+                        mem.gpu
+                            .dispatch(&BACKWARD_WEIGHT, &overrides(t), &buffers, groups)?,
+                    ];
+                // Only the offsets of these views matter: the buffers are passed directly.
+                let sum = SumAxis {
+                    x: View::at(dweight.buf, 0),
+                    out: dweight,
+                    outer: splits,
+                    mid: g.weight_len(),
+                    inner: 1,
+                    scale: 1.0,
+                    accumulate: self.accumulate,
+                };
+                dispatches.extend(sum.dispatches(mem, &partials, mem.buffer(dweight.buf))?);
+                Ok(dispatches)
+            }
+        }
+    }
+}
