@@ -1,6 +1,7 @@
 //! GPU kernels against their CPU references. Needs an adapter (lavapipe is enough).
 
 mod harness;
+mod loss;
 
 mod activation;
 mod conv;

@@ -6,9 +6,11 @@
 //! ([`Program`]) and replays them, so shapes, pipelines and bind groups are fixed up front.
 
 pub mod activation;
+pub mod adam;
 pub mod conv;
 pub mod elementwise;
 pub mod linear;
+pub mod loss;
 pub mod matmul;
 pub mod reduce;
 
@@ -47,6 +49,8 @@ pub enum Op {
     Matmul(matmul::Matmul),
     SumAxis(reduce::SumAxis),
     Conv(conv::ConvOp),
+    Loss(loss::Loss),
+    Adam(adam::Adam),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -66,6 +70,8 @@ impl Op {
             Op::Matmul(op) => op,
             Op::SumAxis(op) => op,
             Op::Conv(op) => op,
+            Op::Loss(op) => op,
+            Op::Adam(op) => op,
         }
     }
 }
@@ -78,6 +84,8 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(matmul::KERNELS);
     kernels.extend(reduce::KERNELS);
     kernels.extend(conv::KERNELS);
+    kernels.extend(loss::KERNELS);
+    kernels.extend(adam::KERNELS);
     kernels
 }
 
@@ -94,6 +102,8 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("conv_forward.wgsl", shaders::CONV_FORWARD),
         ("conv_backward_input.wgsl", shaders::CONV_BACKWARD_INPUT),
         ("conv_backward_weight.wgsl", shaders::CONV_BACKWARD_WEIGHT),
+        ("loss.wgsl", shaders::LOSS),
+        ("adam.wgsl", shaders::ADAM),
     ]
 }
 
@@ -109,6 +119,8 @@ pub mod shaders {
     pub const CONV_FORWARD: &str = include_str!("../../shaders/conv_forward.wgsl");
     pub const CONV_BACKWARD_INPUT: &str = include_str!("../../shaders/conv_backward_input.wgsl");
     pub const CONV_BACKWARD_WEIGHT: &str = include_str!("../../shaders/conv_backward_weight.wgsl");
+    pub const LOSS: &str = include_str!("../../shaders/loss.wgsl");
+    pub const ADAM: &str = include_str!("../../shaders/adam.wgsl");
 }
 
 /// Element type of a buffer.

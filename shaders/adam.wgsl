@@ -1,0 +1,42 @@
+// Adam with PyTorch's semantics (torch.optim.Adam, no weight decay, not amsgrad):
+//   m = b1 m + (1 - b1) g;  v = b2 v + (1 - b2) g^2
+//   p -= (lr / bc1) * m / (sqrt(v) / sqrt(bc2) + eps),  bc_i = 1 - b_i^t
+// lr, bc1 and bc2 change every step, so they come from a small storage buffer the host writes
+// once per step; everything else is fixed at build time. One dispatch updates every parameter.
+struct Params {
+    n: u32,
+    param_off: u32,
+    grad_off: u32,
+    moment_off: u32,    // offset into m and v
+    scalars_off: u32,   // [lr, bc1, bc2]
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> grad: array<f32>;
+@group(0) @binding(2) var<storage, read> scalars: array<f32>;
+@group(0) @binding(3) var<storage, read_write> param: array<f32>;
+@group(0) @binding(4) var<storage, read_write> m: array<f32>;
+@group(0) @binding(5) var<storage, read_write> v: array<f32>;
+
+override WG: u32 = 256u;
+
+@compute @workgroup_size(WG)
+fn adam(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = linear_workgroup(wid, nwg) * WG + lid.x;
+    if i >= p.n { return; }
+    let lr = scalars[p.scalars_off];
+    let bc1 = scalars[p.scalars_off + 1u];
+    let bc2 = scalars[p.scalars_off + 2u];
+    let g = grad[p.grad_off + i];
+    let j = p.moment_off + i;
+    let mi = p.beta1 * m[j] + (1.0 - p.beta1) * g;
+    let vi = p.beta2 * v[j] + (1.0 - p.beta2) * g * g;
+    m[j] = mi;
+    v[j] = vi;
+    let denom = sqrt(vi) / sqrt(bc2) + p.eps;
+    param[p.param_off + i] -= (lr / bc1) * mi / denom;
+}

@@ -1,0 +1,171 @@
+//! Mean-squared-error and L1 losses, weighted, with their gradients; the value is reduced on the
+//! GPU into a scalar that can accumulate over steps (read back once per epoch).
+
+use super::reduce::SumAxis;
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use crate::error::Result;
+use crate::gpu::{Access, Dispatch, Kernel};
+
+const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS];
+const BINDINGS: &[Access] = &[
+    Access::Uniform,
+    Access::Read,
+    Access::Read,
+    Access::ReadWrite,
+    Access::ReadWrite,
+];
+
+pub static MSE_TERMS: Kernel = Kernel {
+    name: "loss",
+    sources: SOURCES,
+    entry: "mse_terms",
+    bindings: BINDINGS,
+};
+pub static L1_TERMS: Kernel = Kernel {
+    name: "loss",
+    sources: SOURCES,
+    entry: "l1_terms",
+    bindings: BINDINGS,
+};
+pub static KERNELS: [&Kernel; 2] = [&MSE_TERMS, &L1_TERMS];
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LossKind {
+    Mse,
+    L1,
+}
+
+impl LossKind {
+    fn term(self, d: f32) -> f32 {
+        match self {
+            LossKind::Mse => d * d,
+            LossKind::L1 => d.abs(),
+        }
+    }
+    /// d term / d prediction.
+    fn derivative(self, d: f32) -> f32 {
+        match self {
+            LossKind::Mse => 2.0 * d,
+            LossKind::L1 => {
+                if d > 0.0 {
+                    1.0
+                } else if d < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+}
+
+/// `value (+)= weight * mean(term(pred - target))` and `grad (+)= d value / d pred`.
+#[derive(Clone, Debug)]
+pub struct Loss {
+    pub kind: LossKind,
+    pub pred: View,
+    pub target: View,
+    pub n: usize,
+    pub weight: f32,
+    /// Where the gradient goes and whether it adds to what is there.
+    pub grad: Option<(View, bool)>,
+    pub value: View,
+    pub accumulate_value: bool,
+}
+
+impl Loss {
+    pub fn op(self) -> Op {
+        Op::Loss(self)
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    n: u32,
+    pred_off: u32,
+    target_off: u32,
+    grad_off: u32,
+    flags: u32,
+    weight: f32,
+    _pad: [u32; 2],
+}
+
+impl OpImpl for Loss {
+    fn extents(&self) -> Vec<(View, usize)> {
+        let mut e = vec![(self.pred, self.n), (self.target, self.n), (self.value, 1)];
+        e.extend(self.grad.map(|(g, _)| (g, self.n)));
+        e
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let pred = mem.f32(self.pred.buf)[self.pred.offset..][..self.n].to_vec();
+        let target = mem.f32(self.target.buf)[self.target.offset..][..self.n].to_vec();
+        let diffs: Vec<f32> = pred.iter().zip(&target).map(|(p, t)| p - t).collect();
+        let sum: f64 = diffs.iter().map(|&d| self.kind.term(d) as f64).sum();
+        let value = self.weight * (sum / self.n as f64) as f32;
+        {
+            let mut out = mem.f32_mut(self.value.buf);
+            let o = &mut out[self.value.offset];
+            *o = if self.accumulate_value {
+                *o + value
+            } else {
+                value
+            };
+        }
+        if let Some((grad, accumulate)) = self.grad {
+            let mut out = mem.f32_mut(grad.buf);
+            for (i, &d) in diffs.iter().enumerate() {
+                let g = self.weight * self.kind.derivative(d) / self.n as f32;
+                let o = &mut out[grad.offset + i];
+                *o = if accumulate { *o + g } else { g };
+            }
+        }
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        let (grad_off, flags, grad_buf) = match self.grad {
+            Some((g, acc)) => (g.offset, 1 | (acc as u32) << 1, mem.buffer(g.buf)),
+            None => (0, 0, mem.dummy()),
+        };
+        let params = Params {
+            n: u32_of(self.n, "loss size")?,
+            pred_off: u32_of(self.pred.offset, "offset")?,
+            target_off: u32_of(self.target.offset, "offset")?,
+            grad_off: u32_of(grad_off, "offset")?,
+            flags,
+            weight: self.weight,
+            _pad: [0; 2],
+        };
+        let kernel = match self.kind {
+            LossKind::Mse => &MSE_TERMS,
+            LossKind::L1 => &L1_TERMS,
+        };
+        let terms = mem.gpu.storage(self.n as u64 * 4, "loss terms")?;
+        let uniform = mem.gpu.uniform(&params, kernel.entry);
+        let buffers = [
+            &uniform,
+            mem.buffer(self.pred.buf),
+            mem.buffer(self.target.buf),
+            grad_buf,
+            &terms,
+        ];
+        let mut dispatches =
+            vec![
+                mem.gpu
+                    .dispatch(kernel, &[], &buffers, linear_groups(self.n)?)?,
+            ];
+        // Only the offsets of these views matter: the buffers are passed directly.
+        let sum = SumAxis {
+            x: View::at(self.value.buf, 0),
+            out: self.value,
+            outer: 1,
+            mid: 1,
+            inner: self.n,
+            scale: self.weight / self.n as f32,
+            accumulate: self.accumulate_value,
+        };
+        dispatches.extend(sum.dispatches(mem, &terms, mem.buffer(self.value.buf))?);
+        Ok(dispatches)
+    }
+}
