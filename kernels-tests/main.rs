@@ -8,4 +8,5 @@ mod conv;
 mod elementwise;
 mod errors;
 mod matmul;
+mod model;
 mod reduce;

@@ -7,7 +7,10 @@
 pub mod bench;
 pub mod device;
 pub mod error;
+pub mod fsutil;
 pub mod gpu;
+pub mod graph;
+pub mod nn;
 pub mod ops;
 
 pub use error::{Error, Result};

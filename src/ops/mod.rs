@@ -424,7 +424,7 @@ mod tests {
     }
 
     /// Every kernel as it is compiled (its snippets concatenated), validated by naga: no device.
-    /// Snippets are checked as part of the kernels that include them (see the next test).
+    /// Snippets are validated inside the kernels that include them (see the next test).
     #[test]
     fn every_kernel_parses_and_validates() {
         for kernel in all_kernels() {
@@ -432,12 +432,6 @@ mod tests {
                 &format!("{}::{}", kernel.name, kernel.entry),
                 &kernel.source(),
             );
-        }
-        for (path, source) in all_shader_files()
-            .into_iter()
-            .filter(|(p, _)| p.starts_with("lib/"))
-        {
-            validate(path, source);
         }
     }
 

@@ -1,0 +1,122 @@
+//! Whole networks: CPU and GPU training steps agree; checkpoints round-trip.
+
+use autojoin::nn::{self, IMAGE_LEN, Objective, Session};
+use autojoin::ops::Backend;
+use autojoin::ops::adam::AdamConfig;
+use rand::{Rng, SeedableRng};
+
+use crate::harness::{assert_close, describe_seed, gpu, seed};
+
+fn batch(seed: u64, n: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let images = (0..n * IMAGE_LEN)
+        .map(|_| rng.random_range(0.0..1.0))
+        .collect();
+    let labels = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    (images, labels)
+}
+
+fn session(backend: Backend, objective: Objective, batch: usize, adam: AdamConfig) -> Session {
+    Session::new(backend, nn::pilotnet(batch, objective).unwrap(), 11, adam).unwrap()
+}
+
+/// Three Adam steps of the joint loss from the same parameters and batch on both backends.
+/// Tolerances: parameters ‖gpu−cpu‖/‖cpu‖ ≤ 1e-5; the updates themselves (parameters minus their
+/// initial values, about lr per step under Adam) ≤ 1e-2, since Adam divides each gradient by its
+/// own magnitude and so amplifies rounding in the few near-zero gradients.
+#[test]
+fn three_training_steps_agree_on_cpu_and_gpu() {
+    let s = seed(1234);
+    let objective = Objective::Joint {
+        lambda1: 1.0,
+        lambda2: 10.0,
+    };
+    let adam = AdamConfig {
+        lr: 1e-3,
+        ..AdamConfig::default()
+    };
+    let mut cpu = session(Backend::cpu(), objective, 2, adam);
+    let mut gpu_session = session(Backend::gpu(gpu()).unwrap(), objective, 2, adam);
+    let initial = cpu.parameters().unwrap();
+    assert_eq!(
+        initial,
+        gpu_session.parameters().unwrap(),
+        "same seed, same initial parameters"
+    );
+    for step in 0..3 {
+        let (images, labels) = batch(s + step, 2);
+        for sess in [&mut cpu, &mut gpu_session] {
+            sess.reset_losses().unwrap();
+            sess.set_images(&images, None).unwrap();
+            sess.set_labels(&labels).unwrap();
+            sess.train_step().unwrap();
+        }
+        let (c, g) = (cpu.losses().unwrap(), gpu_session.losses().unwrap());
+        let what = format!("step {step} losses ({})", describe_seed(s));
+        assert_close(&[c.0, c.1.unwrap()], &[g.0, g.1.unwrap()], 1e-4, &what);
+    }
+    let (c, g) = (cpu.parameters().unwrap(), gpu_session.parameters().unwrap());
+    assert_close(&c, &g, 1e-5, "parameters after 3 steps");
+    let dc: Vec<f32> = c.iter().zip(&initial).map(|(a, b)| a - b).collect();
+    let dg: Vec<f32> = g.iter().zip(&initial).map(|(a, b)| a - b).collect();
+    assert!(
+        dc.iter().any(|&d| d != 0.0),
+        "training must move the parameters"
+    );
+    assert_close(&dc, &dg, 1e-2, "parameter updates after 3 steps");
+}
+
+/// The gradient with respect to the input image (for FGSM/PGD) agrees on both backends.
+#[test]
+fn input_gradient_agrees_on_cpu_and_gpu() {
+    let (images, labels) = batch(seed(77), 3);
+    let mut grads = Vec::new();
+    for backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let mut net = nn::pilotnet(3, Objective::Regression).unwrap();
+        net.graph.want_grad(net.image);
+        let image = net.image;
+        let mut sess = Session::new(backend, net, 5, AdamConfig::default()).unwrap();
+        sess.set_images(&images, None).unwrap();
+        sess.set_labels(&labels).unwrap();
+        sess.train_step().unwrap();
+        let g = sess.built.grad(image).expect("input gradient requested");
+        grads.push(sess.backend.read_f32(g.buf).unwrap());
+    }
+    assert!(grads[0].iter().any(|&v| v != 0.0));
+    assert_close(&grads[0], &grads[1], 1e-4, "d loss / d image");
+}
+
+#[test]
+fn checkpoints_round_trip_and_name_bad_tensors() {
+    let dir = std::env::temp_dir().join(format!("autojoin-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.safetensors");
+    let net = nn::pilotnet(
+        1,
+        Objective::Joint {
+            lambda1: 1.0,
+            lambda2: 10.0,
+        },
+    )
+    .unwrap();
+    let params = net.graph.params.clone();
+    let values = params.initial_values(9);
+    nn::save_safetensors(&path, &params, &values).unwrap();
+    assert_eq!(nn::load_safetensors(&path, &params).unwrap(), values);
+
+    // A network without the decoder misses tensors the file has: refused, naming one.
+    let small = nn::pilotnet(1, Objective::Regression).unwrap().graph.params;
+    let err = nn::load_safetensors(&path, &small).unwrap_err().to_string();
+    assert!(err.contains("unexpected tensor decoder."), "{err}");
+    // And the other way round: a file without the decoder lacks tensors the network needs.
+    let small_path = dir.join("small.safetensors");
+    nn::save_safetensors(&small_path, &small, &small.initial_values(1)).unwrap();
+    let err = nn::load_safetensors(&small_path, &params)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("tensor decoder.fc.weight is missing"), "{err}");
+    // Garbage is an error, not a panic.
+    std::fs::write(&path, b"not a checkpoint").unwrap();
+    assert!(nn::load_safetensors(&path, &params).is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

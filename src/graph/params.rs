@@ -1,0 +1,78 @@
+//! Parameters: named tensors at offsets of one flat buffer, so that zeroing, Adam and
+//! checkpointing each touch one buffer.
+
+use rand::{Rng, SeedableRng};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct ParamId(pub usize);
+
+#[derive(Clone, Debug)]
+pub struct Param {
+    /// PyTorch's state-dict name, e.g. `conv1.weight`.
+    pub name: String,
+    /// PyTorch's layout: conv `[out, in, kh, kw]`, transposed conv `[in, out, kh, kw]`,
+    /// linear `[out, in]`, bias `[out]`.
+    pub shape: Vec<usize>,
+    pub offset: usize,
+    pub len: usize,
+    /// Fan-in used by PyTorch's default initialisation.
+    pub fan_in: usize,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct ParamSet {
+    params: Vec<Param>,
+}
+
+impl ParamSet {
+    pub fn add(&mut self, name: &str, shape: &[usize], fan_in: usize) -> ParamId {
+        let offset = self.total();
+        let len = shape.iter().product();
+        self.params.push(Param {
+            name: name.to_string(),
+            shape: shape.to_vec(),
+            offset,
+            len,
+            fan_in,
+        });
+        ParamId(self.params.len() - 1)
+    }
+
+    pub fn get(&self, id: ParamId) -> &Param {
+        &self.params[id.0]
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (ParamId, &Param)> {
+        self.params.iter().enumerate().map(|(i, p)| (ParamId(i), p))
+    }
+
+    pub fn by_name(&self, name: &str) -> Option<&Param> {
+        self.params.iter().find(|p| p.name == name)
+    }
+
+    pub fn len(&self) -> usize {
+        self.params.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.params.is_empty()
+    }
+
+    /// Elements over all parameters.
+    pub fn total(&self) -> usize {
+        self.params.last().map_or(0, |p| p.offset + p.len)
+    }
+
+    /// PyTorch's defaults for Linear, Conv2d and ConvTranspose2d: weights from
+    /// kaiming_uniform(a = sqrt(5)), which is U(-1/sqrt(fan_in), 1/sqrt(fan_in)), and biases
+    /// from the same interval. Drawn in parameter order from one seeded stream.
+    pub fn initial_values(&self, seed: u64) -> Vec<f32> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut values = Vec::with_capacity(self.total());
+        for p in &self.params {
+            let bound = 1.0 / (p.fan_in.max(1) as f32).sqrt();
+            values.extend((0..p.len).map(|_| rng.random_range(-bound..bound)));
+        }
+        values
+    }
+}

@@ -1,0 +1,240 @@
+//! Models: the PilotNet encoder and regression head, the AutoJoin decoder, and a
+//! [`Session`] that owns one built network on a backend and runs training steps.
+
+mod checkpoint;
+mod session;
+
+pub use checkpoint::{load_safetensors, save_safetensors};
+pub use session::Session;
+
+use crate::error::Result;
+use crate::graph::{Graph, TensorId};
+use crate::ops::activation::Kind;
+use crate::ops::loss::LossKind;
+
+/// Network input: RGB, 66 x 200, values in [0, 1], no normalisation.
+pub const IMAGE_SHAPE: [usize; 3] = [3, 66, 200];
+pub const IMAGE_LEN: usize = 3 * 66 * 200;
+/// Width of the encoder output z.
+pub const LATENT: usize = 50;
+
+/// Which parts the network has and how its losses are weighted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Objective {
+    /// Encoder + head, L1 regression loss only (Standard, FSRI).
+    Regression,
+    /// Encoder + head + decoder: lambda1 * MSE(reconstruction, clean) + lambda2 * L1(angle, label).
+    Joint { lambda1: f32, lambda2: f32 },
+}
+
+/// A PilotNet graph and the tensors a caller touches.
+#[derive(Clone, Debug)]
+pub struct Net {
+    pub graph: Graph,
+    /// The (possibly perturbed) image fed forward, `[3, 66, 200]`.
+    pub image: TensorId,
+    /// Labels, `[1]` per sample.
+    pub label: TensorId,
+    /// The reconstruction target (the clean image), when there is a decoder.
+    pub clean: Option<TensorId>,
+    pub z: TensorId,
+    pub angle: TensorId,
+    pub reconstruction: Option<TensorId>,
+    pub regression_loss: TensorId,
+    pub reconstruction_loss: Option<TensorId>,
+}
+
+/// PilotNet encoder (DESIGN §4): five convs and two linear layers, ELU after every layer.
+pub fn encoder(g: &mut Graph, x: TensorId) -> Result<TensorId> {
+    let mut h = x;
+    for (name, co, k, stride) in [
+        ("conv1", 24, 5, 2),
+        ("conv2", 36, 5, 2),
+        ("conv3", 48, 5, 2),
+        ("conv4", 64, 3, 1),
+        ("conv5", 64, 3, 1),
+    ] {
+        h = g.conv2d(name, h, co, [k, k], stride, [0; 4])?;
+        h = g.activation(Kind::Elu, h);
+    }
+    let flat = g.sample_len(h);
+    h = g.reshape(h, &[flat])?;
+    h = g.linear("fc1", h, 100);
+    h = g.activation(Kind::Elu, h);
+    h = g.linear("fc2", h, LATENT);
+    Ok(g.activation(Kind::Elu, h))
+}
+
+/// Regression head: fc 50 -> 10, ELU, fc 10 -> 1.
+pub fn head(g: &mut Graph, z: TensorId) -> TensorId {
+    let h = g.linear("fc3", z, 10);
+    let h = g.activation(Kind::Elu, h);
+    g.linear("fc4", h, 1)
+}
+
+/// Decoder: fc 50 -> 4160, ReLU, 64x5x13, four stride-2 ConvTranspose2d to 3x66x200, Sigmoid.
+pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
+    let h = g.linear("decoder.fc", z, 64 * 5 * 13);
+    let h = g.activation(Kind::Relu, h);
+    let mut h = g.reshape(h, &[64, 5, 13])?;
+    let layers = [
+        ("decoder.deconv1", 32, [1, 1], [0, 0], Kind::Relu),
+        ("decoder.deconv2", 16, [1, 1], [0, 0], Kind::Relu),
+        ("decoder.deconv3", 8, [1, 0], [0, 0], Kind::Relu),
+        ("decoder.deconv4", 3, [1, 0], [1, 1], Kind::Sigmoid),
+    ];
+    for (name, co, padding, output_padding, act) in layers {
+        h = g.conv_transpose2d(name, h, co, [3, 3], 2, padding, output_padding)?;
+        h = g.activation(act, h);
+    }
+    Ok(h)
+}
+
+/// The whole network for one objective at one batch size.
+pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
+    let mut g = Graph::new(batch);
+    let image = g.input("image", &IMAGE_SHAPE);
+    let label = g.input("label", &[1]);
+    let z = encoder(&mut g, image)?;
+    let angle = head(&mut g, z);
+    let (clean, reconstruction, reconstruction_loss, lambda2) = match objective {
+        Objective::Regression => (None, None, None, 1.0),
+        Objective::Joint { lambda1, lambda2 } => {
+            let clean = g.input("clean", &IMAGE_SHAPE);
+            let recon = decoder(&mut g, z)?;
+            let loss = g.loss("reconstruction_loss", LossKind::Mse, lambda1, recon, clean)?;
+            (Some(clean), Some(recon), Some(loss), lambda2)
+        }
+    };
+    let regression_loss = g.loss("regression_loss", LossKind::L1, lambda2, angle, label)?;
+    Ok(Net {
+        graph: g,
+        image,
+        label,
+        clean,
+        z,
+        angle,
+        reconstruction,
+        regression_loss,
+        reconstruction_loss,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every intermediate shape of DESIGN §4, and PyTorch's parameter names and layouts.
+    #[test]
+    fn pilotnet_shapes_and_parameter_names() {
+        let net = pilotnet(
+            4,
+            Objective::Joint {
+                lambda1: 1.0,
+                lambda2: 10.0,
+            },
+        )
+        .unwrap();
+        let g = &net.graph;
+        let shapes: Vec<(String, Vec<usize>)> = g
+            .nodes
+            .iter()
+            .filter(|n| {
+                n.name.starts_with("conv")
+                    || n.name.starts_with("fc")
+                    || n.name.starts_with("decoder")
+                    || n.name == "reshape"
+            })
+            .map(|n| (n.name.clone(), g.shape(n.output).to_vec()))
+            .collect();
+        let expected: Vec<(&str, Vec<usize>)> = vec![
+            ("conv1", vec![24, 31, 98]),
+            ("conv2", vec![36, 14, 47]),
+            ("conv3", vec![48, 5, 22]),
+            ("conv4", vec![64, 3, 20]),
+            ("conv5", vec![64, 1, 18]),
+            ("reshape", vec![1152]),
+            ("fc1", vec![100]),
+            ("fc2", vec![50]),
+            ("fc3", vec![10]),
+            ("fc4", vec![1]),
+            ("decoder.fc", vec![4160]),
+            ("reshape", vec![64, 5, 13]),
+            ("decoder.deconv1", vec![32, 9, 25]),
+            ("decoder.deconv2", vec![16, 17, 49]),
+            ("decoder.deconv3", vec![8, 33, 99]),
+            ("decoder.deconv4", vec![3, 66, 200]),
+        ];
+        let got: Vec<(&str, Vec<usize>)> = shapes
+            .iter()
+            .map(|(n, s)| (n.as_str(), s.clone()))
+            .collect();
+        assert_eq!(got, expected);
+        assert_eq!(g.shape(net.z), &[LATENT]);
+        let p = |name: &str| {
+            g.params
+                .by_name(name)
+                .unwrap_or_else(|| panic!("{name}"))
+                .shape
+                .clone()
+        };
+        assert_eq!(p("conv1.weight"), vec![24, 3, 5, 5]);
+        assert_eq!(p("conv5.bias"), vec![64]);
+        assert_eq!(p("fc1.weight"), vec![100, 1152]);
+        assert_eq!(p("fc4.weight"), vec![1, 10]);
+        assert_eq!(p("decoder.fc.weight"), vec![4160, 50]);
+        assert_eq!(p("decoder.deconv1.weight"), vec![64, 32, 3, 3]);
+        assert_eq!(p("decoder.deconv4.weight"), vec![8, 3, 3, 3]);
+        assert_eq!(g.params.len(), 2 * (5 + 2 + 2 + 1 + 4));
+    }
+
+    #[test]
+    fn regression_net_has_no_decoder() {
+        let net = pilotnet(2, Objective::Regression).unwrap();
+        assert!(net.reconstruction.is_none() && net.clean.is_none());
+        assert!(
+            net.graph
+                .params
+                .iter()
+                .all(|(_, p)| !p.name.starts_with("decoder."))
+        );
+    }
+
+    #[test]
+    fn initialisation_follows_pytorch_bounds_and_the_seed() {
+        let net = pilotnet(
+            1,
+            Objective::Joint {
+                lambda1: 1.0,
+                lambda2: 10.0,
+            },
+        )
+        .unwrap();
+        let params = &net.graph.params;
+        let a = params.initial_values(3);
+        assert_eq!(a, params.initial_values(3));
+        assert_ne!(a, params.initial_values(4));
+        for (_, p) in params.iter() {
+            let bound = 1.0 / (p.fan_in as f32).sqrt();
+            let values = &a[p.offset..p.offset + p.len];
+            assert!(
+                values.iter().all(|v| v.abs() <= bound),
+                "{} exceeds ±{bound}",
+                p.name
+            );
+            // Drawn uniformly: the largest magnitude comes close to the bound on big tensors.
+            if p.len > 1000 {
+                assert!(
+                    values.iter().any(|v| v.abs() > 0.9 * bound),
+                    "{} looks too narrow",
+                    p.name
+                );
+            }
+        }
+        // ConvTranspose2d fan-in is weight.size(1) * kh * kw (out channels), as in PyTorch.
+        assert_eq!(
+            params.by_name("decoder.deconv1.weight").unwrap().fan_in,
+            32 * 9
+        );
+    }
+}
