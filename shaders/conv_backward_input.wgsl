@@ -31,9 +31,11 @@ fn phase_axis(r: u32, pad: i32, size: u32, kernel: u32) -> vec4<i32> {
     return vec4<i32>(first, count, base, taps);
 }
 
-struct GemmRow { w: u32 }                       // offset of weight column i
-struct GemmCol { dy: u32, ty: i32, tx: i32 }   // image offset; oy, ox of tap j = 0
-struct GemmK { w: u32, dy: u32, jy: i32, jx: i32 }
+// Row: offset of weight column i. Column: index and position (oy, ox) in dy of tap j = 0.
+// k: (o, jy, jx) as a counter, the weight offset of (o, ky, kx) and the dy index offset of tap j.
+struct GemmRow { w: u32 }
+struct GemmCol { base: i32, ty: i32, tx: i32 }
+struct GemmK { tap: vec3<u32>, w: u32, off: i32 }
 
 fn gemm_row(row: u32) -> GemmRow { return GemmRow(cv.in1_off + row * cv.kh * cv.kw); }
 
@@ -42,23 +44,25 @@ fn gemm_col(col: u32) -> GemmCol {
     let b = col / per_image;
     let q = col - b * per_image;
     let qy = q / ph.count_x;
-    return GemmCol(cv.in0_off + b * cv.co * cv.oh * cv.ow,
-                   ph.base_y + i32(qy), ph.base_x + i32(q - qy * ph.count_x));
+    let ty = ph.base_y + i32(qy);
+    let tx = ph.base_x + i32(q - qy * ph.count_x);
+    return GemmCol(i32(cv.in0_off + b * cv.co * cv.oh * cv.ow) + ty * i32(cv.ow) + tx, ty, tx);
 }
 
-fn gemm_k(k: u32) -> GemmK {
-    let taps = ph.taps_y * ph.taps_x;
-    let o = k / taps;
-    let t = k - o * taps;
-    let jy = t / ph.taps_x;
-    let jx = t - jy * ph.taps_x;
-    let ky = ph.ry + cv.stride * jy;
-    let kx = ph.rx + cv.stride * jx;
-    return GemmK(o * cv.ci * cv.kh * cv.kw + ky * cv.kw + kx, o * cv.oh * cv.ow, i32(jy), i32(jx));
+fn tap_k(tap: vec3<u32>) -> GemmK {
+    let ky = ph.ry + cv.stride * tap.y;
+    let kx = ph.rx + cv.stride * tap.z;
+    let off = i32(tap.x * cv.oh * cv.ow) - i32(tap.y * cv.ow + tap.z);
+    return GemmK(tap, tap.x * cv.ci * cv.kh * cv.kw + ky * cv.kw + kx, off);
 }
+fn gemm_k(k: u32) -> GemmK { return tap_k(count_from(k, ph.taps_y, ph.taps_x)); }
+fn gemm_k_next(s: GemmK) -> GemmK { return tap_k(count_up(s.tap, ph.taps_y, ph.taps_x)); }
 
 fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1[r.w + k.w]; }
-fn gemm_b(c: GemmCol, k: GemmK) -> f32 { return load_2d(c.dy + k.dy, c.ty - k.jy, c.tx - k.jx, cv.oh, cv.ow); }
+// Taps reach past the edges of dy even without padding, so this load is always checked.
+fn gemm_b(c: GemmCol, k: GemmK) -> f32 {
+    return load_2d(c.base + k.off, c.ty - i32(k.tap.y), c.tx - i32(k.tap.z), cv.oh, cv.ow);
+}
 
 fn gemm_store(row: u32, col: u32, value: f32) {
     let per_image = ph.count_y * ph.count_x;

@@ -5,9 +5,12 @@
 // k in [z * k_split, (z + 1) * k_split) into its own slice of out, and the launcher sums the
 // slices. in0 = x, in1 = dy; out = dw (one split) or the partial slices.
 
-struct GemmRow { dy: u32 }                   // offset of channel o in an image of dy
-struct GemmCol { x: u32, ky: i32, kx: i32 }  // channel offset in an image of x, tap
-struct GemmK { dy: u32, x: u32, iy: i32, ix: i32 }
+// Row: offset of channel o in an image of dy. Column: index offset of tap (i, ky, kx) and the
+// tap. k: (b, oy, ox) as a counter, its offset in dy, and the index and position of the input
+// under tap 0.
+struct GemmRow { dy: u32 }
+struct GemmCol { off: i32, ky: i32, kx: i32 }
+struct GemmK { pos: vec3<u32>, dy: u32, base: i32, iy: i32, ix: i32 }
 
 fn gemm_row(row: u32) -> GemmRow { return GemmRow(cv.in1_off + row * cv.oh * cv.ow); }
 
@@ -16,21 +19,21 @@ fn gemm_col(col: u32) -> GemmCol {
     let i = col / taps;
     let t = col - i * taps;
     let ky = t / cv.kw;
-    return GemmCol(cv.in0_off + i * cv.h * cv.w, i32(ky), i32(t - ky * cv.kw));
+    let kx = t - ky * cv.kw;
+    return GemmCol(i32(i * cv.h * cv.w + ky * cv.w + kx), i32(ky), i32(kx));
 }
 
-fn gemm_k(k: u32) -> GemmK {
-    let pixels = cv.oh * cv.ow;
-    let b = k / pixels;
-    let pix = k - b * pixels;
-    let oy = pix / cv.ow;
-    let ox = pix - oy * cv.ow;
-    return GemmK(b * cv.co * pixels + pix, b * cv.ci * cv.h * cv.w,
-                 i32(oy * cv.stride) - cv.pad_top, i32(ox * cv.stride) - cv.pad_left);
+fn position_k(pos: vec3<u32>) -> GemmK {
+    let iy = i32(pos.y * cv.stride) - cv.pad_top;
+    let ix = i32(pos.z * cv.stride) - cv.pad_left;
+    let base = i32(cv.in0_off + pos.x * cv.ci * cv.h * cv.w) + iy * i32(cv.w) + ix;
+    return GemmK(pos, (pos.x * cv.co * cv.oh + pos.y) * cv.ow + pos.z, base, iy, ix);
 }
+fn gemm_k(k: u32) -> GemmK { return position_k(count_from(k, cv.oh, cv.ow)); }
+fn gemm_k_next(s: GemmK) -> GemmK { return position_k(count_up(s.pos, cv.oh, cv.ow)); }
 
 fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1[r.dy + k.dy]; }
-fn gemm_b(c: GemmCol, k: GemmK) -> f32 { return load_2d(c.x + k.x, k.iy + c.ky, k.ix + c.kx, cv.h, cv.w); }
+fn gemm_b(c: GemmCol, k: GemmK) -> f32 { return load_2d(k.base + c.off, k.iy + c.ky, k.ix + c.kx, cv.h, cv.w); }
 
 var<private> split: u32;
 

@@ -44,6 +44,7 @@ struct GemmK { a: u32, b: u32 }
 fn gemm_row(row: u32) -> GemmRow { return GemmRow(p.a_off + batch * p.a_batch + row * p.a_row); }
 fn gemm_col(col: u32) -> GemmCol { return GemmCol(p.b_off + batch * p.b_batch + col * p.b_col); }
 fn gemm_k(k: u32) -> GemmK { return GemmK(k * p.a_col, k * p.b_row); }
+fn gemm_k_next(s: GemmK) -> GemmK { return GemmK(s.a + p.a_col, s.b + p.b_row); }
 fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return a[r.a + k.a]; }
 fn gemm_b(col: GemmCol, k: GemmK) -> f32 { return b[col.b + k.b]; }
 

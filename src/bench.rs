@@ -285,3 +285,91 @@ pub fn matmul_tilings(
     }
     Ok(out)
 }
+
+/// Throughput of one training step.
+#[derive(Clone, Copy, Debug)]
+pub struct StepFigure {
+    pub seconds: f64,
+    pub img_per_s: f64,
+    pub gflops: f64,
+}
+
+impl StepFigure {
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({ "img_per_s": self.img_per_s, "gflops": self.gflops, "ms": self.seconds * 1e3 })
+    }
+}
+
+/// A session of `objective` at `batch` with a random batch loaded and one step run (warm-up:
+/// the first run includes the driver's shader compilation).
+fn warm_session(
+    gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    objective: crate::nn::Objective,
+    batch: usize,
+) -> Result<crate::nn::Session> {
+    use crate::nn::{IMAGE_LEN, Session, pilotnet};
+    let mut session = Session::new(
+        Backend::gpu(gpu.clone())?,
+        pilotnet(batch, objective)?,
+        1,
+        Default::default(),
+    )?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let images: Vec<f32> = (0..batch * IMAGE_LEN)
+        .map(|_| rng.random_range(0.0..1.0))
+        .collect();
+    let labels: Vec<f32> = (0..batch).map(|_| rng.random_range(-1.0..1.0)).collect();
+    session.set_images(&images, None)?;
+    session.set_labels(&labels)?;
+    session.train_step()?;
+    session.backend.sync()?;
+    Ok(session)
+}
+
+/// Median GPU times of the training steps of each objective at `batch`. The objectives are
+/// timed in turn, rep by rep, so that a slow spell of a shared machine hits them alike.
+pub fn steps(
+    gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    objectives: &[crate::nn::Objective],
+    batch: usize,
+    reps: usize,
+) -> Result<Vec<StepFigure>> {
+    let sessions = objectives
+        .iter()
+        .map(|&o| warm_session(gpu, o, batch))
+        .collect::<Result<Vec<_>>>()?;
+    let mut samples = vec![Vec::new(); sessions.len()];
+    for _ in 0..reps {
+        for (session, times) in sessions.iter().zip(&mut samples) {
+            times.extend(gpu.time(&session.train_program().dispatches(), 1)?);
+        }
+    }
+    Ok(sessions
+        .iter()
+        .zip(samples)
+        .map(|(session, times)| {
+            let seconds = median(&times);
+            StepFigure {
+                seconds,
+                img_per_s: batch as f64 / seconds,
+                gflops: session.flops_per_step() / seconds / 1e9,
+            }
+        })
+        .collect())
+}
+
+/// Per-dispatch GPU time of the training step of `objective`, in program order (`bench step
+/// --profile`): which kernels the step's time goes to.
+pub fn step_profile(
+    gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    objective: crate::nn::Objective,
+    batch: usize,
+) -> Result<Vec<(String, f64)>> {
+    let session = warm_session(gpu, objective, batch)?;
+    let mut out = Vec::new();
+    for d in session.train_program().dispatches() {
+        gpu.time(&[d], 1)?;
+        out.push((d.label().to_string(), median(&gpu.time(&[d], 3)?)));
+    }
+    Ok(out)
+}

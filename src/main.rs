@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 use autojoin::bench::{self, KernelFigure};
 use autojoin::device::DeviceChoice;
 use autojoin::gpu::{AdapterSummary, adapter};
+use autojoin::nn::Objective;
 use autojoin::ops::matmul::Tiling;
 use autojoin::{Error, Result};
 
@@ -43,9 +44,23 @@ enum BenchCommand {
         /// Skip the (slow) CPU reference column.
         #[arg(long)]
         no_cpu: bool,
-        /// Also time the matmul under several register-block/workgroup shapes.
+        /// Also time the matmul under several workgroup shapes.
         #[arg(long)]
         tilings: bool,
+    },
+    /// Images/s and GFLOP/s of one training step (forward, backward, Adam) of the Standard
+    /// graph (encoder + head, L1) and the AutoJoin graph (+ decoder, joint loss).
+    Step {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value_t = 128)]
+        batch_size: usize,
+        /// Timed steps per graph (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        /// Also list the GPU time of every dispatch of the AutoJoin step.
+        #[arg(long)]
+        profile: bool,
     },
 }
 
@@ -68,6 +83,12 @@ fn run(cli: Cli) -> Result<()> {
             no_cpu,
             tilings,
         }) => bench_kernels(cli.device, json, !no_cpu, tilings),
+        Command::Bench(BenchCommand::Step {
+            json,
+            batch_size,
+            reps,
+            profile,
+        }) => bench_step(cli.device, json, batch_size, reps, profile),
     }
 }
 
@@ -168,4 +189,88 @@ fn candidate_tilings() -> Vec<Tiling> {
         .into_iter()
         .map(|(wg_x, wg_y)| Tiling { wg_x, wg_y })
         .collect()
+}
+
+fn bench_step(
+    device: DeviceChoice,
+    json: bool,
+    batch: usize,
+    reps: usize,
+    profile: bool,
+) -> Result<()> {
+    if device == DeviceChoice::Cpu {
+        return Err(Error::invalid(
+            "bench step times the GPU step; run it without --device cpu",
+        ));
+    }
+    if batch == 0 || reps == 0 {
+        return Err(Error::invalid("--batch-size and --reps must be positive"));
+    }
+    let gpu = std::sync::Arc::new(autojoin::gpu::Gpu::new()?);
+    if !json {
+        eprintln!(
+            "timing one training step at batch {batch} on {} ({} reps each)",
+            gpu.summary.name, reps
+        );
+    }
+    let joint = Objective::Joint {
+        lambda1: 1.0,
+        lambda2: 10.0,
+    };
+    let figures = bench::steps(&gpu, &[Objective::Regression, joint], batch, reps)?;
+    let (standard, autojoin) = (figures[0], figures[1]);
+    let mut matmul_backend = autojoin::ops::Backend::gpu(gpu.clone())?;
+    let matmul = bench::matmul_tilings(
+        &mut matmul_backend,
+        512,
+        &[autojoin::ops::matmul::tiling_for(512, 512)],
+    )?[0]
+        .1;
+    let per_image_ratio = autojoin.seconds / standard.seconds;
+    if json {
+        let report = serde_json::json!({
+            "adapter": gpu.summary.name,
+            "batch_size": batch,
+            "standard": standard.to_json(),
+            "autojoin": autojoin.to_json(),
+            "matmul_gflops": matmul,
+            "autojoin_over_standard_time": per_image_ratio,
+        });
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?
+        );
+        return Ok(());
+    }
+    println!(
+        "{:<10} {:>10} {:>10} {:>10}",
+        "graph", "ms/step", "img/s", "GFLOP/s"
+    );
+    for (name, f) in [("standard", standard), ("autojoin", autojoin)] {
+        println!(
+            "{name:<10} {:>10.1} {:>10.1} {:>10.2}",
+            f.seconds * 1e3,
+            f.img_per_s,
+            f.gflops
+        );
+    }
+    println!(
+        "matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x"
+    );
+    if profile {
+        let rows = bench::step_profile(&gpu, joint, batch)?;
+        let total: f64 = rows.iter().map(|(_, s)| s).sum();
+        println!(
+            "\nAutoJoin step, dispatch by dispatch (total {:.1} ms):",
+            total * 1e3
+        );
+        for (i, (label, s)) in rows.iter().enumerate() {
+            println!(
+                "{i:>4} {label:<24} {:>9.2} ms {:>5.1}%",
+                s * 1e3,
+                100.0 * s / total
+            );
+        }
+    }
+    Ok(())
 }

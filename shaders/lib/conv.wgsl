@@ -34,12 +34,32 @@ struct Conv {
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
+// False when no tap can fall outside the input (no padding): the launcher then lets loads skip
+// the bounds test, which costs as much as the multiply-add it guards.
+override PADDED: bool = true;
 
-// in0[base + y * width + x], or 0 outside [0, height) x [0, width).
-fn load_2d(base: u32, y: i32, x: i32, height: u32, width: u32) -> f32 {
-    let inside = y >= 0 && y < i32(height) && x >= 0 && x < i32(width);
-    let index = select(0u, base + u32(y) * width + u32(x), inside);
-    return select(0.0, in0[index], inside);
+// in0[index] where index = row * width + column plus an image base, all pre-added by the
+// caller; 0 when (row, column) is outside [0, height) x [0, width).
+fn load_2d(index: i32, row: i32, column: i32, height: u32, width: u32) -> f32 {
+    if !PADDED { return in0[u32(index)]; }
+    let inside = row >= 0 && row < i32(height) && column >= 0 && column < i32(width);
+    return select(0.0, in0[select(0u, u32(index), inside)], inside);
+}
+
+// Step a mixed-radix counter (slow, mid, fast) with digits below (-, mid_n, fast_n) by one.
+fn count_up(c: vec3<u32>, mid_n: u32, fast_n: u32) -> vec3<u32> {
+    var n = c + vec3<u32>(0u, 0u, 1u);
+    if n.z == fast_n { n = vec3<u32>(n.x, n.y + 1u, 0u); }
+    if n.y == mid_n { n = vec3<u32>(n.x + 1u, 0u, 0u); }
+    return n;
+}
+
+// The digits of k in that counter (used once per block; the k loop steps with count_up).
+fn count_from(k: u32, mid_n: u32, fast_n: u32) -> vec3<u32> {
+    let slow = k / (mid_n * fast_n);
+    let rest = k - slow * mid_n * fast_n;
+    let mid = rest / fast_n;
+    return vec3<u32>(slow, mid, rest - mid * fast_n);
 }
 
 fn store_out(index: u32, bias_index: u32, value: f32) {

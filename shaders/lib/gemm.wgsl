@@ -13,6 +13,9 @@
 //   struct GemmRow; fn gemm_row(row: u32) -> GemmRow   per-row state, hoisted out of the k loop
 //   struct GemmCol; fn gemm_col(col: u32) -> GemmCol   per-column state
 //   struct GemmK;   fn gemm_k(k: u32) -> GemmK         per-k state, shared by the whole block
+//                   fn gemm_k_next(s: GemmK) -> GemmK  the state of k + 1 from that of k, without
+//                   divisions: SIMD drivers such as lavapipe run integer division per lane, and in
+//                   the k loop it cost more than the 64 multiply-adds it feeds
 //   fn gemm_a(r: GemmRow, k: GemmK) -> f32             A[row, k]
 //   fn gemm_b(c: GemmCol, k: GemmK) -> f32             B[k, col]
 //   fn gemm_store(row: u32, col: u32, value: f32)      called for row < m, col < n only
@@ -50,8 +53,8 @@ fn gemm_block(m: u32, n: u32, row0: u32, col0: u32, k_begin: u32, k_end: u32) {
     let c7 = gemm_col(min(col0 + 7u * WG_X, n - 1u));
     // acc[2i] holds columns 0..3 of block row i, acc[2i + 1] columns 4..7.
     var acc: array<vec4<f32>, 16>;
+    var ks = gemm_k(k_begin);
     for (var k = k_begin; k < k_end; k++) {
-        let ks = gemm_k(k);
         let lo = vec4<f32>(gemm_b(c0, ks), gemm_b(c1, ks), gemm_b(c2, ks), gemm_b(c3, ks));
         let hi = vec4<f32>(gemm_b(c4, ks), gemm_b(c5, ks), gemm_b(c6, ks), gemm_b(c7, ks));
         let a0 = vec4<f32>(gemm_a(r0, ks));
@@ -78,6 +81,7 @@ fn gemm_block(m: u32, n: u32, row0: u32, col0: u32, k_begin: u32, k_end: u32) {
         acc[13] = fma(a6, hi, acc[13]);
         acc[14] = fma(a7, lo, acc[14]);
         acc[15] = fma(a7, hi, acc[15]);
+        ks = gemm_k_next(ks);
     }
     // acc is passed by value, row by row: indexing it with a variable would force it into memory.
     gemm_store_row(m, n, row0, col0, acc[0], acc[1]);

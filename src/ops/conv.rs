@@ -7,7 +7,7 @@
 //! gradient is that convolution's forward pass, and PyTorch's ConvTranspose2d weight layout
 //! `[in, out, kh, kw]` is exactly that convolution's `[co, ci, kh, kw]`.
 
-use super::matmul::{Tiling, tiling_for_rows};
+use super::matmul::{Tiling, tiling_for};
 use super::reduce::SumAxis;
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use crate::error::{Error, Result};
@@ -162,6 +162,15 @@ impl ConvGeom {
     /// Multiply-adds of the forward pass (the input and weight gradients cost the same).
     pub fn macs(&self) -> usize {
         self.y_len() * self.ci * self.kh * self.kw
+    }
+
+    /// Whether every tap of every output lands inside x (no padding in effect), so kernels
+    /// may skip bounds tests.
+    pub fn taps_inside(&self) -> bool {
+        self.pad_top == 0
+            && self.pad_left == 0
+            && (self.oh - 1) * self.stride + self.kh <= self.h
+            && (self.ow - 1) * self.stride + self.kw <= self.w
     }
 
     /// Input position of output `o` and tap `k` along one axis, if inside the input.
@@ -372,14 +381,22 @@ impl OpImpl for ConvOp {
                 u32_of(z, "conv grid")?,
             ])
         };
-        let overrides = |t: Tiling| [("WG_X", t.wg_x as f64), ("WG_Y", t.wg_y as f64)];
+        // Input-gradient taps reach past the edges of dy whatever the padding.
+        let padded = |checked_always: bool| (checked_always || !g.taps_inside()) as u32 as f64;
+        let overrides = |t: Tiling, checked_always: bool| {
+            [
+                ("WG_X", t.wg_x as f64),
+                ("WG_Y", t.wg_y as f64),
+                ("PADDED", padded(checked_always)),
+            ]
+        };
         let off = |v: View| u32_of(v.offset, "offset");
         match self.pass {
             Pass::Forward { x, weight, bias, y } => {
                 (params.in0_off, params.in1_off, params.out_off) = (off(x)?, off(weight)?, off(y)?);
                 params.bias_off = bias.map_or(Ok(0), off)?;
                 params.flags = flag(bias.is_some());
-                let t = tiling_for_rows(g.co);
+                let t = tiling_for(g.co, g.n * g.oh * g.ow);
                 let uniform = mem.gpu.uniform(&params, "conv_forward");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
                 let buffers = [
@@ -392,7 +409,7 @@ impl OpImpl for ConvOp {
                 let groups = grid(t, g.n * g.oh * g.ow, g.co, 1)?;
                 Ok(vec![mem.gpu.dispatch(
                     &FORWARD,
-                    &overrides(t),
+                    &overrides(t, false),
                     &buffers,
                     groups,
                 )?])
@@ -407,7 +424,7 @@ impl OpImpl for ConvOp {
                     (off(dy)?, off(weight)?, off(dx)?);
                 params.bias_off = bias.map_or(Ok(0), off)?;
                 params.flags = flag(bias.is_some());
-                let t = tiling_for_rows(g.ci);
+                let t = tiling_for(g.ci, g.n * g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride));
                 let uniform = mem.gpu.uniform(&params, "conv_backward_input");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
                 let buffers = [
@@ -422,7 +439,7 @@ impl OpImpl for ConvOp {
                 let groups = grid(t, g.n * phase_pixels, g.ci, g.stride * g.stride)?;
                 Ok(vec![mem.gpu.dispatch(
                     &BACKWARD_INPUT,
-                    &overrides(t),
+                    &overrides(t, true),
                     &buffers,
                     groups,
                 )?])
@@ -434,7 +451,7 @@ impl OpImpl for ConvOp {
                     .clamp(1, MAX_WEIGHT_SPLITS);
                 params.k_split = u32_of(terms.div_ceil(splits), "conv split")?;
                 (params.in0_off, params.in1_off) = (off(x)?, off(dy)?);
-                let t = tiling_for_rows(g.co);
+                let t = tiling_for(g.co, g.ci * g.kh * g.kw);
                 let cols = g.ci * g.kh * g.kw;
                 let groups = grid(t, cols, g.co, splits)?;
                 let inputs = [mem.buffer(x.buf), mem.buffer(dy.buf)];
@@ -451,7 +468,7 @@ impl OpImpl for ConvOp {
                     ];
                     return Ok(vec![mem.gpu.dispatch(
                         &BACKWARD_WEIGHT,
-                        &overrides(t),
+                        &overrides(t, false),
                         &buffers,
                         groups,
                     )?]);
@@ -462,11 +479,12 @@ impl OpImpl for ConvOp {
                     .storage((splits * g.weight_len() * 4) as u64, "conv weight partials")?;
                 let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
                 let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), &partials];
-                let mut dispatches =
-                    vec![
-                        mem.gpu
-                            .dispatch(&BACKWARD_WEIGHT, &overrides(t), &buffers, groups)?,
-                    ];
+                let mut dispatches = vec![mem.gpu.dispatch(
+                    &BACKWARD_WEIGHT,
+                    &overrides(t, false),
+                    &buffers,
+                    groups,
+                )?];
                 // Only the offsets of these views matter: the buffers are passed directly.
                 let sum = SumAxis {
                     x: View::at(dweight.buf, 0),

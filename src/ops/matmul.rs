@@ -29,15 +29,13 @@ pub struct Tiling {
     pub wg_y: u32,
 }
 
-/// Workgroup shape for a GEMM with `rows` rows: 8x8, narrowed so that few rows are wasted when
-/// there are fewer than 64 (conv1 has 24 output channels, the head's last layer one).
-pub fn tiling_for_rows(rows: usize) -> Tiling {
-    let blocks = rows.div_ceil(BLOCK).max(1);
-    let wg_y = blocks.next_power_of_two().min(8) as u32;
-    Tiling {
-        wg_x: 64 / wg_y,
-        wg_y,
-    }
+/// Workgroup shape for a `rows` x `cols` GEMM: about 64 invocations of 8x8 blocks, but no more
+/// blocks per workgroup than the matrix has, so that small outputs (conv2's 36 channels; a
+/// weight gradient of 8 x 27) do not compute mostly clamped, discarded blocks.
+pub fn tiling_for(rows: usize, cols: usize) -> Tiling {
+    let wg_y = rows.div_ceil(BLOCK).clamp(1, 8) as u32;
+    let wg_x = (cols.div_ceil(BLOCK) as u32).clamp(1, 64 / wg_y);
+    Tiling { wg_x, wg_y }
 }
 
 /// Strides of one operand: element (r, c) of batch b sits at `offset + b*batch + r*row + c*col`.
@@ -88,7 +86,7 @@ pub struct Matmul {
     pub bias: Option<View>,
     pub alpha: f32,
     pub accumulate: bool,
-    /// `None` picks [`tiling_for_rows`].
+    /// `None` picks [`tiling_for`].
     pub tiling: Option<Tiling>,
 }
 
@@ -213,7 +211,7 @@ impl OpImpl for Matmul {
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        let t = self.tiling.unwrap_or_else(|| tiling_for_rows(self.m));
+        let t = self.tiling.unwrap_or_else(|| tiling_for(self.m, self.n));
         if t.wg_x == 0 || t.wg_y == 0 {
             return Err(Error::invalid(
                 "matmul workgroup dimensions must be positive",
