@@ -9,4 +9,5 @@ mod elementwise;
 mod errors;
 mod matmul;
 mod model;
+mod perturb;
 mod reduce;

@@ -12,5 +12,6 @@ pub mod gpu;
 pub mod graph;
 pub mod nn;
 pub mod ops;
+pub mod perturb;
 
 pub use error::{Error, Result};

@@ -12,6 +12,7 @@ pub mod elementwise;
 pub mod linear;
 pub mod loss;
 pub mod matmul;
+pub mod perturb;
 pub mod reduce;
 
 use std::cell::RefCell;
@@ -51,6 +52,8 @@ pub enum Op {
     Conv(conv::ConvOp),
     Loss(loss::Loss),
     Adam(adam::Adam),
+    Perturb(perturb::Perturb),
+    Schedule(perturb::ScheduleSpecs),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -72,6 +75,8 @@ impl Op {
             Op::Conv(op) => op,
             Op::Loss(op) => op,
             Op::Adam(op) => op,
+            Op::Perturb(op) => op,
+            Op::Schedule(op) => op,
         }
     }
 }
@@ -86,6 +91,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(conv::KERNELS);
     kernels.extend(loss::KERNELS);
     kernels.extend(adam::KERNELS);
+    kernels.extend(perturb::KERNELS);
     kernels
 }
 
@@ -104,6 +110,13 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("conv_backward_weight.wgsl", shaders::CONV_BACKWARD_WEIGHT),
         ("loss.wgsl", shaders::LOSS),
         ("adam.wgsl", shaders::ADAM),
+        ("lib/rng.wgsl", shaders::RNG),
+        ("lib/colour.wgsl", shaders::COLOUR),
+        ("lib/perturb.wgsl", shaders::PERTURB),
+        ("perturb_colour.wgsl", shaders::PERTURB_COLOUR),
+        ("perturb_blur.wgsl", shaders::PERTURB_BLUR),
+        ("perturb_finish.wgsl", shaders::PERTURB_FINISH),
+        ("perturb_schedule.wgsl", shaders::PERTURB_SCHEDULE),
     ]
 }
 
@@ -121,6 +134,13 @@ pub mod shaders {
     pub const CONV_BACKWARD_WEIGHT: &str = include_str!("../../shaders/conv_backward_weight.wgsl");
     pub const LOSS: &str = include_str!("../../shaders/loss.wgsl");
     pub const ADAM: &str = include_str!("../../shaders/adam.wgsl");
+    pub const RNG: &str = include_str!("../../shaders/lib/rng.wgsl");
+    pub const COLOUR: &str = include_str!("../../shaders/lib/colour.wgsl");
+    pub const PERTURB: &str = include_str!("../../shaders/lib/perturb.wgsl");
+    pub const PERTURB_COLOUR: &str = include_str!("../../shaders/perturb_colour.wgsl");
+    pub const PERTURB_BLUR: &str = include_str!("../../shaders/perturb_blur.wgsl");
+    pub const PERTURB_FINISH: &str = include_str!("../../shaders/perturb_finish.wgsl");
+    pub const PERTURB_SCHEDULE: &str = include_str!("../../shaders/perturb_schedule.wgsl");
 }
 
 /// Element type of a buffer.
@@ -165,6 +185,12 @@ impl CpuMemory {
         std::cell::RefMut::map(self.bufs[id.0].borrow_mut(), |d| match d {
             HostData::F32(v) => v.as_mut_slice(),
             HostData::U32(_) => panic!("buffer {} holds u32, not f32", id.0),
+        })
+    }
+    pub fn u32_mut(&self, id: BufId) -> std::cell::RefMut<'_, [u32]> {
+        std::cell::RefMut::map(self.bufs[id.0].borrow_mut(), |d| match d {
+            HostData::U32(v) => v.as_mut_slice(),
+            HostData::F32(_) => panic!("buffer {} holds f32, not u32", id.0),
         })
     }
     pub fn u32(&self, id: BufId) -> std::cell::Ref<'_, [u32]> {

@@ -1,0 +1,111 @@
+// The AutoJoin training schedule, on the GPU so that a step uploads only a few scalars: image
+// g of the epoch's stream (g = step * batch + i) gets op M[g mod 15], where M is a permutation
+// of the ops drawn afresh for every block of 15 images, at an intensity uniform in [lo, hi)
+// (hi = c, the curriculum level). Each op's intensity becomes a Spec as `perturb::Op::spec`
+// does on the CPU. Ops are numbered as `perturb::Op::ALL`.
+// Read from storage, not a uniform: the host rewrites step (and epoch, c) between steps.
+struct Schedule {
+    seed: u32,
+    epoch: u32,
+    step: u32,
+    batch: u32,
+    ops: u32,          // how many ops are enabled (at most 15), listed in `enabled`
+    mode: u32,         // bit 0: pick ops at random instead of the fixed 15-cycle (--no-fs);
+                       // bit 1: draw intensities from the five Single levels (--no-ri)
+    lo: f32,
+    hi: f32,
+    enabled: array<u32, 16>,
+}
+
+@group(0) @binding(0) var<storage, read> sc: Schedule;
+@group(0) @binding(1) var<storage, read_write> specs: array<Spec>;
+
+const STREAM_PERMUTATION: u32 = 0x7065726du;
+const STREAM_INTENSITY: u32 = 0x696e7473u;
+const STREAM_NOISE: u32 = 0x6e6f6973u;
+
+fn enabled_op(i: u32) -> u32 { return sc.enabled[i]; }
+
+// Position g mod n of a Fisher-Yates shuffle of 0..n-1 keyed by the block of g.
+fn shuffled(g: u32, n: u32) -> u32 {
+    var perm: array<u32, 15>;
+    for (var i = 0u; i < n; i++) { perm[i] = i; }
+    let block = g / n;
+    for (var i = n - 1u; i > 0u; i--) {
+        let r = rng_key(sc.seed, STREAM_PERMUTATION ^ sc.epoch, block * 16u + i);
+        let j = r % (i + 1u);
+        let t = perm[i];
+        perm[i] = perm[j];
+        perm[j] = t;
+    }
+    return perm[g % n];
+}
+
+// Intensities of the five Single-test levels per family, chosen half a step inside the floor()
+// of the intensity mapping so that rounding cannot move them (see perturb::LEVELS).
+const LEVELS: array<array<f32, 5>, 4> = array<array<f32, 5>, 4>(
+    array<f32, 5>(0.02, 0.2, 0.5, 0.65, 1.0),                                        // colour ratios
+    array<f32, 5>(0.005, 0.105, 0.305, 0.605, 1.005),                               // blur k 7 .. 107
+    array<f32, 5>(0.0, 30.0 / 180.0, 80.0 / 180.0, 130.0 / 180.0, 1.0),             // noise sigma 20 .. 200
+    array<f32, 5>(0.5 / 499.0, 9.5 / 499.0, 49.5 / 499.0, 199.5 / 499.0, 499.5 / 499.0), // distortion d 1 .. 500
+);
+
+// The intensity giving Single-test level `level` of op `op` (see perturb::Op::levels).
+fn level_intensity(op: u32, level: u32) -> f32 {
+    let family = select(select(select(0u, 3u, op == 14u), 1u, op == 13u), 2u, op == 12u);
+    return LEVELS[family][level];
+}
+
+fn channel_spec(sp: ptr<function, Spec>, channel: u32, amount: f32, goal: f32) {
+    switch channel {
+        case 0u: { (*sp).amount_r = amount; (*sp).target_r = goal; }
+        case 1u: { (*sp).amount_g = amount; (*sp).target_g = goal; }
+        case 2u: { (*sp).amount_b = amount; (*sp).target_b = goal; }
+        case 3u: { (*sp).amount_h = amount; (*sp).target_h = goal; }
+        case 4u: { (*sp).amount_s = amount; (*sp).target_s = goal; }
+        default: { (*sp).amount_v = amount; (*sp).target_v = goal; }
+    }
+}
+
+// Ops 0..11 are (R, G, B, H, S, V) x (darker, lighter); 12 noise, 13 blur, 14 distortion.
+fn op_spec(op: u32, c: f32, noise_key: u32) -> Spec {
+    var sp = Spec(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1u, 0.0, 0.0, noise_key);
+    if op < 12u {
+        let channel = op / 2u;
+        let lighter = op % 2u == 1u;
+        // Darker moves towards 0 (10 for V: no black images), lighter towards 255 (179 for H).
+        let dark = select(0.0, 10.0, channel == 5u);
+        let light = select(255.0, 179.0, channel == 3u);
+        channel_spec(&sp, channel, c, select(dark, light, lighter));
+    } else if op == 12u {
+        sp.noise_sigma = 20.0 + 180.0 * c;
+    } else if op == 13u {
+        let k = u32(floor(7.0 + 100.0 * c));
+        sp.blur_k = k | 1u;
+    } else {
+        sp.distort = floor(1.0 + 499.0 * c);
+    }
+    return sp;
+}
+
+@compute @workgroup_size(64)
+fn perturb_schedule(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= sc.batch { return; }
+    let g = sc.step * sc.batch + i;
+    let key = rng_key(sc.seed, STREAM_INTENSITY ^ sc.epoch, g);
+    var slot: u32;
+    if (sc.mode & 1u) != 0u {
+        slot = pcg_hash(key ^ STREAM_PERMUTATION) % sc.ops;
+    } else {
+        slot = shuffled(g, sc.ops);
+    }
+    let op = enabled_op(slot);
+    var c: f32;
+    if (sc.mode & 2u) != 0u {
+        c = level_intensity(op, pcg_hash(key) % 5u);
+    } else {
+        c = sc.lo + (sc.hi - sc.lo) * rng_uniform(key);
+    }
+    specs[i] = op_spec(op, c, rng_key(sc.seed, STREAM_NOISE ^ sc.epoch, g));
+}

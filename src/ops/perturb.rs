@@ -1,0 +1,313 @@
+//! The perturbation passes and the training schedule as ops (kernels in `shaders/perturb_*`,
+//! CPU reference in `crate::perturb::reference`, catalogue in `crate::perturb`).
+//!
+//! One [`Perturb`] op perturbs a whole batch, each image by its own [`Spec`]: four dispatches
+//! over the batch (colour shifts, horizontal blur, vertical blur, noise + distortion + output),
+//! whatever mix of ops the batch holds.
+
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use crate::error::Result;
+use crate::gpu::{Access, Dispatch, Kernel};
+use crate::perturb::{Spec, reference};
+
+const RW: Access = Access::ReadWrite;
+const R: Access = Access::Read;
+
+pub static COLOUR: Kernel = Kernel {
+    name: "perturb_colour",
+    sources: &[
+        shaders::INDEX,
+        shaders::PERTURB,
+        shaders::COLOUR,
+        shaders::PERTURB_COLOUR,
+    ],
+    entry: "perturb_colour",
+    bindings: &[Access::Uniform, R, R, RW, RW],
+};
+pub static BLUR: Kernel = Kernel {
+    name: "perturb_blur",
+    sources: &[shaders::INDEX, shaders::PERTURB, shaders::PERTURB_BLUR],
+    entry: "perturb_blur",
+    bindings: &[Access::Uniform, R, R, RW],
+};
+pub static FINISH: Kernel = Kernel {
+    name: "perturb_finish",
+    sources: &[
+        shaders::INDEX,
+        shaders::RNG,
+        shaders::PERTURB,
+        shaders::PERTURB_FINISH,
+    ],
+    entry: "perturb_finish",
+    bindings: &[Access::Uniform, R, R, RW, RW],
+};
+pub static SCHEDULE: Kernel = Kernel {
+    name: "perturb_schedule",
+    sources: &[shaders::RNG, shaders::PERTURB, shaders::PERTURB_SCHEDULE],
+    entry: "perturb_schedule",
+    bindings: &[R, RW],
+};
+pub static KERNELS: [&Kernel; 4] = [&COLOUR, &BLUR, &FINISH, &SCHEDULE];
+
+/// Words of one [`Spec`] in a specs buffer.
+pub const SPEC_WORDS: usize = 16;
+/// Words of the schedule buffer ([`crate::perturb::Schedule::words`]).
+pub const SCHEDULE_WORDS: usize = 24;
+
+/// Words per packed u8 HWC RGB image (each image starts on a word).
+pub fn image_words(height: usize, width: usize) -> usize {
+    (height * width * 3).div_ceil(4)
+}
+
+/// Pack HWC u8 images, each padded to a whole word.
+pub fn pack_images(images: &[&[u8]]) -> Vec<u32> {
+    let mut words = Vec::new();
+    for image in images {
+        let mut bytes = image.to_vec();
+        bytes.resize(image.len().div_ceil(4) * 4, 0);
+        words.extend(
+            bytes
+                .chunks_exact(4)
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+        );
+    }
+    words
+}
+
+fn unpack_image(words: &[u32], image: usize, len: usize) -> Vec<u8> {
+    let per = len.div_ceil(4);
+    words[image * per..(image + 1) * per]
+        .iter()
+        .flat_map(|w| w.to_le_bytes())
+        .take(len)
+        .collect()
+}
+
+/// Perturb `batch` packed u8 images of `height x width` by their specs. Outputs (each
+/// optional): `network`, f32 CHW in [0, 1]; `bytes`, the 8-bit HWC result one u32 per value;
+/// `clean`, the unperturbed image as f32 CHW (the reconstruction target).
+#[derive(Clone, Debug)]
+pub struct Perturb {
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub specs: View,
+    pub source: View,
+    pub network: Option<View>,
+    pub bytes: Option<View>,
+    pub clean: Option<View>,
+}
+
+impl Perturb {
+    pub fn op(self) -> Op {
+        Op::Perturb(self)
+    }
+    fn values(&self) -> usize {
+        self.batch * self.height * self.width * 3
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Shape {
+    batch: u32,
+    height: u32,
+    width: u32,
+    image_words: u32,
+    flags: u32,
+    _pad: [u32; 3],
+}
+
+fn specs_of(mem: &CpuMemory, view: View, count: usize) -> Vec<Spec> {
+    let words = &mem.u32(view.buf)[view.offset..view.offset + count * SPEC_WORDS];
+    bytemuck::cast_slice::<u32, Spec>(words).to_vec()
+}
+
+impl OpImpl for Perturb {
+    fn extents(&self) -> Vec<(View, usize)> {
+        let mut e = vec![
+            (self.specs, self.batch * SPEC_WORDS),
+            (
+                self.source,
+                self.batch * image_words(self.height, self.width),
+            ),
+        ];
+        e.extend(self.network.map(|v| (v, self.values())));
+        e.extend(self.bytes.map(|v| (v, self.values())));
+        e.extend(self.clean.map(|v| (v, self.values())));
+        e
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let (h, w) = (self.height, self.width);
+        let len = h * w * 3;
+        let specs = specs_of(mem, self.specs, self.batch);
+        let words = mem.u32(self.source.buf)[self.source.offset..].to_vec();
+        for (image, spec) in specs.iter().enumerate() {
+            let src = unpack_image(&words, image, len);
+            let out = reference::perturb(&src, h, w, spec);
+            let planar = |data: &[u8], dst: View| {
+                let mut d = mem.f32_mut(dst.buf);
+                for (i, px) in data.chunks_exact(3).enumerate() {
+                    for c in 0..3 {
+                        d[dst.offset + image * len + c * h * w + i] = px[c] as f32 / 255.0;
+                    }
+                }
+            };
+            if let Some(v) = self.network {
+                planar(&out, v);
+            }
+            if let Some(v) = self.clean {
+                planar(&src, v);
+            }
+            if let Some(v) = self.bytes {
+                let mut d = mem.u32_mut(v.buf);
+                for (i, &b) in out.iter().enumerate() {
+                    d[v.offset + image * len + i] = b as u32;
+                }
+            }
+        }
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        let flags = self.network.is_some() as u32
+            | (self.bytes.is_some() as u32) << 1
+            | (self.clean.is_some() as u32) << 2;
+        let shape = Shape {
+            batch: u32_of(self.batch, "batch")?,
+            height: u32_of(self.height, "height")?,
+            width: u32_of(self.width, "width")?,
+            image_words: u32_of(image_words(self.height, self.width), "image size")?,
+            flags,
+            _pad: [0; 3],
+        };
+        // Views at offsets would need offsets in every kernel; the batch buffers are whole.
+        for v in [
+            Some(self.specs),
+            Some(self.source),
+            self.network,
+            self.bytes,
+            self.clean,
+        ]
+        .into_iter()
+        .flatten()
+        {
+            if v.offset != 0 {
+                return Err(crate::Error::invalid(
+                    "perturbation buffers must start at offset 0",
+                ));
+            }
+        }
+        let uniform = mem.gpu.uniform(&shape, "perturb shape");
+        let bytes = (self.values() * 4) as u64;
+        let shifted = mem.gpu.storage(bytes, "perturb shifted")?;
+        let horizontal = mem.gpu.storage(bytes, "perturb horizontal blur")?;
+        let specs = mem.buffer(self.specs.buf);
+        let out = |v: Option<View>| v.map_or(mem.dummy(), |v| mem.buffer(v.buf));
+        let groups = linear_groups(self.batch * self.height * self.width)?;
+        let wg = [("WG", super::LINEAR_WG as f64)];
+        let g = &mem.gpu;
+        Ok(vec![
+            g.dispatch(
+                &COLOUR,
+                &wg,
+                &[
+                    &uniform,
+                    specs,
+                    mem.buffer(self.source.buf),
+                    &shifted,
+                    out(self.clean),
+                ],
+                groups,
+            )?,
+            g.dispatch(
+                &BLUR,
+                &[("WG", super::LINEAR_WG as f64), ("AXIS", 0.0)],
+                &[&uniform, specs, &shifted, &horizontal],
+                groups,
+            )?,
+            g.dispatch(
+                &BLUR,
+                &[("WG", super::LINEAR_WG as f64), ("AXIS", 1.0)],
+                &[&uniform, specs, &horizontal, &shifted],
+                groups,
+            )?,
+            g.dispatch(
+                &FINISH,
+                &wg,
+                &[
+                    &uniform,
+                    specs,
+                    &shifted,
+                    out(self.network),
+                    out(self.bytes),
+                ],
+                groups,
+            )?,
+        ])
+    }
+}
+
+/// Fill `specs` for a batch from the schedule buffer (the AutoJoin op/intensity draw).
+#[derive(Clone, Debug)]
+pub struct ScheduleSpecs {
+    pub schedule: View,
+    pub specs: View,
+    pub batch: usize,
+}
+
+impl ScheduleSpecs {
+    pub fn op(self) -> Op {
+        Op::Schedule(self)
+    }
+}
+
+/// The schedule buffer's words back as a [`crate::perturb::Schedule`] and (epoch, step, batch).
+fn decode_schedule(w: &[u32]) -> (crate::perturb::Schedule, u32, u32, u32) {
+    let ops = w[8..8 + w[4] as usize]
+        .iter()
+        .map(|&i| crate::perturb::Op::ALL[i as usize])
+        .collect();
+    let schedule = crate::perturb::Schedule {
+        seed: w[0],
+        ops,
+        lo: f32::from_bits(w[6]),
+        hi: f32::from_bits(w[7]),
+        random_ops: w[5] & 1 != 0,
+        level_intensities: w[5] & 2 != 0,
+    };
+    (schedule, w[1], w[2], w[3])
+}
+
+impl OpImpl for ScheduleSpecs {
+    fn extents(&self) -> Vec<(View, usize)> {
+        vec![
+            (self.schedule, SCHEDULE_WORDS),
+            (self.specs, self.batch * SPEC_WORDS),
+        ]
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let words = mem.u32(self.schedule.buf)[self.schedule.offset..][..SCHEDULE_WORDS].to_vec();
+        let (schedule, epoch, step, batch) = decode_schedule(&words);
+        let specs = schedule.specs(epoch, step, batch);
+        let mut out = mem.u32_mut(self.specs.buf);
+        out[self.specs.offset..self.specs.offset + self.batch * SPEC_WORDS]
+            .copy_from_slice(&Spec::words(&specs[..self.batch]));
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        if self.schedule.offset != 0 || self.specs.offset != 0 {
+            return Err(crate::Error::invalid(
+                "schedule buffers must start at offset 0",
+            ));
+        }
+        let groups = [u32_of(self.batch.div_ceil(64), "batch")?, 1, 1];
+        Ok(vec![mem.gpu.dispatch(
+            &SCHEDULE,
+            &[],
+            &[mem.buffer(self.schedule.buf), mem.buffer(self.specs.buf)],
+            groups,
+        )?])
+    }
+}

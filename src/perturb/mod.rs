@@ -1,0 +1,361 @@
+//! The perturbation catalogue (DESIGN §4): the 15 training ops with stable names, the mapping
+//! from intensity to parameters, the five Single-test levels per op, the six Combined cases,
+//! the AutoJoin schedule, and the CPU reference of the GPU perturbation passes.
+//!
+//! Every perturbation is a [`Spec`], a fully resolved parameter set: that is what lets one
+//! dispatch perturb a batch whose images each have their own op and intensity.
+
+pub mod colour;
+pub mod reference;
+pub mod rng;
+
+use crate::error::{Error, Result};
+
+/// Per-image parameters, laid out as `Spec` in `shaders/lib/perturb.wgsl`. Channel c (R, G, B,
+/// H, S, V) becomes `round((1 - amount[c]) * v + amount[c] * target[c])`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct Spec {
+    pub amount: [f32; 6],
+    pub target: [f32; 6],
+    /// Odd Gaussian kernel width; 1 means no blur.
+    pub blur_k: u32,
+    /// Standard deviation in 0..255 units; 0 means no noise.
+    pub noise_sigma: f32,
+    /// k1 = k2 of the radial distortion; 0 means none.
+    pub distort: f32,
+    /// Key of this image's noise stream.
+    pub noise_key: u32,
+}
+
+impl Spec {
+    pub const IDENTITY: Spec = Spec {
+        amount: [0.0; 6],
+        target: [0.0; 6],
+        blur_k: 1,
+        noise_sigma: 0.0,
+        distort: 0.0,
+        noise_key: 0,
+    };
+
+    pub fn with_noise_key(self, noise_key: u32) -> Spec {
+        Spec { noise_key, ..self }
+    }
+
+    /// As 16 words, the layout of the specs buffer.
+    pub fn words(specs: &[Spec]) -> Vec<u32> {
+        bytemuck::cast_slice(specs).to_vec()
+    }
+}
+
+/// The 15 training ops, numbered as the GPU schedule numbers them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Op {
+    /// Channel 0..6 (R, G, B, H, S, V) towards its lower bound.
+    Darker(usize),
+    /// Channel towards its upper bound.
+    Lighter(usize),
+    Noise,
+    Blur,
+    Distort,
+}
+
+const CHANNELS: [&str; 6] = ["r", "g", "b", "h", "s", "v"];
+
+/// Single-test intensities per family, half a step inside the floor() of each mapping so that
+/// float rounding cannot change the parameter (`shaders/perturb_schedule.wgsl` has the same).
+pub const COLOUR_LEVELS: [f32; 5] = [0.02, 0.2, 0.5, 0.65, 1.0];
+pub const BLUR_LEVELS: [f32; 5] = [0.005, 0.105, 0.305, 0.605, 1.005];
+pub const NOISE_LEVELS: [f32; 5] = [0.0, 30.0 / 180.0, 80.0 / 180.0, 130.0 / 180.0, 1.0];
+pub const DISTORT_LEVELS: [f32; 5] = [
+    0.5 / 499.0,
+    9.5 / 499.0,
+    49.5 / 499.0,
+    199.5 / 499.0,
+    499.5 / 499.0,
+];
+
+impl Op {
+    /// In schedule order: r_darker, r_lighter, g_darker, ..., v_lighter, noise, blur, distort.
+    pub const ALL: [Op; 15] = [
+        Op::Darker(0),
+        Op::Lighter(0),
+        Op::Darker(1),
+        Op::Lighter(1),
+        Op::Darker(2),
+        Op::Lighter(2),
+        Op::Darker(3),
+        Op::Lighter(3),
+        Op::Darker(4),
+        Op::Lighter(4),
+        Op::Darker(5),
+        Op::Lighter(5),
+        Op::Noise,
+        Op::Blur,
+        Op::Distort,
+    ];
+
+    pub fn index(self) -> u32 {
+        Op::ALL
+            .iter()
+            .position(|&o| o == self)
+            .expect("every op is in ALL") as u32
+    }
+
+    pub fn name(self) -> String {
+        match self {
+            Op::Darker(c) => format!("{}_darker", CHANNELS[c]),
+            Op::Lighter(c) => format!("{}_lighter", CHANNELS[c]),
+            Op::Noise => "noise".into(),
+            Op::Blur => "blur".into(),
+            Op::Distort => "distort".into(),
+        }
+    }
+
+    pub fn by_name(name: &str) -> Option<Op> {
+        Op::ALL.into_iter().find(|o| o.name() == name)
+    }
+
+    /// The parameters at intensity `c` (DESIGN §4). Darker moves a channel towards 0 (10 for
+    /// V: no black images), lighter towards 255 (179 for H); noise sigma = 20 + 180c; blur
+    /// k = floor(7 + 100c) made odd; distortion d = floor(1 + 499c).
+    pub fn spec(self, c: f32) -> Spec {
+        let mut s = Spec::IDENTITY;
+        match self {
+            Op::Darker(ch) => {
+                s.amount[ch] = c;
+                s.target[ch] = if ch == 5 { 10.0 } else { 0.0 };
+            }
+            Op::Lighter(ch) => {
+                s.amount[ch] = c;
+                s.target[ch] = if ch == 3 { 179.0 } else { 255.0 };
+            }
+            Op::Noise => s.noise_sigma = 20.0 + 180.0 * c,
+            Op::Blur => s.blur_k = (7.0 + 100.0 * c).floor() as u32 | 1,
+            Op::Distort => s.distort = (1.0 + 499.0 * c).floor(),
+        }
+        s
+    }
+
+    /// The five Single-test intensities: colour ratios {0.02, 0.2, 0.5, 0.65, 1}, blur
+    /// k {7, 17, 37, 67, 107}, noise sigma {20, 50, 100, 150, 200}, distortion d {1, 10, 50, 200, 500}.
+    pub fn levels(self) -> [f32; 5] {
+        match self {
+            Op::Darker(_) | Op::Lighter(_) => COLOUR_LEVELS,
+            Op::Noise => NOISE_LEVELS,
+            Op::Blur => BLUR_LEVELS,
+            Op::Distort => DISTORT_LEVELS,
+        }
+    }
+}
+
+/// The six fixed Combined cases (DESIGN §4, from the authors' code): signed shifts of
+/// (B, G, R, H, S, V), blur k, noise sigma, distortion d.
+pub const COMBINED: [([f32; 6], u32, f32, f32); 6] = [
+    (
+        [0.1156, 0.3475, -0.0944, 0.2432, -0.2079, 0.1453],
+        3,
+        6.0,
+        9.0,
+    ),
+    (
+        [0.2956, -0.4068, 0.0336, -0.0455, -0.1582, -0.3621],
+        21,
+        4.0,
+        38.0,
+    ),
+    (
+        [0.1039, -0.0920, 0.1419, -0.0018, -0.1695, -0.0597],
+        1,
+        4.0,
+        49.0,
+    ),
+    (
+        [-0.2162, -0.0133, -0.2080, -0.3418, 0.0191, -0.1857],
+        3,
+        5.0,
+        4.0,
+    ),
+    (
+        [0.2674, 0.0266, -0.1638, -0.3520, 0.2010, 0.0011],
+        27,
+        4.0,
+        0.0,
+    ),
+    (
+        [0.3074, -0.0153, -0.5290, 0.2855, 0.4418, 0.0798],
+        15,
+        2.0,
+        21.0,
+    ),
+];
+
+/// Combined case `case` (1..=6): a shift alpha < 0 scales a channel by (1 + alpha), alpha >= 0
+/// moves it towards its maximum (180 for H, 255 otherwise) by alpha.
+pub fn combined(case: usize) -> Result<Spec> {
+    let (shifts, blur_k, noise_sigma, distort) = *COMBINED
+        .get(case.wrapping_sub(1))
+        .ok_or_else(|| Error::invalid(format!("there are 6 combined cases; {case} is not one")))?;
+    let [b, g, r, h, s, v] = shifts;
+    let mut spec = Spec {
+        blur_k,
+        noise_sigma,
+        distort,
+        ..Spec::IDENTITY
+    };
+    for (ch, alpha) in [r, g, b, h, s, v].into_iter().enumerate() {
+        spec.amount[ch] = alpha.abs();
+        spec.target[ch] = if alpha < 0.0 {
+            0.0
+        } else if ch == 3 {
+            180.0
+        } else {
+            255.0
+        };
+    }
+    Ok(spec)
+}
+
+/// A named perturbation a user can ask for: one of the 15 ops or `combined_1` ... `combined_6`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Named {
+    Op(Op),
+    Combined(usize),
+}
+
+impl Named {
+    pub fn parse(name: &str) -> Result<Named> {
+        if let Some(op) = Op::by_name(name) {
+            return Ok(Named::Op(op));
+        }
+        if let Some(case) = name
+            .strip_prefix("combined_")
+            .and_then(|n| n.parse::<usize>().ok())
+        {
+            if (1..=6).contains(&case) {
+                return Ok(Named::Combined(case));
+            }
+        }
+        Err(Error::invalid(format!(
+            "unknown perturbation {name:?}; valid names: {}",
+            all_names().join(", ")
+        )))
+    }
+
+    pub fn spec(self, intensity: f32) -> Result<Spec> {
+        match self {
+            Named::Op(op) => Ok(op.spec(intensity)),
+            Named::Combined(case) => combined(case),
+        }
+    }
+}
+
+pub fn all_names() -> Vec<String> {
+    Op::ALL
+        .iter()
+        .map(|o| o.name())
+        .chain((1..=6).map(|c| format!("combined_{c}")))
+        .collect()
+}
+
+/// Intensities a user may ask for (the training range is [0, 1]; up to 1.5 for exploration).
+pub const INTENSITY_RANGE: std::ops::RangeInclusive<f32> = 0.0..=1.5;
+
+pub fn check_intensity(c: f32) -> Result<()> {
+    if !INTENSITY_RANGE.contains(&c) {
+        return Err(Error::invalid(format!(
+            "intensity {c} is outside the allowed range [{}, {}]",
+            INTENSITY_RANGE.start(),
+            INTENSITY_RANGE.end()
+        )));
+    }
+    Ok(())
+}
+
+/// How training picks each image's perturbation (the GPU twin is `perturb_schedule.wgsl`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Schedule {
+    pub seed: u32,
+    /// Ops to draw from (all 15 by default; `--ops` narrows it).
+    pub ops: Vec<Op>,
+    /// Intensities uniform in [lo, hi); hi is the curriculum level c.
+    pub lo: f32,
+    pub hi: f32,
+    /// `--no-fs`: ops at random instead of every block of 15 holding each once.
+    pub random_ops: bool,
+    /// `--no-ri`: intensities from the five Single levels instead of uniform.
+    pub level_intensities: bool,
+}
+
+impl Schedule {
+    pub fn autojoin(seed: u32) -> Schedule {
+        Schedule {
+            seed,
+            ops: Op::ALL.to_vec(),
+            lo: 0.0,
+            hi: 0.0,
+            random_ops: false,
+            level_intensities: false,
+        }
+    }
+
+    /// The 24 words of the GPU schedule buffer for one step.
+    pub fn words(&self, epoch: u32, step: u32, batch: u32) -> Vec<u32> {
+        let mut w = vec![
+            self.seed,
+            epoch,
+            step,
+            batch,
+            self.ops.len() as u32,
+            self.random_ops as u32 | (self.level_intensities as u32) << 1,
+            self.lo.to_bits(),
+            self.hi.to_bits(),
+        ];
+        let mut enabled = [0u32; 16];
+        for (slot, op) in enabled.iter_mut().zip(&self.ops) {
+            *slot = op.index();
+        }
+        w.extend(enabled);
+        w
+    }
+
+    /// The op and intensity of image `i` of the batch at `step` of `epoch` (CPU reference).
+    pub fn draw(&self, epoch: u32, step: u32, batch: u32, i: u32) -> (Op, f32, u32) {
+        use rng::*;
+        let n = self.ops.len() as u32;
+        let g = step * batch + i;
+        let key = rng_key(self.seed, STREAM_INTENSITY ^ epoch, g);
+        let slot = if self.random_ops {
+            pcg_hash(key ^ STREAM_PERMUTATION) % n
+        } else {
+            self.shuffled(epoch, g, n)
+        };
+        let op = self.ops[slot as usize];
+        let c = if self.level_intensities {
+            op.levels()[(pcg_hash(key) % 5) as usize]
+        } else {
+            self.lo + (self.hi - self.lo) * uniform(key)
+        };
+        (op, c, rng_key(self.seed, STREAM_NOISE ^ epoch, g))
+    }
+
+    fn shuffled(&self, epoch: u32, g: u32, n: u32) -> u32 {
+        let mut perm: Vec<u32> = (0..n).collect();
+        let block = g / n;
+        for i in (1..n).rev() {
+            let r = rng::rng_key(self.seed, rng::STREAM_PERMUTATION ^ epoch, block * 16 + i);
+            perm.swap(i as usize, (r % (i + 1)) as usize);
+        }
+        perm[(g % n) as usize]
+    }
+
+    /// Specs of a whole batch (CPU reference of the schedule kernel).
+    pub fn specs(&self, epoch: u32, step: u32, batch: u32) -> Vec<Spec> {
+        (0..batch)
+            .map(|i| {
+                let (op, c, key) = self.draw(epoch, step, batch, i);
+                op.spec(c).with_noise_key(key)
+            })
+            .collect()
+    }
+}
