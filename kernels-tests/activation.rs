@@ -16,14 +16,7 @@ fn forward_and_backward_match_cpu() {
                     (n, Init::Random(-4.0, 4.0)),
                     (n, Init::Output),
                     (n, Init::Random(-1.0, 1.0)),
-                    (
-                        n,
-                        if accumulate {
-                            Init::Random(-1.0, 1.0)
-                        } else {
-                            Init::Output
-                        },
-                    ),
+                    (n, if accumulate { Init::Random(-1.0, 1.0) } else { Init::Output }),
                 ],
             );
             p.run(&[
@@ -31,12 +24,7 @@ fn forward_and_backward_match_cpu() {
                 Activation::backward(kind, p.view(1), p.view(2), p.view(3), n, accumulate),
             ]);
             p.assert_close(1, 0..n, TOL, &format!("{kind:?} forward"));
-            p.assert_close(
-                3,
-                0..n,
-                TOL,
-                &format!("{kind:?} backward accumulate={accumulate}"),
-            );
+            p.assert_close(3, 0..n, TOL, &format!("{kind:?} backward accumulate={accumulate}"));
         }
     }
 }
@@ -49,25 +37,16 @@ fn backward_matches_finite_differences() {
     for kind in KINDS {
         let mut b = Backend::cpu();
         let n = xs.len();
-        let ids: Vec<_> = (0..4)
-            .map(|_| b.alloc(n, DType::F32, "fd").unwrap())
-            .collect();
+        let ids: Vec<_> = (0..4).map(|_| b.alloc(n, DType::F32, "fd").unwrap()).collect();
         let v = |i: usize| View::whole(ids[i]);
         b.write_f32(ids[0], 0, &xs).unwrap();
         b.write_f32(ids[2], 0, &vec![1.0; n]).unwrap();
-        b.execute(&[
-            Activation::forward(kind, v(0), v(1), n),
-            Activation::backward(kind, v(1), v(2), v(3), n, false),
-        ])
-        .unwrap();
+        b.execute(&[Activation::forward(kind, v(0), v(1), n), Activation::backward(kind, v(1), v(2), v(3), n, false)])
+            .unwrap();
         let grad = b.read_f32(ids[3]).unwrap();
         for (i, &x) in xs.iter().enumerate() {
             let numeric = (kind.apply(x + h) - kind.apply(x - h)) / (2.0 * h);
-            assert!(
-                (numeric - grad[i]).abs() < 2e-3,
-                "{kind:?} at {x}: analytic {} numeric {numeric}",
-                grad[i]
-            );
+            assert!((numeric - grad[i]).abs() < 2e-3, "{kind:?} at {x}: analytic {} numeric {numeric}", grad[i]);
         }
     }
 }

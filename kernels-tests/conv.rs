@@ -8,38 +8,14 @@ use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
 /// shaped like the decoder's.
 fn geometries() -> Vec<(&'static str, ConvGeom)> {
     vec![
-        (
-            "3x3 s1 same",
-            ConvGeom::conv(2, 3, 11, 13, 5, [3, 3], 1, [1, 1, 1, 1]).unwrap(),
-        ),
-        (
-            "5x5 s2 pilotnet-like",
-            ConvGeom::conv(3, 4, 15, 20, 7, [5, 5], 2, [0; 4]).unwrap(),
-        ),
-        (
-            "3x2 s3 asymmetric pad",
-            ConvGeom::conv(1, 2, 9, 10, 3, [3, 2], 3, [2, 0, 1, 1]).unwrap(),
-        ),
-        (
-            "1x1 s2 (taps miss phases)",
-            ConvGeom::conv(2, 1, 5, 5, 1, [1, 1], 2, [0; 4]).unwrap(),
-        ),
-        (
-            "long reduction, split",
-            ConvGeom::conv(8, 3, 40, 60, 6, [5, 5], 2, [0; 4]).unwrap(),
-        ),
-        (
-            "many channels",
-            ConvGeom::conv(2, 17, 6, 9, 70, [3, 3], 1, [0; 4]).unwrap(),
-        ),
-        (
-            "transposed p(1,0)",
-            ConvGeom::transposed(2, 6, 5, 7, 4, [3, 3], 2, [1, 0], [0, 0]).unwrap(),
-        ),
-        (
-            "transposed output pad",
-            ConvGeom::transposed(2, 8, 9, 13, 3, [3, 3], 2, [1, 0], [1, 1]).unwrap(),
-        ),
+        ("3x3 s1 same", ConvGeom::conv(2, 3, 11, 13, 5, [3, 3], 1, [1, 1, 1, 1]).unwrap()),
+        ("5x5 s2 pilotnet-like", ConvGeom::conv(3, 4, 15, 20, 7, [5, 5], 2, [0; 4]).unwrap()),
+        ("3x2 s3 asymmetric pad", ConvGeom::conv(1, 2, 9, 10, 3, [3, 2], 3, [2, 0, 1, 1]).unwrap()),
+        ("1x1 s2 (taps miss phases)", ConvGeom::conv(2, 1, 5, 5, 1, [1, 1], 2, [0; 4]).unwrap()),
+        ("long reduction, split", ConvGeom::conv(8, 3, 40, 60, 6, [5, 5], 2, [0; 4]).unwrap()),
+        ("many channels", ConvGeom::conv(2, 17, 6, 9, 70, [3, 3], 1, [0; 4]).unwrap()),
+        ("transposed p(1,0)", ConvGeom::transposed(2, 6, 5, 7, 4, [3, 3], 2, [1, 0], [0, 0]).unwrap()),
+        ("transposed output pad", ConvGeom::transposed(2, 8, 9, 13, 3, [3, 3], 2, [1, 0], [1, 1]).unwrap()),
     ]
 }
 
@@ -75,35 +51,9 @@ fn all_three_passes_match_cpu() {
             );
             let (x, w) = (p.at(0, 1), p.at(1, 2));
             p.run(&[
-                ConvOp::op(
-                    g,
-                    Pass::Forward {
-                        x,
-                        weight: w,
-                        bias: Some(p.view(2)),
-                        y: p.view(3),
-                    },
-                    accumulate,
-                ),
-                ConvOp::op(
-                    g,
-                    Pass::BackwardInput {
-                        dy: p.view(4),
-                        weight: w,
-                        bias: None,
-                        dx: p.view(5),
-                    },
-                    accumulate,
-                ),
-                ConvOp::op(
-                    g,
-                    Pass::BackwardWeight {
-                        x,
-                        dy: p.view(4),
-                        dweight: p.view(6),
-                    },
-                    accumulate,
-                ),
+                ConvOp::op(g, Pass::Forward { x, weight: w, bias: Some(p.view(2)), y: p.view(3) }, accumulate),
+                ConvOp::op(g, Pass::BackwardInput { dy: p.view(4), weight: w, bias: None, dx: p.view(5) }, accumulate),
+                ConvOp::op(g, Pass::BackwardWeight { x, dy: p.view(4), dweight: p.view(6) }, accumulate),
             ]);
             let what = |pass: &str| format!("{name} {pass} accumulate={accumulate}");
             p.assert_close(3, 0..g.y_len(), TOL, &what("forward"));
@@ -117,23 +67,10 @@ fn all_three_passes_match_cpu() {
 fn transposed_forward_bias_matches_cpu() {
     let g = ConvGeom::transposed(3, 5, 4, 6, 3, [3, 3], 2, [1, 1], [1, 0]).unwrap();
     let r = Init::Random(-1.0, 1.0);
-    let p = Pair::new(
-        seed(500),
-        &[
-            (g.y_len(), r),
-            (g.weight_len(), r),
-            (g.ci, r),
-            (g.x_len(), Init::Output),
-        ],
-    );
+    let p = Pair::new(seed(500), &[(g.y_len(), r), (g.weight_len(), r), (g.ci, r), (g.x_len(), Init::Output)]);
     p.run(&[ConvOp::op(
         g,
-        Pass::BackwardInput {
-            dy: p.view(0),
-            weight: p.view(1),
-            bias: Some(p.view(2)),
-            dx: p.view(3),
-        },
+        Pass::BackwardInput { dy: p.view(0), weight: p.view(1), bias: Some(p.view(2)), dx: p.view(3) },
         false,
     )]);
     p.assert_close(3, 0..g.x_len(), TOL, "transposed conv forward with bias");
@@ -147,50 +84,17 @@ fn backward_matches_finite_differences() {
         ConvGeom::transposed(1, 2, 3, 4, 2, [3, 3], 2, [1, 0], [1, 0]).unwrap(),
     ] {
         let mut b = Backend::cpu();
-        let lens = [
-            g.x_len(),
-            g.weight_len(),
-            g.co,
-            g.y_len(),
-            g.y_len(),
-            g.x_len(),
-            g.weight_len(),
-            g.co,
-        ];
-        let ids: Vec<_> = lens
-            .iter()
-            .map(|&n| b.alloc(n, DType::F32, "fd").unwrap())
-            .collect();
+        let lens = [g.x_len(), g.weight_len(), g.co, g.y_len(), g.y_len(), g.x_len(), g.weight_len(), g.co];
+        let ids: Vec<_> = lens.iter().map(|&n| b.alloc(n, DType::F32, "fd").unwrap()).collect();
         let v = |i: usize| View::whole(ids[i]);
-        let wave = |n: usize, s: f32| {
-            (0..n)
-                .map(|i| ((i as f32 + 1.0) * s).sin())
-                .collect::<Vec<f32>>()
-        };
+        let wave = |n: usize, s: f32| (0..n).map(|i| ((i as f32 + 1.0) * s).sin()).collect::<Vec<f32>>();
         for (i, s) in [(0, 0.7), (1, 1.3), (2, 0.4), (4, 2.1)] {
             b.write_f32(ids[i], 0, &wave(lens[i], s)).unwrap();
         }
         let g4 = b.read_f32(ids[4]).unwrap();
         b.execute(&[
-            ConvOp::op(
-                g,
-                Pass::BackwardInput {
-                    dy: v(4),
-                    weight: v(1),
-                    bias: None,
-                    dx: v(5),
-                },
-                false,
-            ),
-            ConvOp::op(
-                g,
-                Pass::BackwardWeight {
-                    x: v(0),
-                    dy: v(4),
-                    dweight: v(6),
-                },
-                false,
-            ),
+            ConvOp::op(g, Pass::BackwardInput { dy: v(4), weight: v(1), bias: None, dx: v(5) }, false),
+            ConvOp::op(g, Pass::BackwardWeight { x: v(0), dy: v(4), dweight: v(6) }, false),
             Op::SumAxis(SumAxis {
                 x: v(4),
                 out: v(7),
@@ -203,23 +107,9 @@ fn backward_matches_finite_differences() {
         ])
         .unwrap();
         let loss = |b: &Backend| -> f64 {
-            b.execute(&[ConvOp::op(
-                g,
-                Pass::Forward {
-                    x: v(0),
-                    weight: v(1),
-                    bias: Some(v(2)),
-                    y: v(3),
-                },
-                false,
-            )])
-            .unwrap();
-            b.read_f32(ids[3])
-                .unwrap()
-                .iter()
-                .zip(&g4)
-                .map(|(&y, &g)| (y * g) as f64)
-                .sum()
+            b.execute(&[ConvOp::op(g, Pass::Forward { x: v(0), weight: v(1), bias: Some(v(2)), y: v(3) }, false)])
+                .unwrap();
+            b.read_f32(ids[3]).unwrap().iter().zip(&g4).map(|(&y, &g)| (y * g) as f64).sum()
         };
         let h = 1e-2f32;
         for (buf, grad) in [(0, 5), (1, 6), (2, 7)] {

@@ -10,27 +10,12 @@ fn fill_scale_add_axpy_match_cpu() {
     for (t, &n) in SIZES.iter().enumerate() {
         let off = 3; // views start inside their buffers
         let r = Init::Random(-2.0, 2.0);
-        let p = Pair::new(
-            seed(t as u64),
-            &[
-                (n + off, r),
-                (n + off, r),
-                (n + off, Init::Output),
-                (n + off, r),
-            ],
-        );
+        let p = Pair::new(seed(t as u64), &[(n + off, r), (n + off, r), (n + off, Init::Output), (n + off, r)]);
         p.run(&[Elementwise::fill(p.at(2, off), n, 1.25)]);
         p.assert_close(2, off..off + n, TOL, &format!("fill n={n}"));
         p.run(&[Elementwise::scale(p.at(0, off), p.at(2, off), n, -0.75)]);
         p.assert_close(2, off..off + n, TOL, &format!("scale n={n}"));
-        p.run(&[Elementwise::add(
-            p.at(0, off),
-            p.at(1, 1),
-            p.at(2, off),
-            n,
-            0.5,
-            -1.5,
-        )]);
+        p.run(&[Elementwise::add(p.at(0, off), p.at(1, 1), p.at(2, off), n, 0.5, -1.5)]);
         p.assert_close(2, off..off + n, TOL, &format!("add n={n}"));
         p.run(&[Elementwise::axpy(p.at(0, 2), p.at(3, off), n, 0.3)]);
         p.assert_close(3, 0..n + off, TOL, &format!("axpy n={n}"));
@@ -53,9 +38,6 @@ fn linear_grid_respects_the_dimension_limit() {
         let g = linear_grid(count).unwrap();
         assert!(g.iter().all(|&d| d <= M), "{count}: {g:?}");
         let covered = g.iter().map(|&d| d as u64).product::<u64>();
-        assert!(
-            covered >= count && covered - count < (g[0] as u64) * (g[1] as u64),
-            "{count}: {g:?}"
-        );
+        assert!(covered >= count && covered - count < (g[0] as u64) * (g[1] as u64), "{count}: {g:?}");
     }
 }

@@ -20,10 +20,7 @@ pub fn gpu() -> Arc<Gpu> {
 
 /// The base seed: `AUTOJOIN_TEST_SEED` replays a failure or explores new inputs.
 pub fn base_seed() -> u64 {
-    std::env::var("AUTOJOIN_TEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0x5eed)
+    std::env::var("AUTOJOIN_TEST_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(0x5eed)
 }
 
 /// The seed of case `test`, derived from the base seed.
@@ -74,12 +71,7 @@ impl Pair {
             gpu_backend.write_f32(g, 0, &device).unwrap();
             bufs.push(c);
         }
-        Pair {
-            cpu,
-            gpu: gpu_backend,
-            bufs,
-            seed,
-        }
+        Pair { cpu, gpu: gpu_backend, bufs, seed }
     }
 
     pub fn view(&self, i: usize) -> View {
@@ -91,59 +83,29 @@ impl Pair {
     }
 
     pub fn run(&self, ops: &[Op]) {
-        self.cpu
-            .execute(ops)
-            .unwrap_or_else(|e| panic!("cpu ({}): {e}", describe_seed(self.seed)));
-        self.gpu
-            .execute(ops)
-            .unwrap_or_else(|e| panic!("gpu ({}): {e}", describe_seed(self.seed)));
+        self.cpu.execute(ops).unwrap_or_else(|e| panic!("cpu ({}): {e}", describe_seed(self.seed)));
+        self.gpu.execute(ops).unwrap_or_else(|e| panic!("gpu ({}): {e}", describe_seed(self.seed)));
     }
 
     /// Compare buffer `i` on both backends over `range`: no NaN, and
     /// ‖gpu − cpu‖ / ‖cpu‖ ≤ `tolerance` (absolute when the reference is all zeros).
-    pub fn assert_close(
-        &self,
-        i: usize,
-        range: std::ops::Range<usize>,
-        tolerance: f64,
-        what: &str,
-    ) {
+    pub fn assert_close(&self, i: usize, range: std::ops::Range<usize>, tolerance: f64, what: &str) {
         let cpu = self.cpu.read_f32(self.bufs[i]).unwrap();
         let gpu = self.gpu.read_f32(self.bufs[i]).unwrap();
         let (cpu, gpu) = (&cpu[range.clone()], &gpu[range.clone()]);
-        assert_close(
-            cpu,
-            gpu,
-            tolerance,
-            &format!("{what} ({})", describe_seed(self.seed)),
-        );
+        assert_close(cpu, gpu, tolerance, &format!("{what} ({})", describe_seed(self.seed)));
     }
 }
 
 pub fn assert_close(reference: &[f32], actual: &[f32], tolerance: f64, what: &str) {
     assert_eq!(reference.len(), actual.len(), "{what}: lengths differ");
     if let Some(i) = actual.iter().position(|v| !v.is_finite()) {
-        panic!(
-            "{what}: element {i} is {} (unwritten or overflowed); reference {}",
-            actual[i], reference[i]
-        );
+        panic!("{what}: element {i} is {} (unwritten or overflowed); reference {}", actual[i], reference[i]);
     }
-    let diff: f64 = reference
-        .iter()
-        .zip(actual)
-        .map(|(&r, &a)| ((r - a) as f64).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    let norm: f64 = reference
-        .iter()
-        .map(|&r| (r as f64).powi(2))
-        .sum::<f64>()
-        .sqrt();
+    let diff: f64 = reference.iter().zip(actual).map(|(&r, &a)| ((r - a) as f64).powi(2)).sum::<f64>().sqrt();
+    let norm: f64 = reference.iter().map(|&r| (r as f64).powi(2)).sum::<f64>().sqrt();
     let error = if norm > 0.0 { diff / norm } else { diff };
-    assert!(
-        error <= tolerance,
-        "{what}: relative error {error:.3e} exceeds {tolerance:.0e}"
-    );
+    assert!(error <= tolerance, "{what}: relative error {error:.3e} exceeds {tolerance:.0e}");
 }
 
 /// Elementwise ops: ‖gpu−cpu‖/‖cpu‖ ≤ 1e-5.

@@ -42,10 +42,7 @@ fn loss_values_of_a_hand_computed_case() {
         (LossKind::L1, 3.0, [0.5, -0.5, 0.0, 0.5]),  // 2 * sign(d) / 4
     ] {
         for mut b in [Backend::cpu(), Backend::gpu(crate::harness::gpu()).unwrap()] {
-            let ids: Vec<_> = [4, 4, 4, 1]
-                .iter()
-                .map(|&n| b.alloc(n, DType::F32, "loss").unwrap())
-                .collect();
+            let ids: Vec<_> = [4, 4, 4, 1].iter().map(|&n| b.alloc(n, DType::F32, "loss").unwrap()).collect();
             b.write_f32(ids[0], 0, &[2.0, 0.0, 5.0, 3.0]).unwrap();
             b.write_f32(ids[1], 0, &[1.0, 2.0, 5.0, 0.0]).unwrap();
             let v = |i: usize| View::whole(ids[i]);
@@ -60,18 +57,8 @@ fn loss_values_of_a_hand_computed_case() {
                 accumulate_value: false,
             };
             b.execute(&[loss.op()]).unwrap();
-            assert_eq!(
-                b.read_f32(ids[3]).unwrap(),
-                vec![expected],
-                "{kind:?} on {}",
-                b.name()
-            );
-            assert_eq!(
-                b.read_f32(ids[2]).unwrap(),
-                grad.to_vec(),
-                "{kind:?} gradient on {}",
-                b.name()
-            );
+            assert_eq!(b.read_f32(ids[3]).unwrap(), vec![expected], "{kind:?} on {}", b.name());
+            assert_eq!(b.read_f32(ids[2]).unwrap(), grad.to_vec(), "{kind:?} gradient on {}", b.name());
         }
     }
 }
@@ -80,46 +67,23 @@ fn loss_values_of_a_hand_computed_case() {
 fn adam_matches_cpu_over_several_steps() {
     let n = 10_007;
     let r = Init::Random(-1.0, 1.0);
-    let mut p = Pair::new(
-        seed(900),
-        &[
-            (n, r),
-            (n, r),
-            (n + 5, Init::Output),
-            (n + 5, Init::Output),
-            (3, Init::Output),
-        ],
-    );
+    let mut p =
+        Pair::new(seed(900), &[(n, r), (n, r), (n + 5, Init::Output), (n + 5, Init::Output), (3, Init::Output)]);
     // Moments start at zero on both backends, as a fresh optimiser's.
     for b in [&mut p.cpu, &mut p.gpu] {
         b.write_f32(p.bufs[2], 0, &vec![0.0; n + 5]).unwrap();
         b.write_f32(p.bufs[3], 0, &vec![0.0; n + 5]).unwrap();
     }
-    let config = AdamConfig {
-        lr: 1e-2,
-        ..AdamConfig::default()
-    };
-    let adam = Adam {
-        config,
-        params: p.view(0),
-        grads: p.view(1),
-        m: p.at(2, 5),
-        v: p.at(3, 5),
-        n,
-        scalars: p.view(4),
-    };
+    let config = AdamConfig { lr: 1e-2, ..AdamConfig::default() };
+    let adam =
+        Adam { config, params: p.view(0), grads: p.view(1), m: p.at(2, 5), v: p.at(3, 5), n, scalars: p.view(4) };
     for t in 1..=3 {
         for b in [&mut p.cpu, &mut p.gpu] {
             b.write_f32(p.bufs[4], 0, &config.step_scalars(t)).unwrap();
         }
         p.run(&[adam.clone().op()]);
     }
-    p.assert_close(
-        0,
-        0..n,
-        ELEMENTWISE_TOLERANCE,
-        "parameters after 3 Adam steps",
-    );
+    p.assert_close(0, 0..n, ELEMENTWISE_TOLERANCE, "parameters after 3 Adam steps");
     p.assert_close(2, 5..n + 5, ELEMENTWISE_TOLERANCE, "first moment");
     p.assert_close(3, 5..n + 5, ELEMENTWISE_TOLERANCE, "second moment");
 }
@@ -129,29 +93,13 @@ fn adam_first_step_moves_each_parameter_by_lr() {
     // With m = v = 0, step 1 gives m/bc1 = g and sqrt(v/bc2) = |g|: every parameter moves by
     // lr * sign(g) (up to eps), whatever the gradient's size. PyTorch behaves the same.
     let mut b = Backend::gpu(crate::harness::gpu()).unwrap();
-    let ids: Vec<_> = [3, 3, 3, 3, 3]
-        .iter()
-        .map(|&n| b.alloc(n, DType::F32, "adam").unwrap())
-        .collect();
+    let ids: Vec<_> = [3, 3, 3, 3, 3].iter().map(|&n| b.alloc(n, DType::F32, "adam").unwrap()).collect();
     b.write_f32(ids[0], 0, &[1.0, 1.0, 1.0]).unwrap();
     b.write_f32(ids[1], 0, &[0.5, -1e-3, 40.0]).unwrap();
-    let config = AdamConfig {
-        lr: 0.1,
-        ..AdamConfig::default()
-    };
+    let config = AdamConfig { lr: 0.1, ..AdamConfig::default() };
     b.write_f32(ids[4], 0, &config.step_scalars(1)).unwrap();
     let v = |i: usize| View::whole(ids[i]);
-    b.execute(&[Adam {
-        config,
-        params: v(0),
-        grads: v(1),
-        m: v(2),
-        v: v(3),
-        n: 3,
-        scalars: v(4),
-    }
-    .op()])
-        .unwrap();
+    b.execute(&[Adam { config, params: v(0), grads: v(1), m: v(2), v: v(3), n: 3, scalars: v(4) }.op()]).unwrap();
     let p = b.read_f32(ids[0]).unwrap();
     for (got, want) in p.iter().zip([0.9, 1.1, 0.9]) {
         assert!((got - want).abs() < 1e-5, "{p:?}");

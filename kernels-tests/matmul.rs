@@ -5,14 +5,8 @@ use autojoin::ops::{Backend, DType, View};
 use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
 
 /// (m, n, k): degenerate, odd, not multiples of the 8x8 block or the 8x8 workgroup, and k = 1.
-const SHAPES: [(usize, usize, usize); 6] = [
-    (1, 1, 1),
-    (13, 17, 19),
-    (67, 33, 129),
-    (130, 7, 3),
-    (5, 200, 1),
-    (64, 64, 64),
-];
+const SHAPES: [(usize, usize, usize); 6] =
+    [(1, 1, 1), (13, 17, 19), (67, 33, 129), (130, 7, 3), (5, 200, 1), (64, 64, 64)];
 
 #[test]
 fn plain_transposed_and_accumulating_products_match_cpu() {
@@ -25,16 +19,10 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
                     (m * k + 1, r),
                     (k * n + 2, r),
                     (n + 3, r),
-                    (
-                        (m * (n + 2)) + 4,
-                        if variant == 3 { r } else { Init::Output },
-                    ),
+                    ((m * (n + 2)) + 4, if variant == 3 { r } else { Init::Output }),
                 ],
             );
-            let mut op = Matmul {
-                c_row: n + 2,
-                ..Matmul::new(p.at(0, 1), p.at(1, 2), p.at(3, 4), m, n, k)
-            };
+            let mut op = Matmul { c_row: n + 2, ..Matmul::new(p.at(0, 1), p.at(1, 2), p.at(3, 4), m, n, k) };
             match variant {
                 0 => {}
                 1 => op.a_layout = Layout::transposed(m), // A stored as [k, m]
@@ -61,10 +49,7 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
                 &pick(&c),
                 &pick(&g),
                 TOL,
-                &format!(
-                    "matmul {m}x{n}x{k} variant {variant} ({})",
-                    crate::harness::describe_seed(p.seed)
-                ),
+                &format!("matmul {m}x{n}x{k} variant {variant} ({})", crate::harness::describe_seed(p.seed)),
             );
         }
     }
@@ -74,10 +59,7 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
 fn batched_product_matches_cpu() {
     let (b, m, n, k) = (3, 19, 23, 11);
     let r = Init::Random(-1.0, 1.0);
-    let p = Pair::new(
-        seed(77),
-        &[(b * m * k, r), (b * k * n, r), (b * m * n, Init::Output)],
-    );
+    let p = Pair::new(seed(77), &[(b * m * k, r), (b * k * n, r), (b * m * n, Init::Output)]);
     let op = Matmul {
         a_layout: Layout::row_major(k).batched(m * k),
         b_layout: Layout::row_major(n).batched(k * n),
@@ -104,13 +86,7 @@ fn linear_case(batch: usize, inputs: usize, outputs: usize) -> (Pair, Linear) {
             (outputs, Init::Output),          // 7 dbias
         ],
     );
-    let layer = Linear {
-        batch,
-        inputs,
-        outputs,
-        weight: p.view(1),
-        bias: p.view(2),
-    };
+    let layer = Linear { batch, inputs, outputs, weight: p.view(1), bias: p.view(2) };
     (p, layer)
 }
 
@@ -119,26 +95,11 @@ fn linear_forward_and_backward_match_cpu() {
     for &(batch, inputs, outputs) in &[(1, 1, 1), (7, 33, 5), (129, 50, 10), (16, 1152, 100)] {
         let (p, layer) = linear_case(batch, inputs, outputs);
         let [dw, db] = layer.backward_params(p.view(0), p.view(4), p.view(6), p.view(7), false);
-        p.run(&[
-            layer.forward(p.view(0), p.view(3)),
-            layer.backward_input(p.view(4), p.view(5), false),
-            dw,
-            db,
-        ]);
+        p.run(&[layer.forward(p.view(0), p.view(3)), layer.backward_input(p.view(4), p.view(5), false), dw, db]);
         let shape = format!("{batch}x{inputs}->{outputs}");
-        p.assert_close(
-            3,
-            0..batch * outputs,
-            TOL,
-            &format!("linear forward {shape}"),
-        );
+        p.assert_close(3, 0..batch * outputs, TOL, &format!("linear forward {shape}"));
         p.assert_close(5, 0..batch * inputs, TOL, &format!("linear dx {shape}"));
-        p.assert_close(
-            6,
-            0..outputs * inputs,
-            TOL,
-            &format!("linear dweight {shape}"),
-        );
+        p.assert_close(6, 0..outputs * inputs, TOL, &format!("linear dweight {shape}"));
         p.assert_close(7, 0..outputs, TOL, &format!("linear dbias {shape}"));
     }
 }
@@ -158,39 +119,20 @@ fn linear_backward_matches_finite_differences() {
         outputs * inputs,
         outputs,
     ];
-    let ids: Vec<_> = lens
-        .iter()
-        .map(|&n| b.alloc(n, DType::F32, "fd").unwrap())
-        .collect();
+    let ids: Vec<_> = lens.iter().map(|&n| b.alloc(n, DType::F32, "fd").unwrap()).collect();
     let v = |i: usize| View::whole(ids[i]);
-    let fill = |n: usize, s: f32| {
-        (0..n)
-            .map(|i| ((i as f32 + 1.0) * s).sin())
-            .collect::<Vec<f32>>()
-    };
+    let fill = |n: usize, s: f32| (0..n).map(|i| ((i as f32 + 1.0) * s).sin()).collect::<Vec<f32>>();
     b.write_f32(ids[0], 0, &fill(lens[0], 0.7)).unwrap();
     b.write_f32(ids[1], 0, &fill(lens[1], 1.3)).unwrap();
     b.write_f32(ids[2], 0, &fill(lens[2], 0.4)).unwrap();
     let g = fill(lens[4], 2.1);
     b.write_f32(ids[4], 0, &g).unwrap();
-    let layer = Linear {
-        batch,
-        inputs,
-        outputs,
-        weight: v(1),
-        bias: v(2),
-    };
+    let layer = Linear { batch, inputs, outputs, weight: v(1), bias: v(2) };
     let [dw, db] = layer.backward_params(v(0), v(4), v(6), v(7), false);
-    b.execute(&[layer.backward_input(v(4), v(5), false), dw, db])
-        .unwrap();
+    b.execute(&[layer.backward_input(v(4), v(5), false), dw, db]).unwrap();
     let loss = |b: &Backend| -> f64 {
         b.execute(&[layer.forward(v(0), v(3))]).unwrap();
-        b.read_f32(ids[3])
-            .unwrap()
-            .iter()
-            .zip(&g)
-            .map(|(&y, &g)| (y * g) as f64)
-            .sum()
+        b.read_f32(ids[3]).unwrap().iter().zip(&g).map(|(&y, &g)| (y * g) as f64).sum()
     };
     let h = 1e-2f32;
     for (buf, grad_buf) in [(0, 5), (1, 6), (2, 7)] {

@@ -9,9 +9,7 @@ use crate::harness::{assert_close, describe_seed, gpu, seed};
 
 fn batch(seed: u64, n: usize) -> (Vec<f32>, Vec<f32>) {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let images = (0..n * IMAGE_LEN)
-        .map(|_| rng.random_range(0.0..1.0))
-        .collect();
+    let images = (0..n * IMAGE_LEN).map(|_| rng.random_range(0.0..1.0)).collect();
     let labels = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
     (images, labels)
 }
@@ -27,22 +25,12 @@ fn session(backend: Backend, objective: Objective, batch: usize, adam: AdamConfi
 #[test]
 fn three_training_steps_agree_on_cpu_and_gpu() {
     let s = seed(1234);
-    let objective = Objective::Joint {
-        lambda1: 1.0,
-        lambda2: 10.0,
-    };
-    let adam = AdamConfig {
-        lr: 1e-3,
-        ..AdamConfig::default()
-    };
+    let objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0 };
+    let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
     let mut cpu = session(Backend::cpu(), objective, 2, adam);
     let mut gpu_session = session(Backend::gpu(gpu()).unwrap(), objective, 2, adam);
     let initial = cpu.parameters().unwrap();
-    assert_eq!(
-        initial,
-        gpu_session.parameters().unwrap(),
-        "same seed, same initial parameters"
-    );
+    assert_eq!(initial, gpu_session.parameters().unwrap(), "same seed, same initial parameters");
     for step in 0..3 {
         let (images, labels) = batch(s + step, 2);
         for sess in [&mut cpu, &mut gpu_session] {
@@ -59,10 +47,7 @@ fn three_training_steps_agree_on_cpu_and_gpu() {
     assert_close(&c, &g, 1e-5, "parameters after 3 steps");
     let dc: Vec<f32> = c.iter().zip(&initial).map(|(a, b)| a - b).collect();
     let dg: Vec<f32> = g.iter().zip(&initial).map(|(a, b)| a - b).collect();
-    assert!(
-        dc.iter().any(|&d| d != 0.0),
-        "training must move the parameters"
-    );
+    assert!(dc.iter().any(|&d| d != 0.0), "training must move the parameters");
     assert_close(&dc, &dg, 1e-2, "parameter updates after 3 steps");
 }
 
@@ -91,14 +76,7 @@ fn checkpoints_round_trip_and_name_bad_tensors() {
     let dir = std::env::temp_dir().join(format!("autojoin-ckpt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("model.safetensors");
-    let net = nn::pilotnet(
-        1,
-        Objective::Joint {
-            lambda1: 1.0,
-            lambda2: 10.0,
-        },
-    )
-    .unwrap();
+    let net = nn::pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0 }).unwrap();
     let params = net.graph.params.clone();
     let values = params.initial_values(9);
     nn::save_safetensors(&path, &params, &values).unwrap();
@@ -111,9 +89,7 @@ fn checkpoints_round_trip_and_name_bad_tensors() {
     // And the other way round: a file without the decoder lacks tensors the network needs.
     let small_path = dir.join("small.safetensors");
     nn::save_safetensors(&small_path, &small, &small.initial_values(1)).unwrap();
-    let err = nn::load_safetensors(&small_path, &params)
-        .unwrap_err()
-        .to_string();
+    let err = nn::load_safetensors(&small_path, &params).unwrap_err().to_string();
     assert!(err.contains("tensor decoder.fc.weight is missing"), "{err}");
     // Garbage is an error, not a panic.
     std::fs::write(&path, b"not a checkpoint").unwrap();

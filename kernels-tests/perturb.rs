@@ -1,8 +1,6 @@
 //! The perturbation engine: GPU against the CPU reference, pixel by pixel, and its properties.
 
-use autojoin::ops::perturb::{
-    Perturb, SCHEDULE_WORDS, SPEC_WORDS, ScheduleSpecs, image_words, pack_images,
-};
+use autojoin::ops::perturb::{Perturb, SCHEDULE_WORDS, SPEC_WORDS, ScheduleSpecs, image_words, pack_images};
 use autojoin::ops::{Backend, DType, View};
 use autojoin::perturb::{Op, Schedule, Spec, combined, reference};
 use rand::{Rng, SeedableRng};
@@ -16,23 +14,15 @@ const WIDTH: usize = 37;
 
 fn random_images(seed: u64, n: usize) -> Vec<Vec<u8>> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    (0..n)
-        .map(|_| (0..HEIGHT * WIDTH * 3).map(|_| rng.random()).collect())
-        .collect()
+    (0..n).map(|_| (0..HEIGHT * WIDTH * 3).map(|_| rng.random()).collect()).collect()
 }
 
 /// Run one mixed batch through `Perturb` on a backend; returns (8-bit result, network input,
 /// clean target).
-fn run(
-    backend: &mut Backend,
-    images: &[Vec<u8>],
-    specs: &[Spec],
-) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
+fn run(backend: &mut Backend, images: &[Vec<u8>], specs: &[Spec]) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
     let n = images.len();
     let values = n * HEIGHT * WIDTH * 3;
-    let src = backend
-        .alloc(n * image_words(HEIGHT, WIDTH), DType::U32, "source")
-        .unwrap();
+    let src = backend.alloc(n * image_words(HEIGHT, WIDTH), DType::U32, "source").unwrap();
     let spec_buf = backend.alloc(n * SPEC_WORDS, DType::U32, "specs").unwrap();
     let bytes = backend.alloc(values, DType::U32, "bytes").unwrap();
     let network = backend.alloc(values, DType::F32, "network").unwrap();
@@ -41,15 +31,9 @@ fn run(
     backend.write_u32(src, 0, &pack_images(&refs)).unwrap();
     backend.write_u32(spec_buf, 0, &Spec::words(specs)).unwrap();
     // Poison the outputs: u32::MAX is no 8-bit value, NaN no pixel.
-    backend
-        .write_u32(bytes, 0, &vec![u32::MAX; values])
-        .unwrap();
-    backend
-        .write_f32(network, 0, &vec![f32::NAN; values])
-        .unwrap();
-    backend
-        .write_f32(clean, 0, &vec![f32::NAN; values])
-        .unwrap();
+    backend.write_u32(bytes, 0, &vec![u32::MAX; values]).unwrap();
+    backend.write_f32(network, 0, &vec![f32::NAN; values]).unwrap();
+    backend.write_f32(clean, 0, &vec![f32::NAN; values]).unwrap();
     let op = Perturb {
         batch: n,
         height: HEIGHT,
@@ -61,11 +45,7 @@ fn run(
         clean: Some(View::whole(clean)),
     };
     backend.execute(&[op.op()]).unwrap();
-    (
-        backend.read_u32(bytes).unwrap(),
-        backend.read_f32(network).unwrap(),
-        backend.read_f32(clean).unwrap(),
-    )
+    (backend.read_u32(bytes).unwrap(), backend.read_f32(network).unwrap(), backend.read_f32(clean).unwrap())
 }
 
 /// Every op at intensities {0, 0.02, 0.5, 1.0} and every Combined case, all in one mixed batch
@@ -99,20 +79,11 @@ fn every_op_matches_the_cpu_within_one_grey_level() {
             .map(|(&a, &b)| (a as i64 - b as i64).abs())
             .max()
             .unwrap();
-        assert!(
-            worst <= 1,
-            "{name}: GPU and CPU differ by {worst} grey levels ({})",
-            describe_seed(s)
-        );
-        assert!(
-            gpu_bytes[range.clone()].iter().all(|&v| v <= 255),
-            "{name}: unwritten or out-of-range output"
-        );
+        assert!(worst <= 1, "{name}: GPU and CPU differ by {worst} grey levels ({})", describe_seed(s));
+        assert!(gpu_bytes[range.clone()].iter().all(|&v| v <= 255), "{name}: unwritten or out-of-range output");
     }
     // The network input is the 8-bit result / 255 in CHW; the clean target is the source.
-    let to_chw = |hwc: &[u32], image: usize, c: usize, p: usize| {
-        hwc[image * per_image + 3 * p + c] as f32 / 255.0
-    };
+    let to_chw = |hwc: &[u32], image: usize, c: usize, p: usize| hwc[image * per_image + 3 * p + c] as f32 / 255.0;
     for image in [0, specs.len() - 1] {
         for p in [0, HEIGHT * WIDTH / 2, HEIGHT * WIDTH - 1] {
             for c in 0..3 {
@@ -134,27 +105,14 @@ fn the_schedule_kernel_matches_the_cpu_and_covers_every_op_per_block() {
     for (epoch, step) in [(0, 0), (3, 5)] {
         let mut results = Vec::new();
         for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
-            let sched = backend
-                .alloc(SCHEDULE_WORDS, DType::U32, "schedule")
-                .unwrap();
-            let specs = backend
-                .alloc(batch * SPEC_WORDS, DType::U32, "specs")
-                .unwrap();
-            backend
-                .write_u32(sched, 0, &schedule.words(epoch, step, batch as u32))
-                .unwrap();
-            let op = ScheduleSpecs {
-                schedule: View::whole(sched),
-                specs: View::whole(specs),
-                batch,
-            };
+            let sched = backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
+            let specs = backend.alloc(batch * SPEC_WORDS, DType::U32, "specs").unwrap();
+            backend.write_u32(sched, 0, &schedule.words(epoch, step, batch as u32)).unwrap();
+            let op = ScheduleSpecs { schedule: View::whole(sched), specs: View::whole(specs), batch };
             backend.execute(&[op.op()]).unwrap();
             results.push(backend.read_u32(specs).unwrap());
         }
-        assert_eq!(
-            results[0], results[1],
-            "GPU and CPU schedules differ at epoch {epoch} step {step}"
-        );
+        assert_eq!(results[0], results[1], "GPU and CPU schedules differ at epoch {epoch} step {step}");
     }
     // Every aligned block of 15 images in the epoch's stream holds all 15 ops; intensities lie
     // in [0, c).
@@ -171,10 +129,7 @@ fn the_schedule_kernel_matches_the_cpu_and_covers_every_op_per_block() {
     }
     assert!(stream.iter().all(|&(_, c, _)| (0.0..0.7).contains(&c)));
     let mean = stream.iter().map(|&(_, c, _)| c).sum::<f32>() / stream.len() as f32;
-    assert!(
-        (mean - 0.35).abs() < 0.03,
-        "intensities should be uniform on [0, 0.7): mean {mean}"
-    );
+    assert!((mean - 0.35).abs() < 0.03, "intensities should be uniform on [0, 0.7): mean {mean}");
 }
 
 /// A structured test image: gradients and stripes, so that blur and distortion change it.
@@ -198,20 +153,11 @@ fn mean_change(op: Op, a: &[u8], b: &[u8]) -> f64 {
     let channel = match op {
         Op::Darker(c) | Op::Lighter(c) if c >= 3 => c - 3,
         _ => {
-            return a
-                .iter()
-                .zip(b)
-                .map(|(&x, &y)| (x as f64 - y as f64).abs())
-                .sum::<f64>()
-                / a.len() as f64;
+            return a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).abs()).sum::<f64>() / a.len() as f64;
         }
     };
     let hsv = |p: &[u8]| rgb_to_hsv([p[0] as i32, p[1] as i32, p[2] as i32])[channel];
-    let total: f64 = a
-        .chunks_exact(3)
-        .zip(b.chunks_exact(3))
-        .map(|(p, q)| (hsv(p) - hsv(q)).abs() as f64)
-        .sum();
+    let total: f64 = a.chunks_exact(3).zip(b.chunks_exact(3)).map(|(p, q)| (hsv(p) - hsv(q)).abs() as f64).sum();
     total / (a.len() / 3) as f64
 }
 
@@ -223,22 +169,11 @@ fn colour_ops_at_zero_are_the_identity_and_change_grows_with_intensity() {
         if matches!(op, Op::Darker(_) | Op::Lighter(_)) {
             assert_eq!(at(0.0), img, "{} at 0 must be the identity", op.name());
         }
-        let changes: Vec<f64> = [0.0, 0.25, 0.5, 0.75, 1.0]
-            .iter()
-            .map(|&c| mean_change(op, &img, &at(c)))
-            .collect();
+        let changes: Vec<f64> = [0.0, 0.25, 0.5, 0.75, 1.0].iter().map(|&c| mean_change(op, &img, &at(c))).collect();
         for w in changes.windows(2) {
-            assert!(
-                w[1] >= w[0] - 0.05,
-                "{}: change {changes:?} does not grow with intensity",
-                op.name()
-            );
+            assert!(w[1] >= w[0] - 0.05, "{}: change {changes:?} does not grow with intensity", op.name());
         }
-        assert!(
-            changes[4] > changes[0] + 1.0,
-            "{}: intensity 1 barely changes the image: {changes:?}",
-            op.name()
-        );
+        assert!(changes[4] > changes[0] + 1.0, "{}: intensity 1 barely changes the image: {changes:?}", op.name());
     }
 }
 
@@ -246,18 +181,9 @@ fn colour_ops_at_zero_are_the_identity_and_change_grows_with_intensity() {
 fn level_intensities_give_the_design_parameters() {
     let params = |op: Op| op.levels().map(|c| op.spec(c));
     assert_eq!(params(Op::Blur).map(|s| s.blur_k), [7, 17, 37, 67, 107]);
-    assert_eq!(
-        params(Op::Noise).map(|s| s.noise_sigma.round() as u32),
-        [20, 50, 100, 150, 200]
-    );
-    assert_eq!(
-        params(Op::Distort).map(|s| s.distort as u32),
-        [1, 10, 50, 200, 500]
-    );
-    assert_eq!(
-        params(Op::Darker(0)).map(|s| s.amount[0]),
-        [0.02, 0.2, 0.5, 0.65, 1.0]
-    );
+    assert_eq!(params(Op::Noise).map(|s| s.noise_sigma.round() as u32), [20, 50, 100, 150, 200]);
+    assert_eq!(params(Op::Distort).map(|s| s.distort as u32), [1, 10, 50, 200, 500]);
+    assert_eq!(params(Op::Darker(0)).map(|s| s.amount[0]), [0.02, 0.2, 0.5, 0.65, 1.0]);
     // V darker stops at 10 (no black images); H lighter at 179.
     assert_eq!(Op::Darker(5).spec(1.0).target[5], 10.0);
     assert_eq!(Op::Lighter(3).spec(1.0).target[3], 179.0);

@@ -5,15 +5,8 @@ use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
 
 /// (outer, mid, inner): total sums short and long (the long one is split over workgroups),
 /// row sums, column sums (one invocation per output), and a conv-bias-like middle axis.
-const SHAPES: [(usize, usize, usize); 7] = [
-    (1, 1, 1),
-    (1, 1, 1_000_003),
-    (1, 37, 501),
-    (129, 4_161, 1),
-    (5, 3, 1_001),
-    (128, 24, 3_038),
-    (3, 7, 1),
-];
+const SHAPES: [(usize, usize, usize); 7] =
+    [(1, 1, 1), (1, 1, 1_000_003), (1, 37, 501), (129, 4_161, 1), (5, 3, 1_001), (128, 24, 3_038), (3, 7, 1)];
 
 #[test]
 fn sum_axis_matches_cpu() {
@@ -23,32 +16,12 @@ fn sum_axis_matches_cpu() {
                 seed(t as u64 * 2 + accumulate as u64),
                 &[
                     (outer * mid * inner + 2, Init::Random(-1.0, 1.0)),
-                    (
-                        mid + 1,
-                        if accumulate {
-                            Init::Random(-1.0, 1.0)
-                        } else {
-                            Init::Output
-                        },
-                    ),
+                    (mid + 1, if accumulate { Init::Random(-1.0, 1.0) } else { Init::Output }),
                 ],
             );
-            let op = Op::SumAxis(SumAxis {
-                x: p.at(0, 2),
-                out: p.at(1, 1),
-                outer,
-                mid,
-                inner,
-                scale: 0.5,
-                accumulate,
-            });
+            let op = Op::SumAxis(SumAxis { x: p.at(0, 2), out: p.at(1, 1), outer, mid, inner, scale: 0.5, accumulate });
             p.run(&[op]);
-            p.assert_close(
-                1,
-                1..mid + 1,
-                TOL,
-                &format!("sum {outer}x{mid}x{inner} accumulate={accumulate}"),
-            );
+            p.assert_close(1, 1..mid + 1, TOL, &format!("sum {outer}x{mid}x{inner} accumulate={accumulate}"));
         }
     }
 }

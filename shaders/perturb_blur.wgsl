@@ -1,8 +1,9 @@
 // Passes 2a and 2b of 3: separable Gaussian blur, horizontal then vertical, as OpenCV's
 // GaussianBlur(k, sigma = 0): sigma = 0.3 ((k - 1) / 2 - 1) + 0.8, weights exp(-j^2 / 2 sigma^2)
 // normalised to sum 1, border reflect-101 (repeated for kernels wider than the image). The
-// intermediate stays f32 (OpenCV does not round between its row and column filters). Images
-// with blur_k = 1 are copied.
+// intermediate stays f32 (OpenCV does not round between its row and column filters). The
+// vertical pass writes back into the colour pass's buffer, so images with blur_k = 1 (most of
+// a training batch) are skipped by both passes rather than copied twice.
 @group(0) @binding(0) var<uniform> shape: Shape;
 @group(0) @binding(1) var<storage, read> specs: array<Spec>;
 @group(0) @binding(2) var<storage, read> src: array<f32>;
@@ -33,12 +34,7 @@ fn perturb_blur(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
     let x = i32(pixel % shape.width);
     let k = specs[image].blur_k;
     let o = 3u * i;
-    if k <= 1u {
-        dst[o] = src[o];
-        dst[o + 1u] = src[o + 1u];
-        dst[o + 2u] = src[o + 2u];
-        return;
-    }
+    if k <= 1u { return; }
     let sigma = 0.3 * (f32(k - 1u) * 0.5 - 1.0) + 0.8;
     let scale = -0.5 / (sigma * sigma);
     let half = i32(k / 2u);

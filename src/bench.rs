@@ -160,8 +160,7 @@ fn cases() -> Vec<Case> {
             work: mm(100, 1152, 128),
             buffers: vec![128 * 1152, 128 * 100, 100 * 1152, 100],
             op: |v| {
-                let [dw, _] =
-                    fc1(&[v[0], v[2], v[3]]).backward_params(v[0], v[1], v[2], v[3], false);
+                let [dw, _] = fc1(&[v[0], v[2], v[3]]).backward_params(v[0], v[1], v[2], v[3], false);
                 dw
             },
         },
@@ -170,28 +169,13 @@ fn cases() -> Vec<Case> {
             shape: "128x50 -> 4160".into(),
             work: mm(128, 4160, 50),
             buffers: vec![128 * 50, 4160 * 50, 4160, 128 * 4160],
-            op: |v| {
-                Linear {
-                    batch: 128,
-                    inputs: 50,
-                    outputs: 4160,
-                    weight: v[1],
-                    bias: v[2],
-                }
-                .forward(v[0], v[3])
-            },
+            op: |v| Linear { batch: 128, inputs: 50, outputs: 4160, weight: v[1], bias: v[2] }.forward(v[0], v[3]),
         },
     ]
 }
 
 fn fc1(v: &[View]) -> Linear {
-    Linear {
-        batch: 128,
-        inputs: 1152,
-        outputs: 100,
-        weight: v[1],
-        bias: v[2],
-    }
+    Linear { batch: 128, inputs: 1152, outputs: 100, weight: v[1], bias: v[2] }
 }
 
 fn time_case(backend: &mut Backend, case: &Case, reps: usize) -> Result<f64> {
@@ -228,9 +212,7 @@ pub fn kernels(gpu: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFi
     let mut gpu = gpu;
     if let Some(b) = &gpu {
         if !b.is_gpu() {
-            return Err(Error::invalid(
-                "bench kernels needs a GPU backend for the GPU column",
-            ));
+            return Err(Error::invalid("bench kernels needs a GPU backend for the GPU column"));
         }
     }
     let mut figures = Vec::new();
@@ -239,11 +221,7 @@ pub fn kernels(gpu: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFi
             Some(b) => Some(time_case(b, &case, 7)?),
             None => None,
         };
-        let cpu_seconds = if with_cpu {
-            Some(time_case(&mut cpu, &case, 1)?)
-        } else {
-            None
-        };
+        let cpu_seconds = if with_cpu { Some(time_case(&mut cpu, &case, 1)?) } else { None };
         figures.push(KernelFigure {
             name: case.name.into(),
             shape: case.shape,
@@ -256,11 +234,7 @@ pub fn kernels(gpu: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFi
 }
 
 /// Matmul GFLOP/s of a square product under several tilings (for tuning on a new adapter).
-pub fn matmul_tilings(
-    backend: &mut Backend,
-    size: usize,
-    tilings: &[Tiling],
-) -> Result<Vec<(Tiling, f64)>> {
+pub fn matmul_tilings(backend: &mut Backend, size: usize, tilings: &[Tiling]) -> Result<Vec<(Tiling, f64)>> {
     let mut out = Vec::new();
     let mut ids = Vec::new();
     for _ in 0..3 {
@@ -272,11 +246,7 @@ pub fn matmul_tilings(
         return Err(Error::invalid("tiling needs a GPU backend"));
     };
     for &tiling in tilings {
-        let op = Matmul {
-            tiling: Some(tiling),
-            ..Matmul::new(ids[0], ids[1], ids[2], size, size, size)
-        }
-        .op();
+        let op = Matmul { tiling: Some(tiling), ..Matmul::new(ids[0], ids[1], ids[2], size, size, size) }.op();
         let program = backend.compile(&[op])?;
         let dispatches = program.dispatches();
         mem.gpu.time(&dispatches, 1)?;
@@ -308,16 +278,9 @@ fn warm_session(
     batch: usize,
 ) -> Result<crate::nn::Session> {
     use crate::nn::{IMAGE_LEN, Session, pilotnet};
-    let mut session = Session::new(
-        Backend::gpu(gpu.clone())?,
-        pilotnet(batch, objective)?,
-        1,
-        Default::default(),
-    )?;
+    let mut session = Session::new(Backend::gpu(gpu.clone())?, pilotnet(batch, objective)?, 1, Default::default())?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-    let images: Vec<f32> = (0..batch * IMAGE_LEN)
-        .map(|_| rng.random_range(0.0..1.0))
-        .collect();
+    let images: Vec<f32> = (0..batch * IMAGE_LEN).map(|_| rng.random_range(0.0..1.0)).collect();
     let labels: Vec<f32> = (0..batch).map(|_| rng.random_range(-1.0..1.0)).collect();
     session.set_images(&images, None)?;
     session.set_labels(&labels)?;
@@ -334,10 +297,7 @@ pub fn steps(
     batch: usize,
     reps: usize,
 ) -> Result<Vec<StepFigure>> {
-    let sessions = objectives
-        .iter()
-        .map(|&o| warm_session(gpu, o, batch))
-        .collect::<Result<Vec<_>>>()?;
+    let sessions = objectives.iter().map(|&o| warm_session(gpu, o, batch)).collect::<Result<Vec<_>>>()?;
     let mut samples = vec![Vec::new(); sessions.len()];
     for _ in 0..reps {
         for (session, times) in sessions.iter().zip(&mut samples) {
@@ -349,11 +309,7 @@ pub fn steps(
         .zip(samples)
         .map(|(session, times)| {
             let seconds = median(&times);
-            StepFigure {
-                seconds,
-                img_per_s: batch as f64 / seconds,
-                gflops: session.flops_per_step() / seconds / 1e9,
-            }
+            StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops: session.flops_per_step() / seconds / 1e9 }
         })
         .collect())
 }
@@ -372,4 +328,57 @@ pub fn step_profile(
         out.push((d.label().to_string(), median(&gpu.time(&[d], 3)?)));
     }
     Ok(out)
+}
+
+pub struct PerturbFigures {
+    pub gpu_seconds: Option<f64>,
+    pub cpu_seconds: f64,
+}
+
+/// Time of perturbing a mixed batch (the AutoJoin schedule at c = 1) of random 66x200 images:
+/// the GPU median of 5 after a warm-up, and one run of the CPU reference.
+pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures> {
+    use crate::ops::perturb::{Perturb, SPEC_WORDS, image_words};
+    let (h, w) = (66, 200);
+    let mut schedule = crate::perturb::Schedule::autojoin(1);
+    schedule.hi = 1.0;
+    let specs = crate::perturb::Spec::words(&schedule.specs(0, 0, batch as u32));
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let source: Vec<u32> = (0..batch * image_words(h, w)).map(|_| rng.random()).collect();
+    let time_on = |backend: &mut Backend, reps: usize| -> Result<f64> {
+        let src = backend.alloc(source.len(), DType::U32, "bench source")?;
+        let sp = backend.alloc(batch * SPEC_WORDS, DType::U32, "bench specs")?;
+        let net = backend.alloc(batch * h * w * 3, DType::F32, "bench network input")?;
+        let clean = backend.alloc(batch * h * w * 3, DType::F32, "bench clean")?;
+        backend.write_u32(src, 0, &source)?;
+        backend.write_u32(sp, 0, &specs)?;
+        let op = Perturb {
+            batch,
+            height: h,
+            width: w,
+            specs: View::whole(sp),
+            source: View::whole(src),
+            network: Some(View::whole(net)),
+            bytes: None,
+            clean: Some(View::whole(clean)),
+        };
+        let program = backend.compile(&[op.op()])?;
+        match backend {
+            Backend::Gpu(mem) => {
+                mem.gpu.time(&program.dispatches(), 1)?;
+                Ok(median(&mem.gpu.time(&program.dispatches(), reps)?))
+            }
+            Backend::Cpu(_) => {
+                let start = std::time::Instant::now();
+                backend.run(&program)?;
+                Ok(start.elapsed().as_secs_f64())
+            }
+        }
+    };
+    let gpu_seconds = match gpu {
+        Some(b) => Some(time_on(b, 5)?),
+        None => None,
+    };
+    let cpu_seconds = time_on(&mut Backend::cpu(), 1)?;
+    Ok(PerturbFigures { gpu_seconds, cpu_seconds })
 }

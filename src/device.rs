@@ -22,9 +22,7 @@ impl std::str::FromStr for DeviceChoice {
             "auto" => Ok(DeviceChoice::Auto),
             "gpu" => Ok(DeviceChoice::Gpu),
             "cpu" => Ok(DeviceChoice::Cpu),
-            other => Err(Error::invalid(format!(
-                "unknown device {other:?}: use cpu, gpu or auto"
-            ))),
+            other => Err(Error::invalid(format!("unknown device {other:?}: use cpu, gpu or auto"))),
         }
     }
 }

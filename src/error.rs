@@ -10,10 +10,7 @@ pub enum Error {
     /// The GPU reported a validation, out-of-memory or internal error.
     Gpu(String),
     /// A file could not be read or written.
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     /// Input that does not make sense (bad flag, bad shape, bad file content).
     Invalid(String),
 }
@@ -25,10 +22,7 @@ impl Error {
         Error::Invalid(msg.into())
     }
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io {
-            path: path.into(),
-            source,
-        }
+        Error::Io { path: path.into(), source }
     }
 }
 

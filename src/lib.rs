@@ -13,5 +13,6 @@ pub mod graph;
 pub mod nn;
 pub mod ops;
 pub mod perturb;
+pub mod plot;
 
 pub use error::{Error, Result};

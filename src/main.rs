@@ -1,5 +1,6 @@
 //! The `autojoin` command line: parses arguments and calls the library, nothing more.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -12,11 +13,7 @@ use autojoin::ops::matmul::Tiling;
 use autojoin::{Error, Result};
 
 #[derive(Parser)]
-#[command(
-    name = "autojoin",
-    version,
-    about = "AutoJoin robust steering models on the GPU"
-)]
+#[command(name = "autojoin", version, about = "AutoJoin robust steering models on the GPU")]
 struct Cli {
     /// Where to run: gpu, cpu (the reference backend) or auto (GPU when an adapter exists).
     #[arg(long, global = true, default_value = "auto")]
@@ -32,6 +29,27 @@ enum Command {
     /// Measure throughput.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Perturb an image with one op (or write the gallery of all 15).
+    Perturb {
+        /// Input image (PNG, JPEG, ...).
+        #[arg(long)]
+        image: PathBuf,
+        /// An op (r_darker ... v_lighter, noise, blur, distort) or combined_1 ... combined_6.
+        #[arg(long, required_unless_present = "gallery")]
+        op: Option<String>,
+        /// Write one labelled grid of the clean image and all 15 ops.
+        #[arg(long, conflicts_with = "op")]
+        gallery: bool,
+        /// Intensity in [0, 1.5] (the training range is [0, 1]).
+        #[arg(long, default_value_t = 0.5)]
+        intensity: f32,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -62,6 +80,13 @@ enum BenchCommand {
         #[arg(long)]
         profile: bool,
     },
+    /// Perturbed images/s at 66x200 for a mixed batch (every image its own op and intensity).
+    Perturb {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value_t = 128)]
+        batch_size: usize,
+    },
 }
 
 fn main() -> ExitCode {
@@ -78,17 +103,16 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info => info(cli.device),
-        Command::Bench(BenchCommand::Kernels {
-            json,
-            no_cpu,
-            tilings,
-        }) => bench_kernels(cli.device, json, !no_cpu, tilings),
-        Command::Bench(BenchCommand::Step {
-            json,
-            batch_size,
-            reps,
-            profile,
-        }) => bench_step(cli.device, json, batch_size, reps, profile),
+        Command::Bench(BenchCommand::Kernels { json, no_cpu, tilings }) => {
+            bench_kernels(cli.device, json, !no_cpu, tilings)
+        }
+        Command::Bench(BenchCommand::Step { json, batch_size, reps, profile }) => {
+            bench_step(cli.device, json, batch_size, reps, profile)
+        }
+        Command::Bench(BenchCommand::Perturb { json, batch_size }) => bench_perturb(cli.device, json, batch_size),
+        Command::Perturb { image, op, gallery, intensity, seed, out } => {
+            perturb(cli.device, &image, op.as_deref(), gallery, intensity, seed, &out)
+        }
     }
 }
 
@@ -103,19 +127,13 @@ fn info(device: DeviceChoice) -> Result<()> {
         return Ok(());
     }
     let chosen = adapter::choose(&adapters)?;
-    println!(
-        "using: adapter {chosen} ({})",
-        adapters[chosen].get_info().name
-    );
+    println!("using: adapter {chosen} ({})", adapters[chosen].get_info().name);
     Ok(())
 }
 
 fn print_adapter(index: usize, a: &AdapterSummary) {
     println!("adapter {index}: {}", a.name);
-    println!(
-        "  backend: {}, type: {}, driver: {}",
-        a.backend, a.device_type, a.driver
-    );
+    println!("  backend: {}, type: {}, driver: {}", a.backend, a.device_type, a.driver);
     println!(
         "  max storage binding: {} MiB, max buffer: {} MiB",
         a.max_storage_binding_size >> 20,
@@ -134,9 +152,7 @@ fn bench_kernels(device: DeviceChoice, json: bool, with_cpu: bool, tilings: bool
         DeviceChoice::Cpu => None,
         _ => Some(DeviceChoice::Gpu.open()?),
     };
-    let name = backend
-        .as_ref()
-        .map_or("none (--device cpu)".to_string(), |b| b.name());
+    let name = backend.as_ref().map_or("none (--device cpu)".to_string(), |b| b.name());
     if !json {
         eprintln!("benchmarking kernels on {name}");
     }
@@ -154,16 +170,10 @@ fn bench_kernels(device: DeviceChoice, json: bool, with_cpu: bool, tilings: bool
                 "wg": [t.wg_x, t.wg_y], "gflops": g
             })).collect::<Vec<_>>(),
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?
-        );
+        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?);
         return Ok(());
     }
-    println!(
-        "{:<28} {:<20} {:>12} {:>12} {:>9}",
-        "kernel", "shape", "gpu", "cpu ref", "unit"
-    );
+    println!("{:<28} {:<20} {:>12} {:>12} {:>9}", "kernel", "shape", "gpu", "cpu ref", "unit");
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     for f in &figures {
         println!(
@@ -176,10 +186,7 @@ fn bench_kernels(device: DeviceChoice, json: bool, with_cpu: bool, tilings: bool
         );
     }
     for (t, g) in &tiling_figures {
-        println!(
-            "matmul 512^3 workgroup {}x{}: {g:.2} GFLOP/s",
-            t.wg_x, t.wg_y
-        );
+        println!("matmul 512^3 workgroup {}x{}: {g:.2} GFLOP/s", t.wg_x, t.wg_y);
     }
     Ok(())
 }
@@ -191,41 +198,22 @@ fn candidate_tilings() -> Vec<Tiling> {
         .collect()
 }
 
-fn bench_step(
-    device: DeviceChoice,
-    json: bool,
-    batch: usize,
-    reps: usize,
-    profile: bool,
-) -> Result<()> {
+fn bench_step(device: DeviceChoice, json: bool, batch: usize, reps: usize, profile: bool) -> Result<()> {
     if device == DeviceChoice::Cpu {
-        return Err(Error::invalid(
-            "bench step times the GPU step; run it without --device cpu",
-        ));
+        return Err(Error::invalid("bench step times the GPU step; run it without --device cpu"));
     }
     if batch == 0 || reps == 0 {
         return Err(Error::invalid("--batch-size and --reps must be positive"));
     }
     let gpu = std::sync::Arc::new(autojoin::gpu::Gpu::new()?);
     if !json {
-        eprintln!(
-            "timing one training step at batch {batch} on {} ({} reps each)",
-            gpu.summary.name, reps
-        );
+        eprintln!("timing one training step at batch {batch} on {} ({} reps each)", gpu.summary.name, reps);
     }
-    let joint = Objective::Joint {
-        lambda1: 1.0,
-        lambda2: 10.0,
-    };
+    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0 };
     let figures = bench::steps(&gpu, &[Objective::Regression, joint], batch, reps)?;
     let (standard, autojoin) = (figures[0], figures[1]);
     let mut matmul_backend = autojoin::ops::Backend::gpu(gpu.clone())?;
-    let matmul = bench::matmul_tilings(
-        &mut matmul_backend,
-        512,
-        &[autojoin::ops::matmul::tiling_for(512, 512)],
-    )?[0]
-        .1;
+    let matmul = bench::matmul_tilings(&mut matmul_backend, 512, &[autojoin::ops::matmul::tiling_for(512, 512)])?[0].1;
     let per_image_ratio = autojoin.seconds / standard.seconds;
     if json {
         let report = serde_json::json!({
@@ -236,41 +224,73 @@ fn bench_step(
             "matmul_gflops": matmul,
             "autojoin_over_standard_time": per_image_ratio,
         });
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?
-        );
+        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?);
         return Ok(());
     }
-    println!(
-        "{:<10} {:>10} {:>10} {:>10}",
-        "graph", "ms/step", "img/s", "GFLOP/s"
-    );
+    println!("{:<10} {:>10} {:>10} {:>10}", "graph", "ms/step", "img/s", "GFLOP/s");
     for (name, f) in [("standard", standard), ("autojoin", autojoin)] {
-        println!(
-            "{name:<10} {:>10.1} {:>10.1} {:>10.2}",
-            f.seconds * 1e3,
-            f.img_per_s,
-            f.gflops
-        );
+        println!("{name:<10} {:>10.1} {:>10.1} {:>10.2}", f.seconds * 1e3, f.img_per_s, f.gflops);
     }
-    println!(
-        "matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x"
-    );
+    println!("matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x");
     if profile {
         let rows = bench::step_profile(&gpu, joint, batch)?;
         let total: f64 = rows.iter().map(|(_, s)| s).sum();
-        println!(
-            "\nAutoJoin step, dispatch by dispatch (total {:.1} ms):",
-            total * 1e3
-        );
+        println!("\nAutoJoin step, dispatch by dispatch (total {:.1} ms):", total * 1e3);
         for (i, (label, s)) in rows.iter().enumerate() {
-            println!(
-                "{i:>4} {label:<24} {:>9.2} ms {:>5.1}%",
-                s * 1e3,
-                100.0 * s / total
-            );
+            println!("{i:>4} {label:<24} {:>9.2} ms {:>5.1}%", s * 1e3, 100.0 * s / total);
         }
     }
+    Ok(())
+}
+
+fn perturb(
+    device: DeviceChoice,
+    image: &Path,
+    op: Option<&str>,
+    gallery: bool,
+    intensity: f32,
+    seed: u32,
+    out: &Path,
+) -> Result<()> {
+    use autojoin::perturb::{self, Named};
+    perturb::check_intensity(intensity)?;
+    let named = op.map(Named::parse).transpose()?;
+    let (width, height, pixels) = autojoin::plot::load_rgb(image)?;
+    let mut backend = device.open()?;
+    if gallery {
+        perturb::gallery(&mut backend, height, width, &pixels, intensity, seed)?.save_png(out)?;
+    } else {
+        let spec = named.expect("clap requires --op without --gallery").spec(intensity)?;
+        let spec = spec.with_noise_key(autojoin::perturb::rng::rng_key(seed, 0, 0));
+        let result = perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
+        autojoin::plot::save_rgb_png(out, width, height, &result[0])?;
+    }
+    eprintln!("wrote {}", out.display());
+    Ok(())
+}
+
+fn bench_perturb(device: DeviceChoice, json: bool, batch: usize) -> Result<()> {
+    let mut gpu = match device {
+        DeviceChoice::Cpu => None,
+        _ => Some(DeviceChoice::Gpu.open()?),
+    };
+    let figures = bench::perturb(gpu.as_mut(), batch)?;
+    if json {
+        let j = serde_json::json!({
+            "batch_size": batch,
+            "adapter": gpu.as_ref().map(|b| b.name()),
+            "gpu_img_per_s": figures.gpu_seconds.map(|s| batch as f64 / s),
+            "gpu_ms": figures.gpu_seconds.map(|s| s * 1e3),
+            "cpu_img_per_s": batch as f64 / figures.cpu_seconds,
+            "cpu_ms": figures.cpu_seconds * 1e3,
+        });
+        println!("{}", serde_json::to_string_pretty(&j).map_err(|e| Error::invalid(e.to_string()))?);
+        return Ok(());
+    }
+    if let Some(s) = figures.gpu_seconds {
+        println!("gpu: {:.1} ms per mixed batch of {batch} at 66x200, {:.0} images/s", s * 1e3, batch as f64 / s);
+    }
+    let s = figures.cpu_seconds;
+    println!("cpu reference: {:.1} ms per batch, {:.0} images/s", s * 1e3, batch as f64 / s);
     Ok(())
 }

@@ -3,10 +3,7 @@
 use std::process::Command;
 
 fn autojoin(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_autojoin"))
-        .args(args)
-        .output()
-        .expect("run autojoin")
+    Command::new(env!("CARGO_BIN_EXE_autojoin")).args(args).output().expect("run autojoin")
 }
 
 #[test]
@@ -17,37 +14,22 @@ fn info_with_the_cpu_backend_needs_no_gpu() {
         .env("WGPU_BACKEND", "noop")
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("CPU reference backend"));
 }
 
 #[test]
 fn info_without_an_adapter_fails_and_says_how_to_get_one() {
-    let out = Command::new(env!("CARGO_BIN_EXE_autojoin"))
-        .arg("info")
-        .env("WGPU_BACKEND", "noop")
-        .output()
-        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_autojoin")).arg("info").env("WGPU_BACKEND", "noop").output().unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains("mesa-vulkan-drivers") && stderr.contains("--device cpu"),
-        "{stderr}"
-    );
+    assert!(stderr.contains("mesa-vulkan-drivers") && stderr.contains("--device cpu"), "{stderr}");
 }
 
 #[test]
 fn info_names_the_adapter_it_uses() {
     let out = autojoin(&["info"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("using: adapter"), "{stdout}");
 }
@@ -57,4 +39,73 @@ fn an_unknown_device_is_refused() {
     let out = autojoin(&["--device", "tpu", "info"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("cpu, gpu or auto"));
+}
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("autojoin-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn write_test_png(path: &std::path::Path, width: u32, height: u32) {
+    let img =
+        image::RgbImage::from_fn(width, height, |x, y| image::Rgb([(x * 5) as u8, (y * 7) as u8, ((x + y) * 3) as u8]));
+    img.save(path).unwrap();
+}
+
+#[test]
+fn perturb_writes_an_image_of_the_input_size_and_the_gallery() {
+    let dir = temp_dir("perturb");
+    let input = dir.join("in.png");
+    write_test_png(&input, 45, 31);
+    let out = dir.join("blur.png");
+    let run = autojoin(&[
+        "perturb",
+        "--image",
+        input.to_str().unwrap(),
+        "--op",
+        "blur",
+        "--intensity",
+        "0.3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let img = image::open(&out).unwrap();
+    assert_eq!((img.width(), img.height()), (45, 31));
+    let original = image::open(&input).unwrap().to_rgb8();
+    assert_ne!(img.to_rgb8(), original, "blur must change the image");
+
+    let gallery = dir.join("gallery.png");
+    let run =
+        autojoin(&["perturb", "--image", input.to_str().unwrap(), "--gallery", "--out", gallery.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let g = image::open(&gallery).unwrap();
+    assert!(g.width() > 4 * 45 && g.height() > 4 * 31, "gallery is a 4x4 grid: {}x{}", g.width(), g.height());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn perturb_refuses_bad_requests_with_a_useful_message() {
+    let dir = temp_dir("perturb-bad");
+    let input = dir.join("in.png");
+    write_test_png(&input, 8, 8);
+    let out = dir.join("o.png");
+    let (i, o) = (input.to_str().unwrap(), out.to_str().unwrap());
+    let stderr = |args: &[&str]| {
+        let r = autojoin(args);
+        assert!(!r.status.success(), "{args:?} should fail");
+        String::from_utf8_lossy(&r.stderr).to_string()
+    };
+    let e = stderr(&["perturb", "--image", i, "--op", "sepia", "--out", o]);
+    assert!(e.contains("r_darker") && e.contains("combined_6"), "unknown ops list the valid ones: {e}");
+    let e = stderr(&["perturb", "--image", i, "--op", "noise", "--intensity", "2", "--out", o]);
+    assert!(e.contains("[0, 1.5]"), "{e}");
+    let missing = dir.join("missing.png");
+    let e = stderr(&["perturb", "--image", missing.to_str().unwrap(), "--op", "noise", "--out", o]);
+    assert!(e.contains("missing.png"), "an unreadable image names the file: {e}");
+    std::fs::write(dir.join("junk.png"), b"not an image").unwrap();
+    let e = stderr(&["perturb", "--image", dir.join("junk.png").to_str().unwrap(), "--op", "noise", "--out", o]);
+    assert!(e.contains("junk.png"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

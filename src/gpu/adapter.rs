@@ -28,9 +28,7 @@ impl AdapterSummary {
             name: info.name,
             backend: format!("{:?}", info.backend),
             device_type: format!("{:?}", info.device_type),
-            driver: format!("{} {}", info.driver, info.driver_info)
-                .trim()
-                .to_string(),
+            driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
             max_storage_binding_size: limits.max_storage_buffer_binding_size as u64,
             max_buffer_size: limits.max_buffer_size,
             max_workgroup_size: [
@@ -73,16 +71,10 @@ pub fn choose(adapters: &[wgpu::Adapter]) -> Result<usize> {
     }
     if let Ok(wanted) = std::env::var("WGPU_ADAPTER_NAME") {
         let wanted = wanted.to_lowercase();
-        return adapters
-            .iter()
-            .position(|a| a.get_info().name.to_lowercase().contains(&wanted))
-            .ok_or_else(|| {
-                let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
-                Error::NoAdapter(format!(
-                    "WGPU_ADAPTER_NAME={wanted:?} matches none of: {}",
-                    names.join(", ")
-                ))
-            });
+        return adapters.iter().position(|a| a.get_info().name.to_lowercase().contains(&wanted)).ok_or_else(|| {
+            let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+            Error::NoAdapter(format!("WGPU_ADAPTER_NAME={wanted:?} matches none of: {}", names.join(", ")))
+        });
     }
     let low_power = std::env::var("WGPU_POWER_PREF").is_ok_and(|p| p.eq_ignore_ascii_case("low"));
     // GL lacks features the kernels rely on and is slower; among equals keep the driver's order.
@@ -91,10 +83,7 @@ pub fn choose(adapters: &[wgpu::Adapter]) -> Result<usize> {
         .enumerate()
         .min_by_key(|(_, a)| {
             let info = a.get_info();
-            (
-                rank(info.device_type, low_power),
-                info.backend == wgpu::Backend::Gl,
-            )
+            (rank(info.device_type, low_power), info.backend == wgpu::Backend::Gl)
         })
         .map(|(i, _)| i)
         .expect("adapters is not empty"))

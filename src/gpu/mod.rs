@@ -69,9 +69,7 @@ pub fn linear_grid(count: u64) -> Result<[u32; 3]> {
     }
     let z = y.div_ceil(max);
     if z > max {
-        return Err(Error::invalid(format!(
-            "{count} workgroups do not fit one dispatch"
-        )));
+        return Err(Error::invalid(format!("{count} workgroups do not fit one dispatch")));
     }
     Ok([max as u32, max as u32, z as u32])
 }
@@ -95,12 +93,7 @@ impl Gpu {
         let instance = adapter::instance();
         let adapters = adapter::enumerate(&instance);
         let index = adapter::choose(&adapters)?;
-        Gpu::open(
-            adapters
-                .into_iter()
-                .nth(index)
-                .expect("chosen index is valid"),
-        )
+        Gpu::open(adapters.into_iter().nth(index).expect("chosen index is valid"))
     }
 
     /// Open a device on `adapter` with the adapter's full limits (wgpu's defaults cap a storage
@@ -109,11 +102,7 @@ impl Gpu {
         let summary = AdapterSummary::of(&adapter);
         let limits = adapter.limits();
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
-        let features = if timestamps {
-            wgpu::Features::TIMESTAMP_QUERY
-        } else {
-            wgpu::Features::empty()
-        };
+        let features = if timestamps { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("autojoin"),
             required_features: features,
@@ -171,14 +160,10 @@ impl Gpu {
     }
 
     fn check_size(&self, bytes: u64, what: &str) -> Result<()> {
-        if bytes > self.limits.max_buffer_size
-            || bytes > self.limits.max_storage_buffer_binding_size as u64
-        {
+        if bytes > self.limits.max_buffer_size || bytes > self.limits.max_storage_buffer_binding_size as u64 {
             return Err(Error::invalid(format!(
                 "{what} needs {bytes} bytes; {} allows at most {} per buffer and {} per binding",
-                self.summary.name,
-                self.limits.max_buffer_size,
-                self.limits.max_storage_buffer_binding_size
+                self.summary.name, self.limits.max_buffer_size, self.limits.max_storage_buffer_binding_size
             )));
         }
         Ok(())
@@ -192,9 +177,7 @@ impl Gpu {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
                 size,
-                usage: wgpu::BufferUsages::STORAGE
-                    | wgpu::BufferUsages::COPY_SRC
-                    | wgpu::BufferUsages::COPY_DST,
+                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             })
         })
@@ -209,12 +192,11 @@ impl Gpu {
 
     /// A uniform buffer holding one parameter struct.
     pub fn uniform<T: bytemuck::Pod>(&self, params: &T, label: &str) -> wgpu::Buffer {
-        self.device
-            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: bytemuck::bytes_of(params),
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            })
+        self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(label),
+            contents: bytemuck::bytes_of(params),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        })
     }
 
     /// Queue a host-to-device copy; it lands before the next submitted work runs.
@@ -252,9 +234,7 @@ impl Gpu {
             .recv()
             .map_err(|e| Error::Gpu(format!("readback: {e}")))?
             .map_err(|e| Error::Gpu(format!("readback: {e}")))?;
-        let view = slice
-            .get_mapped_range()
-            .map_err(|e| Error::Gpu(format!("readback: {e}")))?;
+        let view = slice.get_mapped_range().map_err(|e| Error::Gpu(format!("readback: {e}")))?;
         let data = bytemuck::cast_slice::<u8, T>(&view[..bytes as usize]).to_vec();
         drop(view);
         staging.unmap();
@@ -285,11 +265,10 @@ impl Gpu {
                 Some(m) => m.clone(),
                 None => {
                     let m = self.scoped(&format!("compiling shader {}", kernel.name), || {
-                        self.device
-                            .create_shader_module(wgpu::ShaderModuleDescriptor {
-                                label: Some(kernel.name),
-                                source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
-                            })
+                        self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                            label: Some(kernel.name),
+                            source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
+                        })
                     })?;
                     modules.insert(kernel.name, m.clone());
                     m
@@ -317,38 +296,29 @@ impl Gpu {
             .collect();
         let what = format!("building pipeline {}::{}", kernel.name, kernel.entry);
         let (pipeline, layout) = self.scoped(&what, || {
-            let layout = self
-                .device
-                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                    label: Some(kernel.name),
-                    entries: &entries,
-                });
-            let pipeline_layout =
-                self.device
-                    .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                        label: Some(kernel.name),
-                        bind_group_layouts: &[Some(&layout)],
-                        immediate_size: 0,
-                    });
-            let pipeline = self
-                .device
-                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(kernel.entry),
-                    layout: Some(&pipeline_layout),
-                    module: &module,
-                    entry_point: Some(kernel.entry),
-                    compilation_options: wgpu::PipelineCompilationOptions {
-                        constants: overrides,
-                        zero_initialize_workgroup_memory: false,
-                    },
-                    cache: None,
-                });
+            let layout = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(kernel.name),
+                entries: &entries,
+            });
+            let pipeline_layout = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(kernel.name),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
+            let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(kernel.entry),
+                layout: Some(&pipeline_layout),
+                module: &module,
+                entry_point: Some(kernel.entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants: overrides,
+                    zero_initialize_workgroup_memory: false,
+                },
+                cache: None,
+            });
             (Arc::new(pipeline), layout)
         })?;
-        self.pipelines
-            .lock()
-            .unwrap()
-            .insert(key, (pipeline.clone(), layout.clone()));
+        self.pipelines.lock().unwrap().insert(key, (pipeline.clone(), layout.clone()));
         Ok((pipeline, layout))
     }
 
@@ -370,19 +340,13 @@ impl Gpu {
             )));
         }
         if let Some(g) = groups.iter().find(|&&g| g > MAX_GROUPS_PER_DIM) {
-            return Err(Error::invalid(format!(
-                "{}: {g} workgroups in one dimension",
-                kernel.entry
-            )));
+            return Err(Error::invalid(format!("{}: {g} workgroups in one dimension", kernel.entry)));
         }
         let (pipeline, layout) = self.pipeline(kernel, overrides)?;
         let entries: Vec<wgpu::BindGroupEntry> = buffers
             .iter()
             .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry {
-                binding: i as u32,
-                resource: b.as_entire_binding(),
-            })
+            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
             .collect();
         let bind_group = self.scoped(&format!("binding buffers of {}", kernel.entry), || {
             self.device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -391,12 +355,7 @@ impl Gpu {
                 entries: &entries,
             })
         })?;
-        Ok(Dispatch {
-            pipeline,
-            bind_group,
-            groups,
-            label: kernel.entry,
-        })
+        Ok(Dispatch { pipeline, bind_group, groups, label: kernel.entry })
     }
 
     fn record(pass: &mut wgpu::ComputePass<'_>, dispatches: &[&Dispatch]) {
@@ -469,9 +428,5 @@ pub fn median(values: &[f64]) -> f64 {
     let mut v = values.to_vec();
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
+    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
 }

@@ -87,13 +87,7 @@ pub struct Graph {
 
 impl Graph {
     pub fn new(batch: usize) -> Graph {
-        Graph {
-            batch,
-            tensors: Vec::new(),
-            storages: 0,
-            nodes: Vec::new(),
-            params: ParamSet::default(),
-        }
+        Graph { batch, tensors: Vec::new(), storages: 0, nodes: Vec::new(), params: ParamSet::default() }
     }
 
     pub fn shape(&self, t: TensorId) -> &[usize] {
@@ -110,29 +104,14 @@ impl Graph {
             self.storages += 1;
             self.storages - 1
         });
-        self.tensors.push(TensorInfo {
-            shape,
-            storage,
-            wants_grad: false,
-        });
+        self.tensors.push(TensorInfo { shape, storage, wants_grad: false });
         TensorId(self.tensors.len() - 1)
     }
 
-    fn push(
-        &mut self,
-        name: &str,
-        layer: Layer,
-        inputs: Vec<TensorId>,
-        shape: Vec<usize>,
-    ) -> TensorId {
+    fn push(&mut self, name: &str, layer: Layer, inputs: Vec<TensorId>, shape: Vec<usize>) -> TensorId {
         let storage = matches!(layer, Layer::Reshape).then(|| self.tensors[inputs[0].0].storage);
         let output = self.tensor(shape, storage);
-        self.nodes.push(Node {
-            name: name.to_string(),
-            layer,
-            inputs,
-            output,
-        });
+        self.nodes.push(Node { name: name.to_string(), layer, inputs, output });
         output
     }
 
@@ -147,21 +126,9 @@ impl Graph {
 
     pub fn linear(&mut self, name: &str, x: TensorId, outputs: usize) -> TensorId {
         let inputs = self.sample_len(x);
-        let weight = self
-            .params
-            .add(&format!("{name}.weight"), &[outputs, inputs], inputs);
+        let weight = self.params.add(&format!("{name}.weight"), &[outputs, inputs], inputs);
         let bias = self.params.add(&format!("{name}.bias"), &[outputs], inputs);
-        self.push(
-            name,
-            Layer::Linear {
-                inputs,
-                outputs,
-                weight,
-                bias,
-            },
-            vec![x],
-            vec![outputs],
-        )
+        self.push(name, Layer::Linear { inputs, outputs, weight, bias }, vec![x], vec![outputs])
     }
 
     /// Conv2d with per-side padding `[top, bottom, left, right]`; x is `[ci, h, w]`.
@@ -175,25 +142,13 @@ impl Graph {
         pad: [usize; 4],
     ) -> Result<TensorId> {
         let &[ci, h, w] = self.shape(x) else {
-            return Err(Error::invalid(format!(
-                "{name}: conv input must be [c, h, w], got {:?}",
-                self.shape(x)
-            )));
+            return Err(Error::invalid(format!("{name}: conv input must be [c, h, w], got {:?}", self.shape(x))));
         };
         let geom = ConvGeom::conv(self.batch, ci, h, w, co, kernel, stride, pad)?;
         let fan_in = ci * kernel[0] * kernel[1];
-        let weight = self.params.add(
-            &format!("{name}.weight"),
-            &[co, ci, kernel[0], kernel[1]],
-            fan_in,
-        );
+        let weight = self.params.add(&format!("{name}.weight"), &[co, ci, kernel[0], kernel[1]], fan_in);
         let bias = self.params.add(&format!("{name}.bias"), &[co], fan_in);
-        Ok(self.push(
-            name,
-            Layer::Conv { geom, weight, bias },
-            vec![x],
-            vec![co, geom.oh, geom.ow],
-        ))
+        Ok(self.push(name, Layer::Conv { geom, weight, bias }, vec![x], vec![co, geom.oh, geom.ow]))
     }
 
     /// ConvTranspose2d as PyTorch defines it; weight `[ci, co, kh, kw]`.
@@ -208,54 +163,24 @@ impl Graph {
         output_padding: [usize; 2],
     ) -> Result<TensorId> {
         let &[ci, h, w] = self.shape(x) else {
-            return Err(Error::invalid(format!(
-                "{name}: input must be [c, h, w], got {:?}",
-                self.shape(x)
-            )));
+            return Err(Error::invalid(format!("{name}: input must be [c, h, w], got {:?}", self.shape(x))));
         };
-        let geom = ConvGeom::transposed(
-            self.batch,
-            ci,
-            h,
-            w,
-            co,
-            kernel,
-            stride,
-            padding,
-            output_padding,
-        )?;
+        let geom = ConvGeom::transposed(self.batch, ci, h, w, co, kernel, stride, padding, output_padding)?;
         // PyTorch's fan-in for ConvTranspose2d is weight.size(1) * kh * kw = co * kh * kw.
         let fan_in = co * kernel[0] * kernel[1];
-        let weight = self.params.add(
-            &format!("{name}.weight"),
-            &[ci, co, kernel[0], kernel[1]],
-            fan_in,
-        );
+        let weight = self.params.add(&format!("{name}.weight"), &[ci, co, kernel[0], kernel[1]], fan_in);
         let bias = self.params.add(&format!("{name}.bias"), &[co], fan_in);
-        Ok(self.push(
-            name,
-            Layer::ConvTranspose { geom, weight, bias },
-            vec![x],
-            vec![co, geom.h, geom.w],
-        ))
+        Ok(self.push(name, Layer::ConvTranspose { geom, weight, bias }, vec![x], vec![co, geom.h, geom.w]))
     }
 
     pub fn activation(&mut self, kind: Kind, x: TensorId) -> TensorId {
         let shape = self.shape(x).to_vec();
-        self.push(
-            &format!("{kind:?}").to_lowercase(),
-            Layer::Activation(kind),
-            vec![x],
-            shape,
-        )
+        self.push(&format!("{kind:?}").to_lowercase(), Layer::Activation(kind), vec![x], shape)
     }
 
     pub fn reshape(&mut self, x: TensorId, shape: &[usize]) -> Result<TensorId> {
         if shape.iter().product::<usize>() != self.sample_len(x) {
-            return Err(Error::invalid(format!(
-                "cannot reshape {:?} to {shape:?}",
-                self.shape(x)
-            )));
+            return Err(Error::invalid(format!("cannot reshape {:?} to {shape:?}", self.shape(x))));
         }
         Ok(self.push("reshape", Layer::Reshape, vec![x], shape.to_vec()))
     }
@@ -275,30 +200,18 @@ impl Graph {
                 self.shape(target)
             )));
         }
-        Ok(self.push(
-            name,
-            Layer::Loss { kind, weight },
-            vec![pred, target],
-            vec![1],
-        ))
+        Ok(self.push(name, Layer::Loss { kind, weight }, vec![pred, target], vec![1]))
     }
 
     /// Tensors through which a gradient flows: outputs of layers with parameters, of anything
     /// downstream of those, and inputs that asked for one.
     fn gradient_flags(&self) -> Vec<bool> {
-        let mut flows = self
-            .tensors
-            .iter()
-            .map(|t| t.wants_grad)
-            .collect::<Vec<_>>();
+        let mut flows = self.tensors.iter().map(|t| t.wants_grad).collect::<Vec<_>>();
         for node in &self.nodes {
-            let has_params = matches!(
-                node.layer,
-                Layer::Linear { .. } | Layer::Conv { .. } | Layer::ConvTranspose { .. }
-            );
+            let has_params =
+                matches!(node.layer, Layer::Linear { .. } | Layer::Conv { .. } | Layer::ConvTranspose { .. });
             let upstream = node.inputs.iter().any(|t| flows[t.0]);
-            if !matches!(node.layer, Layer::Loss { .. } | Layer::Input) && (has_params || upstream)
-            {
+            if !matches!(node.layer, Layer::Loss { .. } | Layer::Input) && (has_params || upstream) {
                 flows[node.output.0] = true;
             }
         }
@@ -321,12 +234,8 @@ impl Graph {
                 grads[t.storage] = Some(backend.alloc(len, DType::F32, "gradient")?);
             }
         }
-        let losses: Vec<TensorId> = self
-            .nodes
-            .iter()
-            .filter(|n| matches!(n.layer, Layer::Loss { .. }))
-            .map(|n| n.output)
-            .collect();
+        let losses: Vec<TensorId> =
+            self.nodes.iter().filter(|n| matches!(n.layer, Layer::Loss { .. })).map(|n| n.output).collect();
         let total = self.params.total().max(1);
         let buffers = ParamBuffers {
             params: backend.alloc(total, DType::F32, "parameters")?,
@@ -337,18 +246,8 @@ impl Graph {
             losses: backend.alloc(losses.len().max(1), DType::F32, "loss values")?,
         };
         backend.write_f32(buffers.params, 0, &self.params.initial_values(seed))?;
-        let values = values
-            .into_iter()
-            .map(|v| v.expect("every storage has a tensor"))
-            .collect();
-        Ok(Built {
-            graph: self,
-            values,
-            grads,
-            flows,
-            buffers,
-            losses,
-        })
+        let values = values.into_iter().map(|v| v.expect("every storage has a tensor")).collect();
+        Ok(Built { graph: self, values, grads, flows, buffers, losses })
     }
 }
 
@@ -399,10 +298,7 @@ impl Built {
 
     /// The slot of loss `t` in the loss-values buffer.
     pub fn loss_slot(&self, t: TensorId) -> Option<View> {
-        self.losses
-            .iter()
-            .position(|&l| l == t)
-            .map(|i| View::at(self.buffers.losses, i))
+        self.losses.iter().position(|&l| l == t).map(|i| View::at(self.buffers.losses, i))
     }
 
     /// The forward pass. Loss nodes write their value (added to the slot when
@@ -416,12 +312,7 @@ impl Built {
             let x = node.inputs.first().map(|&t| self.value(t));
             match &node.layer {
                 Layer::Input | Layer::Reshape => {}
-                Layer::Linear {
-                    inputs,
-                    outputs,
-                    weight,
-                    bias,
-                } => {
+                Layer::Linear { inputs, outputs, weight, bias } => {
                     let layer = Linear {
                         batch: b,
                         inputs: *inputs,
@@ -433,12 +324,7 @@ impl Built {
                 }
                 Layer::Conv { geom, weight, bias } => ops.push(ConvOp::op(
                     *geom,
-                    Pass::Forward {
-                        x: x.unwrap(),
-                        weight: self.param(*weight),
-                        bias: Some(self.param(*bias)),
-                        y,
-                    },
+                    Pass::Forward { x: x.unwrap(), weight: self.param(*weight), bias: Some(self.param(*bias)), y },
                     false,
                 )),
                 Layer::ConvTranspose { geom, weight, bias } => ops.push(ConvOp::op(
@@ -451,12 +337,7 @@ impl Built {
                     },
                     false,
                 )),
-                Layer::Activation(kind) => ops.push(Activation::forward(
-                    *kind,
-                    x.unwrap(),
-                    y,
-                    self.len(node.output),
-                )),
+                Layer::Activation(kind) => ops.push(Activation::forward(*kind, x.unwrap(), y, self.len(node.output))),
                 Layer::Loss { kind, weight } => {
                     let pred = node.inputs[0];
                     let grad = match (with_grads, self.grad(pred)) {
@@ -511,12 +392,7 @@ impl Built {
             let mut param_acc = |p: ParamId| !params_written.insert(p);
             match &node.layer {
                 Layer::Input | Layer::Reshape | Layer::Loss { .. } => {}
-                Layer::Linear {
-                    inputs,
-                    outputs,
-                    weight,
-                    bias,
-                } => {
+                Layer::Linear { inputs, outputs, weight, bias } => {
                     let layer = Linear {
                         batch: b,
                         inputs: *inputs,
@@ -542,30 +418,14 @@ impl Built {
                     let (acc_w, acc_b) = (param_acc(*weight), param_acc(*bias));
                     ops.push(ConvOp::op(
                         *geom,
-                        Pass::BackwardWeight {
-                            x,
-                            dy,
-                            dweight: self.param_grad(*weight),
-                        },
+                        Pass::BackwardWeight { x, dy, dweight: self.param_grad(*weight) },
                         acc_w,
                     ));
-                    ops.push(bias_grad(
-                        dy,
-                        self.param_grad(*bias),
-                        geom.n,
-                        geom.co,
-                        geom.oh * geom.ow,
-                        acc_b,
-                    ));
+                    ops.push(bias_grad(dy, self.param_grad(*bias), geom.n, geom.co, geom.oh * geom.ow, acc_b));
                     if let Some((dx, acc)) = dx(&mut written) {
                         ops.push(ConvOp::op(
                             *geom,
-                            Pass::BackwardInput {
-                                dy,
-                                weight: self.param(*weight),
-                                bias: None,
-                                dx,
-                            },
+                            Pass::BackwardInput { dy, weight: self.param(*weight), bias: None, dx },
                             acc,
                         ));
                     }
@@ -576,30 +436,14 @@ impl Built {
                     let (acc_w, acc_b) = (param_acc(*weight), param_acc(*bias));
                     ops.push(ConvOp::op(
                         *geom,
-                        Pass::BackwardWeight {
-                            x: dy,
-                            dy: x,
-                            dweight: self.param_grad(*weight),
-                        },
+                        Pass::BackwardWeight { x: dy, dy: x, dweight: self.param_grad(*weight) },
                         acc_w,
                     ));
-                    ops.push(bias_grad(
-                        dy,
-                        self.param_grad(*bias),
-                        geom.n,
-                        geom.ci,
-                        geom.h * geom.w,
-                        acc_b,
-                    ));
+                    ops.push(bias_grad(dy, self.param_grad(*bias), geom.n, geom.ci, geom.h * geom.w, acc_b));
                     if let Some((dx, acc)) = dx(&mut written) {
                         ops.push(ConvOp::op(
                             *geom,
-                            Pass::Forward {
-                                x: dy,
-                                weight: self.param(*weight),
-                                bias: None,
-                                y: dx,
-                            },
+                            Pass::Forward { x: dy, weight: self.param(*weight), bias: None, y: dx },
                             acc,
                         ));
                     }
@@ -638,23 +482,8 @@ impl Built {
     }
 }
 
-fn bias_grad(
-    dy: View,
-    dbias: View,
-    n: usize,
-    channels: usize,
-    pixels: usize,
-    accumulate: bool,
-) -> Op {
-    Op::SumAxis(SumAxis {
-        x: dy,
-        out: dbias,
-        outer: n,
-        mid: channels,
-        inner: pixels,
-        scale: 1.0,
-        accumulate,
-    })
+fn bias_grad(dy: View, dbias: View, n: usize, channels: usize, pixels: usize, accumulate: bool) -> Op {
+    Op::SumAxis(SumAxis { x: dy, out: dbias, outer: n, mid: channels, inner: pixels, scale: 1.0, accumulate })
 }
 
 #[cfg(test)]
@@ -680,9 +509,7 @@ mod tests {
         let d = g.linear("dec", z, 2 * 2 * 3);
         let d = g.activation(Kind::Relu, d);
         let d = g.reshape(d, &[2, 2, 3]).unwrap();
-        let d = g
-            .conv_transpose2d("deconv", d, 1, [3, 3], 2, [1, 1], [0, 1])
-            .unwrap();
+        let d = g.conv_transpose2d("deconv", d, 1, [3, 3], 2, [1, 1], [0, 1]).unwrap();
         let recon = g.activation(Kind::Sigmoid, d);
         assert_eq!(g.shape(recon), &[1, 3, 6]);
         let recon = g.reshape(recon, &[18]).unwrap();
@@ -691,28 +518,13 @@ mod tests {
 
         let mut backend = Backend::cpu();
         let built = g.build(&mut backend, 7).unwrap();
-        let wave = |n: usize, s: f32| {
-            (0..n)
-                .map(|i| ((i as f32 + 1.0) * s).sin())
-                .collect::<Vec<f32>>()
-        };
+        let wave = |n: usize, s: f32| (0..n).map(|i| ((i as f32 + 1.0) * s).sin()).collect::<Vec<f32>>();
         let x_len = built.len(x);
-        backend
-            .write_f32(built.value(x).buf, 0, &wave(x_len, 0.37))
-            .unwrap();
-        backend
-            .write_f32(built.value(label).buf, 0, &[0.3, -0.2])
-            .unwrap();
+        backend.write_f32(built.value(x).buf, 0, &wave(x_len, 0.37)).unwrap();
+        backend.write_f32(built.value(label).buf, 0, &[0.3, -0.2]).unwrap();
         let t_len = built.len(target);
         backend
-            .write_f32(
-                built.value(target).buf,
-                0,
-                &wave(t_len, 0.91)
-                    .iter()
-                    .map(|v| 0.5 + 0.4 * v)
-                    .collect::<Vec<_>>(),
-            )
+            .write_f32(built.value(target).buf, 0, &wave(t_len, 0.91).iter().map(|v| 0.5 + 0.4 * v).collect::<Vec<_>>())
             .unwrap();
 
         let mut ops = built.forward(true, false);
@@ -723,11 +535,7 @@ mod tests {
         let forward = built.forward(false, false);
         let loss = |b: &Backend| -> f64 {
             b.execute(&forward).unwrap();
-            b.read_f32(built.buffers.losses)
-                .unwrap()
-                .iter()
-                .map(|&v| v as f64)
-                .sum()
+            b.read_f32(built.buffers.losses).unwrap().iter().map(|&v| v as f64).sum()
         };
         let h = 1e-2f32;
         let mut check = |buf: BufId, analytic: &[f32], what: &str| {
@@ -743,10 +551,7 @@ mod tests {
                 backend.write_f32(buf, 0, &base).unwrap();
                 let numeric = (up - down) / (2.0 * h as f64);
                 let a = analytic[i] as f64;
-                assert!(
-                    (numeric - a).abs() <= 2e-3 + 2e-2 * a.abs(),
-                    "{what}[{i}]: analytic {a} numeric {numeric}"
-                );
+                assert!((numeric - a).abs() <= 2e-3 + 2e-2 * a.abs(), "{what}[{i}]: analytic {a} numeric {numeric}");
             }
         };
         check(built.buffers.params, &param_grads, "parameter gradient");

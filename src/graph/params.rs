@@ -28,13 +28,7 @@ impl ParamSet {
     pub fn add(&mut self, name: &str, shape: &[usize], fan_in: usize) -> ParamId {
         let offset = self.total();
         let len = shape.iter().product();
-        self.params.push(Param {
-            name: name.to_string(),
-            shape: shape.to_vec(),
-            offset,
-            len,
-            fan_in,
-        });
+        self.params.push(Param { name: name.to_string(), shape: shape.to_vec(), offset, len, fan_in });
         ParamId(self.params.len() - 1)
     }
 

@@ -12,16 +12,10 @@ use crate::graph::ParamSet;
 /// in the same folder, then a rename, so a crash never leaves a half-written checkpoint.
 pub fn save_safetensors(path: &Path, params: &ParamSet, values: &[f32]) -> Result<()> {
     if values.len() < params.total() {
-        return Err(Error::invalid(format!(
-            "{} values for {} parameters",
-            values.len(),
-            params.total()
-        )));
+        return Err(Error::invalid(format!("{} values for {} parameters", values.len(), params.total())));
     }
-    let bytes: Vec<Vec<u8>> = params
-        .iter()
-        .map(|(_, p)| bytemuck::cast_slice(&values[p.offset..p.offset + p.len]).to_vec())
-        .collect();
+    let bytes: Vec<Vec<u8>> =
+        params.iter().map(|(_, p)| bytemuck::cast_slice(&values[p.offset..p.offset + p.len]).to_vec()).collect();
     let views = params
         .iter()
         .zip(&bytes)
@@ -31,8 +25,7 @@ pub fn save_safetensors(path: &Path, params: &ParamSet, values: &[f32]) -> Resul
                 .map_err(|e| Error::invalid(format!("{}: {e}", p.name)))
         })
         .collect::<Result<Vec<_>>>()?;
-    let data = safetensors::serialize(views, None)
-        .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+    let data = safetensors::serialize(views, None).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
     crate::fsutil::write_atomic(path, &data)
 }
 
@@ -44,9 +37,9 @@ pub fn load_safetensors(path: &Path, params: &ParamSet) -> Result<Vec<f32>> {
         .map_err(|e| Error::invalid(format!("{}: not a safetensors file: {e}", path.display())))?;
     let mut values = vec![0.0f32; params.total()];
     for (_, p) in params.iter() {
-        let t = file.tensor(&p.name).map_err(|_| {
-            Error::invalid(format!("{}: tensor {} is missing", path.display(), p.name))
-        })?;
+        let t = file
+            .tensor(&p.name)
+            .map_err(|_| Error::invalid(format!("{}: tensor {} is missing", path.display(), p.name)))?;
         if t.dtype() != Dtype::F32 {
             return Err(Error::invalid(format!(
                 "{}: tensor {} is {:?}, expected F32",
@@ -64,22 +57,12 @@ pub fn load_safetensors(path: &Path, params: &ParamSet) -> Result<Vec<f32>> {
                 p.shape
             )));
         }
-        for (dst, chunk) in values[p.offset..p.offset + p.len]
-            .iter_mut()
-            .zip(t.data().chunks_exact(4))
-        {
+        for (dst, chunk) in values[p.offset..p.offset + p.len].iter_mut().zip(t.data().chunks_exact(4)) {
             *dst = f32::from_le_bytes(chunk.try_into().expect("chunks of 4"));
         }
     }
-    if let Some(extra) = file
-        .names()
-        .into_iter()
-        .find(|n| params.by_name(n).is_none())
-    {
-        return Err(Error::invalid(format!(
-            "{}: unexpected tensor {extra}",
-            path.display()
-        )));
+    if let Some(extra) = file.names().into_iter().find(|n| params.by_name(n).is_none()) {
+        return Err(Error::invalid(format!("{}: unexpected tensor {extra}", path.display())));
     }
     Ok(values)
 }

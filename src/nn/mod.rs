@@ -47,13 +47,9 @@ pub struct Net {
 /// PilotNet encoder (DESIGN §4): five convs and two linear layers, ELU after every layer.
 pub fn encoder(g: &mut Graph, x: TensorId) -> Result<TensorId> {
     let mut h = x;
-    for (name, co, k, stride) in [
-        ("conv1", 24, 5, 2),
-        ("conv2", 36, 5, 2),
-        ("conv3", 48, 5, 2),
-        ("conv4", 64, 3, 1),
-        ("conv5", 64, 3, 1),
-    ] {
+    for (name, co, k, stride) in
+        [("conv1", 24, 5, 2), ("conv2", 36, 5, 2), ("conv3", 48, 5, 2), ("conv4", 64, 3, 1), ("conv5", 64, 3, 1)]
+    {
         h = g.conv2d(name, h, co, [k, k], stride, [0; 4])?;
         h = g.activation(Kind::Elu, h);
     }
@@ -107,17 +103,7 @@ pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
         }
     };
     let regression_loss = g.loss("regression_loss", LossKind::L1, lambda2, angle, label)?;
-    Ok(Net {
-        graph: g,
-        image,
-        label,
-        clean,
-        z,
-        angle,
-        reconstruction,
-        regression_loss,
-        reconstruction_loss,
-    })
+    Ok(Net { graph: g, image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss })
 }
 
 #[cfg(test)]
@@ -127,14 +113,7 @@ mod tests {
     /// Every intermediate shape of DESIGN §4, and PyTorch's parameter names and layouts.
     #[test]
     fn pilotnet_shapes_and_parameter_names() {
-        let net = pilotnet(
-            4,
-            Objective::Joint {
-                lambda1: 1.0,
-                lambda2: 10.0,
-            },
-        )
-        .unwrap();
+        let net = pilotnet(4, Objective::Joint { lambda1: 1.0, lambda2: 10.0 }).unwrap();
         let g = &net.graph;
         let shapes: Vec<(String, Vec<usize>)> = g
             .nodes
@@ -165,19 +144,10 @@ mod tests {
             ("decoder.deconv3", vec![8, 33, 99]),
             ("decoder.deconv4", vec![3, 66, 200]),
         ];
-        let got: Vec<(&str, Vec<usize>)> = shapes
-            .iter()
-            .map(|(n, s)| (n.as_str(), s.clone()))
-            .collect();
+        let got: Vec<(&str, Vec<usize>)> = shapes.iter().map(|(n, s)| (n.as_str(), s.clone())).collect();
         assert_eq!(got, expected);
         assert_eq!(g.shape(net.z), &[LATENT]);
-        let p = |name: &str| {
-            g.params
-                .by_name(name)
-                .unwrap_or_else(|| panic!("{name}"))
-                .shape
-                .clone()
-        };
+        let p = |name: &str| g.params.by_name(name).unwrap_or_else(|| panic!("{name}")).shape.clone();
         assert_eq!(p("conv1.weight"), vec![24, 3, 5, 5]);
         assert_eq!(p("conv5.bias"), vec![64]);
         assert_eq!(p("fc1.weight"), vec![100, 1152]);
@@ -192,24 +162,12 @@ mod tests {
     fn regression_net_has_no_decoder() {
         let net = pilotnet(2, Objective::Regression).unwrap();
         assert!(net.reconstruction.is_none() && net.clean.is_none());
-        assert!(
-            net.graph
-                .params
-                .iter()
-                .all(|(_, p)| !p.name.starts_with("decoder."))
-        );
+        assert!(net.graph.params.iter().all(|(_, p)| !p.name.starts_with("decoder.")));
     }
 
     #[test]
     fn initialisation_follows_pytorch_bounds_and_the_seed() {
-        let net = pilotnet(
-            1,
-            Objective::Joint {
-                lambda1: 1.0,
-                lambda2: 10.0,
-            },
-        )
-        .unwrap();
+        let net = pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0 }).unwrap();
         let params = &net.graph.params;
         let a = params.initial_values(3);
         assert_eq!(a, params.initial_values(3));
@@ -217,24 +175,13 @@ mod tests {
         for (_, p) in params.iter() {
             let bound = 1.0 / (p.fan_in as f32).sqrt();
             let values = &a[p.offset..p.offset + p.len];
-            assert!(
-                values.iter().all(|v| v.abs() <= bound),
-                "{} exceeds ±{bound}",
-                p.name
-            );
+            assert!(values.iter().all(|v| v.abs() <= bound), "{} exceeds ±{bound}", p.name);
             // Drawn uniformly: the largest magnitude comes close to the bound on big tensors.
             if p.len > 1000 {
-                assert!(
-                    values.iter().any(|v| v.abs() > 0.9 * bound),
-                    "{} looks too narrow",
-                    p.name
-                );
+                assert!(values.iter().any(|v| v.abs() > 0.9 * bound), "{} looks too narrow", p.name);
             }
         }
         // ConvTranspose2d fan-in is weight.size(1) * kh * kw (out channels), as in PyTorch.
-        assert_eq!(
-            params.by_name("decoder.deconv1.weight").unwrap().fan_in,
-            32 * 9
-        );
+        assert_eq!(params.by_name("decoder.deconv1.weight").unwrap().fan_in, 32 * 9);
     }
 }

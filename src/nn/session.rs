@@ -63,15 +63,7 @@ impl Session {
         );
         let train = backend.compile(&step_ops)?;
         let evaluate = backend.compile(&built.forward(false, true))?;
-        Ok(Session {
-            net: tensors,
-            built,
-            backend,
-            adam,
-            train,
-            evaluate,
-            step: 0,
-        })
+        Ok(Session { net: tensors, built, backend, adam, train, evaluate, step: 0 })
     }
 
     pub fn batch(&self) -> usize {
@@ -95,10 +87,7 @@ impl Session {
     fn write(&mut self, t: TensorId, data: &[f32]) -> Result<()> {
         let expected = self.built.len(t);
         if data.len() != expected {
-            return Err(Error::invalid(format!(
-                "expected {expected} values for the batch, got {}",
-                data.len()
-            )));
+            return Err(Error::invalid(format!("expected {expected} values for the batch, got {}", data.len())));
         }
         self.backend.write_f32(self.built.value(t).buf, 0, data)
     }
@@ -107,8 +96,7 @@ impl Session {
     pub fn train_step(&mut self) -> Result<()> {
         self.step += 1;
         let scalars = self.adam.step_scalars(self.step);
-        self.backend
-            .write_f32(self.built.buffers.scalars, 0, &scalars)?;
+        self.backend.write_f32(self.built.buffers.scalars, 0, &scalars)?;
         self.backend.run(&self.train)
     }
 
@@ -126,16 +114,12 @@ impl Session {
     pub fn losses(&self) -> Result<(f32, Option<f32>)> {
         let values = self.backend.read_f32(self.built.buffers.losses)?;
         let slot = |t: TensorId| self.built.loss_slot(t).map(|v| values[v.offset]);
-        Ok((
-            slot(self.net.regression_loss).unwrap_or(0.0),
-            self.net.reconstruction_loss.and_then(slot),
-        ))
+        Ok((slot(self.net.regression_loss).unwrap_or(0.0), self.net.reconstruction_loss.and_then(slot)))
     }
 
     pub fn reset_losses(&mut self) -> Result<()> {
         let n = self.backend.len(self.built.buffers.losses);
-        self.backend
-            .write_f32(self.built.buffers.losses, 0, &vec![0.0; n])
+        self.backend.write_f32(self.built.buffers.losses, 0, &vec![0.0; n])
     }
 
     pub fn read(&self, t: TensorId) -> Result<Vec<f32>> {
@@ -168,9 +152,7 @@ impl Session {
         for node in &g.nodes {
             let input_grad = node.inputs.first().is_some_and(|&t| self.built.has_grad(t));
             let per_pass = match &node.layer {
-                Layer::Linear {
-                    inputs, outputs, ..
-                } => g.batch * inputs * outputs,
+                Layer::Linear { inputs, outputs, .. } => g.batch * inputs * outputs,
                 Layer::Conv { geom, .. } | Layer::ConvTranspose { geom, .. } => geom.macs(),
                 _ => 0,
             };

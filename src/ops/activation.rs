@@ -7,20 +7,10 @@ use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATION];
-const BINDINGS: &[Access] = &[
-    Access::Uniform,
-    Access::Read,
-    Access::Read,
-    Access::ReadWrite,
-];
+const BINDINGS: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite];
 
 const fn kernel(entry: &'static str) -> Kernel {
-    Kernel {
-        name: "activation",
-        sources: SOURCES,
-        entry,
-        bindings: BINDINGS,
-    }
+    Kernel { name: "activation", sources: SOURCES, entry, bindings: BINDINGS }
 }
 
 pub static ELU_FORWARD: Kernel = kernel("elu_forward");
@@ -29,14 +19,8 @@ pub static SIGMOID_FORWARD: Kernel = kernel("sigmoid_forward");
 pub static ELU_BACKWARD: Kernel = kernel("elu_backward");
 pub static RELU_BACKWARD: Kernel = kernel("relu_backward");
 pub static SIGMOID_BACKWARD: Kernel = kernel("sigmoid_backward");
-pub static KERNELS: [&Kernel; 6] = [
-    &ELU_FORWARD,
-    &RELU_FORWARD,
-    &SIGMOID_FORWARD,
-    &ELU_BACKWARD,
-    &RELU_BACKWARD,
-    &SIGMOID_BACKWARD,
-];
+pub static KERNELS: [&Kernel; 6] =
+    [&ELU_FORWARD, &RELU_FORWARD, &SIGMOID_FORWARD, &ELU_BACKWARD, &RELU_BACKWARD, &SIGMOID_BACKWARD];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Kind {
@@ -100,20 +84,10 @@ pub struct Activation {
 
 impl Activation {
     pub fn forward(kind: Kind, x: View, out: View, n: usize) -> Op {
-        Op::Activation(Activation {
-            kind,
-            direction: Direction::Forward { x },
-            out,
-            n,
-        })
+        Op::Activation(Activation { kind, direction: Direction::Forward { x }, out, n })
     }
     pub fn backward(kind: Kind, y: View, dy: View, dx: View, n: usize, accumulate: bool) -> Op {
-        Op::Activation(Activation {
-            kind,
-            direction: Direction::Backward { y, dy, accumulate },
-            out: dx,
-            n,
-        })
+        Op::Activation(Activation { kind, direction: Direction::Backward { y, dy, accumulate }, out: dx, n })
     }
 }
 
@@ -164,15 +138,9 @@ impl OpImpl for Activation {
             (Direction::Forward { x }, Kind::Elu) => (&ELU_FORWARD, x, None, false),
             (Direction::Forward { x }, Kind::Relu) => (&RELU_FORWARD, x, None, false),
             (Direction::Forward { x }, Kind::Sigmoid) => (&SIGMOID_FORWARD, x, None, false),
-            (Direction::Backward { y, dy, accumulate }, Kind::Elu) => {
-                (&ELU_BACKWARD, y, Some(dy), accumulate)
-            }
-            (Direction::Backward { y, dy, accumulate }, Kind::Relu) => {
-                (&RELU_BACKWARD, y, Some(dy), accumulate)
-            }
-            (Direction::Backward { y, dy, accumulate }, Kind::Sigmoid) => {
-                (&SIGMOID_BACKWARD, y, Some(dy), accumulate)
-            }
+            (Direction::Backward { y, dy, accumulate }, Kind::Elu) => (&ELU_BACKWARD, y, Some(dy), accumulate),
+            (Direction::Backward { y, dy, accumulate }, Kind::Relu) => (&RELU_BACKWARD, y, Some(dy), accumulate),
+            (Direction::Backward { y, dy, accumulate }, Kind::Sigmoid) => (&SIGMOID_BACKWARD, y, Some(dy), accumulate),
         };
         let params = Params {
             n: u32_of(self.n, "n")?,
@@ -187,12 +155,7 @@ impl OpImpl for Activation {
         let d = mem.gpu.dispatch(
             kernel,
             &[],
-            &[
-                &uniform,
-                mem.buffer(x.buf),
-                dy_buf,
-                mem.buffer(self.out.buf),
-            ],
+            &[&uniform, mem.buffer(x.buf), dy_buf, mem.buffer(self.out.buf)],
             linear_groups(self.n)?,
         )?;
         Ok(vec![d])

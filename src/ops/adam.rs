@@ -8,14 +8,7 @@ pub static ADAM: Kernel = Kernel {
     name: "adam",
     sources: &[shaders::INDEX, shaders::ADAM],
     entry: "adam",
-    bindings: &[
-        Access::Uniform,
-        Access::Read,
-        Access::Read,
-        Access::ReadWrite,
-        Access::ReadWrite,
-        Access::ReadWrite,
-    ],
+    bindings: &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
 };
 pub static KERNELS: [&Kernel; 1] = [&ADAM];
 
@@ -31,12 +24,7 @@ pub struct AdamConfig {
 impl Default for AdamConfig {
     /// DESIGN §4: lr 1e-4, betas (0.9, 0.999), eps 1e-8.
     fn default() -> Self {
-        AdamConfig {
-            lr: 1e-4,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-        }
+        AdamConfig { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
     }
 }
 
@@ -44,11 +32,7 @@ impl AdamConfig {
     /// The per-step scalars `[lr, 1 - beta1^t, 1 - beta2^t]` for step `t` (from 1).
     pub fn step_scalars(&self, t: u64) -> [f32; 3] {
         let t = t as i32;
-        [
-            self.lr,
-            (1.0 - (self.beta1 as f64).powi(t)) as f32,
-            (1.0 - (self.beta2 as f64).powi(t)) as f32,
-        ]
+        [self.lr, (1.0 - (self.beta1 as f64).powi(t)) as f32, (1.0 - (self.beta2 as f64).powi(t)) as f32]
     }
 }
 
@@ -85,13 +69,7 @@ struct Params {
 
 impl OpImpl for Adam {
     fn extents(&self) -> Vec<(View, usize)> {
-        vec![
-            (self.params, self.n),
-            (self.grads, self.n),
-            (self.m, self.n),
-            (self.v, self.n),
-            (self.scalars, 3),
-        ]
+        vec![(self.params, self.n), (self.grads, self.n), (self.m, self.n), (self.v, self.n), (self.scalars, 3)]
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
@@ -114,9 +92,7 @@ impl OpImpl for Adam {
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         // m and v share one offset so that the kernel needs one; the layout guarantees it.
         if self.m.offset != self.v.offset {
-            return Err(crate::Error::invalid(
-                "Adam moments m and v must sit at the same offset",
-            ));
+            return Err(crate::Error::invalid("Adam moments m and v must sit at the same offset"));
         }
         let params = Params {
             n: u32_of(self.n, "parameter count")?,
@@ -137,11 +113,6 @@ impl OpImpl for Adam {
             mem.buffer(self.m.buf),
             mem.buffer(self.v.buf),
         ];
-        Ok(vec![mem.gpu.dispatch(
-            &ADAM,
-            &[],
-            &buffers,
-            linear_groups(self.n)?,
-        )?])
+        Ok(vec![mem.gpu.dispatch(&ADAM, &[], &buffers, linear_groups(self.n)?)?])
     }
 }

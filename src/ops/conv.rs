@@ -13,13 +13,7 @@ use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
 
-const BINDINGS: &[Access] = &[
-    Access::Uniform,
-    Access::Read,
-    Access::Read,
-    Access::Read,
-    Access::ReadWrite,
-];
+const BINDINGS: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::Read, Access::ReadWrite];
 
 pub static FORWARD: Kernel = Kernel {
     name: "conv_forward",
@@ -84,20 +78,7 @@ impl ConvGeom {
         }
         let oh = (h + top + bottom - kh) / stride + 1;
         let ow = (w + left + right - kw) / stride + 1;
-        Ok(ConvGeom {
-            n,
-            ci,
-            h,
-            w,
-            co,
-            kh,
-            kw,
-            stride,
-            pad_top: top as isize,
-            pad_left: left as isize,
-            oh,
-            ow,
-        })
+        Ok(ConvGeom { n, ci, h, w, co, kh, kw, stride, pad_top: top as isize, pad_left: left as isize, oh, ow })
     }
 
     /// The convolution whose input gradient is a ConvTranspose2d from `[n, ci, h, w]` with
@@ -117,22 +98,17 @@ impl ConvGeom {
     ) -> Result<ConvGeom> {
         let [kh, kw] = kernel;
         let out = |size: usize, k: usize, p: usize, op: usize| -> Option<usize> {
-            ((size - 1) * stride + k + op)
-                .checked_sub(2 * p)
-                .filter(|&v| v > 0)
+            ((size - 1) * stride + k + op).checked_sub(2 * p).filter(|&v| v > 0)
         };
         if stride == 0 || h == 0 || w == 0 || output_padding.iter().any(|&op| op >= stride.max(1)) {
             return Err(Error::invalid(format!(
                 "transposed conv: stride {stride} and output padding {output_padding:?} (must be below the stride)"
             )));
         }
-        let (Some(th), Some(tw)) = (
-            out(h, kh, padding[0], output_padding[0]),
-            out(w, kw, padding[1], output_padding[1]),
-        ) else {
-            return Err(Error::invalid(format!(
-                "transposed conv of {h}x{w} with padding {padding:?} has no output"
-            )));
+        let (Some(th), Some(tw)) =
+            (out(h, kh, padding[0], output_padding[0]), out(w, kw, padding[1], output_padding[1]))
+        else {
+            return Err(Error::invalid(format!("transposed conv of {h}x{w} with padding {padding:?} has no output")));
         };
         Ok(ConvGeom {
             n,
@@ -192,8 +168,7 @@ impl ConvGeom {
                                     continue;
                                 };
                                 for kx in 0..self.kw {
-                                    let Some(ix) = self.source(ox, kx, self.pad_left, self.w)
-                                    else {
+                                    let Some(ix) = self.source(ox, kx, self.pad_left, self.w) else {
                                         continue;
                                     };
                                     let x_index = ((b * self.ci + i) * self.h + iy) * self.w + ix;
@@ -261,19 +236,9 @@ impl ConvParams {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Pass {
     /// y (+)= conv(x, weight) (+ bias[co])
-    Forward {
-        x: View,
-        weight: View,
-        bias: Option<View>,
-        y: View,
-    },
+    Forward { x: View, weight: View, bias: Option<View>, y: View },
     /// dx (+)= conv_input_grad(dy, weight) (+ bias[ci]: a transposed conv's forward)
-    BackwardInput {
-        dy: View,
-        weight: View,
-        bias: Option<View>,
-        dx: View,
-    },
+    BackwardInput { dy: View, weight: View, bias: Option<View>, dx: View },
     /// dweight (+)= conv_weight_grad(x, dy)
     BackwardWeight { x: View, dy: View, dweight: View },
 }
@@ -287,11 +252,7 @@ pub struct ConvOp {
 
 impl ConvOp {
     pub fn op(geom: ConvGeom, pass: Pass, accumulate: bool) -> Op {
-        Op::Conv(ConvOp {
-            geom,
-            pass,
-            accumulate,
-        })
+        Op::Conv(ConvOp { geom, pass, accumulate })
     }
 }
 
@@ -304,12 +265,7 @@ impl OpImpl for ConvOp {
                 e.extend(bias.map(|b| (b, g.co)));
                 e
             }
-            Pass::BackwardInput {
-                dy,
-                weight,
-                bias,
-                dx,
-            } => {
+            Pass::BackwardInput { dy, weight, bias, dx } => {
                 let mut e = vec![(dy, g.y_len()), (weight, g.weight_len()), (dx, g.x_len())];
                 e.extend(bias.map(|b| (b, g.ci)));
                 e
@@ -331,26 +287,17 @@ impl OpImpl for ConvOp {
                 g.for_each_tap(|xi, yi, wi| r[yi] += w[wi] * x[xi]);
                 if let Some(bias) = bias.map(|b| slice(b, g.co)) {
                     let pixels = g.oh * g.ow;
-                    r.iter_mut()
-                        .enumerate()
-                        .for_each(|(i, v)| *v += bias[(i / pixels) % g.co]);
+                    r.iter_mut().enumerate().for_each(|(i, v)| *v += bias[(i / pixels) % g.co]);
                 }
                 (y, g.y_len(), r)
             }
-            Pass::BackwardInput {
-                dy,
-                weight,
-                bias,
-                dx,
-            } => {
+            Pass::BackwardInput { dy, weight, bias, dx } => {
                 let (dy, w) = (slice(dy, g.y_len()), slice(weight, g.weight_len()));
                 let mut r = vec![0.0f32; g.x_len()];
                 g.for_each_tap(|xi, yi, wi| r[xi] += w[wi] * dy[yi]);
                 if let Some(bias) = bias.map(|b| slice(b, g.ci)) {
                     let pixels = g.h * g.w;
-                    r.iter_mut()
-                        .enumerate()
-                        .for_each(|(i, v)| *v += bias[(i / pixels) % g.ci]);
+                    r.iter_mut().enumerate().for_each(|(i, v)| *v += bias[(i / pixels) % g.ci]);
                 }
                 (dx, g.x_len(), r)
             }
@@ -384,11 +331,7 @@ impl OpImpl for ConvOp {
         // Input-gradient taps reach past the edges of dy whatever the padding.
         let padded = |checked_always: bool| (checked_always || !g.taps_inside()) as u32 as f64;
         let overrides = |t: Tiling, checked_always: bool| {
-            [
-                ("WG_X", t.wg_x as f64),
-                ("WG_Y", t.wg_y as f64),
-                ("PADDED", padded(checked_always)),
-            ]
+            [("WG_X", t.wg_x as f64), ("WG_Y", t.wg_y as f64), ("PADDED", padded(checked_always))]
         };
         let off = |v: View| u32_of(v.offset, "offset");
         match self.pass {
@@ -399,56 +342,26 @@ impl OpImpl for ConvOp {
                 let t = tiling_for(g.co, g.n * g.oh * g.ow);
                 let uniform = mem.gpu.uniform(&params, "conv_forward");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
-                let buffers = [
-                    &uniform,
-                    mem.buffer(x.buf),
-                    mem.buffer(weight.buf),
-                    bias,
-                    mem.buffer(y.buf),
-                ];
+                let buffers = [&uniform, mem.buffer(x.buf), mem.buffer(weight.buf), bias, mem.buffer(y.buf)];
                 let groups = grid(t, g.n * g.oh * g.ow, g.co, 1)?;
-                Ok(vec![mem.gpu.dispatch(
-                    &FORWARD,
-                    &overrides(t, false),
-                    &buffers,
-                    groups,
-                )?])
+                Ok(vec![mem.gpu.dispatch(&FORWARD, &overrides(t, false), &buffers, groups)?])
             }
-            Pass::BackwardInput {
-                dy,
-                weight,
-                bias,
-                dx,
-            } => {
-                (params.in0_off, params.in1_off, params.out_off) =
-                    (off(dy)?, off(weight)?, off(dx)?);
+            Pass::BackwardInput { dy, weight, bias, dx } => {
+                (params.in0_off, params.in1_off, params.out_off) = (off(dy)?, off(weight)?, off(dx)?);
                 params.bias_off = bias.map_or(Ok(0), off)?;
                 params.flags = flag(bias.is_some());
                 let t = tiling_for(g.ci, g.n * g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride));
                 let uniform = mem.gpu.uniform(&params, "conv_backward_input");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
-                let buffers = [
-                    &uniform,
-                    mem.buffer(dy.buf),
-                    mem.buffer(weight.buf),
-                    bias,
-                    mem.buffer(dx.buf),
-                ];
+                let buffers = [&uniform, mem.buffer(dy.buf), mem.buffer(weight.buf), bias, mem.buffer(dx.buf)];
                 // The grid covers the largest phase; smaller phases skip the extra columns.
                 let phase_pixels = g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride);
                 let groups = grid(t, g.n * phase_pixels, g.ci, g.stride * g.stride)?;
-                Ok(vec![mem.gpu.dispatch(
-                    &BACKWARD_INPUT,
-                    &overrides(t, true),
-                    &buffers,
-                    groups,
-                )?])
+                Ok(vec![mem.gpu.dispatch(&BACKWARD_INPUT, &overrides(t, true), &buffers, groups)?])
             }
             Pass::BackwardWeight { x, dy, dweight } => {
                 let terms = g.n * g.oh * g.ow;
-                let splits = terms
-                    .div_ceil(WEIGHT_TERMS_PER_SPLIT)
-                    .clamp(1, MAX_WEIGHT_SPLITS);
+                let splits = terms.div_ceil(WEIGHT_TERMS_PER_SPLIT).clamp(1, MAX_WEIGHT_SPLITS);
                 params.k_split = u32_of(terms.div_ceil(splits), "conv split")?;
                 (params.in0_off, params.in1_off) = (off(x)?, off(dy)?);
                 let t = tiling_for(g.co, g.ci * g.kh * g.kw);
@@ -459,32 +372,15 @@ impl OpImpl for ConvOp {
                     params.out_off = off(dweight)?;
                     params.flags = flag(false);
                     let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
-                    let buffers = [
-                        &uniform,
-                        inputs[0],
-                        inputs[1],
-                        mem.dummy(),
-                        mem.buffer(dweight.buf),
-                    ];
-                    return Ok(vec![mem.gpu.dispatch(
-                        &BACKWARD_WEIGHT,
-                        &overrides(t, false),
-                        &buffers,
-                        groups,
-                    )?]);
+                    let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), mem.buffer(dweight.buf)];
+                    return Ok(vec![mem.gpu.dispatch(&BACKWARD_WEIGHT, &overrides(t, false), &buffers, groups)?]);
                 }
                 // Each split writes its own slice; a column sum over the slices finishes the job.
-                let partials = mem
-                    .gpu
-                    .storage((splits * g.weight_len() * 4) as u64, "conv weight partials")?;
+                let partials = mem.gpu.storage((splits * g.weight_len() * 4) as u64, "conv weight partials")?;
                 let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
                 let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), &partials];
-                let mut dispatches = vec![mem.gpu.dispatch(
-                    &BACKWARD_WEIGHT,
-                    &overrides(t, false),
-                    &buffers,
-                    groups,
-                )?];
+                let mut dispatches =
+                    vec![mem.gpu.dispatch(&BACKWARD_WEIGHT, &overrides(t, false), &buffers, groups)?];
                 // Only the offsets of these views matter: the buffers are passed directly.
                 let sum = SumAxis {
                     x: View::at(dweight.buf, 0),

@@ -5,20 +5,10 @@ use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::ELEMENTWISE];
-const BINDINGS: &[Access] = &[
-    Access::Uniform,
-    Access::Read,
-    Access::Read,
-    Access::ReadWrite,
-];
+const BINDINGS: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite];
 
 const fn kernel(entry: &'static str) -> Kernel {
-    Kernel {
-        name: "elementwise",
-        sources: SOURCES,
-        entry,
-        bindings: BINDINGS,
-    }
+    Kernel { name: "elementwise", sources: SOURCES, entry, bindings: BINDINGS }
 }
 
 pub static FILL: Kernel = kernel("fill");
@@ -34,12 +24,7 @@ pub enum Form {
     /// out = alpha * x
     Scale { x: View, alpha: f32 },
     /// out = alpha * x + beta * y
-    Add {
-        x: View,
-        y: View,
-        alpha: f32,
-        beta: f32,
-    },
+    Add { x: View, y: View, alpha: f32, beta: f32 },
     /// out += alpha * x
     Axpy { x: View, alpha: f32 },
 }
@@ -53,32 +38,16 @@ pub struct Elementwise {
 
 impl Elementwise {
     pub fn fill(out: View, n: usize, alpha: f32) -> super::Op {
-        super::Op::Elementwise(Elementwise {
-            form: Form::Fill { alpha },
-            out,
-            n,
-        })
+        super::Op::Elementwise(Elementwise { form: Form::Fill { alpha }, out, n })
     }
     pub fn scale(x: View, out: View, n: usize, alpha: f32) -> super::Op {
-        super::Op::Elementwise(Elementwise {
-            form: Form::Scale { x, alpha },
-            out,
-            n,
-        })
+        super::Op::Elementwise(Elementwise { form: Form::Scale { x, alpha }, out, n })
     }
     pub fn add(x: View, y: View, out: View, n: usize, alpha: f32, beta: f32) -> super::Op {
-        super::Op::Elementwise(Elementwise {
-            form: Form::Add { x, y, alpha, beta },
-            out,
-            n,
-        })
+        super::Op::Elementwise(Elementwise { form: Form::Add { x, y, alpha, beta }, out, n })
     }
     pub fn axpy(x: View, out: View, n: usize, alpha: f32) -> super::Op {
-        super::Op::Elementwise(Elementwise {
-            form: Form::Axpy { x, alpha },
-            out,
-            n,
-        })
+        super::Op::Elementwise(Elementwise { form: Form::Axpy { x, alpha }, out, n })
     }
 }
 
@@ -119,11 +88,7 @@ impl OpImpl for Elementwise {
             Form::Add { x, y, alpha, beta } => {
                 let xs = mem.f32(x.buf)[x.offset..x.offset + n].to_vec();
                 let ys = mem.f32(y.buf)[y.offset..y.offset + n].to_vec();
-                for ((out, x), y) in mem.f32_mut(self.out.buf)[o..o + n]
-                    .iter_mut()
-                    .zip(xs)
-                    .zip(ys)
-                {
+                for ((out, x), y) in mem.f32_mut(self.out.buf)[o..o + n].iter_mut().zip(xs).zip(ys) {
                     *out = alpha * x + beta * y;
                 }
             }

@@ -28,30 +28,16 @@ impl Linear {
 
     /// dx (+)= dy @ weight
     pub fn backward_input(&self, dy: View, dx: View, accumulate: bool) -> Op {
-        Matmul {
-            accumulate,
-            ..Matmul::new(dy, self.weight, dx, self.batch, self.inputs, self.outputs)
-        }
-        .op()
+        Matmul { accumulate, ..Matmul::new(dy, self.weight, dx, self.batch, self.inputs, self.outputs) }.op()
     }
 
     /// dweight (+)= dyᵀ @ x and dbias (+)= column sums of dy
-    pub fn backward_params(
-        &self,
-        x: View,
-        dy: View,
-        dweight: View,
-        dbias: View,
-        accumulate: bool,
-    ) -> [Op; 2] {
+    pub fn backward_params(&self, x: View, dy: View, dweight: View, dbias: View, accumulate: bool) -> [Op; 2] {
         let dw = Matmul {
             a_layout: Layout::transposed(self.outputs),
             accumulate,
             ..Matmul::new(dy, x, dweight, self.outputs, self.inputs, self.batch)
         };
-        [
-            dw.op(),
-            SumAxis::columns(dy, dbias, self.batch, self.outputs, accumulate),
-        ]
+        [dw.op(), SumAxis::columns(dy, dbias, self.batch, self.outputs, accumulate)]
     }
 }

@@ -7,26 +7,10 @@ use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS];
-const BINDINGS: &[Access] = &[
-    Access::Uniform,
-    Access::Read,
-    Access::Read,
-    Access::ReadWrite,
-    Access::ReadWrite,
-];
+const BINDINGS: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite];
 
-pub static MSE_TERMS: Kernel = Kernel {
-    name: "loss",
-    sources: SOURCES,
-    entry: "mse_terms",
-    bindings: BINDINGS,
-};
-pub static L1_TERMS: Kernel = Kernel {
-    name: "loss",
-    sources: SOURCES,
-    entry: "l1_terms",
-    bindings: BINDINGS,
-};
+pub static MSE_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "mse_terms", bindings: BINDINGS };
+pub static L1_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "l1_terms", bindings: BINDINGS };
 pub static KERNELS: [&Kernel; 2] = [&MSE_TERMS, &L1_TERMS];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -107,11 +91,7 @@ impl OpImpl for Loss {
         {
             let mut out = mem.f32_mut(self.value.buf);
             let o = &mut out[self.value.offset];
-            *o = if self.accumulate_value {
-                *o + value
-            } else {
-                value
-            };
+            *o = if self.accumulate_value { *o + value } else { value };
         }
         if let Some((grad, accumulate)) = self.grad {
             let mut out = mem.f32_mut(grad.buf);
@@ -143,18 +123,8 @@ impl OpImpl for Loss {
         };
         let terms = mem.gpu.storage(self.n as u64 * 4, "loss terms")?;
         let uniform = mem.gpu.uniform(&params, kernel.entry);
-        let buffers = [
-            &uniform,
-            mem.buffer(self.pred.buf),
-            mem.buffer(self.target.buf),
-            grad_buf,
-            &terms,
-        ];
-        let mut dispatches =
-            vec![
-                mem.gpu
-                    .dispatch(kernel, &[], &buffers, linear_groups(self.n)?)?,
-            ];
+        let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms];
+        let mut dispatches = vec![mem.gpu.dispatch(kernel, &[], &buffers, linear_groups(self.n)?)?];
         // Only the offsets of these views matter: the buffers are passed directly.
         let sum = SumAxis {
             x: View::at(self.value.buf, 0),

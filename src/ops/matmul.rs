@@ -8,13 +8,7 @@ pub static MATMUL: Kernel = Kernel {
     name: "matmul",
     sources: &[shaders::GEMM, shaders::MATMUL],
     entry: "matmul",
-    bindings: &[
-        Access::Uniform,
-        Access::Read,
-        Access::Read,
-        Access::Read,
-        Access::ReadWrite,
-    ],
+    bindings: &[Access::Uniform, Access::Read, Access::Read, Access::Read, Access::ReadWrite],
 };
 pub static KERNELS: [&Kernel; 1] = [&MATMUL];
 
@@ -49,19 +43,11 @@ pub struct Layout {
 impl Layout {
     /// Row-major `[rows, cols]`.
     pub fn row_major(cols: usize) -> Layout {
-        Layout {
-            row: cols,
-            col: 1,
-            batch: 0,
-        }
+        Layout { row: cols, col: 1, batch: 0 }
     }
     /// The transpose of a row-major `[cols, rows]` matrix, read as `[rows, cols]`.
     pub fn transposed(rows: usize) -> Layout {
-        Layout {
-            row: 1,
-            col: rows,
-            batch: 0,
-        }
+        Layout { row: 1, col: rows, batch: 0 }
     }
     pub fn batched(self, batch: usize) -> Layout {
         Layout { batch, ..self }
@@ -149,20 +135,10 @@ struct Params {
 
 impl OpImpl for Matmul {
     fn extents(&self) -> Vec<(View, usize)> {
-        let c_layout = Layout {
-            row: self.c_row,
-            col: 1,
-            batch: self.c_batch,
-        };
+        let c_layout = Layout { row: self.c_row, col: 1, batch: self.c_batch };
         let mut e = vec![
-            (
-                self.a,
-                Self::span(self.a_layout, self.m, self.k, self.batches),
-            ),
-            (
-                self.b,
-                Self::span(self.b_layout, self.k, self.n, self.batches),
-            ),
+            (self.a, Self::span(self.a_layout, self.m, self.k, self.batches)),
+            (self.b, Self::span(self.b_layout, self.k, self.n, self.batches)),
             (self.c, Self::span(c_layout, self.m, self.n, self.batches)),
         ];
         if let Some(bias) = self.bias {
@@ -174,9 +150,7 @@ impl OpImpl for Matmul {
     fn run_cpu(&self, mem: &CpuMemory) {
         let a = mem.f32(self.a.buf);
         let b = mem.f32(self.b.buf);
-        let bias = self
-            .bias
-            .map(|v| mem.f32(v.buf)[v.offset..v.offset + self.n].to_vec());
+        let bias = self.bias.map(|v| mem.f32(v.buf)[v.offset..v.offset + self.n].to_vec());
         let (al, bl) = (self.a_layout, self.b_layout);
         let mut result = vec![0.0f32; self.n];
         let mut out_rows = Vec::with_capacity(self.batches * self.m);
@@ -213,9 +187,7 @@ impl OpImpl for Matmul {
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         let t = self.tiling.unwrap_or_else(|| tiling_for(self.m, self.n));
         if t.wg_x == 0 || t.wg_y == 0 {
-            return Err(Error::invalid(
-                "matmul workgroup dimensions must be positive",
-            ));
+            return Err(Error::invalid("matmul workgroup dimensions must be positive"));
         }
         if self.m == 0 || self.n == 0 || self.batches == 0 {
             return Ok(Vec::new());
@@ -251,13 +223,7 @@ impl OpImpl for Matmul {
         let d = mem.gpu.dispatch(
             &MATMUL,
             &overrides,
-            &[
-                &uniform,
-                mem.buffer(self.a.buf),
-                mem.buffer(self.b.buf),
-                bias,
-                mem.buffer(self.c.buf),
-            ],
+            &[&uniform, mem.buffer(self.a.buf), mem.buffer(self.b.buf), bias, mem.buffer(self.c.buf)],
             groups,
         )?;
         Ok(vec![d])

@@ -245,11 +245,7 @@ impl Backend {
 
     pub fn gpu(gpu: Arc<Gpu>) -> Result<Backend> {
         let dummy = gpu.storage(4, "dummy")?;
-        Ok(Backend::Gpu(GpuMemory {
-            gpu,
-            bufs: Vec::new(),
-            dummy,
-        }))
+        Ok(Backend::Gpu(GpuMemory { gpu, bufs: Vec::new(), dummy }))
     }
 
     pub fn name(&self) -> String {
@@ -298,10 +294,7 @@ impl Backend {
             Backend::Gpu(m) => m.bufs[id.0].1,
         };
         if actual != dtype {
-            return Err(Error::invalid(format!(
-                "buffer {} holds {actual:?}, not {dtype:?}",
-                id.0
-            )));
+            return Err(Error::invalid(format!("buffer {} holds {actual:?}, not {dtype:?}", id.0)));
         }
         if offset + count > len {
             return Err(Error::invalid(format!(
@@ -355,10 +348,7 @@ impl Backend {
         for op in ops {
             for (view, count) in op.imp().extents() {
                 if view.buf.0 >= self.buffer_count() {
-                    return Err(Error::invalid(format!(
-                        "{op:?} names unknown buffer {}",
-                        view.buf.0
-                    )));
+                    return Err(Error::invalid(format!("{op:?} names unknown buffer {}", view.buf.0)));
                 }
                 let len = self.len(view.buf);
                 if view.offset + count > len {
@@ -439,14 +429,11 @@ mod tests {
     use super::*;
 
     fn validate(name: &str, source: &str) {
-        let module = naga::front::wgsl::parse_str(source)
+        let module =
+            naga::front::wgsl::parse_str(source).unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+            .validate(&module)
             .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
-        naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::all(),
-        )
-        .validate(&module)
-        .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(source)));
     }
 
     /// Every kernel as it is compiled (its snippets concatenated), validated by naga: no device.
@@ -454,10 +441,7 @@ mod tests {
     #[test]
     fn every_kernel_parses_and_validates() {
         for kernel in all_kernels() {
-            validate(
-                &format!("{}::{}", kernel.name, kernel.entry),
-                &kernel.source(),
-            );
+            validate(&format!("{}::{}", kernel.name, kernel.entry), &kernel.source());
         }
     }
 
@@ -473,28 +457,17 @@ mod tests {
                 if path.is_dir() {
                     stack.push(path);
                 } else if path.extension().is_some_and(|e| e == "wgsl") {
-                    on_disk.push(
-                        path.strip_prefix(&root)
-                            .unwrap()
-                            .to_string_lossy()
-                            .replace('\\', "/"),
-                    );
+                    on_disk.push(path.strip_prefix(&root).unwrap().to_string_lossy().replace('\\', "/"));
                 }
             }
         }
         on_disk.sort();
-        let mut registered: Vec<String> = all_shader_files()
-            .iter()
-            .map(|(p, _)| p.to_string())
-            .collect();
+        let mut registered: Vec<String> = all_shader_files().iter().map(|(p, _)| p.to_string()).collect();
         registered.sort();
         assert_eq!(on_disk, registered);
         let kernels = all_kernels();
         for (path, source) in all_shader_files() {
-            assert!(
-                kernels.iter().any(|k| k.sources.contains(&source)),
-                "{path} is used by no kernel"
-            );
+            assert!(kernels.iter().any(|k| k.sources.contains(&source)), "{path} is used by no kernel");
         }
     }
 }

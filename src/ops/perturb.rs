@@ -2,8 +2,8 @@
 //! CPU reference in `crate::perturb::reference`, catalogue in `crate::perturb`).
 //!
 //! One [`Perturb`] op perturbs a whole batch, each image by its own [`Spec`]: four dispatches
-//! over the batch (colour shifts, horizontal blur, vertical blur, noise + distortion + output),
-//! whatever mix of ops the batch holds.
+//! over the batch (colour shifts, horizontal blur, vertical blur back into the colour buffer,
+//! noise + distortion + output), whatever mix of ops the batch holds.
 
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 use crate::error::Result;
@@ -15,12 +15,7 @@ const R: Access = Access::Read;
 
 pub static COLOUR: Kernel = Kernel {
     name: "perturb_colour",
-    sources: &[
-        shaders::INDEX,
-        shaders::PERTURB,
-        shaders::COLOUR,
-        shaders::PERTURB_COLOUR,
-    ],
+    sources: &[shaders::INDEX, shaders::PERTURB, shaders::COLOUR, shaders::PERTURB_COLOUR],
     entry: "perturb_colour",
     bindings: &[Access::Uniform, R, R, RW, RW],
 };
@@ -32,12 +27,7 @@ pub static BLUR: Kernel = Kernel {
 };
 pub static FINISH: Kernel = Kernel {
     name: "perturb_finish",
-    sources: &[
-        shaders::INDEX,
-        shaders::RNG,
-        shaders::PERTURB,
-        shaders::PERTURB_FINISH,
-    ],
+    sources: &[shaders::INDEX, shaders::RNG, shaders::PERTURB, shaders::PERTURB_FINISH],
     entry: "perturb_finish",
     bindings: &[Access::Uniform, R, R, RW, RW],
 };
@@ -65,22 +55,14 @@ pub fn pack_images(images: &[&[u8]]) -> Vec<u32> {
     for image in images {
         let mut bytes = image.to_vec();
         bytes.resize(image.len().div_ceil(4) * 4, 0);
-        words.extend(
-            bytes
-                .chunks_exact(4)
-                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-        );
+        words.extend(bytes.chunks_exact(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])));
     }
     words
 }
 
 fn unpack_image(words: &[u32], image: usize, len: usize) -> Vec<u8> {
     let per = len.div_ceil(4);
-    words[image * per..(image + 1) * per]
-        .iter()
-        .flat_map(|w| w.to_le_bytes())
-        .take(len)
-        .collect()
+    words[image * per..(image + 1) * per].iter().flat_map(|w| w.to_le_bytes()).take(len).collect()
 }
 
 /// Perturb `batch` packed u8 images of `height x width` by their specs. Outputs (each
@@ -127,10 +109,7 @@ impl OpImpl for Perturb {
     fn extents(&self) -> Vec<(View, usize)> {
         let mut e = vec![
             (self.specs, self.batch * SPEC_WORDS),
-            (
-                self.source,
-                self.batch * image_words(self.height, self.width),
-            ),
+            (self.source, self.batch * image_words(self.height, self.width)),
         ];
         e.extend(self.network.map(|v| (v, self.values())));
         e.extend(self.bytes.map(|v| (v, self.values())));
@@ -170,9 +149,8 @@ impl OpImpl for Perturb {
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        let flags = self.network.is_some() as u32
-            | (self.bytes.is_some() as u32) << 1
-            | (self.clean.is_some() as u32) << 2;
+        let flags =
+            self.network.is_some() as u32 | (self.bytes.is_some() as u32) << 1 | (self.clean.is_some() as u32) << 2;
         let shape = Shape {
             batch: u32_of(self.batch, "batch")?,
             height: u32_of(self.height, "height")?,
@@ -182,20 +160,9 @@ impl OpImpl for Perturb {
             _pad: [0; 3],
         };
         // Views at offsets would need offsets in every kernel; the batch buffers are whole.
-        for v in [
-            Some(self.specs),
-            Some(self.source),
-            self.network,
-            self.bytes,
-            self.clean,
-        ]
-        .into_iter()
-        .flatten()
-        {
+        for v in [Some(self.specs), Some(self.source), self.network, self.bytes, self.clean].into_iter().flatten() {
             if v.offset != 0 {
-                return Err(crate::Error::invalid(
-                    "perturbation buffers must start at offset 0",
-                ));
+                return Err(crate::Error::invalid("perturbation buffers must start at offset 0"));
             }
         }
         let uniform = mem.gpu.uniform(&shape, "perturb shape");
@@ -211,13 +178,7 @@ impl OpImpl for Perturb {
             g.dispatch(
                 &COLOUR,
                 &wg,
-                &[
-                    &uniform,
-                    specs,
-                    mem.buffer(self.source.buf),
-                    &shifted,
-                    out(self.clean),
-                ],
+                &[&uniform, specs, mem.buffer(self.source.buf), &shifted, out(self.clean)],
                 groups,
             )?,
             g.dispatch(
@@ -232,18 +193,7 @@ impl OpImpl for Perturb {
                 &[&uniform, specs, &horizontal, &shifted],
                 groups,
             )?,
-            g.dispatch(
-                &FINISH,
-                &wg,
-                &[
-                    &uniform,
-                    specs,
-                    &shifted,
-                    out(self.network),
-                    out(self.bytes),
-                ],
-                groups,
-            )?,
+            g.dispatch(&FINISH, &wg, &[&uniform, specs, &shifted, out(self.network), out(self.bytes)], groups)?,
         ])
     }
 }
@@ -264,10 +214,7 @@ impl ScheduleSpecs {
 
 /// The schedule buffer's words back as a [`crate::perturb::Schedule`] and (epoch, step, batch).
 fn decode_schedule(w: &[u32]) -> (crate::perturb::Schedule, u32, u32, u32) {
-    let ops = w[8..8 + w[4] as usize]
-        .iter()
-        .map(|&i| crate::perturb::Op::ALL[i as usize])
-        .collect();
+    let ops = w[8..8 + w[4] as usize].iter().map(|&i| crate::perturb::Op::ALL[i as usize]).collect();
     let schedule = crate::perturb::Schedule {
         seed: w[0],
         ops,
@@ -281,10 +228,7 @@ fn decode_schedule(w: &[u32]) -> (crate::perturb::Schedule, u32, u32, u32) {
 
 impl OpImpl for ScheduleSpecs {
     fn extents(&self) -> Vec<(View, usize)> {
-        vec![
-            (self.schedule, SCHEDULE_WORDS),
-            (self.specs, self.batch * SPEC_WORDS),
-        ]
+        vec![(self.schedule, SCHEDULE_WORDS), (self.specs, self.batch * SPEC_WORDS)]
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
@@ -298,9 +242,7 @@ impl OpImpl for ScheduleSpecs {
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         if self.schedule.offset != 0 || self.specs.offset != 0 {
-            return Err(crate::Error::invalid(
-                "schedule buffers must start at offset 0",
-            ));
+            return Err(crate::Error::invalid("schedule buffers must start at offset 0"));
         }
         let groups = [u32_of(self.batch.div_ceil(64), "batch")?, 1, 1];
         Ok(vec![mem.gpu.dispatch(

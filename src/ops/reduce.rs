@@ -11,10 +11,7 @@ const SUM_AXIS_FIELDS: Kernel = Kernel {
     bindings: &[Access::Uniform, Access::Read, Access::ReadWrite],
 };
 pub static SUM_AXIS: Kernel = SUM_AXIS_FIELDS;
-pub static SUM_AXIS_SERIAL: Kernel = Kernel {
-    entry: "sum_axis_serial",
-    ..SUM_AXIS_FIELDS
-};
+pub static SUM_AXIS_SERIAL: Kernel = Kernel { entry: "sum_axis_serial", ..SUM_AXIS_FIELDS };
 pub static KERNELS: [&Kernel; 2] = [&SUM_AXIS, &SUM_AXIS_SERIAL];
 
 /// Threads per workgroup (a power of two, at most the shader's MAX_WG).
@@ -39,39 +36,15 @@ pub struct SumAxis {
 impl SumAxis {
     /// Sum of all `n` elements (times `scale`) into one value.
     pub fn total(x: View, out: View, n: usize, scale: f32) -> Op {
-        Op::SumAxis(SumAxis {
-            x,
-            out,
-            outer: 1,
-            mid: 1,
-            inner: n,
-            scale,
-            accumulate: false,
-        })
+        Op::SumAxis(SumAxis { x, out, outer: 1, mid: 1, inner: n, scale, accumulate: false })
     }
     /// Sums of each row of a `[rows, cols]` matrix.
     pub fn rows(x: View, out: View, rows: usize, cols: usize) -> Op {
-        Op::SumAxis(SumAxis {
-            x,
-            out,
-            outer: 1,
-            mid: rows,
-            inner: cols,
-            scale: 1.0,
-            accumulate: false,
-        })
+        Op::SumAxis(SumAxis { x, out, outer: 1, mid: rows, inner: cols, scale: 1.0, accumulate: false })
     }
     /// Sums of each column of a `[rows, cols]` matrix.
     pub fn columns(x: View, out: View, rows: usize, cols: usize, accumulate: bool) -> Op {
-        Op::SumAxis(SumAxis {
-            x,
-            out,
-            outer: rows,
-            mid: cols,
-            inner: 1,
-            scale: 1.0,
-            accumulate,
-        })
+        Op::SumAxis(SumAxis { x, out, outer: rows, mid: cols, inner: 1, scale: 1.0, accumulate })
     }
 }
 
@@ -90,10 +63,7 @@ struct Params {
 
 impl OpImpl for SumAxis {
     fn extents(&self) -> Vec<(View, usize)> {
-        vec![
-            (self.x, self.outer * self.mid * self.inner),
-            (self.out, self.mid),
-        ]
+        vec![(self.x, self.outer * self.mid * self.inner), (self.out, self.mid)]
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
@@ -123,12 +93,7 @@ impl OpImpl for SumAxis {
 impl SumAxis {
     /// The dispatches of this reduction with `x` and `out` in the given buffers (ops that reduce
     /// their own scratch buffers call this directly).
-    pub(crate) fn dispatches(
-        &self,
-        mem: &GpuMemory,
-        x: &wgpu::Buffer,
-        out: &wgpu::Buffer,
-    ) -> Result<Vec<Dispatch>> {
+    pub(crate) fn dispatches(&self, mem: &GpuMemory, x: &wgpu::Buffer, out: &wgpu::Buffer) -> Result<Vec<Dispatch>> {
         let terms = self.outer * self.inner;
         let splits = terms.div_ceil(TERMS_PER_GROUP).max(1);
         let mut params = Params {
@@ -155,18 +120,11 @@ impl SumAxis {
         }
         if splits == 1 {
             let uniform = mem.gpu.uniform(&params, "sum_axis");
-            let d = mem.gpu.dispatch(
-                &SUM_AXIS,
-                &overrides,
-                &[&uniform, x, out],
-                groups(self.mid)?,
-            )?;
+            let d = mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&uniform, x, out], groups(self.mid)?)?;
             return Ok(vec![d]);
         }
         // Stage 1: `splits` partial sums per output; stage 2: sum the partials of each output.
-        let partials = mem
-            .gpu
-            .storage((self.mid * splits * 4) as u64, "sum_axis partials")?;
+        let partials = mem.gpu.storage((self.mid * splits * 4) as u64, "sum_axis partials")?;
         let (final_scale, accumulate) = (params.scale, params.accumulate);
         params.scale = 1.0;
         params.accumulate = 0;
@@ -185,18 +143,8 @@ impl SumAxis {
             },
             "sum_axis stage 2",
         );
-        let first = mem.gpu.dispatch(
-            &SUM_AXIS,
-            &overrides,
-            &[&stage1, x, &partials],
-            groups(self.mid * splits)?,
-        )?;
-        let second = mem.gpu.dispatch(
-            &SUM_AXIS,
-            &overrides,
-            &[&stage2, &partials, out],
-            groups(self.mid)?,
-        )?;
+        let first = mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&stage1, x, &partials], groups(self.mid * splits)?)?;
+        let second = mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&stage2, &partials, out], groups(self.mid)?)?;
         Ok(vec![first, second])
     }
 }

@@ -5,16 +5,8 @@ const HSV_SHIFT: i32 = 12;
 pub fn rgb_to_hsv([r, g, b]: [i32; 3]) -> [i32; 3] {
     let v = r.max(g).max(b);
     let diff = v - r.min(g).min(b);
-    let sdiv = if v > 0 {
-        (2 * (255 << HSV_SHIFT) + v) / (2 * v)
-    } else {
-        0
-    };
-    let hdiv = if diff > 0 {
-        (2 * (30 << HSV_SHIFT) + diff) / (2 * diff)
-    } else {
-        0
-    };
+    let sdiv = if v > 0 { (2 * (255 << HSV_SHIFT) + v) / (2 * v) } else { 0 };
+    let hdiv = if diff > 0 { (2 * (30 << HSV_SHIFT) + diff) / (2 * diff) } else { 0 };
     let s = (diff * sdiv + (1 << (HSV_SHIFT - 1))) >> HSV_SHIFT;
     let h = if v == r {
         g - b
@@ -48,12 +40,7 @@ pub fn hsv_to_rgb([h, s, v]: [i32; 3]) -> [i32; 3] {
             sector = 0;
             h = 0.0;
         }
-        let t = [
-            v,
-            v * (1.0 - s),
-            v * (1.0 - s * h),
-            v * (1.0 - s * (1.0 - h)),
-        ];
+        let t = [v, v * (1.0 - s), v * (1.0 - s * h), v * (1.0 - s * (1.0 - h))];
         rgb = match sector {
             0 => [t[0], t[3], t[1]],
             1 => [t[2], t[0], t[1]],
@@ -83,8 +70,8 @@ mod tests {
             ([128, 128, 128], [0, 0, 128]),  // grey: no hue, no saturation
             ([0, 0, 0], [0, 0, 0]),
             ([200, 100, 50], [10, 191, 200]), // H = 60*50/150/2 = 10, S = 255*150/200 = 191.25
-            ([10, 20, 30], [105, 170, 30]), // H = (240 + 60*(-10)/20)/2 = 105, S = 255*20/30 = 170
-            ([255, 0, 1], [0, 255, 255]),   // H = 60*(-1)/255/2 = -0.12 rounds to 0: no wrap
+            ([10, 20, 30], [105, 170, 30]),   // H = (240 + 60*(-10)/20)/2 = 105, S = 255*20/30 = 170
+            ([255, 0, 1], [0, 255, 255]),     // H = 60*(-1)/255/2 = -0.12 rounds to 0: no wrap
         ];
         for (rgb, want) in cases {
             assert_eq!(rgb_to_hsv(rgb), want, "rgb {rgb:?}");
@@ -95,11 +82,8 @@ mod tests {
 
     #[test]
     fn hsv_to_rgb_inverts_pure_colours_and_round_trips_closely() {
-        for (rgb, hsv) in [
-            ([255, 0, 0], [0, 255, 255]),
-            ([0, 255, 0], [60, 255, 255]),
-            ([0, 0, 255], [120, 255, 255]),
-        ] {
+        for (rgb, hsv) in [([255, 0, 0], [0, 255, 255]), ([0, 255, 0], [60, 255, 255]), ([0, 0, 255], [120, 255, 255])]
+        {
             assert_eq!(hsv_to_rgb(hsv), rgb);
         }
         // 8-bit HSV loses precision: H has 180 steps of 2 degrees, and half a step moves a
@@ -109,10 +93,7 @@ mod tests {
             for g in (0..256).step_by(17) {
                 for b in (0..256).step_by(13) {
                     let back = hsv_to_rgb(rgb_to_hsv([r, g, b]));
-                    worst = worst
-                        .max((back[0] - r).abs())
-                        .max((back[1] - g).abs())
-                        .max((back[2] - b).abs());
+                    worst = worst.max((back[0] - r).abs()).max((back[1] - g).abs()).max((back[2] - b).abs());
                 }
             }
         }

@@ -29,14 +29,8 @@ pub struct Spec {
 }
 
 impl Spec {
-    pub const IDENTITY: Spec = Spec {
-        amount: [0.0; 6],
-        target: [0.0; 6],
-        blur_k: 1,
-        noise_sigma: 0.0,
-        distort: 0.0,
-        noise_key: 0,
-    };
+    pub const IDENTITY: Spec =
+        Spec { amount: [0.0; 6], target: [0.0; 6], blur_k: 1, noise_sigma: 0.0, distort: 0.0, noise_key: 0 };
 
     pub fn with_noise_key(self, noise_key: u32) -> Spec {
         Spec { noise_key, ..self }
@@ -67,13 +61,7 @@ const CHANNELS: [&str; 6] = ["r", "g", "b", "h", "s", "v"];
 pub const COLOUR_LEVELS: [f32; 5] = [0.02, 0.2, 0.5, 0.65, 1.0];
 pub const BLUR_LEVELS: [f32; 5] = [0.005, 0.105, 0.305, 0.605, 1.005];
 pub const NOISE_LEVELS: [f32; 5] = [0.0, 30.0 / 180.0, 80.0 / 180.0, 130.0 / 180.0, 1.0];
-pub const DISTORT_LEVELS: [f32; 5] = [
-    0.5 / 499.0,
-    9.5 / 499.0,
-    49.5 / 499.0,
-    199.5 / 499.0,
-    499.5 / 499.0,
-];
+pub const DISTORT_LEVELS: [f32; 5] = [0.5 / 499.0, 9.5 / 499.0, 49.5 / 499.0, 199.5 / 499.0, 499.5 / 499.0];
 
 impl Op {
     /// In schedule order: r_darker, r_lighter, g_darker, ..., v_lighter, noise, blur, distort.
@@ -96,10 +84,7 @@ impl Op {
     ];
 
     pub fn index(self) -> u32 {
-        Op::ALL
-            .iter()
-            .position(|&o| o == self)
-            .expect("every op is in ALL") as u32
+        Op::ALL.iter().position(|&o| o == self).expect("every op is in ALL") as u32
     }
 
     pub fn name(self) -> String {
@@ -152,42 +137,12 @@ impl Op {
 /// The six fixed Combined cases (DESIGN §4, from the authors' code): signed shifts of
 /// (B, G, R, H, S, V), blur k, noise sigma, distortion d.
 pub const COMBINED: [([f32; 6], u32, f32, f32); 6] = [
-    (
-        [0.1156, 0.3475, -0.0944, 0.2432, -0.2079, 0.1453],
-        3,
-        6.0,
-        9.0,
-    ),
-    (
-        [0.2956, -0.4068, 0.0336, -0.0455, -0.1582, -0.3621],
-        21,
-        4.0,
-        38.0,
-    ),
-    (
-        [0.1039, -0.0920, 0.1419, -0.0018, -0.1695, -0.0597],
-        1,
-        4.0,
-        49.0,
-    ),
-    (
-        [-0.2162, -0.0133, -0.2080, -0.3418, 0.0191, -0.1857],
-        3,
-        5.0,
-        4.0,
-    ),
-    (
-        [0.2674, 0.0266, -0.1638, -0.3520, 0.2010, 0.0011],
-        27,
-        4.0,
-        0.0,
-    ),
-    (
-        [0.3074, -0.0153, -0.5290, 0.2855, 0.4418, 0.0798],
-        15,
-        2.0,
-        21.0,
-    ),
+    ([0.1156, 0.3475, -0.0944, 0.2432, -0.2079, 0.1453], 3, 6.0, 9.0),
+    ([0.2956, -0.4068, 0.0336, -0.0455, -0.1582, -0.3621], 21, 4.0, 38.0),
+    ([0.1039, -0.0920, 0.1419, -0.0018, -0.1695, -0.0597], 1, 4.0, 49.0),
+    ([-0.2162, -0.0133, -0.2080, -0.3418, 0.0191, -0.1857], 3, 5.0, 4.0),
+    ([0.2674, 0.0266, -0.1638, -0.3520, 0.2010, 0.0011], 27, 4.0, 0.0),
+    ([0.3074, -0.0153, -0.5290, 0.2855, 0.4418, 0.0798], 15, 2.0, 21.0),
 ];
 
 /// Combined case `case` (1..=6): a shift alpha < 0 scales a channel by (1 + alpha), alpha >= 0
@@ -197,12 +152,7 @@ pub fn combined(case: usize) -> Result<Spec> {
         .get(case.wrapping_sub(1))
         .ok_or_else(|| Error::invalid(format!("there are 6 combined cases; {case} is not one")))?;
     let [b, g, r, h, s, v] = shifts;
-    let mut spec = Spec {
-        blur_k,
-        noise_sigma,
-        distort,
-        ..Spec::IDENTITY
-    };
+    let mut spec = Spec { blur_k, noise_sigma, distort, ..Spec::IDENTITY };
     for (ch, alpha) in [r, g, b, h, s, v].into_iter().enumerate() {
         spec.amount[ch] = alpha.abs();
         spec.target[ch] = if alpha < 0.0 {
@@ -228,18 +178,12 @@ impl Named {
         if let Some(op) = Op::by_name(name) {
             return Ok(Named::Op(op));
         }
-        if let Some(case) = name
-            .strip_prefix("combined_")
-            .and_then(|n| n.parse::<usize>().ok())
-        {
+        if let Some(case) = name.strip_prefix("combined_").and_then(|n| n.parse::<usize>().ok()) {
             if (1..=6).contains(&case) {
                 return Ok(Named::Combined(case));
             }
         }
-        Err(Error::invalid(format!(
-            "unknown perturbation {name:?}; valid names: {}",
-            all_names().join(", ")
-        )))
+        Err(Error::invalid(format!("unknown perturbation {name:?}; valid names: {}", all_names().join(", "))))
     }
 
     pub fn spec(self, intensity: f32) -> Result<Spec> {
@@ -251,11 +195,7 @@ impl Named {
 }
 
 pub fn all_names() -> Vec<String> {
-    Op::ALL
-        .iter()
-        .map(|o| o.name())
-        .chain((1..=6).map(|c| format!("combined_{c}")))
-        .collect()
+    Op::ALL.iter().map(|o| o.name()).chain((1..=6).map(|c| format!("combined_{c}"))).collect()
 }
 
 /// Intensities a user may ask for (the training range is [0, 1]; up to 1.5 for exploration).
@@ -289,14 +229,7 @@ pub struct Schedule {
 
 impl Schedule {
     pub fn autojoin(seed: u32) -> Schedule {
-        Schedule {
-            seed,
-            ops: Op::ALL.to_vec(),
-            lo: 0.0,
-            hi: 0.0,
-            random_ops: false,
-            level_intensities: false,
-        }
+        Schedule { seed, ops: Op::ALL.to_vec(), lo: 0.0, hi: 0.0, random_ops: false, level_intensities: false }
     }
 
     /// The 24 words of the GPU schedule buffer for one step.
@@ -325,11 +258,7 @@ impl Schedule {
         let n = self.ops.len() as u32;
         let g = step * batch + i;
         let key = rng_key(self.seed, STREAM_INTENSITY ^ epoch, g);
-        let slot = if self.random_ops {
-            pcg_hash(key ^ STREAM_PERMUTATION) % n
-        } else {
-            self.shuffled(epoch, g, n)
-        };
+        let slot = if self.random_ops { pcg_hash(key ^ STREAM_PERMUTATION) % n } else { self.shuffled(epoch, g, n) };
         let op = self.ops[slot as usize];
         let c = if self.level_intensities {
             op.levels()[(pcg_hash(key) % 5) as usize]
@@ -358,4 +287,73 @@ impl Schedule {
             })
             .collect()
     }
+}
+
+/// Perturb same-sized HWC RGB u8 images, each by its spec, in one batch on `backend`.
+pub fn apply(
+    backend: &mut crate::ops::Backend,
+    height: usize,
+    width: usize,
+    images: &[&[u8]],
+    specs: &[Spec],
+) -> Result<Vec<Vec<u8>>> {
+    use crate::ops::perturb::{Perturb, SPEC_WORDS, image_words, pack_images};
+    use crate::ops::{DType, View};
+    let n = images.len();
+    if n != specs.len() || images.iter().any(|i| i.len() != height * width * 3) {
+        return Err(Error::invalid("apply: one spec per image, all images height x width x 3"));
+    }
+    let values = height * width * 3;
+    let src = backend.alloc(n * image_words(height, width), DType::U32, "perturb source")?;
+    let spec_buf = backend.alloc(n * SPEC_WORDS, DType::U32, "perturb specs")?;
+    let bytes = backend.alloc(n * values, DType::U32, "perturb result")?;
+    backend.write_u32(src, 0, &pack_images(images))?;
+    backend.write_u32(spec_buf, 0, &Spec::words(specs))?;
+    let op = Perturb {
+        batch: n,
+        height,
+        width,
+        specs: View::whole(spec_buf),
+        source: View::whole(src),
+        network: None,
+        bytes: Some(View::whole(bytes)),
+        clean: None,
+    };
+    backend.execute(&[op.op()])?;
+    let out = backend.read_u32(bytes)?;
+    Ok(out.chunks_exact(values).map(|c| c.iter().map(|&v| v as u8).collect()).collect())
+}
+
+/// The paper's sample figure: the clean image and all 15 ops at `intensity`, labelled, in a
+/// 4 x 4 grid.
+pub fn gallery(
+    backend: &mut crate::ops::Backend,
+    height: usize,
+    width: usize,
+    image: &[u8],
+    intensity: f32,
+    seed: u32,
+) -> Result<crate::plot::Canvas> {
+    use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
+    check_intensity(intensity)?;
+    let mut specs = vec![Spec::IDENTITY];
+    specs.extend(
+        Op::ALL.iter().enumerate().map(|(i, op)| op.spec(intensity).with_noise_key(rng::rng_key(seed, 0, i as u32))),
+    );
+    let images = vec![image; specs.len()];
+    let results = apply(backend, height, width, &images, &specs)?;
+    let scale = if width >= 300 { 2 } else { 1 };
+    let (gap, label) = (6, CHAR_HEIGHT * scale + 6);
+    let title = 2 * CHAR_HEIGHT * scale + 10;
+    let cols = 4;
+    let mut canvas = Canvas::new(cols * (width + gap) + gap, title + 4 * (height + label + gap) + gap, WHITE);
+    canvas.text(gap, 6, &format!("autojoin perturbations at intensity {intensity}"), BLACK, 2 * scale);
+    let names = std::iter::once("clean".to_string()).chain(Op::ALL.iter().map(|o| o.name()));
+    for (i, (img, name)) in results.iter().zip(names).enumerate() {
+        let x = gap + (i % cols) * (width + gap);
+        let y = title + (i / cols) * (height + label + gap);
+        canvas.blit(x, y, width, height, img);
+        canvas.text(x, y + height + 3, &name, BLACK, scale);
+    }
+    Ok(canvas)
 }

@@ -5,9 +5,7 @@ use super::colour::{hsv_to_rgb, rgb_to_hsv};
 use super::{Spec, rng};
 
 fn shift(v: i32, amount: f32, target: f32) -> i32 {
-    ((1.0 - amount) * v as f32 + amount * target)
-        .round_ties_even()
-        .clamp(0.0, 255.0) as i32
+    ((1.0 - amount) * v as f32 + amount * target).round_ties_even().clamp(0.0, 255.0) as i32
 }
 
 /// Pass 1: channel shifts on RGB, then on 8-bit HSV (only when an HSV shift applies).
@@ -19,9 +17,7 @@ pub fn colour(src: &[u8], spec: &Spec) -> Vec<f32> {
         let mut rgb = [0, 1, 2].map(|c| shift(px[c] as i32, a[c], t[c]));
         if a[3] > 0.0 || a[4] > 0.0 || a[5] > 0.0 {
             let [h, s, v] = rgb_to_hsv(rgb);
-            let h = ((1.0 - a[3]) * h as f32 + a[3] * t[3])
-                .round_ties_even()
-                .clamp(0.0, 180.0) as i32;
+            let h = ((1.0 - a[3]) * h as f32 + a[3] * t[3]).round_ties_even().clamp(0.0, 180.0) as i32;
             rgb = hsv_to_rgb([h, shift(s, a[4], t[4]), shift(v, a[5], t[5])]);
         }
         out.extend(rgb.map(|c| c as f32));
@@ -52,21 +48,13 @@ pub fn blur_axis(src: &[f32], height: usize, width: usize, k: u32, vertical: boo
     let mut out = vec![0.0; src.len()];
     for y in 0..height as i32 {
         for x in 0..width as i32 {
-            let (at, len) = if vertical {
-                (y, height as i32)
-            } else {
-                (x, width as i32)
-            };
+            let (at, len) = if vertical { (y, height as i32) } else { (x, width as i32) };
             let mut sum = [0.0f32; 3];
             let mut total = 0.0f32;
             for j in -half..=half {
                 let w = (scale * (j * j) as f32).exp();
                 let q = reflect101(at + j, len);
-                let p = if vertical {
-                    q as usize * width + x as usize
-                } else {
-                    y as usize * width + q as usize
-                };
+                let p = if vertical { q as usize * width + x as usize } else { y as usize * width + q as usize };
                 for c in 0..3 {
                     sum[c] += w * src[3 * p + c];
                 }
@@ -82,15 +70,7 @@ pub fn blur_axis(src: &[f32], height: usize, width: usize, k: u32, vertical: boo
 }
 
 /// The rounded, noisy source value at (x, y), black outside the image.
-fn noisy(
-    blurred: &[f32],
-    height: usize,
-    width: usize,
-    x: i32,
-    y: i32,
-    c: usize,
-    spec: &Spec,
-) -> f32 {
+fn noisy(blurred: &[f32], height: usize, width: usize, x: i32, y: i32, c: usize, spec: &Spec) -> f32 {
     if x < 0 || y < 0 || x >= width as i32 || y >= height as i32 {
         return 0.0;
     }
@@ -99,14 +79,8 @@ fn noisy(
     if spec.noise_sigma <= 0.0 {
         return v;
     }
-    let n = rng::gaussian(rng::rng_key(
-        spec.noise_key,
-        (3 * p + c) as u32,
-        rng::STREAM_NOISE,
-    ));
-    (v + spec.noise_sigma * n)
-        .round_ties_even()
-        .clamp(0.0, 255.0)
+    let n = rng::gaussian(rng::rng_key(spec.noise_key, (3 * p + c) as u32, rng::STREAM_NOISE));
+    (v + spec.noise_sigma * n).round_ties_even().clamp(0.0, 255.0)
 }
 
 /// Pass 3: noise, then radial distortion; returns HWC values 0..255.
@@ -129,8 +103,7 @@ pub fn finish(blurred: &[f32], height: usize, width: usize, spec: &Spec) -> Vec<
                     let (fx, fy) = (sx - x0, sy - y0);
                     let ix = x0.clamp(-2.0, width as f32 + 1.0) as i32;
                     let iy = y0.clamp(-2.0, height as f32 + 1.0) as i32;
-                    let at =
-                        |dx: i32, dy: i32| noisy(blurred, height, width, ix + dx, iy + dy, c, spec);
+                    let at = |dx: i32, dy: i32| noisy(blurred, height, width, ix + dx, iy + dy, c, spec);
                     let top = mix(at(0, 0), at(1, 0), fx);
                     let bottom = mix(at(0, 1), at(1, 1), fx);
                     mix(top, bottom, fy).round_ties_even().clamp(0.0, 255.0)

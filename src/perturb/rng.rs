@@ -38,13 +38,8 @@ mod tests {
         let mean = values.iter().sum::<f32>() / n as f32;
         assert!((mean - 0.5).abs() < 0.01, "mean {mean}");
         let mut buckets = [0usize; 10];
-        values
-            .iter()
-            .for_each(|&v| buckets[(v * 10.0) as usize] += 1);
-        assert!(
-            buckets.iter().all(|&b| (9_000..11_000).contains(&b)),
-            "{buckets:?}"
-        );
+        values.iter().for_each(|&v| buckets[(v * 10.0) as usize] += 1);
+        assert!(buckets.iter().all(|&b| (9_000..11_000).contains(&b)), "{buckets:?}");
     }
 
     #[test]
@@ -53,9 +48,6 @@ mod tests {
         let values: Vec<f64> = (0..n).map(|i| gaussian(rng_key(3, 4, i)) as f64).collect();
         let mean = values.iter().sum::<f64>() / n as f64;
         let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(
-            mean.abs() < 0.02 && (var - 1.0).abs() < 0.03,
-            "mean {mean} var {var}"
-        );
+        assert!(mean.abs() < 0.02 && (var - 1.0).abs() < 0.03, "mean {mean} var {var}");
     }
 }
