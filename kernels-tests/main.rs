@@ -7,6 +7,7 @@ mod activation;
 mod conv;
 mod elementwise;
 mod errors;
+mod gather;
 mod matmul;
 mod model;
 mod perturb;

@@ -5,6 +5,7 @@
 //! [`ops::Backend`]; everything above composes ops.
 
 pub mod bench;
+pub mod data;
 pub mod device;
 pub mod error;
 pub mod fsutil;

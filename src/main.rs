@@ -29,6 +29,9 @@ enum Command {
     /// Measure throughput.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Make, look at and summarise data sets.
+    #[command(subcommand)]
+    Data(DataCommand),
     /// Perturb an image with one op (or write the gallery of all 15).
     Perturb {
         /// Input image (PNG, JPEG, ...).
@@ -49,6 +52,40 @@ enum Command {
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum DataCommand {
+    /// Write a SullyChen-format folder (455x256 JPEG frames and data.txt) of synthetic scenes.
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        count: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Write a grid of frames labelled with their angles.
+    Preview {
+        /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index.
+        #[arg(long, default_value = "synthetic:16")]
+        data: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// Frames in the grid.
+        #[arg(long, default_value_t = 16)]
+        count: usize,
+        /// Skip missing or corrupt images and malformed lines (and say which).
+        #[arg(long)]
+        skip_bad: bool,
+    },
+    /// Count, label statistics and a histogram.
+    Stats {
+        #[arg(long, default_value = "synthetic")]
+        data: String,
+        #[arg(long)]
+        skip_bad: bool,
     },
 }
 
@@ -80,6 +117,11 @@ enum BenchCommand {
         #[arg(long)]
         profile: bool,
     },
+    /// Frames/s of the synthetic scene generator at 455x256 and 200x66 on all cores.
+    Synth {
+        #[arg(long, default_value_t = 2000)]
+        count: usize,
+    },
     /// Perturbed images/s at 66x200 for a mixed batch (every image its own op and intensity).
     Perturb {
         #[arg(long)]
@@ -110,6 +152,16 @@ fn run(cli: Cli) -> Result<()> {
             bench_step(cli.device, json, batch_size, reps, profile)
         }
         Command::Bench(BenchCommand::Perturb { json, batch_size }) => bench_perturb(cli.device, json, batch_size),
+        Command::Data(command) => data(command),
+        Command::Bench(BenchCommand::Synth { count }) => {
+            for (w, h) in [autojoin::data::synthetic::SULLYCHEN_SIZE, (autojoin::data::WIDTH, autojoin::data::HEIGHT)] {
+                let start = std::time::Instant::now();
+                autojoin::data::synthetic::render_many(0, count, w, h);
+                let s = start.elapsed().as_secs_f64();
+                println!("synthetic {w}x{h}: {:.0} frames/s ({count} frames in {s:.2} s)", count as f64 / s);
+            }
+            Ok(())
+        }
         Command::Perturb { image, op, gallery, intensity, seed, out } => {
             perturb(cli.device, &image, op.as_deref(), gallery, intensity, seed, &out)
         }
@@ -292,5 +344,37 @@ fn bench_perturb(device: DeviceChoice, json: bool, batch: usize) -> Result<()> {
     }
     let s = figures.cpu_seconds;
     println!("cpu reference: {:.1} ms per batch, {:.0} images/s", s * 1e3, batch as f64 / s);
+    Ok(())
+}
+
+fn load_source(data: &str, skip_bad: bool) -> Result<autojoin::data::Dataset> {
+    let source = autojoin::data::Source::parse(data)?;
+    let (dataset, report) = autojoin::data::load(&source, skip_bad)?;
+    if let Some(summary) = report.summary() {
+        eprintln!("warning: {summary}");
+    }
+    Ok(dataset)
+}
+
+fn data(command: DataCommand) -> Result<()> {
+    use autojoin::data::{self, synthetic};
+    match command {
+        DataCommand::Synth { out, count, seed } => {
+            if count == 0 {
+                return Err(Error::invalid("--count must be positive"));
+            }
+            let (w, h) = synthetic::SULLYCHEN_SIZE;
+            let start = std::time::Instant::now();
+            let (pixels, labels) = synthetic::render_many(seed, count, w, h);
+            let frames: Vec<Vec<u8>> = pixels.chunks_exact(w * h * 3).map(<[u8]>::to_vec).collect();
+            data::write_sullychen(&out, &frames, w, h, &labels)?;
+            eprintln!("wrote {count} frames to {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
+        }
+        DataCommand::Preview { data, out, count, skip_bad } => {
+            data::preview(&load_source(&data, skip_bad)?, count).save_png(&out)?;
+            eprintln!("wrote {}", out.display());
+        }
+        DataCommand::Stats { data, skip_bad } => print!("{}", data::stats_text(&load_source(&data, skip_bad)?)),
+    }
     Ok(())
 }

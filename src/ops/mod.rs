@@ -9,6 +9,7 @@ pub mod activation;
 pub mod adam;
 pub mod conv;
 pub mod elementwise;
+pub mod gather;
 pub mod linear;
 pub mod loss;
 pub mod matmul;
@@ -54,6 +55,7 @@ pub enum Op {
     Adam(adam::Adam),
     Perturb(perturb::Perturb),
     Schedule(perturb::ScheduleSpecs),
+    Gather(gather::Gather),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -77,6 +79,7 @@ impl Op {
             Op::Adam(op) => op,
             Op::Perturb(op) => op,
             Op::Schedule(op) => op,
+            Op::Gather(op) => op,
         }
     }
 }
@@ -92,6 +95,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(loss::KERNELS);
     kernels.extend(adam::KERNELS);
     kernels.extend(perturb::KERNELS);
+    kernels.extend(gather::KERNELS);
     kernels
 }
 
@@ -117,6 +121,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("perturb_blur.wgsl", shaders::PERTURB_BLUR),
         ("perturb_finish.wgsl", shaders::PERTURB_FINISH),
         ("perturb_schedule.wgsl", shaders::PERTURB_SCHEDULE),
+        ("gather.wgsl", shaders::GATHER),
     ]
 }
 
@@ -141,6 +146,7 @@ pub mod shaders {
     pub const PERTURB_BLUR: &str = include_str!("../../shaders/perturb_blur.wgsl");
     pub const PERTURB_FINISH: &str = include_str!("../../shaders/perturb_finish.wgsl");
     pub const PERTURB_SCHEDULE: &str = include_str!("../../shaders/perturb_schedule.wgsl");
+    pub const GATHER: &str = include_str!("../../shaders/gather.wgsl");
 }
 
 /// Element type of a buffer.

@@ -1,0 +1,207 @@
+//! Data sets: the built-in synthetic set, SullyChen folders and CSV indexes, all preprocessed to
+//! 200 x 66 RGB u8 with labels in the label unit (steering-wheel degrees / 15.06); splits;
+//! statistics; and residency on the GPU.
+
+mod files;
+pub use files::write_sullychen;
+pub mod resident;
+pub mod synthetic;
+
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+
+pub use files::{Problem, STEERING_RATIO};
+
+/// The network's input size.
+pub const WIDTH: usize = 200;
+pub const HEIGHT: usize = 66;
+pub const IMAGE_BYTES: usize = WIDTH * HEIGHT * 3;
+
+/// Frames in the default synthetic set.
+pub const DEFAULT_SYNTHETIC: usize = 3000;
+
+/// Where data comes from, named by one string: `synthetic`, `synthetic:COUNT`, a folder with
+/// `data.txt` (SullyChen format), or a `.csv` index.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Source {
+    Synthetic { count: usize, seed: u64 },
+    SullyChen(PathBuf),
+    Csv(PathBuf),
+}
+
+impl Source {
+    pub fn parse(s: &str) -> Result<Source> {
+        if s == "synthetic" {
+            return Ok(Source::Synthetic { count: DEFAULT_SYNTHETIC, seed: 0 });
+        }
+        if let Some(rest) = s.strip_prefix("synthetic:") {
+            let count = rest
+                .parse()
+                .ok()
+                .filter(|&c| c > 0)
+                .ok_or_else(|| Error::invalid(format!("{s:?}: expected synthetic:COUNT with a positive COUNT")))?;
+            return Ok(Source::Synthetic { count, seed: 0 });
+        }
+        let path = PathBuf::from(s);
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
+            return Ok(Source::Csv(path));
+        }
+        if path.is_dir() {
+            return Ok(Source::SullyChen(path));
+        }
+        Err(Error::invalid(format!(
+            "{s:?} is not a data source: use synthetic, synthetic:COUNT, a folder holding data.txt, or a .csv index"
+        )))
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            Source::Synthetic { count, seed } => format!("synthetic:{count} (seed {seed})"),
+            Source::SullyChen(p) => format!("{} (SullyChen)", p.display()),
+            Source::Csv(p) => format!("{} (CSV index)", p.display()),
+        }
+    }
+}
+
+/// Preprocessed frames: `images` holds `len()` HWC RGB u8 frames of 200 x 66, back to back.
+#[derive(Clone, Debug, Default)]
+pub struct Dataset {
+    pub images: Vec<u8>,
+    pub labels: Vec<f32>,
+    /// Where each frame came from (file name, or `synthetic #i`).
+    pub names: Vec<String>,
+}
+
+impl Dataset {
+    pub fn len(&self) -> usize {
+        self.labels.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.labels.is_empty()
+    }
+    pub fn image(&self, i: usize) -> &[u8] {
+        &self.images[i * IMAGE_BYTES..(i + 1) * IMAGE_BYTES]
+    }
+
+    /// The frames at `indices`, in that order.
+    pub fn subset(&self, indices: &[usize]) -> Dataset {
+        let mut d = Dataset::default();
+        for &i in indices {
+            d.images.extend_from_slice(self.image(i));
+            d.labels.push(self.labels[i]);
+            d.names.push(self.names[i].clone());
+        }
+        d
+    }
+}
+
+/// What loading skipped (with `--skip-bad`).
+#[derive(Clone, Debug, Default)]
+pub struct LoadReport {
+    pub skipped: Vec<Problem>,
+}
+
+impl LoadReport {
+    /// "skipped N bad entries: first few", or nothing.
+    pub fn summary(&self) -> Option<String> {
+        if self.skipped.is_empty() {
+            return None;
+        }
+        let first: Vec<String> = self.skipped.iter().take(3).map(|p| p.to_string()).collect();
+        Some(format!("skipped {} bad entries, first: {}", self.skipped.len(), first.join("; ")))
+    }
+}
+
+/// Load and preprocess a whole source. Bad entries stop loading with an error naming the file
+/// and line, unless `skip_bad`, when they are skipped and reported.
+pub fn load(source: &Source, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
+    let (data, report) = match source {
+        Source::Synthetic { count, seed } => {
+            let (images, labels) = synthetic::render_many(*seed, *count, WIDTH, HEIGHT);
+            let names = (0..*count).map(|i| format!("synthetic #{i}")).collect();
+            (Dataset { images, labels, names }, LoadReport::default())
+        }
+        Source::SullyChen(dir) => files::load_index(&dir.join("data.txt"), dir, files::Format::SullyChen, skip_bad)?,
+        Source::Csv(path) => {
+            let dir = path.parent().map_or(PathBuf::from("."), Path::to_path_buf);
+            files::load_index(path, &dir, files::Format::Csv, skip_bad)?
+        }
+    };
+    if data.is_empty() {
+        return Err(Error::invalid(format!("{} holds no usable frames", source.describe())));
+    }
+    Ok((data, report))
+}
+
+/// Indices of the train, validation and test splits, deterministic from `seed`: the test split
+/// is 20% of the source, the validation split 10% of the rest (DESIGN §4).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Splits {
+    pub train: Vec<usize>,
+    pub validation: Vec<usize>,
+    pub test: Vec<usize>,
+}
+
+impl Splits {
+    pub fn new(len: usize, seed: u64) -> Splits {
+        use rand::SeedableRng;
+        use rand::seq::SliceRandom;
+        let mut order: Vec<usize> = (0..len).collect();
+        order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5171_75));
+        let test_len = (len / 5).max((len > 2) as usize);
+        let rest = len - test_len;
+        let validation_len = (rest / 10).max((rest > 2) as usize);
+        let mut test = order[..test_len].to_vec();
+        let mut validation = order[test_len..test_len + validation_len].to_vec();
+        let mut train = order[test_len + validation_len..].to_vec();
+        for v in [&mut train, &mut validation, &mut test] {
+            v.sort_unstable();
+        }
+        Splits { train, validation, test }
+    }
+}
+
+/// Count, label mean/std/min/max and a text histogram (`autojoin data stats`).
+pub fn stats_text(data: &Dataset) -> String {
+    let n = data.len();
+    let l = &data.labels;
+    let mean = l.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+    let std = (l.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
+    let (min, max) = l.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let mut s = format!(
+        "frames: {n}\nlabel (wheel degrees / {STEERING_RATIO}): mean {mean:.3}, std {std:.3}, min {min:.3}, max {max:.3}\n"
+    );
+    let bins = 15;
+    let width = ((max - min) / bins as f32).max(1e-6);
+    let mut counts = vec![0usize; bins];
+    for &v in l {
+        counts[(((v - min) / width) as usize).min(bins - 1)] += 1;
+    }
+    let peak = *counts.iter().max().unwrap_or(&1);
+    for (i, &c) in counts.iter().enumerate() {
+        let lo = min + i as f32 * width;
+        let bar = "#".repeat((c * 50).div_ceil(peak.max(1)));
+        s += &format!("{:>9.2} .. {:>9.2} {:>7} {bar}\n", lo, lo + width, c);
+    }
+    s
+}
+
+/// A grid of frames labelled with their angles (`autojoin data preview`).
+pub fn preview(data: &Dataset, count: usize) -> crate::plot::Canvas {
+    use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
+    let count = count.min(data.len()).max(1);
+    let cols = 4;
+    let rows = count.div_ceil(cols);
+    let (gap, label) = (6, CHAR_HEIGHT + 6);
+    let mut canvas = Canvas::new(cols * (WIDTH + gap) + gap, rows * (HEIGHT + label + gap) + gap, WHITE);
+    let step = (data.len() / count).max(1);
+    for k in 0..count.min(data.len()) {
+        let i = k * step;
+        let (x, y) = (gap + (k % cols) * (WIDTH + gap), gap + (k / cols) * (HEIGHT + label + gap));
+        canvas.blit(x, y, WIDTH, HEIGHT, data.image(i));
+        let text = format!("{:+.2} deg ({:+.0} wheel)", data.labels[i], data.labels[i] * STEERING_RATIO);
+        canvas.text(x, y + HEIGHT + 3, &text, BLACK, 1);
+    }
+    canvas
+}

@@ -1,0 +1,127 @@
+//! Data sources as a user meets them: both SullyChen line forms, CSV with and without header,
+//! every kind of bad entry, and the synth -> stats round trip.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use autojoin::data::{self, Source, Splits};
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("autojoin-data-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn jpeg(path: &Path, w: u32, h: u32, shade: u8) {
+    image::RgbImage::from_fn(w, h, |x, y| image::Rgb([shade, (x % 256) as u8, (y % 256) as u8])).save(path).unwrap();
+}
+
+#[test]
+fn sullychen_reads_both_line_forms_and_converts_wheel_degrees() {
+    let d = dir("sully");
+    jpeg(&d.join("0.jpg"), 455, 256, 10);
+    jpeg(&d.join("1.jpg"), 455, 256, 200);
+    std::fs::write(d.join("data.txt"), "0.jpg 15.06\n1.jpg -30.12,2018-10-26 09:16:31:339\n\n").unwrap();
+    let (set, report) = data::load(&Source::parse(d.to_str().unwrap()).unwrap(), false).unwrap();
+    assert_eq!(set.len(), 2);
+    assert!(report.skipped.is_empty());
+    assert!((set.labels[0] - 1.0).abs() < 1e-6 && (set.labels[1] + 2.0).abs() < 1e-6, "{:?}", set.labels);
+    assert_eq!(set.images.len(), 2 * data::IMAGE_BYTES, "frames are resized to 200x66 RGB");
+    // Area averaging keeps the flat red channel (up to JPEG's loss).
+    assert!(set.image(1).chunks_exact(3).all(|p| p[0].abs_diff(200) <= 8));
+}
+
+#[test]
+fn csv_with_and_without_header_paths_relative_to_the_index() {
+    let d = dir("csv");
+    std::fs::create_dir_all(d.join("img")).unwrap();
+    jpeg(&d.join("img/a.png"), 200, 66, 1);
+    jpeg(&d.join("img/b.png"), 300, 100, 2);
+    std::fs::write(d.join("with.csv"), "path,angle\nimg/a.png,3.0\nimg/b.png,-6.0\n").unwrap();
+    std::fs::write(d.join("without.csv"), "img/a.png,3.0\nimg/b.png,-6.0\n").unwrap();
+    for name in ["with.csv", "without.csv"] {
+        let (set, _) = data::load(&Source::parse(d.join(name).to_str().unwrap()).unwrap(), false).unwrap();
+        assert_eq!(set.len(), 2, "{name}");
+        assert!((set.labels[1] * data::STEERING_RATIO + 6.0).abs() < 1e-5);
+    }
+}
+
+#[test]
+fn every_bad_entry_names_the_file_and_line_and_skip_bad_reports_them() {
+    let d = dir("bad");
+    jpeg(&d.join("good.jpg"), 64, 32, 5);
+    std::fs::write(d.join("corrupt.jpg"), b"this is not a jpeg").unwrap();
+    let cases = [
+        ("missing.jpg 1.0", "missing.jpg"),
+        ("corrupt.jpg 1.0", "corrupt.jpg"),
+        ("good.jpg", "expected `NAME.jpg ANGLE`"),
+        ("good.jpg abc", "not a number"),
+        ("good.jpg inf", "not finite"),
+        ("good.jpg NaN", "not finite"),
+    ];
+    for (line, what) in cases {
+        std::fs::write(d.join("data.txt"), format!("good.jpg 2.0\n{line}\ngood.jpg 3.0\n")).unwrap();
+        let source = Source::parse(d.to_str().unwrap()).unwrap();
+        let err = data::load(&source, false).unwrap_err().to_string();
+        assert!(err.contains("data.txt:2") && err.contains(what), "{line:?}: {err}");
+        let (set, report) = data::load(&source, true).unwrap();
+        assert_eq!(set.len(), 2, "{line:?}: the two good frames remain");
+        assert_eq!(report.skipped.len(), 1);
+        assert!(report.summary().unwrap().contains("data.txt:2"));
+    }
+    // Nothing usable at all is an error, with or without --skip-bad.
+    std::fs::write(d.join("data.txt"), "missing.jpg 1.0\n").unwrap();
+    let source = Source::parse(d.to_str().unwrap()).unwrap();
+    assert!(data::load(&source, true).unwrap_err().to_string().contains("no usable frames"));
+    std::fs::write(d.join("data.txt"), "").unwrap();
+    assert!(data::load(&source, false).is_err());
+    assert!(Source::parse("/no/such/place").is_err());
+    assert!(Source::parse("synthetic:0").is_err());
+}
+
+#[test]
+fn splits_are_deterministic_disjoint_and_complete() {
+    let s = Splits::new(1000, 7);
+    assert_eq!(s, Splits::new(1000, 7));
+    assert_ne!(s, Splits::new(1000, 8));
+    assert_eq!((s.test.len(), s.validation.len(), s.train.len()), (200, 80, 720));
+    let mut all: Vec<usize> = s.train.iter().chain(&s.validation).chain(&s.test).copied().collect();
+    all.sort();
+    assert_eq!(all, (0..1000).collect::<Vec<_>>());
+}
+
+#[test]
+fn synthetic_frames_are_deterministic_and_labels_spread_like_driving() {
+    let (a, la) = data::synthetic::render_many(3, 400, 200, 66);
+    let (b, lb) = data::synthetic::render_many(3, 400, 200, 66);
+    assert_eq!((a, la.clone()), (b, lb));
+    let mean = la.iter().sum::<f32>() / la.len() as f32;
+    let gentle = la.iter().filter(|l| l.abs() < 2.0).count();
+    let sharp = la.iter().filter(|l| l.abs() > 4.0).count();
+    assert!(mean.abs() < 0.5, "mean {mean}");
+    assert!(gentle > la.len() / 2 && sharp > 0, "mostly gentle with a tail: {gentle} gentle, {sharp} sharp");
+}
+
+#[test]
+fn synth_then_stats_round_trips_through_real_files() {
+    let d = dir("synth");
+    let exe = env!("CARGO_BIN_EXE_autojoin");
+    let out = d.join("set");
+    let run =
+        Command::new(exe).args(["data", "synth", "--out", out.to_str().unwrap(), "--count", "200"]).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let stats = Command::new(exe).args(["data", "stats", "--data", out.to_str().unwrap()]).output().unwrap();
+    assert!(stats.status.success());
+    assert!(String::from_utf8_lossy(&stats.stdout).starts_with("frames: 200\n"));
+    // The labels on disk are the in-memory ones (the JPEGs do not affect them).
+    let (disk, _) = data::load(&Source::parse(out.to_str().unwrap()).unwrap(), false).unwrap();
+    let (memory, _) = data::load(&Source::Synthetic { count: 200, seed: 0 }, false).unwrap();
+    for (a, b) in disk.labels.iter().zip(&memory.labels) {
+        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    }
+    // The decoded frames look like the in-memory ones (JPEG and resizing aside).
+    let diff: f64 = disk.images.iter().zip(&memory.images).map(|(&x, &y)| (x as f64 - y as f64).abs()).sum::<f64>()
+        / disk.images.len() as f64;
+    assert!(diff < 20.0, "mean absolute difference {diff}");
+}
