@@ -8,6 +8,7 @@ pub mod bench;
 pub mod data;
 pub mod device;
 pub mod error;
+pub mod eval;
 pub mod fsutil;
 pub mod gpu;
 pub mod graph;
@@ -15,5 +16,6 @@ pub mod nn;
 pub mod ops;
 pub mod perturb;
 pub mod plot;
+pub mod train;
 
 pub use error::{Error, Result};

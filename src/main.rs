@@ -29,6 +29,35 @@ enum Command {
     /// Measure throughput.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Train a model (default: AutoJoin on the built-in synthetic set, then evaluate it).
+    Train(TrainArgs),
+    /// Evaluate a run's best model: MA and MAE on Clean, Single and Combined.
+    Eval {
+        #[arg(long)]
+        run: PathBuf,
+        /// Evaluate on all of this source instead of the run's own test split.
+        #[arg(long)]
+        data: Option<String>,
+        #[arg(long, default_value = "clean,single,combined")]
+        suite: String,
+        /// At most this many test frames.
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Also write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long)]
+        skip_bad: bool,
+    },
+    /// Steering angles (wheel degrees) of images, from a run's best model.
+    Predict {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        json: bool,
+        #[arg(required = true)]
+        images: Vec<PathBuf>,
+    },
     /// Make, look at and summarise data sets.
     #[command(subcommand)]
     Data(DataCommand),
@@ -53,6 +82,58 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+#[derive(clap::Args, Clone)]
+struct TrainArgs {
+    /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index.
+    #[arg(long, default_value = "synthetic")]
+    data: String,
+    /// standard, fsri or autojoin.
+    #[arg(long, default_value = "autojoin")]
+    method: String,
+    #[arg(long, default_value_t = 6)]
+    epochs: usize,
+    #[arg(long, default_value_t = 128)]
+    batch_size: usize,
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f32,
+    /// Weight of the reconstruction (MSE) loss.
+    #[arg(long, default_value_t = 1.0)]
+    lambda1: f32,
+    /// Weight of the regression (L1) loss.
+    #[arg(long, default_value_t = 10.0)]
+    lambda2: f32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run folder.
+    #[arg(long, default_value = "runs/latest")]
+    out: PathBuf,
+    /// Continue the run in --out from its checkpoint (its saved settings; --epochs may extend it).
+    #[arg(long)]
+    resume: bool,
+    #[arg(long)]
+    skip_bad: bool,
+    /// Comma-separated op names the schedule draws from (default: all 15).
+    #[arg(long, value_delimiter = ',')]
+    ops: Vec<String>,
+    #[arg(long, default_value_t = 0.0)]
+    intensity_min: f32,
+    /// Fix the upper intensity bound instead of following the curriculum.
+    #[arg(long)]
+    intensity_max: Option<f32>,
+    /// Ablation: ops at random instead of every block of 15 images holding each op once.
+    #[arg(long)]
+    no_fs: bool,
+    /// Ablation: intensities from the five Single levels instead of uniform.
+    #[arg(long)]
+    no_ri: bool,
+    /// Skip the evaluation after training.
+    #[arg(long)]
+    no_eval: bool,
+    /// Test frames the evaluation after training uses.
+    #[arg(long, default_value_t = 256)]
+    eval_limit: usize,
 }
 
 #[derive(Subcommand)]
@@ -117,6 +198,15 @@ enum BenchCommand {
         #[arg(long)]
         profile: bool,
     },
+    /// Wall time of one Standard and one AutoJoin epoch on the same data and batch size.
+    Epoch {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value = "synthetic:1500")]
+        data: String,
+        #[arg(long, default_value_t = 128)]
+        batch_size: usize,
+    },
     /// Frames/s of the synthetic scene generator at 455x256 and 200x66 on all cores.
     Synth {
         #[arg(long, default_value_t = 2000)]
@@ -153,6 +243,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Bench(BenchCommand::Perturb { json, batch_size }) => bench_perturb(cli.device, json, batch_size),
         Command::Data(command) => data(command),
+        Command::Train(args) => train(cli.device, args),
+        Command::Eval { run, data, suite, limit, json, skip_bad } => {
+            eval(cli.device, &run, data.as_deref(), &suite, limit, json.as_deref(), skip_bad)
+        }
+        Command::Predict { run, json, images } => predict(cli.device, &run, json, &images),
+        Command::Bench(BenchCommand::Epoch { json, data, batch_size }) => {
+            bench_epoch(cli.device, json, &data, batch_size)
+        }
         Command::Bench(BenchCommand::Synth { count }) => {
             for (w, h) in [autojoin::data::synthetic::SULLYCHEN_SIZE, (autojoin::data::WIDTH, autojoin::data::HEIGHT)] {
                 let start = std::time::Instant::now();
@@ -375,6 +473,190 @@ fn data(command: DataCommand) -> Result<()> {
             eprintln!("wrote {}", out.display());
         }
         DataCommand::Stats { data, skip_bad } => print!("{}", data::stats_text(&load_source(&data, skip_bad)?)),
+    }
+    Ok(())
+}
+
+/// A progress bar per epoch on a terminal; one line per epoch otherwise.
+struct Bar {
+    bar: Option<indicatif::ProgressBar>,
+    batch: usize,
+}
+
+impl autojoin::train::Progress for Bar {
+    fn wants_loss(&self) -> bool {
+        self.bar.is_some()
+    }
+    fn epoch_start(&mut self, epoch: usize, steps: usize) {
+        use std::io::IsTerminal;
+        if std::io::stderr().is_terminal() {
+            let bar = indicatif::ProgressBar::new((steps * self.batch) as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "epoch {prefix} {bar:30} {pos}/{len} img {per_sec} eta {eta} {msg}",
+                )
+                .expect("valid template"),
+            );
+            bar.set_prefix(epoch.to_string());
+            self.bar = Some(bar);
+        }
+    }
+    fn step(&mut self, done: usize, c: f32, loss: Option<f32>) {
+        if let Some(bar) = &self.bar {
+            bar.set_position((done * self.batch) as u64);
+            match loss {
+                Some(l) => bar.set_message(format!("c {c:.1} loss {l:.4}")),
+                None if done == 1 => bar.set_message(format!("c {c:.1}")),
+                None => {}
+            }
+        }
+    }
+    fn epoch_end(&mut self, l: &autojoin::train::EpochLog) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+        eprintln!(
+            "epoch {:>3}: train joint {:.4} (regression {:.4}, reconstruction {:.4}), validation {:.4}{}, c {:.1}, {:.1} s, {:.0} img/s",
+            l.epoch,
+            l.train_joint,
+            l.train_regression,
+            l.train_reconstruction,
+            l.validation,
+            if l.new_best { " (best)" } else { "" },
+            l.c,
+            l.seconds,
+            l.images_per_second
+        );
+    }
+}
+
+fn train(device: DeviceChoice, a: TrainArgs) -> Result<()> {
+    use autojoin::train::{self as t, TrainConfig};
+    let mut config = TrainConfig {
+        data: a.data,
+        method: t::Method::parse(&a.method)?,
+        epochs: a.epochs,
+        batch_size: a.batch_size,
+        lr: a.lr,
+        lambda1: a.lambda1,
+        lambda2: a.lambda2,
+        seed: a.seed,
+        out: a.out.clone(),
+        skip_bad: a.skip_bad,
+        ops: a.ops,
+        intensity_min: a.intensity_min,
+        intensity_max: a.intensity_max,
+        no_fs: a.no_fs,
+        no_ri: a.no_ri,
+    };
+    if a.resume {
+        let saved = t::read_json(&a.out.join("config.json"))?;
+        let epochs = config.epochs;
+        config = TrainConfig::from_json(&saved)?;
+        config.epochs = epochs;
+        config.out = a.out.clone();
+    }
+    eprintln!(
+        "training {} on {} for {} epochs, batch {}, into {}",
+        config.method.name(),
+        config.data,
+        config.epochs,
+        config.batch_size,
+        config.out.display()
+    );
+    let outcome = t::train(&config, None, device, a.resume, &mut Bar { bar: None, batch: config.batch_size })?;
+    eprintln!(
+        "trained on {}; best weights in {}",
+        outcome.adapter,
+        outcome.run_dir.join("model.safetensors").display()
+    );
+    if !a.no_eval {
+        eval(device, &outcome.run_dir, None, "clean,single,combined", Some(a.eval_limit), None, config.skip_bad)?;
+    }
+    Ok(())
+}
+
+fn eval(
+    device: DeviceChoice,
+    run: &Path,
+    data: Option<&str>,
+    suite: &str,
+    limit: Option<usize>,
+    json: Option<&Path>,
+    skip_bad: bool,
+) -> Result<()> {
+    use autojoin::eval;
+    let suites = eval::Suite::parse_list(suite)?;
+    let mut shown = 0;
+    let report = eval::evaluate(run, None, data, &suites, limit, device, skip_bad, &mut |k, n, name| {
+        if k * 10 / n.max(1) != shown {
+            shown = k * 10 / n.max(1);
+            eprintln!("evaluating: case {k}/{n} ({name})");
+        }
+    })?;
+    eval::write_reports(&report)?;
+    if let Some(path) = json {
+        autojoin::train::write_json(path, &report.to_json())?;
+    }
+    print!("{}", eval::render_table(&report));
+    eprintln!(
+        "reports: {}",
+        ["report.md", "report.json", "report.png"].map(|f| run.join(f).display().to_string()).join(", ")
+    );
+    Ok(())
+}
+
+fn predict(device: DeviceChoice, run: &Path, json: bool, images: &[PathBuf]) -> Result<()> {
+    let angles = autojoin::eval::predict(run, images, device)?;
+    if json {
+        let list: Vec<_> = images
+            .iter()
+            .zip(&angles)
+            .map(|(i, a)| serde_json::json!({"image": i.display().to_string(), "angle": a}))
+            .collect();
+        println!("{}", serde_json::json!({ "predictions": list }));
+    } else {
+        for (i, a) in images.iter().zip(angles) {
+            println!("{}\t{a:.2}", i.display());
+        }
+    }
+    Ok(())
+}
+
+fn bench_epoch(device: DeviceChoice, json: bool, data: &str, batch: usize) -> Result<()> {
+    use autojoin::train::{self as t, Method, TrainConfig};
+    let source = autojoin::data::Source::parse(data)?;
+    let (dataset, _) = autojoin::data::load(&source, false)?;
+    let dir = std::env::temp_dir().join(format!("autojoin-bench-epoch-{}", std::process::id()));
+    let mut figures = Vec::new();
+    for method in [Method::Standard, Method::AutoJoin] {
+        let config = TrainConfig {
+            data: data.into(),
+            method,
+            epochs: 1,
+            batch_size: batch,
+            out: dir.join(method.name()),
+            ..TrainConfig::default()
+        };
+        let outcome = t::train(&config, Some(dataset.clone()), device, false, &mut t::Quiet)?;
+        let e = &outcome.epochs[0];
+        figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let ratio = figures[1].1 / figures[0].1;
+    if json {
+        let j = serde_json::json!({
+            "adapter": figures[0].3, "data": data, "batch_size": batch,
+            "standard": {"seconds": figures[0].1, "img_per_s": figures[0].2},
+            "autojoin": {"seconds": figures[1].1, "img_per_s": figures[1].2},
+            "autojoin_over_standard": ratio,
+        });
+        println!("{}", serde_json::to_string_pretty(&j).map_err(|e| Error::invalid(e.to_string()))?);
+    } else {
+        for (m, s, ips, _) in &figures {
+            println!("{:<9} epoch {s:.1} s, {ips:.1} img/s", m.name());
+        }
+        println!("AutoJoin / Standard epoch time: {ratio:.2}x (on {})", figures[0].3);
     }
     Ok(())
 }

@@ -32,6 +32,16 @@ pub fn save_safetensors(path: &Path, params: &ParamSet, values: &[f32]) -> Resul
 /// Read a checkpoint for `params`. Every parameter must be present as f32 with its exact shape,
 /// and nothing else may be there (as PyTorch's strict loading); errors name the tensor.
 pub fn load_safetensors(path: &Path, params: &ParamSet) -> Result<Vec<f32>> {
+    load(path, params, true)
+}
+
+/// As [`load_safetensors`], but tensors the network does not have are ignored (evaluating the
+/// encoder and head of a model trained with a decoder).
+pub fn load_safetensors_subset(path: &Path, params: &ParamSet) -> Result<Vec<f32>> {
+    load(path, params, false)
+}
+
+fn load(path: &Path, params: &ParamSet, strict: bool) -> Result<Vec<f32>> {
     let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let file = safetensors::SafeTensors::deserialize(&data)
         .map_err(|e| Error::invalid(format!("{}: not a safetensors file: {e}", path.display())))?;
@@ -61,7 +71,7 @@ pub fn load_safetensors(path: &Path, params: &ParamSet) -> Result<Vec<f32>> {
             *dst = f32::from_le_bytes(chunk.try_into().expect("chunks of 4"));
         }
     }
-    if let Some(extra) = file.names().into_iter().find(|n| params.by_name(n).is_none()) {
+    if let Some(extra) = file.names().into_iter().find(|n| strict && params.by_name(n).is_none()) {
         return Err(Error::invalid(format!("{}: unexpected tensor {extra}", path.display())));
     }
     Ok(values)

@@ -2,9 +2,9 @@
 //! [`Session`] that owns one built network on a backend and runs training steps.
 
 mod checkpoint;
-mod session;
+pub mod session;
 
-pub use checkpoint::{load_safetensors, save_safetensors};
+pub use checkpoint::{load_safetensors, load_safetensors_subset, save_safetensors};
 pub use session::Session;
 
 use crate::error::Result;

@@ -46,24 +46,49 @@ impl Session {
             reconstruction_loss: net.reconstruction_loss,
         };
         let built = net.graph.build(&mut backend, seed)?;
-        let b = built.buffers;
-        let mut step_ops = built.forward(true, true);
-        step_ops.extend(built.backward());
-        step_ops.push(
+        let mut session = Session {
+            net: tensors,
+            built,
+            backend,
+            adam,
+            train: Program::Cpu(Vec::new()),
+            evaluate: Program::Cpu(Vec::new()),
+            step: 0,
+        };
+        session.recompile(&[], &[])?;
+        Ok(session)
+    }
+
+    /// Forward, losses, backward and the Adam update: the training step after its input.
+    pub fn step_ops(&self) -> Vec<crate::ops::Op> {
+        let b = self.built.buffers;
+        let mut ops = self.built.forward(true, true);
+        ops.extend(self.built.backward());
+        ops.push(
             Adam {
-                config: adam,
+                config: self.adam,
                 params: crate::ops::View::whole(b.params),
                 grads: crate::ops::View::whole(b.grads),
                 m: crate::ops::View::whole(b.m),
                 v: crate::ops::View::whole(b.v),
-                n: built.graph.params.total(),
+                n: self.built.graph.params.total(),
                 scalars: crate::ops::View::whole(b.scalars),
             }
             .op(),
         );
-        let train = backend.compile(&step_ops)?;
-        let evaluate = backend.compile(&built.forward(false, true))?;
-        Ok(Session { net: tensors, built, backend, adam, train, evaluate, step: 0 })
+        ops
+    }
+
+    /// Compile the training step and the evaluation pass, each after the given input ops (the
+    /// GPU data pipeline that fills the image, clean and label tensors), into one program each.
+    pub fn recompile(&mut self, train_input: &[crate::ops::Op], evaluate_input: &[crate::ops::Op]) -> Result<()> {
+        let mut train = train_input.to_vec();
+        train.extend(self.step_ops());
+        let mut evaluate = evaluate_input.to_vec();
+        evaluate.extend(self.built.forward(false, true));
+        self.train = self.backend.compile(&train)?;
+        self.evaluate = self.backend.compile(&evaluate)?;
+        Ok(())
     }
 
     pub fn batch(&self) -> usize {

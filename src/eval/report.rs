@@ -1,0 +1,71 @@
+//! Evaluation reports: a terminal table, Markdown, and a bar chart.
+
+use super::{Report, Suite};
+use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, Rgb, WHITE};
+
+pub fn render_table(r: &Report) -> String {
+    let mut s = format!("{} on {} test frames ({})\n", r.method, r.frames, r.run.display());
+    s += &format!("{:<12} {:>8} {:>8}\n", "category", "MA %", "MAE");
+    for suite in [Suite::Clean, Suite::Single, Suite::Combined] {
+        if let Some((ma, mae)) = r.category(suite) {
+            s += &format!("{:<12} {:>8.2} {:>8.2}\n", suite.name(), ma, mae);
+        }
+    }
+    s
+}
+
+pub fn render_markdown(r: &Report) -> String {
+    let mut s = format!("# Evaluation of {} ({})\n\n{} test frames.\n\n", r.run.display(), r.method, r.frames);
+    s += "| category | MA (%) | MAE |\n|---|---|---|\n";
+    for suite in [Suite::Clean, Suite::Single, Suite::Combined] {
+        if let Some((ma, mae)) = r.category(suite) {
+            s += &format!("| {} | {ma:.2} | {mae:.2} |\n", suite.name());
+        }
+    }
+    s += "\n## Cases\n\n| suite | case | MA (%) | MAE |\n|---|---|---|---|\n";
+    for c in &r.cases {
+        s += &format!("| {} | {} | {:.2} | {:.2} |\n", c.suite.name(), c.name, c.ma, c.mae);
+    }
+    s
+}
+
+const BAR: Rgb = [70, 110, 180];
+const CATEGORY_BAR: Rgb = [200, 90, 60];
+
+/// MA per category and, for Single, per op (mean over its five levels), as horizontal bars.
+pub fn render_chart(r: &Report) -> Canvas {
+    let mut rows: Vec<(String, f64, Rgb)> = Vec::new();
+    for suite in [Suite::Clean, Suite::Single, Suite::Combined] {
+        if let Some((ma, mae)) = r.category(suite) {
+            rows.push((format!("{} (mae {mae:.1})", suite.name()), ma, CATEGORY_BAR));
+        }
+    }
+    let singles: Vec<_> = r.cases.iter().filter(|c| c.suite == Suite::Single).collect();
+    for op in crate::perturb::Op::ALL {
+        let of_op: Vec<f64> =
+            singles.iter().filter(|c| c.name.starts_with(&format!("{}@", op.name()))).map(|c| c.ma).collect();
+        if !of_op.is_empty() {
+            rows.push((op.name(), of_op.iter().sum::<f64>() / of_op.len() as f64, BAR));
+        }
+    }
+    for c in r.cases.iter().filter(|c| c.suite == Suite::Combined) {
+        rows.push((c.name.clone(), c.ma, BAR));
+    }
+    let (label_w, bar_w, row_h, top) = (190, 400, 16, 36);
+    let mut canvas = Canvas::new(label_w + bar_w + 70, top + rows.len() * row_h + 24, WHITE);
+    canvas.text(8, 8, &format!("MA (%) of {} on {} test frames", r.method, r.frames), BLACK, 2);
+    let axis_y = top + rows.len() * row_h + 4;
+    for pct in [0, 25, 50, 75, 100] {
+        let x = label_w + pct * bar_w / 100;
+        canvas.fill_rect(x, top, 1, rows.len() * row_h, [220, 220, 220]);
+        canvas.text(x.saturating_sub(6), axis_y, &pct.to_string(), BLACK, 1);
+    }
+    for (i, (name, ma, colour)) in rows.iter().enumerate() {
+        let y = top + i * row_h;
+        canvas.text(8, y + (row_h - CHAR_HEIGHT) / 2, name, BLACK, 1);
+        let len = ((ma / 100.0) * bar_w as f64).round().clamp(0.0, bar_w as f64) as usize;
+        canvas.fill_rect(label_w, y + 2, len, row_h - 4, *colour);
+        canvas.text(label_w + len + 4, y + (row_h - CHAR_HEIGHT) / 2, &format!("{ma:.1}"), BLACK, 1);
+    }
+    canvas
+}

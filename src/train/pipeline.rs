@@ -1,0 +1,109 @@
+//! The input side of a step, on the GPU: gather the batch from the resident data set by index,
+//! draw each image's perturbation (AutoJoin schedule) or use fixed specs, perturb, and write
+//! the network input, the clean reconstruction target and the labels. Per step the host writes
+//! only the batch indices, their labels and the 24-word schedule.
+
+use crate::data::Dataset;
+use crate::data::resident::Resident;
+use crate::error::Result;
+use crate::nn::{Session, session::NetTensors};
+use crate::ops::perturb::{Perturb, SCHEDULE_WORDS, SPEC_WORDS, ScheduleSpecs};
+use crate::ops::{BufId, DType, Op, View};
+use crate::perturb::Spec;
+
+pub struct Pipeline {
+    pub resident: Resident,
+    pub labels: Vec<f32>,
+    pub batch: usize,
+    indices: BufId,
+    packed: BufId,
+    /// Specs drawn on the GPU by the schedule (training).
+    drawn: BufId,
+    /// Specs written by the host (clean validation, evaluation cases).
+    fixed: BufId,
+    schedule: BufId,
+}
+
+impl Pipeline {
+    /// Upload `data` to the session's backend and allocate the batch buffers.
+    pub fn new(session: &mut Session, data: &Dataset) -> Result<Pipeline> {
+        let batch = session.batch();
+        let backend = &mut session.backend;
+        let resident = Resident::upload(backend, data, None)?;
+        let words = resident.image_words;
+        let pipeline = Pipeline {
+            indices: backend.alloc(batch, DType::U32, "batch indices")?,
+            packed: backend.alloc(batch * words, DType::U32, "batch images")?,
+            drawn: backend.alloc(batch * SPEC_WORDS, DType::U32, "scheduled specs")?,
+            fixed: backend.alloc(batch * SPEC_WORDS, DType::U32, "fixed specs")?,
+            schedule: backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule")?,
+            resident,
+            labels: data.labels.clone(),
+            batch,
+        };
+        pipeline.set_fixed_specs(session, &vec![Spec::IDENTITY; batch])?;
+        Ok(pipeline)
+    }
+
+    /// Input ops: gather, (schedule,) perturb into the session's image and clean tensors.
+    pub fn input_ops(&self, net: &NetTensors, session: &Session, scheduled: bool) -> Vec<Op> {
+        let b = self.batch;
+        let mut ops = vec![self.resident.gather(View::whole(self.indices), View::whole(self.packed), b).op()];
+        let specs = if scheduled {
+            ops.push(
+                ScheduleSpecs { schedule: View::whole(self.schedule), specs: View::whole(self.drawn), batch: b }.op(),
+            );
+            self.drawn
+        } else {
+            self.fixed
+        };
+        ops.push(
+            Perturb {
+                batch: b,
+                height: crate::data::HEIGHT,
+                width: crate::data::WIDTH,
+                specs: View::whole(specs),
+                source: View::whole(self.packed),
+                network: Some(session.built.value(net.image)),
+                bytes: None,
+                clean: net.clean.map(|c| session.built.value(c)),
+            }
+            .op(),
+        );
+        ops
+    }
+
+    /// Point the next run at these data-set indices (exactly one batch) and write their labels.
+    pub fn set_batch(&self, session: &mut Session, indices: &[usize]) -> Result<()> {
+        let idx: Vec<u32> = indices.iter().map(|&i| i as u32).collect();
+        let labels: Vec<f32> = indices.iter().map(|&i| self.labels[i]).collect();
+        session.backend.write_u32(self.indices, 0, &idx)?;
+        session.set_labels(&labels)
+    }
+
+    pub fn set_schedule(&self, session: &mut Session, words: &[u32]) -> Result<()> {
+        session.backend.write_u32(self.schedule, 0, words)
+    }
+
+    pub fn set_fixed_specs(&self, session: &mut Session, specs: &[Spec]) -> Result<()> {
+        session.backend.write_u32(self.fixed, 0, &Spec::words(specs))
+    }
+}
+
+/// `indices` in batches of exactly `batch`, the last one padded by wrapping around (static
+/// shapes); each batch comes with how many of its positions are real.
+pub fn padded_batches(indices: &[usize], batch: usize) -> Vec<(Vec<usize>, usize)> {
+    indices
+        .chunks(batch)
+        .map(|c| {
+            let mut b = c.to_vec();
+            let real = b.len();
+            let mut k = 0;
+            while b.len() < batch {
+                b.push(indices[k % indices.len()]);
+                k += 1;
+            }
+            (b, real)
+        })
+        .collect()
+}
