@@ -1,6 +1,6 @@
 use autojoin::ops::conv::{ConvGeom, ConvOp, Pass};
 use autojoin::ops::reduce::SumAxis;
-use autojoin::ops::{Backend, DType, Op, View};
+use autojoin::ops::{Backend, DType, Op, View, numeric_gradient};
 
 use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
 
@@ -111,25 +111,11 @@ fn backward_matches_finite_differences() {
                 .unwrap();
             b.read_f32(ids[3]).unwrap().iter().zip(&g4).map(|(&y, &g)| (y * g) as f64).sum()
         };
-        let h = 1e-2f32;
         for (buf, grad) in [(0, 5), (1, 6), (2, 7)] {
             let analytic = b.read_f32(ids[grad]).unwrap();
-            let base = b.read_f32(ids[buf]).unwrap();
-            for i in 0..base.len() {
-                let mut probe = base.clone();
-                probe[i] += h;
-                b.write_f32(ids[buf], 0, &probe).unwrap();
-                let up = loss(&b);
-                probe[i] -= 2.0 * h;
-                b.write_f32(ids[buf], 0, &probe).unwrap();
-                let down = loss(&b);
-                b.write_f32(ids[buf], 0, &base).unwrap();
-                let numeric = (up - down) / (2.0 * h as f64);
-                assert!(
-                    (numeric - analytic[i] as f64).abs() < 2e-3,
-                    "{g:?} buffer {buf}[{i}]: analytic {} numeric {numeric}",
-                    analytic[i]
-                );
+            let numeric = numeric_gradient(&mut b, ids[buf], 1e-2, &loss).unwrap();
+            for (i, (a, n)) in analytic.iter().zip(numeric).enumerate() {
+                assert!((n - *a as f64).abs() < 2e-3, "{g:?} buffer {buf}[{i}]: analytic {a} numeric {n}");
             }
         }
     }

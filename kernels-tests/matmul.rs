@@ -1,6 +1,6 @@
 use autojoin::ops::linear::Linear;
 use autojoin::ops::matmul::{Layout, Matmul};
-use autojoin::ops::{Backend, DType, View};
+use autojoin::ops::{Backend, DType, View, numeric_gradient};
 
 use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
 
@@ -134,25 +134,11 @@ fn linear_backward_matches_finite_differences() {
         b.execute(&[layer.forward(v(0), v(3))]).unwrap();
         b.read_f32(ids[3]).unwrap().iter().zip(&g).map(|(&y, &g)| (y * g) as f64).sum()
     };
-    let h = 1e-2f32;
     for (buf, grad_buf) in [(0, 5), (1, 6), (2, 7)] {
         let analytic = b.read_f32(ids[grad_buf]).unwrap();
-        let base = b.read_f32(ids[buf]).unwrap();
-        for i in 0..base.len() {
-            let mut plus = base.clone();
-            plus[i] += h;
-            b.write_f32(ids[buf], 0, &plus).unwrap();
-            let up = loss(&b);
-            plus[i] -= 2.0 * h;
-            b.write_f32(ids[buf], 0, &plus).unwrap();
-            let down = loss(&b);
-            b.write_f32(ids[buf], 0, &base).unwrap();
-            let numeric = (up - down) / (2.0 * h as f64);
-            assert!(
-                (numeric - analytic[i] as f64).abs() < 1e-3,
-                "buffer {buf}[{i}]: analytic {} numeric {numeric}",
-                analytic[i]
-            );
+        let numeric = numeric_gradient(&mut b, ids[buf], 1e-2, &loss).unwrap();
+        for (i, (a, n)) in analytic.iter().zip(numeric).enumerate() {
+            assert!((n - *a as f64).abs() < 1e-3, "buffer {buf}[{i}]: analytic {a} numeric {n}");
         }
     }
 }

@@ -58,8 +58,8 @@ fn input_gradient_agrees_on_cpu_and_gpu() {
     let mut grads = Vec::new();
     for backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
         let mut net = nn::pilotnet(3, Objective::Regression).unwrap();
-        net.graph.want_grad(net.image);
-        let image = net.image;
+        net.graph.want_grad(net.tensors.image);
+        let image = net.tensors.image;
         let mut sess = Session::new(backend, net, 5, AdamConfig::default()).unwrap();
         sess.set_images(&images, None).unwrap();
         sess.set_labels(&labels).unwrap();

@@ -92,11 +92,13 @@ struct TrainArgs {
     /// standard, fsri or autojoin.
     #[arg(long, default_value = "autojoin")]
     method: String,
-    #[arg(long, default_value_t = 6)]
+    #[arg(long, default_value_t = 5)]
     epochs: usize,
-    #[arg(long, default_value_t = 128)]
+    /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit
+    /// a short run.
+    #[arg(long, default_value_t = 32)]
     batch_size: usize,
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-3)]
     lr: f32,
     /// Weight of the reconstruction (MSE) loss.
     #[arg(long, default_value_t = 1.0)]

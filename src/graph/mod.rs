@@ -537,21 +537,11 @@ mod tests {
             b.execute(&forward).unwrap();
             b.read_f32(built.buffers.losses).unwrap().iter().map(|&v| v as f64).sum()
         };
-        let h = 1e-2f32;
         let mut check = |buf: BufId, analytic: &[f32], what: &str| {
-            let base = backend.read_f32(buf).unwrap();
-            for i in 0..analytic.len() {
-                let mut probe = base.clone();
-                probe[i] += h;
-                backend.write_f32(buf, 0, &probe).unwrap();
-                let up = loss(&backend);
-                probe[i] -= 2.0 * h;
-                backend.write_f32(buf, 0, &probe).unwrap();
-                let down = loss(&backend);
-                backend.write_f32(buf, 0, &base).unwrap();
-                let numeric = (up - down) / (2.0 * h as f64);
-                let a = analytic[i] as f64;
-                assert!((numeric - a).abs() <= 2e-3 + 2e-2 * a.abs(), "{what}[{i}]: analytic {a} numeric {numeric}");
+            let numeric = crate::ops::numeric_gradient(&mut backend, buf, 1e-2, &loss).unwrap();
+            for (i, (&a, n)) in analytic.iter().zip(numeric).enumerate() {
+                let a = a as f64;
+                assert!((n - a).abs() <= 2e-3 + 2e-2 * a.abs(), "{what}[{i}]: analytic {a} numeric {n}");
             }
         };
         check(built.buffers.params, &param_grads, "parameter gradient");

@@ -2,7 +2,7 @@
 //! [`Session`] that owns one built network on a backend and runs training steps.
 
 mod checkpoint;
-pub mod session;
+mod session;
 
 pub use checkpoint::{load_safetensors, load_safetensors_subset, save_safetensors};
 pub use session::Session;
@@ -31,6 +31,12 @@ pub enum Objective {
 #[derive(Clone, Debug)]
 pub struct Net {
     pub graph: Graph,
+    pub tensors: NetTensors,
+}
+
+/// The tensors of a [`Net`] a caller touches.
+#[derive(Clone, Copy, Debug)]
+pub struct NetTensors {
     /// The (possibly perturbed) image fed forward, `[3, 66, 200]`.
     pub image: TensorId,
     /// Labels, `[1]` per sample.
@@ -103,7 +109,8 @@ pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
         }
     };
     let regression_loss = g.loss("regression_loss", LossKind::L1, lambda2, angle, label)?;
-    Ok(Net { graph: g, image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss })
+    let tensors = NetTensors { image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss };
+    Ok(Net { graph: g, tensors })
 }
 
 #[cfg(test)]
@@ -146,7 +153,7 @@ mod tests {
         ];
         let got: Vec<(&str, Vec<usize>)> = shapes.iter().map(|(n, s)| (n.as_str(), s.clone())).collect();
         assert_eq!(got, expected);
-        assert_eq!(g.shape(net.z), &[LATENT]);
+        assert_eq!(g.shape(net.tensors.z), &[LATENT]);
         let p = |name: &str| g.params.by_name(name).unwrap_or_else(|| panic!("{name}")).shape.clone();
         assert_eq!(p("conv1.weight"), vec![24, 3, 5, 5]);
         assert_eq!(p("conv5.bias"), vec![64]);
@@ -161,7 +168,7 @@ mod tests {
     #[test]
     fn regression_net_has_no_decoder() {
         let net = pilotnet(2, Objective::Regression).unwrap();
-        assert!(net.reconstruction.is_none() && net.clean.is_none());
+        assert!(net.tensors.reconstruction.is_none() && net.tensors.clean.is_none());
         assert!(net.graph.params.iter().all(|(_, p)| !p.name.starts_with("decoder.")));
     }
 

@@ -1,6 +1,6 @@
 //! One built network on one backend, with its training step compiled once.
 
-use super::Net;
+use super::{Net, NetTensors};
 use crate::error::{Error, Result};
 use crate::graph::{Built, Layer, TensorId};
 use crate::ops::adam::{Adam, AdamConfig};
@@ -17,34 +17,12 @@ pub struct Session {
     pub step: u64,
 }
 
-/// The tensor handles of [`Net`], kept after its graph moves into [`Built`].
-#[derive(Clone, Copy, Debug)]
-pub struct NetTensors {
-    pub image: TensorId,
-    pub label: TensorId,
-    pub clean: Option<TensorId>,
-    pub z: TensorId,
-    pub angle: TensorId,
-    pub reconstruction: Option<TensorId>,
-    pub regression_loss: TensorId,
-    pub reconstruction_loss: Option<TensorId>,
-}
-
 impl Session {
     /// Build `net` on `backend` with parameters initialised from `seed`, and compile its
     /// training step (forward, losses, backward, Adam: one program, one submission) and its
     /// evaluation pass (forward and losses only).
     pub fn new(mut backend: Backend, net: Net, seed: u64, adam: AdamConfig) -> Result<Session> {
-        let tensors = NetTensors {
-            image: net.image,
-            label: net.label,
-            clean: net.clean,
-            z: net.z,
-            angle: net.angle,
-            reconstruction: net.reconstruction,
-            regression_loss: net.regression_loss,
-            reconstruction_loss: net.reconstruction_loss,
-        };
+        let tensors = net.tensors;
         let built = net.graph.build(&mut backend, seed)?;
         let mut session = Session {
             net: tensors,

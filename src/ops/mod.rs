@@ -417,6 +417,25 @@ impl Backend {
     }
 }
 
+/// Central finite differences of `loss` with respect to every element of `buf`, for gradient
+/// checks of backward ops: (loss(v + h) - loss(v - h)) / 2h, element by element.
+pub fn numeric_gradient(backend: &mut Backend, buf: BufId, h: f32, loss: &dyn Fn(&Backend) -> f64) -> Result<Vec<f64>> {
+    let base = backend.read_f32(buf)?;
+    let mut gradient = Vec::with_capacity(base.len());
+    for i in 0..base.len() {
+        let mut probe = base.clone();
+        probe[i] += h;
+        backend.write_f32(buf, 0, &probe)?;
+        let up = loss(backend);
+        probe[i] -= 2.0 * h;
+        backend.write_f32(buf, 0, &probe)?;
+        let down = loss(backend);
+        gradient.push((up - down) / (2.0 * h as f64));
+    }
+    backend.write_f32(buf, 0, &base)?;
+    Ok(gradient)
+}
+
 /// Elements per invocation group for 1-D kernels.
 pub const LINEAR_WG: u32 = 256;
 

@@ -76,13 +76,15 @@ pub struct TrainConfig {
 }
 
 impl Default for TrainConfig {
+    /// Sized for a short run that learns: the built-in set, 5 epochs, batch 32, lr 1e-3 (about 10
+    /// minutes on lavapipe). The paper's settings for long runs are batch 128 (124) and lr 1e-4.
     fn default() -> Self {
         TrainConfig {
             data: "synthetic".into(),
             method: Method::AutoJoin,
-            epochs: 6,
-            batch_size: 128,
-            lr: 1e-4,
+            epochs: 5,
+            batch_size: 32,
+            lr: 1e-3,
             lambda1: 1.0,
             lambda2: 10.0,
             seed: 0,

@@ -6,7 +6,7 @@
 use crate::data::Dataset;
 use crate::data::resident::Resident;
 use crate::error::Result;
-use crate::nn::{Session, session::NetTensors};
+use crate::nn::{NetTensors, Session};
 use crate::ops::perturb::{Perturb, SCHEDULE_WORDS, SPEC_WORDS, ScheduleSpecs};
 use crate::ops::{BufId, DType, Op, View};
 use crate::perturb::Spec;
