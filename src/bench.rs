@@ -382,3 +382,45 @@ pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures
     let cpu_seconds = time_on(&mut Backend::cpu(), 1)?;
     Ok(PerturbFigures { gpu_seconds, cpu_seconds })
 }
+
+/// Wall time (seconds, images/s) of one Standard and one AutoJoin epoch on `data` at `batch`,
+/// each a real training run into a temporary folder (validation and checkpointing included),
+/// and the adapter's name.
+pub fn epochs(
+    data: &crate::data::Dataset,
+    name: &str,
+    batch: usize,
+    device: crate::device::DeviceChoice,
+) -> Result<Vec<(crate::train::Method, f64, f64, String)>> {
+    use crate::train::{self, Method, Quiet, TrainConfig};
+    let dir = std::env::temp_dir().join(format!("autojoin-bench-epoch-{}", std::process::id()));
+    let mut figures = Vec::new();
+    for method in [Method::Standard, Method::AutoJoin] {
+        let config = TrainConfig {
+            data: name.into(),
+            method,
+            epochs: 1,
+            batch_size: batch,
+            out: dir.join(method.name()),
+            ..TrainConfig::default()
+        };
+        let outcome = train::train(&config, Some(data.clone()), device, false, &mut Quiet)?;
+        let e = &outcome.epochs[0];
+        figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(figures)
+}
+
+/// Seconds to render `count` synthetic frames at SullyChen's size and at the network's.
+pub fn synth(count: usize) -> Vec<((usize, usize), f64)> {
+    use crate::data::{HEIGHT, WIDTH, synthetic};
+    [synthetic::SULLYCHEN_SIZE, (WIDTH, HEIGHT)]
+        .into_iter()
+        .map(|(w, h)| {
+            let start = std::time::Instant::now();
+            synthetic::render_many(0, count, w, h);
+            ((w, h), start.elapsed().as_secs_f64())
+        })
+        .collect()
+}

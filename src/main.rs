@@ -254,10 +254,7 @@ fn run(cli: Cli) -> Result<()> {
             bench_epoch(cli.device, json, &data, batch_size)
         }
         Command::Bench(BenchCommand::Synth { count }) => {
-            for (w, h) in [autojoin::data::synthetic::SULLYCHEN_SIZE, (autojoin::data::WIDTH, autojoin::data::HEIGHT)] {
-                let start = std::time::Instant::now();
-                autojoin::data::synthetic::render_many(0, count, w, h);
-                let s = start.elapsed().as_secs_f64();
+            for ((w, h), s) in bench::synth(count) {
                 println!("synthetic {w}x{h}: {:.0} frames/s ({count} frames in {s:.2} s)", count as f64 / s);
             }
             Ok(())
@@ -626,25 +623,8 @@ fn predict(device: DeviceChoice, run: &Path, json: bool, images: &[PathBuf]) -> 
 }
 
 fn bench_epoch(device: DeviceChoice, json: bool, data: &str, batch: usize) -> Result<()> {
-    use autojoin::train::{self as t, Method, TrainConfig};
-    let source = autojoin::data::Source::parse(data)?;
-    let (dataset, _) = autojoin::data::load(&source, false)?;
-    let dir = std::env::temp_dir().join(format!("autojoin-bench-epoch-{}", std::process::id()));
-    let mut figures = Vec::new();
-    for method in [Method::Standard, Method::AutoJoin] {
-        let config = TrainConfig {
-            data: data.into(),
-            method,
-            epochs: 1,
-            batch_size: batch,
-            out: dir.join(method.name()),
-            ..TrainConfig::default()
-        };
-        let outcome = t::train(&config, Some(dataset.clone()), device, false, &mut t::Quiet)?;
-        let e = &outcome.epochs[0];
-        figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
-    }
-    let _ = std::fs::remove_dir_all(&dir);
+    let (dataset, _) = autojoin::data::load(&autojoin::data::Source::parse(data)?, false)?;
+    let figures = bench::epochs(&dataset, data, batch, device)?;
     let ratio = figures[1].1 / figures[0].1;
     if json {
         let j = serde_json::json!({
