@@ -385,7 +385,8 @@ pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures
 
 /// Wall time (seconds, images/s) of one Standard and one AutoJoin epoch on `data` at `batch`,
 /// each a real training run into a temporary folder (validation and checkpointing included),
-/// and the adapter's name.
+/// and the adapter's name. Each run trains two epochs and reports the second: the first also
+/// pays for the driver compiling every pipeline on first use.
 pub fn epochs(
     data: &crate::data::Dataset,
     name: &str,

@@ -200,7 +200,8 @@ enum BenchCommand {
         #[arg(long)]
         profile: bool,
     },
-    /// Wall time of one Standard and one AutoJoin epoch on the same data and batch size.
+    /// Wall time of one Standard and one AutoJoin epoch on the same data and batch size (the
+    /// second of two, once the driver has compiled every pipeline).
     Epoch {
         #[arg(long)]
         json: bool,
