@@ -131,6 +131,14 @@ impl Graph {
         self.push(name, Layer::Linear { inputs, outputs, weight, bias }, vec![x], vec![outputs])
     }
 
+    /// The `[c, h, w]` shape a convolution named `name` needs its input `x` to have.
+    fn image_shape(&self, name: &str, x: TensorId) -> Result<[usize; 3]> {
+        match *self.shape(x) {
+            [c, h, w] => Ok([c, h, w]),
+            _ => Err(Error::invalid(format!("{name}: input must be [c, h, w], got {:?}", self.shape(x)))),
+        }
+    }
+
     /// Conv2d with per-side padding `[top, bottom, left, right]`; x is `[ci, h, w]`.
     pub fn conv2d(
         &mut self,
@@ -141,9 +149,7 @@ impl Graph {
         stride: usize,
         pad: [usize; 4],
     ) -> Result<TensorId> {
-        let &[ci, h, w] = self.shape(x) else {
-            return Err(Error::invalid(format!("{name}: conv input must be [c, h, w], got {:?}", self.shape(x))));
-        };
+        let [ci, h, w] = self.image_shape(name, x)?;
         let geom = ConvGeom::conv(self.batch, ci, h, w, co, kernel, stride, pad)?;
         let fan_in = ci * kernel[0] * kernel[1];
         let weight = self.params.add(&format!("{name}.weight"), &[co, ci, kernel[0], kernel[1]], fan_in);
@@ -162,9 +168,7 @@ impl Graph {
         padding: [usize; 2],
         output_padding: [usize; 2],
     ) -> Result<TensorId> {
-        let &[ci, h, w] = self.shape(x) else {
-            return Err(Error::invalid(format!("{name}: input must be [c, h, w], got {:?}", self.shape(x))));
-        };
+        let [ci, h, w] = self.image_shape(name, x)?;
         let geom = ConvGeom::transposed(self.batch, ci, h, w, co, kernel, stride, padding, output_padding)?;
         // PyTorch's fan-in for ConvTranspose2d is weight.size(1) * kh * kw = co * kh * kw.
         let fan_in = co * kernel[0] * kernel[1];
