@@ -289,6 +289,10 @@ fn warm_session(
     Ok(session)
 }
 
+fn train_dispatches(session: &crate::nn::Session) -> Result<Vec<&crate::gpu::Dispatch>> {
+    Ok(session.train_program().ok_or_else(|| Error::invalid("the session has no training step"))?.dispatches())
+}
+
 /// Median GPU times of the training steps of each objective at `batch`. The objectives are
 /// timed in turn, rep by rep, so that a slow spell of a shared machine hits them alike.
 pub fn steps(
@@ -301,7 +305,7 @@ pub fn steps(
     let mut samples = vec![Vec::new(); sessions.len()];
     for _ in 0..reps {
         for (session, times) in sessions.iter().zip(&mut samples) {
-            times.extend(gpu.time(&session.train_program().dispatches(), 1)?);
+            times.extend(gpu.time(&train_dispatches(session)?, 1)?);
         }
     }
     Ok(sessions
@@ -323,7 +327,7 @@ pub fn step_profile(
 ) -> Result<Vec<(String, f64)>> {
     let session = warm_session(gpu, objective, batch)?;
     let mut out = Vec::new();
-    for d in session.train_program().dispatches() {
+    for d in train_dispatches(&session)? {
         gpu.time(&[d], 1)?;
         out.push((d.label().to_string(), median(&gpu.time(&[d], 3)?)));
     }

@@ -140,6 +140,7 @@ pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Sess
     let mut session = Session::new(device.open()?, nn::pilotnet(batch, Objective::Regression)?, 0, Default::default())?;
     let weights = nn::load_safetensors_subset(&run.join("model.safetensors"), &session.built.graph.params)?;
     session.set_parameters(&weights)?;
+    session.drop_training();
     Ok(session)
 }
 
@@ -183,7 +184,7 @@ pub fn evaluate(
     let pipe = Pipeline::new(&mut session, &test_set)?;
     let net = session.net;
     let input = pipe.input_ops(&net, &session, false);
-    session.recompile(&[], &input)?;
+    session.recompile_evaluation(&input)?;
     let batches = padded_batches(&local, batch);
     let all_cases = cases(suites);
     let mut results = Vec::new();

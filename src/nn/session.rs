@@ -11,7 +11,8 @@ pub struct Session {
     pub built: Built,
     pub backend: Backend,
     pub adam: AdamConfig,
-    train: Program,
+    /// `None` for an inference-only session.
+    train: Option<Program>,
     evaluate: Program,
     /// Adam steps taken so far.
     pub step: u64,
@@ -24,15 +25,8 @@ impl Session {
     pub fn new(mut backend: Backend, net: Net, seed: u64, adam: AdamConfig) -> Result<Session> {
         let tensors = net.tensors;
         let built = net.graph.build(&mut backend, seed)?;
-        let mut session = Session {
-            net: tensors,
-            built,
-            backend,
-            adam,
-            train: Program::Cpu(Vec::new()),
-            evaluate: Program::Cpu(Vec::new()),
-            step: 0,
-        };
+        let mut session =
+            Session { net: tensors, built, backend, adam, train: None, evaluate: Program::Cpu(Vec::new()), step: 0 };
         session.recompile(&[], &[])?;
         Ok(session)
     }
@@ -62,11 +56,21 @@ impl Session {
     pub fn recompile(&mut self, train_input: &[crate::ops::Op], evaluate_input: &[crate::ops::Op]) -> Result<()> {
         let mut train = train_input.to_vec();
         train.extend(self.step_ops());
+        self.train = Some(self.backend.compile(&train)?);
+        self.recompile_evaluation(evaluate_input)
+    }
+
+    /// Compile the evaluation pass after `evaluate_input`.
+    pub fn recompile_evaluation(&mut self, evaluate_input: &[crate::ops::Op]) -> Result<()> {
         let mut evaluate = evaluate_input.to_vec();
         evaluate.extend(self.built.forward(false, true));
-        self.train = self.backend.compile(&train)?;
         self.evaluate = self.backend.compile(&evaluate)?;
         Ok(())
+    }
+
+    /// Drop the training step and the scratch buffers it holds (an inference-only session).
+    pub fn drop_training(&mut self) {
+        self.train = None;
     }
 
     pub fn batch(&self) -> usize {
@@ -100,7 +104,10 @@ impl Session {
         self.step += 1;
         let scalars = self.adam.step_scalars(self.step);
         self.backend.write_f32(self.built.buffers.scalars, 0, &scalars)?;
-        self.backend.run(&self.train)
+        match &self.train {
+            Some(program) => self.backend.run(program),
+            None => Err(Error::invalid("this session was built for inference only")),
+        }
     }
 
     /// Forward pass and losses only.
@@ -109,8 +116,8 @@ impl Session {
     }
 
     /// The train and evaluation programs (for timing).
-    pub fn train_program(&self) -> &Program {
-        &self.train
+    pub fn train_program(&self) -> Option<&Program> {
+        self.train.as_ref()
     }
 
     /// Loss sums since the last [`Session::reset_losses`]: (regression, reconstruction).
