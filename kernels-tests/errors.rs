@@ -42,3 +42,14 @@ fn wrong_binding_count_is_an_error() {
     let err = gpu.dispatch(&autojoin::ops::elementwise::FILL, &[], &[&u], [1, 1, 1]).err().expect("must fail");
     assert!(err.to_string().contains("takes 4 buffers"), "{err}");
 }
+
+#[test]
+fn a_freed_buffer_is_refused() {
+    for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let id = backend.alloc(10, DType::F32, "short-lived").unwrap();
+        backend.execute(&[Elementwise::fill(View::whole(id), 10, 1.0)]).unwrap();
+        backend.free(id);
+        assert_eq!(backend.len(id), 0);
+        assert!(backend.compile(&[Elementwise::fill(View::whole(id), 10, 1.0)]).is_err(), "{}", backend.name());
+    }
+}

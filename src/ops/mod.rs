@@ -283,6 +283,25 @@ impl Backend {
         }
     }
 
+    /// Release a buffer's memory. The id stays reserved and holds nothing: an op that names it
+    /// is refused when compiled.
+    pub fn free(&mut self, id: BufId) {
+        match self {
+            Backend::Cpu(m) => {
+                let mut data = m.bufs[id.0].borrow_mut();
+                *data = match &*data {
+                    HostData::F32(_) => HostData::F32(Vec::new()),
+                    HostData::U32(_) => HostData::U32(Vec::new()),
+                };
+            }
+            Backend::Gpu(m) => {
+                let (buffer, _, len) = &mut m.bufs[id.0];
+                buffer.destroy();
+                *len = 0;
+            }
+        }
+    }
+
     pub fn len(&self, id: BufId) -> usize {
         match self {
             Backend::Cpu(m) => m.bufs[id.0].borrow().len(),

@@ -321,6 +321,9 @@ pub fn apply(
     };
     backend.execute(&[op.op()])?;
     let out = backend.read_u32(bytes)?;
+    for id in [src, spec_buf, bytes] {
+        backend.free(id);
+    }
     Ok(out.chunks_exact(values).map(|c| c.iter().map(|&v| v as u8).collect()).collect())
 }
 
