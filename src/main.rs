@@ -481,6 +481,7 @@ fn data(command: DataCommand) -> Result<()> {
 struct Bar {
     bar: Option<indicatif::ProgressBar>,
     batch: usize,
+    loss: Option<f32>,
 }
 
 impl autojoin::train::Progress for Bar {
@@ -492,23 +493,21 @@ impl autojoin::train::Progress for Bar {
         if std::io::stderr().is_terminal() {
             let bar = indicatif::ProgressBar::new((steps * self.batch) as u64);
             bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "epoch {prefix} {bar:30} {pos}/{len} img {per_sec} eta {eta} {msg}",
-                )
-                .expect("valid template"),
+                indicatif::ProgressStyle::with_template("epoch {prefix} {bar:30} {pos}/{len} img, eta {eta}, {msg}")
+                    .expect("valid template"),
             );
             bar.set_prefix(epoch.to_string());
             self.bar = Some(bar);
+            self.loss = None;
         }
     }
     fn step(&mut self, done: usize, c: f32, loss: Option<f32>) {
         if let Some(bar) = &self.bar {
             bar.set_position((done * self.batch) as u64);
-            match loss {
-                Some(l) => bar.set_message(format!("c {c:.1} loss {l:.4}")),
-                None if done == 1 => bar.set_message(format!("c {c:.1}")),
-                None => {}
-            }
+            self.loss = loss.or(self.loss);
+            let rate = bar.position() as f64 / bar.elapsed().as_secs_f64().max(1e-9);
+            let loss = self.loss.map_or(String::new(), |l| format!(", loss {l:.4}"));
+            bar.set_message(format!("{rate:.1} img/s, c {c:.1}{loss}"));
         }
     }
     fn epoch_end(&mut self, l: &autojoin::train::EpochLog) {
@@ -564,7 +563,8 @@ fn train(device: DeviceChoice, a: TrainArgs) -> Result<()> {
         config.batch_size,
         config.out.display()
     );
-    let outcome = t::train(&config, None, device, a.resume, &mut Bar { bar: None, batch: config.batch_size })?;
+    let outcome =
+        t::train(&config, None, device, a.resume, &mut Bar { bar: None, batch: config.batch_size, loss: None })?;
     eprintln!(
         "trained on {}; best weights in {}",
         outcome.adapter,

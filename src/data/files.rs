@@ -130,7 +130,7 @@ pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> R
 fn decode_all(entries: &[Entry]) -> Vec<std::result::Result<Vec<u8>, String>> {
     let bar = indicatif::ProgressBar::new(entries.len() as u64);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("decoding {pos}/{len} frames {bar:40} {per_sec} eta {eta}")
+        indicatif::ProgressStyle::with_template("decoding {pos}/{len} frames {bar:40} eta {eta}")
             .expect("valid template"),
     );
     if entries.len() < 500 {
