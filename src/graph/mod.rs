@@ -126,9 +126,21 @@ impl Graph {
 
     pub fn linear(&mut self, name: &str, x: TensorId, outputs: usize) -> TensorId {
         let inputs = self.sample_len(x);
-        let weight = self.params.add(&format!("{name}.weight"), &[outputs, inputs], inputs);
-        let bias = self.params.add(&format!("{name}.bias"), &[outputs], inputs);
+        let (weight, bias) = self.weight_and_bias(name, &[outputs, inputs], outputs, inputs);
         self.push(name, Layer::Linear { inputs, outputs, weight, bias }, vec![x], vec![outputs])
+    }
+
+    /// `NAME.weight` and `NAME.bias`, initialised from the same fan-in as PyTorch does.
+    fn weight_and_bias(
+        &mut self,
+        name: &str,
+        weight_shape: &[usize],
+        bias_len: usize,
+        fan_in: usize,
+    ) -> (ParamId, ParamId) {
+        let weight = self.params.add(&format!("{name}.weight"), weight_shape, fan_in);
+        let bias = self.params.add(&format!("{name}.bias"), &[bias_len], fan_in);
+        (weight, bias)
     }
 
     /// The `[c, h, w]` shape a convolution named `name` needs its input `x` to have.
@@ -151,9 +163,8 @@ impl Graph {
     ) -> Result<TensorId> {
         let [ci, h, w] = self.image_shape(name, x)?;
         let geom = ConvGeom::conv(self.batch, ci, h, w, co, kernel, stride, pad)?;
-        let fan_in = ci * kernel[0] * kernel[1];
-        let weight = self.params.add(&format!("{name}.weight"), &[co, ci, kernel[0], kernel[1]], fan_in);
-        let bias = self.params.add(&format!("{name}.bias"), &[co], fan_in);
+        let (weight, bias) =
+            self.weight_and_bias(name, &[co, ci, kernel[0], kernel[1]], co, ci * kernel[0] * kernel[1]);
         Ok(self.push(name, Layer::Conv { geom, weight, bias }, vec![x], vec![co, geom.oh, geom.ow]))
     }
 
@@ -171,9 +182,8 @@ impl Graph {
         let [ci, h, w] = self.image_shape(name, x)?;
         let geom = ConvGeom::transposed(self.batch, ci, h, w, co, kernel, stride, padding, output_padding)?;
         // PyTorch's fan-in for ConvTranspose2d is weight.size(1) * kh * kw = co * kh * kw.
-        let fan_in = co * kernel[0] * kernel[1];
-        let weight = self.params.add(&format!("{name}.weight"), &[ci, co, kernel[0], kernel[1]], fan_in);
-        let bias = self.params.add(&format!("{name}.bias"), &[co], fan_in);
+        let (weight, bias) =
+            self.weight_and_bias(name, &[ci, co, kernel[0], kernel[1]], co, co * kernel[0] * kernel[1]);
         Ok(self.push(name, Layer::ConvTranspose { geom, weight, bias }, vec![x], vec![co, geom.h, geom.w]))
     }
 

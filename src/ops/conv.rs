@@ -256,6 +256,13 @@ impl ConvOp {
     }
 }
 
+/// Add `bias[c]` to every pixel of channel c of an `[n, channels, pixels]` tensor.
+fn add_channel_bias(values: &mut [f32], bias: &[f32], pixels: usize) {
+    for (i, v) in values.iter_mut().enumerate() {
+        *v += bias[(i / pixels) % bias.len()];
+    }
+}
+
 impl OpImpl for ConvOp {
     fn extents(&self) -> Vec<(View, usize)> {
         let g = &self.geom;
@@ -285,9 +292,8 @@ impl OpImpl for ConvOp {
                 let (x, w) = (slice(x, g.x_len()), slice(weight, g.weight_len()));
                 let mut r = vec![0.0f32; g.y_len()];
                 g.for_each_tap(|xi, yi, wi| r[yi] += w[wi] * x[xi]);
-                if let Some(bias) = bias.map(|b| slice(b, g.co)) {
-                    let pixels = g.oh * g.ow;
-                    r.iter_mut().enumerate().for_each(|(i, v)| *v += bias[(i / pixels) % g.co]);
+                if let Some(bias) = bias {
+                    add_channel_bias(&mut r, &slice(bias, g.co), g.oh * g.ow);
                 }
                 (y, g.y_len(), r)
             }
@@ -295,9 +301,8 @@ impl OpImpl for ConvOp {
                 let (dy, w) = (slice(dy, g.y_len()), slice(weight, g.weight_len()));
                 let mut r = vec![0.0f32; g.x_len()];
                 g.for_each_tap(|xi, yi, wi| r[xi] += w[wi] * dy[yi]);
-                if let Some(bias) = bias.map(|b| slice(b, g.ci)) {
-                    let pixels = g.h * g.w;
-                    r.iter_mut().enumerate().for_each(|(i, v)| *v += bias[(i / pixels) % g.ci]);
+                if let Some(bias) = bias {
+                    add_channel_bias(&mut r, &slice(bias, g.ci), g.h * g.w);
                 }
                 (dx, g.x_len(), r)
             }
