@@ -10,7 +10,7 @@ use autojoin::train::{self, Method, Quiet, TrainConfig};
 fn main() -> autojoin::Result<()> {
     let config = TrainConfig {
         data: "synthetic:400".into(),
-        method: Method::AutoJoin,
+        method: Method::parse("autojoin")?,
         epochs: 2,
         batch_size: 32,
         out: std::env::temp_dir().join("autojoin-headless"),

@@ -13,18 +13,18 @@ fn forward_and_backward_match_cpu() {
             let p = Pair::new(
                 seed(t as u64 * 2 + accumulate as u64),
                 &[
-                    (n, Init::Random(-4.0, 4.0)),
-                    (n, Init::Output),
-                    (n, Init::Random(-1.0, 1.0)),
-                    (n, if accumulate { Init::Random(-1.0, 1.0) } else { Init::Output }),
+                    ("x", n, Init::Random(-4.0, 4.0)),
+                    ("y", n, Init::Output),
+                    ("dy", n, Init::Random(-1.0, 1.0)),
+                    ("dx", n, if accumulate { Init::Random(-1.0, 1.0) } else { Init::Output }),
                 ],
             );
             p.run(&[
-                Activation::forward(kind, p.view(0), p.view(1), n),
-                Activation::backward(kind, p.view(1), p.view(2), p.view(3), n, accumulate),
+                Activation::forward(kind, p.view("x"), p.view("y"), n),
+                Activation::backward(kind, p.view("y"), p.view("dy"), p.view("dx"), n, accumulate),
             ]);
-            p.assert_close(1, 0..n, TOL, &format!("{kind:?} forward"));
-            p.assert_close(3, 0..n, TOL, &format!("{kind:?} backward accumulate={accumulate}"));
+            p.assert_close("y", 0..n, TOL, &format!("{kind:?} forward"));
+            p.assert_close("dx", 0..n, TOL, &format!("{kind:?} backward accumulate={accumulate}"));
         }
     }
 }

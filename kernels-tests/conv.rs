@@ -40,25 +40,29 @@ fn all_three_passes_match_cpu() {
             let p = Pair::new(
                 seed(t as u64 * 2 + accumulate as u64),
                 &[
-                    (g.x_len() + 1, r),      // 0 x (offset 1)
-                    (g.weight_len() + 2, r), // 1 weight (offset 2)
-                    (g.co.max(g.ci), r),     // 2 bias
-                    (g.y_len(), out),        // 3 y
-                    (g.y_len(), r),          // 4 dy
-                    (g.x_len(), out),        // 5 dx
-                    (g.weight_len(), out),   // 6 dweight
+                    ("x", g.x_len() + 1, r),           // read at offset 1
+                    ("weight", g.weight_len() + 2, r), // read at offset 2
+                    ("bias", g.co.max(g.ci), r),
+                    ("y", g.y_len(), out),
+                    ("dy", g.y_len(), r),
+                    ("dx", g.x_len(), out),
+                    ("dweight", g.weight_len(), out),
                 ],
             );
-            let (x, w) = (p.at(0, 1), p.at(1, 2));
+            let (x, w) = (p.at("x", 1), p.at("weight", 2));
             p.run(&[
-                ConvOp::op(g, Pass::Forward { x, weight: w, bias: Some(p.view(2)), y: p.view(3) }, accumulate),
-                ConvOp::op(g, Pass::BackwardInput { dy: p.view(4), weight: w, bias: None, dx: p.view(5) }, accumulate),
-                ConvOp::op(g, Pass::BackwardWeight { x, dy: p.view(4), dweight: p.view(6) }, accumulate),
+                ConvOp::op(g, Pass::Forward { x, weight: w, bias: Some(p.view("bias")), y: p.view("y") }, accumulate),
+                ConvOp::op(
+                    g,
+                    Pass::BackwardInput { dy: p.view("dy"), weight: w, bias: None, dx: p.view("dx") },
+                    accumulate,
+                ),
+                ConvOp::op(g, Pass::BackwardWeight { x, dy: p.view("dy"), dweight: p.view("dweight") }, accumulate),
             ]);
             let what = |pass: &str| format!("{name} {pass} accumulate={accumulate}");
-            p.assert_close(3, 0..g.y_len(), TOL, &what("forward"));
-            p.assert_close(5, 0..g.x_len(), TOL, &what("input gradient"));
-            p.assert_close(6, 0..g.weight_len(), TOL, &what("weight gradient"));
+            p.assert_close("y", 0..g.y_len(), TOL, &what("forward"));
+            p.assert_close("dx", 0..g.x_len(), TOL, &what("input gradient"));
+            p.assert_close("dweight", 0..g.weight_len(), TOL, &what("weight gradient"));
         }
     }
 }
@@ -67,13 +71,21 @@ fn all_three_passes_match_cpu() {
 fn transposed_forward_bias_matches_cpu() {
     let g = ConvGeom::transposed(3, 5, 4, 6, 3, [3, 3], 2, [1, 1], [1, 0]).unwrap();
     let r = Init::Random(-1.0, 1.0);
-    let p = Pair::new(seed(500), &[(g.y_len(), r), (g.weight_len(), r), (g.ci, r), (g.x_len(), Init::Output)]);
+    let p = Pair::new(
+        seed(500),
+        &[("dy", g.y_len(), r), ("weight", g.weight_len(), r), ("bias", g.ci, r), ("dx", g.x_len(), Init::Output)],
+    );
     p.run(&[ConvOp::op(
         g,
-        Pass::BackwardInput { dy: p.view(0), weight: p.view(1), bias: Some(p.view(2)), dx: p.view(3) },
+        Pass::BackwardInput {
+            dy: p.view("dy"),
+            weight: p.view("weight"),
+            bias: Some(p.view("bias")),
+            dx: p.view("dx"),
+        },
         false,
     )]);
-    p.assert_close(3, 0..g.x_len(), TOL, "transposed conv forward with bias");
+    p.assert_close("dx", 0..g.x_len(), TOL, "transposed conv forward with bias");
 }
 
 /// The CPU backward passes against central differences of L = sum(conv(x, w) + b) * g).

@@ -10,15 +10,18 @@ fn fill_scale_add_axpy_match_cpu() {
     for (t, &n) in SIZES.iter().enumerate() {
         let off = 3; // views start inside their buffers
         let r = Init::Random(-2.0, 2.0);
-        let p = Pair::new(seed(t as u64), &[(n + off, r), (n + off, r), (n + off, Init::Output), (n + off, r)]);
-        p.run(&[Elementwise::fill(p.at(2, off), n, 1.25)]);
-        p.assert_close(2, off..off + n, TOL, &format!("fill n={n}"));
-        p.run(&[Elementwise::scale(p.at(0, off), p.at(2, off), n, -0.75)]);
-        p.assert_close(2, off..off + n, TOL, &format!("scale n={n}"));
-        p.run(&[Elementwise::add(p.at(0, off), p.at(1, 1), p.at(2, off), n, 0.5, -1.5)]);
-        p.assert_close(2, off..off + n, TOL, &format!("add n={n}"));
-        p.run(&[Elementwise::axpy(p.at(0, 2), p.at(3, off), n, 0.3)]);
-        p.assert_close(3, 0..n + off, TOL, &format!("axpy n={n}"));
+        let p = Pair::new(
+            seed(t as u64),
+            &[("x", n + off, r), ("y", n + off, r), ("out", n + off, Init::Output), ("acc", n + off, r)],
+        );
+        p.run(&[Elementwise::fill(p.at("out", off), n, 1.25)]);
+        p.assert_close("out", off..off + n, TOL, &format!("fill n={n}"));
+        p.run(&[Elementwise::scale(p.at("x", off), p.at("out", off), n, -0.75)]);
+        p.assert_close("out", off..off + n, TOL, &format!("scale n={n}"));
+        p.run(&[Elementwise::add(p.at("x", off), p.at("y", 1), p.at("out", off), n, 0.5, -1.5)]);
+        p.assert_close("out", off..off + n, TOL, &format!("add n={n}"));
+        p.run(&[Elementwise::axpy(p.at("x", 2), p.at("acc", off), n, 0.3)]);
+        p.assert_close("acc", 0..n + off, TOL, &format!("axpy n={n}"));
     }
 }
 
@@ -26,9 +29,9 @@ fn fill_scale_add_axpy_match_cpu() {
 fn grid_larger_than_65535_workgroups_is_split() {
     // 65535 workgroups of 256 cover 16_776_960 elements; go past that so y is used.
     let n = 65_535 * 256 + 1_001;
-    let p = Pair::new(seed(99), &[(n, Init::Random(-1.0, 1.0)), (n, Init::Output)]);
-    p.run(&[Elementwise::scale(p.view(0), p.view(1), n, 2.0)]);
-    p.assert_close(1, 0..n, TOL, "scale across a split grid");
+    let p = Pair::new(seed(99), &[("x", n, Init::Random(-1.0, 1.0)), ("out", n, Init::Output)]);
+    p.run(&[Elementwise::scale(p.view("x"), p.view("out"), n, 2.0)]);
+    p.assert_close("out", 0..n, TOL, "scale across a split grid");
 }
 
 #[test]

@@ -27,8 +27,12 @@ fn a_buffer_over_the_binding_limit_is_an_error() {
 
 #[test]
 fn broken_wgsl_is_reported_with_the_kernel_name() {
-    static BROKEN: Kernel =
-        Kernel { name: "broken_test_kernel", sources: &["fn oops( {"], entry: "main", bindings: &[Access::Uniform] };
+    static BROKEN: Kernel = Kernel {
+        name: "broken_test_kernel",
+        sources: &["fn oops( {"],
+        entry: "main",
+        bindings: &[Access::Uniform(16)],
+    };
     let gpu = gpu();
     let u = gpu.uniform(&[0u32; 4], "u");
     let err = gpu.dispatch(&BROKEN, &[], &[&u], [1, 1, 1]).err().expect("must fail");

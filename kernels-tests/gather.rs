@@ -10,7 +10,7 @@ use crate::harness::gpu;
 #[test]
 fn chunked_gather_matches_cpu() {
     let (set, _) = data::load(&Source::Synthetic { count: 11, seed: 4 }, false).unwrap();
-    let words = image_words(data::HEIGHT, data::WIDTH);
+    let words = image_words(autojoin::frame::HEIGHT, autojoin::frame::WIDTH);
     let indices: Vec<u32> = vec![10, 0, 3, 3, 7, 1, 9];
     let mut results = Vec::new();
     for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
@@ -26,6 +26,6 @@ fn chunked_gather_matches_cpu() {
     assert_eq!(results[0], results[1]);
     for (b, &i) in indices.iter().enumerate() {
         let bytes: Vec<u8> = results[1][b * words..(b + 1) * words].iter().flat_map(|w| w.to_le_bytes()).collect();
-        assert_eq!(&bytes[..data::IMAGE_BYTES], set.image(i as usize), "batch position {b}");
+        assert_eq!(&bytes[..autojoin::frame::LEN], set.image(i as usize), "batch position {b}");
     }
 }

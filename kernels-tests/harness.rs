@@ -42,23 +42,25 @@ pub enum Init {
     Output,
 }
 
-/// The same buffers on the CPU reference and the GPU.
+/// The same named buffers on the CPU reference and the GPU.
 pub struct Pair {
     pub cpu: Backend,
     pub gpu: Backend,
-    pub bufs: Vec<BufId>,
+    names: Vec<&'static str>,
+    bufs: Vec<BufId>,
     pub seed: u64,
 }
 
 impl Pair {
-    pub fn new(seed: u64, specs: &[(usize, Init)]) -> Pair {
+    /// One buffer per `(name, elements, init)`.
+    pub fn new(seed: u64, specs: &[(&'static str, usize, Init)]) -> Pair {
         let mut cpu = Backend::cpu();
         let mut gpu_backend = Backend::gpu(gpu()).expect("GPU backend");
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut bufs = Vec::new();
-        for &(len, init) in specs {
-            let c = cpu.alloc(len, DType::F32, "test").unwrap();
-            let g = gpu_backend.alloc(len, DType::F32, "test").unwrap();
+        for &(name, len, init) in specs {
+            let c = cpu.alloc(len, DType::F32, name).unwrap();
+            let g = gpu_backend.alloc(len, DType::F32, name).unwrap();
             assert_eq!(c, g, "both backends number buffers alike");
             let (host, device) = match init {
                 Init::Random(lo, hi) => {
@@ -71,15 +73,21 @@ impl Pair {
             gpu_backend.write_f32(g, 0, &device).unwrap();
             bufs.push(c);
         }
-        Pair { cpu, gpu: gpu_backend, bufs, seed }
+        Pair { cpu, gpu: gpu_backend, names: specs.iter().map(|s| s.0).collect(), bufs, seed }
     }
 
-    pub fn view(&self, i: usize) -> View {
-        View::whole(self.bufs[i])
+    /// The buffer called `name`.
+    pub fn buf(&self, name: &str) -> BufId {
+        let i = self.names.iter().position(|&n| n == name).unwrap_or_else(|| panic!("no test buffer {name:?}"));
+        self.bufs[i]
     }
 
-    pub fn at(&self, i: usize, offset: usize) -> View {
-        View::at(self.bufs[i], offset)
+    pub fn view(&self, name: &str) -> View {
+        View::whole(self.buf(name))
+    }
+
+    pub fn at(&self, name: &str, offset: usize) -> View {
+        View::at(self.buf(name), offset)
     }
 
     pub fn run(&self, ops: &[Op]) {
@@ -87,11 +95,11 @@ impl Pair {
         self.gpu.execute(ops).unwrap_or_else(|e| panic!("gpu ({}): {e}", describe_seed(self.seed)));
     }
 
-    /// Compare buffer `i` on both backends over `range`: no NaN, and
+    /// Compare buffer `name` on both backends over `range`: no NaN, and
     /// ‖gpu − cpu‖ / ‖cpu‖ ≤ `tolerance` (absolute when the reference is all zeros).
-    pub fn assert_close(&self, i: usize, range: std::ops::Range<usize>, tolerance: f64, what: &str) {
-        let cpu = self.cpu.read_f32(self.bufs[i]).unwrap();
-        let gpu = self.gpu.read_f32(self.bufs[i]).unwrap();
+    pub fn assert_close(&self, name: &str, range: std::ops::Range<usize>, tolerance: f64, what: &str) {
+        let cpu = self.cpu.read_f32(self.buf(name)).unwrap();
+        let gpu = self.gpu.read_f32(self.buf(name)).unwrap();
         let (cpu, gpu) = (&cpu[range.clone()], &gpu[range.clone()]);
         assert_close(cpu, gpu, tolerance, &format!("{what} ({})", describe_seed(self.seed)));
     }

@@ -16,19 +16,19 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
             let p = Pair::new(
                 seed(t as u64 * 4 + variant),
                 &[
-                    (m * k + 1, r),
-                    (k * n + 2, r),
-                    (n + 3, r),
-                    ((m * (n + 2)) + 4, if variant == 3 { r } else { Init::Output }),
+                    ("a", m * k + 1, r),
+                    ("b", k * n + 2, r),
+                    ("bias", n + 3, r),
+                    ("c", (m * (n + 2)) + 4, if variant == 3 { r } else { Init::Output }),
                 ],
             );
-            let mut op = Matmul { c_row: n + 2, ..Matmul::new(p.at(0, 1), p.at(1, 2), p.at(3, 4), m, n, k) };
+            let mut op = Matmul { c_row: n + 2, ..Matmul::new(p.at("a", 1), p.at("b", 2), p.at("c", 4), m, n, k) };
             match variant {
                 0 => {}
                 1 => op.a_layout = Layout::transposed(m), // A stored as [k, m]
                 2 => {
                     op.b_layout = Layout::transposed(k); // B stored as [n, k]
-                    op.bias = Some(p.at(2, 3));
+                    op.bias = Some(p.at("bias", 3));
                 }
                 _ => {
                     op.accumulate = true;
@@ -36,8 +36,8 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
                 }
             }
             p.run(&[op.op()]);
-            let c = p.cpu.read_f32(p.bufs[3]).unwrap();
-            let g = p.gpu.read_f32(p.bufs[3]).unwrap();
+            let c = p.cpu.read_f32(p.buf("c")).unwrap();
+            let g = p.gpu.read_f32(p.buf("c")).unwrap();
             // Compare only the written m x n window (row stride n + 2 leaves gaps).
             let pick = |v: &[f32]| {
                 (0..m)
@@ -59,16 +59,16 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
 fn batched_product_matches_cpu() {
     let (b, m, n, k) = (3, 19, 23, 11);
     let r = Init::Random(-1.0, 1.0);
-    let p = Pair::new(seed(77), &[(b * m * k, r), (b * k * n, r), (b * m * n, Init::Output)]);
+    let p = Pair::new(seed(77), &[("a", b * m * k, r), ("b", b * k * n, r), ("c", b * m * n, Init::Output)]);
     let op = Matmul {
         a_layout: Layout::row_major(k).batched(m * k),
         b_layout: Layout::row_major(n).batched(k * n),
         c_batch: m * n,
         batches: b,
-        ..Matmul::new(p.view(0), p.view(1), p.view(2), m, n, k)
+        ..Matmul::new(p.view("a"), p.view("b"), p.view("c"), m, n, k)
     };
     p.run(&[op.op()]);
-    p.assert_close(2, 0..b * m * n, TOL, "batched matmul");
+    p.assert_close("c", 0..b * m * n, TOL, "batched matmul");
 }
 
 fn linear_case(batch: usize, inputs: usize, outputs: usize) -> (Pair, Linear) {
@@ -76,17 +76,17 @@ fn linear_case(batch: usize, inputs: usize, outputs: usize) -> (Pair, Linear) {
     let p = Pair::new(
         seed((batch * 1000 + inputs) as u64),
         &[
-            (batch * inputs, r),              // 0 x
-            (outputs * inputs, r),            // 1 weight
-            (outputs, r),                     // 2 bias
-            (batch * outputs, Init::Output),  // 3 y
-            (batch * outputs, r),             // 4 dy
-            (batch * inputs, Init::Output),   // 5 dx
-            (outputs * inputs, Init::Output), // 6 dweight
-            (outputs, Init::Output),          // 7 dbias
+            ("x", batch * inputs, r),
+            ("weight", outputs * inputs, r),
+            ("bias", outputs, r),
+            ("y", batch * outputs, Init::Output),
+            ("dy", batch * outputs, r),
+            ("dx", batch * inputs, Init::Output),
+            ("dweight", outputs * inputs, Init::Output),
+            ("dbias", outputs, Init::Output),
         ],
     );
-    let layer = Linear { batch, inputs, outputs, weight: p.view(1), bias: p.view(2) };
+    let layer = Linear { batch, inputs, outputs, weight: p.view("weight"), bias: Some(p.view("bias")) };
     (p, layer)
 }
 
@@ -94,13 +94,20 @@ fn linear_case(batch: usize, inputs: usize, outputs: usize) -> (Pair, Linear) {
 fn linear_forward_and_backward_match_cpu() {
     for &(batch, inputs, outputs) in &[(1, 1, 1), (7, 33, 5), (129, 50, 10), (16, 1152, 100)] {
         let (p, layer) = linear_case(batch, inputs, outputs);
-        let [dw, db] = layer.backward_params(p.view(0), p.view(4), p.view(6), p.view(7), false);
-        p.run(&[layer.forward(p.view(0), p.view(3)), layer.backward_input(p.view(4), p.view(5), false), dw, db]);
+        let mut ops =
+            vec![layer.forward(p.view("x"), p.view("y")), layer.backward_input(p.view("dy"), p.view("dx"), false)];
+        ops.extend(layer.backward_params(
+            p.view("x"),
+            p.view("dy"),
+            (p.view("dweight"), false),
+            Some((p.view("dbias"), false)),
+        ));
+        p.run(&ops);
         let shape = format!("{batch}x{inputs}->{outputs}");
-        p.assert_close(3, 0..batch * outputs, TOL, &format!("linear forward {shape}"));
-        p.assert_close(5, 0..batch * inputs, TOL, &format!("linear dx {shape}"));
-        p.assert_close(6, 0..outputs * inputs, TOL, &format!("linear dweight {shape}"));
-        p.assert_close(7, 0..outputs, TOL, &format!("linear dbias {shape}"));
+        p.assert_close("y", 0..batch * outputs, TOL, &format!("linear forward {shape}"));
+        p.assert_close("dx", 0..batch * inputs, TOL, &format!("linear dx {shape}"));
+        p.assert_close("dweight", 0..outputs * inputs, TOL, &format!("linear dweight {shape}"));
+        p.assert_close("dbias", 0..outputs, TOL, &format!("linear dbias {shape}"));
     }
 }
 
@@ -127,9 +134,10 @@ fn linear_backward_matches_finite_differences() {
     b.write_f32(ids[2], 0, &fill(lens[2], 0.4)).unwrap();
     let g = fill(lens[4], 2.1);
     b.write_f32(ids[4], 0, &g).unwrap();
-    let layer = Linear { batch, inputs, outputs, weight: v(1), bias: v(2) };
-    let [dw, db] = layer.backward_params(v(0), v(4), v(6), v(7), false);
-    b.execute(&[layer.backward_input(v(4), v(5), false), dw, db]).unwrap();
+    let layer = Linear { batch, inputs, outputs, weight: v(1), bias: Some(v(2)) };
+    let mut ops = vec![layer.backward_input(v(4), v(5), false)];
+    ops.extend(layer.backward_params(v(0), v(4), (v(6), false), Some((v(7), false))));
+    b.execute(&ops).unwrap();
     let loss = |b: &Backend| -> f64 {
         b.execute(&[layer.forward(v(0), v(3))]).unwrap();
         b.read_f32(ids[3]).unwrap().iter().zip(&g).map(|(&y, &g)| (y * g) as f64).sum()

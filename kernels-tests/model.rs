@@ -1,6 +1,7 @@
 //! Whole networks: CPU and GPU training steps agree; checkpoints round-trip.
 
-use autojoin::nn::{self, IMAGE_LEN, Objective, Session};
+use autojoin::frame::LEN as IMAGE_LEN;
+use autojoin::nn::{self, Objective, Session};
 use autojoin::ops::Backend;
 use autojoin::ops::adam::AdamConfig;
 use rand::{Rng, SeedableRng};
@@ -41,7 +42,9 @@ fn three_training_steps_agree_on_cpu_and_gpu() {
         }
         let (c, g) = (cpu.losses().unwrap(), gpu_session.losses().unwrap());
         let what = format!("step {step} losses ({})", describe_seed(s));
-        assert_close(&[c.0, c.1.unwrap()], &[g.0, g.1.unwrap()], 1e-4, &what);
+        let values = |l: &[(String, f32)]| l.iter().map(|(_, v)| *v).collect::<Vec<f32>>();
+        assert_eq!(c.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), ["reconstruction", "regression"]);
+        assert_close(&values(&c), &values(&g), 1e-4, &what);
     }
     let (c, g) = (cpu.parameters().unwrap(), gpu_session.parameters().unwrap());
     assert_close(&c, &g, 1e-5, "parameters after 3 steps");

@@ -1,8 +1,8 @@
 //! The perturbation engine: GPU against the CPU reference, pixel by pixel, and its properties.
 
-use autojoin::ops::perturb::{Perturb, SCHEDULE_WORDS, SPEC_WORDS, ScheduleSpecs, image_words, pack_images};
+use autojoin::ops::perturb::{Perturb, ScheduleSpecs, image_words, pack_images};
 use autojoin::ops::{Backend, DType, View};
-use autojoin::perturb::{Op, Schedule, Spec, combined, reference};
+use autojoin::perturb::{Perturbation as Op, SCHEDULE_WORDS, SPEC_WORDS, Schedule, Spec, combined, reference};
 use rand::{Rng, SeedableRng};
 
 use crate::harness::{describe_seed, gpu, seed};

@@ -15,13 +15,21 @@ fn sum_axis_matches_cpu() {
             let p = Pair::new(
                 seed(t as u64 * 2 + accumulate as u64),
                 &[
-                    (outer * mid * inner + 2, Init::Random(-1.0, 1.0)),
-                    (mid + 1, if accumulate { Init::Random(-1.0, 1.0) } else { Init::Output }),
+                    ("x", outer * mid * inner + 2, Init::Random(-1.0, 1.0)),
+                    ("out", mid + 1, if accumulate { Init::Random(-1.0, 1.0) } else { Init::Output }),
                 ],
             );
-            let op = Op::SumAxis(SumAxis { x: p.at(0, 2), out: p.at(1, 1), outer, mid, inner, scale: 0.5, accumulate });
+            let op = Op::SumAxis(SumAxis {
+                x: p.at("x", 2),
+                out: p.at("out", 1),
+                outer,
+                mid,
+                inner,
+                scale: 0.5,
+                accumulate,
+            });
             p.run(&[op]);
-            p.assert_close(1, 1..mid + 1, TOL, &format!("sum {outer}x{mid}x{inner} accumulate={accumulate}"));
+            p.assert_close("out", 1..mid + 1, TOL, &format!("sum {outer}x{mid}x{inner} accumulate={accumulate}"));
         }
     }
 }
@@ -31,13 +39,14 @@ fn mean_of_a_known_sequence() {
     // 1 + 2 + ... + n = n (n + 1) / 2, so the mean is (n + 1) / 2; every partial sum is an
     // integer below 2^24 for this n, hence exact in f32 in any order.
     let n = 4_097;
-    let p = Pair::new(seed(50), &[(n, Init::Output), (1, Init::Output)]);
+    let p = Pair::new(seed(50), &[("x", n, Init::Output), ("mean", 1, Init::Output)]);
     let values: Vec<f32> = (1..=n).map(|v| v as f32).collect();
     let mut p = p;
-    p.cpu.write_f32(p.bufs[0], 0, &values).unwrap();
-    p.gpu.write_f32(p.bufs[0], 0, &values).unwrap();
-    p.run(&[SumAxis::total(p.view(0), p.view(1), n, 1.0 / n as f32)]);
-    let gpu = p.gpu.read_f32(p.bufs[1]).unwrap()[0];
+    let x = p.buf("x");
+    p.cpu.write_f32(x, 0, &values).unwrap();
+    p.gpu.write_f32(x, 0, &values).unwrap();
+    p.run(&[SumAxis::total(p.view("x"), p.view("mean"), n, 1.0 / n as f32)]);
+    let gpu = p.gpu.read_f32(p.buf("mean")).unwrap()[0];
     assert_eq!(gpu, 2_049.0, "mean");
-    p.assert_close(1, 0..1, TOL, "mean");
+    p.assert_close("mean", 0..1, TOL, "mean");
 }

@@ -1,8 +1,8 @@
 // The AutoJoin training schedule, on the GPU so that a step uploads only a few scalars: image
 // g of the epoch's stream (g = step * batch + i) gets op M[g mod 15], where M is a permutation
 // of the ops drawn afresh for every block of 15 images, at an intensity uniform in [lo, hi)
-// (hi = c, the curriculum level). Each op's intensity becomes a Spec as `perturb::Op::spec`
-// does on the CPU. Ops are numbered as `perturb::Op::ALL`.
+// (hi = c, the curriculum level). Each op's intensity becomes a Spec as `perturb::Perturbation::spec`
+// does on the CPU. Ops are numbered as `perturb::Perturbation::ALL`.
 // Read from storage, not a uniform: the host rewrites step (and epoch, c) between steps.
 struct Schedule {
     seed: u32,
@@ -88,7 +88,9 @@ fn op_spec(op: u32, c: f32, noise_key: u32) -> Spec {
     return sp;
 }
 
-@compute @workgroup_size(64)
+override WG: u32 = 64u;
+
+@compute @workgroup_size(WG)
 fn perturb_schedule(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if i >= sc.batch { return; }

@@ -23,3 +23,15 @@ pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
     }
     Ok(())
 }
+
+/// Pretty JSON, written atomically.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+    write_atomic(path, text.as_bytes())
+}
+
+/// A JSON file as `T`; errors name the file (and the line and column of a syntax error).
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_str(&text).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
+}

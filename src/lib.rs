@@ -2,20 +2,25 @@
 //!
 //! Layers, each looking only down: [`gpu`] (device, buffers, pipelines, dispatch) knows nothing of
 //! networks; [`ops`] pair WGSL kernels with CPU references and run op lists on either
-//! [`ops::Backend`]; everything above composes ops.
+//! [`ops::Backend`]; [`graph`] is the layer graph and its autograd; [`nn`] the models and
+//! sessions; [`perturb`] (a leaf), [`data`] and [`input`] (the input stage of every step) feed
+//! them; [`train`] (one recipe per method) writes a [`run`] folder that [`eval`] reads.
 
 pub mod bench;
 pub mod data;
 pub mod device;
 pub mod error;
 pub mod eval;
+pub mod frame;
 pub mod fsutil;
 pub mod gpu;
 pub mod graph;
+pub mod input;
 pub mod nn;
 pub mod ops;
 pub mod perturb;
 pub mod plot;
+pub mod run;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -5,11 +5,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use autojoin::bench::{self, KernelFigure};
+use autojoin::bench;
 use autojoin::device::DeviceChoice;
 use autojoin::gpu::{AdapterSummary, adapter};
-use autojoin::nn::Objective;
-use autojoin::ops::matmul::Tiling;
+use autojoin::perturb::{Perturbation, Spec};
 use autojoin::{Error, Result};
 
 #[derive(Parser)]
@@ -86,50 +85,11 @@ enum Command {
 
 #[derive(clap::Args, Clone)]
 struct TrainArgs {
-    /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index.
-    #[arg(long, default_value = "synthetic")]
-    data: String,
-    /// standard, fsri or autojoin.
-    #[arg(long, default_value = "autojoin")]
-    method: String,
-    #[arg(long, default_value_t = 5)]
-    epochs: usize,
-    /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit
-    /// a short run.
-    #[arg(long, default_value_t = 32)]
-    batch_size: usize,
-    #[arg(long, default_value_t = 1e-3)]
-    lr: f32,
-    /// Weight of the reconstruction (MSE) loss.
-    #[arg(long, default_value_t = 1.0)]
-    lambda1: f32,
-    /// Weight of the regression (L1) loss.
-    #[arg(long, default_value_t = 10.0)]
-    lambda2: f32,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Run folder.
-    #[arg(long, default_value = "runs/latest")]
-    out: PathBuf,
+    #[command(flatten)]
+    config: autojoin::train::TrainConfig,
     /// Continue the run in --out from its checkpoint (its saved settings; --epochs may extend it).
     #[arg(long)]
     resume: bool,
-    #[arg(long)]
-    skip_bad: bool,
-    /// Comma-separated op names the schedule draws from (default: all 15).
-    #[arg(long, value_delimiter = ',')]
-    ops: Vec<String>,
-    #[arg(long, default_value_t = 0.0)]
-    intensity_min: f32,
-    /// Fix the upper intensity bound instead of following the curriculum.
-    #[arg(long)]
-    intensity_max: Option<f32>,
-    /// Ablation: ops at random instead of every block of 15 images holding each op once.
-    #[arg(long)]
-    no_fs: bool,
-    /// Ablation: intensities from the five Single levels instead of uniform.
-    #[arg(long)]
-    no_ri: bool,
     /// Skip the evaluation after training.
     #[arg(long)]
     no_eval: bool,
@@ -239,12 +199,14 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info => info(cli.device),
         Command::Bench(BenchCommand::Kernels { json, no_cpu, tilings }) => {
-            bench_kernels(cli.device, json, !no_cpu, tilings)
+            print(bench::kernels_report(cli.device, json, !no_cpu, tilings))
         }
         Command::Bench(BenchCommand::Step { json, batch_size, reps, profile }) => {
-            bench_step(cli.device, json, batch_size, reps, profile)
+            print(bench::step_report(cli.device, json, batch_size, reps, profile))
         }
-        Command::Bench(BenchCommand::Perturb { json, batch_size }) => bench_perturb(cli.device, json, batch_size),
+        Command::Bench(BenchCommand::Perturb { json, batch_size }) => {
+            print(bench::perturb_report(cli.device, json, batch_size))
+        }
         Command::Data(command) => data(command),
         Command::Train(args) => train(cli.device, args),
         Command::Eval { run, data, suite, limit, json, skip_bad } => {
@@ -252,7 +214,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Predict { run, json, images } => predict(cli.device, &run, json, &images),
         Command::Bench(BenchCommand::Epoch { json, data, batch_size }) => {
-            bench_epoch(cli.device, json, &data, batch_size)
+            print(bench::epoch_report(cli.device, json, &data, batch_size))
         }
         Command::Bench(BenchCommand::Synth { count }) => {
             for ((w, h), s) in bench::synth(count) {
@@ -264,6 +226,11 @@ fn run(cli: Cli) -> Result<()> {
             perturb(cli.device, &image, op.as_deref(), gallery, intensity, seed, &out)
         }
     }
+}
+
+fn print(report: Result<String>) -> Result<()> {
+    print!("{}", report?);
+    Ok(())
 }
 
 fn info(device: DeviceChoice) -> Result<()> {
@@ -297,102 +264,6 @@ fn print_adapter(index: usize, a: &AdapterSummary) {
     );
 }
 
-fn bench_kernels(device: DeviceChoice, json: bool, with_cpu: bool, tilings: bool) -> Result<()> {
-    let mut backend = match device {
-        DeviceChoice::Cpu => None,
-        _ => Some(DeviceChoice::Gpu.open()?),
-    };
-    let name = backend.as_ref().map_or("none (--device cpu)".to_string(), |b| b.name());
-    if !json {
-        eprintln!("benchmarking kernels on {name}");
-    }
-    let with_cpu = with_cpu || backend.is_none();
-    let figures = bench::kernels(backend.as_mut(), with_cpu)?;
-    let tiling_figures = match (&mut backend, tilings) {
-        (Some(b), true) => bench::matmul_tilings(b, 512, &candidate_tilings())?,
-        _ => Vec::new(),
-    };
-    if json {
-        let report = serde_json::json!({
-            "adapter": name,
-            "kernels": figures.iter().map(KernelFigure::to_json).collect::<Vec<_>>(),
-            "matmul_tilings": tiling_figures.iter().map(|(t, g)| serde_json::json!({
-                "wg": [t.wg_x, t.wg_y], "gflops": g
-            })).collect::<Vec<_>>(),
-        });
-        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?);
-        return Ok(());
-    }
-    println!("{:<28} {:<20} {:>12} {:>12} {:>9}", "kernel", "shape", "gpu", "cpu ref", "unit");
-    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
-    for f in &figures {
-        println!(
-            "{:<28} {:<20} {:>12} {:>12} {:>9}",
-            f.name,
-            f.shape,
-            fmt(f.rate(f.gpu_seconds)),
-            fmt(f.rate(f.cpu_seconds)),
-            f.unit()
-        );
-    }
-    for (t, g) in &tiling_figures {
-        println!("matmul 512^3 workgroup {}x{}: {g:.2} GFLOP/s", t.wg_x, t.wg_y);
-    }
-    Ok(())
-}
-
-fn candidate_tilings() -> Vec<Tiling> {
-    [(8, 8), (16, 4), (4, 16), (32, 1), (16, 16), (32, 8)]
-        .into_iter()
-        .map(|(wg_x, wg_y)| Tiling { wg_x, wg_y })
-        .collect()
-}
-
-fn bench_step(device: DeviceChoice, json: bool, batch: usize, reps: usize, profile: bool) -> Result<()> {
-    if device == DeviceChoice::Cpu {
-        return Err(Error::invalid("bench step times the GPU step; run it without --device cpu"));
-    }
-    if batch == 0 || reps == 0 {
-        return Err(Error::invalid("--batch-size and --reps must be positive"));
-    }
-    let gpu = std::sync::Arc::new(autojoin::gpu::Gpu::new()?);
-    if !json {
-        eprintln!("timing one training step at batch {batch} on {} ({} reps each)", gpu.summary.name, reps);
-    }
-    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0 };
-    let figures = bench::steps(&gpu, &[Objective::Regression, joint], batch, reps)?;
-    let (standard, autojoin) = (figures[0], figures[1]);
-    let mut matmul_backend = autojoin::ops::Backend::gpu(gpu.clone())?;
-    let matmul = bench::matmul_tilings(&mut matmul_backend, 512, &[autojoin::ops::matmul::tiling_for(512, 512)])?[0].1;
-    let per_image_ratio = autojoin.seconds / standard.seconds;
-    if json {
-        let report = serde_json::json!({
-            "adapter": gpu.summary.name,
-            "batch_size": batch,
-            "standard": standard.to_json(),
-            "autojoin": autojoin.to_json(),
-            "matmul_gflops": matmul,
-            "autojoin_over_standard_time": per_image_ratio,
-        });
-        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| Error::invalid(e.to_string()))?);
-        return Ok(());
-    }
-    println!("{:<10} {:>10} {:>10} {:>10}", "graph", "ms/step", "img/s", "GFLOP/s");
-    for (name, f) in [("standard", standard), ("autojoin", autojoin)] {
-        println!("{name:<10} {:>10.1} {:>10.1} {:>10.2}", f.seconds * 1e3, f.img_per_s, f.gflops);
-    }
-    println!("matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x");
-    if profile {
-        let rows = bench::step_profile(&gpu, joint, batch)?;
-        let total: f64 = rows.iter().map(|(_, s)| s).sum();
-        println!("\nAutoJoin step, dispatch by dispatch (total {:.1} ms):", total * 1e3);
-        for (i, (label, s)) in rows.iter().enumerate() {
-            println!("{i:>4} {label:<24} {:>9.2} ms {:>5.1}%", s * 1e3, 100.0 * s / total);
-        }
-    }
-    Ok(())
-}
-
 fn perturb(
     device: DeviceChoice,
     image: &Path,
@@ -408,40 +279,14 @@ fn perturb(
     let (width, height, pixels) = autojoin::plot::load_rgb(image)?;
     let mut backend = device.open()?;
     if gallery {
-        perturb::gallery(&mut backend, height, width, &pixels, intensity, seed)?.save_png(out)?;
+        gallery_grid(&mut backend, height, width, &pixels, intensity, seed)?.save_png(out)?;
     } else {
         let spec = named.expect("clap requires --op without --gallery").spec(intensity)?;
         let spec = spec.with_noise_key(autojoin::perturb::rng::rng_key(seed, 0, 0));
-        let result = perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
+        let result = autojoin::ops::perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
         autojoin::plot::save_rgb_png(out, width, height, &result[0])?;
     }
     eprintln!("wrote {}", out.display());
-    Ok(())
-}
-
-fn bench_perturb(device: DeviceChoice, json: bool, batch: usize) -> Result<()> {
-    let mut gpu = match device {
-        DeviceChoice::Cpu => None,
-        _ => Some(DeviceChoice::Gpu.open()?),
-    };
-    let figures = bench::perturb(gpu.as_mut(), batch)?;
-    if json {
-        let j = serde_json::json!({
-            "batch_size": batch,
-            "adapter": gpu.as_ref().map(|b| b.name()),
-            "gpu_img_per_s": figures.gpu_seconds.map(|s| batch as f64 / s),
-            "gpu_ms": figures.gpu_seconds.map(|s| s * 1e3),
-            "cpu_img_per_s": batch as f64 / figures.cpu_seconds,
-            "cpu_ms": figures.cpu_seconds * 1e3,
-        });
-        println!("{}", serde_json::to_string_pretty(&j).map_err(|e| Error::invalid(e.to_string()))?);
-        return Ok(());
-    }
-    if let Some(s) = figures.gpu_seconds {
-        println!("gpu: {:.1} ms per mixed batch of {batch} at 66x200, {:.0} images/s", s * 1e3, batch as f64 / s);
-    }
-    let s = figures.cpu_seconds;
-    println!("cpu reference: {:.1} ms per batch, {:.0} images/s", s * 1e3, batch as f64 / s);
     Ok(())
 }
 
@@ -514,12 +359,12 @@ impl autojoin::train::Progress for Bar {
         if let Some(bar) = self.bar.take() {
             bar.finish_and_clear();
         }
+        let parts: Vec<String> = l.train.iter().map(|(name, v)| format!("{name} {v:.4}")).collect();
         eprintln!(
-            "epoch {:>3}: train joint {:.4} (regression {:.4}, reconstruction {:.4}), validation {:.4}{}, c {:.1}, {:.1} s, {:.0} img/s",
+            "epoch {:>3}: train {:.4} ({}), validation {:.4}{}, c {:.1}, {:.1} s, {:.0} img/s",
             l.epoch,
-            l.train_joint,
-            l.train_regression,
-            l.train_reconstruction,
+            l.train_total,
+            parts.join(", "),
             l.validation,
             if l.new_best { " (best)" } else { "" },
             l.c,
@@ -531,30 +376,7 @@ impl autojoin::train::Progress for Bar {
 
 fn train(device: DeviceChoice, a: TrainArgs) -> Result<()> {
     use autojoin::train::{self as t, TrainConfig};
-    let mut config = TrainConfig {
-        data: a.data,
-        method: t::Method::parse(&a.method)?,
-        epochs: a.epochs,
-        batch_size: a.batch_size,
-        lr: a.lr,
-        lambda1: a.lambda1,
-        lambda2: a.lambda2,
-        seed: a.seed,
-        out: a.out.clone(),
-        skip_bad: a.skip_bad,
-        ops: a.ops,
-        intensity_min: a.intensity_min,
-        intensity_max: a.intensity_max,
-        no_fs: a.no_fs,
-        no_ri: a.no_ri,
-    };
-    if a.resume {
-        let saved = t::read_json(&a.out.join("config.json"))?;
-        let epochs = config.epochs;
-        config = TrainConfig::from_json(&saved)?;
-        config.epochs = epochs;
-        config.out = a.out.clone();
-    }
+    let config = if a.resume { TrainConfig::for_resume(&a.config.out, a.config.epochs)? } else { a.config };
     eprintln!(
         "training {} on {} for {} epochs, batch {}, into {}",
         config.method.name(),
@@ -568,7 +390,7 @@ fn train(device: DeviceChoice, a: TrainArgs) -> Result<()> {
     eprintln!(
         "trained on {}; best weights in {}",
         outcome.adapter,
-        outcome.run_dir.join("model.safetensors").display()
+        outcome.run_dir.join(autojoin::run::MODEL).display()
     );
     if !a.no_eval {
         eval(device, &outcome.run_dir, None, "clean,single,combined", Some(a.eval_limit), None, config.skip_bad)?;
@@ -596,7 +418,7 @@ fn eval(
     })?;
     eval::write_reports(&report)?;
     if let Some(path) = json {
-        autojoin::train::write_json(path, &report.to_json())?;
+        autojoin::fsutil::write_json(path, &report.to_json())?;
     }
     print!("{}", eval::render_table(&report));
     eprintln!(
@@ -623,23 +445,38 @@ fn predict(device: DeviceChoice, run: &Path, json: bool, images: &[PathBuf]) -> 
     Ok(())
 }
 
-fn bench_epoch(device: DeviceChoice, json: bool, data: &str, batch: usize) -> Result<()> {
-    let (dataset, _) = autojoin::data::load(&autojoin::data::Source::parse(data)?, false)?;
-    let figures = bench::epochs(&dataset, data, batch, device)?;
-    let ratio = figures[1].1 / figures[0].1;
-    if json {
-        let j = serde_json::json!({
-            "adapter": figures[0].3, "data": data, "batch_size": batch,
-            "standard": {"seconds": figures[0].1, "img_per_s": figures[0].2},
-            "autojoin": {"seconds": figures[1].1, "img_per_s": figures[1].2},
-            "autojoin_over_standard": ratio,
-        });
-        println!("{}", serde_json::to_string_pretty(&j).map_err(|e| Error::invalid(e.to_string()))?);
-    } else {
-        for (m, s, ips, _) in &figures {
-            println!("{:<9} epoch {s:.1} s, {ips:.1} img/s", m.name());
-        }
-        println!("AutoJoin / Standard epoch time: {ratio:.2}x (on {})", figures[0].3);
+/// The paper's sample figure: the clean image and all 15 ops at `intensity`, labelled, in a
+/// 4 x 4 grid.
+fn gallery_grid(
+    backend: &mut autojoin::ops::Backend,
+    height: usize,
+    width: usize,
+    image: &[u8],
+    intensity: f32,
+    seed: u32,
+) -> Result<autojoin::plot::Canvas> {
+    use autojoin::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
+    let mut specs = vec![Spec::IDENTITY];
+    specs.extend(
+        Perturbation::ALL
+            .iter()
+            .enumerate()
+            .map(|(i, op)| op.spec(intensity).with_noise_key(autojoin::perturb::rng::rng_key(seed, 0, i as u32))),
+    );
+    let images = vec![image; specs.len()];
+    let results = autojoin::ops::perturb::apply(backend, height, width, &images, &specs)?;
+    let scale = if width >= 300 { 2 } else { 1 };
+    let (gap, label) = (6, CHAR_HEIGHT * scale + 6);
+    let title = 2 * CHAR_HEIGHT * scale + 10;
+    let cols = 4;
+    let mut canvas = Canvas::new(cols * (width + gap) + gap, title + 4 * (height + label + gap) + gap, WHITE);
+    canvas.text(gap, 6, &format!("autojoin perturbations at intensity {intensity}"), BLACK, 2 * scale);
+    let names = std::iter::once("clean".to_string()).chain(Perturbation::ALL.iter().map(|o| o.name()));
+    for (i, (img, name)) in results.iter().zip(names).enumerate() {
+        let x = gap + (i % cols) * (width + gap);
+        let y = title + (i / cols) * (height + label + gap);
+        canvas.blit(x, y, width, height, img);
+        canvas.text(x, y + height + 3, &name, BLACK, scale);
     }
-    Ok(())
+    Ok(canvas)
 }

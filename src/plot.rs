@@ -117,10 +117,6 @@ impl Canvas {
         }
     }
 
-    pub fn text_width(text: &str, scale: usize) -> usize {
-        text.chars().count() * CHAR_WIDTH * scale
-    }
-
     /// Write as PNG, atomically.
     pub fn save_png(&self, path: &Path) -> Result<()> {
         save_rgb_png(path, self.width, self.height, &self.pixels)

@@ -27,7 +27,7 @@ fn sullychen_reads_both_line_forms_and_converts_wheel_degrees() {
     assert_eq!(set.len(), 2);
     assert!(report.skipped.is_empty());
     assert!((set.labels[0] - 1.0).abs() < 1e-6 && (set.labels[1] + 2.0).abs() < 1e-6, "{:?}", set.labels);
-    assert_eq!(set.images.len(), 2 * data::IMAGE_BYTES, "frames are resized to 200x66 RGB");
+    assert_eq!(set.images.len(), 2 * autojoin::frame::LEN, "frames are resized to 200x66 RGB");
     // Area averaging keeps the flat red channel (up to JPEG's loss).
     assert!(set.image(1).chunks_exact(3).all(|p| p[0].abs_diff(200) <= 8));
 }

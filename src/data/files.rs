@@ -6,8 +6,9 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use super::{Dataset, HEIGHT, LoadReport, WIDTH};
+use super::{Dataset, LoadReport};
 use crate::error::{Error, Result};
+use crate::frame::{HEIGHT, WIDTH};
 
 /// Steering ratio of the 2014 Honda Civic that recorded SullyChen's set: wheel / road-wheel.
 pub const STEERING_RATIO: f32 = 15.06;

@@ -10,13 +10,9 @@ pub mod synthetic;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+use crate::frame::{HEIGHT, LEN as IMAGE_BYTES, WIDTH};
 
 pub use files::{Problem, STEERING_RATIO};
-
-/// The network's input size.
-pub const WIDTH: usize = 200;
-pub const HEIGHT: usize = 66;
-pub const IMAGE_BYTES: usize = WIDTH * HEIGHT * 3;
 
 /// Frames in the default synthetic set.
 pub const DEFAULT_SYNTHETIC: usize = 3000;
@@ -204,4 +200,22 @@ pub fn preview(data: &Dataset, count: usize) -> crate::plot::Canvas {
         canvas.text(x, y + HEIGHT + 3, &text, BLACK, 1);
     }
     canvas
+}
+
+/// `indices` in batches of exactly `batch`, the last one padded by wrapping around (static
+/// shapes); each batch comes with how many of its positions are real.
+pub fn padded_batches(indices: &[usize], batch: usize) -> Vec<(Vec<usize>, usize)> {
+    indices
+        .chunks(batch)
+        .map(|c| {
+            let mut b = c.to_vec();
+            let real = b.len();
+            let mut k = 0;
+            while b.len() < batch {
+                b.push(indices[k % indices.len()]);
+                k += 1;
+            }
+            (b, real)
+        })
+        .collect()
 }

@@ -1,8 +1,9 @@
 //! A data set uploaded once to the backend as packed u8, split into chunks that each fit one
 //! storage binding, and gathered into batches by index with [`Gather`].
 
-use super::{Dataset, HEIGHT, WIDTH};
+use super::Dataset;
 use crate::error::{Error, Result};
+use crate::frame::{HEIGHT, WIDTH};
 use crate::ops::gather::{Chunk, Gather};
 use crate::ops::perturb::{image_words, pack_images};
 use crate::ops::{Backend, DType, View};

@@ -6,22 +6,27 @@ mod report;
 
 use std::path::{Path, PathBuf};
 
-use crate::data::{self, Dataset, Source, Splits};
+use crate::data::{self, Dataset, Source, Splits, padded_batches};
 use crate::device::DeviceChoice;
 use crate::error::{Error, Result};
-use crate::nn::{self, Objective, Session};
-use crate::perturb::{self, Op as PerturbOp, Spec};
-use crate::train::pipeline::{Pipeline, padded_batches};
-use crate::train::{TrainConfig, read_json};
+use crate::graph::Mode;
+use crate::input::InputStage;
+use crate::nn::{self, EVALUATE, Objective, Session, TRAIN};
+use crate::perturb::{self, Perturbation, Spec};
+use crate::run::RunDir;
 
 pub use report::{render_chart, render_markdown, render_table};
 
-/// Error thresholds of MA, in the unit of e = 15 |prediction - label|.
+/// Error thresholds of MA, in the unit of e = ERROR_SCALE |prediction - label|.
 pub const THRESHOLDS: [f32; 6] = [1.5, 3.0, 7.5, 15.0, 30.0, 75.0];
+/// The paper's error unit: e = 15 |y' - y| in label units (the authors' round 15 for the 15.06
+/// steering ratio of [`data::STEERING_RATIO`]; we follow the paper so MA/MAE compare with it).
+pub const ERROR_SCALE: f64 = 15.0;
 
 /// (MA, MAE): MA = mean over the thresholds of 100 P(e <= tau), MAE = mean e, e = 15 |y' - y|.
 pub fn metrics(predictions: &[f32], labels: &[f32]) -> (f64, f64) {
-    let errors: Vec<f64> = predictions.iter().zip(labels).map(|(&p, &l)| 15.0 * (p as f64 - l as f64).abs()).collect();
+    let errors: Vec<f64> =
+        predictions.iter().zip(labels).map(|(&p, &l)| ERROR_SCALE * (p as f64 - l as f64).abs()).collect();
     let n = errors.len().max(1) as f64;
     let ma =
         THRESHOLDS.iter().map(|&t| 100.0 * errors.iter().filter(|&&e| e <= t as f64).count() as f64 / n).sum::<f64>()
@@ -70,7 +75,7 @@ pub fn cases(suites: &[Suite]) -> Vec<Case> {
         match suite {
             Suite::Clean => out.push(Case { suite, name: "clean".into(), spec: Spec::IDENTITY }),
             Suite::Single => {
-                for op in PerturbOp::ALL {
+                for op in Perturbation::ALL {
                     for (level, c) in op.levels().into_iter().enumerate() {
                         out.push(Case { suite, name: format!("{}@{}", op.name(), level + 1), spec: op.spec(c) });
                     }
@@ -138,9 +143,9 @@ impl Report {
 /// The network of a run, for inference: encoder and head at `batch`, best weights loaded.
 pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Session> {
     let mut session = Session::new(device.open()?, nn::pilotnet(batch, Objective::Regression)?, 0, Default::default())?;
-    let weights = nn::load_safetensors_subset(&run.join("model.safetensors"), &session.built.graph.params)?;
+    let weights = RunDir::new(run).load_model(&session.built.graph.params)?;
     session.set_parameters(&weights)?;
-    session.drop_training();
+    session.drop_program(TRAIN);
     Ok(session)
 }
 
@@ -155,7 +160,7 @@ pub fn evaluate(
     skip_bad: bool,
     progress: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<Report> {
-    let config = TrainConfig::from_json(&read_json(&run.join("config.json"))?)?;
+    let config = RunDir::new(run).settings()?;
     let (data, test) = match (data, source) {
         (Some(d), _) => {
             let test = Splits::new(d.len(), config.seed).test;
@@ -181,10 +186,10 @@ pub fn evaluate(
     let local: Vec<usize> = (0..test_set.len()).collect();
     let batch = config.batch_size.min(test_set.len()).max(1);
     let mut session = load_model(run, batch, device)?;
-    let pipe = Pipeline::new(&mut session, &test_set)?;
+    let input = InputStage::new(&mut session, &test_set)?;
     let net = session.net;
-    let input = pipe.input_ops(&net, &session, false);
-    session.recompile_evaluation(&input)?;
+    let ops = [input.ops(&session, false), session.forward_ops(Mode::Eval)].concat();
+    session.compile(EVALUATE, &ops)?;
     let batches = padded_batches(&local, batch);
     let all_cases = cases(suites);
     let mut results = Vec::new();
@@ -196,21 +201,21 @@ pub fn evaluate(
             let specs: Vec<Spec> = (0..batch)
                 .map(|i| case.spec.with_noise_key(perturb::rng::rng_key(k as u32, bi as u32, i as u32)))
                 .collect();
-            pipe.set_fixed_specs(&mut session, &specs)?;
-            pipe.set_batch(&mut session, indices)?;
+            input.set_fixed_specs(&mut session, &specs)?;
+            input.set_batch(&mut session, indices)?;
             session.evaluate()?;
             predictions.extend_from_slice(&session.read(net.angle)?[..*real]);
         }
         let (ma, mae) = metrics(&predictions, &test_set.labels);
         results.push(CaseResult { suite: case.suite, name: case.name.clone(), ma, mae });
     }
-    Ok(Report { run: run.to_path_buf(), method: config.method.name().into(), frames: test_set.len(), cases: results })
+    Ok(Report { run: run.to_path_buf(), method: config.method, frames: test_set.len(), cases: results })
 }
 
 /// Write `report.md`, `report.json` and `report.png` into the run folder.
 pub fn write_reports(report: &Report) -> Result<()> {
     crate::fsutil::write_atomic(&report.run.join("report.md"), render_markdown(report).as_bytes())?;
-    crate::train::write_json(&report.run.join("report.json"), &report.to_json())?;
+    crate::fsutil::write_json(&report.run.join("report.json"), &report.to_json())?;
     render_chart(report).save_png(&report.run.join("report.png"))
 }
 
@@ -220,11 +225,12 @@ pub fn predict(run: &Path, images: &[PathBuf], device: DeviceChoice) -> Result<V
         return Err(Error::invalid("no images given"));
     }
     let mut session = load_model(run, images.len(), device)?;
-    let mut batch = Vec::with_capacity(images.len() * nn::IMAGE_LEN);
+    let mut batch = Vec::with_capacity(images.len() * crate::frame::LEN);
     for path in images {
         let (w, h, rgb) = crate::plot::load_rgb(path)?;
         let img = image::RgbImage::from_raw(w as u32, h as u32, rgb).expect("decoded sizes match");
-        let small = image::imageops::thumbnail(&img, data::WIDTH as u32, data::HEIGHT as u32).into_raw();
+        let small =
+            image::imageops::thumbnail(&img, crate::frame::WIDTH as u32, crate::frame::HEIGHT as u32).into_raw();
         // HWC u8 to CHW f32 in [0, 1], as the perturbation pipeline writes the network input.
         for c in 0..3 {
             batch.extend(small.chunks_exact(3).map(|p| p[c] as f32 / 255.0));

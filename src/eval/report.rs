@@ -41,7 +41,7 @@ pub fn render_chart(r: &Report) -> Canvas {
         }
     }
     let singles: Vec<_> = r.cases.iter().filter(|c| c.suite == Suite::Single).collect();
-    for op in crate::perturb::Op::ALL {
+    for op in crate::perturb::Perturbation::ALL {
         let of_op: Vec<f64> =
             singles.iter().filter(|c| c.name.starts_with(&format!("{}@", op.name()))).map(|c| c.ma).collect();
         if !of_op.is_empty() {

@@ -23,7 +23,9 @@ pub const MAX_GROUPS_PER_DIM: u32 = 65535;
 pub enum Access {
     Read,
     ReadWrite,
-    Uniform,
+    /// A uniform parameter struct of this many bytes (checked against the WGSL by naga in the
+    /// tests and against the bound buffer at dispatch).
+    Uniform(u64),
 }
 
 /// A compute entry point and its bindings. `sources` are concatenated in order (shared snippets
@@ -132,10 +134,6 @@ impl Gpu {
         &self.limits
     }
 
-    pub fn has_timestamps(&self) -> bool {
-        self.timestamps
-    }
-
     /// Turn the first error wgpu reported outside an error scope into a Rust error.
     pub fn check(&self) -> Result<()> {
         let mut errors = self.uncaptured.lock().unwrap();
@@ -181,13 +179,6 @@ impl Gpu {
                 mapped_at_creation: false,
             })
         })
-    }
-
-    /// A storage buffer holding `data`.
-    pub fn storage_from<T: bytemuck::Pod>(&self, data: &[T], label: &str) -> Result<wgpu::Buffer> {
-        let buffer = self.storage(std::mem::size_of_val(data) as u64, label)?;
-        self.write(&buffer, 0, data);
-        Ok(buffer)
     }
 
     /// A uniform buffer holding one parameter struct.
@@ -286,7 +277,7 @@ impl Gpu {
                     ty: match access {
                         Access::Read => wgpu::BufferBindingType::Storage { read_only: true },
                         Access::ReadWrite => wgpu::BufferBindingType::Storage { read_only: false },
-                        Access::Uniform => wgpu::BufferBindingType::Uniform,
+                        Access::Uniform(_) => wgpu::BufferBindingType::Uniform,
                     },
                     has_dynamic_offset: false,
                     min_binding_size: None,
@@ -338,6 +329,18 @@ impl Gpu {
                 kernel.bindings.len(),
                 buffers.len()
             )));
+        }
+        for (i, (access, buffer)) in kernel.bindings.iter().zip(buffers).enumerate() {
+            if let Access::Uniform(size) = *access {
+                if buffer.size() != size {
+                    return Err(Error::invalid(format!(
+                        "kernel {}::{} binding {i}: a {}-byte parameter buffer for a {size}-byte struct",
+                        kernel.name,
+                        kernel.entry,
+                        buffer.size()
+                    )));
+                }
+            }
         }
         if let Some(g) = groups.iter().find(|&&g| g > MAX_GROUPS_PER_DIM) {
             return Err(Error::invalid(format!("{}: {g} workgroups in one dimension", kernel.entry)));

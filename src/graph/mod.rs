@@ -1,66 +1,38 @@
 //! The layer graph and its autograd.
 //!
 //! A [`Graph`] is a list of nodes in topological order (construction order): each node names
-//! its layer, its input tensors and its output tensor, and knows its own forward and backward
-//! ops. [`Graph::build`] allocates every buffer on a backend once (shapes are static) and
-//! [`Built`] emits the op lists: the forward pass, then the backward pass as one reverse walk.
-//! Gradients accumulate: the first contribution to a gradient buffer overwrites it and later
-//! ones add to it, which makes fan-out (the encoder output feeding both head and decoder) and
-//! shared parameters (the feedback loop runs the encoder twice) right without a zeroing pass.
+//! its layer, its input tensors and its output tensor. What a layer computes lives in one place,
+//! its [`Layer`] implementation in `layers/` (forward ops, backward ops for any number of inputs,
+//! parameters with their initialisers, extra buffers, multiply-adds), next to the `Graph`
+//! method that adds it. [`Graph::build`] allocates every buffer on a backend once (shapes are
+//! static) and [`Built`] emits the op lists: the forward pass, then the backward pass as one
+//! reverse walk. Gradients accumulate: the first contribution to a gradient buffer overwrites it
+//! and later ones add to it, which makes fan-out (the encoder output feeding both head and
+//! decoder) and shared parameters (the feedback loop runs the encoder twice) right without a
+//! zeroing pass.
 
+mod layer;
+pub mod layers;
 mod params;
 
 use std::collections::HashSet;
+use std::sync::Arc;
 
-pub use params::{Param, ParamId, ParamSet};
+pub use layer::{Backward, Context, Extra, Forward, Layer, Macs, Mode};
+pub use layers::Bias;
+pub use params::{Init, Param, ParamId, ParamSet};
 
-use crate::error::{Error, Result};
-use crate::ops::activation::{Activation, Kind};
-use crate::ops::conv::{ConvGeom, ConvOp, Pass};
-use crate::ops::linear::Linear;
-use crate::ops::loss::{Loss, LossKind};
-use crate::ops::reduce::SumAxis;
+use crate::error::Result;
+use crate::ops::elementwise::Elementwise;
 use crate::ops::{Backend, BufId, DType, Op, View};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct TensorId(pub usize);
 
-/// What a node computes.
-#[derive(Clone, Debug)]
-pub enum Layer {
-    /// Data the caller writes before a step (images, labels, targets).
-    Input,
-    Linear {
-        inputs: usize,
-        outputs: usize,
-        weight: ParamId,
-        bias: ParamId,
-    },
-    Conv {
-        geom: ConvGeom,
-        weight: ParamId,
-        bias: ParamId,
-    },
-    /// A ConvTranspose2d, stored as the convolution it reverses (see `ops::conv`).
-    ConvTranspose {
-        geom: ConvGeom,
-        weight: ParamId,
-        bias: ParamId,
-    },
-    Activation(Kind),
-    /// Same memory, new shape (flatten, unflatten).
-    Reshape,
-    /// `weight * mean loss(pred, target)`; inputs `[pred, target]`, output one scalar.
-    Loss {
-        kind: LossKind,
-        weight: f32,
-    },
-}
-
 #[derive(Clone, Debug)]
 pub struct Node {
     pub name: String,
-    pub layer: Layer,
+    pub layer: Arc<dyn Layer>,
     pub inputs: Vec<TensorId>,
     pub output: TensorId,
 }
@@ -99,133 +71,40 @@ impl Graph {
         self.shape(t).iter().product()
     }
 
-    fn tensor(&mut self, shape: Vec<usize>, storage: Option<usize>) -> TensorId {
-        let storage = storage.unwrap_or_else(|| {
+    /// Add a node computing `layer` from `inputs`; its output has per-sample `shape`. Layer
+    /// files call this from their own `Graph` methods.
+    pub fn push(
+        &mut self,
+        name: &str,
+        layer: impl Layer + 'static,
+        inputs: Vec<TensorId>,
+        shape: Vec<usize>,
+    ) -> TensorId {
+        let storage = if layer.aliases_input() {
+            self.tensors[inputs[0].0].storage
+        } else {
             self.storages += 1;
             self.storages - 1
-        });
+        };
         self.tensors.push(TensorInfo { shape, storage, wants_grad: false });
-        TensorId(self.tensors.len() - 1)
-    }
-
-    fn push(&mut self, name: &str, layer: Layer, inputs: Vec<TensorId>, shape: Vec<usize>) -> TensorId {
-        let storage = matches!(layer, Layer::Reshape).then(|| self.tensors[inputs[0].0].storage);
-        let output = self.tensor(shape, storage);
-        self.nodes.push(Node { name: name.to_string(), layer, inputs, output });
+        let output = TensorId(self.tensors.len() - 1);
+        self.nodes.push(Node { name: name.to_string(), layer: Arc::new(layer), inputs, output });
         output
     }
 
-    pub fn input(&mut self, name: &str, shape: &[usize]) -> TensorId {
-        self.push(name, Layer::Input, Vec::new(), shape.to_vec())
-    }
-
-    /// Ask for d loss / d `input` (an [`Layer::Input`] tensor).
+    /// Ask for d loss / d `input` (an input tensor).
     pub fn want_grad(&mut self, input: TensorId) {
         self.tensors[input.0].wants_grad = true;
     }
 
-    pub fn linear(&mut self, name: &str, x: TensorId, outputs: usize) -> TensorId {
-        let inputs = self.sample_len(x);
-        let (weight, bias) = self.weight_and_bias(name, &[outputs, inputs], outputs, inputs);
-        self.push(name, Layer::Linear { inputs, outputs, weight, bias }, vec![x], vec![outputs])
-    }
-
-    /// `NAME.weight` and `NAME.bias`, initialised from the same fan-in as PyTorch does.
-    fn weight_and_bias(
-        &mut self,
-        name: &str,
-        weight_shape: &[usize],
-        bias_len: usize,
-        fan_in: usize,
-    ) -> (ParamId, ParamId) {
-        let weight = self.params.add(&format!("{name}.weight"), weight_shape, fan_in);
-        let bias = self.params.add(&format!("{name}.bias"), &[bias_len], fan_in);
-        (weight, bias)
-    }
-
-    /// The `[c, h, w]` shape a convolution named `name` needs its input `x` to have.
-    fn image_shape(&self, name: &str, x: TensorId) -> Result<[usize; 3]> {
-        match *self.shape(x) {
-            [c, h, w] => Ok([c, h, w]),
-            _ => Err(Error::invalid(format!("{name}: input must be [c, h, w], got {:?}", self.shape(x)))),
-        }
-    }
-
-    /// Conv2d with per-side padding `[top, bottom, left, right]`; x is `[ci, h, w]`.
-    pub fn conv2d(
-        &mut self,
-        name: &str,
-        x: TensorId,
-        co: usize,
-        kernel: [usize; 2],
-        stride: usize,
-        pad: [usize; 4],
-    ) -> Result<TensorId> {
-        let [ci, h, w] = self.image_shape(name, x)?;
-        let geom = ConvGeom::conv(self.batch, ci, h, w, co, kernel, stride, pad)?;
-        let (weight, bias) =
-            self.weight_and_bias(name, &[co, ci, kernel[0], kernel[1]], co, ci * kernel[0] * kernel[1]);
-        Ok(self.push(name, Layer::Conv { geom, weight, bias }, vec![x], vec![co, geom.oh, geom.ow]))
-    }
-
-    /// ConvTranspose2d as PyTorch defines it; weight `[ci, co, kh, kw]`.
-    pub fn conv_transpose2d(
-        &mut self,
-        name: &str,
-        x: TensorId,
-        co: usize,
-        kernel: [usize; 2],
-        stride: usize,
-        padding: [usize; 2],
-        output_padding: [usize; 2],
-    ) -> Result<TensorId> {
-        let [ci, h, w] = self.image_shape(name, x)?;
-        let geom = ConvGeom::transposed(self.batch, ci, h, w, co, kernel, stride, padding, output_padding)?;
-        // PyTorch's fan-in for ConvTranspose2d is weight.size(1) * kh * kw = co * kh * kw.
-        let (weight, bias) =
-            self.weight_and_bias(name, &[ci, co, kernel[0], kernel[1]], co, co * kernel[0] * kernel[1]);
-        Ok(self.push(name, Layer::ConvTranspose { geom, weight, bias }, vec![x], vec![co, geom.h, geom.w]))
-    }
-
-    pub fn activation(&mut self, kind: Kind, x: TensorId) -> TensorId {
-        let shape = self.shape(x).to_vec();
-        self.push(&format!("{kind:?}").to_lowercase(), Layer::Activation(kind), vec![x], shape)
-    }
-
-    pub fn reshape(&mut self, x: TensorId, shape: &[usize]) -> Result<TensorId> {
-        if shape.iter().product::<usize>() != self.sample_len(x) {
-            return Err(Error::invalid(format!("cannot reshape {:?} to {shape:?}", self.shape(x))));
-        }
-        Ok(self.push("reshape", Layer::Reshape, vec![x], shape.to_vec()))
-    }
-
-    pub fn loss(
-        &mut self,
-        name: &str,
-        kind: LossKind,
-        weight: f32,
-        pred: TensorId,
-        target: TensorId,
-    ) -> Result<TensorId> {
-        if self.sample_len(pred) != self.sample_len(target) {
-            return Err(Error::invalid(format!(
-                "{name}: prediction {:?} and target {:?} differ in size",
-                self.shape(pred),
-                self.shape(target)
-            )));
-        }
-        Ok(self.push(name, Layer::Loss { kind, weight }, vec![pred, target], vec![1]))
-    }
-
     /// Tensors through which a gradient flows: outputs of layers with parameters, of anything
-    /// downstream of those, and inputs that asked for one.
+    /// downstream of those, and inputs that asked for one. A loss's output never takes one.
     fn gradient_flags(&self) -> Vec<bool> {
         let mut flows = self.tensors.iter().map(|t| t.wants_grad).collect::<Vec<_>>();
         for node in &self.nodes {
-            let has_params =
-                matches!(node.layer, Layer::Linear { .. } | Layer::Conv { .. } | Layer::ConvTranspose { .. });
+            let has_params = !node.layer.params().is_empty();
             let upstream = node.inputs.iter().any(|t| flows[t.0]);
-            if !matches!(node.layer, Layer::Loss { .. } | Layer::Input) && (has_params || upstream) {
+            if node.layer.loss().is_none() && (has_params || upstream) {
                 flows[node.output.0] = true;
             }
         }
@@ -233,7 +112,7 @@ impl Graph {
     }
 
     /// Allocate every buffer of the graph on `backend` and initialise the parameters from `seed`
-    /// (PyTorch's default initialisation).
+    /// (each parameter by its own initialiser).
     pub fn build(self, backend: &mut Backend, seed: u64) -> Result<Built> {
         let flows = self.gradient_flags();
         let batch = self.batch;
@@ -248,8 +127,15 @@ impl Graph {
                 grads[t.storage] = Some(backend.alloc(len, DType::F32, "gradient")?);
             }
         }
-        let losses: Vec<TensorId> =
-            self.nodes.iter().filter(|n| matches!(n.layer, Layer::Loss { .. })).map(|n| n.output).collect();
+        let mut extras = Vec::with_capacity(self.nodes.len());
+        for node in &self.nodes {
+            let mut bufs = Vec::new();
+            for extra in node.layer.extras() {
+                bufs.push(backend.alloc(extra.len, extra.dtype, extra.label)?);
+            }
+            extras.push(bufs);
+        }
+        let losses: Vec<TensorId> = self.nodes.iter().filter(|n| n.layer.loss().is_some()).map(|n| n.output).collect();
         let total = self.params.total().max(1);
         let buffers = ParamBuffers {
             params: backend.alloc(total, DType::F32, "parameters")?,
@@ -261,7 +147,7 @@ impl Graph {
         };
         backend.write_f32(buffers.params, 0, &self.params.initial_values(seed))?;
         let values = values.into_iter().map(|v| v.expect("every storage has a tensor")).collect();
-        Ok(Built { graph: self, values, grads, flows, buffers, losses })
+        Ok(Built { graph: self, values, grads, flows, extras, buffers, losses })
     }
 }
 
@@ -284,6 +170,8 @@ pub struct Built {
     values: Vec<BufId>,
     grads: Vec<Option<BufId>>,
     flows: Vec<bool>,
+    /// Per node, the extra buffers its layer asked for.
+    extras: Vec<Vec<BufId>>,
     pub buffers: ParamBuffers,
     losses: Vec<TensorId>,
 }
@@ -297,17 +185,14 @@ impl Built {
         self.grads[self.graph.tensors[t.0].storage].map(View::whole)
     }
 
-    fn param(&self, id: ParamId) -> View {
-        View::at(self.buffers.params, self.graph.params.get(id).offset)
-    }
-
-    fn param_grad(&self, id: ParamId) -> View {
-        View::at(self.buffers.grads, self.graph.params.get(id).offset)
-    }
-
     /// Elements of `t` for the whole batch.
     pub fn len(&self, t: TensorId) -> usize {
         self.graph.batch * self.graph.sample_len(t)
+    }
+
+    /// The loss nodes in graph order, which is the order of their slots in the loss buffer.
+    pub fn loss_nodes(&self) -> impl Iterator<Item = &Node> {
+        self.graph.nodes.iter().filter(|n| n.layer.loss().is_some())
     }
 
     /// The slot of loss `t` in the loss-values buffer.
@@ -315,176 +200,46 @@ impl Built {
         self.losses.iter().position(|&l| l == t).map(|i| View::at(self.buffers.losses, i))
     }
 
-    /// The forward pass. Loss nodes write their value (added to the slot when
-    /// `accumulate_losses`) and, when `with_grads`, seed their prediction's gradient.
-    pub fn forward(&self, with_grads: bool, accumulate_losses: bool) -> Vec<Op> {
+    fn context<'a>(&'a self, index: usize) -> Context<'a> {
+        Context { built: self, node: &self.graph.nodes[index], extras: &self.extras[index] }
+    }
+
+    /// The forward pass in `mode`. Loss nodes write their value (added to the slot when
+    /// `accumulate_losses`) and, in training, seed their prediction's gradient.
+    pub fn forward(&self, mode: Mode, accumulate_losses: bool) -> Vec<Op> {
         let mut ops = Vec::new();
         let mut seeded = HashSet::new();
-        let b = self.graph.batch;
-        for node in &self.graph.nodes {
-            let y = self.value(node.output);
-            let x = node.inputs.first().map(|&t| self.value(t));
-            match &node.layer {
-                Layer::Input | Layer::Reshape => {}
-                Layer::Linear { inputs, outputs, weight, bias } => {
-                    let layer = Linear {
-                        batch: b,
-                        inputs: *inputs,
-                        outputs: *outputs,
-                        weight: self.param(*weight),
-                        bias: self.param(*bias),
-                    };
-                    ops.push(layer.forward(x.unwrap(), y));
-                }
-                Layer::Conv { geom, weight, bias } => ops.push(ConvOp::op(
-                    *geom,
-                    Pass::Forward { x: x.unwrap(), weight: self.param(*weight), bias: Some(self.param(*bias)), y },
-                    false,
-                )),
-                Layer::ConvTranspose { geom, weight, bias } => ops.push(ConvOp::op(
-                    *geom,
-                    Pass::BackwardInput {
-                        dy: x.unwrap(),
-                        weight: self.param(*weight),
-                        bias: Some(self.param(*bias)),
-                        dx: y,
-                    },
-                    false,
-                )),
-                Layer::Activation(kind) => ops.push(Activation::forward(*kind, x.unwrap(), y, self.len(node.output))),
-                Layer::Loss { kind, weight } => {
-                    let pred = node.inputs[0];
-                    let grad = match (with_grads, self.grad(pred)) {
-                        (true, Some(g)) => Some((g, !seeded.insert(g.buf))),
-                        _ => None,
-                    };
-                    ops.push(
-                        Loss {
-                            kind: *kind,
-                            pred: self.value(pred),
-                            target: self.value(node.inputs[1]),
-                            n: self.len(pred),
-                            weight: *weight,
-                            grad,
-                            value: self.loss_slot(node.output).expect("every loss has a slot"),
-                            accumulate_value: accumulate_losses,
-                        }
-                        .op(),
-                    );
-                }
-            }
+        for (index, node) in self.graph.nodes.iter().enumerate() {
+            let mut cx = Forward { at: self.context(index), mode, accumulate_losses, seeded: &mut seeded };
+            ops.extend(node.layer.forward(&mut cx));
         }
         ops
     }
 
     /// The backward pass: one reverse walk from the losses. Gradients of parameters go to the
-    /// flat gradient buffer; a parameter or tensor that receives no gradient is left alone.
+    /// flat gradient buffer; a parameter no gradient reaches gets zero.
     pub fn backward(&self) -> Vec<Op> {
         let mut ops = Vec::new();
-        // Gradient buffers written so far: the first write overwrites, later ones add.
-        let mut written: HashSet<BufId> = HashSet::new();
+        // Gradient buffers written so far: the first write overwrites, later ones add. Loss nodes
+        // seeded their prediction's gradient in the forward pass.
+        let mut written: HashSet<BufId> =
+            self.loss_nodes().filter_map(|n| self.grad(n.inputs[0])).map(|g| g.buf).collect();
         let mut params_written: HashSet<ParamId> = HashSet::new();
-        for node in &self.graph.nodes {
-            if let Layer::Loss { .. } = node.layer {
-                written.extend(self.grad(node.inputs[0]).map(|g| g.buf));
-            }
-        }
-        let b = self.graph.batch;
-        for node in self.graph.nodes.iter().rev() {
+        for (index, node) in self.graph.nodes.iter().enumerate().rev() {
             let Some(dy) = self.grad(node.output) else {
                 continue;
             };
-            if !written.contains(&dy.buf) || matches!(node.layer, Layer::Loss { .. }) {
+            if !written.contains(&dy.buf) {
                 continue; // nothing flows back through this node
             }
-            let input = node.inputs.first().copied();
-            // The input gradient, if the input takes one, and whether it accumulates.
-            let dx = |written: &mut HashSet<BufId>| -> Option<(View, bool)> {
-                let g = self.grad(input?)?;
-                Some((g, !written.insert(g.buf)))
-            };
-            let mut param_acc = |p: ParamId| !params_written.insert(p);
-            match &node.layer {
-                Layer::Input | Layer::Reshape | Layer::Loss { .. } => {}
-                Layer::Linear { inputs, outputs, weight, bias } => {
-                    let layer = Linear {
-                        batch: b,
-                        inputs: *inputs,
-                        outputs: *outputs,
-                        weight: self.param(*weight),
-                        bias: self.param(*bias),
-                    };
-                    // A weight and its bias are always shared together, so one flag serves both.
-                    let acc = param_acc(*weight) | param_acc(*bias);
-                    ops.extend(layer.backward_params(
-                        self.value(input.unwrap()),
-                        dy,
-                        self.param_grad(*weight),
-                        self.param_grad(*bias),
-                        acc,
-                    ));
-                    if let Some((dx, acc)) = dx(&mut written) {
-                        ops.push(layer.backward_input(dy, dx, acc));
-                    }
-                }
-                Layer::Conv { geom, weight, bias } => {
-                    let x = self.value(input.unwrap());
-                    let (acc_w, acc_b) = (param_acc(*weight), param_acc(*bias));
-                    ops.push(ConvOp::op(
-                        *geom,
-                        Pass::BackwardWeight { x, dy, dweight: self.param_grad(*weight) },
-                        acc_w,
-                    ));
-                    ops.push(bias_grad(dy, self.param_grad(*bias), geom.n, geom.co, geom.oh * geom.ow, acc_b));
-                    if let Some((dx, acc)) = dx(&mut written) {
-                        ops.push(ConvOp::op(
-                            *geom,
-                            Pass::BackwardInput { dy, weight: self.param(*weight), bias: None, dx },
-                            acc,
-                        ));
-                    }
-                }
-                Layer::ConvTranspose { geom, weight, bias } => {
-                    // The layer's input is the geometry's y and its output the geometry's x.
-                    let x = self.value(input.unwrap());
-                    let (acc_w, acc_b) = (param_acc(*weight), param_acc(*bias));
-                    ops.push(ConvOp::op(
-                        *geom,
-                        Pass::BackwardWeight { x: dy, dy: x, dweight: self.param_grad(*weight) },
-                        acc_w,
-                    ));
-                    ops.push(bias_grad(dy, self.param_grad(*bias), geom.n, geom.ci, geom.h * geom.w, acc_b));
-                    if let Some((dx, acc)) = dx(&mut written) {
-                        ops.push(ConvOp::op(
-                            *geom,
-                            Pass::Forward { x: dy, weight: self.param(*weight), bias: None, y: dx },
-                            acc,
-                        ));
-                    }
-                }
-                Layer::Activation(kind) => {
-                    if let Some((dx, acc)) = dx(&mut written) {
-                        ops.push(Activation::backward(
-                            *kind,
-                            self.value(node.output),
-                            dy,
-                            dx,
-                            self.len(node.output),
-                            acc,
-                        ));
-                    }
-                }
-            }
+            let dxs: Vec<Option<(View, bool)>> =
+                node.inputs.iter().map(|&t| self.grad(t).map(|g| (g, !written.insert(g.buf)))).collect();
+            let mut cx = Backward { at: self.context(index), params_written: &mut params_written };
+            ops.extend(node.layer.backward(&mut cx, dy, &dxs));
         }
-        // A parameter no gradient reaches gets a zero gradient: its Adam moments stay zero and
-        // the update leaves it unchanged.
         for (id, p) in self.graph.params.iter() {
             if !params_written.contains(&id) {
-                ops.push(crate::ops::elementwise::Elementwise::fill(
-                    View::at(self.buffers.grads, p.offset),
-                    p.len,
-                    0.0,
-                ));
+                ops.push(Elementwise::fill(View::at(self.buffers.grads, p.offset), p.len, 0.0));
             }
         }
         ops
@@ -494,18 +249,31 @@ impl Built {
     pub fn has_grad(&self, t: TensorId) -> bool {
         self.flows[t.0]
     }
-}
 
-fn bias_grad(dy: View, dbias: View, n: usize, channels: usize, pixels: usize, accumulate: bool) -> Op {
-    Op::SumAxis(SumAxis { x: dy, out: dbias, outer: n, mid: channels, inner: pixels, scale: 1.0, accumulate })
+    /// Multiply-adds of one training step: every node's forward pass and parameter gradients,
+    /// and its input gradient where its input takes one.
+    pub fn step_macs(&self) -> usize {
+        self.graph
+            .nodes
+            .iter()
+            .map(|node| {
+                let m = node.layer.macs(self.graph.batch);
+                let input_grad = node.inputs.first().is_some_and(|&t| self.has_grad(t));
+                m.forward + m.param_grads + if input_grad { m.input_grad } else { 0 }
+            })
+            .sum()
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::activation::Kind;
+    use crate::ops::loss::LossKind;
 
-    /// A small graph with every layer kind, a fan-out (z feeds two branches) and two losses:
-    /// the autograd's parameter and input gradients against central finite differences.
+    /// A small graph with every layer kind, layers with and without bias, a fan-out (z feeds
+    /// two branches), a residual add, and two losses: the autograd's parameter and input
+    /// gradients against central finite differences.
     #[test]
     fn autograd_matches_finite_differences() {
         let mut g = Graph::new(2);
@@ -513,17 +281,19 @@ mod tests {
         let label = g.input("label", &[1]);
         let target = g.input("target", &[18]);
         g.want_grad(x);
-        let h = g.conv2d("conv", x, 3, [3, 3], 2, [1, 0, 0, 1]).unwrap();
+        let h = g.conv2d("conv", x, 3, [3, 3], 2, [1, 0, 0, 1], Bias::Yes).unwrap();
         let h = g.activation(Kind::Elu, h);
         let n = g.sample_len(h);
         let h = g.reshape(h, &[n]).unwrap();
-        let z = g.linear("fc", h, 4);
+        let z = g.linear("fc", h, 4, Bias::Yes);
         let z = g.activation(Kind::Elu, z);
-        let angle = g.linear("head", z, 1);
-        let d = g.linear("dec", z, 2 * 2 * 3);
+        let skip = g.linear("skip", z, 4, Bias::No);
+        let z = g.add("residual", z, skip).unwrap();
+        let angle = g.linear("head", z, 1, Bias::Yes);
+        let d = g.linear("dec", z, 2 * 2 * 3, Bias::No);
         let d = g.activation(Kind::Relu, d);
         let d = g.reshape(d, &[2, 2, 3]).unwrap();
-        let d = g.conv_transpose2d("deconv", d, 1, [3, 3], 2, [1, 1], [0, 1]).unwrap();
+        let d = g.conv_transpose2d("deconv", d, 1, [3, 3], 2, [1, 1], [0, 1], Bias::Yes).unwrap();
         let recon = g.activation(Kind::Sigmoid, d);
         assert_eq!(g.shape(recon), &[1, 3, 6]);
         let recon = g.reshape(recon, &[18]).unwrap();
@@ -541,12 +311,13 @@ mod tests {
             .write_f32(built.value(target).buf, 0, &wave(t_len, 0.91).iter().map(|v| 0.5 + 0.4 * v).collect::<Vec<_>>())
             .unwrap();
 
-        let mut ops = built.forward(true, false);
+        assert!(built.graph.params.by_name("skip.bias").is_none() && built.graph.params.by_name("dec.bias").is_none());
+        let mut ops = built.forward(Mode::Train, false);
         ops.extend(built.backward());
         backend.execute(&ops).unwrap();
         let param_grads = backend.read_f32(built.buffers.grads).unwrap();
         let input_grad = backend.read_f32(built.grad(x).unwrap().buf).unwrap();
-        let forward = built.forward(false, false);
+        let forward = built.forward(Mode::Eval, false);
         let loss = |b: &Backend| -> f64 {
             b.execute(&forward).unwrap();
             b.read_f32(built.buffers.losses).unwrap().iter().map(|&v| v as f64).sum()

@@ -15,8 +15,27 @@ pub struct Param {
     pub shape: Vec<usize>,
     pub offset: usize,
     pub len: usize,
-    /// Fan-in used by PyTorch's default initialisation.
-    pub fan_in: usize,
+    pub init: Init,
+}
+
+/// How a parameter starts.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Init {
+    /// PyTorch's default for Linear, Conv2d and ConvTranspose2d weights and biases:
+    /// kaiming_uniform(a = sqrt(5)), which is U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+    Uniform { fan_in: usize },
+    /// Every element `value` (BatchNorm's gamma = 1, beta = 0).
+    Constant(f32),
+}
+
+impl Init {
+    /// The bound of a uniform initialiser, the value of a constant one.
+    pub fn bound(self) -> f32 {
+        match self {
+            Init::Uniform { fan_in } => 1.0 / (fan_in.max(1) as f32).sqrt(),
+            Init::Constant(v) => v.abs(),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Default)]
@@ -25,10 +44,10 @@ pub struct ParamSet {
 }
 
 impl ParamSet {
-    pub fn add(&mut self, name: &str, shape: &[usize], fan_in: usize) -> ParamId {
+    pub fn add(&mut self, name: &str, shape: &[usize], init: Init) -> ParamId {
         let offset = self.total();
         let len = shape.iter().product();
-        self.params.push(Param { name: name.to_string(), shape: shape.to_vec(), offset, len, fan_in });
+        self.params.push(Param { name: name.to_string(), shape: shape.to_vec(), offset, len, init });
         ParamId(self.params.len() - 1)
     }
 
@@ -57,15 +76,19 @@ impl ParamSet {
         self.params.last().map_or(0, |p| p.offset + p.len)
     }
 
-    /// PyTorch's defaults for Linear, Conv2d and ConvTranspose2d: weights from
-    /// kaiming_uniform(a = sqrt(5)), which is U(-1/sqrt(fan_in), 1/sqrt(fan_in)), and biases
-    /// from the same interval. Drawn in parameter order from one seeded stream.
+    /// Every parameter by its initialiser; uniform ones draw in parameter order from one
+    /// seeded stream (constants draw nothing).
     pub fn initial_values(&self, seed: u64) -> Vec<f32> {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut values = Vec::with_capacity(self.total());
         for p in &self.params {
-            let bound = 1.0 / (p.fan_in.max(1) as f32).sqrt();
-            values.extend((0..p.len).map(|_| rng.random_range(-bound..bound)));
+            match p.init {
+                Init::Uniform { .. } => {
+                    let bound = p.init.bound();
+                    values.extend((0..p.len).map(|_| rng.random_range(-bound..bound)));
+                }
+                Init::Constant(v) => values.extend(std::iter::repeat_n(v, p.len)),
+            }
         }
         values
     }

@@ -1,6 +1,7 @@
 //! Parameters as safetensors files with PyTorch's names and layouts, loadable by a PyTorch
 //! module of the same layers with `load_state_dict(..., strict=True)`.
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use safetensors::tensor::{Dtype, TensorView};
@@ -8,25 +9,58 @@ use safetensors::tensor::{Dtype, TensorView};
 use crate::error::{Error, Result};
 use crate::graph::ParamSet;
 
-/// Write `values` (flat, as [`ParamSet`] lays them out) to `path` atomically: a temporary file
-/// in the same folder, then a rename, so a crash never leaves a half-written checkpoint.
+/// Write `values` (flat, as [`ParamSet`] lays them out) to `path` with PyTorch's names and
+/// shapes, atomically.
 pub fn save_safetensors(path: &Path, params: &ParamSet, values: &[f32]) -> Result<()> {
     if values.len() < params.total() {
         return Err(Error::invalid(format!("{} values for {} parameters", values.len(), params.total())));
     }
-    let bytes: Vec<Vec<u8>> =
-        params.iter().map(|(_, p)| bytemuck::cast_slice(&values[p.offset..p.offset + p.len]).to_vec()).collect();
-    let views = params
+    let tensors: Vec<(&str, Vec<usize>, &[f32])> =
+        params.iter().map(|(_, p)| (p.name.as_str(), p.shape.clone(), &values[p.offset..p.offset + p.len])).collect();
+    save_tensors(path, &tensors, None)
+}
+
+/// Write named f32 tensors (name, shape, values) and optional string metadata to `path`
+/// atomically: a temporary file in the same folder, then a rename, so a crash never leaves a
+/// half-written file.
+pub fn save_tensors(
+    path: &Path,
+    tensors: &[(&str, Vec<usize>, &[f32])],
+    metadata: Option<HashMap<String, String>>,
+) -> Result<()> {
+    let bytes: Vec<&[u8]> = tensors.iter().map(|(_, _, v)| bytemuck::cast_slice(v)).collect();
+    let views = tensors
         .iter()
         .zip(&bytes)
-        .map(|((_, p), b)| {
-            TensorView::new(Dtype::F32, p.shape.clone(), b)
-                .map(|v| (p.name.clone(), v))
-                .map_err(|e| Error::invalid(format!("{}: {e}", p.name)))
+        .map(|((name, shape, _), b)| {
+            TensorView::new(Dtype::F32, shape.clone(), b)
+                .map(|v| (name.to_string(), v))
+                .map_err(|e| Error::invalid(format!("{name}: {e}")))
         })
         .collect::<Result<Vec<_>>>()?;
-    let data = safetensors::serialize(views, None).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+    let data =
+        safetensors::serialize(views, metadata).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
     crate::fsutil::write_atomic(path, &data)
+}
+
+/// Every f32 tensor of a safetensors file, flat, by name, and its metadata. Errors name the file.
+pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Vec<f32>>, Option<HashMap<String, String>>)> {
+    let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bad = |e: String| Error::invalid(format!("{}: not a safetensors file: {e}", path.display()));
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&data).map_err(|e| bad(e.to_string()))?;
+    let file = safetensors::SafeTensors::deserialize(&data).map_err(|e| bad(e.to_string()))?;
+    let mut tensors = HashMap::new();
+    for (name, t) in file.tensors() {
+        if t.dtype() != Dtype::F32 {
+            return Err(Error::invalid(format!("{}: tensor {name} is {:?}, expected F32", path.display(), t.dtype())));
+        }
+        tensors.insert(name, f32s(t.data()));
+    }
+    Ok((tensors, meta.metadata().clone()))
+}
+
+fn f32s(bytes: &[u8]) -> Vec<f32> {
+    bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("chunks of 4"))).collect()
 }
 
 /// Read a checkpoint for `params`. Every parameter must be present as f32 with its exact shape,
@@ -67,9 +101,7 @@ fn load(path: &Path, params: &ParamSet, strict: bool) -> Result<Vec<f32>> {
                 p.shape
             )));
         }
-        for (dst, chunk) in values[p.offset..p.offset + p.len].iter_mut().zip(t.data().chunks_exact(4)) {
-            *dst = f32::from_le_bytes(chunk.try_into().expect("chunks of 4"));
-        }
+        values[p.offset..p.offset + p.len].copy_from_slice(&f32s(t.data()));
     }
     if let Some(extra) = file.names().into_iter().find(|n| strict && params.by_name(n).is_none()) {
         return Err(Error::invalid(format!("{}: unexpected tensor {extra}", path.display())));

@@ -4,17 +4,15 @@
 mod checkpoint;
 mod session;
 
-pub use checkpoint::{load_safetensors, load_safetensors_subset, save_safetensors};
-pub use session::Session;
+pub use checkpoint::{load_safetensors, load_safetensors_subset, load_tensors, save_safetensors, save_tensors};
+pub use session::{EVALUATE, Session, TRAIN};
 
 use crate::error::Result;
-use crate::graph::{Graph, TensorId};
+use crate::frame;
+use crate::graph::{Bias, Graph, TensorId};
 use crate::ops::activation::Kind;
 use crate::ops::loss::LossKind;
 
-/// Network input: RGB, 66 x 200, values in [0, 1], no normalisation.
-pub const IMAGE_SHAPE: [usize; 3] = [3, 66, 200];
-pub const IMAGE_LEN: usize = 3 * 66 * 200;
 /// Width of the encoder output z.
 pub const LATENT: usize = 50;
 
@@ -56,27 +54,27 @@ pub fn encoder(g: &mut Graph, x: TensorId) -> Result<TensorId> {
     for (name, co, k, stride) in
         [("conv1", 24, 5, 2), ("conv2", 36, 5, 2), ("conv3", 48, 5, 2), ("conv4", 64, 3, 1), ("conv5", 64, 3, 1)]
     {
-        h = g.conv2d(name, h, co, [k, k], stride, [0; 4])?;
+        h = g.conv2d(name, h, co, [k, k], stride, [0; 4], Bias::Yes)?;
         h = g.activation(Kind::Elu, h);
     }
     let flat = g.sample_len(h);
     h = g.reshape(h, &[flat])?;
-    h = g.linear("fc1", h, 100);
+    h = g.linear("fc1", h, 100, Bias::Yes);
     h = g.activation(Kind::Elu, h);
-    h = g.linear("fc2", h, LATENT);
+    h = g.linear("fc2", h, LATENT, Bias::Yes);
     Ok(g.activation(Kind::Elu, h))
 }
 
 /// Regression head: fc 50 -> 10, ELU, fc 10 -> 1.
 pub fn head(g: &mut Graph, z: TensorId) -> TensorId {
-    let h = g.linear("fc3", z, 10);
+    let h = g.linear("fc3", z, 10, Bias::Yes);
     let h = g.activation(Kind::Elu, h);
-    g.linear("fc4", h, 1)
+    g.linear("fc4", h, 1, Bias::Yes)
 }
 
 /// Decoder: fc 50 -> 4160, ReLU, 64x5x13, four stride-2 ConvTranspose2d to 3x66x200, Sigmoid.
 pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
-    let h = g.linear("decoder.fc", z, 64 * 5 * 13);
+    let h = g.linear("decoder.fc", z, 64 * 5 * 13, Bias::Yes);
     let h = g.activation(Kind::Relu, h);
     let mut h = g.reshape(h, &[64, 5, 13])?;
     let layers = [
@@ -86,7 +84,7 @@ pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
         ("decoder.deconv4", 3, [1, 0], [1, 1], Kind::Sigmoid),
     ];
     for (name, co, padding, output_padding, act) in layers {
-        h = g.conv_transpose2d(name, h, co, [3, 3], 2, padding, output_padding)?;
+        h = g.conv_transpose2d(name, h, co, [3, 3], 2, padding, output_padding, Bias::Yes)?;
         h = g.activation(act, h);
     }
     Ok(h)
@@ -95,20 +93,20 @@ pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
 /// The whole network for one objective at one batch size.
 pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
     let mut g = Graph::new(batch);
-    let image = g.input("image", &IMAGE_SHAPE);
+    let image = g.input("image", &frame::SHAPE);
     let label = g.input("label", &[1]);
     let z = encoder(&mut g, image)?;
     let angle = head(&mut g, z);
     let (clean, reconstruction, reconstruction_loss, lambda2) = match objective {
         Objective::Regression => (None, None, None, 1.0),
         Objective::Joint { lambda1, lambda2 } => {
-            let clean = g.input("clean", &IMAGE_SHAPE);
+            let clean = g.input("clean", &frame::SHAPE);
             let recon = decoder(&mut g, z)?;
-            let loss = g.loss("reconstruction_loss", LossKind::Mse, lambda1, recon, clean)?;
+            let loss = g.loss("reconstruction", LossKind::Mse, lambda1, recon, clean)?;
             (Some(clean), Some(recon), Some(loss), lambda2)
         }
     };
-    let regression_loss = g.loss("regression_loss", LossKind::L1, lambda2, angle, label)?;
+    let regression_loss = g.loss("regression", LossKind::L1, lambda2, angle, label)?;
     let tensors = NetTensors { image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss };
     Ok(Net { graph: g, tensors })
 }
@@ -116,6 +114,7 @@ pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::graph::Init;
 
     /// Every intermediate shape of DESIGN §4, and PyTorch's parameter names and layouts.
     #[test]
@@ -180,7 +179,7 @@ mod tests {
         assert_eq!(a, params.initial_values(3));
         assert_ne!(a, params.initial_values(4));
         for (_, p) in params.iter() {
-            let bound = 1.0 / (p.fan_in as f32).sqrt();
+            let bound = p.init.bound();
             let values = &a[p.offset..p.offset + p.len];
             assert!(values.iter().all(|v| v.abs() <= bound), "{} exceeds ±{bound}", p.name);
             // Drawn uniformly: the largest magnitude comes close to the bound on big tensors.
@@ -189,6 +188,6 @@ mod tests {
             }
         }
         // ConvTranspose2d fan-in is weight.size(1) * kh * kw (out channels), as in PyTorch.
-        assert_eq!(params.by_name("decoder.deconv1.weight").unwrap().fan_in, 32 * 9);
+        assert_eq!(params.by_name("decoder.deconv1.weight").unwrap().init, Init::Uniform { fan_in: 32 * 9 });
     }
 }

@@ -1,76 +1,99 @@
-//! One built network on one backend, with its training step compiled once.
+//! One built network on one backend, with named programs compiled once and run many times.
+
+use std::collections::HashMap;
 
 use super::{Net, NetTensors};
 use crate::error::{Error, Result};
-use crate::graph::{Built, Layer, TensorId};
+use crate::graph::{Built, Mode, TensorId};
 use crate::ops::adam::{Adam, AdamConfig};
-use crate::ops::{Backend, Program};
+use crate::ops::{Backend, Op, Program, View};
+
+/// The program [`Session::train_step`] runs: forward, losses, backward and Adam.
+pub const TRAIN: &str = "train";
+/// The program [`Session::evaluate`] runs: forward and losses in evaluation mode.
+pub const EVALUATE: &str = "evaluate";
 
 pub struct Session {
     pub net: NetTensors,
     pub built: Built,
     pub backend: Backend,
     pub adam: AdamConfig,
-    /// `None` for an inference-only session.
-    train: Option<Program>,
-    evaluate: Program,
+    programs: HashMap<String, Program>,
     /// Adam steps taken so far.
     pub step: u64,
 }
 
 impl Session {
-    /// Build `net` on `backend` with parameters initialised from `seed`, and compile its
-    /// training step (forward, losses, backward, Adam: one program, one submission) and its
-    /// evaluation pass (forward and losses only).
+    /// Build `net` on `backend` with parameters initialised from `seed`, and compile the
+    /// default [`TRAIN`] and [`EVALUATE`] programs (no input stage: the caller writes the
+    /// inputs with [`Session::set_images`] and [`Session::set_labels`]).
     pub fn new(mut backend: Backend, net: Net, seed: u64, adam: AdamConfig) -> Result<Session> {
         let tensors = net.tensors;
         let built = net.graph.build(&mut backend, seed)?;
-        let mut session =
-            Session { net: tensors, built, backend, adam, train: None, evaluate: Program::Cpu(Vec::new()), step: 0 };
-        session.recompile(&[], &[])?;
+        let mut session = Session { net: tensors, built, backend, adam, programs: HashMap::new(), step: 0 };
+        session.compile(TRAIN, &session.step_ops())?;
+        session.compile(EVALUATE, &session.forward_ops(Mode::Eval))?;
         Ok(session)
     }
 
-    /// Forward, losses, backward and the Adam update: the training step after its input.
-    pub fn step_ops(&self) -> Vec<crate::ops::Op> {
-        let b = self.built.buffers;
-        let mut ops = self.built.forward(true, true);
+    /// The forward pass with every loss added to its slot.
+    pub fn forward_ops(&self, mode: Mode) -> Vec<Op> {
+        self.built.forward(mode, true)
+    }
+
+    /// Forward and backward in training mode: every parameter gradient (and every input
+    /// gradient asked for), no update.
+    pub fn gradient_ops(&self) -> Vec<Op> {
+        let mut ops = self.forward_ops(Mode::Train);
         ops.extend(self.built.backward());
-        ops.push(
-            Adam {
-                config: self.adam,
-                params: crate::ops::View::whole(b.params),
-                grads: crate::ops::View::whole(b.grads),
-                m: crate::ops::View::whole(b.m),
-                v: crate::ops::View::whole(b.v),
-                n: self.built.graph.params.total(),
-                scalars: crate::ops::View::whole(b.scalars),
-            }
-            .op(),
-        );
         ops
     }
 
-    /// Compile the training step and the evaluation pass, each after the given input ops (the
-    /// GPU data pipeline that fills the image, clean and label tensors), into one program each.
-    pub fn recompile(&mut self, train_input: &[crate::ops::Op], evaluate_input: &[crate::ops::Op]) -> Result<()> {
-        let mut train = train_input.to_vec();
-        train.extend(self.step_ops());
-        self.train = Some(self.backend.compile(&train)?);
-        self.recompile_evaluation(evaluate_input)
+    /// The Adam update of every parameter from its gradient.
+    pub fn update_ops(&self) -> Vec<Op> {
+        let b = self.built.buffers;
+        vec![
+            Adam {
+                config: self.adam,
+                params: View::whole(b.params),
+                grads: View::whole(b.grads),
+                m: View::whole(b.m),
+                v: View::whole(b.v),
+                n: self.built.graph.params.total(),
+                scalars: View::whole(b.scalars),
+            }
+            .op(),
+        ]
     }
 
-    /// Compile the evaluation pass after `evaluate_input`.
-    pub fn recompile_evaluation(&mut self, evaluate_input: &[crate::ops::Op]) -> Result<()> {
-        let mut evaluate = evaluate_input.to_vec();
-        evaluate.extend(self.built.forward(false, true));
-        self.evaluate = self.backend.compile(&evaluate)?;
+    /// Forward, losses, backward and the Adam update.
+    pub fn step_ops(&self) -> Vec<Op> {
+        let mut ops = self.gradient_ops();
+        ops.extend(self.update_ops());
+        ops
+    }
+
+    /// Compile `ops` into the program `name` (replacing one of that name).
+    pub fn compile(&mut self, name: &str, ops: &[Op]) -> Result<()> {
+        let program = self.backend.compile(ops)?;
+        self.programs.insert(name.to_string(), program);
         Ok(())
     }
 
-    /// Drop the training step and the scratch buffers it holds (an inference-only session).
-    pub fn drop_training(&mut self) {
-        self.train = None;
+    /// Drop a program and the scratch buffers it holds.
+    pub fn drop_program(&mut self, name: &str) {
+        self.programs.remove(name);
+    }
+
+    pub fn program(&self, name: &str) -> Option<&Program> {
+        self.programs.get(name)
+    }
+
+    /// Queue program `name` (does not wait on the GPU).
+    pub fn run(&self, name: &str) -> Result<()> {
+        let program =
+            self.programs.get(name).ok_or_else(|| Error::invalid(format!("this session has no {name:?} program")))?;
+        self.backend.run(program)
     }
 
     pub fn batch(&self) -> usize {
@@ -99,32 +122,24 @@ impl Session {
         self.backend.write_f32(self.built.value(t).buf, 0, data)
     }
 
-    /// One training step on the current batch (queued; does not wait on the GPU).
+    /// One training step on the current batch: Adam's scalars for the next step, then the
+    /// [`TRAIN`] program (queued; does not wait on the GPU).
     pub fn train_step(&mut self) -> Result<()> {
         self.step += 1;
         let scalars = self.adam.step_scalars(self.step);
         self.backend.write_f32(self.built.buffers.scalars, 0, &scalars)?;
-        match &self.train {
-            Some(program) => self.backend.run(program),
-            None => Err(Error::invalid("this session was built for inference only")),
-        }
+        self.run(TRAIN)
     }
 
-    /// Forward pass and losses only.
+    /// The [`EVALUATE`] program: forward pass and losses only.
     pub fn evaluate(&mut self) -> Result<()> {
-        self.backend.run(&self.evaluate)
+        self.run(EVALUATE)
     }
 
-    /// The train and evaluation programs (for timing).
-    pub fn train_program(&self) -> Option<&Program> {
-        self.train.as_ref()
-    }
-
-    /// Loss sums since the last [`Session::reset_losses`]: (regression, reconstruction).
-    pub fn losses(&self) -> Result<(f32, Option<f32>)> {
+    /// Each loss node's name and its sum since the last [`Session::reset_losses`], in graph order.
+    pub fn losses(&self) -> Result<Vec<(String, f32)>> {
         let values = self.backend.read_f32(self.built.buffers.losses)?;
-        let slot = |t: TensorId| self.built.loss_slot(t).map(|v| values[v.offset]);
-        Ok((slot(self.net.regression_loss).unwrap_or(0.0), self.net.reconstruction_loss.and_then(slot)))
+        Ok(self.built.loss_nodes().zip(values).map(|(n, v)| (n.name.clone(), v)).collect())
     }
 
     pub fn reset_losses(&mut self) -> Result<()> {
@@ -157,17 +172,6 @@ impl Session {
     /// every forward product, weight gradient and input gradient the step computes (the first
     /// layer computes no input gradient). Elementwise work is not counted.
     pub fn flops_per_step(&self) -> f64 {
-        let g = &self.built.graph;
-        let mut macs = 0usize;
-        for node in &g.nodes {
-            let input_grad = node.inputs.first().is_some_and(|&t| self.built.has_grad(t));
-            let per_pass = match &node.layer {
-                Layer::Linear { inputs, outputs, .. } => g.batch * inputs * outputs,
-                Layer::Conv { geom, .. } | Layer::ConvTranspose { geom, .. } => geom.macs(),
-                _ => 0,
-            };
-            macs += per_pass * (2 + input_grad as usize);
-        }
-        2.0 * macs as f64
+        2.0 * self.built.step_macs() as f64
     }
 }

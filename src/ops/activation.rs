@@ -7,7 +7,8 @@ use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATION];
-const BINDINGS: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite];
+const BINDINGS: &[Access] =
+    &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite];
 
 const fn kernel(entry: &'static str) -> Kernel {
     Kernel { name: "activation", sources: SOURCES, entry, bindings: BINDINGS }

@@ -8,7 +8,14 @@ pub static ADAM: Kernel = Kernel {
     name: "adam",
     sources: &[shaders::INDEX, shaders::ADAM],
     entry: "adam",
-    bindings: &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::ReadWrite],
+    bindings: &[
+        Access::Uniform(size_of::<Params>() as u64),
+        Access::Read,
+        Access::Read,
+        Access::ReadWrite,
+        Access::ReadWrite,
+        Access::ReadWrite,
+    ],
 };
 pub static KERNELS: [&Kernel; 1] = [&ADAM];
 

@@ -13,7 +13,8 @@ use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
 
-const BINDINGS: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::Read, Access::ReadWrite];
+const BINDINGS: &[Access] =
+    &[Access::Uniform(size_of::<ConvParams>() as u64), Access::Read, Access::Read, Access::Read, Access::ReadWrite];
 
 pub static FORWARD: Kernel = Kernel {
     name: "conv_forward",

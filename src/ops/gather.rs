@@ -8,7 +8,7 @@ pub static GATHER: Kernel = Kernel {
     name: "gather",
     sources: &[shaders::INDEX, shaders::GATHER],
     entry: "gather",
-    bindings: &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite],
+    bindings: &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite],
 };
 pub static KERNELS: [&Kernel; 1] = [&GATHER];
 

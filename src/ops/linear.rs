@@ -1,6 +1,6 @@
 //! A fully connected layer as matmuls and a column sum: forward and its three gradients.
 //!
-//! Shapes follow PyTorch: x `[batch, in]`, weight `[out, in]`, bias `[out]`, y `[batch, out]`.
+//! Shapes follow PyTorch: x `[batch, in]`, weight `[out, in]`, optional bias `[out]`, y `[batch, out]`.
 
 use super::matmul::{Layout, Matmul};
 use super::reduce::SumAxis;
@@ -12,7 +12,7 @@ pub struct Linear {
     pub inputs: usize,
     pub outputs: usize,
     pub weight: View,
-    pub bias: View,
+    pub bias: Option<View>,
 }
 
 impl Linear {
@@ -20,7 +20,7 @@ impl Linear {
     pub fn forward(&self, x: View, y: View) -> Op {
         Matmul {
             b_layout: Layout::transposed(self.inputs),
-            bias: Some(self.bias),
+            bias: self.bias,
             ..Matmul::new(x, self.weight, y, self.batch, self.outputs, self.inputs)
         }
         .op()
@@ -31,13 +31,15 @@ impl Linear {
         Matmul { accumulate, ..Matmul::new(dy, self.weight, dx, self.batch, self.inputs, self.outputs) }.op()
     }
 
-    /// dweight (+)= dyᵀ @ x and dbias (+)= column sums of dy
-    pub fn backward_params(&self, x: View, dy: View, dweight: View, dbias: View, accumulate: bool) -> [Op; 2] {
+    /// dweight (+)= dyᵀ @ x and dbias (+)= column sums of dy; each gradient says where it goes
+    /// and whether it adds to what is there.
+    pub fn backward_params(&self, x: View, dy: View, dweight: (View, bool), dbias: Option<(View, bool)>) -> Vec<Op> {
         let dw = Matmul {
             a_layout: Layout::transposed(self.outputs),
-            accumulate,
-            ..Matmul::new(dy, x, dweight, self.outputs, self.inputs, self.batch)
+            accumulate: dweight.1,
+            ..Matmul::new(dy, x, dweight.0, self.outputs, self.inputs, self.batch)
         };
-        [dw.op(), SumAxis::columns(dy, dbias, self.batch, self.outputs, accumulate)]
+        let db = dbias.map(|(db, acc)| SumAxis::columns(dy, db, self.batch, self.outputs, acc));
+        std::iter::once(dw.op()).chain(db).collect()
     }
 }

@@ -7,7 +7,8 @@ use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS];
-const BINDINGS: &[Access] = &[Access::Uniform, Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite];
+const BINDINGS: &[Access] =
+    &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite];
 
 pub static MSE_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "mse_terms", bindings: BINDINGS };
 pub static L1_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "l1_terms", bindings: BINDINGS };
@@ -55,11 +56,18 @@ pub struct Loss {
     pub grad: Option<(View, bool)>,
     pub value: View,
     pub accumulate_value: bool,
+    /// Also each sample's `weight * mean term` over its `n / samples` elements: (where, samples).
+    pub per_sample: Option<(View, usize)>,
 }
 
 impl Loss {
     pub fn op(self) -> Op {
         Op::Loss(self)
+    }
+
+    /// Elements per sample of a per-sample loss.
+    fn sample_len(samples: usize, n: usize) -> usize {
+        n / samples.max(1)
     }
 }
 
@@ -79,6 +87,7 @@ impl OpImpl for Loss {
     fn extents(&self) -> Vec<(View, usize)> {
         let mut e = vec![(self.pred, self.n), (self.target, self.n), (self.value, 1)];
         e.extend(self.grad.map(|(g, _)| (g, self.n)));
+        e.extend(self.per_sample.map(|(v, samples)| (v, samples)));
         e
     }
 
@@ -92,6 +101,14 @@ impl OpImpl for Loss {
             let mut out = mem.f32_mut(self.value.buf);
             let o = &mut out[self.value.offset];
             *o = if self.accumulate_value { *o + value } else { value };
+        }
+        if let Some((view, samples)) = self.per_sample {
+            let len = Loss::sample_len(samples, self.n);
+            let mut out = mem.f32_mut(view.buf);
+            for (s, sample) in diffs.chunks_exact(len).take(samples).enumerate() {
+                let sum: f64 = sample.iter().map(|&d| self.kind.term(d) as f64).sum();
+                out[view.offset + s] = self.weight * (sum / len as f64) as f32;
+            }
         }
         if let Some((grad, accumulate)) = self.grad {
             let mut out = mem.f32_mut(grad.buf);
@@ -136,6 +153,19 @@ impl OpImpl for Loss {
             accumulate: self.accumulate_value,
         };
         dispatches.extend(sum.dispatches(mem, &terms, mem.buffer(self.value.buf))?);
+        if let Some((view, samples)) = self.per_sample {
+            let len = Loss::sample_len(samples, self.n);
+            let rows = SumAxis {
+                x: View::at(view.buf, 0),
+                out: view,
+                outer: 1,
+                mid: samples,
+                inner: len,
+                scale: self.weight / len as f32,
+                accumulate: false,
+            };
+            dispatches.extend(rows.dispatches(mem, &terms, mem.buffer(view.buf))?);
+        }
         Ok(dispatches)
     }
 }

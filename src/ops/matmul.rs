@@ -8,7 +8,13 @@ pub static MATMUL: Kernel = Kernel {
     name: "matmul",
     sources: &[shaders::GEMM, shaders::MATMUL],
     entry: "matmul",
-    bindings: &[Access::Uniform, Access::Read, Access::Read, Access::Read, Access::ReadWrite],
+    bindings: &[
+        Access::Uniform(size_of::<Params>() as u64),
+        Access::Read,
+        Access::Read,
+        Access::Read,
+        Access::ReadWrite,
+    ],
 };
 pub static KERNELS: [&Kernel; 1] = [&MATMUL];
 

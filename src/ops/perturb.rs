@@ -8,7 +8,7 @@
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
-use crate::perturb::{Spec, reference};
+use crate::perturb::{SCHEDULE_WORDS, SPEC_WORDS, Schedule, Spec, reference};
 
 const RW: Access = Access::ReadWrite;
 const R: Access = Access::Read;
@@ -17,19 +17,19 @@ pub static COLOUR: Kernel = Kernel {
     name: "perturb_colour",
     sources: &[shaders::INDEX, shaders::PERTURB, shaders::COLOUR, shaders::PERTURB_COLOUR],
     entry: "perturb_colour",
-    bindings: &[Access::Uniform, R, R, RW, RW],
+    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW],
 };
 pub static BLUR: Kernel = Kernel {
     name: "perturb_blur",
     sources: &[shaders::INDEX, shaders::PERTURB, shaders::PERTURB_BLUR],
     entry: "perturb_blur",
-    bindings: &[Access::Uniform, R, R, RW],
+    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW],
 };
 pub static FINISH: Kernel = Kernel {
     name: "perturb_finish",
     sources: &[shaders::INDEX, shaders::RNG, shaders::PERTURB, shaders::PERTURB_FINISH],
     entry: "perturb_finish",
-    bindings: &[Access::Uniform, R, R, RW, RW],
+    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW],
 };
 pub static SCHEDULE: Kernel = Kernel {
     name: "perturb_schedule",
@@ -38,11 +38,6 @@ pub static SCHEDULE: Kernel = Kernel {
     bindings: &[R, RW],
 };
 pub static KERNELS: [&Kernel; 4] = [&COLOUR, &BLUR, &FINISH, &SCHEDULE];
-
-/// Words of one [`Spec`] in a specs buffer.
-pub const SPEC_WORDS: usize = 16;
-/// Words of the schedule buffer ([`crate::perturb::Schedule::words`]).
-pub const SCHEDULE_WORDS: usize = 24;
 
 /// Words per packed u8 HWC RGB image (each image starts on a word).
 pub fn image_words(height: usize, width: usize) -> usize {
@@ -212,28 +207,15 @@ impl ScheduleSpecs {
     }
 }
 
-/// The schedule buffer's words back as a [`crate::perturb::Schedule`] and (epoch, step, batch).
-fn decode_schedule(w: &[u32]) -> (crate::perturb::Schedule, u32, u32, u32) {
-    let ops = w[8..8 + w[4] as usize].iter().map(|&i| crate::perturb::Op::ALL[i as usize]).collect();
-    let schedule = crate::perturb::Schedule {
-        seed: w[0],
-        ops,
-        lo: f32::from_bits(w[6]),
-        hi: f32::from_bits(w[7]),
-        random_ops: w[5] & 1 != 0,
-        level_intensities: w[5] & 2 != 0,
-    };
-    (schedule, w[1], w[2], w[3])
-}
-
 impl OpImpl for ScheduleSpecs {
     fn extents(&self) -> Vec<(View, usize)> {
         vec![(self.schedule, SCHEDULE_WORDS), (self.specs, self.batch * SPEC_WORDS)]
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
-        let words = mem.u32(self.schedule.buf)[self.schedule.offset..][..SCHEDULE_WORDS].to_vec();
-        let (schedule, epoch, step, batch) = decode_schedule(&words);
+        let words: [u32; SCHEDULE_WORDS] =
+            mem.u32(self.schedule.buf)[self.schedule.offset..][..SCHEDULE_WORDS].try_into().expect("extent checked");
+        let (schedule, epoch, step, batch) = Schedule::from_words(&words);
         let specs = schedule.specs(epoch, step, batch);
         let mut out = mem.u32_mut(self.specs.buf);
         out[self.specs.offset..self.specs.offset + self.batch * SPEC_WORDS]
@@ -244,12 +226,48 @@ impl OpImpl for ScheduleSpecs {
         if self.schedule.offset != 0 || self.specs.offset != 0 {
             return Err(crate::Error::invalid("schedule buffers must start at offset 0"));
         }
-        let groups = [u32_of(self.batch.div_ceil(64), "batch")?, 1, 1];
+        let groups = linear_groups(self.batch)?;
         Ok(vec![mem.gpu.dispatch(
             &SCHEDULE,
-            &[],
+            &[("WG", super::LINEAR_WG as f64)],
             &[mem.buffer(self.schedule.buf), mem.buffer(self.specs.buf)],
             groups,
         )?])
     }
+}
+
+/// Perturb same-sized HWC RGB u8 images, each by its spec, in one batch on `backend`.
+pub fn apply(
+    backend: &mut super::Backend,
+    height: usize,
+    width: usize,
+    images: &[&[u8]],
+    specs: &[Spec],
+) -> Result<Vec<Vec<u8>>> {
+    let n = images.len();
+    if n != specs.len() || images.iter().any(|i| i.len() != height * width * 3) {
+        return Err(crate::Error::invalid("apply: one spec per image, all images height x width x 3"));
+    }
+    let values = height * width * 3;
+    let src = backend.alloc(n * image_words(height, width), super::DType::U32, "perturb source")?;
+    let spec_buf = backend.alloc(n * SPEC_WORDS, super::DType::U32, "perturb specs")?;
+    let bytes = backend.alloc(n * values, super::DType::U32, "perturb result")?;
+    backend.write_u32(src, 0, &pack_images(images))?;
+    backend.write_u32(spec_buf, 0, &Spec::words(specs))?;
+    let op = Perturb {
+        batch: n,
+        height,
+        width,
+        specs: View::whole(spec_buf),
+        source: View::whole(src),
+        network: None,
+        bytes: Some(View::whole(bytes)),
+        clean: None,
+    };
+    backend.execute(&[op.op()])?;
+    let out = backend.read_u32(bytes)?;
+    for id in [src, spec_buf, bytes] {
+        backend.free(id);
+    }
+    Ok(out.chunks_exact(values).map(|c| c.iter().map(|&v| v as u8).collect()).collect())
 }

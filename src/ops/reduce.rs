@@ -8,7 +8,7 @@ const SUM_AXIS_FIELDS: Kernel = Kernel {
     name: "reduce",
     sources: &[shaders::INDEX, shaders::REDUCE],
     entry: "sum_axis",
-    bindings: &[Access::Uniform, Access::Read, Access::ReadWrite],
+    bindings: &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::ReadWrite],
 };
 pub static SUM_AXIS: Kernel = SUM_AXIS_FIELDS;
 pub static SUM_AXIS_SERIAL: Kernel = Kernel { entry: "sum_axis_serial", ..SUM_AXIS_FIELDS };

@@ -11,6 +11,12 @@ pub mod rng;
 
 use crate::error::{Error, Result};
 
+/// Words of one [`Spec`] in a specs buffer.
+pub const SPEC_WORDS: usize = std::mem::size_of::<Spec>() / 4;
+/// Words of the schedule buffer ([`Schedule::words`]): 8 settings, then up to 16 op indices.
+pub const SCHEDULE_WORDS: usize = 8 + MAX_SCHEDULE_OPS;
+const MAX_SCHEDULE_OPS: usize = 16;
+
 /// Per-image parameters, laid out as `Spec` in `shaders/lib/perturb.wgsl`. Channel c (R, G, B,
 /// H, S, V) becomes `round((1 - amount[c]) * v + amount[c] * target[c])`.
 #[repr(C)]
@@ -44,7 +50,7 @@ impl Spec {
 
 /// The 15 training ops, numbered as the GPU schedule numbers them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Op {
+pub enum Perturbation {
     /// Channel 0..6 (R, G, B, H, S, V) towards its lower bound.
     Darker(usize),
     /// Channel towards its upper bound.
@@ -63,42 +69,42 @@ pub const BLUR_LEVELS: [f32; 5] = [0.005, 0.105, 0.305, 0.605, 1.005];
 pub const NOISE_LEVELS: [f32; 5] = [0.0, 30.0 / 180.0, 80.0 / 180.0, 130.0 / 180.0, 1.0];
 pub const DISTORT_LEVELS: [f32; 5] = [0.5 / 499.0, 9.5 / 499.0, 49.5 / 499.0, 199.5 / 499.0, 499.5 / 499.0];
 
-impl Op {
+impl Perturbation {
     /// In schedule order: r_darker, r_lighter, g_darker, ..., v_lighter, noise, blur, distort.
-    pub const ALL: [Op; 15] = [
-        Op::Darker(0),
-        Op::Lighter(0),
-        Op::Darker(1),
-        Op::Lighter(1),
-        Op::Darker(2),
-        Op::Lighter(2),
-        Op::Darker(3),
-        Op::Lighter(3),
-        Op::Darker(4),
-        Op::Lighter(4),
-        Op::Darker(5),
-        Op::Lighter(5),
-        Op::Noise,
-        Op::Blur,
-        Op::Distort,
+    pub const ALL: [Perturbation; 15] = [
+        Perturbation::Darker(0),
+        Perturbation::Lighter(0),
+        Perturbation::Darker(1),
+        Perturbation::Lighter(1),
+        Perturbation::Darker(2),
+        Perturbation::Lighter(2),
+        Perturbation::Darker(3),
+        Perturbation::Lighter(3),
+        Perturbation::Darker(4),
+        Perturbation::Lighter(4),
+        Perturbation::Darker(5),
+        Perturbation::Lighter(5),
+        Perturbation::Noise,
+        Perturbation::Blur,
+        Perturbation::Distort,
     ];
 
     pub fn index(self) -> u32 {
-        Op::ALL.iter().position(|&o| o == self).expect("every op is in ALL") as u32
+        Self::ALL.iter().position(|&o| o == self).expect("every op is in ALL") as u32
     }
 
     pub fn name(self) -> String {
         match self {
-            Op::Darker(c) => format!("{}_darker", CHANNELS[c]),
-            Op::Lighter(c) => format!("{}_lighter", CHANNELS[c]),
-            Op::Noise => "noise".into(),
-            Op::Blur => "blur".into(),
-            Op::Distort => "distort".into(),
+            Perturbation::Darker(c) => format!("{}_darker", CHANNELS[c]),
+            Perturbation::Lighter(c) => format!("{}_lighter", CHANNELS[c]),
+            Perturbation::Noise => "noise".into(),
+            Perturbation::Blur => "blur".into(),
+            Perturbation::Distort => "distort".into(),
         }
     }
 
-    pub fn by_name(name: &str) -> Option<Op> {
-        Op::ALL.into_iter().find(|o| o.name() == name)
+    pub fn by_name(name: &str) -> Option<Perturbation> {
+        Perturbation::ALL.into_iter().find(|o| o.name() == name)
     }
 
     /// The parameters at intensity `c` (DESIGN §4). Darker moves a channel towards 0 (10 for
@@ -107,17 +113,17 @@ impl Op {
     pub fn spec(self, c: f32) -> Spec {
         let mut s = Spec::IDENTITY;
         match self {
-            Op::Darker(ch) => {
+            Perturbation::Darker(ch) => {
                 s.amount[ch] = c;
                 s.target[ch] = if ch == 5 { 10.0 } else { 0.0 };
             }
-            Op::Lighter(ch) => {
+            Perturbation::Lighter(ch) => {
                 s.amount[ch] = c;
                 s.target[ch] = if ch == 3 { 179.0 } else { 255.0 };
             }
-            Op::Noise => s.noise_sigma = 20.0 + 180.0 * c,
-            Op::Blur => s.blur_k = (7.0 + 100.0 * c).floor() as u32 | 1,
-            Op::Distort => s.distort = (1.0 + 499.0 * c).floor(),
+            Perturbation::Noise => s.noise_sigma = 20.0 + 180.0 * c,
+            Perturbation::Blur => s.blur_k = (7.0 + 100.0 * c).floor() as u32 | 1,
+            Perturbation::Distort => s.distort = (1.0 + 499.0 * c).floor(),
         }
         s
     }
@@ -126,10 +132,10 @@ impl Op {
     /// k {7, 17, 37, 67, 107}, noise sigma {20, 50, 100, 150, 200}, distortion d {1, 10, 50, 200, 500}.
     pub fn levels(self) -> [f32; 5] {
         match self {
-            Op::Darker(_) | Op::Lighter(_) => COLOUR_LEVELS,
-            Op::Noise => NOISE_LEVELS,
-            Op::Blur => BLUR_LEVELS,
-            Op::Distort => DISTORT_LEVELS,
+            Perturbation::Darker(_) | Perturbation::Lighter(_) => COLOUR_LEVELS,
+            Perturbation::Noise => NOISE_LEVELS,
+            Perturbation::Blur => BLUR_LEVELS,
+            Perturbation::Distort => DISTORT_LEVELS,
         }
     }
 }
@@ -169,14 +175,14 @@ pub fn combined(case: usize) -> Result<Spec> {
 /// A named perturbation a user can ask for: one of the 15 ops or `combined_1` ... `combined_6`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Named {
-    Op(Op),
+    Perturbation(Perturbation),
     Combined(usize),
 }
 
 impl Named {
     pub fn parse(name: &str) -> Result<Named> {
-        if let Some(op) = Op::by_name(name) {
-            return Ok(Named::Op(op));
+        if let Some(op) = Perturbation::by_name(name) {
+            return Ok(Named::Perturbation(op));
         }
         if let Some(case) = name.strip_prefix("combined_").and_then(|n| n.parse::<usize>().ok()) {
             if (1..=6).contains(&case) {
@@ -188,14 +194,14 @@ impl Named {
 
     pub fn spec(self, intensity: f32) -> Result<Spec> {
         match self {
-            Named::Op(op) => Ok(op.spec(intensity)),
+            Named::Perturbation(op) => Ok(op.spec(intensity)),
             Named::Combined(case) => combined(case),
         }
     }
 }
 
 pub fn all_names() -> Vec<String> {
-    Op::ALL.iter().map(|o| o.name()).chain((1..=6).map(|c| format!("combined_{c}"))).collect()
+    Perturbation::ALL.iter().map(|o| o.name()).chain((1..=6).map(|c| format!("combined_{c}"))).collect()
 }
 
 /// Intensities a user may ask for (the training range is [0, 1]; up to 1.5 for exploration).
@@ -217,7 +223,7 @@ pub fn check_intensity(c: f32) -> Result<()> {
 pub struct Schedule {
     pub seed: u32,
     /// Ops to draw from (all 15 by default; `--ops` narrows it).
-    pub ops: Vec<Op>,
+    pub ops: Vec<Perturbation>,
     /// Intensities uniform in [lo, hi); hi is the curriculum level c.
     pub lo: f32,
     pub hi: f32,
@@ -229,7 +235,14 @@ pub struct Schedule {
 
 impl Schedule {
     pub fn autojoin(seed: u32) -> Schedule {
-        Schedule { seed, ops: Op::ALL.to_vec(), lo: 0.0, hi: 0.0, random_ops: false, level_intensities: false }
+        Schedule {
+            seed,
+            ops: Perturbation::ALL.to_vec(),
+            lo: 0.0,
+            hi: 0.0,
+            random_ops: false,
+            level_intensities: false,
+        }
     }
 
     /// The 24 words of the GPU schedule buffer for one step.
@@ -244,7 +257,7 @@ impl Schedule {
             self.lo.to_bits(),
             self.hi.to_bits(),
         ];
-        let mut enabled = [0u32; 16];
+        let mut enabled = [0u32; MAX_SCHEDULE_OPS];
         for (slot, op) in enabled.iter_mut().zip(&self.ops) {
             *slot = op.index();
         }
@@ -252,8 +265,23 @@ impl Schedule {
         w
     }
 
+    /// The schedule and (epoch, step, batch) back from [`Schedule::words`].
+    pub fn from_words(w: &[u32; SCHEDULE_WORDS]) -> (Schedule, u32, u32, u32) {
+        let count = (w[4] as usize).min(MAX_SCHEDULE_OPS);
+        let ops = w[8..8 + count].iter().map(|&i| Perturbation::ALL[i as usize % Perturbation::ALL.len()]).collect();
+        let schedule = Schedule {
+            seed: w[0],
+            ops,
+            lo: f32::from_bits(w[6]),
+            hi: f32::from_bits(w[7]),
+            random_ops: w[5] & 1 != 0,
+            level_intensities: w[5] & 2 != 0,
+        };
+        (schedule, w[1], w[2], w[3])
+    }
+
     /// The op and intensity of image `i` of the batch at `step` of `epoch` (CPU reference).
-    pub fn draw(&self, epoch: u32, step: u32, batch: u32, i: u32) -> (Op, f32, u32) {
+    pub fn draw(&self, epoch: u32, step: u32, batch: u32, i: u32) -> (Perturbation, f32, u32) {
         use rng::*;
         let n = self.ops.len() as u32;
         let g = step * batch + i;
@@ -287,76 +315,4 @@ impl Schedule {
             })
             .collect()
     }
-}
-
-/// Perturb same-sized HWC RGB u8 images, each by its spec, in one batch on `backend`.
-pub fn apply(
-    backend: &mut crate::ops::Backend,
-    height: usize,
-    width: usize,
-    images: &[&[u8]],
-    specs: &[Spec],
-) -> Result<Vec<Vec<u8>>> {
-    use crate::ops::perturb::{Perturb, SPEC_WORDS, image_words, pack_images};
-    use crate::ops::{DType, View};
-    let n = images.len();
-    if n != specs.len() || images.iter().any(|i| i.len() != height * width * 3) {
-        return Err(Error::invalid("apply: one spec per image, all images height x width x 3"));
-    }
-    let values = height * width * 3;
-    let src = backend.alloc(n * image_words(height, width), DType::U32, "perturb source")?;
-    let spec_buf = backend.alloc(n * SPEC_WORDS, DType::U32, "perturb specs")?;
-    let bytes = backend.alloc(n * values, DType::U32, "perturb result")?;
-    backend.write_u32(src, 0, &pack_images(images))?;
-    backend.write_u32(spec_buf, 0, &Spec::words(specs))?;
-    let op = Perturb {
-        batch: n,
-        height,
-        width,
-        specs: View::whole(spec_buf),
-        source: View::whole(src),
-        network: None,
-        bytes: Some(View::whole(bytes)),
-        clean: None,
-    };
-    backend.execute(&[op.op()])?;
-    let out = backend.read_u32(bytes)?;
-    for id in [src, spec_buf, bytes] {
-        backend.free(id);
-    }
-    Ok(out.chunks_exact(values).map(|c| c.iter().map(|&v| v as u8).collect()).collect())
-}
-
-/// The paper's sample figure: the clean image and all 15 ops at `intensity`, labelled, in a
-/// 4 x 4 grid.
-pub fn gallery(
-    backend: &mut crate::ops::Backend,
-    height: usize,
-    width: usize,
-    image: &[u8],
-    intensity: f32,
-    seed: u32,
-) -> Result<crate::plot::Canvas> {
-    use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
-    check_intensity(intensity)?;
-    let mut specs = vec![Spec::IDENTITY];
-    specs.extend(
-        Op::ALL.iter().enumerate().map(|(i, op)| op.spec(intensity).with_noise_key(rng::rng_key(seed, 0, i as u32))),
-    );
-    let images = vec![image; specs.len()];
-    let results = apply(backend, height, width, &images, &specs)?;
-    let scale = if width >= 300 { 2 } else { 1 };
-    let (gap, label) = (6, CHAR_HEIGHT * scale + 6);
-    let title = 2 * CHAR_HEIGHT * scale + 10;
-    let cols = 4;
-    let mut canvas = Canvas::new(cols * (width + gap) + gap, title + 4 * (height + label + gap) + gap, WHITE);
-    canvas.text(gap, 6, &format!("autojoin perturbations at intensity {intensity}"), BLACK, 2 * scale);
-    let names = std::iter::once("clean".to_string()).chain(Op::ALL.iter().map(|o| o.name()));
-    for (i, (img, name)) in results.iter().zip(names).enumerate() {
-        let x = gap + (i % cols) * (width + gap);
-        let y = title + (i / cols) * (height + label + gap);
-        canvas.blit(x, y, width, height, img);
-        canvas.text(x, y + height + 3, &name, BLACK, scale);
-    }
-    Ok(canvas)
 }

@@ -1,17 +1,18 @@
-//! The input side of a step, on the GPU: gather the batch from the resident data set by index,
-//! draw each image's perturbation (AutoJoin schedule) or use fixed specs, perturb, and write
-//! the network input, the clean reconstruction target and the labels. Per step the host writes
-//! only the batch indices, their labels and the 24-word schedule.
+//! The input stage of every step (training, evaluation, benchmarks), on the GPU: gather the
+//! batch from the resident data set by index, draw each image's perturbation (the AutoJoin
+//! schedule) or use fixed specs, perturb, and write the network input, the clean reconstruction
+//! target and the labels. Per step the host writes only the batch indices, their labels and the
+//! schedule words.
 
 use crate::data::Dataset;
 use crate::data::resident::Resident;
 use crate::error::Result;
-use crate::nn::{NetTensors, Session};
-use crate::ops::perturb::{Perturb, SCHEDULE_WORDS, SPEC_WORDS, ScheduleSpecs};
+use crate::nn::Session;
+use crate::ops::perturb::{Perturb, ScheduleSpecs};
 use crate::ops::{BufId, DType, Op, View};
-use crate::perturb::Spec;
+use crate::perturb::{SCHEDULE_WORDS, SPEC_WORDS, Spec};
 
-pub struct Pipeline {
+pub struct InputStage {
     pub resident: Resident,
     pub labels: Vec<f32>,
     pub batch: usize,
@@ -24,14 +25,14 @@ pub struct Pipeline {
     schedule: BufId,
 }
 
-impl Pipeline {
+impl InputStage {
     /// Upload `data` to the session's backend and allocate the batch buffers.
-    pub fn new(session: &mut Session, data: &Dataset) -> Result<Pipeline> {
+    pub fn new(session: &mut Session, data: &Dataset) -> Result<InputStage> {
         let batch = session.batch();
         let backend = &mut session.backend;
         let resident = Resident::upload(backend, data, None)?;
         let words = resident.image_words;
-        let pipeline = Pipeline {
+        let stage = InputStage {
             indices: backend.alloc(batch, DType::U32, "batch indices")?,
             packed: backend.alloc(batch * words, DType::U32, "batch images")?,
             drawn: backend.alloc(batch * SPEC_WORDS, DType::U32, "scheduled specs")?,
@@ -41,13 +42,13 @@ impl Pipeline {
             labels: data.labels.clone(),
             batch,
         };
-        pipeline.set_fixed_specs(session, &vec![Spec::IDENTITY; batch])?;
-        Ok(pipeline)
+        stage.set_fixed_specs(session, &vec![Spec::IDENTITY; batch])?;
+        Ok(stage)
     }
 
     /// Input ops: gather, (schedule,) perturb into the session's image and clean tensors.
-    pub fn input_ops(&self, net: &NetTensors, session: &Session, scheduled: bool) -> Vec<Op> {
-        let b = self.batch;
+    pub fn ops(&self, session: &Session, scheduled: bool) -> Vec<Op> {
+        let (b, net) = (self.batch, session.net);
         let mut ops = vec![self.resident.gather(View::whole(self.indices), View::whole(self.packed), b).op()];
         let specs = if scheduled {
             ops.push(
@@ -60,8 +61,8 @@ impl Pipeline {
         ops.push(
             Perturb {
                 batch: b,
-                height: crate::data::HEIGHT,
-                width: crate::data::WIDTH,
+                height: crate::frame::HEIGHT,
+                width: crate::frame::WIDTH,
                 specs: View::whole(specs),
                 source: View::whole(self.packed),
                 network: Some(session.built.value(net.image)),
@@ -88,22 +89,4 @@ impl Pipeline {
     pub fn set_fixed_specs(&self, session: &mut Session, specs: &[Spec]) -> Result<()> {
         session.backend.write_u32(self.fixed, 0, &Spec::words(specs))
     }
-}
-
-/// `indices` in batches of exactly `batch`, the last one padded by wrapping around (static
-/// shapes); each batch comes with how many of its positions are real.
-pub fn padded_batches(indices: &[usize], batch: usize) -> Vec<(Vec<usize>, usize)> {
-    indices
-        .chunks(batch)
-        .map(|c| {
-            let mut b = c.to_vec();
-            let real = b.len();
-            let mut k = 0;
-            while b.len() < batch {
-                b.push(indices[k % indices.len()]);
-                k += 1;
-            }
-            (b, real)
-        })
-        .collect()
 }

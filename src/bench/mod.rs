@@ -1,6 +1,10 @@
 //! `autojoin bench kernels`: throughput of each kernel on the chosen adapter and of the same op
 //! on the CPU reference, at the sizes training uses.
 
+mod report;
+
+pub use report::{epoch_report, kernels_report, perturb_report, step_report};
+
 use rand::{Rng, SeedableRng};
 
 use crate::error::{Error, Result};
@@ -13,7 +17,7 @@ use crate::ops::reduce::SumAxis;
 use crate::ops::{Backend, DType, Op, View};
 
 /// One batch of 128 images of 3x66x200, the size elementwise work runs at in training.
-pub const BATCH_PIXELS: usize = 128 * 3 * 66 * 200;
+pub const BATCH_PIXELS: usize = 128 * crate::frame::LEN;
 
 /// What a measurement counts: floating-point operations or bytes moved.
 #[derive(Clone, Copy, Debug)]
@@ -159,23 +163,22 @@ fn cases() -> Vec<Case> {
             shape: "100x1152 over 128".into(),
             work: mm(100, 1152, 128),
             buffers: vec![128 * 1152, 128 * 100, 100 * 1152, 100],
-            op: |v| {
-                let [dw, _] = fc1(&[v[0], v[2], v[3]]).backward_params(v[0], v[1], v[2], v[3], false);
-                dw
-            },
+            op: |v| fc1(&[v[0], v[2], v[3]]).backward_params(v[0], v[1], (v[2], false), None).remove(0),
         },
         Case {
             name: "linear_forward decoder fc",
             shape: "128x50 -> 4160".into(),
             work: mm(128, 4160, 50),
             buffers: vec![128 * 50, 4160 * 50, 4160, 128 * 4160],
-            op: |v| Linear { batch: 128, inputs: 50, outputs: 4160, weight: v[1], bias: v[2] }.forward(v[0], v[3]),
+            op: |v| {
+                Linear { batch: 128, inputs: 50, outputs: 4160, weight: v[1], bias: Some(v[2]) }.forward(v[0], v[3])
+            },
         },
     ]
 }
 
 fn fc1(v: &[View]) -> Linear {
-    Linear { batch: 128, inputs: 1152, outputs: 100, weight: v[1], bias: v[2] }
+    Linear { batch: 128, inputs: 1152, outputs: 100, weight: v[1], bias: Some(v[2]) }
 }
 
 fn time_case(backend: &mut Backend, case: &Case, reps: usize) -> Result<f64> {
@@ -277,7 +280,8 @@ fn warm_session(
     objective: crate::nn::Objective,
     batch: usize,
 ) -> Result<crate::nn::Session> {
-    use crate::nn::{IMAGE_LEN, Session, pilotnet};
+    use crate::frame::LEN as IMAGE_LEN;
+    use crate::nn::{Session, pilotnet};
     let mut session = Session::new(Backend::gpu(gpu.clone())?, pilotnet(batch, objective)?, 1, Default::default())?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
     let images: Vec<f32> = (0..batch * IMAGE_LEN).map(|_| rng.random_range(0.0..1.0)).collect();
@@ -290,7 +294,10 @@ fn warm_session(
 }
 
 fn train_dispatches(session: &crate::nn::Session) -> Result<Vec<&crate::gpu::Dispatch>> {
-    Ok(session.train_program().ok_or_else(|| Error::invalid("the session has no training step"))?.dispatches())
+    Ok(session
+        .program(crate::nn::TRAIN)
+        .ok_or_else(|| Error::invalid("the session has no training step"))?
+        .dispatches())
 }
 
 /// Median GPU times of the training steps of each objective at `batch`. The objectives are
@@ -342,8 +349,9 @@ pub struct PerturbFigures {
 /// Time of perturbing a mixed batch (the AutoJoin schedule at c = 1) of random 66x200 images:
 /// the GPU median of 5 after a warm-up, and one run of the CPU reference.
 pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures> {
-    use crate::ops::perturb::{Perturb, SPEC_WORDS, image_words};
-    let (h, w) = (66, 200);
+    use crate::ops::perturb::{Perturb, image_words};
+    use crate::perturb::SPEC_WORDS;
+    let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
     let mut schedule = crate::perturb::Schedule::autojoin(1);
     schedule.hi = 1.0;
     let specs = crate::perturb::Spec::words(&schedule.specs(0, 0, batch as u32));
@@ -400,17 +408,18 @@ pub fn epochs(
     use crate::train::{self, Method, Quiet, TrainConfig};
     let dir = std::env::temp_dir().join(format!("autojoin-bench-epoch-{}", std::process::id()));
     let mut figures = Vec::new();
-    for method in [Method::Standard, Method::AutoJoin] {
+    for method in ["standard", "autojoin"] {
+        let method = Method::parse(method)?;
         let config = TrainConfig {
             data: name.into(),
             method,
-            epochs: 1,
+            epochs: 2,
             batch_size: batch,
             out: dir.join(method.name()),
             ..TrainConfig::default()
         };
         let outcome = train::train(&config, Some(data.clone()), device, false, &mut Quiet)?;
-        let e = &outcome.epochs[0];
+        let e = outcome.epochs.last().expect("two epochs ran");
         figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -419,7 +428,8 @@ pub fn epochs(
 
 /// Seconds to render `count` synthetic frames at SullyChen's size and at the network's.
 pub fn synth(count: usize) -> Vec<((usize, usize), f64)> {
-    use crate::data::{HEIGHT, WIDTH, synthetic};
+    use crate::data::synthetic;
+    use crate::frame::{HEIGHT, WIDTH};
     [synthetic::SULLYCHEN_SIZE, (WIDTH, HEIGHT)]
         .into_iter()
         .map(|(w, h)| {

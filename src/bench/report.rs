@@ -1,0 +1,174 @@
+//! The benchmark reports the CLI prints: tables, or JSON with `--json`.
+
+use super::*;
+use crate::device::DeviceChoice;
+use crate::nn::Objective;
+
+/// One line of a report (writing to a String cannot fail).
+macro_rules! put {
+    ($out:expr, $($arg:tt)*) => {{
+        $out.push_str(&format!($($arg)*));
+        $out.push('\n');
+    }};
+}
+
+fn pretty(value: &serde_json::Value) -> Result<String> {
+    serde_json::to_string_pretty(value).map(|s| s + "\n").map_err(|e| Error::invalid(e.to_string()))
+}
+
+/// `bench kernels`: a table (or JSON) of every kernel's throughput.
+pub fn kernels_report(device: DeviceChoice, json: bool, with_cpu: bool, tilings: bool) -> Result<String> {
+    let mut out = String::new();
+    let mut backend = match device {
+        DeviceChoice::Cpu => None,
+        _ => Some(DeviceChoice::Gpu.open()?),
+    };
+    let name = backend.as_ref().map_or("none (--device cpu)".to_string(), |b| b.name());
+    if !json {
+        eprintln!("benchmarking kernels on {name}");
+    }
+    let with_cpu = with_cpu || backend.is_none();
+    let figures = kernels(backend.as_mut(), with_cpu)?;
+    let tiling_figures = match (&mut backend, tilings) {
+        (Some(b), true) => matmul_tilings(b, 512, &candidate_tilings())?,
+        _ => Vec::new(),
+    };
+    if json {
+        let report = serde_json::json!({
+            "adapter": name,
+            "kernels": figures.iter().map(KernelFigure::to_json).collect::<Vec<_>>(),
+            "matmul_tilings": tiling_figures.iter().map(|(t, g)| serde_json::json!({
+                "wg": [t.wg_x, t.wg_y], "gflops": g
+            })).collect::<Vec<_>>(),
+        });
+        return pretty(&report);
+    }
+    put!(out, "{:<28} {:<20} {:>12} {:>12} {:>9}", "kernel", "shape", "gpu", "cpu ref", "unit");
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    for f in &figures {
+        put!(
+            out,
+            "{:<28} {:<20} {:>12} {:>12} {:>9}",
+            f.name,
+            f.shape,
+            fmt(f.rate(f.gpu_seconds)),
+            fmt(f.rate(f.cpu_seconds)),
+            f.unit()
+        );
+    }
+    for (t, g) in &tiling_figures {
+        put!(out, "matmul 512^3 workgroup {}x{}: {g:.2} GFLOP/s", t.wg_x, t.wg_y);
+    }
+    Ok(out)
+}
+
+/// Workgroup shapes `bench kernels --tilings` tries.
+fn candidate_tilings() -> Vec<Tiling> {
+    [(8, 8), (16, 4), (4, 16), (32, 1), (16, 16), (32, 8)]
+        .into_iter()
+        .map(|(wg_x, wg_y)| Tiling { wg_x, wg_y })
+        .collect()
+}
+
+/// `bench step`: Standard and AutoJoin step times (and, with `profile`, every dispatch's).
+pub fn step_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, profile: bool) -> Result<String> {
+    let mut out = String::new();
+    if device == DeviceChoice::Cpu {
+        return Err(Error::invalid("bench step times the GPU step; run it without --device cpu"));
+    }
+    if batch == 0 || reps == 0 {
+        return Err(Error::invalid("--batch-size and --reps must be positive"));
+    }
+    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new()?);
+    if !json {
+        eprintln!("timing one training step at batch {batch} on {} ({} reps each)", gpu.summary.name, reps);
+    }
+    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0 };
+    let figures = steps(&gpu, &[Objective::Regression, joint], batch, reps)?;
+    let (standard, autojoin) = (figures[0], figures[1]);
+    let mut matmul_backend = crate::ops::Backend::gpu(gpu.clone())?;
+    let matmul = matmul_tilings(&mut matmul_backend, 512, &[crate::ops::matmul::tiling_for(512, 512)])?[0].1;
+    let per_image_ratio = autojoin.seconds / standard.seconds;
+    if json {
+        let report = serde_json::json!({
+            "adapter": gpu.summary.name,
+            "batch_size": batch,
+            "standard": standard.to_json(),
+            "autojoin": autojoin.to_json(),
+            "matmul_gflops": matmul,
+            "autojoin_over_standard_time": per_image_ratio,
+        });
+        return pretty(&report);
+    }
+    put!(out, "{:<10} {:>10} {:>10} {:>10}", "graph", "ms/step", "img/s", "GFLOP/s");
+    for (name, f) in [("standard", standard), ("autojoin", autojoin)] {
+        put!(out, "{name:<10} {:>10.1} {:>10.1} {:>10.2}", f.seconds * 1e3, f.img_per_s, f.gflops);
+    }
+    put!(out, "matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x");
+    if profile {
+        let rows = step_profile(&gpu, joint, batch)?;
+        let total: f64 = rows.iter().map(|(_, s)| s).sum();
+        put!(out, "\nAutoJoin step, dispatch by dispatch (total {:.1} ms):", total * 1e3);
+        for (i, (label, s)) in rows.iter().enumerate() {
+            put!(out, "{i:>4} {label:<24} {:>9.2} ms {:>5.1}%", s * 1e3, 100.0 * s / total);
+        }
+    }
+    Ok(out)
+}
+
+/// `bench perturb`: mixed-batch perturbation throughput on the GPU and the CPU reference.
+pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<String> {
+    let mut out = String::new();
+    let mut gpu = match device {
+        DeviceChoice::Cpu => None,
+        _ => Some(DeviceChoice::Gpu.open()?),
+    };
+    let figures = perturb(gpu.as_mut(), batch)?;
+    if json {
+        let j = serde_json::json!({
+            "batch_size": batch,
+            "adapter": gpu.as_ref().map(|b| b.name()),
+            "gpu_img_per_s": figures.gpu_seconds.map(|s| batch as f64 / s),
+            "gpu_ms": figures.gpu_seconds.map(|s| s * 1e3),
+            "cpu_img_per_s": batch as f64 / figures.cpu_seconds,
+            "cpu_ms": figures.cpu_seconds * 1e3,
+        });
+        return pretty(&j);
+    }
+    if let Some(s) = figures.gpu_seconds {
+        put!(
+            out,
+            "gpu: {:.1} ms per mixed batch of {batch} at {}x{}, {:.0} images/s",
+            s * 1e3,
+            crate::frame::HEIGHT,
+            crate::frame::WIDTH,
+            batch as f64 / s
+        );
+    }
+    let s = figures.cpu_seconds;
+    put!(out, "cpu reference: {:.1} ms per batch, {:.0} images/s", s * 1e3, batch as f64 / s);
+    Ok(out)
+}
+
+/// `bench epoch`: Standard and AutoJoin epoch wall times on the same data.
+pub fn epoch_report(device: DeviceChoice, json: bool, data: &str, batch: usize) -> Result<String> {
+    let mut out = String::new();
+    let (dataset, _) = crate::data::load(&crate::data::Source::parse(data)?, false)?;
+    let figures = epochs(&dataset, data, batch, device)?;
+    let ratio = figures[1].1 / figures[0].1;
+    if json {
+        let j = serde_json::json!({
+            "adapter": figures[0].3, "data": data, "batch_size": batch,
+            "standard": {"seconds": figures[0].1, "img_per_s": figures[0].2},
+            "autojoin": {"seconds": figures[1].1, "img_per_s": figures[1].2},
+            "autojoin_over_standard": ratio,
+        });
+        return pretty(&j);
+    } else {
+        for (m, s, ips, _) in &figures {
+            put!(out, "{:<9} epoch {s:.1} s, {ips:.1} img/s", m.name());
+        }
+        put!(out, "AutoJoin / Standard epoch time: {ratio:.2}x (on {})", figures[0].3);
+    }
+    Ok(out)
+}

@@ -1,0 +1,165 @@
+//! What every layer kind provides, and what it may see while emitting its ops.
+
+use std::collections::HashSet;
+use std::ops::Deref;
+
+use super::{Built, Node, ParamId};
+use crate::ops::{BufId, DType, Op, View};
+
+/// Training (batch statistics, loss gradients seeded) or evaluation (running statistics, no
+/// gradients).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Train,
+    Eval,
+}
+
+/// Multiply-adds of one pass over the batch, by part of the step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Macs {
+    pub forward: usize,
+    /// Gradients of the layer's parameters.
+    pub param_grads: usize,
+    /// The gradient of its input (counted only where the input takes one).
+    pub input_grad: usize,
+}
+
+/// An extra buffer a layer keeps beside its output: state saved by the forward pass for the
+/// backward pass (argmax indices, batch statistics) or non-trained state (running statistics,
+/// outside Adam). Allocated once, zero-filled, at [`super::Graph::build`].
+#[derive(Clone, Copy, Debug)]
+pub struct Extra {
+    pub label: &'static str,
+    /// Elements for the whole batch.
+    pub len: usize,
+    pub dtype: DType,
+}
+
+/// A loss node: its value goes to a slot of the loss buffer and its forward pass seeds the
+/// gradient of its first input (the prediction).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LossNode;
+
+/// One kind of layer: its forward and backward ops, parameters, extra buffers and cost, in one
+/// place. A new kind is one file in `layers/` (this trait and a `Graph` method that adds it)
+/// and one `mod` line.
+pub trait Layer: std::fmt::Debug + Send + Sync {
+    /// Ops that compute the node's output from its inputs.
+    fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op>;
+
+    /// Ops that, from the output gradient `dy`, write the gradient of every parameter (through
+    /// [`Backward::param_grad`]) and of every input given in `dxs` (one entry per input: where
+    /// it goes and whether it adds to what is there, or `None` when that input takes none).
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op>;
+
+    /// The trained parameters (Adam updates them; the graph zeroes any no gradient reaches).
+    fn params(&self) -> Vec<ParamId>;
+
+    /// Multiply-adds at batch `batch`.
+    fn macs(&self, batch: usize) -> Macs;
+
+    /// Extra buffers, in the order [`Context::extra`] numbers them.
+    fn extras(&self) -> Vec<Extra> {
+        Vec::new()
+    }
+
+    /// Whether the output is the first input's memory under another shape.
+    fn aliases_input(&self) -> bool {
+        false
+    }
+
+    /// `Some` for a loss node.
+    fn loss(&self) -> Option<LossNode> {
+        None
+    }
+}
+
+/// What a layer may read while emitting ops: its node's tensors and parameters.
+pub struct Context<'a> {
+    pub(super) built: &'a Built,
+    pub(super) node: &'a Node,
+    pub(super) extras: &'a [BufId],
+}
+
+impl Context<'_> {
+    pub fn batch(&self) -> usize {
+        self.built.graph.batch
+    }
+    /// The value of input `i`.
+    pub fn input(&self, i: usize) -> View {
+        self.built.value(self.node.inputs[i])
+    }
+    pub fn output(&self) -> View {
+        self.built.value(self.node.output)
+    }
+    /// Elements of input `i` over the batch.
+    pub fn input_len(&self, i: usize) -> usize {
+        self.built.len(self.node.inputs[i])
+    }
+    pub fn output_len(&self) -> usize {
+        self.built.len(self.node.output)
+    }
+    pub fn param(&self, id: ParamId) -> View {
+        View::at(self.built.buffers.params, self.built.graph.params.get(id).offset)
+    }
+    /// Extra buffer `i` of [`Layer::extras`].
+    pub fn extra(&self, i: usize) -> View {
+        View::whole(self.extras[i])
+    }
+}
+
+/// The forward pass's view of a node.
+pub struct Forward<'a> {
+    pub at: Context<'a>,
+    pub mode: Mode,
+    pub(super) accumulate_losses: bool,
+    pub(super) seeded: &'a mut HashSet<BufId>,
+}
+
+impl Forward<'_> {
+    /// For a loss: where its value goes and whether it adds to the slot.
+    pub fn loss_slot(&self) -> (View, bool) {
+        let slot = self.at.built.loss_slot(self.at.node.output).expect("every loss node has a slot");
+        (slot, self.accumulate_losses)
+    }
+
+    /// For a loss in training: the gradient of its prediction (input 0) to seed, and whether
+    /// it adds to a seed another loss wrote first. `None` in evaluation or when the prediction
+    /// takes no gradient.
+    pub fn seed_grad(&mut self) -> Option<(View, bool)> {
+        if self.mode != Mode::Train {
+            return None;
+        }
+        let g = self.at.built.grad(self.at.node.inputs[0])?;
+        Some((g, !self.seeded.insert(g.buf)))
+    }
+}
+
+/// The backward pass's view of a node.
+pub struct Backward<'a> {
+    pub at: Context<'a>,
+    pub(super) params_written: &'a mut HashSet<ParamId>,
+}
+
+impl Backward<'_> {
+    /// Where the gradient of `id` goes, and whether it adds to an earlier contribution (a
+    /// parameter shared by several nodes).
+    pub fn param_grad(&mut self, id: ParamId) -> (View, bool) {
+        let view = View::at(self.at.built.buffers.grads, self.at.built.graph.params.get(id).offset);
+        (view, !self.params_written.insert(id))
+    }
+}
+
+impl<'a> Deref for Forward<'a> {
+    type Target = Context<'a>;
+    fn deref(&self) -> &Context<'a> {
+        &self.at
+    }
+}
+
+impl<'a> Deref for Backward<'a> {
+    type Target = Context<'a>;
+    fn deref(&self) -> &Context<'a> {
+        &self.at
+    }
+}

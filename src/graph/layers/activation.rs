@@ -1,0 +1,31 @@
+//! ELU, ReLU and Sigmoid; the backward pass reads the forward output.
+
+use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use crate::ops::activation::{Activation as ActivationOp, Kind};
+use crate::ops::{Op, View};
+
+#[derive(Debug)]
+struct Activation(Kind);
+
+impl Layer for Activation {
+    fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
+        vec![ActivationOp::forward(self.0, cx.input(0), cx.output(), cx.output_len())]
+    }
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+        let n = cx.output_len();
+        dxs[0].map(|(dx, acc)| ActivationOp::backward(self.0, cx.output(), dy, dx, n, acc)).into_iter().collect()
+    }
+    fn params(&self) -> Vec<ParamId> {
+        Vec::new()
+    }
+    fn macs(&self, _: usize) -> Macs {
+        Macs::default()
+    }
+}
+
+impl Graph {
+    pub fn activation(&mut self, kind: Kind, x: TensorId) -> TensorId {
+        let shape = self.shape(x).to_vec();
+        self.push(&format!("{kind:?}").to_lowercase(), Activation(kind), vec![x], shape)
+    }
+}

@@ -1,0 +1,55 @@
+//! A fully connected layer, PyTorch's `nn.Linear`: weight `[out, in]`, optional bias `[out]`.
+
+use super::Bias;
+use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use crate::ops::linear::Linear as LinearOp;
+use crate::ops::{Op, View};
+
+#[derive(Debug)]
+struct Linear {
+    inputs: usize,
+    outputs: usize,
+    weight: ParamId,
+    bias: Option<ParamId>,
+}
+
+impl Linear {
+    fn op(&self, cx: &crate::graph::Context<'_>) -> LinearOp {
+        LinearOp {
+            batch: cx.batch(),
+            inputs: self.inputs,
+            outputs: self.outputs,
+            weight: cx.param(self.weight),
+            bias: self.bias.map(|b| cx.param(b)),
+        }
+    }
+}
+
+impl Layer for Linear {
+    fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
+        vec![self.op(cx).forward(cx.input(0), cx.output())]
+    }
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+        let layer = self.op(cx);
+        let dweight = cx.param_grad(self.weight);
+        let dbias = self.bias.map(|b| cx.param_grad(b));
+        let mut ops = layer.backward_params(cx.input(0), dy, dweight, dbias);
+        ops.extend(dxs[0].map(|(dx, acc)| layer.backward_input(dy, dx, acc)));
+        ops
+    }
+    fn params(&self) -> Vec<ParamId> {
+        std::iter::once(self.weight).chain(self.bias).collect()
+    }
+    fn macs(&self, batch: usize) -> Macs {
+        let m = batch * self.inputs * self.outputs;
+        Macs { forward: m, param_grads: m, input_grad: m }
+    }
+}
+
+impl Graph {
+    pub fn linear(&mut self, name: &str, x: TensorId, outputs: usize, bias: Bias) -> TensorId {
+        let inputs = self.sample_len(x);
+        let (weight, bias) = self.weight_and_bias(name, &[outputs, inputs], outputs, inputs, bias);
+        self.push(name, Linear { inputs, outputs, weight, bias }, vec![x], vec![outputs])
+    }
+}

@@ -1,0 +1,54 @@
+//! One file per layer kind: its [`super::Layer`] implementation and the `Graph` method that adds
+//! it. Registering a kind is its `mod` line here.
+
+mod activation;
+mod add;
+mod conv;
+mod conv_transpose;
+mod input;
+mod linear;
+mod loss;
+mod reshape;
+
+use super::{Graph, Init, ParamId, TensorId};
+use crate::error::{Error, Result};
+use crate::ops::reduce::SumAxis;
+use crate::ops::{Op, View};
+
+/// Whether a layer with weights also has a bias.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Bias {
+    Yes,
+    No,
+}
+
+impl Graph {
+    /// `NAME.weight` and, with a bias, `NAME.bias`, both initialised from the same fan-in as
+    /// PyTorch does.
+    fn weight_and_bias(
+        &mut self,
+        name: &str,
+        weight_shape: &[usize],
+        bias_len: usize,
+        fan_in: usize,
+        bias: Bias,
+    ) -> (ParamId, Option<ParamId>) {
+        let init = Init::Uniform { fan_in };
+        let weight = self.params.add(&format!("{name}.weight"), weight_shape, init);
+        let bias = (bias == Bias::Yes).then(|| self.params.add(&format!("{name}.bias"), &[bias_len], init));
+        (weight, bias)
+    }
+
+    /// The `[c, h, w]` shape a convolution named `name` needs its input `x` to have.
+    fn image_shape(&self, name: &str, x: TensorId) -> Result<[usize; 3]> {
+        match *self.shape(x) {
+            [c, h, w] => Ok([c, h, w]),
+            _ => Err(Error::invalid(format!("{name}: input must be [c, h, w], got {:?}", self.shape(x)))),
+        }
+    }
+}
+
+/// `dbias (+)= dy` summed over batch and pixels, for an `[n, channels, pixels]` gradient.
+fn channel_bias_grad(dy: View, (dbias, accumulate): (View, bool), n: usize, channels: usize, pixels: usize) -> Op {
+    Op::SumAxis(SumAxis { x: dy, out: dbias, outer: n, mid: channels, inner: pixels, scale: 1.0, accumulate })
+}

@@ -1,0 +1,35 @@
+//! Same memory, new shape (flatten, unflatten): no ops either way.
+
+use crate::error::{Error, Result};
+use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use crate::ops::{Op, View};
+
+#[derive(Debug)]
+struct Reshape;
+
+impl Layer for Reshape {
+    fn forward(&self, _: &mut Forward<'_>) -> Vec<Op> {
+        Vec::new()
+    }
+    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<(View, bool)>]) -> Vec<Op> {
+        Vec::new() // the input's gradient is the output's, in the same buffer
+    }
+    fn params(&self) -> Vec<ParamId> {
+        Vec::new()
+    }
+    fn macs(&self, _: usize) -> Macs {
+        Macs::default()
+    }
+    fn aliases_input(&self) -> bool {
+        true
+    }
+}
+
+impl Graph {
+    pub fn reshape(&mut self, x: TensorId, shape: &[usize]) -> Result<TensorId> {
+        if shape.iter().product::<usize>() != self.sample_len(x) {
+            return Err(Error::invalid(format!("cannot reshape {:?} to {shape:?}", self.shape(x))));
+        }
+        Ok(self.push("reshape", Reshape, vec![x], shape.to_vec()))
+    }
+}

@@ -1,0 +1,27 @@
+//! AutoJoin: perturbed images through encoder + head + decoder, loss = lambda1 MSE(reconstruction,
+//! clean) + lambda2 L1(angle, label), with the curriculum.
+
+use super::Recipe;
+use crate::error::Result;
+use crate::nn::{self, Net, Objective};
+use crate::train::TrainConfig;
+
+pub struct AutoJoin;
+
+impl Recipe for AutoJoin {
+    fn name(&self) -> &'static str {
+        "autojoin"
+    }
+    fn about(&self) -> &'static str {
+        "the schedule and curriculum, encoder + head + decoder, lambda1 MSE + lambda2 L1"
+    }
+    fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
+        nn::pilotnet(batch, Objective::Joint { lambda1: config.lambda1, lambda2: config.lambda2 })
+    }
+    fn perturbs(&self) -> bool {
+        true
+    }
+    fn uses_curriculum(&self) -> bool {
+        true
+    }
+}

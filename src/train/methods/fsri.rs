@@ -1,0 +1,26 @@
+//! Standard (FSRI): the AutoJoin perturbation schedule and curriculum without the decoder.
+
+use super::Recipe;
+use crate::error::Result;
+use crate::nn::{self, Net, Objective};
+use crate::train::TrainConfig;
+
+pub struct Fsri;
+
+impl Recipe for Fsri {
+    fn name(&self) -> &'static str {
+        "fsri"
+    }
+    fn about(&self) -> &'static str {
+        "the AutoJoin schedule and curriculum, no decoder, L1 loss"
+    }
+    fn network(&self, _: &TrainConfig, batch: usize) -> Result<Net> {
+        nn::pilotnet(batch, Objective::Regression)
+    }
+    fn perturbs(&self) -> bool {
+        true
+    }
+    fn uses_curriculum(&self) -> bool {
+        true
+    }
+}

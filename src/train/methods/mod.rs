@@ -1,0 +1,107 @@
+//! Training methods as recipes: each is one file saying what its network is (parts and
+//! losses), what its step feeds forward and whether the curriculum drives it. Registering one
+//! is its line in `methods!` below.
+
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+use super::TrainConfig;
+use crate::error::{Error, Result};
+use crate::input::InputStage;
+use crate::nn::{Net, Session, TRAIN};
+
+/// What a training method is.
+pub trait Recipe: Sync {
+    /// The name `--method` takes and `config.json` records.
+    fn name(&self) -> &'static str;
+    /// One line for `--help`.
+    fn about(&self) -> &'static str;
+    /// The network this method trains at `batch`, with its losses.
+    fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net>;
+    /// Whether training images are perturbed by the schedule (otherwise they are clean).
+    fn perturbs(&self) -> bool;
+    /// Whether a new best validation loss raises the intensity bound c.
+    fn uses_curriculum(&self) -> bool;
+
+    /// Compile the session's [`TRAIN`] program: the input stage, then forward, backward and Adam.
+    fn compile(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+        let mut ops = input.ops(session, self.perturbs());
+        ops.extend(session.step_ops());
+        session.compile(TRAIN, &ops)
+    }
+
+    /// One training step on the data-set indices `batch`, with the step's schedule words.
+    fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], schedule: &[u32]) -> Result<()> {
+        input.set_batch(session, batch)?;
+        if self.perturbs() {
+            input.set_schedule(session, schedule)?;
+        }
+        session.train_step()
+    }
+}
+
+/// A registered training method.
+#[derive(Clone, Copy)]
+pub struct Method(&'static dyn Recipe);
+
+macro_rules! methods {
+    ($($module:ident :: $recipe:ident),* $(,)?) => {
+        $(mod $module;)*
+        /// Every training method, in the order `--help` lists them.
+        pub static METHODS: &[Method] = &[$(Method(&$module::$recipe)),*];
+    };
+}
+
+methods! {
+    standard::Standard,
+    fsri::Fsri,
+    autojoin::AutoJoin,
+}
+
+impl Method {
+    pub fn parse(name: &str) -> Result<Method> {
+        METHODS.iter().copied().find(|m| m.name() == name).ok_or_else(|| {
+            let names: Vec<&str> = METHODS.iter().map(|m| m.name()).collect();
+            Error::invalid(format!("unknown method {name:?}; use one of {}", names.join(", ")))
+        })
+    }
+    pub fn name(self) -> &'static str {
+        self.0.name()
+    }
+    pub fn recipe(self) -> &'static dyn Recipe {
+        self.0
+    }
+}
+
+impl PartialEq for Method {
+    fn eq(&self, other: &Method) -> bool {
+        self.name() == other.name()
+    }
+}
+
+impl std::fmt::Debug for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl clap::ValueEnum for Method {
+    fn value_variants<'a>() -> &'a [Method] {
+        METHODS
+    }
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()).help(self.0.about()))
+    }
+}
+
+impl Serialize for Method {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for Method {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Method, D::Error> {
+        let name = String::deserialize(d)?;
+        Method::parse(&name).map_err(serde::de::Error::custom)
+    }
+}

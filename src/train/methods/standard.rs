@@ -1,0 +1,26 @@
+//! Standard: clean images, encoder + head, L1 regression loss.
+
+use super::Recipe;
+use crate::error::Result;
+use crate::nn::{self, Net, Objective};
+use crate::train::TrainConfig;
+
+pub struct Standard;
+
+impl Recipe for Standard {
+    fn name(&self) -> &'static str {
+        "standard"
+    }
+    fn about(&self) -> &'static str {
+        "clean images, L1 regression loss"
+    }
+    fn network(&self, _: &TrainConfig, batch: usize) -> Result<Net> {
+        nn::pilotnet(batch, Objective::Regression)
+    }
+    fn perturbs(&self) -> bool {
+        false
+    }
+    fn uses_curriculum(&self) -> bool {
+        false
+    }
+}

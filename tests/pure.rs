@@ -1,0 +1,93 @@
+//! Pure logic that needs no GPU: the curriculum, the metrics, atomic writes, the run config.
+
+use std::path::PathBuf;
+
+use autojoin::eval;
+use autojoin::run::{RunDir, RunSettings};
+use autojoin::train::{METHODS, Method, TrainConfig, curriculum};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("autojoin-pure-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn the_curriculum_rises_only_on_a_new_best_and_caps_at_one() {
+    assert_eq!(curriculum(0.0, f32::INFINITY, 3.0), (0.1, 3.0, true));
+    assert_eq!(curriculum(0.1, 3.0, 3.5), (0.1, 3.0, false));
+    assert_eq!(curriculum(0.1, 3.0, 3.0), (0.1, 3.0, false), "equal is not better");
+    assert_eq!(curriculum(0.9, 3.0, 2.0), (1.0, 2.0, true));
+    assert_eq!(curriculum(1.0, 2.0, 1.0), (1.0, 1.0, true));
+    let mut c = 0.0;
+    for _ in 0..7 {
+        c = curriculum(c, 10.0, 1.0).0;
+    }
+    assert_eq!(c, 0.7, "0.1 steps do not drift");
+}
+
+#[test]
+fn ma_and_mae_of_a_hand_computed_case() {
+    // e = 15 |p - y| = 0, 1.40625, 3.75, 15, 150 (exact in binary).
+    let predictions = [0.0, 0.09375, -0.25, 1.0, 10.0];
+    let labels = [0.0; 5];
+    let (ma, mae) = eval::metrics(&predictions, &labels);
+    // P(e <= tau) for tau = 1.5, 3, 7.5, 15, 30, 75: 2/5, 2/5, 3/5, 4/5, 4/5, 4/5.
+    assert!((ma - (40.0 + 40.0 + 60.0 + 80.0 + 80.0 + 80.0) / 6.0).abs() < 1e-9, "{ma}");
+    assert!((mae - 170.15625 / 5.0).abs() < 1e-9, "{mae}");
+    assert_eq!(eval::metrics(&[1.0, 2.0], &[1.0, 2.0]), (100.0, 0.0));
+}
+
+/// 2 epochs equal 1 epoch, then --resume, then 1 more: parameter for parameter, moment for
+/// moment, and the same log.
+
+#[test]
+fn atomic_writes_replace_whole_files_or_nothing() {
+    let dir = temp_dir("atomic");
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("f.json");
+    autojoin::fsutil::write_atomic(&path, b"old").unwrap();
+    autojoin::fsutil::write_atomic(&path, b"new contents").unwrap();
+    assert_eq!(std::fs::read(&path).unwrap(), b"new contents");
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "no temporary file remains");
+    let err = autojoin::fsutil::write_atomic(&dir.join("missing/f.json"), b"x").unwrap_err().to_string();
+    assert!(err.contains("missing"), "{err}");
+    assert_eq!(std::fs::read(&path).unwrap(), b"new contents");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// `config.json` round-trips every setting, and readers of a run find what they need in it.
+#[test]
+fn the_run_config_round_trips_and_names_bad_files() {
+    let dir = temp_dir("config");
+    let run = RunDir::new(&dir);
+    run.create().unwrap();
+    let config = TrainConfig {
+        method: Method::parse("fsri").unwrap(),
+        ops: vec!["blur".into(), "noise".into()],
+        intensity_max: Some(0.7),
+        lambda1: 2.5,
+        no_ri: true,
+        ..TrainConfig::default()
+    };
+    run.write_config(&config).unwrap();
+    assert_eq!(run.read_config::<TrainConfig>().unwrap(), config);
+    let settings = run.settings().unwrap();
+    assert_eq!(
+        settings,
+        RunSettings { data: config.data.clone(), method: "fsri".into(), batch_size: 32, seed: 0, skip_bad: false }
+    );
+    std::fs::write(run.file(autojoin::run::CONFIG), "{\"method\": \"nope\"").unwrap();
+    let err = run.read_config::<TrainConfig>().unwrap_err().to_string();
+    assert!(err.contains("config.json"), "{err}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn methods_are_registered_once_by_name() {
+    let names: Vec<&str> = METHODS.iter().map(|m| m.name()).collect();
+    assert_eq!(names, ["standard", "fsri", "autojoin"]);
+    let err = Method::parse("augmix-typo").unwrap_err().to_string();
+    assert!(err.contains("standard, fsri, autojoin"), "{err}");
+    assert_eq!(TrainConfig::default().method, Method::parse("autojoin").unwrap());
+}
