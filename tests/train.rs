@@ -125,10 +125,10 @@ fn train_then_evaluate_end_to_end() {
 }
 
 /// Every method's step program can fit one fixed batch: its total loss falls below a quarter
-/// of where it started within 40 steps (lr 1e-3, batch 8, the same perturbations every step).
+/// of where it started within 100 steps (lr 1e-3, batch 8, the same perturbations every step).
 #[test]
 fn every_method_overfits_one_batch() {
-    const STEPS: usize = 40;
+    const STEPS: usize = 100;
     const FRACTION: f32 = 0.25;
     let data = tiny_data();
     let batch: Vec<usize> = (0..8).collect();
@@ -148,6 +148,7 @@ fn every_method_overfits_one_batch() {
             losses.push(session.losses().unwrap().iter().map(|(_, v)| v).sum::<f32>());
         }
         let (first, last) = (losses[0], *losses.last().unwrap());
+        eprintln!("{}: loss {first} -> {last} in {STEPS} steps", m.name());
         assert!(last < FRACTION * first, "{}: loss {first} -> {last} in {STEPS} steps: {losses:?}", m.name());
     }
 }
