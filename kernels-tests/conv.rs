@@ -132,3 +132,31 @@ fn backward_matches_finite_differences() {
         }
     }
 }
+
+/// Conv forward against cases worked by hand, on both backends (small integers: exact).
+/// x is the 3x3 image 1..9, the 2x2 kernel is [[1, 2], [3, 4]], bias 0.5.
+#[test]
+fn conv_forward_matches_hand_computed_cases() {
+    // Stride 1, no padding: y00 = 1*1 + 2*2 + 3*4 + 4*5 = 37, y01 = 2 + 6 + 15 + 24 = 47,
+    // y10 = 4 + 10 + 21 + 32 = 67, y11 = 5 + 12 + 24 + 36 = 77.
+    let plain = ConvGeom::conv(1, 1, 3, 3, 1, [2, 2], 1, [0; 4]).unwrap();
+    // Stride 2, one row of padding on top and one column on the left: y00 sees only x00 under
+    // tap (1, 1): 4; y01 sees x01, x02 under taps (1, 0), (1, 1): 3*2 + 4*3 = 18; y10 sees x10,
+    // x20 under taps (0, 1), (1, 1): 2*4 + 4*7 = 36; y11 = 1*5 + 2*6 + 3*8 + 4*9 = 77.
+    let padded = ConvGeom::conv(1, 1, 3, 3, 1, [2, 2], 2, [1, 0, 1, 0]).unwrap();
+    for (g, expected) in [(plain, [37.0, 47.0, 67.0, 77.0]), (padded, [4.0, 18.0, 36.0, 77.0])] {
+        assert_eq!((g.oh, g.ow), (2, 2));
+        for mut b in [Backend::cpu(), Backend::gpu(crate::harness::gpu()).unwrap()] {
+            let ids: Vec<_> = [9, 4, 1, 4].iter().map(|&n| b.alloc(n, DType::F32, "hand conv").unwrap()).collect();
+            b.write_f32(ids[0], 0, &(1..=9).map(|v| v as f32).collect::<Vec<_>>()).unwrap();
+            b.write_f32(ids[1], 0, &[1.0, 2.0, 3.0, 4.0]).unwrap();
+            b.write_f32(ids[2], 0, &[0.5]).unwrap();
+            b.write_f32(ids[3], 0, &[f32::NAN; 4]).unwrap();
+            let v = |i: usize| View::whole(ids[i]);
+            let pass = Pass::Forward { x: v(0), weight: v(1), bias: Some(v(2)), y: v(3) };
+            b.execute(&[ConvOp::op(g, pass, false)]).unwrap();
+            let want: Vec<f32> = expected.iter().map(|e| e + 0.5).collect();
+            assert_eq!(b.read_f32(ids[3]).unwrap(), want, "stride {} on {}", g.stride, b.name());
+        }
+    }
+}

@@ -35,3 +35,26 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     serde_json::from_str(&text).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
 }
+
+/// Where `path` resolves to, whether or not it exists yet (its folder must, for a new file).
+fn resolved(path: &Path) -> Option<std::path::PathBuf> {
+    if let Ok(p) = path.canonicalize() {
+        return Some(p);
+    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    Some(dir.canonicalize().ok()?.join(path.file_name()?))
+}
+
+/// Refuse an output path that is one of the command's inputs (after resolving links and `..`).
+pub fn check_not_an_input(output: &Path, inputs: &[&Path]) -> Result<()> {
+    let out = resolved(output);
+    for input in inputs {
+        if out.is_some() && resolved(input) == out {
+            return Err(Error::invalid(format!(
+                "{} is an input of this command; choose another output path",
+                output.display()
+            )));
+        }
+    }
+    Ok(())
+}

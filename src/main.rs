@@ -108,6 +108,9 @@ enum DataCommand {
         count: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Frames at the network's 200x66 instead of SullyChen's 455x256.
+        #[arg(long)]
+        network_size: bool,
     },
     /// Write a grid of frames labelled with their angles.
     Preview {
@@ -276,15 +279,17 @@ fn perturb(
     use autojoin::perturb::{self, Named};
     perturb::check_intensity(intensity)?;
     let named = op.map(Named::parse).transpose()?;
+    autojoin::plot::image_format(out)?;
+    autojoin::fsutil::check_not_an_input(out, &[image])?;
     let (width, height, pixels) = autojoin::plot::load_rgb(image)?;
     let mut backend = device.open()?;
     if gallery {
-        gallery_grid(&mut backend, height, width, &pixels, intensity, seed)?.save_png(out)?;
+        gallery_grid(&mut backend, height, width, &pixels, intensity, seed)?.save(out)?;
     } else {
         let spec = named.expect("clap requires --op without --gallery").spec(intensity)?;
         let spec = spec.with_noise_key(autojoin::perturb::rng::rng_key(seed, 0, 0));
         let result = autojoin::ops::perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
-        autojoin::plot::save_rgb_png(out, width, height, &result[0])?;
+        autojoin::plot::save_rgb(out, width, height, &result[0])?;
     }
     eprintln!("wrote {}", out.display());
     Ok(())
@@ -302,11 +307,12 @@ fn load_source(data: &str, skip_bad: bool) -> Result<autojoin::data::Dataset> {
 fn data(command: DataCommand) -> Result<()> {
     use autojoin::data::{self, synthetic};
     match command {
-        DataCommand::Synth { out, count, seed } => {
+        DataCommand::Synth { out, count, seed, network_size } => {
             if count == 0 {
                 return Err(Error::invalid("--count must be positive"));
             }
-            let (w, h) = synthetic::SULLYCHEN_SIZE;
+            let (w, h) =
+                if network_size { (autojoin::frame::WIDTH, autojoin::frame::HEIGHT) } else { synthetic::SULLYCHEN_SIZE };
             let start = std::time::Instant::now();
             let (pixels, labels) = synthetic::render_many(seed, count, w, h);
             let frames: Vec<Vec<u8>> = pixels.chunks_exact(w * h * 3).map(<[u8]>::to_vec).collect();
@@ -314,7 +320,8 @@ fn data(command: DataCommand) -> Result<()> {
             eprintln!("wrote {count} frames to {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
         }
         DataCommand::Preview { data, out, count, skip_bad } => {
-            data::preview(&load_source(&data, skip_bad)?, count).save_png(&out)?;
+            autojoin::plot::image_format(&out)?;
+            data::preview(&load_source(&data, skip_bad)?, count).save(&out)?;
             eprintln!("wrote {}", out.display());
         }
         DataCommand::Stats { data, skip_bad } => print!("{}", data::stats_text(&load_source(&data, skip_bad)?)),

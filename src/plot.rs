@@ -118,17 +118,38 @@ impl Canvas {
     }
 
     /// Write as PNG, atomically.
-    pub fn save_png(&self, path: &Path) -> Result<()> {
-        save_rgb_png(path, self.width, self.height, &self.pixels)
+    /// Save as the extension says (see [`save_rgb`]).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        save_rgb(path, self.width, self.height, &self.pixels)
     }
 }
 
-/// Encode an HWC RGB image as PNG and write it atomically.
-pub fn save_rgb_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
+/// JPEG quality of saved images.
+const JPEG_QUALITY: u8 = 90;
+
+/// The image format a path's extension names: PNG or JPEG; anything else is refused before
+/// any work is done.
+pub fn image_format(path: &Path) -> Result<image::ImageFormat> {
+    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("png") => Ok(image::ImageFormat::Png),
+        Some("jpg" | "jpeg") => Ok(image::ImageFormat::Jpeg),
+        _ => Err(Error::invalid(format!("{}: write .png or .jpg/.jpeg images", path.display()))),
+    }
+}
+
+/// Encode an HWC RGB image in the format its extension names and write it atomically.
+pub fn save_rgb(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
     let mut data = Vec::new();
-    let encoder = image::codecs::png::PngEncoder::new(&mut data);
-    image::ImageEncoder::write_image(encoder, rgb, width as u32, height as u32, image::ExtendedColorType::Rgb8)
-        .map_err(|e| Error::invalid(format!("{}: cannot encode PNG: {e}", path.display())))?;
+    let (w, h, colour) = (width as u32, height as u32, image::ExtendedColorType::Rgb8);
+    let encoded = match image_format(path)? {
+        image::ImageFormat::Jpeg => {
+            let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, JPEG_QUALITY);
+            image::ImageEncoder::write_image(encoder, rgb, w, h, colour)
+        }
+        _ => image::ImageEncoder::write_image(image::codecs::png::PngEncoder::new(&mut data), rgb, w, h, colour),
+    };
+    encoded.map_err(|e| Error::invalid(format!("{}: cannot encode the image: {e}", path.display())))?;
     crate::fsutil::write_atomic(path, &data)
 }
 

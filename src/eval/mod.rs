@@ -216,7 +216,7 @@ pub fn evaluate(
 pub fn write_reports(report: &Report) -> Result<()> {
     crate::fsutil::write_atomic(&report.run.join("report.md"), render_markdown(report).as_bytes())?;
     crate::fsutil::write_json(&report.run.join("report.json"), &report.to_json())?;
-    render_chart(report).save_png(&report.run.join("report.png"))
+    render_chart(report).save(&report.run.join("report.png"))
 }
 
 /// Steering angles (wheel degrees) of image files, preprocessed as in training.

@@ -489,6 +489,65 @@ mod tests {
         }
     }
 
+    /// Each kernel's Rust binding list is its WGSL's: binding i of group 0 exists with the same
+    /// address space and access, every global the entry point uses is listed, and each uniform
+    /// parameter struct has the byte size the Rust launcher uploads. The per-image `Spec` and
+    /// the schedule buffer have the Rust layouts' sizes.
+    #[test]
+    fn every_kernel_binding_list_and_parameter_struct_match_its_wgsl() {
+        use crate::gpu::Access;
+        use naga::AddressSpace;
+        for kernel in all_kernels() {
+            let name = format!("{}::{}", kernel.name, kernel.entry);
+            let module = naga::front::wgsl::parse_str(&kernel.source()).unwrap();
+            let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+                .validate(&module)
+                .unwrap();
+            let mut layouter = naga::proc::Layouter::default();
+            layouter.update(module.to_ctx()).unwrap();
+            let entry = module.entry_points.iter().position(|e| e.name == kernel.entry).unwrap_or_else(|| {
+                panic!("{name}: no entry point {}", kernel.entry);
+            });
+            let uses = info.get_entry_point(entry);
+            let mut declared = vec![None; kernel.bindings.len()];
+            for (handle, var) in module.global_variables.iter() {
+                let Some(binding) = &var.binding else { continue };
+                assert_eq!(binding.group, 0, "{name}: {:?} is not in group 0", var.name);
+                let slot = binding.binding as usize;
+                if slot >= kernel.bindings.len() {
+                    assert!(uses[handle].is_empty(), "{name}: binding {slot} ({:?}) is used but not listed", var.name);
+                    continue;
+                }
+                let size = layouter[var.ty].size as u64;
+                declared[slot] = Some((var.space, size, var.name.clone()));
+            }
+            for (slot, (access, wgsl)) in kernel.bindings.iter().zip(&declared).enumerate() {
+                let (space, size, var) = wgsl.clone().unwrap_or_else(|| panic!("{name}: binding {slot} is not declared"));
+                let matches = match (access, space) {
+                    (Access::Uniform(bytes), AddressSpace::Uniform) => {
+                        assert_eq!(*bytes, size, "{name}: uniform {var:?} is {size} bytes in WGSL, {bytes} in Rust");
+                        true
+                    }
+                    (Access::Read, AddressSpace::Storage { access }) => !access.contains(naga::StorageAccess::STORE),
+                    (Access::ReadWrite, AddressSpace::Storage { access }) => access.contains(naga::StorageAccess::STORE),
+                    _ => false,
+                };
+                assert!(matches, "{name}: binding {slot} ({var:?}) is {space:?} in WGSL, {access:?} in Rust");
+            }
+        }
+        let struct_size = |source: &str, wanted: &str| -> u32 {
+            let module = naga::front::wgsl::parse_str(source).unwrap();
+            let mut layouter = naga::proc::Layouter::default();
+            layouter.update(module.to_ctx()).unwrap();
+            let (handle, _) =
+                module.types.iter().find(|(_, t)| t.name.as_deref() == Some(wanted)).expect("struct declared");
+            layouter[handle].size
+        };
+        let schedule = [shaders::RNG, shaders::PERTURB, shaders::PERTURB_SCHEDULE].concat();
+        assert_eq!(struct_size(&schedule, "Spec") as usize, std::mem::size_of::<crate::perturb::Spec>());
+        assert_eq!(struct_size(&schedule, "Schedule") as usize, 4 * crate::perturb::SCHEDULE_WORDS);
+    }
+
     /// Each file in `shaders/` is registered, so none escapes validation, and each is used.
     #[test]
     fn every_shader_file_is_registered_and_used() {
