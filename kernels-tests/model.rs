@@ -54,7 +54,8 @@ fn three_training_steps_agree_on_cpu_and_gpu() {
     assert_close(&dc, &dg, 1e-2, "parameter updates after 3 steps");
 }
 
-/// The gradient with respect to the input image (for FGSM/PGD) agrees on both backends.
+/// The gradient with respect to the input image (for FGSM/PGD), from a program that computes
+/// gradients without updating, agrees on both backends.
 #[test]
 fn input_gradient_agrees_on_cpu_and_gpu() {
     let (images, labels) = batch(seed(77), 3);
@@ -66,9 +67,14 @@ fn input_gradient_agrees_on_cpu_and_gpu() {
         let mut sess = Session::new(backend, net, 5, AdamConfig::default()).unwrap();
         sess.set_images(&images, None).unwrap();
         sess.set_labels(&labels).unwrap();
-        sess.train_step().unwrap();
+        // A program with gradients and no update, as an attack step needs.
+        let before = sess.parameters().unwrap();
+        sess.compile("attack", &sess.gradient_ops()).unwrap();
+        sess.run("attack").unwrap();
         let g = sess.built.grad(image).expect("input gradient requested");
         grads.push(sess.backend.read_f32(g.buf).unwrap());
+        assert_eq!(sess.parameters().unwrap(), before, "a gradient program leaves the parameters alone");
+        assert!(sess.run("nope").is_err(), "an unknown program is an error");
     }
     assert!(grads[0].iter().any(|&v| v != 0.0));
     assert_close(&grads[0], &grads[1], 1e-4, "d loss / d image");

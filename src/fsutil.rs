@@ -5,16 +5,37 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 
+/// How the temporary files of [`write_atomic`] end.
+const TEMPORARY: &str = ".tmp";
+
+/// Whether a file name is one of [`write_atomic`]'s temporary files (`.NAME.PID.tmp`).
+pub fn is_temporary(name: &str) -> bool {
+    name.starts_with('.') && name.ends_with(TEMPORARY)
+}
+
+/// Test hook: with `AUTOJOIN_CRASH_BEFORE_RENAME=NAME:K` the process dies (as a kill -9 would)
+/// after writing the temporary file of the K-th write of `NAME`, before renaming it into place.
+fn crash_point(name: &std::ffi::OsStr) {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static WRITES: AtomicUsize = AtomicUsize::new(0);
+    let Ok(hook) = std::env::var("AUTOJOIN_CRASH_BEFORE_RENAME") else { return };
+    let Some((target, k)) = hook.rsplit_once(':') else { return };
+    if name.to_str() == Some(target) && (WRITES.fetch_add(1, Ordering::SeqCst) + 1).to_string() == k {
+        std::process::abort();
+    }
+}
+
 /// Write `data` to a temporary file beside `path`, flush it to disk, then rename it over `path`:
 /// readers see the old file or the new one, never a torn one.
 pub fn write_atomic(path: &Path, data: &[u8]) -> Result<()> {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().ok_or_else(|| Error::invalid(format!("{} is not a file path", path.display())))?;
-    let tmp = dir.join(format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id()));
+    let tmp = dir.join(format!(".{}.{}{TEMPORARY}", name.to_string_lossy(), std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(data)?;
         f.sync_all()?;
+        crash_point(name);
         std::fs::rename(&tmp, path)
     })();
     if let Err(e) = result {
@@ -56,5 +77,27 @@ pub fn check_not_an_input(output: &Path, inputs: &[&Path]) -> Result<()> {
             )));
         }
     }
+    Ok(())
+}
+
+/// Check, before any work, that `dir` is (or can be made) a writable folder: its nearest
+/// existing ancestor is a folder that takes a new file. Leaves nothing behind.
+pub fn check_writable_folder(dir: &Path) -> Result<()> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Error::invalid(format!("{} exists and is not a folder", dir.display())));
+    }
+    let mut ancestor = dir;
+    while !ancestor.exists() {
+        ancestor = match ancestor.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+    }
+    if !ancestor.is_dir() {
+        return Err(Error::invalid(format!("cannot make {}: {} is not a folder", dir.display(), ancestor.display())));
+    }
+    let probe = ancestor.join(format!(".autojoin-probe.{}{TEMPORARY}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| Error::io(ancestor, e))?;
+    let _ = std::fs::remove_file(&probe);
     Ok(())
 }

@@ -21,6 +21,7 @@ pub mod ops;
 pub mod perturb;
 pub mod plot;
 pub mod run;
+pub mod testhooks;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 use autojoin::bench;
 use autojoin::device::DeviceChoice;
@@ -72,7 +72,7 @@ enum Command {
         #[arg(long, conflicts_with = "op")]
         gallery: bool,
         /// Intensity in [0, 1.5] (the training range is [0, 1]).
-        #[arg(long, default_value_t = 0.5)]
+        #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
         intensity: f32,
         /// Seed of the noise.
         #[arg(long, default_value_t = 0)]
@@ -87,9 +87,13 @@ enum Command {
 struct TrainArgs {
     #[command(flatten)]
     config: autojoin::train::TrainConfig,
-    /// Continue the run in --out from its checkpoint (its saved settings; --epochs may extend it).
+    /// Continue the run in --out from its checkpoint, with its own settings (--epochs may extend
+    /// it; any other setting given must match the run's).
     #[arg(long)]
     resume: bool,
+    /// Replace the run --out holds (its model, checkpoint, log and reports are deleted).
+    #[arg(long, conflicts_with = "resume")]
+    force: bool,
     /// Skip the evaluation after training.
     #[arg(long)]
     no_eval: bool,
@@ -188,8 +192,10 @@ enum BenchCommand {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    match run(cli) {
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let given = given_train_settings(&matches);
+    match run(cli, &given) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
@@ -198,7 +204,19 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(cli: Cli) -> Result<()> {
+/// The `train` settings given on the command line (not defaults), by field name.
+fn given_train_settings(matches: &clap::ArgMatches) -> Vec<String> {
+    let Some(train) = matches.subcommand_matches("train") else {
+        return Vec::new();
+    };
+    train
+        .ids()
+        .filter(|id| train.value_source(id.as_str()) == Some(clap::parser::ValueSource::CommandLine))
+        .map(|id| id.as_str().to_string())
+        .collect()
+}
+
+fn run(cli: Cli, given: &[String]) -> Result<()> {
     match cli.command {
         Command::Info => info(cli.device),
         Command::Bench(BenchCommand::Kernels { json, no_cpu, tilings }) => {
@@ -211,7 +229,7 @@ fn run(cli: Cli) -> Result<()> {
             print(bench::perturb_report(cli.device, json, batch_size))
         }
         Command::Data(command) => data(command),
-        Command::Train(args) => train(cli.device, args),
+        Command::Train(args) => train(cli.device, args, given),
         Command::Eval { run, data, suite, limit, json, skip_bad } => {
             eval(cli.device, &run, data.as_deref(), &suite, limit, json.as_deref(), skip_bad)
         }
@@ -308,15 +326,13 @@ fn data(command: DataCommand) -> Result<()> {
     use autojoin::data::{self, synthetic};
     match command {
         DataCommand::Synth { out, count, seed, network_size } => {
-            if count == 0 {
-                return Err(Error::invalid("--count must be positive"));
-            }
-            let (w, h) =
-                if network_size { (autojoin::frame::WIDTH, autojoin::frame::HEIGHT) } else { synthetic::SULLYCHEN_SIZE };
+            let size = if network_size {
+                (autojoin::frame::WIDTH, autojoin::frame::HEIGHT)
+            } else {
+                synthetic::SULLYCHEN_SIZE
+            };
             let start = std::time::Instant::now();
-            let (pixels, labels) = synthetic::render_many(seed, count, w, h);
-            let frames: Vec<Vec<u8>> = pixels.chunks_exact(w * h * 3).map(<[u8]>::to_vec).collect();
-            data::write_sullychen(&out, &frames, w, h, &labels)?;
+            data::write_synthetic(&out, count, seed, size)?;
             eprintln!("wrote {count} frames to {} in {:.1} s", out.display(), start.elapsed().as_secs_f64());
         }
         DataCommand::Preview { data, out, count, skip_bad } => {
@@ -337,9 +353,6 @@ struct Bar {
 }
 
 impl autojoin::train::Progress for Bar {
-    fn wants_loss(&self) -> bool {
-        self.bar.is_some()
-    }
     fn epoch_start(&mut self, epoch: usize, steps: usize) {
         use std::io::IsTerminal;
         if std::io::stderr().is_terminal() {
@@ -381,9 +394,19 @@ impl autojoin::train::Progress for Bar {
     }
 }
 
-fn train(device: DeviceChoice, a: TrainArgs) -> Result<()> {
+fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
     use autojoin::train::{self as t, TrainConfig};
-    let config = if a.resume { TrainConfig::for_resume(&a.config.out, a.config.epochs)? } else { a.config };
+    if a.eval_limit == 0 && !a.no_eval {
+        return Err(Error::invalid("--eval-limit must be positive (or pass --no-eval)"));
+    }
+    let start = match (a.resume, a.force) {
+        (true, _) => t::Start::Resume,
+        (_, true) => t::Start::Replace,
+        _ => t::Start::New,
+    };
+    let given: Vec<&str> = given.iter().map(String::as_str).collect();
+    let config = if a.resume { TrainConfig::for_resume(&a.config, &given)? } else { a.config };
+    config.validate()?;
     eprintln!(
         "training {} on {} for {} epochs, batch {}, into {}",
         config.method.name(),
@@ -393,7 +416,7 @@ fn train(device: DeviceChoice, a: TrainArgs) -> Result<()> {
         config.out.display()
     );
     let outcome =
-        t::train(&config, None, device, a.resume, &mut Bar { bar: None, batch: config.batch_size, loss: None })?;
+        t::train(&config, None, device, start, &mut Bar { bar: None, batch: config.batch_size, loss: None })?;
     eprintln!(
         "trained on {}; best weights in {}",
         outcome.adapter,
@@ -416,6 +439,12 @@ fn eval(
 ) -> Result<()> {
     use autojoin::eval;
     let suites = eval::Suite::parse_list(suite)?;
+    if let Some(path) = json {
+        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        if !dir.is_dir() {
+            return Err(Error::invalid(format!("--json {}: the folder {} does not exist", path.display(), dir.display())));
+        }
+    }
     let mut shown = 0;
     let report = eval::evaluate(run, None, data, &suites, limit, device, skip_bad, &mut |k, n, name| {
         if k * 10 / n.max(1) != shown {

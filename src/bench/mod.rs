@@ -418,7 +418,7 @@ pub fn epochs(
             out: dir.join(method.name()),
             ..TrainConfig::default()
         };
-        let outcome = train::train(&config, Some(data.clone()), device, false, &mut Quiet)?;
+        let outcome = train::train(&config, Some(data.clone()), device, train::Start::Replace, &mut Quiet)?;
         let e = outcome.epochs.last().expect("two epochs ran");
         figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
     }

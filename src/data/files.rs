@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use super::{Dataset, LoadReport};
 use crate::error::{Error, Result};
-use crate::frame::{HEIGHT, WIDTH};
+use crate::frame::{HEIGHT, LEN, WIDTH};
 
 /// Steering ratio of the 2014 Honda Civic that recorded SullyChen's set: wheel / road-wheel.
 pub const STEERING_RATIO: f32 = 15.06;
@@ -112,23 +112,30 @@ pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> R
             Err(what) => fail(&mut report, Problem { file: index.to_path_buf(), line: i + 1, what })?,
         }
     }
-    let decoded = decode_all(&entries);
+    let (mut images, errors) = decode_all(&entries);
     let mut data = Dataset::default();
-    for (entry, result) in entries.iter().zip(decoded) {
-        match result {
-            Ok(pixels) => {
-                data.images.extend_from_slice(&pixels);
+    // Keep the frames that decoded, moving each down into place (the buffer is never copied).
+    let mut kept = 0;
+    for (i, (entry, error)) in entries.iter().zip(errors).enumerate() {
+        match error {
+            None => {
+                images.copy_within(i * LEN..(i + 1) * LEN, kept * LEN);
+                kept += 1;
                 data.labels.push(entry.angle / STEERING_RATIO);
                 data.names.push(entry.image.display().to_string());
             }
-            Err(what) => fail(&mut report, Problem { file: index.to_path_buf(), line: entry.line, what })?,
+            Some(what) => fail(&mut report, Problem { file: index.to_path_buf(), line: entry.line, what })?,
         }
     }
+    images.truncate(kept * LEN);
+    data.images = images;
     Ok((data, report))
 }
 
-/// Decode every entry's image on all cores, with a progress bar on a terminal.
-fn decode_all(entries: &[Entry]) -> Vec<std::result::Result<Vec<u8>, String>> {
+/// Decode every entry's image on all cores straight into one frame buffer (so loading needs
+/// little more than the frames' own size), with a progress bar on a terminal. Returns the
+/// buffer and, per entry, what went wrong if it did.
+fn decode_all(entries: &[Entry]) -> (Vec<u8>, Vec<Option<String>>) {
     let bar = indicatif::ProgressBar::new(entries.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("decoding {pos}/{len} frames {bar:40} eta {eta}")
@@ -139,45 +146,79 @@ fn decode_all(entries: &[Entry]) -> Vec<std::result::Result<Vec<u8>, String>> {
     }
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let per = entries.len().div_ceil(threads).max(1);
-    let mut results = Vec::with_capacity(entries.len());
+    let mut images = vec![0u8; entries.len() * LEN];
+    let mut errors = Vec::with_capacity(entries.len());
     std::thread::scope(|s| {
         let handles: Vec<_> = entries
             .chunks(per)
-            .map(|chunk| {
+            .zip(images.chunks_mut(per * LEN))
+            .map(|(chunk, slots)| {
                 let bar = bar.clone();
                 s.spawn(move || {
                     chunk
                         .iter()
-                        .map(|e| {
+                        .zip(slots.chunks_exact_mut(LEN))
+                        .map(|(e, slot)| {
                             bar.inc(1);
-                            decode(&e.image)
+                            decode(&e.image).map(|pixels| slot.copy_from_slice(&pixels)).err()
                         })
                         .collect::<Vec<_>>()
                 })
             })
             .collect();
         for h in handles {
-            results.extend(h.join().expect("decoding threads do not panic"));
+            errors.extend(h.join().expect("decoding threads do not panic"));
         }
     });
     bar.finish_and_clear();
-    results
+    (images, errors)
 }
 
-/// Write a SullyChen-format folder: `0.jpg`, `1.jpg`, ... and `data.txt` (`NAME.jpg ANGLE`,
-/// angles in steering-wheel degrees).
-pub fn write_sullychen(dir: &Path, frames: &[Vec<u8>], width: usize, height: usize, labels: &[f32]) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let mut index = String::new();
-    for (i, (frame, label)) in frames.iter().zip(labels).enumerate() {
-        let name = format!("{i}.jpg");
-        let path = dir.join(&name);
-        let mut data = Vec::new();
-        let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, 92);
-        image::ImageEncoder::write_image(encoder, frame, width as u32, height as u32, image::ExtendedColorType::Rgb8)
-            .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
-        crate::fsutil::write_atomic(&path, &data)?;
-        index += &format!("{name} {:.6}\n", label * STEERING_RATIO);
+/// The most frames `data synth` writes in one folder.
+pub const MAX_SYNTH_FRAMES: usize = 10_000_000;
+/// Frames rendered, encoded and written per chunk (peak memory does not grow with the count).
+const SYNTH_CHUNK: usize = 256;
+const JPEG_QUALITY: u8 = 92;
+
+/// Write a SullyChen-format folder of `count` synthetic frames of `width` x `height`: `0.jpg`,
+/// `1.jpg`, ... and `data.txt` (`NAME.jpg ANGLE`, angles in steering-wheel degrees), streamed to
+/// disk chunk by chunk. A folder that holds a data set already is refused.
+pub fn write_synthetic(dir: &Path, count: usize, seed: u64, (width, height): (usize, usize)) -> Result<()> {
+    if count == 0 || count > MAX_SYNTH_FRAMES {
+        return Err(Error::invalid(format!("--count {count}: write between 1 and {MAX_SYNTH_FRAMES} frames")));
     }
-    crate::fsutil::write_atomic(&dir.join("data.txt"), index.as_bytes())
+    let index_path = dir.join("data.txt");
+    if index_path.exists() {
+        return Err(Error::invalid(format!(
+            "{} holds a data set already ({}); write to a new folder",
+            dir.display(),
+            index_path.display()
+        )));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let bar = indicatif::ProgressBar::new(count as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("writing {pos}/{len} frames {bar:40} eta {eta}").expect("valid template"));
+    if count < 500 {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut index = String::new();
+    for first in (0..count).step_by(SYNTH_CHUNK) {
+        let n = SYNTH_CHUNK.min(count - first);
+        let (pixels, labels) = super::synthetic::render_range(seed, first, n, width, height);
+        for (k, (frame, label)) in pixels.chunks_exact(width * height * 3).zip(labels).enumerate() {
+            let name = format!("{}.jpg", first + k);
+            let path = dir.join(&name);
+            let mut data = Vec::new();
+            let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, JPEG_QUALITY);
+            image::ImageEncoder::write_image(encoder, frame, width as u32, height as u32, image::ExtendedColorType::Rgb8)
+                .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+            crate::fsutil::write_atomic(&path, &data)?;
+            index += &format!("{name} {:.6}\n", label * STEERING_RATIO);
+        }
+        bar.inc(n as u64);
+    }
+    bar.finish_and_clear();
+    // The index last: a folder without data.txt is not a data set, so an interrupted write is
+    // never mistaken for a whole one.
+    crate::fsutil::write_atomic(&index_path, index.as_bytes())
 }

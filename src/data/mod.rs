@@ -3,7 +3,7 @@
 //! statistics; and residency on the GPU.
 
 mod files;
-pub use files::write_sullychen;
+pub use files::{MAX_SYNTH_FRAMES, write_synthetic};
 pub mod resident;
 pub mod synthetic;
 
@@ -49,6 +49,16 @@ impl Source {
         Err(Error::invalid(format!(
             "{s:?} is not a data source: use synthetic, synthetic:COUNT, a folder holding data.txt, or a .csv index"
         )))
+    }
+
+    /// Check before any work that the source can be loaded: its index is readable, and a
+    /// synthetic set fits in memory.
+    pub fn check(&self) -> Result<()> {
+        match self {
+            Source::Synthetic { count, .. } => check_fits_in_memory(*count, &self.describe()),
+            Source::SullyChen(dir) => readable(&dir.join("data.txt")),
+            Source::Csv(path) => readable(path),
+        }
     }
 
     pub fn describe(&self) -> String {
@@ -109,11 +119,37 @@ impl LoadReport {
     }
 }
 
+fn readable(path: &Path) -> Result<()> {
+    std::fs::File::open(path).map(|_| ()).map_err(|e| Error::io(path, e))
+}
+
+/// Memory the system can still give, in bytes (Linux's MemAvailable; `None` elsewhere).
+fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    line.split_whitespace().nth(1)?.parse::<u64>().ok().map(|kb| kb * 1024)
+}
+
+/// Refuse `frames` frames that would not fit in the memory this machine has free.
+pub fn check_fits_in_memory(frames: usize, what: &str) -> Result<()> {
+    let needed = (frames as u64).saturating_mul(IMAGE_BYTES as u64);
+    match available_memory() {
+        Some(free) if needed > free => Err(Error::invalid(format!(
+            "{what} needs {:.1} GB for its frames; this machine has {:.1} GB free, enough for about {} frames",
+            needed as f64 / 1e9,
+            free as f64 / 1e9,
+            free / IMAGE_BYTES as u64
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// Load and preprocess a whole source. Bad entries stop loading with an error naming the file
 /// and line, unless `skip_bad`, when they are skipped and reported.
 pub fn load(source: &Source, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
     let (data, report) = match source {
         Source::Synthetic { count, seed } => {
+            check_fits_in_memory(*count, &source.describe())?;
             let (images, labels) = synthetic::render_many(*seed, *count, WIDTH, HEIGHT);
             let names = (0..*count).map(|i| format!("synthetic #{i}")).collect();
             (Dataset { images, labels, names }, LoadReport::default())

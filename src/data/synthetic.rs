@@ -219,6 +219,11 @@ pub fn render(seed: u64, index: u64, width: usize, height: usize) -> (Vec<u8>, f
 
 /// Render `count` frames on all cores.
 pub fn render_many(seed: u64, count: usize, width: usize, height: usize) -> (Vec<u8>, Vec<f32>) {
+    render_range(seed, 0, count, width, height)
+}
+
+/// Frames `first .. first + count` of the set `render_many` makes, on all cores.
+pub fn render_range(seed: u64, first: usize, count: usize, width: usize, height: usize) -> (Vec<u8>, Vec<f32>) {
     let frame = width * height * 3;
     let mut images = vec![0u8; count * frame];
     let mut labels = vec![0f32; count];
@@ -228,7 +233,7 @@ pub fn render_many(seed: u64, count: usize, width: usize, height: usize) -> (Vec
         for ((chunk, labels), t) in images.chunks_mut(per * frame).zip(labels.chunks_mut(per)).zip(0..) {
             s.spawn(move || {
                 for (i, (img, label)) in chunk.chunks_mut(frame).zip(labels.iter_mut()).enumerate() {
-                    let (pixels, l) = render(seed, (t * per + i) as u64, width, height);
+                    let (pixels, l) = render(seed, (first + t * per + i) as u64, width, height);
                     img.copy_from_slice(&pixels);
                     *label = l;
                 }

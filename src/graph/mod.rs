@@ -269,6 +269,7 @@ impl Built {
 mod tests {
     use super::*;
     use crate::ops::activation::Kind;
+    use crate::ops::elementwise::Elementwise;
     use crate::ops::loss::LossKind;
 
     /// A small graph with every layer kind, layers with and without bias, a fan-out (z feeds
@@ -331,5 +332,69 @@ mod tests {
         };
         check(built.buffers.params, &param_grads, "parameter gradient");
         check(built.value(x).buf, &input_grad, "input gradient");
+    }
+
+    /// A layer that keeps an extra buffer: ReLU that saves its output for the backward pass.
+    #[derive(Debug)]
+    struct SavedRelu;
+
+    impl Layer for SavedRelu {
+        fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
+            let n = cx.output_len();
+            vec![
+                crate::ops::activation::Activation::forward(Kind::Relu, cx.input(0), cx.output(), n),
+                Elementwise::scale(cx.output(), cx.extra(0), n, 1.0),
+            ]
+        }
+        fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+            let n = cx.output_len();
+            let saved = cx.extra(0);
+            dxs[0]
+                .map(|(dx, acc)| crate::ops::activation::Activation::backward(Kind::Relu, saved, dy, dx, n, acc))
+                .into_iter()
+                .collect()
+        }
+        fn params(&self) -> Vec<ParamId> {
+            Vec::new()
+        }
+        fn macs(&self, _: usize) -> Macs {
+            Macs::default()
+        }
+        fn extras(&self) -> Vec<Extra> {
+            vec![Extra { label: "saved relu output", len: 3 * 5, dtype: DType::F32 }]
+        }
+    }
+
+    /// Extra buffers reach the layer in both passes; a per-sample loss writes each sample's
+    /// share into its output tensor (their mean is the scalar loss); a bias-free layer has no
+    /// bias parameter.
+    #[test]
+    fn extra_buffers_and_per_sample_losses() {
+        let mut g = Graph::new(3);
+        let x = g.input("x", &[4]);
+        let target = g.input("target", &[5]);
+        let h = g.linear("fc", x, 5, Bias::No);
+        let h = g.push("saved_relu", SavedRelu, vec![h], vec![5]);
+        let loss = g.loss_per_sample("mse", LossKind::Mse, 2.0, h, target).unwrap();
+        assert_eq!(g.params.len(), 1, "fc.weight only");
+        let mut backend = Backend::cpu();
+        let built = g.build(&mut backend, 1).unwrap();
+        let xs: Vec<f32> = (0..12).map(|i| (i as f32 * 0.7).sin()).collect();
+        backend.write_f32(built.value(x).buf, 0, &xs).unwrap();
+        let mut ops = built.forward(Mode::Train, false);
+        ops.extend(built.backward());
+        backend.execute(&ops).unwrap();
+        let y = backend.read_f32(built.value(h).buf).unwrap();
+        let saved = backend.read_f32(built.extras[built.graph.nodes.len() - 2][0]).unwrap();
+        assert_eq!(y, saved, "the forward pass filled the extra buffer");
+        let per_sample = backend.read_f32(built.value(loss).buf).unwrap();
+        for (s, value) in per_sample.iter().enumerate() {
+            let expected = 2.0 * y[s * 5..(s + 1) * 5].iter().map(|v| v * v).sum::<f32>() / 5.0;
+            assert!((value - expected).abs() <= 1e-6 * expected.max(1.0), "sample {s}: {value} vs {expected}");
+        }
+        let total = backend.read_f32(built.buffers.losses).unwrap()[0];
+        let mean = per_sample.iter().sum::<f32>() / 3.0;
+        assert!((total - mean).abs() <= 1e-6 * mean.max(1.0), "{total} vs mean of samples {mean}");
+        assert!(backend.read_f32(built.buffers.grads).unwrap().iter().any(|&g| g != 0.0), "gradients flowed");
     }
 }

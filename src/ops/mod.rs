@@ -500,9 +500,10 @@ mod tests {
         for kernel in all_kernels() {
             let name = format!("{}::{}", kernel.name, kernel.entry);
             let module = naga::front::wgsl::parse_str(&kernel.source()).unwrap();
-            let info = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-                .validate(&module)
-                .unwrap();
+            let info =
+                naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+                    .validate(&module)
+                    .unwrap();
             let mut layouter = naga::proc::Layouter::default();
             layouter.update(module.to_ctx()).unwrap();
             let entry = module.entry_points.iter().position(|e| e.name == kernel.entry).unwrap_or_else(|| {
@@ -522,14 +523,17 @@ mod tests {
                 declared[slot] = Some((var.space, size, var.name.clone()));
             }
             for (slot, (access, wgsl)) in kernel.bindings.iter().zip(&declared).enumerate() {
-                let (space, size, var) = wgsl.clone().unwrap_or_else(|| panic!("{name}: binding {slot} is not declared"));
+                let (space, size, var) =
+                    wgsl.clone().unwrap_or_else(|| panic!("{name}: binding {slot} is not declared"));
                 let matches = match (access, space) {
                     (Access::Uniform(bytes), AddressSpace::Uniform) => {
                         assert_eq!(*bytes, size, "{name}: uniform {var:?} is {size} bytes in WGSL, {bytes} in Rust");
                         true
                     }
                     (Access::Read, AddressSpace::Storage { access }) => !access.contains(naga::StorageAccess::STORE),
-                    (Access::ReadWrite, AddressSpace::Storage { access }) => access.contains(naga::StorageAccess::STORE),
+                    (Access::ReadWrite, AddressSpace::Storage { access }) => {
+                        access.contains(naga::StorageAccess::STORE)
+                    }
                     _ => false,
                 };
                 assert!(matches, "{name}: binding {slot} ({var:?}) is {space:?} in WGSL, {access:?} in Rust");

@@ -20,6 +20,12 @@ pub const CONFIG: &str = "config.json";
 pub const LOG: &str = "log.csv";
 pub const MODEL: &str = "model.safetensors";
 pub const CHECKPOINT: &str = "checkpoint.safetensors";
+/// Held by the one process that writes the run; holds its pid.
+pub const LOCK: &str = "lock";
+/// Files a finished or interrupted run leaves (a folder holding any of them holds a run).
+pub const RUN_FILES: [&str; 4] = [CONFIG, LOG, MODEL, CHECKPOINT];
+/// What evaluation adds.
+pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 
 /// The settings every reader of a run needs (evaluation, prediction), as `config.json` holds
 /// them beside the trainer's own.
@@ -49,6 +55,68 @@ impl RunDir {
 
     pub fn create(&self) -> Result<()> {
         std::fs::create_dir_all(&self.path).map_err(|e| crate::Error::io(&self.path, e))
+    }
+
+    /// Whether the folder holds (part of) a run.
+    pub fn holds_run(&self) -> bool {
+        RUN_FILES.iter().any(|f| self.file(f).exists())
+    }
+
+    /// Remove a run's files (and its reports), for `--force`.
+    pub fn clear(&self) -> Result<()> {
+        for f in RUN_FILES.iter().chain(&REPORT_FILES) {
+            let path = self.file(f);
+            if path.exists() {
+                std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Remove temporary files an interrupted write left (the caller holds the lock, so no other
+    /// process is writing them).
+    pub fn remove_stale_temporaries(&self) -> Result<usize> {
+        let mut removed = 0;
+        let entries = std::fs::read_dir(&self.path).map_err(|e| crate::Error::io(&self.path, e))?;
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if fsutil::is_temporary(&name) {
+                std::fs::remove_file(entry.path()).map_err(|e| crate::Error::io(entry.path(), e))?;
+                removed += 1;
+            }
+        }
+        Ok(removed)
+    }
+
+    /// Take the folder's lock: one writer at a time. A lock left by a process that no longer
+    /// runs is taken over.
+    pub fn lock(&self) -> Result<Lock> {
+        let path = self.file(LOCK);
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    writeln!(f, "{}", std::process::id()).map_err(|e| crate::Error::io(&path, e))?;
+                    return Ok(Lock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let owner = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
+                    match owner {
+                        Some(pid) if process_alive(pid) => {
+                            return Err(crate::Error::invalid(format!(
+                                "{} is in use by process {pid} (its lock is {}); wait for it or stop it",
+                                self.path.display(),
+                                path.display()
+                            )));
+                        }
+                        // Stale (its owner is gone) or torn: take it over.
+                        _ => std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?,
+                    }
+                }
+                Err(e) => return Err(crate::Error::io(&path, e)),
+            }
+        }
+        Err(crate::Error::invalid(format!("{}: another process keeps taking the lock", path.display())))
     }
 
     pub fn write_config(&self, config: &impl Serialize) -> Result<()> {
@@ -106,4 +174,22 @@ impl RunDir {
         }
         meta.ok_or_else(|| bad("no loop state".into()))
     }
+}
+
+/// The lock of a run folder; released when dropped.
+#[derive(Debug)]
+pub struct Lock {
+    path: PathBuf,
+}
+
+impl Drop for Lock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Whether process `pid` runs (Linux: it has a /proc entry; elsewhere a lock is never stale).
+fn process_alive(pid: u32) -> bool {
+    let proc = std::path::Path::new("/proc");
+    !proc.is_dir() || proc.join(pid.to_string()).exists()
 }

@@ -27,21 +27,21 @@ pub struct TrainConfig {
     pub data: String,
     #[arg(long, default_value = "autojoin")]
     pub method: Method,
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, allow_negative_numbers = true)]
     pub epochs: usize,
     /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit
     /// a short run (about 10 minutes on lavapipe).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, default_value_t = 32, allow_negative_numbers = true)]
     pub batch_size: usize,
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, allow_negative_numbers = true)]
     pub lr: f32,
     /// Weight of the reconstruction (MSE) loss.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub lambda1: f32,
     /// Weight of the regression (L1) loss.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     pub lambda2: f32,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     /// Run folder.
     #[arg(long, default_value = "runs/latest")]
@@ -53,10 +53,10 @@ pub struct TrainConfig {
     #[arg(long, value_delimiter = ',')]
     pub ops: Vec<String>,
     /// Intensities are uniform in [intensity-min, c), c the curriculum level.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub intensity_min: f32,
     /// Fix the upper intensity bound instead of following the curriculum.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub intensity_max: Option<f32>,
     /// Ablation: ops at random instead of every block of 15 images holding each op once.
     #[arg(long)]
@@ -75,11 +75,61 @@ impl Default for TrainConfig {
     }
 }
 
+/// Settings `--resume` may change (every other one is the run's own).
+pub const RESUMABLE_SETTINGS: [&str; 2] = ["epochs", "out"];
+
+/// A setting as a user would type it (f32 settings without f64 noise).
+fn setting_text(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::Number(n) if !n.is_u64() && !n.is_i64() => format!("{}", n.as_f64().unwrap_or(f64::NAN) as f32),
+        serde_json::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// How [`train`] treats the run folder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Start {
+    /// A new run: the folder must not hold one.
+    New,
+    /// Continue the run in the folder from its checkpoint.
+    Resume,
+    /// Replace the run the folder holds (`--force`).
+    Replace,
+}
+
 impl TrainConfig {
-    /// The settings of the run in `out`, with `epochs` (the one setting a resume may change).
-    pub fn for_resume(out: &std::path::Path, epochs: usize) -> Result<TrainConfig> {
-        let saved: TrainConfig = RunDir::new(out).read_config()?;
-        Ok(TrainConfig { epochs, out: out.to_path_buf(), ..saved })
+    /// The run in `requested.out` to continue: its saved settings, with `requested.epochs`. The
+    /// caller names the settings it set explicitly in `given` (by field name); any that differs
+    /// from the run's own is refused, each one named.
+    pub fn for_resume(requested: &TrainConfig, given: &[&str]) -> Result<TrainConfig> {
+        let run = RunDir::new(&requested.out);
+        if !run.file(crate::run::CHECKPOINT).exists() {
+            return Err(Error::invalid(format!(
+                "{} holds no checkpoint to resume; train without --resume to start a run there",
+                requested.out.display()
+            )));
+        }
+        let saved: TrainConfig = run.read_config()?;
+        let (want, have) = (serde_json::to_value(requested), serde_json::to_value(&saved));
+        let (want, have) = (want.map_err(|e| Error::invalid(e.to_string()))?, have.map_err(|e| Error::invalid(e.to_string()))?);
+        let conflicts: Vec<String> = given
+            .iter()
+            .filter(|k| !RESUMABLE_SETTINGS.contains(k) && want.get(**k) != have.get(**k))
+            .map(|k| {
+                let flag = k.replace('_', "-");
+                format!("--{flag} {} (the run has {})", setting_text(&want[*k]), setting_text(&have[*k]))
+            })
+            .collect();
+        if !conflicts.is_empty() {
+            return Err(Error::invalid(format!(
+                "--resume continues {} with its own settings; these differ: {}. Drop them, or start a new run \
+                 elsewhere (or replace this one with --force)",
+                requested.out.display(),
+                conflicts.join(", ")
+            )));
+        }
+        Ok(TrainConfig { epochs: requested.epochs, out: requested.out.clone(), ..saved })
     }
 
     fn schedule(&self) -> Result<Schedule> {
@@ -102,22 +152,46 @@ impl TrainConfig {
         Ok(s)
     }
 
+    /// Every setting checked before any work starts (the CLI and an embedding program get the
+    /// same errors): ranges, the data source (readable, and within memory), the output folder.
     pub fn validate(&self) -> Result<()> {
         if self.epochs == 0 || self.batch_size == 0 {
             return Err(Error::invalid("--epochs and --batch-size must be positive"));
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return Err(Error::invalid(format!("--lr {} must be a positive number", self.lr)));
+            return Err(Error::invalid(format!("--lr {} must be a positive, finite number", self.lr)));
+        }
+        for (flag, v) in [("--lambda1", self.lambda1), ("--lambda2", self.lambda2)] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::invalid(format!("{flag} {v} must be a finite number >= 0")));
+            }
         }
         let (lo, hi) = (INTENSITY_RANGE.start(), INTENSITY_RANGE.end());
-        if !(0.0..=1.0).contains(&self.intensity_min)
-            || self.intensity_max.is_some_and(|m| !INTENSITY_RANGE.contains(&m))
-        {
-            return Err(Error::invalid(format!(
-                "--intensity-min must lie in [0, 1] and --intensity-max in [{lo}, {hi}]"
-            )));
+        if !(0.0..=1.0).contains(&self.intensity_min) {
+            return Err(Error::invalid(format!("--intensity-min {} must lie in [0, 1]", self.intensity_min)));
         }
-        self.schedule().map(|_| ())
+        if let Some(max) = self.intensity_max {
+            if !INTENSITY_RANGE.contains(&max) {
+                return Err(Error::invalid(format!("--intensity-max {max} must lie in [{lo}, {hi}]")));
+            }
+            if max < self.intensity_min {
+                return Err(Error::invalid(format!(
+                    "--intensity-min {} exceeds --intensity-max {max}",
+                    self.intensity_min
+                )));
+            }
+        }
+        self.schedule()?;
+        crate::fsutil::check_writable_folder(&self.out)
+    }
+
+    /// The setting most likely behind a loss that became non-finite.
+    fn likely_culprit(&self) -> String {
+        if self.lambda1 > 100.0 || self.lambda2 > 100.0 {
+            format!("--lambda1 {} / --lambda2 {} are large; try smaller weights", self.lambda1, self.lambda2)
+        } else {
+            format!("try a lower --lr (it is {})", self.lr)
+        }
     }
 }
 
@@ -177,7 +251,8 @@ pub fn curriculum(c: f32, best: f32, validation: f32) -> (f32, f32, bool) {
     if validation < best { ((((c + 0.1) * 10.0).round() / 10.0).min(1.0), validation, true) } else { (c, best, false) }
 }
 
-/// Steps between running-loss readbacks for a live progress bar.
+/// Steps between running-loss readbacks (a small sync): for the progress bar, and to stop at the
+/// first non-finite loss.
 const LOSS_EVERY: usize = 10;
 
 /// What a finished run reports.
@@ -189,10 +264,6 @@ pub struct TrainOutcome {
 
 /// Where training reports progress: a bar on a terminal, plain lines otherwise.
 pub trait Progress {
-    /// Whether to read the running loss back every few steps (a small sync; for a live bar).
-    fn wants_loss(&self) -> bool {
-        false
-    }
     fn epoch_start(&mut self, _epoch: usize, _steps: usize) {}
     fn step(&mut self, _done: usize, _c: f32, _loss: Option<f32>) {}
     fn epoch_end(&mut self, _log: &EpochLog) {}
@@ -241,29 +312,45 @@ fn total(losses: &[(String, f32)]) -> f32 {
 }
 
 /// Train as `config` says, on `data` if given (an embedding program's own frames) or else on
-/// `config.data`. With `resume`, continue the run in `config.out` exactly where its checkpoint
-/// left it.
+/// `config.data`. With [`Start::Resume`], continue the run in `config.out` exactly where its
+/// checkpoint left it. Every setting is checked before any work; a start that fails leaves the
+/// folder as it was found; a failure later leaves the last checkpoint, and says so.
 pub fn train(
     config: &TrainConfig,
     data: Option<Dataset>,
     device: DeviceChoice,
-    resume: bool,
+    start: Start,
     progress: &mut dyn Progress,
 ) -> Result<TrainOutcome> {
     config.validate()?;
-    let recipe = config.method.recipe();
     let run = RunDir::new(&config.out);
-    run.create()?;
+    match start {
+        Start::New if run.holds_run() => {
+            return Err(Error::invalid(format!(
+                "{} holds a run already; --resume continues it, --force replaces it",
+                config.out.display()
+            )));
+        }
+        Start::Resume if !run.file(crate::run::CHECKPOINT).exists() => {
+            return Err(Error::invalid(format!("{} holds no checkpoint to resume", config.out.display())));
+        }
+        _ => {}
+    }
     let data = match data {
         Some(d) => d,
         None => {
-            let (d, report) = data::load(&Source::parse(&config.data)?, config.skip_bad)?;
+            let source = Source::parse(&config.data)?;
+            source.check()?;
+            let (d, report) = data::load(&source, config.skip_bad)?;
             if let Some(s) = report.summary() {
                 eprintln!("warning: {s}");
             }
             d
         }
     };
+    if let Some(i) = data.labels.iter().position(|l| !l.is_finite()) {
+        return Err(Error::invalid(format!("frame {} ({}) has the label {}", i, data.names[i], data.labels[i])));
+    }
     let splits = Splits::new(data.len(), config.seed);
     let b = config.batch_size;
     let steps = splits.train.len() / b;
@@ -274,6 +361,50 @@ pub fn train(
         )));
     }
     let backend = device.open()?;
+
+    let created = !run.path.exists();
+    run.create()?;
+    let lock = match run.lock() {
+        Ok(lock) => lock,
+        Err(e) => {
+            if created {
+                let _ = std::fs::remove_dir(&run.path);
+            }
+            return Err(e);
+        }
+    };
+    let mut saved_any = false;
+    let result = run_training(config, &run, data, splits, backend, start, progress, &mut saved_any);
+    if result.is_err() && !saved_any && start != Start::Resume {
+        // A start that failed before its first checkpoint leaves nothing behind.
+        let _ = run.clear();
+        drop(lock);
+        if created {
+            let _ = std::fs::remove_dir_all(&run.path);
+        }
+    }
+    result
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_training(
+    config: &TrainConfig,
+    run: &RunDir,
+    data: Dataset,
+    splits: Splits,
+    backend: crate::ops::Backend,
+    start: Start,
+    progress: &mut dyn Progress,
+    saved_any: &mut bool,
+) -> Result<TrainOutcome> {
+    run.remove_stale_temporaries()?;
+    if start == Start::Replace && run.holds_run() {
+        eprintln!("warning: --force: replacing the run in {}", run.path.display());
+        run.clear()?;
+    }
+    let recipe = config.method.recipe();
+    let b = config.batch_size;
+    let steps = splits.train.len() / b;
     let adapter = backend.name();
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
     let mut session = Session::new(backend, recipe.network(config, b)?, config.seed, adam)?;
@@ -283,8 +414,8 @@ pub fn train(
     session.compile(EVALUATE, &evaluate)?;
 
     let mut state = LoopState { epochs_done: 0, adam_step: 0, c: 0.0, best: f32::INFINITY, log: String::new() };
-    if resume {
-        state = LoopState::from_metadata(&run.load_checkpoint(&mut session)?, &run)?;
+    if start == Start::Resume {
+        state = LoopState::from_metadata(&run.load_checkpoint(&mut session)?, run)?;
         session.step = state.adam_step;
     }
     let frames = HashMap::from([
@@ -298,20 +429,36 @@ pub fn train(
     let validation = padded_batches(&splits.validation, b);
     let mut logs = Vec::new();
     for epoch in state.epochs_done..config.epochs {
+        let stopped = |what: String, state: &LoopState| {
+            Error::invalid(format!("training stopped in epoch {epoch}: {what}. {}", kept_on_disk(run, state)))
+        };
         let start = Instant::now();
         progress.epoch_start(epoch, steps);
         schedule.hi = config.intensity_max.unwrap_or(state.c).max(schedule.lo);
         let order = shuffled(&splits.train, config.seed, epoch);
         session.reset_losses()?;
+        let mut checked = 0;
         for step in 0..steps {
             let words = schedule.words(epoch as u32, step as u32, b as u32);
-            recipe.step(&mut session, &input, &order[step * b..(step + 1) * b], &words)?;
-            let loss = if progress.wants_loss() && (step + 1) % LOSS_EVERY == 0 {
-                Some(total(&mean_losses(&session, step + 1)?))
+            let stepped = crate::testhooks::step_fault(epoch, step)
+                .and_then(|_| recipe.step(&mut session, &input, &order[step * b..(step + 1) * b], &words));
+            stepped.map_err(|e| stopped(format!("step {step}: {e}"), &state))?;
+            // The running losses, every few steps and at the end: for the progress bar, and to
+            // stop at the first non-finite one.
+            if (step + 1) % LOSS_EVERY == 0 || step + 1 == steps {
+                let losses = mean_losses(&session, step + 1).map_err(|e| stopped(e.to_string(), &state))?;
+                if let Some((name, v)) = losses.iter().find(|(_, v)| !v.is_finite()) {
+                    let what = format!(
+                        "the {name} loss became {v} between steps {checked} and {step} of {steps}; {}",
+                        config.likely_culprit()
+                    );
+                    return Err(stopped(what, &state));
+                }
+                checked = step + 1;
+                progress.step(step + 1, schedule.hi, Some(total(&losses)));
             } else {
-                None
-            };
-            progress.step(step + 1, schedule.hi, loss);
+                progress.step(step + 1, schedule.hi, None);
+            }
         }
         let train_losses = mean_losses(&session, steps)?;
         let train_total = total(&train_losses);
@@ -322,12 +469,8 @@ pub fn train(
             session.evaluate()?;
         }
         let val = total(&mean_losses(&session, validation.len())?);
-        if !train_total.is_finite() || !val.is_finite() {
-            return Err(Error::invalid(format!(
-                "the loss became {train_total} at epoch {epoch} (validation {val}); training stopped. The last good \
-                 checkpoint is kept in {}. Try a lower --lr.",
-                run.path.display()
-            )));
+        if !val.is_finite() {
+            return Err(stopped(format!("the validation loss became {val}; {}", config.likely_culprit()), &state));
         }
         let (c_next, best, new_best) = curriculum(state.c, state.best, val);
         if new_best {
@@ -348,18 +491,35 @@ pub fn train(
             state.log = log.header();
         }
         state.log += &log.csv();
-        run.write_log(&state.log)?;
         if recipe.uses_curriculum() {
             state.c = c_next;
         }
         state.best = best;
         state.epochs_done = epoch + 1;
         state.adam_step = session.step;
+        // The checkpoint first, then the log row that refers to it: after a crash between the
+        // two the log lags the checkpoint (which holds the log too) and never leads it.
         run.save_checkpoint(&session, state.to_metadata())?;
+        *saved_any = true;
+        run.write_log(&state.log)?;
         progress.epoch_end(&log);
         logs.push(log);
     }
-    Ok(TrainOutcome { run_dir: run.path, epochs: logs, adapter })
+    Ok(TrainOutcome { run_dir: run.path.clone(), epochs: logs, adapter })
+}
+
+/// What a stopped run leaves, as it is on disk.
+fn kept_on_disk(run: &RunDir, state: &LoopState) -> String {
+    if run.file(crate::run::CHECKPOINT).exists() {
+        format!(
+            "Kept in {}: the checkpoint after epoch {} (--resume continues from it) and the best weights in {}",
+            run.path.display(),
+            state.epochs_done.saturating_sub(1),
+            crate::run::MODEL
+        )
+    } else {
+        "No epoch had finished, so nothing was kept".to_string()
+    }
 }
 
 /// The training indices in epoch `epoch`'s order (deterministic from the seed).
