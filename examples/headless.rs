@@ -16,7 +16,7 @@ fn main() -> autojoin::Result<()> {
         out: std::env::temp_dir().join("autojoin-headless"),
         ..TrainConfig::default()
     };
-    let outcome = train::train(&config, None, DeviceChoice::Auto, false, &mut Quiet)?;
+    let outcome = train::train(&config, None, DeviceChoice::Auto, train::Start::Replace, &mut Quiet)?;
     for e in &outcome.epochs {
         println!("epoch {}: validation loss {:.4}, c {:.1}", e.epoch, e.validation, e.c);
     }

@@ -415,8 +415,7 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         config.batch_size,
         config.out.display()
     );
-    let outcome =
-        t::train(&config, None, device, start, &mut Bar { bar: None, batch: config.batch_size, loss: None })?;
+    let outcome = t::train(&config, None, device, start, &mut Bar { bar: None, batch: config.batch_size, loss: None })?;
     eprintln!(
         "trained on {}; best weights in {}",
         outcome.adapter,
@@ -442,7 +441,11 @@ fn eval(
     if let Some(path) = json {
         let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
         if !dir.is_dir() {
-            return Err(Error::invalid(format!("--json {}: the folder {} does not exist", path.display(), dir.display())));
+            return Err(Error::invalid(format!(
+                "--json {}: the folder {} does not exist",
+                path.display(),
+                dir.display()
+            )));
         }
     }
     let mut shown = 0;

@@ -9,7 +9,7 @@ use autojoin::eval::{self, Suite};
 use autojoin::input::InputStage;
 use autojoin::nn::Session;
 use autojoin::perturb::Schedule;
-use autojoin::train::{self, METHODS, Method, Quiet, TrainConfig};
+use autojoin::train::{self, METHODS, Method, Quiet, Start, TrainConfig};
 
 fn run_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("autojoin-train-{name}-{}", std::process::id()));
@@ -40,10 +40,13 @@ fn tiny_data() -> data::Dataset {
 #[test]
 fn resuming_continues_exactly() {
     let (a, b) = (run_dir("straight"), run_dir("resumed"));
-    train::train(&tiny(method("autojoin"), 2, &a), Some(tiny_data()), DeviceChoice::Gpu, false, &mut Quiet).unwrap();
-    train::train(&tiny(method("autojoin"), 1, &b), Some(tiny_data()), DeviceChoice::Gpu, false, &mut Quiet).unwrap();
+    train::train(&tiny(method("autojoin"), 2, &a), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet)
+        .unwrap();
+    train::train(&tiny(method("autojoin"), 1, &b), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet)
+        .unwrap();
     let resumed =
-        train::train(&tiny(method("autojoin"), 2, &b), Some(tiny_data()), DeviceChoice::Gpu, true, &mut Quiet).unwrap();
+        train::train(&tiny(method("autojoin"), 2, &b), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet)
+            .unwrap();
     assert_eq!(resumed.epochs.len(), 1, "only the missing epoch runs");
     let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
     assert!(model(&a) == model(&b), "the best weights differ between the straight and the resumed run");
@@ -76,29 +79,24 @@ fn resuming_continues_exactly() {
 }
 
 #[test]
-fn a_nan_loss_stops_training_with_a_clear_message_and_keeps_no_torn_files() {
-    let out = run_dir("nan");
+fn non_finite_labels_are_refused_before_training_starts() {
+    let out = run_dir("nan-labels");
     let mut data = tiny_data();
-    data.labels.iter_mut().for_each(|l| *l = f32::NAN);
-    let err = train::train(&tiny(method("standard"), 2, &out), Some(data), DeviceChoice::Gpu, false, &mut Quiet)
+    data.labels[3] = f32::NAN;
+    let err = train::train(&tiny(method("standard"), 2, &out), Some(data), DeviceChoice::Gpu, Start::New, &mut Quiet)
         .err()
-        .expect("must stop");
+        .expect("must refuse");
     let msg = err.to_string();
-    assert!(msg.contains("became NaN") && msg.contains("--lr"), "{msg}");
-    let leftovers: Vec<_> = std::fs::read_dir(&out)
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().ends_with(".tmp"))
-        .collect();
-    assert!(leftovers.is_empty(), "temporary files left: {leftovers:?}");
-    std::fs::remove_dir_all(out).unwrap();
+    assert!(msg.contains("frame 3") && msg.contains("NaN"), "{msg}");
+    assert!(!out.exists(), "nothing was started, so nothing is left");
 }
 
 #[test]
 fn train_then_evaluate_end_to_end() {
     let out = run_dir("e2e");
     let outcome =
-        train::train(&tiny(method("fsri"), 1, &out), Some(tiny_data()), DeviceChoice::Gpu, false, &mut Quiet).unwrap();
+        train::train(&tiny(method("fsri"), 1, &out), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet)
+            .unwrap();
     assert_eq!(outcome.epochs.len(), 1);
     for f in ["config.json", "log.csv", "model.safetensors", "checkpoint.safetensors"] {
         assert!(out.join(f).exists(), "{f}");

@@ -33,10 +33,27 @@ impl fmt::Display for Problem {
     }
 }
 
-struct Entry {
-    line: usize,
-    image: PathBuf,
-    angle: f32,
+/// One line of an index: its number, the image it names and the angle (wheel degrees).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    pub line: usize,
+    pub image: PathBuf,
+    pub angle: f32,
+}
+
+/// The entries of an index file's text, and each line that is not one as a problem naming
+/// `index:line`. Image paths are relative to `dir`.
+pub fn parse_index(text: &str, format: Format, index: &Path, dir: &Path) -> (Vec<Entry>, Vec<Problem>) {
+    let mut entries = Vec::new();
+    let mut problems = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        match parse_line(format, line, i == 0, dir) {
+            Ok(Some((image, angle))) => entries.push(Entry { line: i + 1, image, angle }),
+            Ok(None) => {}
+            Err(what) => problems.push(Problem { file: index.to_path_buf(), line: i + 1, what }),
+        }
+    }
+    (entries, problems)
 }
 
 fn parse_angle(text: &str) -> std::result::Result<f32, String> {
@@ -73,6 +90,9 @@ fn parse_line(
             (path.trim().trim_matches('"'), angle)
         }
     };
+    if name.is_empty() {
+        return Err("no image name".into());
+    }
     Ok(Some((dir.join(name), parse_angle(angle)?)))
 }
 
@@ -95,7 +115,6 @@ fn decode(path: &Path) -> std::result::Result<Vec<u8>, String> {
 
 pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
     let text = std::fs::read_to_string(index).map_err(|e| Error::io(index, e))?;
-    let mut entries = Vec::new();
     let mut report = LoadReport::default();
     let fail = |report: &mut LoadReport, problem: Problem| -> Result<()> {
         if skip_bad {
@@ -105,12 +124,9 @@ pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> R
             Err(Error::invalid(format!("{problem} (use --skip-bad to skip bad entries)")))
         }
     };
-    for (i, line) in text.lines().enumerate() {
-        match parse_line(format, line, i == 0, dir) {
-            Ok(Some((image, angle))) => entries.push(Entry { line: i + 1, image, angle }),
-            Ok(None) => {}
-            Err(what) => fail(&mut report, Problem { file: index.to_path_buf(), line: i + 1, what })?,
-        }
+    let (entries, problems) = parse_index(&text, format, index, dir);
+    for problem in problems {
+        fail(&mut report, problem)?;
     }
     let (mut images, errors) = decode_all(&entries);
     let mut data = Dataset::default();
@@ -197,7 +213,10 @@ pub fn write_synthetic(dir: &Path, count: usize, seed: u64, (width, height): (us
     }
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let bar = indicatif::ProgressBar::new(count as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("writing {pos}/{len} frames {bar:40} eta {eta}").expect("valid template"));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("writing {pos}/{len} frames {bar:40} eta {eta}")
+            .expect("valid template"),
+    );
     if count < 500 {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
@@ -210,8 +229,14 @@ pub fn write_synthetic(dir: &Path, count: usize, seed: u64, (width, height): (us
             let path = dir.join(&name);
             let mut data = Vec::new();
             let encoder = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut data, JPEG_QUALITY);
-            image::ImageEncoder::write_image(encoder, frame, width as u32, height as u32, image::ExtendedColorType::Rgb8)
-                .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+            image::ImageEncoder::write_image(
+                encoder,
+                frame,
+                width as u32,
+                height as u32,
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
             crate::fsutil::write_atomic(&path, &data)?;
             index += &format!("{name} {:.6}\n", label * STEERING_RATIO);
         }

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use crate::frame::{HEIGHT, LEN as IMAGE_BYTES, WIDTH};
 
-pub use files::{Problem, STEERING_RATIO};
+pub use files::{Entry, Format, Problem, STEERING_RATIO, parse_index};
 
 /// Frames in the default synthetic set.
 pub const DEFAULT_SYNTHETIC: usize = 3000;

@@ -81,7 +81,9 @@ pub const RESUMABLE_SETTINGS: [&str; 2] = ["epochs", "out"];
 /// A setting as a user would type it (f32 settings without f64 noise).
 fn setting_text(v: &serde_json::Value) -> String {
     match v {
-        serde_json::Value::Number(n) if !n.is_u64() && !n.is_i64() => format!("{}", n.as_f64().unwrap_or(f64::NAN) as f32),
+        serde_json::Value::Number(n) if !n.is_u64() && !n.is_i64() => {
+            format!("{}", n.as_f64().unwrap_or(f64::NAN) as f32)
+        }
         serde_json::Value::String(s) => s.clone(),
         other => other.to_string(),
     }
@@ -112,7 +114,8 @@ impl TrainConfig {
         }
         let saved: TrainConfig = run.read_config()?;
         let (want, have) = (serde_json::to_value(requested), serde_json::to_value(&saved));
-        let (want, have) = (want.map_err(|e| Error::invalid(e.to_string()))?, have.map_err(|e| Error::invalid(e.to_string()))?);
+        let (want, have) =
+            (want.map_err(|e| Error::invalid(e.to_string()))?, have.map_err(|e| Error::invalid(e.to_string()))?);
         let conflicts: Vec<String> = given
             .iter()
             .filter(|k| !RESUMABLE_SETTINGS.contains(k) && want.get(**k) != have.get(**k))
