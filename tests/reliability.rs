@@ -110,6 +110,13 @@ fn one_process_at_a_time_writes_a_run_folder_and_stale_locks_are_recovered() {
     let r = train(&out, &["--epochs", "1"], &[]);
     assert!(r.status.success(), "{}", text(&r));
     assert!(!out.join("lock").exists(), "the lock is released");
+    // A killed owner that is not reaped yet (a zombie) is gone too.
+    let mut zombie = Command::new("true").spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    std::fs::write(out.join("lock"), format!("{}\n", zombie.id())).unwrap();
+    let r = train(&out, &["--epochs", "2", "--resume"], &[]);
+    assert!(r.status.success(), "{}", text(&r));
+    zombie.wait().unwrap();
     std::fs::remove_dir_all(&out).unwrap();
 }
 

@@ -118,6 +118,13 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
             sink.lock().unwrap().push(e.to_string());
         }));
+        // A lost device (driver reset, GPU removed) surfaces at the next check as an error.
+        let lost = uncaptured.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            if reason != wgpu::DeviceLostReason::Destroyed {
+                lost.lock().unwrap().push(format!("the GPU device was lost ({reason:?}): {message}"));
+            }
+        });
         Ok(Gpu {
             summary,
             device,

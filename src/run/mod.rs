@@ -188,8 +188,19 @@ impl Drop for Lock {
     }
 }
 
-/// Whether process `pid` runs (Linux: it has a /proc entry; elsewhere a lock is never stale).
+/// Whether process `pid` runs (Linux: it has a /proc entry and is no zombie, as a killed
+/// process is until its parent reaps it; elsewhere a lock is never taken as stale).
 fn process_alive(pid: u32) -> bool {
     let proc = std::path::Path::new("/proc");
-    !proc.is_dir() || proc.join(pid.to_string()).exists()
+    if !proc.is_dir() {
+        return true;
+    }
+    match std::fs::read_to_string(proc.join(pid.to_string()).join("stat")) {
+        // `pid (name) state ...`: the state follows the last parenthesis.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.trim_start().chars().next())
+            .is_some_and(|s| s != 'Z' && s != 'X'),
+        Err(_) => false,
+    }
 }

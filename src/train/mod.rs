@@ -193,7 +193,7 @@ impl TrainConfig {
         if self.lambda1 > 100.0 || self.lambda2 > 100.0 {
             format!("--lambda1 {} / --lambda2 {} are large; try smaller weights", self.lambda1, self.lambda2)
         } else {
-            format!("try a lower --lr (it is {})", self.lr)
+            format!("try a lower --lr (it is {:e})", self.lr)
         }
     }
 }

@@ -1,4 +1,8 @@
-//! Conv2d, PyTorch's `nn.Conv2d` with per-side padding: weight `[co, ci, kh, kw]`, optional bias.
+//! Conv2d and ConvTranspose2d, PyTorch's `nn.Conv2d` (per-side padding; weight
+//! `[co, ci, kh, kw]`) and `nn.ConvTranspose2d` (weight `[ci, co, kh, kw]`), each with an
+//! optional bias. One kind: a transposed convolution is stored as the convolution it reverses
+//! (see `ops::conv`), so its forward pass is that convolution's input gradient and its input
+//! gradient that convolution's forward pass.
 
 use super::{Bias, channel_bias_grad};
 use crate::error::Result;
@@ -11,27 +15,48 @@ struct Conv {
     geom: ConvGeom,
     weight: ParamId,
     bias: Option<ParamId>,
+    /// Whether the layer's input is the geometry's y (a transposed convolution) or its x.
+    transposed: bool,
+}
+
+impl Conv {
+    /// The geometry's map from `input` to `output`, with `bias`: forward for a convolution, the
+    /// input gradient for a transposed one.
+    fn apply(&self, input: View, weight: View, bias: Option<View>, output: View) -> Pass {
+        if self.transposed {
+            Pass::BackwardInput { dy: input, weight, bias, dx: output }
+        } else {
+            Pass::Forward { x: input, weight, bias, y: output }
+        }
+    }
+
+    /// The reverse map, from an output gradient to an input gradient.
+    fn reverse(&self, dy: View, weight: View, dx: View) -> Pass {
+        if self.transposed {
+            Pass::Forward { x: dy, weight, bias: None, y: dx }
+        } else {
+            Pass::BackwardInput { dy, weight, bias: None, dx }
+        }
+    }
 }
 
 impl Layer for Conv {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
-        let pass = Pass::Forward {
-            x: cx.input(0),
-            weight: cx.param(self.weight),
-            bias: self.bias.map(|b| cx.param(b)),
-            y: cx.output(),
-        };
+        let pass = self.apply(cx.input(0), cx.param(self.weight), self.bias.map(|b| cx.param(b)), cx.output());
         vec![ConvOp::op(self.geom, pass, false)]
     }
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
         let g = self.geom;
         let (dweight, acc) = cx.param_grad(self.weight);
-        let mut ops = vec![ConvOp::op(g, Pass::BackwardWeight { x: cx.input(0), dy, dweight }, acc)];
+        // The weight gradient pairs the geometry's x with its y's gradient, whichever side is ours.
+        let (x, gy) = if self.transposed { (dy, cx.input(0)) } else { (cx.input(0), dy) };
+        let mut ops = vec![ConvOp::op(g, Pass::BackwardWeight { x, dy: gy, dweight }, acc)];
         if let Some(b) = self.bias {
-            ops.push(channel_bias_grad(dy, cx.param_grad(b), g.n, g.co, g.oh * g.ow));
+            let (channels, pixels) = if self.transposed { (g.ci, g.h * g.w) } else { (g.co, g.oh * g.ow) };
+            ops.push(channel_bias_grad(dy, cx.param_grad(b), g.n, channels, pixels));
         }
         if let Some((dx, acc)) = dxs[0] {
-            ops.push(ConvOp::op(g, Pass::BackwardInput { dy, weight: cx.param(self.weight), bias: None, dx }, acc));
+            ops.push(ConvOp::op(g, self.reverse(dy, cx.param(self.weight), dx), acc));
         }
         ops
     }
@@ -61,6 +86,29 @@ impl Graph {
         let geom = ConvGeom::conv(self.batch, ci, h, w, co, kernel, stride, pad)?;
         let fan_in = ci * kernel[0] * kernel[1];
         let (weight, bias) = self.weight_and_bias(name, &[co, ci, kernel[0], kernel[1]], co, fan_in, bias);
-        Ok(self.push(name, Conv { geom, weight, bias }, vec![x], vec![co, geom.oh, geom.ow]))
+        let layer = Conv { geom, weight, bias, transposed: false };
+        Ok(self.push(name, layer, vec![x], vec![co, geom.oh, geom.ow]))
+    }
+
+    /// ConvTranspose2d with symmetric `padding` per axis and `output_padding`; x is `[ci, h, w]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv_transpose2d(
+        &mut self,
+        name: &str,
+        x: TensorId,
+        co: usize,
+        kernel: [usize; 2],
+        stride: usize,
+        padding: [usize; 2],
+        output_padding: [usize; 2],
+        bias: Bias,
+    ) -> Result<TensorId> {
+        let [ci, h, w] = self.image_shape(name, x)?;
+        let geom = ConvGeom::transposed(self.batch, ci, h, w, co, kernel, stride, padding, output_padding)?;
+        // PyTorch's fan-in for ConvTranspose2d is weight.size(1) * kh * kw = co * kh * kw.
+        let fan_in = co * kernel[0] * kernel[1];
+        let (weight, bias) = self.weight_and_bias(name, &[ci, co, kernel[0], kernel[1]], co, fan_in, bias);
+        let layer = Conv { geom, weight, bias, transposed: true };
+        Ok(self.push(name, layer, vec![x], vec![co, geom.h, geom.w]))
     }
 }

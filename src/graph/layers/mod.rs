@@ -4,7 +4,6 @@
 mod activation;
 mod add;
 mod conv;
-mod conv_transpose;
 mod input;
 mod linear;
 mod loss;
