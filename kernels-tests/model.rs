@@ -69,7 +69,7 @@ fn input_gradient_agrees_on_cpu_and_gpu() {
         sess.set_labels(&labels).unwrap();
         // A program with gradients and no update, as an attack step needs.
         let before = sess.parameters().unwrap();
-        sess.compile("attack", &sess.gradient_ops()).unwrap();
+        sess.compile("attack", &sess.gradient_ops(autojoin::graph::Mode::Eval)).unwrap();
         sess.run("attack").unwrap();
         let g = sess.built.grad(image).expect("input gradient requested");
         grads.push(sess.backend.read_f32(g.buf).unwrap());

@@ -31,22 +31,33 @@ enum Command {
     /// Train a model (default: AutoJoin on the built-in synthetic set, then evaluate it).
     Train(TrainArgs),
     /// Evaluate a run's best model: MA and MAE on Clean, Single and Combined.
-    Eval {
+    Eval(EvalArgs),
+    /// Write one adversarial image (FGSM or PGD, at the network's 200x66) crafted on a run's best
+    /// model, and print that model's prediction before and after.
+    Attack {
+        /// The run whose model crafts the image.
         #[arg(long)]
         run: PathBuf,
-        /// Evaluate on all of this source instead of the run's own test split.
         #[arg(long)]
-        data: Option<String>,
-        #[arg(long, default_value = "clean,single,combined")]
-        suite: String,
-        /// At most this many test frames.
+        image: PathBuf,
+        /// The image's true steering-wheel angle in degrees (what the attack moves away from).
+        #[arg(long, allow_negative_numbers = true)]
+        label: f32,
+        #[arg(long, value_enum)]
+        method: autojoin::eval::AttackMethod,
+        /// L-infinity radius, pixels in [0, 1].
+        #[arg(long, allow_negative_numbers = true)]
+        epsilon: f32,
+        #[arg(long, default_value_t = autojoin::eval::PGD_STEPS)]
+        pgd_steps: usize,
+        /// Seed of PGD's random start.
+        #[arg(long, default_value_t = 0)]
+        seed: u32,
+        /// Output image (.png or .jpg).
         #[arg(long)]
-        limit: Option<usize>,
-        /// Also write the report as JSON here.
+        out: PathBuf,
         #[arg(long)]
-        json: Option<PathBuf>,
-        #[arg(long)]
-        skip_bad: bool,
+        json: bool,
     },
     /// Steering angles (wheel degrees) of images, from a run's best model.
     Predict {
@@ -100,6 +111,36 @@ struct TrainArgs {
     /// Test frames the evaluation after training uses.
     #[arg(long, default_value_t = 256)]
     eval_limit: usize,
+}
+
+/// `autojoin eval` flags.
+#[derive(clap::Args)]
+struct EvalArgs {
+    #[arg(long)]
+    run: PathBuf,
+    /// Evaluate on all of this source instead of the run's own test split.
+    #[arg(long)]
+    data: Option<String>,
+    /// Comma-separated: clean, single, combined, fgsm, pgd.
+    #[arg(long, default_value = autojoin::eval::Suite::DEFAULT)]
+    suite: String,
+    /// At most this many test frames.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Also write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    #[arg(long)]
+    skip_bad: bool,
+    /// Craft the FGSM/PGD images on this run's model (transfer); without it, on the model under
+    /// test (white-box).
+    #[arg(long)]
+    attack_from: Option<PathBuf>,
+    /// FGSM/PGD radii (L-infinity, pixels in [0, 1]).
+    #[arg(long, value_delimiter = ',', default_values_t = autojoin::eval::EPSILONS)]
+    epsilons: Vec<f32>,
+    #[arg(long, default_value_t = autojoin::eval::PGD_STEPS)]
+    pgd_steps: usize,
 }
 
 #[derive(Subcommand)]
@@ -230,8 +271,20 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         }
         Command::Data(command) => data(command),
         Command::Train(args) => train(cli.device, args, given),
-        Command::Eval { run, data, suite, limit, json, skip_bad } => {
-            eval(cli.device, &run, data.as_deref(), &suite, limit, json.as_deref(), skip_bad)
+        Command::Eval(args) => eval(cli.device, args),
+        Command::Attack { run, image, label, method, epsilon, pgd_steps, seed, out, json } => {
+            autojoin::plot::image_format(&out)?;
+            autojoin::fsutil::check_not_an_input(&out, &[&image])?;
+            let a = autojoin::eval::attack_image(&run, &image, label, method, epsilon, pgd_steps, seed, cli.device)?;
+            autojoin::plot::save_rgb(&out, autojoin::frame::WIDTH, autojoin::frame::HEIGHT, &a.image)?;
+            if json {
+                let j = serde_json::json!({"out": out.display().to_string(), "method": method.name(),
+                    "epsilon": epsilon, "label": label, "before": a.before, "after": a.after});
+                println!("{j}");
+            } else {
+                println!("{}: prediction {:.2} -> {:.2} degrees (true {label:.2})", out.display(), a.before, a.after);
+            }
+            Ok(())
         }
         Command::Predict { run, json, images } => predict(cli.device, &run, json, &images),
         Command::Bench(BenchCommand::Epoch { json, data, batch_size }) => {
@@ -422,23 +475,19 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         outcome.run_dir.join(autojoin::run::MODEL).display()
     );
     if !a.no_eval {
-        eval(device, &outcome.run_dir, None, "clean,single,combined", Some(a.eval_limit), None, config.skip_bad)?;
+        let request = autojoin::eval::EvalRequest {
+            limit: Some(a.eval_limit),
+            skip_bad: config.skip_bad,
+            ..Default::default()
+        };
+        evaluate_and_report(device, &outcome.run_dir, request, None)?;
     }
     Ok(())
 }
 
-fn eval(
-    device: DeviceChoice,
-    run: &Path,
-    data: Option<&str>,
-    suite: &str,
-    limit: Option<usize>,
-    json: Option<&Path>,
-    skip_bad: bool,
-) -> Result<()> {
-    use autojoin::eval;
-    let suites = eval::Suite::parse_list(suite)?;
-    if let Some(path) = json {
+fn eval(device: DeviceChoice, a: EvalArgs) -> Result<()> {
+    use autojoin::eval::{AttackSettings, EvalRequest, Suite};
+    if let Some(path) = &a.json {
         let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
         if !dir.is_dir() {
             return Err(Error::invalid(format!(
@@ -448,13 +497,42 @@ fn eval(
             )));
         }
     }
-    let mut shown = 0;
-    let report = eval::evaluate(run, None, data, &suites, limit, device, skip_bad, &mut |k, n, name| {
-        if k * 10 / n.max(1) != shown {
-            shown = k * 10 / n.max(1);
-            eprintln!("evaluating: case {k}/{n} ({name})");
-        }
+    let request = EvalRequest {
+        data: None,
+        source: a.data,
+        suites: Suite::parse_list(&a.suite)?,
+        limit: a.limit,
+        skip_bad: a.skip_bad,
+        attacks: AttackSettings { from: a.attack_from, epsilons: a.epsilons, pgd_steps: a.pgd_steps },
+    };
+    request.attacks.validate()?;
+    evaluate_and_report(device, &a.run, request, a.json.as_deref())
+}
+
+/// Evaluate with a progress bar (case name and ETA) on a terminal, write the reports, print the
+/// table.
+fn evaluate_and_report(
+    device: DeviceChoice,
+    run: &Path,
+    request: autojoin::eval::EvalRequest,
+    json: Option<&Path>,
+) -> Result<()> {
+    use autojoin::eval;
+    use std::io::IsTerminal;
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("evaluating {bar:30} {pos}/{len} cases, eta {eta}: {msg}")
+            .expect("valid template"),
+    );
+    if !std::io::stderr().is_terminal() {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let report = eval::evaluate(run, request, device, &mut |k, n, name| {
+        bar.set_length(n as u64);
+        bar.set_position(k as u64);
+        bar.set_message(name.to_string());
     })?;
+    bar.finish_and_clear();
     eval::write_reports(&report)?;
     if let Some(path) = json {
         autojoin::fsutil::write_json(path, &report.to_json())?;
@@ -462,7 +540,7 @@ fn eval(
     print!("{}", eval::render_table(&report));
     eprintln!(
         "reports: {}",
-        ["report.md", "report.json", "report.png"].map(|f| run.join(f).display().to_string()).join(", ")
+        autojoin::run::REPORT_FILES.map(|f| run.join(f).display().to_string()).join(", ")
     );
     Ok(())
 }

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use super::{Dataset, LoadReport};
 use crate::error::{Error, Result};
-use crate::frame::{HEIGHT, LEN, WIDTH};
+use crate::frame::LEN;
 
 /// Steering ratio of the 2014 Honda Civic that recorded SullyChen's set: wheel / road-wheel.
 pub const STEERING_RATIO: f32 = 15.06;
@@ -97,20 +97,7 @@ fn parse_line(
 }
 
 fn decode(path: &Path) -> std::result::Result<Vec<u8>, String> {
-    let img = image::ImageReader::open(path)
-        .map_err(|e| format!("cannot open {}: {e}", path.display()))?
-        .with_guessed_format()
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?
-        .decode()
-        .map_err(|e| format!("cannot decode {}: {e}", path.display()))?
-        .to_rgb8();
-    let small = if (img.width(), img.height()) == (WIDTH as u32, HEIGHT as u32) {
-        img
-    } else {
-        // thumbnail() averages the source pixels each target pixel covers: an area filter.
-        image::imageops::thumbnail(&img, WIDTH as u32, HEIGHT as u32)
-    };
-    Ok(small.into_raw())
+    crate::frame::load(path).map_err(|e| e.to_string())
 }
 
 pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> Result<(Dataset, LoadReport)> {

@@ -2,6 +2,7 @@
 //! levels) and Combined (6) suites, with every perturbed test image made on the fly on the GPU
 //! from the clean one, batch by batch, never written to disk.
 
+mod attack;
 mod report;
 
 use std::path::{Path, PathBuf};
@@ -15,7 +16,11 @@ use crate::nn::{self, EVALUATE, Objective, Session, TRAIN};
 use crate::perturb::{self, Perturbation, Spec};
 use crate::run::RunDir;
 
+pub use attack::{AttackMethod, AttackSettings, AttackedImage, Crafter, EPSILONS, PGD_STEPS, attack_image};
 pub use report::{render_chart, render_markdown, render_table};
+
+/// The program that evaluates network inputs written by the host (attacked images).
+const GIVEN_INPUT: &str = "given input";
 
 /// Error thresholds of MA, in the unit of e = ERROR_SCALE |prediction - label|.
 pub const THRESHOLDS: [f32; 6] = [1.5, 3.0, 7.5, 15.0, 30.0, 75.0];
@@ -39,16 +44,23 @@ pub enum Suite {
     Clean,
     Single,
     Combined,
+    Fgsm,
+    Pgd,
 }
 
 impl Suite {
+    /// Every suite, in report order.
+    pub const ALL: [Suite; 5] = [Suite::Clean, Suite::Single, Suite::Combined, Suite::Fgsm, Suite::Pgd];
+    /// What `eval` runs unless told otherwise.
+    pub const DEFAULT: &str = "clean,single,combined";
+
     pub fn parse_list(s: &str) -> Result<Vec<Suite>> {
         s.split(',')
-            .map(|p| match p.trim() {
-                "clean" => Ok(Suite::Clean),
-                "single" => Ok(Suite::Single),
-                "combined" => Ok(Suite::Combined),
-                other => Err(Error::invalid(format!("unknown suite {other:?}: use clean, single, combined"))),
+            .map(|p| {
+                Suite::ALL.into_iter().find(|suite| suite.name() == p.trim()).ok_or_else(|| {
+                    let names: Vec<&str> = Suite::ALL.iter().map(|s| s.name()).collect();
+                    Error::invalid(format!("unknown suite {:?}: use {}", p.trim(), names.join(", ")))
+                })
             })
             .collect()
     }
@@ -57,37 +69,50 @@ impl Suite {
             Suite::Clean => "clean",
             Suite::Single => "single",
             Suite::Combined => "combined",
+            Suite::Fgsm => "fgsm",
+            Suite::Pgd => "pgd",
         }
     }
 }
 
-/// One test case: a suite, its name (`blur@3`, `combined_2`), and the spec every test image gets.
+/// What every test image of a case gets.
+#[derive(Clone, Debug)]
+pub enum CaseInput {
+    Perturb(Spec),
+    Attack { method: AttackMethod, epsilon: f32 },
+}
+
+/// One test case: a suite, its name (`blur@3`, `combined_2`, `fgsm@0.05`), and its input.
 #[derive(Clone, Debug)]
 pub struct Case {
     pub suite: Suite,
     pub name: String,
-    pub spec: Spec,
+    pub input: CaseInput,
 }
 
-pub fn cases(suites: &[Suite]) -> Vec<Case> {
+pub fn cases(suites: &[Suite], attacks: &AttackSettings) -> Vec<Case> {
     let mut out = Vec::new();
+    let perturbed = |suite, name: String, spec| Case { suite, name, input: CaseInput::Perturb(spec) };
     for &suite in suites {
         match suite {
-            Suite::Clean => out.push(Case { suite, name: "clean".into(), spec: Spec::IDENTITY }),
+            Suite::Clean => out.push(perturbed(suite, "clean".into(), Spec::IDENTITY)),
             Suite::Single => {
                 for op in Perturbation::ALL {
                     for (level, c) in op.levels().into_iter().enumerate() {
-                        out.push(Case { suite, name: format!("{}@{}", op.name(), level + 1), spec: op.spec(c) });
+                        out.push(perturbed(suite, format!("{}@{}", op.name(), level + 1), op.spec(c)));
                     }
                 }
             }
             Suite::Combined => {
                 for case in 1..=6 {
-                    out.push(Case {
-                        suite,
-                        name: format!("combined_{case}"),
-                        spec: perturb::combined(case).expect("1..=6"),
-                    });
+                    out.push(perturbed(suite, format!("combined_{case}"), perturb::combined(case).expect("1..=6")));
+                }
+            }
+            Suite::Fgsm | Suite::Pgd => {
+                let method = if suite == Suite::Fgsm { AttackMethod::Fgsm } else { AttackMethod::Pgd };
+                for &epsilon in &attacks.epsilons {
+                    let input = CaseInput::Attack { method, epsilon };
+                    out.push(Case { suite, name: format!("{}@{epsilon}", method.name()), input });
                 }
             }
         }
@@ -110,6 +135,8 @@ pub struct Report {
     pub method: String,
     pub frames: usize,
     pub cases: Vec<CaseResult>,
+    /// Who crafted the attack suites: `white-box`, or the source run (transfer).
+    pub attacked_by: Option<String>,
 }
 
 impl Report {
@@ -122,7 +149,7 @@ impl Report {
     }
 
     pub fn to_json(&self) -> serde_json::Value {
-        let cats: serde_json::Map<String, serde_json::Value> = [Suite::Clean, Suite::Single, Suite::Combined]
+        let cats: serde_json::Map<String, serde_json::Value> = Suite::ALL
             .into_iter()
             .filter_map(|s| {
                 self.category(s).map(|(ma, mae)| (s.name().to_string(), serde_json::json!({"ma": ma, "mae": mae})))
@@ -133,6 +160,7 @@ impl Report {
             "method": self.method,
             "test_frames": self.frames,
             "categories": cats,
+            "attacked_by": self.attacked_by,
             "cases": self.cases.iter().map(|c| serde_json::json!({
                 "suite": c.suite.name(), "name": c.name, "ma": c.ma, "mae": c.mae
             })).collect::<Vec<_>>(),
@@ -149,26 +177,52 @@ pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Sess
     Ok(session)
 }
 
-/// Evaluate the best model of `run` on its test split (from its own config) or on `data`.
+/// What to evaluate a run on.
+#[derive(Clone, Debug)]
+pub struct EvalRequest {
+    /// An embedding program's own frames (its test split is used), instead of the run's data.
+    pub data: Option<Dataset>,
+    /// Another source, all of it test data, instead of the run's data.
+    pub source: Option<String>,
+    pub suites: Vec<Suite>,
+    /// At most this many test frames.
+    pub limit: Option<usize>,
+    pub skip_bad: bool,
+    pub attacks: AttackSettings,
+}
+
+impl Default for EvalRequest {
+    fn default() -> Self {
+        EvalRequest {
+            data: None,
+            source: None,
+            suites: Suite::parse_list(Suite::DEFAULT).expect("the default suites parse"),
+            limit: None,
+            skip_bad: false,
+            attacks: AttackSettings::default(),
+        }
+    }
+}
+
+/// Evaluate the best model of `run` as `request` says, calling `progress(k, n, case)` before
+/// each case.
 pub fn evaluate(
     run: &Path,
-    data: Option<Dataset>,
-    source: Option<&str>,
-    suites: &[Suite],
-    limit: Option<usize>,
+    request: EvalRequest,
     device: DeviceChoice,
-    skip_bad: bool,
     progress: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<Report> {
+    request.attacks.validate()?;
     let config = RunDir::new(run).settings()?;
-    let (data, test) = match (data, source) {
+    let skip_bad = request.skip_bad;
+    let (data, test) = match (request.data, request.source) {
         (Some(d), _) => {
             let test = Splits::new(d.len(), config.seed).test;
             (d, test)
         }
         (None, Some(s)) => {
             // Another source: all of it is test data.
-            let (d, _) = data::load(&Source::parse(s)?, skip_bad)?;
+            let (d, _) = data::load(&Source::parse(&s)?, skip_bad)?;
             let all = (0..d.len()).collect();
             (d, all)
         }
@@ -178,7 +232,7 @@ pub fn evaluate(
             (d, test)
         }
     };
-    let test: Vec<usize> = test.into_iter().take(limit.unwrap_or(usize::MAX)).collect();
+    let test: Vec<usize> = test.into_iter().take(request.limit.unwrap_or(usize::MAX)).collect();
     if test.is_empty() {
         return Err(Error::invalid("no test frames to evaluate"));
     }
@@ -190,26 +244,44 @@ pub fn evaluate(
     let net = session.net;
     let ops = [input.ops(&session, false), session.forward_ops(Mode::Eval)].concat();
     session.compile(EVALUATE, &ops)?;
+    // Attacked images come from the source model as network inputs: forward only.
+    session.compile(GIVEN_INPUT, &session.forward_ops(Mode::Eval))?;
     let batches = padded_batches(&local, batch);
-    let all_cases = cases(suites);
+    let all_cases = cases(&request.suites, &request.attacks);
+    let attacked = all_cases.iter().any(|c| matches!(c.input, CaseInput::Attack { .. }));
+    let source_run = request.attacks.from.clone().unwrap_or_else(|| run.to_path_buf());
+    let mut crafter = if attacked { Some(Crafter::new(&source_run, &test_set, batch, device)?) } else { None };
     let mut results = Vec::new();
     for (k, case) in all_cases.iter().enumerate() {
         progress(k, all_cases.len(), &case.name);
         let mut predictions = Vec::with_capacity(test_set.len());
         for (bi, (indices, real)) in batches.iter().enumerate() {
-            // Each test image its own noise stream, the same for every model evaluated.
-            let specs: Vec<Spec> = (0..batch)
-                .map(|i| case.spec.with_noise_key(perturb::rng::rng_key(k as u32, bi as u32, i as u32)))
-                .collect();
-            input.set_fixed_specs(&mut session, &specs)?;
+            // Each test image its own random stream, the same for every model evaluated.
+            let key = |i: usize| perturb::rng::rng_key(k as u32, bi as u32, i as u32);
             input.set_batch(&mut session, indices)?;
-            session.evaluate()?;
+            match (&case.input, crafter.as_mut()) {
+                (CaseInput::Perturb(spec), _) => {
+                    let specs: Vec<Spec> = (0..batch).map(|i| spec.with_noise_key(key(i))).collect();
+                    input.set_fixed_specs(&mut session, &specs)?;
+                    session.evaluate()?;
+                }
+                (CaseInput::Attack { method, epsilon }, Some(crafter)) => {
+                    let images = crafter.craft(indices, *method, *epsilon, request.attacks.pgd_steps, key(0))?;
+                    session.set_images(&images, None)?;
+                    session.run(GIVEN_INPUT)?;
+                }
+                (CaseInput::Attack { .. }, None) => unreachable!("a crafter is made when a case attacks"),
+            }
             predictions.extend_from_slice(&session.read(net.angle)?[..*real]);
         }
         let (ma, mae) = metrics(&predictions, &test_set.labels);
         results.push(CaseResult { suite: case.suite, name: case.name.clone(), ma, mae });
     }
-    Ok(Report { run: run.to_path_buf(), method: config.method, frames: test_set.len(), cases: results })
+    let attacked_by = attacked.then(|| match &request.attacks.from {
+        Some(from) => format!("transfer from {}", from.display()),
+        None => "white-box".to_string(),
+    });
+    Ok(Report { run: run.to_path_buf(), method: config.method, frames: test_set.len(), cases: results, attacked_by })
 }
 
 /// Write `report.md`, `report.json` and `report.png` into the run folder.
@@ -225,17 +297,11 @@ pub fn predict(run: &Path, images: &[PathBuf], device: DeviceChoice) -> Result<V
         return Err(Error::invalid("no images given"));
     }
     let mut session = load_model(run, images.len(), device)?;
-    let mut batch = Vec::with_capacity(images.len() * crate::frame::LEN);
+    let mut frames = Vec::with_capacity(images.len() * crate::frame::LEN);
     for path in images {
-        let (w, h, rgb) = crate::plot::load_rgb(path)?;
-        let img = image::RgbImage::from_raw(w as u32, h as u32, rgb).expect("decoded sizes match");
-        let small =
-            image::imageops::thumbnail(&img, crate::frame::WIDTH as u32, crate::frame::HEIGHT as u32).into_raw();
-        // HWC u8 to CHW f32 in [0, 1], as the perturbation pipeline writes the network input.
-        for c in 0..3 {
-            batch.extend(small.chunks_exact(3).map(|p| p[c] as f32 / 255.0));
-        }
+        frames.extend(crate::frame::load(path)?);
     }
+    let batch = crate::frame::to_network(&frames);
     session.set_images(&batch, None)?;
     session.set_labels(&vec![0.0; images.len()])?;
     session.evaluate()?;

@@ -5,8 +5,11 @@ use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, Rgb, WHITE};
 
 pub fn render_table(r: &Report) -> String {
     let mut s = format!("{} on {} test frames ({})\n", r.method, r.frames, r.run.display());
+    if let Some(by) = &r.attacked_by {
+        s += &format!("attacks: {by}\n");
+    }
     s += &format!("{:<12} {:>8} {:>8}\n", "category", "MA %", "MAE");
-    for suite in [Suite::Clean, Suite::Single, Suite::Combined] {
+    for suite in Suite::ALL {
         if let Some((ma, mae)) = r.category(suite) {
             s += &format!("{:<12} {:>8.2} {:>8.2}\n", suite.name(), ma, mae);
         }
@@ -16,8 +19,11 @@ pub fn render_table(r: &Report) -> String {
 
 pub fn render_markdown(r: &Report) -> String {
     let mut s = format!("# Evaluation of {} ({})\n\n{} test frames.\n\n", r.run.display(), r.method, r.frames);
+    if let Some(by) = &r.attacked_by {
+        s += &format!("FGSM/PGD images: {by}.\n\n");
+    }
     s += "| category | MA (%) | MAE |\n|---|---|---|\n";
-    for suite in [Suite::Clean, Suite::Single, Suite::Combined] {
+    for suite in Suite::ALL {
         if let Some((ma, mae)) = r.category(suite) {
             s += &format!("| {} | {ma:.2} | {mae:.2} |\n", suite.name());
         }
@@ -35,7 +41,7 @@ const CATEGORY_BAR: Rgb = [200, 90, 60];
 /// MA per category and, for Single, per op (mean over its five levels), as horizontal bars.
 pub fn render_chart(r: &Report) -> Canvas {
     let mut rows: Vec<(String, f64, Rgb)> = Vec::new();
-    for suite in [Suite::Clean, Suite::Single, Suite::Combined] {
+    for suite in Suite::ALL {
         if let Some((ma, mae)) = r.category(suite) {
             rows.push((format!("{} (mae {mae:.1})", suite.name()), ma, CATEGORY_BAR));
         }
@@ -48,7 +54,7 @@ pub fn render_chart(r: &Report) -> Canvas {
             rows.push((op.name(), of_op.iter().sum::<f64>() / of_op.len() as f64, BAR));
         }
     }
-    for c in r.cases.iter().filter(|c| c.suite == Suite::Combined) {
+    for c in r.cases.iter().filter(|c| matches!(c.suite, Suite::Combined | Suite::Fgsm | Suite::Pgd)) {
         rows.push((c.name.clone(), c.ma, BAR));
     }
     let (label_w, bar_w, row_h, top) = (190, 400, 16, 36);

@@ -6,8 +6,8 @@ use std::ops::Deref;
 use super::{Built, Node, ParamId};
 use crate::ops::{BufId, DType, Op, View};
 
-/// Training (batch statistics, loss gradients seeded) or evaluation (running statistics, no
-/// gradients).
+/// How layers behave: training (batch statistics) or evaluation (running statistics). Whether
+/// gradients are seeded is a separate choice (an attack wants gradients of a model in evaluation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
     Train,
@@ -112,6 +112,8 @@ impl Context<'_> {
 pub struct Forward<'a> {
     pub at: Context<'a>,
     pub mode: Mode,
+    /// Whether loss nodes seed gradients for a backward pass.
+    pub(super) grads: bool,
     pub(super) accumulate_losses: bool,
     pub(super) seeded: &'a mut HashSet<BufId>,
 }
@@ -123,11 +125,11 @@ impl Forward<'_> {
         (slot, self.accumulate_losses)
     }
 
-    /// For a loss in training: the gradient of its prediction (input 0) to seed, and whether
-    /// it adds to a seed another loss wrote first. `None` in evaluation or when the prediction
-    /// takes no gradient.
+    /// For a loss before a backward pass: the gradient of its prediction (input 0) to seed, and
+    /// whether it adds to a seed another loss wrote first. `None` without a backward pass or when
+    /// the prediction takes no gradient.
     pub fn seed_grad(&mut self) -> Option<(View, bool)> {
-        if self.mode != Mode::Train {
+        if !self.grads {
             return None;
         }
         let g = self.at.built.grad(self.at.node.inputs[0])?;

@@ -205,12 +205,13 @@ impl Built {
     }
 
     /// The forward pass in `mode`. Loss nodes write their value (added to the slot when
-    /// `accumulate_losses`) and, in training, seed their prediction's gradient.
-    pub fn forward(&self, mode: Mode, accumulate_losses: bool) -> Vec<Op> {
+    /// `accumulate_losses`) and, with `grads`, seed their prediction's gradient for
+    /// [`Built::backward`].
+    pub fn forward(&self, mode: Mode, grads: bool, accumulate_losses: bool) -> Vec<Op> {
         let mut ops = Vec::new();
         let mut seeded = HashSet::new();
         for (index, node) in self.graph.nodes.iter().enumerate() {
-            let mut cx = Forward { at: self.context(index), mode, accumulate_losses, seeded: &mut seeded };
+            let mut cx = Forward { at: self.context(index), mode, grads, accumulate_losses, seeded: &mut seeded };
             ops.extend(node.layer.forward(&mut cx));
         }
         ops
@@ -313,12 +314,12 @@ mod tests {
             .unwrap();
 
         assert!(built.graph.params.by_name("skip.bias").is_none() && built.graph.params.by_name("dec.bias").is_none());
-        let mut ops = built.forward(Mode::Train, false);
+        let mut ops = built.forward(Mode::Train, true, false);
         ops.extend(built.backward());
         backend.execute(&ops).unwrap();
         let param_grads = backend.read_f32(built.buffers.grads).unwrap();
         let input_grad = backend.read_f32(built.grad(x).unwrap().buf).unwrap();
-        let forward = built.forward(Mode::Eval, false);
+        let forward = built.forward(Mode::Eval, false, false);
         let loss = |b: &Backend| -> f64 {
             b.execute(&forward).unwrap();
             b.read_f32(built.buffers.losses).unwrap().iter().map(|&v| v as f64).sum()
@@ -381,7 +382,7 @@ mod tests {
         let built = g.build(&mut backend, 1).unwrap();
         let xs: Vec<f32> = (0..12).map(|i| (i as f32 * 0.7).sin()).collect();
         backend.write_f32(built.value(x).buf, 0, &xs).unwrap();
-        let mut ops = built.forward(Mode::Train, false);
+        let mut ops = built.forward(Mode::Train, true, false);
         ops.extend(built.backward());
         backend.execute(&ops).unwrap();
         let y = backend.read_f32(built.value(h).buf).unwrap();

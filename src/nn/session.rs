@@ -38,13 +38,13 @@ impl Session {
 
     /// The forward pass with every loss added to its slot.
     pub fn forward_ops(&self, mode: Mode) -> Vec<Op> {
-        self.built.forward(mode, true)
+        self.built.forward(mode, false, true)
     }
 
-    /// Forward and backward in training mode: every parameter gradient (and every input
-    /// gradient asked for), no update.
-    pub fn gradient_ops(&self) -> Vec<Op> {
-        let mut ops = self.forward_ops(Mode::Train);
+    /// Forward and backward in `mode`: every parameter gradient (and every input gradient
+    /// asked for), no update.
+    pub fn gradient_ops(&self, mode: Mode) -> Vec<Op> {
+        let mut ops = self.built.forward(mode, true, true);
         ops.extend(self.built.backward());
         ops
     }
@@ -68,7 +68,7 @@ impl Session {
 
     /// Forward, losses, backward and the Adam update.
     pub fn step_ops(&self) -> Vec<Op> {
-        let mut ops = self.gradient_ops();
+        let mut ops = self.gradient_ops(Mode::Train);
         ops.extend(self.update_ops());
         ops
     }

@@ -7,6 +7,7 @@
 
 pub mod activation;
 pub mod adam;
+pub mod attack;
 pub mod conv;
 pub mod elementwise;
 pub mod gather;
@@ -56,6 +57,7 @@ pub enum Op {
     Perturb(perturb::Perturb),
     Schedule(perturb::ScheduleSpecs),
     Gather(gather::Gather),
+    Attack(attack::Attack),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -80,6 +82,7 @@ impl Op {
             Op::Perturb(op) => op,
             Op::Schedule(op) => op,
             Op::Gather(op) => op,
+            Op::Attack(op) => op,
         }
     }
 }
@@ -96,6 +99,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(adam::KERNELS);
     kernels.extend(perturb::KERNELS);
     kernels.extend(gather::KERNELS);
+    kernels.extend(attack::KERNELS);
     kernels
 }
 
@@ -122,6 +126,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("perturb_finish.wgsl", shaders::PERTURB_FINISH),
         ("perturb_schedule.wgsl", shaders::PERTURB_SCHEDULE),
         ("gather.wgsl", shaders::GATHER),
+        ("attack.wgsl", shaders::ATTACK),
     ]
 }
 
@@ -147,6 +152,7 @@ pub mod shaders {
     pub const PERTURB_FINISH: &str = include_str!("../../shaders/perturb_finish.wgsl");
     pub const PERTURB_SCHEDULE: &str = include_str!("../../shaders/perturb_schedule.wgsl");
     pub const GATHER: &str = include_str!("../../shaders/gather.wgsl");
+    pub const ATTACK: &str = include_str!("../../shaders/attack.wgsl");
 }
 
 /// Element type of a buffer.

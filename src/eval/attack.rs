@@ -1,0 +1,193 @@
+//! FGSM and PGD (L-infinity, pixels in [0, 1]) crafted on the GPU against a source model in
+//! evaluation mode, whose parameters are never updated. The settings are ours (the paper's
+//! authors published no attack code): FGSM x' = clip01(x + eps sign grad); PGD with `steps` steps
+//! of alpha = 2.5 eps / steps from a uniform random start in the eps-ball, each step projected
+//! back onto the ball and [0, 1]. The loss is the source network's own L1 loss against the true
+//! label: for a single-output regressor the sign of d loss / d x is the same under L1 and MSE.
+
+use std::path::Path;
+
+use crate::data::Dataset;
+use crate::device::DeviceChoice;
+use crate::error::{Error, Result};
+use crate::frame;
+use crate::graph::Mode;
+use crate::input::InputStage;
+use crate::nn::{self, Objective, Session};
+use crate::ops::attack::{Attack, Form};
+use crate::ops::elementwise::Elementwise;
+use crate::ops::{BufId, DType, Op, View};
+use crate::run::RunDir;
+
+/// The paper's epsilons (appendix).
+pub const EPSILONS: [f32; 5] = [0.01, 0.025, 0.05, 0.075, 0.1];
+/// PGD steps by default.
+pub const PGD_STEPS: usize = 10;
+/// PGD's step size as a multiple of eps / steps.
+const PGD_STEP_SCALE: f32 = 2.5;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum AttackMethod {
+    Fgsm,
+    Pgd,
+}
+
+impl AttackMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            AttackMethod::Fgsm => "fgsm",
+            AttackMethod::Pgd => "pgd",
+        }
+    }
+}
+
+/// How the attack suites are crafted.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AttackSettings {
+    /// The run whose model crafts the images (transfer); `None`: the model under test (white-box).
+    pub from: Option<std::path::PathBuf>,
+    pub epsilons: Vec<f32>,
+    pub pgd_steps: usize,
+}
+
+impl Default for AttackSettings {
+    fn default() -> Self {
+        AttackSettings { from: None, epsilons: EPSILONS.to_vec(), pgd_steps: PGD_STEPS }
+    }
+}
+
+impl AttackSettings {
+    pub fn validate(&self) -> Result<()> {
+        if let Some(e) = self.epsilons.iter().find(|e| !(0.0..=1.0).contains(*e)) {
+            return Err(Error::invalid(format!("--epsilons: {e} is outside [0, 1]")));
+        }
+        if self.epsilons.is_empty() || self.pgd_steps == 0 {
+            return Err(Error::invalid("--epsilons needs at least one value and --pgd-steps must be positive"));
+        }
+        Ok(())
+    }
+}
+
+/// A source model on the GPU with its own copy of the frames it attacks.
+pub struct Crafter {
+    session: Session,
+    input: InputStage,
+    clean: BufId,
+}
+
+impl Crafter {
+    /// The best model of `run` at `batch`, with the input gradient on, over `data`.
+    pub fn new(run: &Path, data: &Dataset, batch: usize, device: DeviceChoice) -> Result<Crafter> {
+        let mut net = nn::pilotnet(batch, Objective::Regression)?;
+        net.graph.want_grad(net.tensors.image);
+        let mut session = Session::new(device.open()?, net, 0, Default::default())?;
+        let weights = RunDir::new(run).load_model(&session.built.graph.params)?;
+        session.set_parameters(&weights)?;
+        session.drop_program(nn::TRAIN);
+        let input = InputStage::new(&mut session, data)?;
+        let clean = session.backend.alloc(batch * frame::LEN, DType::F32, "attack clean image")?;
+        Ok(Crafter { session, input, clean })
+    }
+
+    /// One program: gather the batch, keep it as the clean image, then the attack's gradient
+    /// passes and steps, all in one submission.
+    fn ops(&self, method: AttackMethod, epsilon: f32, steps: usize, key: u32) -> Vec<Op> {
+        let s = &self.session;
+        let x = s.built.value(s.net.image);
+        let grad = s.built.grad(s.net.image).expect("the crafter's image takes a gradient");
+        let (x0, n) = (View::whole(self.clean), s.built.len(s.net.image));
+        let mut ops = self.input.ops(s, false);
+        ops.push(Elementwise::scale(x, x0, n, 1.0));
+        let attack = |form| Attack { form, x, x0, n, epsilon }.op();
+        let (passes, alpha) = match method {
+            AttackMethod::Fgsm => (1, epsilon),
+            AttackMethod::Pgd => {
+                ops.push(attack(Form::Start { key }));
+                (steps, PGD_STEP_SCALE * epsilon / steps as f32)
+            }
+        };
+        for _ in 0..passes {
+            ops.extend(s.gradient_ops(Mode::Eval));
+            ops.push(attack(Form::Step { grad, alpha }));
+        }
+        ops
+    }
+
+    /// Adversarial versions (CHW f32 in [0, 1], the network input) of the frames at `indices`
+    /// (exactly one batch); `key` seeds PGD's random start.
+    pub fn craft(
+        &mut self,
+        indices: &[usize],
+        method: AttackMethod,
+        epsilon: f32,
+        steps: usize,
+        key: u32,
+    ) -> Result<Vec<f32>> {
+        let ops = self.ops(method, epsilon, steps, key);
+        self.session.compile("attack", &ops)?;
+        self.input.set_batch(&mut self.session, indices)?;
+        self.session.run("attack")?;
+        let adversarial = self.session.read(self.session.net.image)?;
+        self.session.drop_program("attack");
+        Ok(adversarial)
+    }
+
+    /// The source model's predictions and mean L1 loss on the network input now in place.
+    pub fn predict(&mut self) -> Result<(Vec<f32>, f32)> {
+        self.session.reset_losses()?;
+        self.session.compile("predict", &self.session.forward_ops(Mode::Eval))?;
+        self.session.run("predict")?;
+        let angles = self.session.read(self.session.net.angle)?;
+        let loss = self.session.losses()?.iter().map(|(_, v)| v).sum();
+        Ok((angles, loss))
+    }
+
+    /// Write a batch of network inputs (to predict on them).
+    pub fn set_images(&mut self, images: &[f32]) -> Result<()> {
+        self.session.set_images(images, None)
+    }
+
+    pub fn batch(&self) -> usize {
+        self.session.batch()
+    }
+}
+
+/// One attacked image and what the source model makes of it.
+#[derive(Clone, Debug)]
+pub struct AttackedImage {
+    /// HWC RGB u8 at the network's 200 x 66.
+    pub image: Vec<u8>,
+    /// The source model's steering-wheel angles (degrees) on the clean and the attacked image.
+    pub before: f32,
+    pub after: f32,
+}
+
+/// Attack the frame in `path`, whose true steering-wheel angle is `label_degrees`, with the best
+/// model of `run`.
+#[allow(clippy::too_many_arguments)]
+pub fn attack_image(
+    run: &Path,
+    path: &Path,
+    label_degrees: f32,
+    method: AttackMethod,
+    epsilon: f32,
+    steps: usize,
+    seed: u32,
+    device: DeviceChoice,
+) -> Result<AttackedImage> {
+    AttackSettings { from: None, epsilons: vec![epsilon], pgd_steps: steps }.validate()?;
+    if !label_degrees.is_finite() {
+        return Err(Error::invalid(format!("--label {label_degrees} is not a finite angle")));
+    }
+    let frame = frame::load(path)?;
+    let label = label_degrees / crate::data::STEERING_RATIO;
+    let data = Dataset { images: frame.clone(), labels: vec![label], names: vec![path.display().to_string()] };
+    let mut crafter = Crafter::new(run, &data, 1, device)?;
+    let adversarial = crafter.craft(&[0], method, epsilon, steps, seed)?;
+    let degrees = |(angles, _): (Vec<f32>, f32)| angles[0] * crate::data::STEERING_RATIO;
+    crafter.set_images(&frame::to_network(&frame))?;
+    let before = degrees(crafter.predict()?);
+    crafter.set_images(&adversarial)?;
+    let after = degrees(crafter.predict()?);
+    Ok(AttackedImage { image: frame::from_network(&adversarial), before, after })
+}
