@@ -20,16 +20,9 @@ fn main() -> autojoin::Result<()> {
     for e in &outcome.epochs {
         println!("epoch {}: validation loss {:.4}, c {:.1}", e.epoch, e.validation, e.c);
     }
-    let report = eval::evaluate(
-        &outcome.run_dir,
-        None,
-        None,
-        &[Suite::Clean, Suite::Combined],
-        Some(64),
-        DeviceChoice::Auto,
-        false,
-        &mut |_, _, _| {},
-    )?;
+    let request =
+        eval::EvalRequest { suites: vec![Suite::Clean, Suite::Combined], limit: Some(64), ..Default::default() };
+    let report = eval::evaluate(&outcome.run_dir, request, DeviceChoice::Auto, &mut |_, _, _| {})?;
     print!("{}", eval::render_table(&report));
     Ok(())
 }

@@ -4,6 +4,7 @@ mod harness;
 mod loss;
 
 mod activation;
+mod attack;
 mod conv;
 mod elementwise;
 mod errors;

@@ -73,6 +73,10 @@ fn input_gradient_agrees_on_cpu_and_gpu() {
         sess.run("attack").unwrap();
         let g = sess.built.grad(image).expect("input gradient requested");
         grads.push(sess.backend.read_f32(g.buf).unwrap());
+        // Without the parameter gradients the input's is the same.
+        sess.compile("input only", &sess.input_gradient_ops(autojoin::graph::Mode::Eval)).unwrap();
+        sess.run("input only").unwrap();
+        assert_eq!(&sess.backend.read_f32(g.buf).unwrap(), grads.last().unwrap(), "input gradient alone");
         assert_eq!(sess.parameters().unwrap(), before, "a gradient program leaves the parameters alone");
         assert!(sess.run("nope").is_err(), "an unknown program is an error");
     }

@@ -218,6 +218,17 @@ enum BenchCommand {
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
     },
+    /// FGSM and PGD crafting time per batch beside one Standard training step of the same batch.
+    Attack {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value_t = 128)]
+        batch_size: usize,
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long, default_value_t = autojoin::eval::PGD_STEPS)]
+        pgd_steps: usize,
+    },
     /// Frames/s of the synthetic scene generator at 455x256 and 200x66 on all cores.
     Synth {
         #[arg(long, default_value_t = 2000)]
@@ -287,6 +298,9 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
             Ok(())
         }
         Command::Predict { run, json, images } => predict(cli.device, &run, json, &images),
+        Command::Bench(BenchCommand::Attack { json, batch_size, reps, pgd_steps }) => {
+            print(bench::attack_report(cli.device, json, batch_size, reps, pgd_steps))
+        }
         Command::Bench(BenchCommand::Epoch { json, data, batch_size }) => {
             print(bench::epoch_report(cli.device, json, &data, batch_size))
         }
@@ -475,11 +489,8 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         outcome.run_dir.join(autojoin::run::MODEL).display()
     );
     if !a.no_eval {
-        let request = autojoin::eval::EvalRequest {
-            limit: Some(a.eval_limit),
-            skip_bad: config.skip_bad,
-            ..Default::default()
-        };
+        let request =
+            autojoin::eval::EvalRequest { limit: Some(a.eval_limit), skip_bad: config.skip_bad, ..Default::default() };
         evaluate_and_report(device, &outcome.run_dir, request, None)?;
     }
     Ok(())
@@ -538,10 +549,7 @@ fn evaluate_and_report(
         autojoin::fsutil::write_json(path, &report.to_json())?;
     }
     print!("{}", eval::render_table(&report));
-    eprintln!(
-        "reports: {}",
-        autojoin::run::REPORT_FILES.map(|f| run.join(f).display().to_string()).join(", ")
-    );
+    eprintln!("reports: {}", autojoin::run::REPORT_FILES.map(|f| run.join(f).display().to_string()).join(", "));
     Ok(())
 }
 

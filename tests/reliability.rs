@@ -67,6 +67,26 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         (&["perturb", "--image", "x.png", "--op", "blur", "--intensity", "-0.1", "--out", "y.png"], "-0.1"),
         (&["data", "synth", "--count", "100000000000", "--out", o], "10000000"),
         (&["eval", "--run", o, "--json", "/nonexistent/r.json"], "/nonexistent"),
+        (&["eval", "--run", o, "--suite", "pgd", "--epsilons", "2"], "--epsilons: 2"),
+        (&["eval", "--run", o, "--suite", "fgsn"], "unknown suite"),
+        (
+            &[
+                "attack",
+                "--run",
+                o,
+                "--image",
+                "x.png",
+                "--label",
+                "1",
+                "--method",
+                "fgsm",
+                "--epsilon",
+                "0.1",
+                "--out",
+                "a.gif",
+            ],
+            ".png or .jpg",
+        ),
     ];
     for (args, expected) in cases {
         let r = autojoin(args, &[]);

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use autojoin::data::{self, Source};
 use autojoin::device::DeviceChoice;
-use autojoin::eval::{self, Suite};
+use autojoin::eval::{self, AttackMethod, AttackSettings, Crafter, EvalRequest, Suite};
 use autojoin::input::InputStage;
 use autojoin::nn::Session;
 use autojoin::perturb::Schedule;
@@ -104,11 +104,20 @@ fn train_then_evaluate_end_to_end() {
     let config: TrainConfig = autojoin::run::RunDir::new(&out).read_config().unwrap();
     assert_eq!(config.method, method("fsri"));
     assert_eq!(config, TrainConfig { epochs: 1, ..tiny(method("fsri"), 1, &out) }, "config.json holds every setting");
-    let suites = [Suite::Clean, Suite::Single, Suite::Combined];
-    let report =
-        eval::evaluate(&out, Some(tiny_data()), None, &suites, Some(9), DeviceChoice::Gpu, false, &mut |_, _, _| {})
-            .unwrap();
-    assert_eq!(report.cases.len(), 1 + 75 + 6);
+    let attacks = AttackSettings { epsilons: vec![0.0, 0.05], pgd_steps: 3, ..AttackSettings::default() };
+    let request = EvalRequest {
+        data: Some(tiny_data()),
+        suites: Suite::ALL.to_vec(),
+        limit: Some(9),
+        attacks,
+        ..EvalRequest::default()
+    };
+    let report = eval::evaluate(&out, request, DeviceChoice::Gpu, &mut |_, _, _| {}).unwrap();
+    assert_eq!(report.cases.len(), 1 + 75 + 6 + 2 + 2);
+    assert_eq!(report.attacked_by.as_deref(), Some("white-box"));
+    let ma = |name: &str| report.cases.iter().find(|c| c.name == name).unwrap().ma;
+    assert_eq!(ma("fgsm@0"), ma("clean"), "an attack of radius 0 changes nothing");
+    assert_eq!(ma("pgd@0"), ma("clean"));
     assert_eq!(report.frames, 9, "the limit applies, with a padded last batch");
     let (single_ma, _) = report.category(Suite::Single).unwrap();
     let mean = report.cases.iter().filter(|c| c.suite == Suite::Single).map(|c| c.ma).sum::<f64>() / 75.0;
@@ -149,4 +158,35 @@ fn every_method_overfits_one_batch() {
         eprintln!("{}: loss {first} -> {last} in {STEPS} steps", m.name());
         assert!(last < FRACTION * first, "{}: loss {first} -> {last} in {STEPS} steps: {losses:?}", m.name());
     }
+}
+
+/// On a (briefly) trained model: attacked images stay in [0, 1] and within eps of the clean
+/// ones; FGSM raises the model's loss over the clean loss, PGD raises it further; eps = 0 is the
+/// identity. Both white-box, through the same crafter `eval` uses.
+#[test]
+fn attacks_stay_in_their_ball_and_raise_the_source_loss() {
+    let out = run_dir("attack");
+    train::train(&tiny(method("standard"), 3, &out), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet)
+        .unwrap();
+    let data = tiny_data();
+    let batch: Vec<usize> = (0..8).collect();
+    let mut crafter = Crafter::new(&out, &data, batch.len(), DeviceChoice::Gpu).unwrap();
+    let clean = crafter.craft(&batch, AttackMethod::Fgsm, 0.0, 1, 0).unwrap();
+    let (_, clean_loss) = crafter.predict().unwrap();
+    let eps = 0.03;
+    let mut losses = Vec::new();
+    for method in [AttackMethod::Fgsm, AttackMethod::Pgd] {
+        let adversarial = crafter.craft(&batch, method, eps, 10, 7).unwrap();
+        for (a, c) in adversarial.iter().zip(&clean) {
+            assert!((0.0..=1.0).contains(a) && (a - c).abs() <= eps + 1e-6, "{method:?}: {a} from {c}");
+        }
+        crafter.set_images(&adversarial).unwrap();
+        losses.push(crafter.predict().unwrap().1);
+    }
+    let expected = autojoin::frame::to_network(&data.images[..8 * autojoin::frame::LEN]);
+    assert!(clean.iter().zip(&expected).all(|(a, b)| (a - b).abs() < 1e-6), "eps = 0 returns the clean batch");
+    let (fgsm, pgd) = (losses[0], losses[1]);
+    assert!(fgsm > clean_loss, "FGSM loss {fgsm} should exceed the clean loss {clean_loss}");
+    assert!(pgd >= fgsm, "PGD loss {pgd} should reach at least FGSM's {fgsm}");
+    std::fs::remove_dir_all(out).unwrap();
 }

@@ -3,7 +3,7 @@
 
 mod report;
 
-pub use report::{epoch_report, kernels_report, perturb_report, step_report};
+pub use report::{attack_report, epoch_report, kernels_report, perturb_report, step_report};
 
 use rand::{Rng, SeedableRng};
 
@@ -323,6 +323,50 @@ pub fn steps(
             StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops: session.flops_per_step() / seconds / 1e9 }
         })
         .collect())
+}
+
+/// GPU times (medians) of crafting one batch with FGSM and with PGD on a PilotNet, measured rep
+/// by rep beside one Standard training step of the same batch.
+#[derive(Clone, Copy, Debug)]
+pub struct AttackFigures {
+    pub standard_step: f64,
+    pub fgsm: f64,
+    pub pgd: f64,
+}
+
+pub fn attacks(
+    gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    batch: usize,
+    reps: usize,
+    steps: usize,
+) -> Result<AttackFigures> {
+    use crate::eval::{AttackMethod, attack_ops};
+    let standard = warm_session(gpu, crate::nn::Objective::Regression, batch)?;
+    let mut net = crate::nn::pilotnet(batch, crate::nn::Objective::Regression)?;
+    net.graph.want_grad(net.tensors.image);
+    let mut source = crate::nn::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
+    let clean = source.backend.alloc(batch * crate::frame::LEN, DType::F32, "bench clean image")?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let images: Vec<f32> = (0..batch * crate::frame::LEN).map(|_| rng.random_range(0.0..1.0)).collect();
+    source.set_images(&images, None)?;
+    source.set_labels(&vec![0.5; batch])?;
+    for (name, method) in [("fgsm", AttackMethod::Fgsm), ("pgd", AttackMethod::Pgd)] {
+        source.compile(name, &attack_ops(&source, View::whole(clean), method, 0.05, steps, 1))?;
+    }
+    let dispatches = |name: &str| -> Result<Vec<&crate::gpu::Dispatch>> {
+        Ok(source.program(name).ok_or_else(|| Error::invalid("no attack program"))?.dispatches())
+    };
+    let (fgsm, pgd, step) = (dispatches("fgsm")?, dispatches("pgd")?, train_dispatches(&standard)?);
+    for d in [&fgsm, &pgd] {
+        gpu.time(d, 1)?; // warm-up: the driver compiles on first use
+    }
+    let mut samples = [Vec::new(), Vec::new(), Vec::new()];
+    for _ in 0..reps {
+        samples[0].extend(gpu.time(&step, 1)?);
+        samples[1].extend(gpu.time(&fgsm, 1)?);
+        samples[2].extend(gpu.time(&pgd, 1)?);
+    }
+    Ok(AttackFigures { standard_step: median(&samples[0]), fgsm: median(&samples[1]), pgd: median(&samples[2]) })
 }
 
 /// Per-dispatch GPU time of the training step of `objective`, in program order (`bench step

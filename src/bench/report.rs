@@ -172,3 +172,42 @@ pub fn epoch_report(device: DeviceChoice, json: bool, data: &str, batch: usize) 
     }
     Ok(out)
 }
+
+/// `bench attack`: FGSM and PGD crafting beside a Standard training step of the same batch.
+pub fn attack_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, steps: usize) -> Result<String> {
+    let mut out = String::new();
+    if device == DeviceChoice::Cpu {
+        return Err(Error::invalid("bench attack times the GPU; run it without --device cpu"));
+    }
+    if batch == 0 || reps == 0 || steps == 0 {
+        return Err(Error::invalid("--batch-size, --reps and --pgd-steps must be positive"));
+    }
+    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new()?);
+    let f = attacks(&gpu, batch, reps, steps)?;
+    let rate = |s: f64| batch as f64 / s;
+    if json {
+        return pretty(&serde_json::json!({
+            "adapter": gpu.summary.name, "batch_size": batch, "pgd_steps": steps,
+            "standard_step_ms": f.standard_step * 1e3,
+            "fgsm": {"ms": f.fgsm * 1e3, "img_per_s": rate(f.fgsm), "over_standard_step": f.fgsm / f.standard_step},
+            "pgd": {"ms": f.pgd * 1e3, "img_per_s": rate(f.pgd), "over_standard_step": f.pgd / f.standard_step},
+        }));
+    }
+    put!(out, "on {} at batch {batch} (median of {reps}):", gpu.summary.name);
+    put!(out, "standard training step {:>9.1} ms", f.standard_step * 1e3);
+    put!(
+        out,
+        "fgsm crafting          {:>9.1} ms {:>8.1} img/s {:>6.2}x the step",
+        f.fgsm * 1e3,
+        rate(f.fgsm),
+        f.fgsm / f.standard_step
+    );
+    put!(
+        out,
+        "pgd-{steps} crafting        {:>9.1} ms {:>8.1} img/s {:>6.2}x the step",
+        f.pgd * 1e3,
+        rate(f.pgd),
+        f.pgd / f.standard_step
+    );
+    Ok(out)
+}

@@ -68,6 +68,37 @@ impl AttackSettings {
     }
 }
 
+/// The attack on the image now in `session`'s input (which must take a gradient): keep it in
+/// `clean`, then the gradient passes (evaluation mode, no update) and steps, turning the input
+/// into the adversarial image in place.
+pub fn attack_ops(
+    session: &Session,
+    clean: View,
+    method: AttackMethod,
+    epsilon: f32,
+    steps: usize,
+    key: u32,
+) -> Vec<Op> {
+    let s = session;
+    let x = s.built.value(s.net.image);
+    let grad = s.built.grad(s.net.image).expect("the attacked input takes a gradient");
+    let n = s.built.len(s.net.image);
+    let mut ops = vec![Elementwise::scale(x, clean, n, 1.0)];
+    let attack = |form| Attack { form, x, x0: clean, n, epsilon }.op();
+    let (passes, alpha) = match method {
+        AttackMethod::Fgsm => (1, epsilon),
+        AttackMethod::Pgd => {
+            ops.push(attack(Form::Start { key }));
+            (steps, PGD_STEP_SCALE * epsilon / steps as f32)
+        }
+    };
+    for _ in 0..passes {
+        ops.extend(s.input_gradient_ops(Mode::Eval));
+        ops.push(attack(Form::Step { grad, alpha }));
+    }
+    ops
+}
+
 /// A source model on the GPU with its own copy of the frames it attacks.
 pub struct Crafter {
     session: Session,
@@ -89,27 +120,10 @@ impl Crafter {
         Ok(Crafter { session, input, clean })
     }
 
-    /// One program: gather the batch, keep it as the clean image, then the attack's gradient
-    /// passes and steps, all in one submission.
+    /// One program: gather the batch, then the attack (see [`attack_ops`]), one submission.
     fn ops(&self, method: AttackMethod, epsilon: f32, steps: usize, key: u32) -> Vec<Op> {
-        let s = &self.session;
-        let x = s.built.value(s.net.image);
-        let grad = s.built.grad(s.net.image).expect("the crafter's image takes a gradient");
-        let (x0, n) = (View::whole(self.clean), s.built.len(s.net.image));
-        let mut ops = self.input.ops(s, false);
-        ops.push(Elementwise::scale(x, x0, n, 1.0));
-        let attack = |form| Attack { form, x, x0, n, epsilon }.op();
-        let (passes, alpha) = match method {
-            AttackMethod::Fgsm => (1, epsilon),
-            AttackMethod::Pgd => {
-                ops.push(attack(Form::Start { key }));
-                (steps, PGD_STEP_SCALE * epsilon / steps as f32)
-            }
-        };
-        for _ in 0..passes {
-            ops.extend(s.gradient_ops(Mode::Eval));
-            ops.push(attack(Form::Step { grad, alpha }));
-        }
+        let mut ops = self.input.ops(&self.session, false);
+        ops.extend(attack_ops(&self.session, View::whole(self.clean), method, epsilon, steps, key));
         ops
     }
 

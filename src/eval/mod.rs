@@ -16,7 +16,7 @@ use crate::nn::{self, EVALUATE, Objective, Session, TRAIN};
 use crate::perturb::{self, Perturbation, Spec};
 use crate::run::RunDir;
 
-pub use attack::{AttackMethod, AttackSettings, AttackedImage, Crafter, EPSILONS, PGD_STEPS, attack_image};
+pub use attack::{AttackMethod, AttackSettings, AttackedImage, Crafter, EPSILONS, PGD_STEPS, attack_image, attack_ops};
 pub use report::{render_chart, render_markdown, render_table};
 
 /// The program that evaluates network inputs written by the host (attacked images).

@@ -141,9 +141,16 @@ impl Forward<'_> {
 pub struct Backward<'a> {
     pub at: Context<'a>,
     pub(super) params_written: &'a mut HashSet<ParamId>,
+    /// Whether parameter gradients are wanted (an attack wants only the input's).
+    pub(super) params: bool,
 }
 
 impl Backward<'_> {
+    /// Whether to emit the parameters' gradients (layers skip them when not).
+    pub fn wants_param_grads(&self) -> bool {
+        self.params
+    }
+
     /// Where the gradient of `id` goes, and whether it adds to an earlier contribution (a
     /// parameter shared by several nodes).
     pub fn param_grad(&mut self, id: ParamId) -> (View, bool) {

@@ -217,9 +217,10 @@ impl Built {
         ops
     }
 
-    /// The backward pass: one reverse walk from the losses. Gradients of parameters go to the
-    /// flat gradient buffer; a parameter no gradient reaches gets zero.
-    pub fn backward(&self) -> Vec<Op> {
+    /// The backward pass: one reverse walk from the losses. With `params`, gradients of
+    /// parameters go to the flat gradient buffer (a parameter no gradient reaches gets zero);
+    /// without, only tensors' gradients are computed (an attack's input gradient).
+    pub fn backward(&self, params: bool) -> Vec<Op> {
         let mut ops = Vec::new();
         // Gradient buffers written so far: the first write overwrites, later ones add. Loss nodes
         // seeded their prediction's gradient in the forward pass.
@@ -235,11 +236,11 @@ impl Built {
             }
             let dxs: Vec<Option<(View, bool)>> =
                 node.inputs.iter().map(|&t| self.grad(t).map(|g| (g, !written.insert(g.buf)))).collect();
-            let mut cx = Backward { at: self.context(index), params_written: &mut params_written };
+            let mut cx = Backward { at: self.context(index), params_written: &mut params_written, params };
             ops.extend(node.layer.backward(&mut cx, dy, &dxs));
         }
         for (id, p) in self.graph.params.iter() {
-            if !params_written.contains(&id) {
+            if params && !params_written.contains(&id) {
                 ops.push(Elementwise::fill(View::at(self.buffers.grads, p.offset), p.len, 0.0));
             }
         }
@@ -315,7 +316,7 @@ mod tests {
 
         assert!(built.graph.params.by_name("skip.bias").is_none() && built.graph.params.by_name("dec.bias").is_none());
         let mut ops = built.forward(Mode::Train, true, false);
-        ops.extend(built.backward());
+        ops.extend(built.backward(true));
         backend.execute(&ops).unwrap();
         let param_grads = backend.read_f32(built.buffers.grads).unwrap();
         let input_grad = backend.read_f32(built.grad(x).unwrap().buf).unwrap();
@@ -383,7 +384,7 @@ mod tests {
         let xs: Vec<f32> = (0..12).map(|i| (i as f32 * 0.7).sin()).collect();
         backend.write_f32(built.value(x).buf, 0, &xs).unwrap();
         let mut ops = built.forward(Mode::Train, true, false);
-        ops.extend(built.backward());
+        ops.extend(built.backward(true));
         backend.execute(&ops).unwrap();
         let y = backend.read_f32(built.value(h).buf).unwrap();
         let saved = backend.read_f32(built.extras[built.graph.nodes.len() - 2][0]).unwrap();

@@ -190,4 +190,36 @@ mod tests {
         // ConvTranspose2d fan-in is weight.size(1) * kh * kw (out channels), as in PyTorch.
         assert_eq!(params.by_name("decoder.deconv1.weight").unwrap().init, Init::Uniform { fan_in: 32 * 9 });
     }
+
+    /// d loss / d image through the whole PilotNet (what FGSM/PGD follow) against a central
+    /// difference along a random direction v: (L(x + h v) - L(x - h v)) / 2h = <grad, v>,
+    /// on the CPU reference. The label is far from the prediction, so L1 is smooth there.
+    #[test]
+    fn the_input_gradient_of_the_whole_network_matches_a_directional_difference() {
+        use crate::graph::Mode;
+        use crate::ops::Backend;
+        let mut net = pilotnet(1, Objective::Regression).unwrap();
+        net.graph.want_grad(net.tensors.image);
+        let t = net.tensors;
+        let mut s = Session::new(Backend::cpu(), net, 2, Default::default()).unwrap();
+        let x: Vec<f32> = (0..frame::LEN).map(|i| 0.5 + 0.4 * ((i as f32) * 0.37).sin()).collect();
+        let v: Vec<f32> = (0..frame::LEN).map(|i| if (i * 7919) % 13 < 6 { 1.0 } else { -1.0 }).collect();
+        s.set_labels(&[5.0]).unwrap();
+        s.set_images(&x, None).unwrap();
+        s.compile("gradient", &s.gradient_ops(Mode::Eval)).unwrap();
+        s.run("gradient").unwrap();
+        let grad = s.backend.read_f32(s.built.grad(t.image).unwrap().buf).unwrap();
+        let analytic: f64 = grad.iter().zip(&v).map(|(g, v)| (g * v) as f64).sum();
+        let h = 1e-3f32;
+        let mut loss_at = |sign: f32| -> f64 {
+            let probe: Vec<f32> = x.iter().zip(&v).map(|(x, v)| x + sign * h * v).collect();
+            s.set_images(&probe, None).unwrap();
+            s.reset_losses().unwrap();
+            s.evaluate().unwrap();
+            s.losses().unwrap()[0].1 as f64
+        };
+        let numeric = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h as f64);
+        assert!(analytic.abs() > 1e-3, "a gradient to compare: {analytic}");
+        assert!((numeric - analytic).abs() <= 0.05 * analytic.abs(), "analytic {analytic} numeric {numeric}");
+    }
 }

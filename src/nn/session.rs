@@ -45,7 +45,15 @@ impl Session {
     /// asked for), no update.
     pub fn gradient_ops(&self, mode: Mode) -> Vec<Op> {
         let mut ops = self.built.forward(mode, true, true);
-        ops.extend(self.built.backward());
+        ops.extend(self.built.backward(true));
+        ops
+    }
+
+    /// Forward and backward in `mode` for the input gradients asked for only (no parameter
+    /// gradients: what an attack step needs).
+    pub fn input_gradient_ops(&self, mode: Mode) -> Vec<Op> {
+        let mut ops = self.built.forward(mode, true, true);
+        ops.extend(self.built.backward(false));
         ops
     }
 

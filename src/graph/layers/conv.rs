@@ -47,13 +47,16 @@ impl Layer for Conv {
     }
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
         let g = self.geom;
-        let (dweight, acc) = cx.param_grad(self.weight);
-        // The weight gradient pairs the geometry's x with its y's gradient, whichever side is ours.
-        let (x, gy) = if self.transposed { (dy, cx.input(0)) } else { (cx.input(0), dy) };
-        let mut ops = vec![ConvOp::op(g, Pass::BackwardWeight { x, dy: gy, dweight }, acc)];
-        if let Some(b) = self.bias {
-            let (channels, pixels) = if self.transposed { (g.ci, g.h * g.w) } else { (g.co, g.oh * g.ow) };
-            ops.push(channel_bias_grad(dy, cx.param_grad(b), g.n, channels, pixels));
+        let mut ops = Vec::new();
+        if cx.wants_param_grads() {
+            let (dweight, acc) = cx.param_grad(self.weight);
+            // The weight gradient pairs the geometry's x with its y's gradient, whichever side is ours.
+            let (x, gy) = if self.transposed { (dy, cx.input(0)) } else { (cx.input(0), dy) };
+            ops.push(ConvOp::op(g, Pass::BackwardWeight { x, dy: gy, dweight }, acc));
+            if let Some(b) = self.bias {
+                let (channels, pixels) = if self.transposed { (g.ci, g.h * g.w) } else { (g.co, g.oh * g.ow) };
+                ops.push(channel_bias_grad(dy, cx.param_grad(b), g.n, channels, pixels));
+            }
         }
         if let Some((dx, acc)) = dxs[0] {
             ops.push(ConvOp::op(g, self.reverse(dy, cx.param(self.weight), dx), acc));

@@ -31,9 +31,12 @@ impl Layer for Linear {
     }
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
         let layer = self.op(cx);
-        let dweight = cx.param_grad(self.weight);
-        let dbias = self.bias.map(|b| cx.param_grad(b));
-        let mut ops = layer.backward_params(cx.input(0), dy, dweight, dbias);
+        let mut ops = Vec::new();
+        if cx.wants_param_grads() {
+            let dweight = cx.param_grad(self.weight);
+            let dbias = self.bias.map(|b| cx.param_grad(b));
+            ops.extend(layer.backward_params(cx.input(0), dy, dweight, dbias));
+        }
         ops.extend(dxs[0].map(|(dx, acc)| layer.backward_input(dy, dx, acc)));
         ops
     }
