@@ -87,10 +87,7 @@ impl Graph {
     ) -> Result<TensorId> {
         let [ci, h, w] = self.image_shape(name, x)?;
         let geom = ConvGeom::conv(self.batch, ci, h, w, co, kernel, stride, pad)?;
-        let fan_in = ci * kernel[0] * kernel[1];
-        let (weight, bias) = self.weight_and_bias(name, &[co, ci, kernel[0], kernel[1]], co, fan_in, bias);
-        let layer = Conv { geom, weight, bias, transposed: false };
-        Ok(self.push(name, layer, vec![x], vec![co, geom.oh, geom.ow]))
+        Ok(self.add_conv(name, x, geom, bias, false))
     }
 
     /// ConvTranspose2d with symmetric `padding` per axis and `output_padding`; x is `[ci, h, w]`.
@@ -108,10 +105,17 @@ impl Graph {
     ) -> Result<TensorId> {
         let [ci, h, w] = self.image_shape(name, x)?;
         let geom = ConvGeom::transposed(self.batch, ci, h, w, co, kernel, stride, padding, output_padding)?;
-        // PyTorch's fan-in for ConvTranspose2d is weight.size(1) * kh * kw = co * kh * kw.
-        let fan_in = co * kernel[0] * kernel[1];
-        let (weight, bias) = self.weight_and_bias(name, &[ci, co, kernel[0], kernel[1]], co, fan_in, bias);
-        let layer = Conv { geom, weight, bias, transposed: true };
-        Ok(self.push(name, layer, vec![x], vec![co, geom.h, geom.w]))
+        Ok(self.add_conv(name, x, geom, bias, true))
+    }
+
+    /// The node of a convolution with geometry `geom`, run forwards or transposed. PyTorch's
+    /// weight layouts are both the geometry's `[co, ci, kh, kw]` (Conv2d `[out, in, ..]`,
+    /// ConvTranspose2d `[in, out, ..]`), and both fan-ins are the geometry's `ci * kh * kw`
+    /// (ConvTranspose2d's is weight.size(1) * kh * kw).
+    fn add_conv(&mut self, name: &str, x: TensorId, geom: ConvGeom, bias: Bias, transposed: bool) -> TensorId {
+        let (g, k) = (geom, geom.kh * geom.kw);
+        let out_shape = if transposed { vec![g.ci, g.h, g.w] } else { vec![g.co, g.oh, g.ow] };
+        let (weight, bias) = self.weight_and_bias(name, &[g.co, g.ci, g.kh, g.kw], out_shape[0], g.ci * k, bias);
+        self.push(name, Conv { geom, weight, bias, transposed }, vec![x], out_shape)
     }
 }
