@@ -338,15 +338,15 @@ impl Gpu {
             )));
         }
         for (i, (access, buffer)) in kernel.bindings.iter().zip(buffers).enumerate() {
-            if let Access::Uniform(size) = *access {
-                if buffer.size() != size {
-                    return Err(Error::invalid(format!(
-                        "kernel {}::{} binding {i}: a {}-byte parameter buffer for a {size}-byte struct",
-                        kernel.name,
-                        kernel.entry,
-                        buffer.size()
-                    )));
-                }
+            if let Access::Uniform(size) = *access
+                && buffer.size() != size
+            {
+                return Err(Error::invalid(format!(
+                    "kernel {}::{} binding {i}: a {}-byte parameter buffer for a {size}-byte struct",
+                    kernel.name,
+                    kernel.entry,
+                    buffer.size()
+                )));
             }
         }
         if let Some(g) = groups.iter().find(|&&g| g > MAX_GROUPS_PER_DIM) {

@@ -43,8 +43,12 @@ pub fn save_tensors(
     crate::fsutil::write_atomic(path, &data)
 }
 
+/// Named flat f32 tensors and a file's string metadata.
+pub type Tensors = HashMap<String, Vec<f32>>;
+pub type Metadata = HashMap<String, String>;
+
 /// Every f32 tensor of a safetensors file, flat, by name, and its metadata. Errors name the file.
-pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Vec<f32>>, Option<HashMap<String, String>>)> {
+pub fn load_tensors(path: &Path) -> Result<(Tensors, Option<Metadata>)> {
     let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let bad = |e: String| Error::invalid(format!("{}: not a safetensors file: {e}", path.display()));
     let (_, meta) = safetensors::SafeTensors::read_metadata(&data).map_err(|e| bad(e.to_string()))?;

@@ -87,7 +87,7 @@ impl OpImpl for Loss {
     fn extents(&self) -> Vec<(View, usize)> {
         let mut e = vec![(self.pred, self.n), (self.target, self.n), (self.value, 1)];
         e.extend(self.grad.map(|(g, _)| (g, self.n)));
-        e.extend(self.per_sample.map(|(v, samples)| (v, samples)));
+        e.extend(self.per_sample);
         e
     }
 
