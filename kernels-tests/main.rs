@@ -10,6 +10,7 @@ mod elementwise;
 mod errors;
 mod gather;
 mod matmul;
+mod maxup;
 mod model;
 mod perturb;
 mod reduce;

@@ -190,3 +190,37 @@ fn level_intensities_give_the_design_parameters() {
     // Even kernel widths become odd.
     assert_eq!(Op::Blur.spec(0.01).blur_k, 9);
 }
+
+/// MaxUp's draw: each copy's kernel output equals the CPU's; an image's four copies are four
+/// different Single cases; over many images every (op, level) case turns up.
+#[test]
+fn maxup_copies_are_distinct_single_cases_on_gpu_and_cpu() {
+    use autojoin::perturb::MAXUP_COPIES;
+    let batch = 97;
+    let mut per_image: Vec<Vec<(u32, u32)>> = vec![Vec::new(); batch];
+    for copy in 0..MAXUP_COPIES {
+        let schedule = Schedule { maxup_copy: Some(copy), ..Schedule::autojoin(5) };
+        let mut results = Vec::new();
+        for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+            let sched = backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
+            let specs = backend.alloc(batch * SPEC_WORDS, DType::U32, "specs").unwrap();
+            backend.write_u32(sched, 0, &schedule.words(2, 3, batch as u32)).unwrap();
+            let op = ScheduleSpecs { schedule: View::whole(sched), specs: View::whole(specs), batch };
+            backend.execute(&[op.op()]).unwrap();
+            results.push(backend.read_u32(specs).unwrap());
+        }
+        assert_eq!(results[0], results[1], "GPU and CPU differ for MaxUp copy {copy}");
+        for (i, image) in per_image.iter_mut().enumerate() {
+            let (op, c, _) = schedule.draw(2, 3, batch as u32, i as u32);
+            let level = op.levels().iter().position(|&l| l == c).expect("a Single level") as u32;
+            image.push((op.index(), level));
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    for copies in &per_image {
+        let distinct: std::collections::HashSet<_> = copies.iter().collect();
+        assert_eq!(distinct.len(), copies.len(), "an image's copies repeat a case: {copies:?}");
+        seen.extend(copies.iter().copied());
+    }
+    assert!(seen.len() > 70, "{} of 75 cases drawn over {batch} images x 4 copies", seen.len());
+}

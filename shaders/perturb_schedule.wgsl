@@ -11,7 +11,8 @@ struct Schedule {
     batch: u32,
     ops: u32,          // how many ops are enabled (at most 15), listed in `enabled`
     mode: u32,         // bit 0: pick ops at random instead of the fixed 15-cycle (--no-fs);
-                       // bit 1: draw intensities from the five Single levels (--no-ri)
+                       // bit 1: draw intensities from the five Single levels (--no-ri);
+                       // bit 2: MaxUp, copy (mode >> 8) of each image (see maxup_case)
     lo: f32,
     hi: f32,
     enabled: array<u32, 16>,
@@ -23,6 +24,8 @@ struct Schedule {
 const STREAM_PERMUTATION: u32 = 0x7065726du;
 const STREAM_INTENSITY: u32 = 0x696e7473u;
 const STREAM_NOISE: u32 = 0x6e6f6973u;
+const STREAM_MAXUP: u32 = 0x6d617875u;
+const MAXUP_TRIES: u32 = 16u;
 
 fn enabled_op(i: u32) -> u32 { return sc.enabled[i]; }
 
@@ -90,11 +93,37 @@ fn op_spec(op: u32, c: f32, noise_key: u32) -> Spec {
 
 override WG: u32 = 64u;
 
+// MaxUp: the Single case (op slot * 5 + level) of copy `copy` of image g, distinct from the
+// image's earlier copies: copies 0..=copy drawn in turn, each re-drawn while it repeats one.
+fn maxup_case(g: u32, copy: u32, cases: u32) -> u32 {
+    var chosen: array<u32, 4>;
+    for (var t = 0u; t <= copy; t++) {
+        var c = 0u;
+        for (var a = 0u; a < MAXUP_TRIES; a++) {
+            c = pcg_hash(rng_key(sc.seed, STREAM_MAXUP ^ sc.epoch, (g * 4u + t) * 16u + a)) % cases;
+            var fresh = true;
+            for (var u = 0u; u < t; u++) {
+                if chosen[u] == c { fresh = false; }
+            }
+            if fresh { break; }
+        }
+        chosen[t] = c;
+    }
+    return chosen[copy];
+}
+
 @compute @workgroup_size(WG)
 fn perturb_schedule(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if i >= sc.batch { return; }
     let g = sc.step * sc.batch + i;
+    if (sc.mode & 4u) != 0u {
+        let copy = sc.mode >> 8u;
+        let drawn = maxup_case(g, copy, 5u * sc.ops);
+        let op = enabled_op(drawn / 5u);
+        specs[i] = op_spec(op, level_intensity(op, drawn % 5u), rng_key(sc.seed, STREAM_NOISE ^ sc.epoch, g * 4u + copy));
+        return;
+    }
     let key = rng_key(sc.seed, STREAM_INTENSITY ^ sc.epoch, g);
     var slot: u32;
     if (sc.mode & 1u) != 0u {

@@ -208,7 +208,7 @@ enum BenchCommand {
         #[arg(long)]
         profile: bool,
     },
-    /// Wall time of one Standard and one AutoJoin epoch on the same data and batch size (the
+    /// Wall time of one epoch of Standard and of each method (default AutoJoin) on the same data and batch size (the
     /// second of two, once the driver has compiled every pipeline).
     Epoch {
         #[arg(long)]
@@ -217,6 +217,9 @@ enum BenchCommand {
         data: String,
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
+        /// Methods to time beside Standard.
+        #[arg(long, value_delimiter = ',', default_value = "autojoin")]
+        methods: Vec<autojoin::train::Method>,
     },
     /// FGSM and PGD crafting time per batch beside one Standard training step of the same batch.
     Attack {
@@ -301,8 +304,8 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         Command::Bench(BenchCommand::Attack { json, batch_size, reps, pgd_steps }) => {
             print(bench::attack_report(cli.device, json, batch_size, reps, pgd_steps))
         }
-        Command::Bench(BenchCommand::Epoch { json, data, batch_size }) => {
-            print(bench::epoch_report(cli.device, json, &data, batch_size))
+        Command::Bench(BenchCommand::Epoch { json, data, batch_size, methods }) => {
+            print(bench::epoch_report(cli.device, json, &data, batch_size, &methods))
         }
         Command::Bench(BenchCommand::Synth { count }) => {
             for ((w, h), s) in bench::synth(count) {

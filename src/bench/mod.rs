@@ -439,7 +439,7 @@ pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures
     Ok(PerturbFigures { gpu_seconds, cpu_seconds })
 }
 
-/// Wall time (seconds, images/s) of one Standard and one AutoJoin epoch on `data` at `batch`,
+/// Wall time (seconds, images/s) of one epoch of each of `methods` on `data` at `batch`,
 /// each a real training run into a temporary folder (validation and checkpointing included),
 /// and the adapter's name. Each run trains two epochs and reports the second: the first also
 /// pays for the driver compiling every pipeline on first use.
@@ -448,12 +448,12 @@ pub fn epochs(
     name: &str,
     batch: usize,
     device: crate::device::DeviceChoice,
+    methods: &[crate::train::Method],
 ) -> Result<Vec<(crate::train::Method, f64, f64, String)>> {
-    use crate::train::{self, Method, Quiet, TrainConfig};
+    use crate::train::{self, Quiet, TrainConfig};
     let dir = std::env::temp_dir().join(format!("autojoin-bench-epoch-{}", std::process::id()));
     let mut figures = Vec::new();
-    for method in ["standard", "autojoin"] {
-        let method = Method::parse(method)?;
+    for &method in methods {
         let config = TrainConfig {
             data: name.into(),
             method,

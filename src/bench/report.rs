@@ -151,25 +151,32 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
 }
 
 /// `bench epoch`: Standard and AutoJoin epoch wall times on the same data.
-pub fn epoch_report(device: DeviceChoice, json: bool, data: &str, batch: usize) -> Result<String> {
+pub fn epoch_report(
+    device: DeviceChoice,
+    json: bool,
+    data: &str,
+    batch: usize,
+    methods: &[crate::train::Method],
+) -> Result<String> {
     let mut out = String::new();
+    let standard = crate::train::Method::parse("standard")?;
+    // Standard first: every other method's time is given against it.
+    let mut methods: Vec<_> = methods.iter().copied().filter(|&m| m != standard).collect();
+    methods.insert(0, standard);
     let (dataset, _) = crate::data::load(&crate::data::Source::parse(data)?, false)?;
-    let figures = epochs(&dataset, data, batch, device)?;
-    let ratio = figures[1].1 / figures[0].1;
+    let figures = epochs(&dataset, data, batch, device, &methods)?;
+    let base = figures[0].1;
     if json {
-        let j = serde_json::json!({
-            "adapter": figures[0].3, "data": data, "batch_size": batch,
-            "standard": {"seconds": figures[0].1, "img_per_s": figures[0].2},
-            "autojoin": {"seconds": figures[1].1, "img_per_s": figures[1].2},
-            "autojoin_over_standard": ratio,
-        });
-        return pretty(&j);
-    } else {
+        let mut j = serde_json::json!({ "adapter": figures[0].3, "data": data, "batch_size": batch });
         for (m, s, ips, _) in &figures {
-            put!(out, "{:<9} epoch {s:.1} s, {ips:.1} img/s", m.name());
+            j[m.name()] = serde_json::json!({"seconds": s, "img_per_s": ips, "over_standard": s / base});
         }
-        put!(out, "AutoJoin / Standard epoch time: {ratio:.2}x (on {})", figures[0].3);
+        return pretty(&j);
     }
+    for (m, s, ips, _) in &figures {
+        put!(out, "{:<9} epoch {s:.1} s, {ips:.1} img/s, {:.2}x Standard", m.name(), s / base);
+    }
+    put!(out, "on {}", figures[0].3);
     Ok(out)
 }
 

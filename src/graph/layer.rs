@@ -115,14 +115,16 @@ pub struct Forward<'a> {
     /// Whether loss nodes seed gradients for a backward pass.
     pub(super) grads: bool,
     pub(super) accumulate_losses: bool,
+    /// The buffer of loss slots this pass writes.
+    pub(super) slots: BufId,
     pub(super) seeded: &'a mut HashSet<BufId>,
 }
 
 impl Forward<'_> {
     /// For a loss: where its value goes and whether it adds to the slot.
     pub fn loss_slot(&self) -> (View, bool) {
-        let slot = self.at.built.loss_slot(self.at.node.output).expect("every loss node has a slot");
-        (slot, self.accumulate_losses)
+        let index = self.at.built.loss_index(self.at.node.output).expect("every loss node has a slot");
+        (View::at(self.slots, index), self.accumulate_losses)
     }
 
     /// For a loss before a backward pass: the gradient of its prediction (input 0) to seed, and

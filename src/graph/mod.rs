@@ -144,6 +144,7 @@ impl Graph {
             v: backend.alloc(total, DType::F32, "adam v")?,
             scalars: backend.alloc(3, DType::F32, "adam step scalars")?,
             losses: backend.alloc(losses.len().max(1), DType::F32, "loss values")?,
+            scratch_losses: backend.alloc(losses.len().max(1), DType::F32, "scratch loss values")?,
         };
         backend.write_f32(buffers.params, 0, &self.params.initial_values(seed))?;
         let values = values.into_iter().map(|v| v.expect("every storage has a tensor")).collect();
@@ -162,6 +163,8 @@ pub struct ParamBuffers {
     pub scalars: BufId,
     /// One slot per loss node, in graph order.
     pub losses: BufId,
+    /// The same slots for passes whose losses must not count (see [`Built::forward_scratch`]).
+    pub scratch_losses: BufId,
 }
 
 /// A graph with its buffers allocated on one backend.
@@ -197,7 +200,11 @@ impl Built {
 
     /// The slot of loss `t` in the loss-values buffer.
     pub fn loss_slot(&self, t: TensorId) -> Option<View> {
-        self.losses.iter().position(|&l| l == t).map(|i| View::at(self.buffers.losses, i))
+        self.loss_index(t).map(|i| View::at(self.buffers.losses, i))
+    }
+
+    fn loss_index(&self, t: TensorId) -> Option<usize> {
+        self.losses.iter().position(|&l| l == t)
     }
 
     fn context<'a>(&'a self, index: usize) -> Context<'a> {
@@ -208,10 +215,22 @@ impl Built {
     /// `accumulate_losses`) and, with `grads`, seed their prediction's gradient for
     /// [`Built::backward`].
     pub fn forward(&self, mode: Mode, grads: bool, accumulate_losses: bool) -> Vec<Op> {
+        self.forward_into(mode, grads, accumulate_losses, self.buffers.losses)
+    }
+
+    /// A forward pass without gradients whose loss values go to the scratch slots: it does not
+    /// count in the losses a step reports (MaxUp scoring its copies). Per-sample losses are
+    /// written as usual.
+    pub fn forward_scratch(&self, mode: Mode) -> Vec<Op> {
+        self.forward_into(mode, false, false, self.buffers.scratch_losses)
+    }
+
+    fn forward_into(&self, mode: Mode, grads: bool, accumulate_losses: bool, slots: BufId) -> Vec<Op> {
         let mut ops = Vec::new();
         let mut seeded = HashSet::new();
         for (index, node) in self.graph.nodes.iter().enumerate() {
-            let mut cx = Forward { at: self.context(index), mode, grads, accumulate_losses, seeded: &mut seeded };
+            let mut cx =
+                Forward { at: self.context(index), mode, grads, accumulate_losses, slots, seeded: &mut seeded };
             ops.extend(node.layer.forward(&mut cx));
         }
         ops

@@ -48,30 +48,38 @@ impl InputStage {
 
     /// Input ops: gather, (schedule,) perturb into the session's image and clean tensors.
     pub fn ops(&self, session: &Session, scheduled: bool) -> Vec<Op> {
-        let (b, net) = (self.batch, session.net);
-        let mut ops = vec![self.resident.gather(View::whole(self.indices), View::whole(self.packed), b).op()];
-        let specs = if scheduled {
-            ops.push(
-                ScheduleSpecs { schedule: View::whole(self.schedule), specs: View::whole(self.drawn), batch: b }.op(),
-            );
-            self.drawn
-        } else {
-            self.fixed
-        };
-        ops.push(
-            Perturb {
-                batch: b,
-                height: crate::frame::HEIGHT,
-                width: crate::frame::WIDTH,
-                specs: View::whole(specs),
-                source: View::whole(self.packed),
-                network: Some(session.built.value(net.image)),
-                bytes: None,
-                clean: net.clean.map(|c| session.built.value(c)),
-            }
-            .op(),
-        );
+        let mut ops = vec![self.gather_op()];
+        if scheduled {
+            ops.push(self.schedule_op(View::whole(self.schedule), View::whole(self.drawn)));
+        }
+        ops.push(self.perturb_op(session, View::whole(if scheduled { self.drawn } else { self.fixed })));
         ops
+    }
+
+    /// The batch's frames from the resident set, by the indices [`InputStage::set_batch`] wrote.
+    pub fn gather_op(&self) -> Op {
+        self.resident.gather(View::whole(self.indices), View::whole(self.packed), self.batch).op()
+    }
+
+    /// Draw the batch's specs from the schedule words in `schedule`.
+    pub fn schedule_op(&self, schedule: View, specs: View) -> Op {
+        ScheduleSpecs { schedule, specs, batch: self.batch }.op()
+    }
+
+    /// Perturb the gathered batch by `specs` into the session's image (and clean) tensors.
+    pub fn perturb_op(&self, session: &Session, specs: View) -> Op {
+        let net = session.net;
+        Perturb {
+            batch: self.batch,
+            height: crate::frame::HEIGHT,
+            width: crate::frame::WIDTH,
+            specs,
+            source: View::whole(self.packed),
+            network: Some(session.built.value(net.image)),
+            bytes: None,
+            clean: net.clean.map(|c| session.built.value(c)),
+        }
+        .op()
     }
 
     /// Point the next run at these data-set indices (exactly one batch) and write their labels.

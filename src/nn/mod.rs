@@ -92,6 +92,15 @@ pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
 
 /// The whole network for one objective at one batch size.
 pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
+    build_pilotnet(batch, objective, false)
+}
+
+/// As [`pilotnet`], with each sample's regression loss kept in the loss tensor (MaxUp picks by it).
+pub fn pilotnet_per_sample(batch: usize, objective: Objective) -> Result<Net> {
+    build_pilotnet(batch, objective, true)
+}
+
+fn build_pilotnet(batch: usize, objective: Objective, per_sample: bool) -> Result<Net> {
     let mut g = Graph::new(batch);
     let image = g.input("image", &frame::SHAPE);
     let label = g.input("label", &[1]);
@@ -106,7 +115,11 @@ pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
             (Some(clean), Some(recon), Some(loss), lambda2)
         }
     };
-    let regression_loss = g.loss("regression", LossKind::L1, lambda2, angle, label)?;
+    let regression_loss = if per_sample {
+        g.loss_per_sample("regression", LossKind::L1, lambda2, angle, label)?
+    } else {
+        g.loss("regression", LossKind::L1, lambda2, angle, label)?
+    };
     let tensors = NetTensors { image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss };
     Ok(Net { graph: g, tensors })
 }

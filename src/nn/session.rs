@@ -6,7 +6,7 @@ use super::{Net, NetTensors};
 use crate::error::{Error, Result};
 use crate::graph::{Built, Mode, TensorId};
 use crate::ops::adam::{Adam, AdamConfig};
-use crate::ops::{Backend, Op, Program, View};
+use crate::ops::{Backend, BufId, DType, Op, Program, View};
 
 /// The program [`Session::train_step`] runs: forward, losses, backward and Adam.
 pub const TRAIN: &str = "train";
@@ -19,6 +19,8 @@ pub struct Session {
     pub backend: Backend,
     pub adam: AdamConfig,
     programs: HashMap<String, Program>,
+    /// Buffers programs share beyond the network's own, by name (a recipe's step state).
+    scratch: HashMap<String, BufId>,
     /// Adam steps taken so far.
     pub step: u64,
 }
@@ -30,7 +32,8 @@ impl Session {
     pub fn new(mut backend: Backend, net: Net, seed: u64, adam: AdamConfig) -> Result<Session> {
         let tensors = net.tensors;
         let built = net.graph.build(&mut backend, seed)?;
-        let mut session = Session { net: tensors, built, backend, adam, programs: HashMap::new(), step: 0 };
+        let mut session =
+            Session { net: tensors, built, backend, adam, programs: HashMap::new(), scratch: HashMap::new(), step: 0 };
         session.compile(TRAIN, &session.step_ops())?;
         session.compile(EVALUATE, &session.forward_ops(Mode::Eval))?;
         Ok(session)
@@ -79,6 +82,27 @@ impl Session {
         let mut ops = self.gradient_ops(Mode::Train);
         ops.extend(self.update_ops());
         ops
+    }
+
+    /// The buffer `name` (zero-filled when first asked for; later asks must agree on its size).
+    pub fn scratch(&mut self, name: &str, len: usize, dtype: DType) -> Result<BufId> {
+        if let Some(&id) = self.scratch.get(name) {
+            if self.backend.len(id) != len {
+                return Err(Error::invalid(format!(
+                    "scratch buffer {name:?} holds {}, not {len}",
+                    self.backend.len(id)
+                )));
+            }
+            return Ok(id);
+        }
+        let id = self.backend.alloc(len, dtype, name)?;
+        self.scratch.insert(name.to_string(), id);
+        Ok(id)
+    }
+
+    /// A forward pass whose losses do not count (see [`Built::forward_scratch`]).
+    pub fn forward_scratch_ops(&self, mode: Mode) -> Vec<Op> {
+        self.built.forward_scratch(mode)
     }
 
     /// Compile `ops` into the program `name` (replacing one of that name).

@@ -14,6 +14,7 @@ pub mod gather;
 pub mod linear;
 pub mod loss;
 pub mod matmul;
+pub mod maxup;
 pub mod perturb;
 pub mod reduce;
 
@@ -58,6 +59,7 @@ pub enum Op {
     Schedule(perturb::ScheduleSpecs),
     Gather(gather::Gather),
     Attack(attack::Attack),
+    SelectWorst(maxup::SelectWorst),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -83,6 +85,7 @@ impl Op {
             Op::Schedule(op) => op,
             Op::Gather(op) => op,
             Op::Attack(op) => op,
+            Op::SelectWorst(op) => op,
         }
     }
 }
@@ -100,6 +103,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(perturb::KERNELS);
     kernels.extend(gather::KERNELS);
     kernels.extend(attack::KERNELS);
+    kernels.extend(maxup::KERNELS);
     kernels
 }
 
@@ -127,6 +131,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("perturb_schedule.wgsl", shaders::PERTURB_SCHEDULE),
         ("gather.wgsl", shaders::GATHER),
         ("attack.wgsl", shaders::ATTACK),
+        ("maxup.wgsl", shaders::MAXUP),
     ]
 }
 
@@ -153,6 +158,7 @@ pub mod shaders {
     pub const PERTURB_SCHEDULE: &str = include_str!("../../shaders/perturb_schedule.wgsl");
     pub const GATHER: &str = include_str!("../../shaders/gather.wgsl");
     pub const ATTACK: &str = include_str!("../../shaders/attack.wgsl");
+    pub const MAXUP: &str = include_str!("../../shaders/maxup.wgsl");
 }
 
 /// Element type of a buffer.

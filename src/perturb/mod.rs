@@ -231,7 +231,15 @@ pub struct Schedule {
     pub random_ops: bool,
     /// `--no-ri`: intensities from the five Single levels instead of uniform.
     pub level_intensities: bool,
+    /// MaxUp: draw copy `k` of each image, a Single case (op, level) distinct from its other
+    /// copies' (uniform without replacement over the enabled ops' cases).
+    pub maxup_copy: Option<u32>,
 }
+
+/// Copies of each image MaxUp draws (Gong et al.'s m).
+pub const MAXUP_COPIES: u32 = 4;
+/// Draws before a MaxUp copy settles for a repeated case (a repeat is then vanishingly rare).
+const MAXUP_TRIES: u32 = 16;
 
 impl Schedule {
     pub fn autojoin(seed: u32) -> Schedule {
@@ -242,6 +250,7 @@ impl Schedule {
             hi: 0.0,
             random_ops: false,
             level_intensities: false,
+            maxup_copy: None,
         }
     }
 
@@ -253,7 +262,7 @@ impl Schedule {
             step,
             batch,
             self.ops.len() as u32,
-            self.random_ops as u32 | (self.level_intensities as u32) << 1,
+            self.random_ops as u32 | (self.level_intensities as u32) << 1 | self.maxup_copy.map_or(0, |k| 4 | k << 8),
             self.lo.to_bits(),
             self.hi.to_bits(),
         ];
@@ -263,6 +272,12 @@ impl Schedule {
         }
         w.extend(enabled);
         w
+    }
+
+    /// The same step's words for MaxUp copy `copy` (see [`Schedule::maxup_copy`]).
+    pub fn maxup_copy_words(words: &[u32; SCHEDULE_WORDS], copy: u32) -> Vec<u32> {
+        let (schedule, epoch, step, batch) = Schedule::from_words(words);
+        Schedule { maxup_copy: Some(copy), ..schedule }.words(epoch, step, batch)
     }
 
     /// The schedule and (epoch, step, batch) back from [`Schedule::words`].
@@ -276,8 +291,27 @@ impl Schedule {
             hi: f32::from_bits(w[7]),
             random_ops: w[5] & 1 != 0,
             level_intensities: w[5] & 2 != 0,
+            maxup_copy: (w[5] & 4 != 0).then_some(w[5] >> 8),
         };
         (schedule, w[1], w[2], w[3])
+    }
+
+    /// MaxUp's case of copy `copy` of image `g`: copies 0..=copy drawn in turn, each re-drawn
+    /// while it repeats an earlier one (the GPU twin is `maxup_case` in the schedule kernel).
+    fn maxup_case(&self, epoch: u32, g: u32, copy: u32) -> u32 {
+        let cases = 5 * self.ops.len() as u32;
+        let mut chosen = Vec::new();
+        for t in 0..=copy {
+            let mut c = 0;
+            for a in 0..MAXUP_TRIES {
+                c = rng::pcg_hash(rng::rng_key(self.seed, rng::STREAM_MAXUP ^ epoch, (g * 4 + t) * 16 + a)) % cases;
+                if !chosen.contains(&c) {
+                    break;
+                }
+            }
+            chosen.push(c);
+        }
+        chosen[copy as usize]
     }
 
     /// The op and intensity of image `i` of the batch at `step` of `epoch` (CPU reference).
@@ -285,6 +319,11 @@ impl Schedule {
         use rng::*;
         let n = self.ops.len() as u32;
         let g = step * batch + i;
+        if let Some(copy) = self.maxup_copy {
+            let case = self.maxup_case(epoch, g, copy);
+            let op = self.ops[(case / 5) as usize];
+            return (op, op.levels()[(case % 5) as usize], rng_key(self.seed, STREAM_NOISE ^ epoch, g * 4 + copy));
+        }
         let key = rng_key(self.seed, STREAM_INTENSITY ^ epoch, g);
         let slot = if self.random_ops { pcg_hash(key ^ STREAM_PERMUTATION) % n } else { self.shuffled(epoch, g, n) };
         let op = self.ops[slot as usize];

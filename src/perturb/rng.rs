@@ -25,6 +25,7 @@ pub fn gaussian(key: u32) -> f32 {
 pub const STREAM_PERMUTATION: u32 = 0x7065_726d;
 pub const STREAM_INTENSITY: u32 = 0x696e_7473;
 pub const STREAM_NOISE: u32 = 0x6e6f_6973;
+pub const STREAM_MAXUP: u32 = 0x6d61_7875;
 
 #[cfg(test)]
 mod tests {

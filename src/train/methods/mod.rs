@@ -55,6 +55,7 @@ methods! {
     standard::Standard,
     fsri::Fsri,
     autojoin::AutoJoin,
+    maxup::MaxUp,
 }
 
 impl Method {

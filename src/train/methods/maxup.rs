@@ -1,0 +1,123 @@
+//! MaxUp (Gong et al. 2021): each image in `MAXUP_COPIES` copies, each a different Single case
+//! (op, level) drawn uniformly without replacement from the enabled ops' 5 levels; the loss is
+//! the per-image maximum over the copies. The step scores every copy with a forward pass whose
+//! losses do not count, picks each image's worst copy on the GPU, and runs forward + backward +
+//! Adam on those B images (exact for PilotNet, which has no batch statistics). One program.
+
+use super::Recipe;
+use crate::error::{Error, Result};
+use crate::graph::Mode;
+use crate::input::InputStage;
+use crate::nn::{self, Net, Objective, Session, TRAIN};
+use crate::ops::elementwise::Elementwise;
+use crate::ops::maxup::SelectWorst;
+use crate::ops::{DType, View};
+use crate::perturb::{MAXUP_COPIES, SCHEDULE_WORDS, SPEC_WORDS, Schedule};
+use crate::train::TrainConfig;
+
+pub struct MaxUp;
+
+const COPIES: usize = MAXUP_COPIES as usize;
+
+/// The step's buffers, by name in the session (see [`Session::scratch`]).
+fn schedule_buffer(copy: usize) -> String {
+    format!("maxup schedule {copy}")
+}
+fn specs_buffer(copy: usize) -> String {
+    format!("maxup specs {copy}")
+}
+const LOSSES: &str = "maxup per-copy losses";
+const CHOSEN: &str = "maxup chosen specs";
+
+impl Recipe for MaxUp {
+    fn name(&self) -> &'static str {
+        "maxup"
+    }
+    fn about(&self) -> &'static str {
+        "the worst of 4 Single-case copies of each image, L1 loss"
+    }
+    fn network(&self, _: &TrainConfig, batch: usize) -> Result<Net> {
+        nn::pilotnet_per_sample(batch, Objective::Regression)
+    }
+    fn perturbs(&self) -> bool {
+        true
+    }
+    fn uses_curriculum(&self) -> bool {
+        false
+    }
+
+    fn compile(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+        let b = session.batch();
+        let loss = session.net.regression_loss;
+        let per_sample = session.built.value(loss);
+        let losses = View::whole(session.scratch(LOSSES, COPIES * b, DType::F32)?);
+        let chosen = View::whole(session.scratch(CHOSEN, b * SPEC_WORDS, DType::U32)?);
+        let mut copies = Vec::with_capacity(COPIES);
+        let mut ops = vec![input.gather_op()];
+        for k in 0..COPIES {
+            let schedule = View::whole(session.scratch(&schedule_buffer(k), SCHEDULE_WORDS, DType::U32)?);
+            let specs = View::whole(session.scratch(&specs_buffer(k), b * SPEC_WORDS, DType::U32)?);
+            ops.push(input.schedule_op(schedule, specs));
+            ops.push(input.perturb_op(session, specs));
+            ops.extend(session.forward_scratch_ops(Mode::Eval));
+            ops.push(Elementwise::scale(per_sample, View::at(losses.buf, k * b), b, 1.0));
+            copies.push(specs);
+        }
+        let copies = copies.try_into().map_err(|_| Error::invalid("MaxUp needs its copies"))?;
+        ops.push(SelectWorst { losses, copies, chosen, batch: b }.op());
+        ops.push(input.perturb_op(session, chosen));
+        ops.extend(session.step_ops());
+        session.compile(TRAIN, &ops)
+    }
+
+    fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], schedule: &[u32]) -> Result<()> {
+        input.set_batch(session, batch)?;
+        let words: &[u32; SCHEDULE_WORDS] =
+            schedule.try_into().map_err(|_| Error::invalid("a schedule is SCHEDULE_WORDS words"))?;
+        for k in 0..COPIES {
+            let buf = session.scratch(&schedule_buffer(k), SCHEDULE_WORDS, DType::U32)?;
+            session.backend.write_u32(buf, 0, &Schedule::maxup_copy_words(words, k as u32))?;
+        }
+        session.train_step()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::Source;
+    use crate::ops::Backend;
+
+    /// One MaxUp step on the CPU reference: every image's chosen spec is its worst copy's, and the
+    /// loss the step reports is the mean over images of the largest copy loss.
+    #[test]
+    fn a_step_trains_on_each_images_worst_copy() {
+        let (data, _) = crate::data::load(&Source::Synthetic { count: 6, seed: 2 }, false).unwrap();
+        let config = TrainConfig::default();
+        let b = 3;
+        let mut session = Session::new(Backend::cpu(), MaxUp.network(&config, b).unwrap(), 1, Default::default()).unwrap();
+        let input = InputStage::new(&mut session, &data).unwrap();
+        MaxUp.compile(&mut session, &input).unwrap();
+        let words = Schedule::autojoin(4).words(0, 0, b as u32);
+        session.reset_losses().unwrap();
+        MaxUp.step(&mut session, &input, &[0, 1, 2], &words).unwrap();
+        let losses = session.scratch(LOSSES, COPIES * b, DType::F32).unwrap();
+        let losses = session.backend.read_f32(losses).unwrap();
+        let mut specs_of = |name: &str| {
+            let id = session.scratch(name, b * SPEC_WORDS, DType::U32).unwrap();
+            session.backend.read_u32(id).unwrap()
+        };
+        let chosen = specs_of(CHOSEN);
+        let copies: Vec<Vec<u32>> = (0..COPIES).map(|k| specs_of(&specs_buffer(k))).collect();
+        let mut maxima = 0.0;
+        for i in 0..b {
+            let copy_losses: Vec<f32> = (0..COPIES).map(|k| losses[k * b + i]).collect();
+            let worst = (0..COPIES).fold(0, |w, k| if copy_losses[k] > copy_losses[w] { k } else { w });
+            let specs = &copies[worst];
+            assert_eq!(chosen[i * SPEC_WORDS..(i + 1) * SPEC_WORDS], specs[i * SPEC_WORDS..(i + 1) * SPEC_WORDS], "image {i}");
+            maxima += copy_losses[worst];
+        }
+        let reported = session.losses().unwrap()[0].1;
+        assert!((reported - maxima / b as f32).abs() <= 1e-5 * reported.abs().max(1.0), "{reported} vs {}", maxima / b as f32);
+    }
+}
