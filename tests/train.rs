@@ -132,7 +132,8 @@ fn train_then_evaluate_end_to_end() {
 }
 
 /// Every method's step program can fit one fixed batch: its total loss falls below a quarter
-/// of where it started within 100 steps (lr 1e-3, batch 8, the same perturbations every step).
+/// of where it started within 100 steps (lr 1e-3, batch 8, the same colour perturbations every
+/// step).
 #[test]
 fn every_method_overfits_one_batch() {
     const STEPS: usize = 100;
@@ -147,7 +148,10 @@ fn every_method_overfits_one_batch() {
         let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();
         let input = InputStage::new(&mut session, &data).unwrap();
         recipe.compile(&mut session, &input).unwrap();
-        let words = Schedule { hi: 0.5, ..Schedule::autojoin(1) }.words(0, 0, batch.len() as u32);
+        // The colour ops only: MaxUp trains on each image's worst copy, and a copy that destroys
+        // the image (noise, blur or distortion at their top levels) leaves nothing to fit.
+        let colour_ops = Schedule::autojoin(1).ops[..12].to_vec();
+        let words = Schedule { hi: 0.5, ops: colour_ops, ..Schedule::autojoin(1) }.words(0, 0, batch.len() as u32);
         let mut losses = Vec::new();
         for _ in 0..STEPS {
             session.reset_losses().unwrap();
