@@ -70,6 +70,10 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         (&["eval", "--run", o, "--suite", "pgd", "--epsilons", "2"], "--epsilons: 2"),
         (&["eval", "--run", o, "--suite", "fgsn"], "unknown suite"),
         (
+            &["eval", "--run", o, "--suite", "fgsm", "--attack-from", "/nonexistent-run"],
+            "/nonexistent-run/model.safetensors",
+        ),
+        (
             &[
                 "attack",
                 "--run",

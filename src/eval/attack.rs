@@ -64,6 +64,10 @@ impl AttackSettings {
         if self.epsilons.is_empty() || self.pgd_steps == 0 {
             return Err(Error::invalid("--epsilons needs at least one value and --pgd-steps must be positive"));
         }
+        if let Some(from) = &self.from {
+            let model = RunDir::new(from).file(crate::run::MODEL);
+            std::fs::File::open(&model).map_err(|e| Error::io(&model, e))?;
+        }
         Ok(())
     }
 }
