@@ -5,6 +5,7 @@ mod loss;
 
 mod activation;
 mod attack;
+mod augmix;
 mod conv;
 mod elementwise;
 mod errors;

@@ -2,7 +2,7 @@
 
 use autojoin::ops::perturb::{Perturb, ScheduleSpecs, image_words, pack_images};
 use autojoin::ops::{Backend, DType, View};
-use autojoin::perturb::{Perturbation as Op, SCHEDULE_WORDS, SPEC_WORDS, Schedule, Spec, combined, reference};
+use autojoin::perturb::{Draw, Perturbation as Op, SCHEDULE_WORDS, SPEC_WORDS, Schedule, Spec, combined, reference};
 use rand::{Rng, SeedableRng};
 
 use crate::harness::{describe_seed, gpu, seed};
@@ -40,6 +40,7 @@ fn run(backend: &mut Backend, images: &[Vec<u8>], specs: &[Spec]) -> (Vec<u32>, 
         width: WIDTH,
         specs: View::whole(spec_buf),
         source: View::whole(src),
+        unpacked_source: false,
         network: Some(View::whole(network)),
         bytes: Some(View::whole(bytes)),
         clean: Some(View::whole(clean)),
@@ -108,7 +109,8 @@ fn the_schedule_kernel_matches_the_cpu_and_covers_every_op_per_block() {
             let sched = backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
             let specs = backend.alloc(batch * SPEC_WORDS, DType::U32, "specs").unwrap();
             backend.write_u32(sched, 0, &schedule.words(epoch, step, batch as u32)).unwrap();
-            let op = ScheduleSpecs { schedule: View::whole(sched), specs: View::whole(specs), batch };
+            let op =
+                ScheduleSpecs { schedule: View::whole(sched), specs: View::whole(specs), batch, draw: Draw::Schedule };
             backend.execute(&[op.op()]).unwrap();
             results.push(backend.read_u32(specs).unwrap());
         }
@@ -119,7 +121,7 @@ fn the_schedule_kernel_matches_the_cpu_and_covers_every_op_per_block() {
     let mut stream = Vec::new();
     for step in 0..4 {
         for i in 0..batch as u32 {
-            stream.push(schedule.draw(1, step, batch as u32, i));
+            stream.push(schedule.draw(1, step, batch as u32, i, Draw::Schedule));
         }
     }
     for block in stream.chunks_exact(15) {
@@ -199,19 +201,20 @@ fn maxup_copies_are_distinct_single_cases_on_gpu_and_cpu() {
     let batch = 97;
     let mut per_image: Vec<Vec<(u32, u32)>> = vec![Vec::new(); batch];
     for copy in 0..MAXUP_COPIES {
-        let schedule = Schedule { maxup_copy: Some(copy), ..Schedule::autojoin(5) };
+        let schedule = Schedule::autojoin(5);
         let mut results = Vec::new();
         for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
             let sched = backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
             let specs = backend.alloc(batch * SPEC_WORDS, DType::U32, "specs").unwrap();
             backend.write_u32(sched, 0, &schedule.words(2, 3, batch as u32)).unwrap();
-            let op = ScheduleSpecs { schedule: View::whole(sched), specs: View::whole(specs), batch };
+            let draw = Draw::MaxUpCopy(copy);
+            let op = ScheduleSpecs { schedule: View::whole(sched), specs: View::whole(specs), batch, draw };
             backend.execute(&[op.op()]).unwrap();
             results.push(backend.read_u32(specs).unwrap());
         }
         assert_eq!(results[0], results[1], "GPU and CPU differ for MaxUp copy {copy}");
         for (i, image) in per_image.iter_mut().enumerate() {
-            let (op, c, _) = schedule.draw(2, 3, batch as u32, i as u32);
+            let (op, c, _) = schedule.draw(2, 3, batch as u32, i as u32, Draw::MaxUpCopy(copy));
             let level = op.levels().iter().position(|&l| l == c).expect("a Single level") as u32;
             image.push((op.index(), level));
         }

@@ -9,8 +9,12 @@
 
 override WG: u32 = 64u;
 
-// Byte i of packed image `image`.
+// Byte i of source image `image`: packed four to a word, or (flag bit 3) one value per word as
+// the 8-bit output of an earlier pass (AugMix chains).
 fn load_u8(image: u32, i: u32) -> u32 {
+    if (shape.flags & 8u) != 0u {
+        return min(source[image * 3u * pixel_count(shape) + i], 255u);
+    }
     let word = source[image * shape.image_words + i / 4u];
     return (word >> (8u * (i % 4u))) & 255u;
 }

@@ -3,28 +3,19 @@
 // of the ops drawn afresh for every block of 15 images, at an intensity uniform in [lo, hi)
 // (hi = c, the curriculum level). Each op's intensity becomes a Spec as `perturb::Perturbation::spec`
 // does on the CPU. Ops are numbered as `perturb::Perturbation::ALL`.
-// Read from storage, not a uniform: the host rewrites step (and epoch, c) between steps.
-struct Schedule {
-    seed: u32,
-    epoch: u32,
-    step: u32,
-    batch: u32,
-    ops: u32,          // how many ops are enabled (at most 15), listed in `enabled`
-    mode: u32,         // bit 0: pick ops at random instead of the fixed 15-cycle (--no-fs);
-                       // bit 1: draw intensities from the five Single levels (--no-ri);
-                       // bit 2: MaxUp, copy (mode >> 8) of each image (see maxup_case)
-    lo: f32,
-    hi: f32,
-    enabled: array<u32, 16>,
+// What this pass draws (`perturb::Draw::words`): kind 0 the schedule's op and intensity, 1 MaxUp
+// copy `index`, 2 AugMix op slot `index`.
+struct Draw {
+    kind: u32,
+    index: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
-@group(0) @binding(0) var<storage, read> sc: Schedule;
-@group(0) @binding(1) var<storage, read_write> specs: array<Spec>;
+@group(0) @binding(0) var<uniform> draw: Draw;
+@group(0) @binding(1) var<storage, read> sc: Schedule;
+@group(0) @binding(2) var<storage, read_write> specs: array<Spec>;
 
-const STREAM_PERMUTATION: u32 = 0x7065726du;
-const STREAM_INTENSITY: u32 = 0x696e7473u;
-const STREAM_NOISE: u32 = 0x6e6f6973u;
-const STREAM_MAXUP: u32 = 0x6d617875u;
 const MAXUP_TRIES: u32 = 16u;
 
 fn enabled_op(i: u32) -> u32 { return sc.enabled[i]; }
@@ -70,9 +61,13 @@ fn channel_spec(sp: ptr<function, Spec>, channel: u32, amount: f32, goal: f32) {
     }
 }
 
+fn identity_spec(noise_key: u32) -> Spec {
+    return Spec(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1u, 0.0, 0.0, noise_key);
+}
+
 // Ops 0..11 are (R, G, B, H, S, V) x (darker, lighter); 12 noise, 13 blur, 14 distortion.
 fn op_spec(op: u32, c: f32, noise_key: u32) -> Spec {
-    var sp = Spec(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1u, 0.0, 0.0, noise_key);
+    var sp = identity_spec(noise_key);
     if op < 12u {
         let channel = op / 2u;
         let lighter = op % 2u == 1u;
@@ -92,6 +87,23 @@ fn op_spec(op: u32, c: f32, noise_key: u32) -> Spec {
 }
 
 override WG: u32 = 64u;
+
+fn single_case_spec(drawn: u32, noise_key: u32) -> Spec {
+    let op = enabled_op(drawn / 5u);
+    return op_spec(op, level_intensity(op, drawn % 5u), noise_key);
+}
+
+// AugMix op `slot` of image g: the identity past its chain's depth U{1, 2, 3}, else a Single
+// case uniform over the enabled ops' cases.
+fn augmix_spec(g: u32, slot: u32) -> Spec {
+    let chain = slot / AUGMIX_DEPTH;
+    let depth = 1u + pcg_hash(augmix_key(sc.seed, sc.epoch, g, AUGMIX_DEPTH_KEYS + chain)) % AUGMIX_DEPTH;
+    if slot % AUGMIX_DEPTH >= depth {
+        return identity_spec(0u);
+    }
+    let drawn = pcg_hash(augmix_key(sc.seed, sc.epoch, g, slot)) % (5u * sc.ops);
+    return single_case_spec(drawn, rng_key(sc.seed, STREAM_NOISE ^ sc.epoch, g * AUGMIX_KEYS_PER_IMAGE + slot));
+}
 
 // MaxUp: the Single case (op slot * 5 + level) of copy `copy` of image g, distinct from the
 // image's earlier copies: copies 0..=copy drawn in turn, each re-drawn while it repeats one.
@@ -117,11 +129,13 @@ fn perturb_schedule(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     if i >= sc.batch { return; }
     let g = sc.step * sc.batch + i;
-    if (sc.mode & 4u) != 0u {
-        let copy = sc.mode >> 8u;
-        let drawn = maxup_case(g, copy, 5u * sc.ops);
-        let op = enabled_op(drawn / 5u);
-        specs[i] = op_spec(op, level_intensity(op, drawn % 5u), rng_key(sc.seed, STREAM_NOISE ^ sc.epoch, g * 4u + copy));
+    if draw.kind == 1u {
+        let copy = draw.index;
+        specs[i] = single_case_spec(maxup_case(g, copy, 5u * sc.ops), rng_key(sc.seed, STREAM_NOISE ^ sc.epoch, g * 4u + copy));
+        return;
+    }
+    if draw.kind == 2u {
+        specs[i] = augmix_spec(g, draw.index);
         return;
     }
     let key = rng_key(sc.seed, STREAM_INTENSITY ^ sc.epoch, g);

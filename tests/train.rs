@@ -146,7 +146,7 @@ fn every_method_overfits_one_batch() {
         let adam = autojoin::ops::adam::AdamConfig { lr: config.lr, ..Default::default() };
         let backend = DeviceChoice::Gpu.open().unwrap();
         let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();
-        let input = InputStage::new(&mut session, &data).unwrap();
+        let input = InputStage::new(&mut session, &data, batch.len()).unwrap();
         recipe.compile(&mut session, &input).unwrap();
         // The colour ops only: MaxUp trains on each image's worst copy, and a copy that destroys
         // the image (noise, blur or distortion at their top levels) leaves nothing to fit.

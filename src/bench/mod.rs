@@ -398,7 +398,7 @@ pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures
     let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
     let mut schedule = crate::perturb::Schedule::autojoin(1);
     schedule.hi = 1.0;
-    let specs = crate::perturb::Spec::words(&schedule.specs(0, 0, batch as u32));
+    let specs = crate::perturb::Spec::words(&schedule.specs(0, 0, batch as u32, crate::perturb::Draw::Schedule));
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     let source: Vec<u32> = (0..batch * image_words(h, w)).map(|_| rng.random()).collect();
     let time_on = |backend: &mut Backend, reps: usize| -> Result<f64> {
@@ -414,6 +414,7 @@ pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures
             width: w,
             specs: View::whole(sp),
             source: View::whole(src),
+            unpacked_source: false,
             network: Some(View::whole(net)),
             bytes: None,
             clean: Some(View::whole(clean)),

@@ -119,7 +119,7 @@ impl Crafter {
         let weights = RunDir::new(run).load_model(&session.built.graph.params)?;
         session.set_parameters(&weights)?;
         session.drop_program(nn::TRAIN);
-        let input = InputStage::new(&mut session, data)?;
+        let input = InputStage::new(&mut session, data, batch)?;
         let clean = session.backend.alloc(batch * frame::LEN, DType::F32, "attack clean image")?;
         Ok(Crafter { session, input, clean })
     }

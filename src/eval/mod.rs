@@ -240,7 +240,7 @@ pub fn evaluate(
     let local: Vec<usize> = (0..test_set.len()).collect();
     let batch = config.batch_size.min(test_set.len()).max(1);
     let mut session = load_model(run, batch, device)?;
-    let input = InputStage::new(&mut session, &test_set)?;
+    let input = InputStage::new(&mut session, &test_set, batch)?;
     let net = session.net;
     let ops = [input.ops(&session, false), session.forward_ops(Mode::Eval)].concat();
     session.compile(EVALUATE, &ops)?;

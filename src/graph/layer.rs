@@ -36,9 +36,21 @@ pub struct Extra {
 }
 
 /// A loss node: its value goes to a slot of the loss buffer and its forward pass seeds the
-/// gradient of its first input (the prediction).
+/// gradient of its first input (the prediction). A loss of several terms (a task loss and a
+/// consistency term) names them: each has its own slot, in that order, reported as
+/// `terms[k]`; a loss of one term is reported under its node's name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct LossNode;
+pub struct LossNode {
+    pub terms: &'static [&'static str],
+}
+
+impl LossNode {
+    pub const SINGLE: LossNode = LossNode { terms: &[] };
+
+    pub fn slots(self) -> usize {
+        self.terms.len().max(1)
+    }
+}
 
 /// One kind of layer: its forward and backward ops, parameters, extra buffers and cost, in one
 /// place. A new kind is one file in `layers/` (this trait and a `Graph` method that adds it)
@@ -121,7 +133,8 @@ pub struct Forward<'a> {
 }
 
 impl Forward<'_> {
-    /// For a loss: where its value goes and whether it adds to the slot.
+    /// For a loss: where its value goes (its first slot, when it has several terms) and whether
+    /// it adds to the slot.
     pub fn loss_slot(&self) -> (View, bool) {
         let index = self.at.built.loss_index(self.at.node.output).expect("every loss node has a slot");
         (View::at(self.slots, index), self.accumulate_losses)

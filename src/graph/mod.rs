@@ -135,7 +135,19 @@ impl Graph {
             }
             extras.push(bufs);
         }
-        let losses: Vec<TensorId> = self.nodes.iter().filter(|n| n.layer.loss().is_some()).map(|n| n.output).collect();
+        // Each loss node's first slot; the slots' names.
+        let mut losses = Vec::new();
+        let mut loss_names = Vec::new();
+        for node in &self.nodes {
+            if let Some(loss) = node.layer.loss() {
+                losses.push((node.output, loss_names.len()));
+                if loss.terms.is_empty() {
+                    loss_names.push(node.name.clone());
+                } else {
+                    loss_names.extend(loss.terms.iter().map(|t| t.to_string()));
+                }
+            }
+        }
         let total = self.params.total().max(1);
         let buffers = ParamBuffers {
             params: backend.alloc(total, DType::F32, "parameters")?,
@@ -143,12 +155,12 @@ impl Graph {
             m: backend.alloc(total, DType::F32, "adam m")?,
             v: backend.alloc(total, DType::F32, "adam v")?,
             scalars: backend.alloc(3, DType::F32, "adam step scalars")?,
-            losses: backend.alloc(losses.len().max(1), DType::F32, "loss values")?,
-            scratch_losses: backend.alloc(losses.len().max(1), DType::F32, "scratch loss values")?,
+            losses: backend.alloc(loss_names.len().max(1), DType::F32, "loss values")?,
+            scratch_losses: backend.alloc(loss_names.len().max(1), DType::F32, "scratch loss values")?,
         };
         backend.write_f32(buffers.params, 0, &self.params.initial_values(seed))?;
         let values = values.into_iter().map(|v| v.expect("every storage has a tensor")).collect();
-        Ok(Built { graph: self, values, grads, flows, extras, buffers, losses })
+        Ok(Built { graph: self, values, grads, flows, extras, buffers, losses, loss_names })
     }
 }
 
@@ -176,7 +188,10 @@ pub struct Built {
     /// Per node, the extra buffers its layer asked for.
     extras: Vec<Vec<BufId>>,
     pub buffers: ParamBuffers,
-    losses: Vec<TensorId>,
+    /// Each loss node's output and its first slot.
+    losses: Vec<(TensorId, usize)>,
+    /// The name of each slot of the loss buffer.
+    loss_names: Vec<String>,
 }
 
 impl Built {
@@ -198,13 +213,14 @@ impl Built {
         self.graph.nodes.iter().filter(|n| n.layer.loss().is_some())
     }
 
-    /// The slot of loss `t` in the loss-values buffer.
-    pub fn loss_slot(&self, t: TensorId) -> Option<View> {
-        self.loss_index(t).map(|i| View::at(self.buffers.losses, i))
+    /// The name of each slot of the loss buffer, in order.
+    pub fn loss_names(&self) -> &[String] {
+        &self.loss_names
     }
 
+    /// The first slot of loss `t` in the loss-values buffer.
     fn loss_index(&self, t: TensorId) -> Option<usize> {
-        self.losses.iter().position(|&l| l == t)
+        self.losses.iter().find(|(l, _)| *l == t).map(|&(_, slot)| slot)
     }
 
     fn context<'a>(&'a self, index: usize) -> Context<'a> {

@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::nn::Session;
 use crate::ops::perturb::{Perturb, ScheduleSpecs};
 use crate::ops::{BufId, DType, Op, View};
-use crate::perturb::{SCHEDULE_WORDS, SPEC_WORDS, Spec};
+use crate::perturb::{Draw, SCHEDULE_WORDS, SPEC_WORDS, Spec};
 
 pub struct InputStage {
     pub resident: Resident,
@@ -26,9 +26,16 @@ pub struct InputStage {
 }
 
 impl InputStage {
-    /// Upload `data` to the session's backend and allocate the batch buffers.
-    pub fn new(session: &mut Session, data: &Dataset) -> Result<InputStage> {
-        let batch = session.batch();
+    /// Upload `data` to the session's backend and allocate the buffers of a batch of `batch`
+    /// images (the network's batch, or a fraction of it when a recipe feeds each image several
+    /// times: AugMix's network sees the clean image and two mixed ones).
+    pub fn new(session: &mut Session, data: &Dataset, batch: usize) -> Result<InputStage> {
+        if batch == 0 || session.batch() % batch != 0 {
+            return Err(crate::Error::invalid(format!(
+                "an input batch of {batch} does not divide the network's batch of {}",
+                session.batch()
+            )));
+        }
         let backend = &mut session.backend;
         let resident = Resident::upload(backend, data, None)?;
         let words = resident.image_words;
@@ -50,7 +57,7 @@ impl InputStage {
     pub fn ops(&self, session: &Session, scheduled: bool) -> Vec<Op> {
         let mut ops = vec![self.gather_op()];
         if scheduled {
-            ops.push(self.schedule_op(View::whole(self.schedule), View::whole(self.drawn)));
+            ops.push(self.schedule_op(Draw::Schedule, View::whole(self.drawn)));
         }
         ops.push(self.perturb_op(session, View::whole(if scheduled { self.drawn } else { self.fixed })));
         ops
@@ -61,33 +68,56 @@ impl InputStage {
         self.resident.gather(View::whole(self.indices), View::whole(self.packed), self.batch).op()
     }
 
-    /// Draw the batch's specs from the schedule words in `schedule`.
-    pub fn schedule_op(&self, schedule: View, specs: View) -> Op {
-        ScheduleSpecs { schedule, specs, batch: self.batch }.op()
+    /// Draw the batch's specs from the step's schedule words, by `draw`.
+    pub fn schedule_op(&self, draw: Draw, specs: View) -> Op {
+        ScheduleSpecs { schedule: View::whole(self.schedule), specs, batch: self.batch, draw }.op()
+    }
+
+    /// The step's schedule words (what [`InputStage::set_schedule`] wrote), for ops that draw
+    /// from them beside the specs (AugMix's mixing weights).
+    pub fn schedule(&self) -> View {
+        View::whole(self.schedule)
     }
 
     /// Perturb the gathered batch by `specs` into the session's image (and clean) tensors.
     pub fn perturb_op(&self, session: &Session, specs: View) -> Op {
         let net = session.net;
         Perturb {
+            network: Some(session.built.value(net.image)),
+            clean: net.clean.map(|c| session.built.value(c)),
+            ..self.perturb(specs)
+        }
+        .op()
+    }
+
+    /// A perturbation of the gathered batch by `specs` with no outputs yet (a recipe picks
+    /// them, or another source: a chain of ops feeds each pass's 8-bit result to the next).
+    pub fn perturb(&self, specs: View) -> Perturb {
+        Perturb {
             batch: self.batch,
             height: crate::frame::HEIGHT,
             width: crate::frame::WIDTH,
             specs,
             source: View::whole(self.packed),
-            network: Some(session.built.value(net.image)),
+            unpacked_source: false,
+            network: None,
             bytes: None,
-            clean: net.clean.map(|c| session.built.value(c)),
+            clean: None,
         }
-        .op()
     }
 
-    /// Point the next run at these data-set indices (exactly one batch) and write their labels.
+    /// The host-written specs (the identity in training).
+    pub fn fixed_specs(&self) -> View {
+        View::whole(self.fixed)
+    }
+
+    /// Point the next run at these data-set indices (exactly one batch) and write their labels
+    /// (repeated for every copy of the batch the network sees).
     pub fn set_batch(&self, session: &mut Session, indices: &[usize]) -> Result<()> {
         let idx: Vec<u32> = indices.iter().map(|&i| i as u32).collect();
         let labels: Vec<f32> = indices.iter().map(|&i| self.labels[i]).collect();
         session.backend.write_u32(self.indices, 0, &idx)?;
-        session.set_labels(&labels)
+        session.set_labels(&labels.repeat(session.batch() / self.batch))
     }
 
     pub fn set_schedule(&self, session: &mut Session, words: &[u32]) -> Result<()> {

@@ -23,6 +23,9 @@ pub enum Objective {
     Regression,
     /// Encoder + head + decoder: lambda1 * MSE(reconstruction, clean) + lambda2 * L1(angle, label).
     Joint { lambda1: f32, lambda2: f32 },
+    /// Encoder + head over `views` blocks of the same images (block 0 clean; AugMix, AugMax):
+    /// the regression loss on block 0 plus lambda times the consistency of all blocks.
+    Consistency { lambda: f32, views: usize },
 }
 
 /// A PilotNet graph and the tensors a caller touches.
@@ -90,35 +93,37 @@ pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
     Ok(h)
 }
 
-/// The whole network for one objective at one batch size.
+/// The whole network for one objective at one batch size, with the L1 regression loss.
 pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
-    build_pilotnet(batch, objective, false)
+    pilotnet_with(batch, objective, LossKind::L1, false)
 }
 
-/// As [`pilotnet`], with each sample's regression loss kept in the loss tensor (MaxUp picks by it).
-pub fn pilotnet_per_sample(batch: usize, objective: Objective) -> Result<Net> {
-    build_pilotnet(batch, objective, true)
-}
-
-fn build_pilotnet(batch: usize, objective: Objective, per_sample: bool) -> Result<Net> {
+/// As [`pilotnet`] with the regression loss `loss`; with `per_sample`, each sample's regression
+/// loss is kept in the loss tensor (MaxUp picks by it).
+pub fn pilotnet_with(batch: usize, objective: Objective, loss: LossKind, per_sample: bool) -> Result<Net> {
     let mut g = Graph::new(batch);
     let image = g.input("image", &frame::SHAPE);
     let label = g.input("label", &[1]);
     let z = encoder(&mut g, image)?;
     let angle = head(&mut g, z);
-    let (clean, reconstruction, reconstruction_loss, lambda2) = match objective {
-        Objective::Regression => (None, None, None, 1.0),
+    let regression = |g: &mut Graph, weight: f32| {
+        if per_sample {
+            g.loss_per_sample("regression", loss, weight, angle, label)
+        } else {
+            g.loss("regression", loss, weight, angle, label)
+        }
+    };
+    let (clean, reconstruction, reconstruction_loss, regression_loss) = match objective {
+        Objective::Regression => (None, None, None, regression(&mut g, 1.0)?),
         Objective::Joint { lambda1, lambda2 } => {
             let clean = g.input("clean", &frame::SHAPE);
             let recon = decoder(&mut g, z)?;
-            let loss = g.loss("reconstruction", LossKind::Mse, lambda1, recon, clean)?;
-            (Some(clean), Some(recon), Some(loss), lambda2)
+            let recon_loss = g.loss("reconstruction", LossKind::Mse, lambda1, recon, clean)?;
+            (Some(clean), Some(recon), Some(recon_loss), regression(&mut g, lambda2)?)
         }
-    };
-    let regression_loss = if per_sample {
-        g.loss_per_sample("regression", LossKind::L1, lambda2, angle, label)?
-    } else {
-        g.loss("regression", LossKind::L1, lambda2, angle, label)?
+        Objective::Consistency { lambda, views } => {
+            (None, None, None, g.consistency_loss("augmix", loss, lambda, views, angle, label)?)
+        }
     };
     let tensors = NetTensors { image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss };
     Ok(Net { graph: g, tensors })

@@ -168,10 +168,10 @@ impl Session {
         self.run(EVALUATE)
     }
 
-    /// Each loss node's name and its sum since the last [`Session::reset_losses`], in graph order.
+    /// Each loss term's name and its sum since the last [`Session::reset_losses`], in graph order.
     pub fn losses(&self) -> Result<Vec<(String, f32)>> {
         let values = self.backend.read_f32(self.built.buffers.losses)?;
-        Ok(self.built.loss_nodes().zip(values).map(|(n, v)| (n.name.clone(), v)).collect())
+        Ok(self.built.loss_names().iter().cloned().zip(values).collect())
     }
 
     pub fn reset_losses(&mut self) -> Result<()> {

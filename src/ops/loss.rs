@@ -21,14 +21,14 @@ pub enum LossKind {
 }
 
 impl LossKind {
-    fn term(self, d: f32) -> f32 {
+    pub(crate) fn term(self, d: f32) -> f32 {
         match self {
             LossKind::Mse => d * d,
             LossKind::L1 => d.abs(),
         }
     }
     /// d term / d prediction.
-    fn derivative(self, d: f32) -> f32 {
+    pub(crate) fn derivative(self, d: f32) -> f32 {
         match self {
             LossKind::Mse => 2.0 * d,
             LossKind::L1 => {

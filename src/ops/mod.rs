@@ -8,6 +8,8 @@
 pub mod activation;
 pub mod adam;
 pub mod attack;
+pub mod augmix;
+pub mod consistency;
 pub mod conv;
 pub mod elementwise;
 pub mod gather;
@@ -60,6 +62,9 @@ pub enum Op {
     Gather(gather::Gather),
     Attack(attack::Attack),
     SelectWorst(maxup::SelectWorst),
+    MixWeights(augmix::MixWeights),
+    Mix(augmix::Mix),
+    Consistency(consistency::Consistency),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -86,6 +91,9 @@ impl Op {
             Op::Gather(op) => op,
             Op::Attack(op) => op,
             Op::SelectWorst(op) => op,
+            Op::MixWeights(op) => op,
+            Op::Mix(op) => op,
+            Op::Consistency(op) => op,
         }
     }
 }
@@ -104,6 +112,8 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(gather::KERNELS);
     kernels.extend(attack::KERNELS);
     kernels.extend(maxup::KERNELS);
+    kernels.extend(augmix::KERNELS);
+    kernels.extend(consistency::KERNELS);
     kernels
 }
 
@@ -125,6 +135,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("lib/rng.wgsl", shaders::RNG),
         ("lib/colour.wgsl", shaders::COLOUR),
         ("lib/perturb.wgsl", shaders::PERTURB),
+        ("lib/schedule.wgsl", shaders::SCHEDULE),
         ("perturb_colour.wgsl", shaders::PERTURB_COLOUR),
         ("perturb_blur.wgsl", shaders::PERTURB_BLUR),
         ("perturb_finish.wgsl", shaders::PERTURB_FINISH),
@@ -132,6 +143,9 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("gather.wgsl", shaders::GATHER),
         ("attack.wgsl", shaders::ATTACK),
         ("maxup.wgsl", shaders::MAXUP),
+        ("augmix_weights.wgsl", shaders::AUGMIX_WEIGHTS),
+        ("augmix_mix.wgsl", shaders::AUGMIX_MIX),
+        ("consistency.wgsl", shaders::CONSISTENCY),
     ]
 }
 
@@ -152,6 +166,7 @@ pub mod shaders {
     pub const RNG: &str = include_str!("../../shaders/lib/rng.wgsl");
     pub const COLOUR: &str = include_str!("../../shaders/lib/colour.wgsl");
     pub const PERTURB: &str = include_str!("../../shaders/lib/perturb.wgsl");
+    pub const SCHEDULE: &str = include_str!("../../shaders/lib/schedule.wgsl");
     pub const PERTURB_COLOUR: &str = include_str!("../../shaders/perturb_colour.wgsl");
     pub const PERTURB_BLUR: &str = include_str!("../../shaders/perturb_blur.wgsl");
     pub const PERTURB_FINISH: &str = include_str!("../../shaders/perturb_finish.wgsl");
@@ -159,6 +174,9 @@ pub mod shaders {
     pub const GATHER: &str = include_str!("../../shaders/gather.wgsl");
     pub const ATTACK: &str = include_str!("../../shaders/attack.wgsl");
     pub const MAXUP: &str = include_str!("../../shaders/maxup.wgsl");
+    pub const AUGMIX_WEIGHTS: &str = include_str!("../../shaders/augmix_weights.wgsl");
+    pub const AUGMIX_MIX: &str = include_str!("../../shaders/augmix_mix.wgsl");
+    pub const CONSISTENCY: &str = include_str!("../../shaders/consistency.wgsl");
 }
 
 /// Element type of a buffer.
@@ -559,7 +577,7 @@ mod tests {
                 module.types.iter().find(|(_, t)| t.name.as_deref() == Some(wanted)).expect("struct declared");
             layouter[handle].size
         };
-        let schedule = [shaders::RNG, shaders::PERTURB, shaders::PERTURB_SCHEDULE].concat();
+        let schedule = [shaders::RNG, shaders::PERTURB, shaders::SCHEDULE, shaders::PERTURB_SCHEDULE].concat();
         assert_eq!(struct_size(&schedule, "Spec") as usize, std::mem::size_of::<crate::perturb::Spec>());
         assert_eq!(struct_size(&schedule, "Schedule") as usize, 4 * crate::perturb::SCHEDULE_WORDS);
     }

@@ -8,7 +8,7 @@
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
-use crate::perturb::{SCHEDULE_WORDS, SPEC_WORDS, Schedule, Spec, reference};
+use crate::perturb::{Draw, SCHEDULE_WORDS, SPEC_WORDS, Schedule, Spec, reference};
 
 const RW: Access = Access::ReadWrite;
 const R: Access = Access::Read;
@@ -33,9 +33,9 @@ pub static FINISH: Kernel = Kernel {
 };
 pub static SCHEDULE: Kernel = Kernel {
     name: "perturb_schedule",
-    sources: &[shaders::RNG, shaders::PERTURB, shaders::PERTURB_SCHEDULE],
+    sources: &[shaders::RNG, shaders::PERTURB, shaders::SCHEDULE, shaders::PERTURB_SCHEDULE],
     entry: "perturb_schedule",
-    bindings: &[R, RW],
+    bindings: &[Access::Uniform(16), R, RW],
 };
 pub static KERNELS: [&Kernel; 4] = [&COLOUR, &BLUR, &FINISH, &SCHEDULE];
 
@@ -60,9 +60,10 @@ fn unpack_image(words: &[u32], image: usize, len: usize) -> Vec<u8> {
     words[image * per..(image + 1) * per].iter().flat_map(|w| w.to_le_bytes()).take(len).collect()
 }
 
-/// Perturb `batch` packed u8 images of `height x width` by their specs. Outputs (each
-/// optional): `network`, f32 CHW in [0, 1]; `bytes`, the 8-bit HWC result one u32 per value;
-/// `clean`, the unperturbed image as f32 CHW (the reconstruction target).
+/// Perturb `batch` u8 images of `height x width` by their specs. The source is packed four
+/// bytes to a word, or with `unpacked_source` an earlier pass's `bytes` (a chain of ops).
+/// Outputs (each optional): `network`, f32 CHW in [0, 1]; `bytes`, the 8-bit HWC result one
+/// u32 per value; `clean`, the unperturbed image as f32 CHW (the reconstruction target).
 #[derive(Clone, Debug)]
 pub struct Perturb {
     pub batch: usize,
@@ -70,6 +71,7 @@ pub struct Perturb {
     pub width: usize,
     pub specs: View,
     pub source: View,
+    pub unpacked_source: bool,
     pub network: Option<View>,
     pub bytes: Option<View>,
     pub clean: Option<View>,
@@ -81,6 +83,9 @@ impl Perturb {
     }
     fn values(&self) -> usize {
         self.batch * self.height * self.width * 3
+    }
+    fn source_words(&self) -> usize {
+        if self.unpacked_source { self.height * self.width * 3 } else { image_words(self.height, self.width) }
     }
 }
 
@@ -102,10 +107,7 @@ fn specs_of(mem: &CpuMemory, view: View, count: usize) -> Vec<Spec> {
 
 impl OpImpl for Perturb {
     fn extents(&self) -> Vec<(View, usize)> {
-        let mut e = vec![
-            (self.specs, self.batch * SPEC_WORDS),
-            (self.source, self.batch * image_words(self.height, self.width)),
-        ];
+        let mut e = vec![(self.specs, self.batch * SPEC_WORDS), (self.source, self.batch * self.source_words())];
         e.extend(self.network.map(|v| (v, self.values())));
         e.extend(self.bytes.map(|v| (v, self.values())));
         e.extend(self.clean.map(|v| (v, self.values())));
@@ -118,7 +120,11 @@ impl OpImpl for Perturb {
         let specs = specs_of(mem, self.specs, self.batch);
         let words = mem.u32(self.source.buf)[self.source.offset..].to_vec();
         for (image, spec) in specs.iter().enumerate() {
-            let src = unpack_image(&words, image, len);
+            let src = if self.unpacked_source {
+                words[image * len..(image + 1) * len].iter().map(|&v| v.min(255) as u8).collect()
+            } else {
+                unpack_image(&words, image, len)
+            };
             let out = reference::perturb(&src, h, w, spec);
             let planar = |data: &[u8], dst: View| {
                 let mut d = mem.f32_mut(dst.buf);
@@ -144,8 +150,10 @@ impl OpImpl for Perturb {
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        let flags =
-            self.network.is_some() as u32 | (self.bytes.is_some() as u32) << 1 | (self.clean.is_some() as u32) << 2;
+        let flags = self.network.is_some() as u32
+            | (self.bytes.is_some() as u32) << 1
+            | (self.clean.is_some() as u32) << 2
+            | (self.unpacked_source as u32) << 3;
         let shape = Shape {
             batch: u32_of(self.batch, "batch")?,
             height: u32_of(self.height, "height")?,
@@ -193,12 +201,13 @@ impl OpImpl for Perturb {
     }
 }
 
-/// Fill `specs` for a batch from the schedule buffer (the AutoJoin op/intensity draw).
+/// Fill `specs` for a batch from the schedule buffer, by one of its draws.
 #[derive(Clone, Debug)]
 pub struct ScheduleSpecs {
     pub schedule: View,
     pub specs: View,
     pub batch: usize,
+    pub draw: Draw,
 }
 
 impl ScheduleSpecs {
@@ -216,7 +225,7 @@ impl OpImpl for ScheduleSpecs {
         let words: [u32; SCHEDULE_WORDS] =
             mem.u32(self.schedule.buf)[self.schedule.offset..][..SCHEDULE_WORDS].try_into().expect("extent checked");
         let (schedule, epoch, step, batch) = Schedule::from_words(&words);
-        let specs = schedule.specs(epoch, step, batch);
+        let specs = schedule.specs(epoch, step, batch, self.draw);
         let mut out = mem.u32_mut(self.specs.buf);
         out[self.specs.offset..self.specs.offset + self.batch * SPEC_WORDS]
             .copy_from_slice(&Spec::words(&specs[..self.batch]));
@@ -227,10 +236,11 @@ impl OpImpl for ScheduleSpecs {
             return Err(crate::Error::invalid("schedule buffers must start at offset 0"));
         }
         let groups = linear_groups(self.batch)?;
+        let draw = mem.gpu.uniform(&self.draw.words(), "schedule draw");
         Ok(vec![mem.gpu.dispatch(
             &SCHEDULE,
             &[("WG", super::LINEAR_WG as f64)],
-            &[mem.buffer(self.schedule.buf), mem.buffer(self.specs.buf)],
+            &[&draw, mem.buffer(self.schedule.buf), mem.buffer(self.specs.buf)],
             groups,
         )?])
     }
@@ -260,6 +270,7 @@ pub fn apply(
         width,
         specs: View::whole(spec_buf),
         source: View::whole(src),
+        unpacked_source: false,
         network: None,
         bytes: Some(View::whole(bytes)),
         clean: None,

@@ -231,15 +231,76 @@ pub struct Schedule {
     pub random_ops: bool,
     /// `--no-ri`: intensities from the five Single levels instead of uniform.
     pub level_intensities: bool,
-    /// MaxUp: draw copy `k` of each image, a Single case (op, level) distinct from its other
-    /// copies' (uniform without replacement over the enabled ops' cases).
-    pub maxup_copy: Option<u32>,
+}
+
+/// What one schedule pass draws for each image of the step (the uniform of the schedule kernel).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Draw {
+    /// The schedule's op and intensity (AutoJoin, FSRI).
+    Schedule,
+    /// MaxUp copy `k`: a Single case (op, level) distinct from the image's other copies
+    /// (uniform without replacement over the enabled ops' cases).
+    MaxUpCopy(u32),
+    /// AugMix op `slot` = (mixed image a, chain j, depth t) as `augmix_slot(a, j, t)`: a Single
+    /// case uniform over the enabled ops' cases, or the identity past the chain's depth U{1,2,3}.
+    AugMixOp(u32),
+}
+
+impl Draw {
+    /// The four words of the schedule kernel's uniform.
+    pub fn words(self) -> [u32; 4] {
+        match self {
+            Draw::Schedule => [0, 0, 0, 0],
+            Draw::MaxUpCopy(k) => [1, k, 0, 0],
+            Draw::AugMixOp(slot) => [2, slot, 0, 0],
+        }
+    }
 }
 
 /// Copies of each image MaxUp draws (Gong et al.'s m).
 pub const MAXUP_COPIES: u32 = 4;
 /// Draws before a MaxUp copy settles for a repeated case (a repeat is then vanishingly rare).
 const MAXUP_TRIES: u32 = 16;
+
+/// AugMix (Hendrycks et al. 2020): mixed images per clean one, chains per mixed image, and the
+/// longest chain (each chain's depth is U{1, .., AUGMIX_DEPTH}).
+pub const AUGMIX_IMAGES: usize = 2;
+pub const AUGMIX_WIDTH: usize = 3;
+pub const AUGMIX_DEPTH: usize = 3;
+/// Schedule passes per AugMix step: one per (mixed image, chain, depth).
+pub const AUGMIX_SLOTS: usize = AUGMIX_IMAGES * AUGMIX_WIDTH * AUGMIX_DEPTH;
+
+/// The [`Draw::AugMixOp`] slot of mixed image `a`, chain `j`, depth `t`.
+pub fn augmix_slot(a: usize, j: usize, t: usize) -> u32 {
+    ((a * AUGMIX_WIDTH + j) * AUGMIX_DEPTH + t) as u32
+}
+
+/// Counter indices of image g's AugMix draws: g * 32 + one of these (the GPU twin is
+/// `shaders/lib/schedule.wgsl`).
+const AUGMIX_KEYS_PER_IMAGE: u32 = 32;
+const AUGMIX_DEPTH_KEYS: u32 = AUGMIX_SLOTS as u32;
+const AUGMIX_MIX_KEYS: u32 = AUGMIX_DEPTH_KEYS + (AUGMIX_IMAGES * AUGMIX_WIDTH) as u32;
+const AUGMIX_WEIGHT_KEYS: u32 = AUGMIX_MIX_KEYS + AUGMIX_IMAGES as u32;
+const _: () = assert!(AUGMIX_WEIGHT_KEYS + (AUGMIX_IMAGES * AUGMIX_WIDTH) as u32 <= AUGMIX_KEYS_PER_IMAGE);
+
+fn augmix_key(seed: u32, epoch: u32, g: u32, k: u32) -> u32 {
+    rng::rng_key(seed, rng::STREAM_AUGMIX ^ epoch, g * AUGMIX_KEYS_PER_IMAGE + k)
+}
+
+/// AugMix's mixing weights of mixed image `a` of image `g` (the step's stream index):
+/// `[m, w_0, w_1, w_2]` with m ~ Beta(1, 1) = U[0, 1) and w ~ Dirichlet(1, 1, 1), drawn as
+/// normalised exponentials (the GPU twin is `augmix_weights` in `shaders/augmix.wgsl`).
+pub fn augmix_weights(seed: u32, epoch: u32, g: u32, a: u32) -> [f32; 4] {
+    let m = rng::uniform(augmix_key(seed, epoch, g, AUGMIX_MIX_KEYS + a));
+    let e: Vec<f32> = (0..AUGMIX_WIDTH as u32)
+        .map(|j| {
+            let u = rng::uniform(augmix_key(seed, epoch, g, AUGMIX_WEIGHT_KEYS + a * AUGMIX_WIDTH as u32 + j));
+            -(1.0 - u).ln()
+        })
+        .collect();
+    let sum = (e[0] + e[1] + e[2]).max(1e-30);
+    [m, e[0] / sum, e[1] / sum, e[2] / sum]
+}
 
 impl Schedule {
     pub fn autojoin(seed: u32) -> Schedule {
@@ -250,7 +311,6 @@ impl Schedule {
             hi: 0.0,
             random_ops: false,
             level_intensities: false,
-            maxup_copy: None,
         }
     }
 
@@ -262,7 +322,7 @@ impl Schedule {
             step,
             batch,
             self.ops.len() as u32,
-            self.random_ops as u32 | (self.level_intensities as u32) << 1 | self.maxup_copy.map_or(0, |k| 4 | k << 8),
+            self.random_ops as u32 | (self.level_intensities as u32) << 1,
             self.lo.to_bits(),
             self.hi.to_bits(),
         ];
@@ -272,12 +332,6 @@ impl Schedule {
         }
         w.extend(enabled);
         w
-    }
-
-    /// The same step's words for MaxUp copy `copy` (see [`Schedule::maxup_copy`]).
-    pub fn maxup_copy_words(words: &[u32; SCHEDULE_WORDS], copy: u32) -> Vec<u32> {
-        let (schedule, epoch, step, batch) = Schedule::from_words(words);
-        Schedule { maxup_copy: Some(copy), ..schedule }.words(epoch, step, batch)
     }
 
     /// The schedule and (epoch, step, batch) back from [`Schedule::words`].
@@ -291,7 +345,6 @@ impl Schedule {
             hi: f32::from_bits(w[7]),
             random_ops: w[5] & 1 != 0,
             level_intensities: w[5] & 2 != 0,
-            maxup_copy: (w[5] & 4 != 0).then_some(w[5] >> 8),
         };
         (schedule, w[1], w[2], w[3])
     }
@@ -314,15 +367,34 @@ impl Schedule {
         chosen[copy as usize]
     }
 
-    /// The op and intensity of image `i` of the batch at `step` of `epoch` (CPU reference).
-    pub fn draw(&self, epoch: u32, step: u32, batch: u32, i: u32) -> (Perturbation, f32, u32) {
+    /// The op of the enabled ops' Single case `case` (op slot * 5 + level), with its intensity.
+    fn single_case(&self, case: u32) -> (Perturbation, f32) {
+        let op = self.ops[(case / 5) as usize];
+        (op, op.levels()[(case % 5) as usize])
+    }
+
+    /// AugMix's spec for `slot` of image `g` (see [`Draw::AugMixOp`]).
+    fn augmix_spec(&self, epoch: u32, g: u32, slot: u32) -> Spec {
+        let depth_of = AUGMIX_DEPTH as u32;
+        let chain = slot / depth_of;
+        let depth = 1 + rng::pcg_hash(augmix_key(self.seed, epoch, g, AUGMIX_DEPTH_KEYS + chain)) % depth_of;
+        if slot % depth_of >= depth {
+            return Spec::IDENTITY;
+        }
+        let case = rng::pcg_hash(augmix_key(self.seed, epoch, g, slot)) % (5 * self.ops.len() as u32);
+        let (op, c) = self.single_case(case);
+        op.spec(c).with_noise_key(rng::rng_key(self.seed, rng::STREAM_NOISE ^ epoch, g * AUGMIX_KEYS_PER_IMAGE + slot))
+    }
+
+    /// The op and intensity of image `i` of the batch at `step` of `epoch` under the schedule's
+    /// own draw, or a MaxUp copy's (CPU reference).
+    pub fn draw(&self, epoch: u32, step: u32, batch: u32, i: u32, draw: Draw) -> (Perturbation, f32, u32) {
         use rng::*;
         let n = self.ops.len() as u32;
         let g = step * batch + i;
-        if let Some(copy) = self.maxup_copy {
-            let case = self.maxup_case(epoch, g, copy);
-            let op = self.ops[(case / 5) as usize];
-            return (op, op.levels()[(case % 5) as usize], rng_key(self.seed, STREAM_NOISE ^ epoch, g * 4 + copy));
+        if let Draw::MaxUpCopy(copy) = draw {
+            let (op, c) = self.single_case(self.maxup_case(epoch, g, copy));
+            return (op, c, rng_key(self.seed, STREAM_NOISE ^ epoch, g * 4 + copy));
         }
         let key = rng_key(self.seed, STREAM_INTENSITY ^ epoch, g);
         let slot = if self.random_ops { pcg_hash(key ^ STREAM_PERMUTATION) % n } else { self.shuffled(epoch, g, n) };
@@ -345,12 +417,15 @@ impl Schedule {
         perm[(g % n) as usize]
     }
 
-    /// Specs of a whole batch (CPU reference of the schedule kernel).
-    pub fn specs(&self, epoch: u32, step: u32, batch: u32) -> Vec<Spec> {
+    /// Specs of a whole batch for one draw (CPU reference of the schedule kernel).
+    pub fn specs(&self, epoch: u32, step: u32, batch: u32, draw: Draw) -> Vec<Spec> {
         (0..batch)
-            .map(|i| {
-                let (op, c, key) = self.draw(epoch, step, batch, i);
-                op.spec(c).with_noise_key(key)
+            .map(|i| match draw {
+                Draw::AugMixOp(slot) => self.augmix_spec(epoch, step * batch + i, slot),
+                _ => {
+                    let (op, c, key) = self.draw(epoch, step, batch, i, draw);
+                    op.spec(c).with_noise_key(key)
+                }
             })
             .collect()
     }

@@ -13,8 +13,9 @@ use crate::data::{self, Dataset, Source, Splits, padded_batches};
 use crate::device::DeviceChoice;
 use crate::error::{Error, Result};
 use crate::input::InputStage;
-use crate::nn::{EVALUATE, Session};
+use crate::nn::Session;
 use crate::ops::adam::AdamConfig;
+use crate::ops::loss::LossKind;
 use crate::perturb::{INTENSITY_RANGE, Perturbation, Schedule};
 use crate::run::RunDir;
 pub use methods::{METHODS, Method, Recipe};
@@ -64,6 +65,31 @@ pub struct TrainConfig {
     /// Ablation: intensities from the five Single levels instead of uniform.
     #[arg(long)]
     pub no_ri: bool,
+    /// The regression loss (default: the method's own, L1 for AutoJoin, Standard and FSRI,
+    /// MSE for the baselines from Shen et al.'s code base: AugMix, MaxUp, AugMax).
+    #[arg(long)]
+    pub loss: Option<RegressionLoss>,
+    /// AugMix only: `off` trains on one AugMix image with the task loss alone (the variant
+    /// Shen et al. ran) instead of the clean image and two mixes with the consistency term.
+    #[arg(long, default_value = "on", value_parser = clap::builder::BoolishValueParser::new(), action = clap::ArgAction::Set)]
+    pub augmix_jsd: bool,
+}
+
+/// `--loss`: the regression loss between predicted and true angle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RegressionLoss {
+    Mse,
+    L1,
+}
+
+impl RegressionLoss {
+    pub fn kind(self) -> LossKind {
+        match self {
+            RegressionLoss::Mse => LossKind::Mse,
+            RegressionLoss::L1 => LossKind::L1,
+        }
+    }
 }
 
 impl Default for TrainConfig {
@@ -184,8 +210,19 @@ impl TrainConfig {
                 )));
             }
         }
+        if !self.augmix_jsd && self.method.name() != "augmix" {
+            return Err(Error::invalid(format!(
+                "--augmix-jsd off applies to --method augmix, not {}",
+                self.method.name()
+            )));
+        }
         self.schedule()?;
         crate::fsutil::check_writable_folder(&self.out)
+    }
+
+    /// The regression loss this run trains with: `--loss`, or the method's default.
+    pub fn loss_kind(&self) -> LossKind {
+        self.loss.map_or(self.method.recipe().default_loss(), RegressionLoss::kind)
     }
 
     /// The setting most likely behind a loss that became non-finite.
@@ -411,10 +448,9 @@ fn run_training(
     let adapter = backend.name();
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
     let mut session = Session::new(backend, recipe.network(config, b)?, config.seed, adam)?;
-    let input = InputStage::new(&mut session, &data)?;
+    let input = InputStage::new(&mut session, &data, b)?;
     recipe.compile(&mut session, &input)?;
-    let evaluate = [input.ops(&session, false), session.forward_ops(crate::graph::Mode::Eval)].concat();
-    session.compile(EVALUATE, &evaluate)?;
+    recipe.compile_validation(&mut session, &input)?;
 
     let mut state = LoopState { epochs_done: 0, adam_step: 0, c: 0.0, best: f32::INFINITY, log: String::new() };
     if start == Start::Resume {

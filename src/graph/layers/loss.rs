@@ -45,7 +45,7 @@ impl Layer for Loss {
         Macs::default()
     }
     fn loss(&self) -> Option<LossNode> {
-        Some(LossNode)
+        Some(LossNode::SINGLE)
     }
 }
 

@@ -3,6 +3,7 @@
 
 mod activation;
 mod add;
+mod consistency;
 mod conv;
 mod input;
 mod linear;

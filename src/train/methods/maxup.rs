@@ -10,9 +10,10 @@ use crate::graph::Mode;
 use crate::input::InputStage;
 use crate::nn::{self, Net, Objective, Session, TRAIN};
 use crate::ops::elementwise::Elementwise;
+use crate::ops::loss::LossKind;
 use crate::ops::maxup::SelectWorst;
 use crate::ops::{DType, View};
-use crate::perturb::{MAXUP_COPIES, SCHEDULE_WORDS, SPEC_WORDS, Schedule};
+use crate::perturb::{Draw, MAXUP_COPIES, SPEC_WORDS};
 use crate::train::TrainConfig;
 
 pub struct MaxUp;
@@ -20,9 +21,6 @@ pub struct MaxUp;
 const COPIES: usize = MAXUP_COPIES as usize;
 
 /// The step's buffers, by name in the session (see [`Session::scratch`]).
-fn schedule_buffer(copy: usize) -> String {
-    format!("maxup schedule {copy}")
-}
 fn specs_buffer(copy: usize) -> String {
     format!("maxup specs {copy}")
 }
@@ -34,16 +32,19 @@ impl Recipe for MaxUp {
         "maxup"
     }
     fn about(&self) -> &'static str {
-        "the worst of 4 Single-case copies of each image, L1 loss"
+        "the worst of 4 Single-case copies of each image (MSE by default)"
     }
-    fn network(&self, _: &TrainConfig, batch: usize) -> Result<Net> {
-        nn::pilotnet_per_sample(batch, Objective::Regression)
+    fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
+        nn::pilotnet_with(batch, Objective::Regression, config.loss_kind(), true)
     }
     fn perturbs(&self) -> bool {
         true
     }
     fn uses_curriculum(&self) -> bool {
         false
+    }
+    fn default_loss(&self) -> LossKind {
+        LossKind::Mse
     }
 
     fn compile(&self, session: &mut Session, input: &InputStage) -> Result<()> {
@@ -55,9 +56,8 @@ impl Recipe for MaxUp {
         let mut copies = Vec::with_capacity(COPIES);
         let mut ops = vec![input.gather_op()];
         for k in 0..COPIES {
-            let schedule = View::whole(session.scratch(&schedule_buffer(k), SCHEDULE_WORDS, DType::U32)?);
             let specs = View::whole(session.scratch(&specs_buffer(k), b * SPEC_WORDS, DType::U32)?);
-            ops.push(input.schedule_op(schedule, specs));
+            ops.push(input.schedule_op(Draw::MaxUpCopy(k as u32), specs));
             ops.push(input.perturb_op(session, specs));
             ops.extend(session.forward_scratch_ops(Mode::Eval));
             ops.push(Elementwise::scale(per_sample, View::at(losses.buf, k * b), b, 1.0));
@@ -69,17 +69,6 @@ impl Recipe for MaxUp {
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
     }
-
-    fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], schedule: &[u32]) -> Result<()> {
-        input.set_batch(session, batch)?;
-        let words: &[u32; SCHEDULE_WORDS] =
-            schedule.try_into().map_err(|_| Error::invalid("a schedule is SCHEDULE_WORDS words"))?;
-        for k in 0..COPIES {
-            let buf = session.scratch(&schedule_buffer(k), SCHEDULE_WORDS, DType::U32)?;
-            session.backend.write_u32(buf, 0, &Schedule::maxup_copy_words(words, k as u32))?;
-        }
-        session.train_step()
-    }
 }
 
 #[cfg(test)]
@@ -87,6 +76,7 @@ mod tests {
     use super::*;
     use crate::data::Source;
     use crate::ops::Backend;
+    use crate::perturb::Schedule;
 
     /// One MaxUp step on the CPU reference: every image's chosen spec is its worst copy's, and the
     /// loss the step reports is the mean over images of the largest copy loss.
@@ -96,7 +86,7 @@ mod tests {
         let config = TrainConfig::default();
         let b = 3;
         let mut session = Session::new(Backend::cpu(), MaxUp.network(&config, b).unwrap(), 1, Default::default()).unwrap();
-        let input = InputStage::new(&mut session, &data).unwrap();
+        let input = InputStage::new(&mut session, &data, b).unwrap();
         MaxUp.compile(&mut session, &input).unwrap();
         let words = Schedule::autojoin(4).words(0, 0, b as u32);
         session.reset_losses().unwrap();

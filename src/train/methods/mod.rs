@@ -6,8 +6,10 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use super::TrainConfig;
 use crate::error::{Error, Result};
+use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{Net, Session, TRAIN};
+use crate::nn::{EVALUATE, Net, Session, TRAIN};
+use crate::ops::loss::LossKind;
 
 /// What a training method is.
 pub trait Recipe: Sync {
@@ -21,12 +23,23 @@ pub trait Recipe: Sync {
     fn perturbs(&self) -> bool;
     /// Whether a new best validation loss raises the intensity bound c.
     fn uses_curriculum(&self) -> bool;
+    /// The regression loss without `--loss`.
+    fn default_loss(&self) -> LossKind {
+        LossKind::L1
+    }
 
     /// Compile the session's [`TRAIN`] program: the input stage, then forward, backward and Adam.
     fn compile(&self, session: &mut Session, input: &InputStage) -> Result<()> {
         let mut ops = input.ops(session, self.perturbs());
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
+    }
+
+    /// Compile the session's [`EVALUATE`] program: the batch's clean images through the network
+    /// in evaluation mode, with its losses (the validation loss).
+    fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+        let ops = [input.ops(session, false), session.forward_ops(Mode::Eval)].concat();
+        session.compile(EVALUATE, &ops)
     }
 
     /// One training step on the data-set indices `batch`, with the step's schedule words.
@@ -43,6 +56,8 @@ pub trait Recipe: Sync {
 #[derive(Clone, Copy)]
 pub struct Method(&'static dyn Recipe);
 
+mod chains;
+
 macro_rules! methods {
     ($($module:ident :: $recipe:ident),* $(,)?) => {
         $(mod $module;)*
@@ -56,6 +71,7 @@ methods! {
     fsri::Fsri,
     autojoin::AutoJoin,
     maxup::MaxUp,
+    augmix::AugMix,
 }
 
 impl Method {

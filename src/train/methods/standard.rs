@@ -14,8 +14,8 @@ impl Recipe for Standard {
     fn about(&self) -> &'static str {
         "clean images, L1 regression loss"
     }
-    fn network(&self, _: &TrainConfig, batch: usize) -> Result<Net> {
-        nn::pilotnet(batch, Objective::Regression)
+    fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
+        nn::pilotnet_with(batch, Objective::Regression, config.loss_kind(), false)
     }
     fn perturbs(&self) -> bool {
         false

@@ -1,0 +1,160 @@
+//! AugMix's loss for a regressor: the task loss on the clean view plus lambda times the
+//! consistency of all views' predictions (kernel and formulas in `shaders/consistency.wgsl`).
+
+use super::loss::LossKind;
+use super::reduce::SumAxis;
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
+use crate::error::{Error, Result};
+use crate::gpu::{Access, Dispatch, Kernel};
+
+/// Views per image the kernel takes at most.
+pub const MAX_VIEWS: usize = 4;
+
+pub static TERMS: Kernel = Kernel {
+    name: "consistency",
+    sources: &[shaders::CONSISTENCY],
+    entry: "consistency_terms",
+    bindings: &[
+        Access::Uniform(size_of::<Params>() as u64),
+        Access::Read,
+        Access::Read,
+        Access::ReadWrite,
+        Access::ReadWrite,
+    ],
+};
+pub static KERNELS: [&Kernel; 1] = [&TERMS];
+
+/// `values[0] (+)= mean_i weight * l(p_0i - y_i)` and `values[1] (+)= mean_i lambda * (1/K)
+/// sum_k D(p_ki - mean_k p_ki)`, with `grad (+)=` the gradient of their sum. Predictions are
+/// `views * samples` values, view-major; the first `samples` targets count.
+#[derive(Clone, Debug)]
+pub struct Consistency {
+    pub kind: LossKind,
+    pub pred: View,
+    pub target: View,
+    pub samples: usize,
+    pub views: usize,
+    pub weight: f32,
+    pub lambda: f32,
+    pub grad: Option<(View, bool)>,
+    /// Two consecutive slots: the task term, then the consistency term.
+    pub values: View,
+    pub accumulate_value: bool,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    samples: u32,
+    views: u32,
+    pred_off: u32,
+    target_off: u32,
+    grad_off: u32,
+    flags: u32,
+    weight: f32,
+    lambda: f32,
+}
+
+impl Consistency {
+    pub fn op(self) -> Op {
+        Op::Consistency(self)
+    }
+
+    /// D and its slope: the divergence between two predictions `d` apart under the task loss's
+    /// likelihood (Gaussian for MSE: d^2; Laplace for L1: |d| + e^-|d| - 1).
+    pub fn divergence(kind: LossKind, d: f32) -> (f32, f32) {
+        match kind {
+            LossKind::Mse => (d * d, 2.0 * d),
+            LossKind::L1 => (d.abs() + (-d.abs()).exp() - 1.0, d.signum() * (1.0 - (-d.abs()).exp())),
+        }
+    }
+
+    fn check(&self) -> Result<()> {
+        if !(1..=MAX_VIEWS).contains(&self.views) {
+            return Err(Error::invalid(format!("a consistency loss takes 1 to {MAX_VIEWS} views, not {}", self.views)));
+        }
+        Ok(())
+    }
+}
+
+impl OpImpl for Consistency {
+    fn extents(&self) -> Vec<(View, usize)> {
+        let n = self.views * self.samples;
+        let mut e = vec![(self.pred, n), (self.target, self.samples), (self.values, 2)];
+        e.extend(self.grad.map(|(g, _)| (g, n)));
+        e
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let (b, k) = (self.samples, self.views);
+        let pred = mem.f32(self.pred.buf)[self.pred.offset..][..b * k].to_vec();
+        let target = mem.f32(self.target.buf)[self.target.offset..][..b].to_vec();
+        let (mut task, mut cons) = (0.0f64, 0.0f64);
+        let mut grads = vec![0.0f32; b * k];
+        for i in 0..b {
+            let views: Vec<f32> = (0..k).map(|v| pred[v * b + i]).collect();
+            let mean = views.iter().sum::<f32>() / k as f32;
+            let d0 = views[0] - target[i];
+            let (term, slope) = (self.kind.term(d0), self.kind.derivative(d0));
+            task += (self.weight * term) as f64;
+            let divergences: Vec<(f32, f32)> =
+                views.iter().map(|&p| Consistency::divergence(self.kind, p - mean)).collect();
+            cons += (self.lambda * divergences.iter().map(|d| d.0).sum::<f32>() / k as f32) as f64;
+            let mean_slope = divergences.iter().map(|d| d.1).sum::<f32>() / k as f32;
+            for (v, &(_, s)) in divergences.iter().enumerate() {
+                grads[v * b + i] = self.lambda / (b * k) as f32 * (s - mean_slope);
+            }
+            grads[i] += self.weight * slope / b as f32;
+        }
+        {
+            let mut out = mem.f32_mut(self.values.buf);
+            for (slot, value) in [task, cons].into_iter().enumerate() {
+                let o = &mut out[self.values.offset + slot];
+                let value = (value / b as f64) as f32;
+                *o = if self.accumulate_value { *o + value } else { value };
+            }
+        }
+        if let Some((grad, accumulate)) = self.grad {
+            let mut out = mem.f32_mut(grad.buf);
+            for (i, g) in grads.into_iter().enumerate() {
+                let o = &mut out[grad.offset + i];
+                *o = if accumulate { *o + g } else { g };
+            }
+        }
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        self.check()?;
+        let (grad_off, flags, grad_buf) = match self.grad {
+            Some((g, acc)) => (g.offset, 1 | (acc as u32) << 1, mem.buffer(g.buf)),
+            None => (0, 0, mem.dummy()),
+        };
+        let params = Params {
+            samples: u32_of(self.samples, "batch")?,
+            views: self.views as u32,
+            pred_off: u32_of(self.pred.offset, "offset")?,
+            target_off: u32_of(self.target.offset, "offset")?,
+            grad_off: u32_of(grad_off, "offset")?,
+            flags: flags | ((self.kind == LossKind::L1) as u32) << 2,
+            weight: self.weight,
+            lambda: self.lambda,
+        };
+        let terms = mem.gpu.storage(2 * self.samples as u64 * 4, "consistency terms")?;
+        let uniform = mem.gpu.uniform(&params, "consistency");
+        let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms];
+        let groups = crate::gpu::linear_grid((self.samples as u64).div_ceil(64))?;
+        let mut dispatches = vec![mem.gpu.dispatch(&TERMS, &[], &buffers, groups)?];
+        // Only the offsets of these views matter: the buffers are passed directly.
+        let sum = SumAxis {
+            x: View::at(self.values.buf, 0),
+            out: self.values,
+            outer: 1,
+            mid: 2,
+            inner: self.samples,
+            scale: 1.0 / self.samples as f32,
+            accumulate: self.accumulate_value,
+        };
+        dispatches.extend(sum.dispatches(mem, &terms, mem.buffer(self.values.buf))?);
+        Ok(dispatches)
+    }
+}
