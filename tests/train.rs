@@ -147,7 +147,7 @@ fn every_method_overfits_one_batch() {
         let backend = DeviceChoice::Gpu.open().unwrap();
         let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();
         let input = InputStage::new(&mut session, &data, batch.len()).unwrap();
-        recipe.compile(&mut session, &input).unwrap();
+        recipe.compile(&config, &mut session, &input).unwrap();
         // The colour ops only: MaxUp trains on each image's worst copy, and a copy that destroys
         // the image (noise, blur or distortion at their top levels) leaves nothing to fit.
         let colour_ops = Schedule::autojoin(1).ops[..12].to_vec();

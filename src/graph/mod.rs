@@ -114,6 +114,35 @@ impl Graph {
     /// Allocate every buffer of the graph on `backend` and initialise the parameters from `seed`
     /// (each parameter by its own initialiser).
     pub fn build(self, backend: &mut Backend, seed: u64) -> Result<Built> {
+        let total = self.params.total().max(1);
+        let params = SharedParams {
+            params: backend.alloc(total, DType::F32, "parameters")?,
+            grads: backend.alloc(total, DType::F32, "parameter gradients")?,
+            m: backend.alloc(total, DType::F32, "adam m")?,
+            v: backend.alloc(total, DType::F32, "adam v")?,
+            scalars: backend.alloc(3, DType::F32, "adam step scalars")?,
+        };
+        backend.write_f32(params.params, 0, &self.params.initial_values(seed))?;
+        self.allocate(backend, params)
+    }
+
+    /// Allocate the graph's own buffers on `backend` over the parameters (and their gradient
+    /// and Adam buffers) of `other`, a graph with the same parameters: the same network at
+    /// another batch size, trained as one (AugMax's inner steps at B beside its 3B step).
+    pub fn build_sharing(self, backend: &mut Backend, other: &Built) -> Result<Built> {
+        let same = self.params.len() == other.graph.params.len()
+            && self.params.iter().zip(other.graph.params.iter()).all(|((_, a), (_, b))| {
+                a.name == b.name && a.shape == b.shape && a.offset == b.offset
+            });
+        if !same {
+            return Err(crate::Error::invalid("a graph can share only the parameters of a graph with the same ones"));
+        }
+        let b = other.buffers;
+        self.allocate(backend, SharedParams { params: b.params, grads: b.grads, m: b.m, v: b.v, scalars: b.scalars })
+    }
+
+    /// Activations, gradients, extras and loss slots, over the given parameter buffers.
+    fn allocate(self, backend: &mut Backend, shared: SharedParams) -> Result<Built> {
         let flows = self.gradient_flags();
         let batch = self.batch;
         let mut values = vec![None; self.storages];
@@ -148,20 +177,28 @@ impl Graph {
                 }
             }
         }
-        let total = self.params.total().max(1);
+        let SharedParams { params, grads: param_grads, m, v, scalars } = shared;
         let buffers = ParamBuffers {
-            params: backend.alloc(total, DType::F32, "parameters")?,
-            grads: backend.alloc(total, DType::F32, "parameter gradients")?,
-            m: backend.alloc(total, DType::F32, "adam m")?,
-            v: backend.alloc(total, DType::F32, "adam v")?,
-            scalars: backend.alloc(3, DType::F32, "adam step scalars")?,
+            params,
+            grads: param_grads,
+            m,
+            v,
+            scalars,
             losses: backend.alloc(loss_names.len().max(1), DType::F32, "loss values")?,
             scratch_losses: backend.alloc(loss_names.len().max(1), DType::F32, "scratch loss values")?,
         };
-        backend.write_f32(buffers.params, 0, &self.params.initial_values(seed))?;
         let values = values.into_iter().map(|v| v.expect("every storage has a tensor")).collect();
         Ok(Built { graph: self, values, grads, flows, extras, buffers, losses, loss_names })
     }
+}
+
+/// The buffers two builds of one network share (see [`Graph::build_sharing`]).
+struct SharedParams {
+    params: BufId,
+    grads: BufId,
+    m: BufId,
+    v: BufId,
+    scalars: BufId,
 }
 
 /// The flat buffers every parameter lives in, at its [`Param::offset`].

@@ -5,7 +5,7 @@ mod checkpoint;
 mod session;
 
 pub use checkpoint::{load_safetensors, load_safetensors_subset, load_tensors, save_safetensors, save_tensors};
-pub use session::{EVALUATE, Session, TRAIN};
+pub use session::{EVALUATE, Session, TRAIN, Twin};
 
 use crate::error::Result;
 use crate::frame;

@@ -13,6 +13,12 @@ pub const TRAIN: &str = "train";
 /// The program [`Session::evaluate`] runs: forward and losses in evaluation mode.
 pub const EVALUATE: &str = "evaluate";
 
+/// Another build of a session's network over its parameters.
+pub struct Twin {
+    pub net: NetTensors,
+    pub built: Built,
+}
+
 pub struct Session {
     pub net: NetTensors,
     pub built: Built,
@@ -21,6 +27,8 @@ pub struct Session {
     programs: HashMap<String, Program>,
     /// Buffers programs share beyond the network's own, by name (a recipe's step state).
     scratch: HashMap<String, BufId>,
+    /// Other builds of the network over the same parameters, by name (see [`Session::add_twin`]).
+    twins: HashMap<String, Twin>,
     /// Adam steps taken so far.
     pub step: u64,
 }
@@ -32,8 +40,16 @@ impl Session {
     pub fn new(mut backend: Backend, net: Net, seed: u64, adam: AdamConfig) -> Result<Session> {
         let tensors = net.tensors;
         let built = net.graph.build(&mut backend, seed)?;
-        let mut session =
-            Session { net: tensors, built, backend, adam, programs: HashMap::new(), scratch: HashMap::new(), step: 0 };
+        let mut session = Session {
+            net: tensors,
+            built,
+            backend,
+            adam,
+            programs: HashMap::new(),
+            scratch: HashMap::new(),
+            twins: HashMap::new(),
+            step: 0,
+        };
         session.compile(TRAIN, &session.step_ops())?;
         session.compile(EVALUATE, &session.forward_ops(Mode::Eval))?;
         Ok(session)
@@ -98,6 +114,19 @@ impl Session {
         let id = self.backend.alloc(len, dtype, name)?;
         self.scratch.insert(name.to_string(), id);
         Ok(id)
+    }
+
+    /// Build `net` (the same network, e.g. at another batch size or with other losses) over this
+    /// session's parameters as the twin `name`: what it computes from them is the trained
+    /// network's, and an update through either moves both.
+    pub fn add_twin(&mut self, name: &str, net: Net) -> Result<&Twin> {
+        let built = net.graph.build_sharing(&mut self.backend, &self.built)?;
+        self.twins.insert(name.to_string(), Twin { net: net.tensors, built });
+        Ok(&self.twins[name])
+    }
+
+    pub fn twin(&self, name: &str) -> Result<&Twin> {
+        self.twins.get(name).ok_or_else(|| Error::invalid(format!("this session has no twin network {name:?}")))
     }
 
     /// A forward pass whose losses do not count (see [`Built::forward_scratch`]).

@@ -8,6 +8,7 @@
 pub mod activation;
 pub mod adam;
 pub mod attack;
+pub mod augmax;
 pub mod augmix;
 pub mod consistency;
 pub mod conv;
@@ -65,6 +66,8 @@ pub enum Op {
     MixWeights(augmix::MixWeights),
     Mix(augmix::Mix),
     Consistency(consistency::Consistency),
+    AugMaxStart(augmax::AugMaxStart),
+    AugMaxAscend(augmax::AugMaxAscend),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -94,6 +97,8 @@ impl Op {
             Op::MixWeights(op) => op,
             Op::Mix(op) => op,
             Op::Consistency(op) => op,
+            Op::AugMaxStart(op) => op,
+            Op::AugMaxAscend(op) => op,
         }
     }
 }
@@ -114,6 +119,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(maxup::KERNELS);
     kernels.extend(augmix::KERNELS);
     kernels.extend(consistency::KERNELS);
+    kernels.extend(augmax::KERNELS);
     kernels
 }
 
@@ -146,6 +152,9 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("augmix_weights.wgsl", shaders::AUGMIX_WEIGHTS),
         ("augmix_mix.wgsl", shaders::AUGMIX_MIX),
         ("consistency.wgsl", shaders::CONSISTENCY),
+        ("lib/augmax.wgsl", shaders::AUGMAX),
+        ("augmax_start.wgsl", shaders::AUGMAX_START),
+        ("augmax_ascend.wgsl", shaders::AUGMAX_ASCEND),
     ]
 }
 
@@ -177,6 +186,9 @@ pub mod shaders {
     pub const AUGMIX_WEIGHTS: &str = include_str!("../../shaders/augmix_weights.wgsl");
     pub const AUGMIX_MIX: &str = include_str!("../../shaders/augmix_mix.wgsl");
     pub const CONSISTENCY: &str = include_str!("../../shaders/consistency.wgsl");
+    pub const AUGMAX: &str = include_str!("../../shaders/lib/augmax.wgsl");
+    pub const AUGMAX_START: &str = include_str!("../../shaders/augmax_start.wgsl");
+    pub const AUGMAX_ASCEND: &str = include_str!("../../shaders/augmax_ascend.wgsl");
 }
 
 /// Element type of a buffer.

@@ -302,6 +302,14 @@ pub fn augmix_weights(seed: u32, epoch: u32, g: u32, a: u32) -> [f32; 4] {
     [m, e[0] / sum, e[1] / sum, e[2] / sum]
 }
 
+/// AugMax's starting point of image `g` (the step's stream index): m ~ U[0, 1) and
+/// q ~ U[0, 1)^3 (the GPU twin is `shaders/augmax_start.wgsl`).
+pub fn augmax_start(seed: u32, epoch: u32, g: u32) -> (f32, [f32; AUGMIX_WIDTH]) {
+    let m = rng::uniform(augmix_key(seed, epoch, g, AUGMIX_MIX_KEYS));
+    let q = std::array::from_fn(|j| rng::uniform(augmix_key(seed, epoch, g, AUGMIX_WEIGHT_KEYS + j as u32)));
+    (m, q)
+}
+
 impl Schedule {
     pub fn autojoin(seed: u32) -> Schedule {
         Schedule {

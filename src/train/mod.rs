@@ -449,7 +449,7 @@ fn run_training(
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
     let mut session = Session::new(backend, recipe.network(config, b)?, config.seed, adam)?;
     let input = InputStage::new(&mut session, &data, b)?;
-    recipe.compile(&mut session, &input)?;
+    recipe.compile(config, &mut session, &input)?;
     recipe.compile_validation(&mut session, &input)?;
 
     let mut state = LoopState { epochs_done: 0, adam_step: 0, c: 0.0, best: f32::INFINITY, log: String::new() };

@@ -6,16 +6,15 @@
 //! task loss only (Shen et al.'s variant).
 
 use super::Recipe;
-use super::chains::chain_ops;
+use super::chains::{chain_ops, clean_ops, compile_clean_validation, view_of, views};
 use crate::error::Result;
 use crate::frame;
 use crate::input::InputStage;
-use crate::nn::{self, EVALUATE, Net, Objective, Session, TRAIN};
+use crate::nn::{self, Net, Objective, Session, TRAIN};
 use crate::ops::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::loss::LossKind;
-use crate::ops::perturb::Perturb;
 use crate::ops::{DType, View};
-use crate::perturb::{AUGMIX_IMAGES, AUGMIX_WIDTH};
+use crate::perturb::AUGMIX_IMAGES;
 use crate::train::TrainConfig;
 
 pub struct AugMix;
@@ -25,30 +24,7 @@ pub const LAMBDA: f32 = 12.0;
 /// Views of each image the network sees with the consistency term: clean and two mixes.
 const VIEWS: usize = 1 + AUGMIX_IMAGES;
 
-const CLEAN: &str = "augmix clean";
 const WEIGHTS: &str = "augmix weights";
-/// All-zero weights: a "mix" that is the clean image (validation feeds it to every view).
-const NO_MIX: &str = "augmix no-mix weights";
-
-/// The views of the session's batch (1 without the consistency term).
-fn views(session: &Session, input: &InputStage) -> usize {
-    session.batch() / input.batch
-}
-
-/// Gather, and the clean batch into the `CLEAN` buffer (and, `into_network`, into view 0 of the
-/// network input).
-fn clean_ops(session: &mut Session, input: &InputStage, into_network: bool) -> Result<(Vec<crate::ops::Op>, View)> {
-    let clean = View::whole(session.scratch(CLEAN, input.batch * frame::LEN, DType::F32)?);
-    let network = into_network.then(|| session.built.value(session.net.image));
-    let perturb = Perturb { network, clean: Some(clean), ..input.perturb(input.fixed_specs()) };
-    Ok((vec![input.gather_op(), perturb.op()], clean))
-}
-
-/// View `v` of the network input.
-fn view_of(session: &Session, input: &InputStage, v: usize) -> View {
-    let image = session.built.value(session.net.image);
-    View::at(image.buf, v * input.batch * frame::LEN)
-}
 
 impl Recipe for AugMix {
     fn name(&self) -> &'static str {
@@ -75,7 +51,7 @@ impl Recipe for AugMix {
         LossKind::Mse
     }
 
-    fn compile(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+    fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
         let b = input.batch;
         let (mut ops, clean) = clean_ops(session, input, views(session, input) > 1)?;
         let weights = View::whole(session.scratch(WEIGHTS, b * MIX_WEIGHTS, DType::F32)?);
@@ -90,17 +66,7 @@ impl Recipe for AugMix {
         session.compile(TRAIN, &ops)
     }
 
-    /// The clean batch in every view: the consistency term is then zero and the validation loss
-    /// is the task loss on clean frames, as for every other method.
     fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
-        let (mut ops, clean) = clean_ops(session, input, true)?;
-        let none = View::whole(session.scratch(NO_MIX, input.batch * MIX_WEIGHTS, DType::F32)?);
-        for v in 1..views(session, input) {
-            let chains = [clean; AUGMIX_WIDTH];
-            let out = view_of(session, input, v);
-            ops.push(Mix { batch: input.batch, len: frame::LEN, weights: none, x: clean, chains, out }.op());
-        }
-        ops.extend(session.forward_ops(crate::graph::Mode::Eval));
-        session.compile(EVALUATE, &ops)
+        compile_clean_validation(session, input)
     }
 }

@@ -47,7 +47,7 @@ impl Recipe for MaxUp {
         LossKind::Mse
     }
 
-    fn compile(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+    fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
         let b = session.batch();
         let loss = session.net.regression_loss;
         let per_sample = session.built.value(loss);
@@ -87,7 +87,7 @@ mod tests {
         let b = 3;
         let mut session = Session::new(Backend::cpu(), MaxUp.network(&config, b).unwrap(), 1, Default::default()).unwrap();
         let input = InputStage::new(&mut session, &data, b).unwrap();
-        MaxUp.compile(&mut session, &input).unwrap();
+        MaxUp.compile(&config, &mut session, &input).unwrap();
         let words = Schedule::autojoin(4).words(0, 0, b as u32);
         session.reset_losses().unwrap();
         MaxUp.step(&mut session, &input, &[0, 1, 2], &words).unwrap();

@@ -28,8 +28,9 @@ pub trait Recipe: Sync {
         LossKind::L1
     }
 
-    /// Compile the session's [`TRAIN`] program: the input stage, then forward, backward and Adam.
-    fn compile(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+    /// Compile the session's [`TRAIN`] program for a run of `config`: the input stage, then
+    /// forward, backward and Adam.
+    fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
         let mut ops = input.ops(session, self.perturbs());
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
@@ -72,6 +73,7 @@ methods! {
     autojoin::AutoJoin,
     maxup::MaxUp,
     augmix::AugMix,
+    augmax::AugMax,
 }
 
 impl Method {
