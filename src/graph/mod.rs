@@ -131,9 +131,11 @@ impl Graph {
     /// another batch size, trained as one (AugMax's inner steps at B beside its 3B step).
     pub fn build_sharing(self, backend: &mut Backend, other: &Built) -> Result<Built> {
         let same = self.params.len() == other.graph.params.len()
-            && self.params.iter().zip(other.graph.params.iter()).all(|((_, a), (_, b))| {
-                a.name == b.name && a.shape == b.shape && a.offset == b.offset
-            });
+            && self
+                .params
+                .iter()
+                .zip(other.graph.params.iter())
+                .all(|((_, a), (_, b))| a.name == b.name && a.shape == b.shape && a.offset == b.offset);
         if !same {
             return Err(crate::Error::invalid("a graph can share only the parameters of a graph with the same ones"));
         }

@@ -93,7 +93,8 @@ impl OpImpl for AugMaxStart {
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         check_whole(&[self.schedule, self.state, self.weights])?;
         let uniform = mem.gpu.uniform(&[u32_of(self.batch, "batch")?, 0, 0, 0], "augmax start");
-        let buffers = [&uniform, mem.buffer(self.schedule.buf), mem.buffer(self.state.buf), mem.buffer(self.weights.buf)];
+        let buffers =
+            [&uniform, mem.buffer(self.schedule.buf), mem.buffer(self.state.buf), mem.buffer(self.weights.buf)];
         let wg = [("WG", super::LINEAR_WG as f64)];
         Ok(vec![mem.gpu.dispatch(&START, &wg, &buffers, linear_groups(self.batch)?)?])
     }

@@ -21,7 +21,7 @@ use crate::ops::augmax::{AUGMAX_STATE, AugMaxAscend, AugMaxStart};
 use crate::ops::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::elementwise::Elementwise;
 use crate::ops::loss::LossKind;
-use crate::ops::{DType, View};
+use crate::ops::{DType, Op, View};
 use crate::train::TrainConfig;
 
 pub struct AugMax;
@@ -39,6 +39,50 @@ pub const ATTACKER: &str = "augmax attacker";
 const STATE: &str = "augmax state";
 const WEIGHTS: &str = "augmax weights";
 const MIX_WEIGHTS_BUFFER: &str = "augmax augmix weights";
+
+/// The step's ops up to the worst mix: the clean batch (view 0), the AugMix image (view 2),
+/// then `steps` sign-ascent steps on (m, q) on the attacker twin. Returns them and the mix of
+/// the (m, q) they end with, to point at its destination.
+fn worst_mix_ops(
+    config: &TrainConfig,
+    session: &mut Session,
+    input: &InputStage,
+    steps: usize,
+) -> Result<(Vec<Op>, Mix)> {
+    let b = input.batch;
+    let mut attacker = nn::pilotnet_with(b, Objective::Regression, config.loss_kind(), false)?;
+    attacker.graph.want_grad(attacker.tensors.image);
+    let main_labels = session.built.value(session.net.label);
+    let twin = session.add_twin(ATTACKER, attacker)?;
+    let twin_image = twin.built.value(twin.net.image);
+    let twin_grad = twin.built.grad(twin.net.image).ok_or_else(|| Error::invalid("AugMax needs the input gradient"))?;
+    // The twin's labels: the first block of the network's (every block holds the batch's).
+    let labels = Elementwise::scale(main_labels, twin.built.value(twin.net.label), b, 1.0);
+    let mut inner = twin.built.forward(Mode::Eval, true, false);
+    inner.extend(twin.built.backward(false));
+
+    let (mut ops, clean) = clean_ops(session, input, true)?;
+    ops.push(labels);
+    // View 2: an AugMix image from the second set of chains.
+    let mix_weights = View::whole(session.scratch(MIX_WEIGHTS_BUFFER, b * MIX_WEIGHTS, DType::F32)?);
+    let chains = chain_ops(session, input, 1, &mut ops)?;
+    ops.push(MixWeights { schedule: input.schedule(), weights: mix_weights, batch: b, image: 1 }.op());
+    let out = view_of(session, input, 2);
+    ops.push(Mix { batch: b, len: frame::LEN, weights: mix_weights, x: clean, chains, out }.op());
+    // The worst mix of the first set.
+    let state = View::whole(session.scratch(STATE, b * AUGMAX_STATE, DType::F32)?);
+    let weights = View::whole(session.scratch(WEIGHTS, b * MIX_WEIGHTS, DType::F32)?);
+    let chains = chain_ops(session, input, 0, &mut ops)?;
+    ops.push(AugMaxStart { schedule: input.schedule(), state, weights, batch: b }.op());
+    let mix = Mix { batch: b, len: frame::LEN, weights, x: clean, chains, out: twin_image };
+    for _ in 0..steps {
+        ops.push(mix.clone().op());
+        ops.extend(inner.iter().cloned());
+        let len = frame::LEN;
+        ops.push(AugMaxAscend { batch: b, len, grad: twin_grad, x: clean, chains, state, weights, alpha: ALPHA }.op());
+    }
+    Ok((ops, mix))
+}
 
 impl Recipe for AugMax {
     fn name(&self) -> &'static str {
@@ -62,44 +106,61 @@ impl Recipe for AugMax {
     }
 
     fn compile(&self, config: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
-        let b = input.batch;
-        let mut attacker = nn::pilotnet_with(b, Objective::Regression, config.loss_kind(), false)?;
-        attacker.graph.want_grad(attacker.tensors.image);
-        let main_labels = session.built.value(session.net.label);
-        let twin = session.add_twin(ATTACKER, attacker)?;
-        let twin_image = twin.built.value(twin.net.image);
-        // The twin's labels: the first block of the network's (every block holds the batch's).
-        let labels = Elementwise::scale(main_labels, twin.built.value(twin.net.label), b, 1.0);
-        let twin_grad = twin.built.grad(twin.net.image).ok_or_else(|| Error::invalid("AugMax needs the input gradient"))?;
-        let mut inner = twin.built.forward(Mode::Eval, true, false);
-        inner.extend(twin.built.backward(false));
-
-        let (mut ops, clean) = clean_ops(session, input, true)?;
-        ops.push(labels);
-        // View 2: an AugMix image from the second set of chains.
-        let mix_weights = View::whole(session.scratch(MIX_WEIGHTS_BUFFER, b * MIX_WEIGHTS, DType::F32)?);
-        let chains = chain_ops(session, input, 1, &mut ops)?;
-        ops.push(MixWeights { schedule: input.schedule(), weights: mix_weights, batch: b, image: 1 }.op());
-        let out = view_of(session, input, 2);
-        ops.push(Mix { batch: b, len: frame::LEN, weights: mix_weights, x: clean, chains, out }.op());
-        // View 1: the worst mix of the first set.
-        let state = View::whole(session.scratch(STATE, b * AUGMAX_STATE, DType::F32)?);
-        let weights = View::whole(session.scratch(WEIGHTS, b * MIX_WEIGHTS, DType::F32)?);
-        let chains = chain_ops(session, input, 0, &mut ops)?;
-        ops.push(AugMaxStart { schedule: input.schedule(), state, weights, batch: b }.op());
-        let mix = |out| Mix { batch: b, len: frame::LEN, weights, x: clean, chains, out }.op();
-        for _ in 0..STEPS {
-            ops.push(mix(twin_image));
-            ops.extend(inner.iter().cloned());
-            let len = frame::LEN;
-            ops.push(AugMaxAscend { batch: b, len, grad: twin_grad, x: clean, chains, state, weights, alpha: ALPHA }.op());
-        }
-        ops.push(mix(view_of(session, input, 1)));
+        let (mut ops, mut worst) = worst_mix_ops(config, session, input, STEPS)?;
+        worst.out = view_of(session, input, 1);
+        ops.push(worst.op());
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
     }
 
     fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
         compile_clean_validation(session, input)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::Source;
+    use crate::device::DeviceChoice;
+    use crate::perturb::Schedule;
+
+    /// On a model trained for a few steps, the inner steps raise the task loss of the mixed
+    /// image, on average over a batch: the loss of the starting mix against that of the mix
+    /// after `STEPS` steps, with the same chains and start.
+    #[test]
+    fn the_inner_steps_raise_the_loss_of_a_trained_model() {
+        let (data, _) = crate::data::load(&Source::Synthetic { count: 48, seed: 5 }, false).unwrap();
+        let config = TrainConfig { method: crate::train::Method::parse("augmax").unwrap(), ..TrainConfig::default() };
+        let b = 8;
+        let backend = DeviceChoice::Gpu.open().unwrap();
+        let adam = crate::ops::adam::AdamConfig { lr: 1e-3, ..Default::default() };
+        let mut session = Session::new(backend, AugMax.network(&config, b).unwrap(), 1, adam).unwrap();
+        let input = InputStage::new(&mut session, &data, b).unwrap();
+        AugMax.compile(&config, &mut session, &input).unwrap();
+        let schedule = Schedule::autojoin(3);
+        let batches: Vec<Vec<usize>> = (0..6).map(|k| (k * b..(k + 1) * b).collect()).collect();
+        for (step, batch) in batches.iter().cycle().take(16).enumerate() {
+            AugMax.step(&mut session, &input, batch, &schedule.words(0, step as u32, b as u32)).unwrap();
+        }
+        let mut probe_loss = |steps: usize, batch: &[usize], words: &[u32]| -> f32 {
+            let (mut ops, mix) = worst_mix_ops(&config, &mut session, &input, steps).unwrap();
+            ops.push(mix.op());
+            let twin = session.twin(ATTACKER).unwrap();
+            ops.extend(twin.built.forward(Mode::Eval, false, false));
+            let losses = twin.built.buffers.losses;
+            session.compile("probe", &ops).unwrap();
+            input.set_batch(&mut session, batch).unwrap();
+            input.set_schedule(&mut session, words).unwrap();
+            session.run("probe").unwrap();
+            session.backend.read_f32(losses).unwrap()[0]
+        };
+        let (mut before, mut after) = (0.0, 0.0);
+        for (k, batch) in batches.iter().enumerate() {
+            let words = schedule.words(1, k as u32, b as u32);
+            before += probe_loss(0, batch, &words);
+            after += probe_loss(STEPS, batch, &words);
+        }
+        assert!(after > before, "mean task loss {} at the start, {} after {STEPS} steps", before / 6.0, after / 6.0);
     }
 }

@@ -70,3 +70,64 @@ impl Recipe for AugMix {
         compile_clean_validation(session, input)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::Source;
+    use crate::ops::Backend;
+    use crate::perturb::{AUGMIX_DEPTH, AUGMIX_WIDTH, Draw, Schedule, augmix_slot, augmix_weights, reference};
+
+    /// One step on the CPU reference feeds view 0 the clean batch and view 1 + a the mix of
+    /// mixed image a's chains, each chain the drawn ops applied in turn to the 8-bit image
+    /// (worked out here from the schedule's CPU draws, not through the step's buffers); every
+    /// view carries the batch's labels; the step reports the two terms.
+    #[test]
+    fn a_step_feeds_the_clean_image_and_two_mixes_of_its_chains() {
+        let (data, _) = crate::data::load(&Source::Synthetic { count: 6, seed: 2 }, false).unwrap();
+        let config = TrainConfig::default();
+        let b = 2;
+        let mut session = Session::new(Backend::cpu(), AugMix.network(&config, b).unwrap(), 1, Default::default()).unwrap();
+        let input = InputStage::new(&mut session, &data, b).unwrap();
+        AugMix.compile(&config, &mut session, &input).unwrap();
+        let schedule = Schedule::autojoin(4);
+        let (epoch, step) = (1, 2);
+        let words = schedule.words(epoch, step, b as u32);
+        let batch = [3, 5];
+        session.reset_losses().unwrap();
+        AugMix.step(&mut session, &input, &batch, &words).unwrap();
+        let image = session.read(session.net.image).unwrap();
+        let view = |v: usize, i: usize| &image[(v * b + i) * frame::LEN..][..frame::LEN];
+        for (i, &index) in batch.iter().enumerate() {
+            let hwc = &data.images[index * frame::LEN..][..frame::LEN];
+            assert_eq!(view(0, i), frame::to_network(hwc).as_slice(), "view 0 of image {i} is the clean frame");
+            for a in 0..AUGMIX_IMAGES {
+                let chains: Vec<Vec<f32>> = (0..AUGMIX_WIDTH)
+                    .map(|j| {
+                        let mut img = hwc.to_vec();
+                        for t in 0..AUGMIX_DEPTH {
+                            let draw = Draw::AugMixOp(augmix_slot(a, j, t));
+                            let spec = schedule.specs(epoch, step, b as u32, draw)[i];
+                            img = reference::perturb(&img, frame::HEIGHT, frame::WIDTH, &spec);
+                        }
+                        frame::to_network(&img)
+                    })
+                    .collect();
+                let w = augmix_weights(schedule.seed, epoch, step * b as u32 + i as u32, a as u32);
+                let clean = frame::to_network(hwc);
+                let worst = (0..frame::LEN)
+                    .map(|e| {
+                        let expected = Mix::mixed(&w, clean[e], [chains[0][e], chains[1][e], chains[2][e]]);
+                        (view(1 + a, i)[e] - expected).abs()
+                    })
+                    .fold(0.0, f32::max);
+                assert!(worst < 1e-6, "view {} of image {i} is off its mix by {worst}", 1 + a);
+            }
+        }
+        let labels = session.read(session.net.label).unwrap();
+        let expected: Vec<f32> = batch.iter().map(|&k| data.labels[k]).collect();
+        assert_eq!(labels, expected.repeat(VIEWS));
+        let names: Vec<String> = session.losses().unwrap().into_iter().map(|(n, _)| n).collect();
+        assert_eq!(names, ["regression", "consistency"]);
+    }
+}

@@ -87,7 +87,10 @@ pub fn compile_clean_validation(session: &mut Session, input: &InputStage) -> Re
     let none = View::whole(session.scratch(NO_MIX, input.batch * MIX_WEIGHTS, DType::F32)?);
     for v in 1..views(session, input) {
         let out = view_of(session, input, v);
-        ops.push(Mix { batch: input.batch, len: frame::LEN, weights: none, x: clean, chains: [clean; AUGMIX_WIDTH], out }.op());
+        ops.push(
+            Mix { batch: input.batch, len: frame::LEN, weights: none, x: clean, chains: [clean; AUGMIX_WIDTH], out }
+                .op(),
+        );
     }
     ops.extend(session.forward_ops(Mode::Eval));
     session.compile(EVALUATE, &ops)
