@@ -4,9 +4,11 @@
 //! networks; [`ops`] pair WGSL kernels with CPU references and run op lists on either
 //! [`ops::Backend`]; [`graph`] is the layer graph and its autograd; [`nn`] the models and
 //! sessions; [`perturb`] (a leaf), [`data`] and [`input`] (the input stage of every step) feed
-//! them; [`train`] (one recipe per method) writes a [`run`] folder that [`eval`] reads.
+//! them; [`train`] (one recipe per method) writes a [`run`] folder that [`eval`] reads;
+//! [`compare`] trains and evaluates several methods alike and tables them.
 
 pub mod bench;
+pub mod compare;
 pub mod data;
 pub mod device;
 pub mod error;

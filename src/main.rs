@@ -32,6 +32,10 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate a run's best model: MA and MAE on Clean, Single and Combined.
     Eval(EvalArgs),
+    /// Train several methods alike (into OUT/<method>/), evaluate each on the same test frames,
+    /// and write one table of them (comparison.md, .json, .csv, .png). A rerun trains and
+    /// evaluates only what is missing.
+    Compare(autojoin::compare::CompareConfig),
     /// Write one adversarial image (FGSM or PGD, at the network's 200x66) crafted on a run's best
     /// model, and print that model's prediction before and after.
     Attack {
@@ -286,6 +290,7 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         Command::Data(command) => data(command),
         Command::Train(args) => train(cli.device, args, given),
         Command::Eval(args) => eval(cli.device, args),
+        Command::Compare(config) => compare(cli.device, &config),
         Command::Attack { run, image, label, method, epsilon, pgd_steps, seed, out, json } => {
             autojoin::plot::image_format(&out)?;
             autojoin::fsutil::check_not_an_input(&out, &[&image])?;
@@ -496,6 +501,61 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
             autojoin::eval::EvalRequest { limit: Some(a.eval_limit), skip_bad: config.skip_bad, ..Default::default() };
         evaluate_and_report(device, &outcome.run_dir, request, None)?;
     }
+    Ok(())
+}
+
+/// Training bars as `train` shows them, an evaluation bar, and a line per stage.
+struct CompareBar {
+    train: Bar,
+    eval: Option<indicatif::ProgressBar>,
+}
+
+impl autojoin::train::Progress for CompareBar {
+    fn epoch_start(&mut self, epoch: usize, steps: usize) {
+        self.train.epoch_start(epoch, steps)
+    }
+    fn step(&mut self, done: usize, c: f32, loss: Option<f32>) {
+        self.train.step(done, c, loss)
+    }
+    fn epoch_end(&mut self, log: &autojoin::train::EpochLog) {
+        self.train.epoch_end(log)
+    }
+}
+
+impl autojoin::compare::Progress for CompareBar {
+    fn stage(&mut self, k: usize, n: usize, method: &str, what: &str) {
+        if let Some(bar) = self.eval.take() {
+            bar.finish_and_clear();
+        }
+        eprintln!("[{}/{n}] {method}: {what}", k + 1);
+    }
+    fn case(&mut self, k: usize, n: usize, name: &str) {
+        use std::io::IsTerminal;
+        if self.eval.is_none() && std::io::stderr().is_terminal() {
+            let bar = indicatif::ProgressBar::new(n as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("evaluating {bar:30} {pos}/{len} cases, eta {eta}: {msg}")
+                    .expect("valid template"),
+            );
+            self.eval = Some(bar);
+        }
+        if let Some(bar) = &self.eval {
+            bar.set_position(k as u64);
+            bar.set_message(name.to_string());
+        }
+    }
+}
+
+fn compare(device: DeviceChoice, config: &autojoin::compare::CompareConfig) -> Result<()> {
+    let batch = config.batch_size.unwrap_or(autojoin::train::TrainConfig::default().batch_size);
+    let mut progress = CompareBar { train: Bar { bar: None, batch, loss: None }, eval: None };
+    let comparison = autojoin::compare::run(config, device, &mut progress)?;
+    if let Some(bar) = progress.eval.take() {
+        bar.finish_and_clear();
+    }
+    print!("{}", autojoin::compare::render_markdown(&comparison));
+    let files = autojoin::compare::COMPARISON_FILES.map(|f| config.out.join(f).display().to_string());
+    eprintln!("wrote {}", files.join(", "));
     Ok(())
 }
 

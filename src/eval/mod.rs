@@ -168,6 +168,37 @@ impl Report {
     }
 }
 
+impl Report {
+    /// A report back from [`Report::to_json`] (the cases; categories are recomputed from them).
+    pub fn from_json(v: &serde_json::Value) -> Result<Report> {
+        let bad = |what: &str| Error::invalid(format!("a report without a valid {what}"));
+        let text = |v: &serde_json::Value, k: &str| v.get(k).and_then(|x| x.as_str()).map(str::to_string);
+        let cases = v
+            .get("cases")
+            .and_then(|c| c.as_array())
+            .ok_or_else(|| bad("case list"))?
+            .iter()
+            .map(|c| {
+                let suite = Suite::parse_list(&text(c, "suite").ok_or_else(|| bad("suite"))?)?[0];
+                let number = |k: &str| c.get(k).and_then(|x| x.as_f64()).ok_or_else(|| bad(k));
+                Ok(CaseResult {
+                    suite,
+                    name: text(c, "name").ok_or_else(|| bad("case name"))?,
+                    ma: number("ma")?,
+                    mae: number("mae")?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Report {
+            run: PathBuf::from(text(v, "run").ok_or_else(|| bad("run"))?),
+            method: text(v, "method").ok_or_else(|| bad("method"))?,
+            frames: v.get("test_frames").and_then(|x| x.as_u64()).ok_or_else(|| bad("frame count"))? as usize,
+            cases,
+            attacked_by: text(v, "attacked_by"),
+        })
+    }
+}
+
 /// The network of a run, for inference: encoder and head at `batch`, best weights loaded.
 pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Session> {
     let mut session = Session::new(device.open()?, nn::pilotnet(batch, Objective::Regression)?, 0, Default::default())?;

@@ -1,0 +1,313 @@
+//! `autojoin compare`: every method trained the same way (data, split, epochs, batch, lr, seed)
+//! into a folder of its own, each evaluated on the same test frames and suites, and one table
+//! of them all (the paper's main table) with each method's time per epoch.
+//!
+//! Rerunning picks up where it stopped: a finished run is not trained again, a run cut off is
+//! resumed from its checkpoint, and an evaluation of the same model on the same request is read
+//! back instead of repeated. A folder holding a run trained with other settings is refused,
+//! never overwritten.
+
+mod report;
+
+use std::path::{Path, PathBuf};
+
+use crate::device::DeviceChoice;
+use crate::error::{Error, Result};
+use crate::eval::{self, EvalRequest, Report, Suite};
+use crate::run::{self, RunDir};
+use crate::train::{self, Method, Start, TrainConfig};
+pub use report::{render_chart, render_csv, render_markdown};
+
+/// What to compare. Training settings left out take `autojoin train`'s defaults.
+#[derive(Clone, Debug, clap::Args)]
+pub struct CompareConfig {
+    /// Methods to train and compare, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "standard,fsri,autojoin")]
+    pub methods: Vec<Method>,
+    /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index (train's default).
+    #[arg(long)]
+    pub data: Option<String>,
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    #[arg(long)]
+    pub lr: Option<f32>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Comma-separated: clean, single, combined, fgsm, pgd.
+    #[arg(long, default_value = Suite::DEFAULT)]
+    pub suites: String,
+    /// At most this many test frames per evaluation (default: the whole test split).
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// Compare these run folders (each finished by `autojoin train`) instead of training.
+    #[arg(long, value_delimiter = ',')]
+    pub runs: Vec<PathBuf>,
+    /// Where each method's run (`DIR/<method>/`) and the comparison files go.
+    #[arg(long, default_value = "runs/compare")]
+    pub out: PathBuf,
+}
+
+/// The comparison files in `--out`.
+pub const COMPARISON_FILES: [&str; 4] = ["comparison.md", "comparison.json", "comparison.csv", "comparison.png"];
+/// A method's evaluation, kept beside its run to be read back by the next `compare`.
+const EVALUATION: &str = "compare-evaluation.json";
+
+/// One method's line of the table.
+#[derive(Clone, Debug)]
+pub struct Row {
+    pub name: String,
+    pub report: Report,
+    /// Epochs the run trained.
+    pub epochs: usize,
+    /// Median seconds and images/s of its epochs (the first, which compiles every pipeline, left
+    /// out when there are others).
+    pub seconds_per_epoch: Option<f64>,
+    pub images_per_second: Option<f64>,
+}
+
+#[derive(Clone, Debug)]
+pub struct Comparison {
+    pub rows: Vec<Row>,
+    pub suites: Vec<Suite>,
+}
+
+impl Comparison {
+    /// Share of Standard's loss under `suite` that row `row` wins back:
+    /// (MA_row(K) - MA_standard(K)) / (MA_standard(clean) - MA_standard(K)); `None` without a
+    /// Standard row, a clean category, or a gap.
+    pub fn gap_closed(&self, row: &Row, suite: Suite) -> Option<f64> {
+        let standard = self.rows.iter().find(|r| r.report.method == "standard")?;
+        let (clean, _) = standard.report.category(Suite::Clean)?;
+        let (base, _) = standard.report.category(suite)?;
+        let (ma, _) = row.report.category(suite)?;
+        let gap = clean - base;
+        (suite != Suite::Clean && gap.abs() > 1e-9).then(|| (ma - base) / gap)
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        let rows: Vec<serde_json::Value> = self
+            .rows
+            .iter()
+            .map(|r| {
+                let categories: serde_json::Map<String, serde_json::Value> = self
+                    .suites
+                    .iter()
+                    .filter_map(|&s| {
+                        let (ma, mae) = r.report.category(s)?;
+                        let gap = self.gap_closed(r, s);
+                        Some((s.name().to_string(), serde_json::json!({"ma": ma, "mae": mae, "gap_closed": gap})))
+                    })
+                    .collect();
+                serde_json::json!({
+                    "name": r.name,
+                    "method": r.report.method,
+                    "run": r.report.run.display().to_string(),
+                    "test_frames": r.report.frames,
+                    "epochs": r.epochs,
+                    "seconds_per_epoch": r.seconds_per_epoch,
+                    "images_per_second": r.images_per_second,
+                    "categories": categories,
+                })
+            })
+            .collect();
+        serde_json::json!({ "suites": self.suites.iter().map(|s| s.name()).collect::<Vec<_>>(), "rows": rows })
+    }
+}
+
+/// Where `compare` reports what it is doing.
+pub trait Progress: train::Progress {
+    /// Method `k` of `n` starts `what` (training, resuming, evaluating, or reading back).
+    fn stage(&mut self, _k: usize, _n: usize, _method: &str, _what: &str) {}
+    /// Evaluation case `k` of `n` starts.
+    fn case(&mut self, _k: usize, _n: usize, _name: &str) {}
+}
+
+impl Progress for train::Quiet {}
+
+/// What a method's folder needs before its evaluation.
+enum Plan {
+    Train(TrainConfig, Start),
+    Finished,
+}
+
+impl CompareConfig {
+    /// The training settings of `method`'s run.
+    pub fn train_config(&self, method: Method) -> TrainConfig {
+        let d = TrainConfig::default();
+        TrainConfig {
+            data: self.data.clone().unwrap_or(d.data.clone()),
+            method,
+            epochs: self.epochs.unwrap_or(d.epochs),
+            batch_size: self.batch_size.unwrap_or(d.batch_size),
+            lr: self.lr.unwrap_or(d.lr),
+            seed: self.seed.unwrap_or(d.seed),
+            out: self.out.join(method.name()),
+            ..d
+        }
+    }
+
+    fn request(&self) -> Result<EvalRequest> {
+        if self.limit == Some(0) {
+            return Err(Error::invalid("--limit must be positive"));
+        }
+        Ok(EvalRequest { suites: Suite::parse_list(&self.suites)?, limit: self.limit, ..Default::default() })
+    }
+}
+
+/// Settings every method's run must share with the comparison.
+const SHARED: [&str; 5] = ["data", "method", "batch_size", "lr", "seed"];
+
+/// Epochs `log.csv` records (0 without one).
+fn logged_epochs(run: &RunDir) -> usize {
+    std::fs::read_to_string(run.file(run::LOG)).map_or(0, |t| t.lines().skip(1).filter(|l| !l.is_empty()).count())
+}
+
+/// What `config`'s folder holds and what it needs: refused when it holds a run of other settings.
+fn plan(config: &TrainConfig) -> Result<Plan> {
+    config.validate()?;
+    let run = RunDir::new(&config.out);
+    if !run.file(run::CHECKPOINT).exists() {
+        // No epoch finished there: nothing to keep.
+        let start = if run.holds_run() { Start::Replace } else { Start::New };
+        return Ok(Plan::Train(config.clone(), start));
+    }
+    let saved: TrainConfig = run.read_config()?;
+    let (want, have) = (serde_json::to_value(config), serde_json::to_value(&saved));
+    let (want, have) =
+        (want.map_err(|e| Error::invalid(e.to_string()))?, have.map_err(|e| Error::invalid(e.to_string()))?);
+    let differ: Vec<String> = SHARED
+        .iter()
+        .filter(|k| want.get(**k) != have.get(**k))
+        .map(|k| format!("--{} {} (the comparison asks {})", k.replace('_', "-"), have[*k], want[*k]))
+        .collect();
+    if !differ.is_empty() {
+        return Err(Error::invalid(format!(
+            "{} holds a run trained with {}; give compare another --out, or remove that folder",
+            config.out.display(),
+            differ.join(", ")
+        )));
+    }
+    if logged_epochs(&run) >= config.epochs && run.file(run::MODEL).exists() {
+        return Ok(Plan::Finished);
+    }
+    Ok(Plan::Train(TrainConfig { epochs: config.epochs, out: config.out.clone(), ..saved }, Start::Resume))
+}
+
+/// The median of the run's epoch seconds and images/s (epoch 0 left out when there are more).
+fn epoch_times(run: &RunDir) -> (Option<f64>, Option<f64>) {
+    let Ok(text) = std::fs::read_to_string(run.file(run::LOG)) else { return (None, None) };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name);
+    let rows: Vec<Vec<&str>> = lines.filter(|l| !l.is_empty()).map(|l| l.split(',').collect()).collect();
+    let median = |name: &str| -> Option<f64> {
+        let c = column(name)?;
+        let mut v: Vec<f64> =
+            rows.iter().skip(usize::from(rows.len() > 1)).filter_map(|r| r.get(c)?.parse().ok()).collect();
+        v.sort_by(f64::total_cmp);
+        (!v.is_empty()).then(|| v[v.len() / 2])
+    };
+    (median("seconds"), median("images_per_s"))
+}
+
+/// The model file's size and modification time: an evaluation read back must be of this model.
+fn model_stamp(run: &RunDir) -> Result<String> {
+    let path = run.file(run::MODEL);
+    let meta = std::fs::metadata(&path).map_err(|e| Error::io(&path, e))?;
+    let modified = meta.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
+    Ok(format!("{} bytes, modified {:?}", meta.len(), modified.map(|d| d.as_nanos())))
+}
+
+/// The run's evaluation under `request`: read back when the same model was evaluated on the same
+/// request, else evaluated (and kept, with the run's usual reports).
+fn evaluation(
+    run: &Path,
+    request: &EvalRequest,
+    device: DeviceChoice,
+    progress: &mut dyn Progress,
+) -> Result<(Report, bool)> {
+    let dir = RunDir::new(run);
+    let key = serde_json::json!({
+        "suites": request.suites.iter().map(|s| s.name()).collect::<Vec<_>>(),
+        "limit": request.limit,
+        "model": model_stamp(&dir)?,
+    });
+    let kept = dir.file(EVALUATION);
+    if let Ok(v) = crate::fsutil::read_json::<serde_json::Value>(&kept)
+        && v.get("request") == Some(&key)
+        && let Some(report) = v.get("report").and_then(|r| Report::from_json(r).ok())
+    {
+        return Ok((report, true));
+    }
+    let report = eval::evaluate(run, request.clone(), device, &mut |k, n, name| progress.case(k, n, name))?;
+    eval::write_reports(&report)?;
+    crate::fsutil::write_json(&kept, &serde_json::json!({ "request": key, "report": report.to_json() }))?;
+    Ok((report, false))
+}
+
+/// Train (or resume) every method's run, evaluate each, and write the comparison files into
+/// `config.out`. With `config.runs`, compare those runs instead. Every setting and every folder
+/// is checked before any training starts.
+pub fn run(config: &CompareConfig, device: DeviceChoice, progress: &mut dyn Progress) -> Result<Comparison> {
+    let request = config.request()?;
+    request.attacks.validate()?;
+    crate::fsutil::check_writable_folder(&config.out)?;
+    let mut runs: Vec<(String, PathBuf, Option<Plan>)> = Vec::new();
+    if config.runs.is_empty() {
+        if config.methods.is_empty() {
+            return Err(Error::invalid("--methods names no method"));
+        }
+        for (i, &m) in config.methods.iter().enumerate() {
+            if config.methods[..i].contains(&m) {
+                return Err(Error::invalid(format!("--methods names {} twice", m.name())));
+            }
+            let train_config = config.train_config(m);
+            runs.push((m.name().to_string(), train_config.out.clone(), Some(plan(&train_config)?)));
+        }
+    } else {
+        for dir in &config.runs {
+            let run = RunDir::new(dir);
+            if !run.file(run::MODEL).exists() {
+                return Err(Error::invalid(format!("--runs: {} holds no trained model", dir.display())));
+            }
+            let method = run.settings()?.method;
+            let name = if runs.iter().any(|(n, _, _)| *n == method) { dir.display().to_string() } else { method };
+            runs.push((name, dir.clone(), None));
+        }
+    }
+    std::fs::create_dir_all(&config.out).map_err(|e| Error::io(&config.out, e))?;
+    let n = runs.len();
+    let mut rows = Vec::with_capacity(n);
+    for (k, (name, dir, plan)) in runs.into_iter().enumerate() {
+        if let Some(Plan::Train(train_config, start)) = plan {
+            let what = match start {
+                Start::Resume => format!("resuming to {} epochs", train_config.epochs),
+                _ => format!("training {} epochs", train_config.epochs),
+            };
+            progress.stage(k, n, &name, &what);
+            train::train(&train_config, None, device, start, progress)?;
+        }
+        progress.stage(k, n, &name, "evaluating");
+        let (report, kept) = evaluation(&dir, &request, device, progress)?;
+        if kept {
+            progress.stage(k, n, &name, "evaluation read back (same model, same request)");
+        }
+        let run = RunDir::new(&dir);
+        let (seconds_per_epoch, images_per_second) = epoch_times(&run);
+        rows.push(Row { name, report, epochs: logged_epochs(&run), seconds_per_epoch, images_per_second });
+    }
+    let comparison = Comparison { rows, suites: request.suites };
+    write(&comparison, &config.out)?;
+    Ok(comparison)
+}
+
+/// Write `comparison.md`, `.json`, `.csv` and `.png` into `dir`.
+pub fn write(comparison: &Comparison, dir: &Path) -> Result<()> {
+    use crate::fsutil::{write_atomic, write_json};
+    write_atomic(&dir.join(COMPARISON_FILES[0]), render_markdown(comparison).as_bytes())?;
+    write_json(&dir.join(COMPARISON_FILES[1]), &comparison.to_json())?;
+    write_atomic(&dir.join(COMPARISON_FILES[2]), render_csv(comparison).as_bytes())?;
+    render_chart(comparison).save(&dir.join(COMPARISON_FILES[3]))
+}

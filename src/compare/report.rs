@@ -1,0 +1,157 @@
+//! The comparison as Markdown (the paper's main table, best of each column in bold, and the gap
+//! each method closes), CSV, and a grouped bar chart.
+
+use super::Comparison;
+use crate::eval::Suite;
+use crate::plot::{BLACK, CHAR_HEIGHT, CHAR_WIDTH, Canvas, Rgb, WHITE};
+
+/// The best row index of each (suite, MA or MAE) column: highest MA, lowest MAE.
+fn best(c: &Comparison, suite: Suite, ma: bool) -> Option<usize> {
+    let values: Vec<(usize, f64)> = c
+        .rows
+        .iter()
+        .enumerate()
+        .filter_map(|(i, r)| r.report.category(suite).map(|(a, e)| (i, if ma { a } else { -e })))
+        .collect();
+    values.into_iter().max_by(|a, b| a.1.total_cmp(&b.1)).map(|(i, _)| i)
+}
+
+fn optional(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".to_string(), |v| format!("{v:.digits$}"))
+}
+
+pub fn render_markdown(c: &Comparison) -> String {
+    let frames: Vec<String> = c.rows.iter().map(|r| r.report.frames.to_string()).collect();
+    let mut s = String::from("# Comparison\n\n");
+    s += &format!(
+        "Test frames per method: {}. MA (%): higher is better; MAE: lower is better; the best of each \
+         column is in bold. Time per epoch: the median over the run's epochs after the first.\n\n",
+        frames.join(", ")
+    );
+    s += "| method |";
+    for suite in &c.suites {
+        s += &format!(" {0} MA | {0} MAE |", suite.name());
+    }
+    s += " epochs | s/epoch | img/s |\n|---|";
+    s += &"---|---|".repeat(c.suites.len());
+    s += "---|---|---|\n";
+    for (i, r) in c.rows.iter().enumerate() {
+        s += &format!("| {} |", r.name);
+        for &suite in &c.suites {
+            for (ma, value) in
+                [(true, r.report.category(suite).map(|v| v.0)), (false, r.report.category(suite).map(|v| v.1))]
+            {
+                let text = optional(value, 2);
+                s += &if best(c, suite, ma) == Some(i) { format!(" **{text}** |") } else { format!(" {text} |") };
+            }
+        }
+        s +=
+            &format!(" {} | {} | {} |\n", r.epochs, optional(r.seconds_per_epoch, 1), optional(r.images_per_second, 1));
+    }
+    let perturbed: Vec<Suite> = c.suites.iter().copied().filter(|&s| s != Suite::Clean).collect();
+    if c.rows.iter().any(|r| r.report.method == "standard") && !perturbed.is_empty() {
+        s += "\n## Gap closed\n\nThe share of Standard's loss under each category (its clean MA minus its MA \
+              there) that a method wins back: (MA − MA_standard) / (MA_standard(clean) − MA_standard).\n\n";
+        s += "| method |";
+        for suite in &perturbed {
+            s += &format!(" {} |", suite.name());
+        }
+        s += "\n|---|";
+        s += &"---|".repeat(perturbed.len());
+        s += "\n";
+        for r in &c.rows {
+            s += &format!("| {} |", r.name);
+            for &suite in &perturbed {
+                s +=
+                    &format!(" {} |", c.gap_closed(r, suite).map_or("-".to_string(), |g| format!("{:.0}%", 100.0 * g)));
+            }
+            s += "\n";
+        }
+    }
+    s
+}
+
+pub fn render_csv(c: &Comparison) -> String {
+    let mut s = String::from("method,run,test_frames,epochs,seconds_per_epoch,images_per_s");
+    for suite in &c.suites {
+        s += &format!(",{0}_ma,{0}_mae", suite.name());
+    }
+    s += "\n";
+    for r in &c.rows {
+        s += &format!(
+            "{},{},{},{},{},{}",
+            r.name,
+            r.report.run.display(),
+            r.report.frames,
+            r.epochs,
+            r.seconds_per_epoch.map_or(String::new(), |v| format!("{v:.3}")),
+            r.images_per_second.map_or(String::new(), |v| format!("{v:.2}"))
+        );
+        for &suite in &c.suites {
+            match r.report.category(suite) {
+                Some((ma, mae)) => s += &format!(",{ma:.4},{mae:.4}"),
+                None => s += ",,",
+            }
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// One colour per method, in row order.
+const PALETTE: [Rgb; 8] = [
+    [90, 90, 90],
+    [70, 110, 180],
+    [200, 90, 60],
+    [80, 160, 90],
+    [150, 90, 170],
+    [220, 170, 40],
+    [60, 170, 180],
+    [170, 60, 100],
+];
+
+/// MA per category as grouped vertical bars (one group per category, one bar per method), with
+/// each bar's value and a legend.
+pub fn render_chart(c: &Comparison) -> Canvas {
+    let methods = c.rows.len().max(1);
+    let (bar_w, gap, left, top, plot_h) = (22, 26, 36, 48, 240);
+    let group_w = methods * bar_w + gap;
+    let legend_w = 16 + c.rows.iter().map(|r| r.name.len()).max().unwrap_or(0) * CHAR_WIDTH;
+    let width = left + c.suites.len().max(1) * group_w + legend_w + 24;
+    let height = top + plot_h + 40;
+    let mut canvas = Canvas::new(width, height, WHITE);
+    canvas.text(8, 8, "MA (%) by category", BLACK, 2);
+    let y_of = |ma: f64| top + plot_h - ((ma / 100.0).clamp(0.0, 1.0) * plot_h as f64).round() as usize;
+    for pct in [0, 25, 50, 75, 100] {
+        let y = y_of(pct as f64);
+        canvas.fill_rect(left, y, c.suites.len() * group_w, 1, [220, 220, 220]);
+        canvas.text(6, y.saturating_sub(CHAR_HEIGHT / 2), &pct.to_string(), BLACK, 1);
+    }
+    for (g, &suite) in c.suites.iter().enumerate() {
+        let x0 = left + g * group_w + gap / 2;
+        for (m, row) in c.rows.iter().enumerate() {
+            let Some((ma, _)) = row.report.category(suite) else { continue };
+            let x = x0 + m * bar_w;
+            let y = y_of(ma);
+            canvas.fill_rect(x + 1, y, bar_w - 2, top + plot_h - y, PALETTE[m % PALETTE.len()]);
+            let label = format!("{ma:.0}");
+            canvas.text(
+                x + (bar_w.saturating_sub(label.len() * CHAR_WIDTH)) / 2,
+                y.saturating_sub(CHAR_HEIGHT + 2),
+                &label,
+                BLACK,
+                1,
+            );
+        }
+        let name = suite.name();
+        let label_x = x0 + (methods * bar_w).saturating_sub(name.len() * CHAR_WIDTH) / 2;
+        canvas.text(label_x, top + plot_h + 8, name, BLACK, 1);
+    }
+    let legend_x = left + c.suites.len() * group_w + 12;
+    for (m, row) in c.rows.iter().enumerate() {
+        let y = top + m * 14;
+        canvas.fill_rect(legend_x, y, 10, 10, PALETTE[m % PALETTE.len()]);
+        canvas.text(legend_x + 14, y + 2, &row.name, BLACK, 1);
+    }
+    canvas
+}

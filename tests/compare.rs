@@ -1,0 +1,131 @@
+//! `autojoin compare` on a tiny synthetic set (needs a GPU adapter; lavapipe is enough).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use autojoin::compare::{self, COMPARISON_FILES, CompareConfig};
+use autojoin::device::DeviceChoice;
+use autojoin::train::{self, Method};
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("autojoin-compare-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn tiny(methods: &[&str], epochs: usize, out: &Path) -> CompareConfig {
+    CompareConfig {
+        methods: methods.iter().map(|m| Method::parse(m).unwrap()).collect(),
+        data: Some("synthetic:160".into()),
+        epochs: Some(epochs),
+        batch_size: Some(16),
+        lr: None,
+        seed: None,
+        suites: "clean,combined".into(),
+        limit: Some(16),
+        runs: Vec::new(),
+        out: out.to_path_buf(),
+    }
+}
+
+/// Records the stages `compare` goes through.
+#[derive(Default)]
+struct Stages(Vec<String>);
+impl train::Progress for Stages {}
+impl compare::Progress for Stages {
+    fn stage(&mut self, _: usize, _: usize, method: &str, what: &str) {
+        self.0.push(format!("{method}: {what}"));
+    }
+}
+
+fn modified(path: &Path) -> std::time::SystemTime {
+    std::fs::metadata(path).unwrap().modified().unwrap()
+}
+
+/// Two methods, one epoch, 16 test frames: every comparison file, one row per method with every
+/// suite; a second call trains and evaluates nothing and writes the same table.
+#[test]
+fn a_comparison_writes_every_file_and_a_rerun_reproduces_it_without_work() {
+    let out = out_dir("twice");
+    let config = tiny(&["standard", "fsri"], 1, &out);
+    let mut stages = Stages::default();
+    let first = compare::run(&config, DeviceChoice::Gpu, &mut stages).unwrap();
+    for f in COMPARISON_FILES {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    assert_eq!(first.rows.iter().map(|r| r.name.as_str()).collect::<Vec<_>>(), ["standard", "fsri"]);
+    for row in &first.rows {
+        assert_eq!(row.report.frames, 16);
+        assert_eq!(row.epochs, 1);
+        assert!(row.report.category(autojoin::eval::Suite::Combined).is_some(), "{}", row.name);
+    }
+    let table = std::fs::read_to_string(out.join("comparison.md")).unwrap();
+    assert!(table.contains("| standard |") && table.contains("| fsri |") && table.contains("combined MA"), "{table}");
+    assert!(stages.0.iter().any(|s| s == "fsri: training 1 epochs"), "{:?}", stages.0);
+    let checkpoint = out.join("fsri").join(autojoin::run::CHECKPOINT);
+    let before = modified(&checkpoint);
+
+    let mut again = Stages::default();
+    compare::run(&config, DeviceChoice::Gpu, &mut again).unwrap();
+    assert!(again.0.iter().all(|s| !s.contains("training") && !s.contains("resuming")), "{:?}", again.0);
+    assert_eq!(again.0.iter().filter(|s| s.contains("read back")).count(), 2, "{:?}", again.0);
+    assert_eq!(modified(&checkpoint), before, "the finished run was not touched");
+    assert_eq!(std::fs::read_to_string(out.join("comparison.md")).unwrap(), table);
+    std::fs::remove_dir_all(out).unwrap();
+}
+
+/// A folder holding a run of other settings is refused before any work, naming the setting.
+#[test]
+fn a_run_of_other_settings_is_refused_not_overwritten() {
+    let out = out_dir("other");
+    compare::run(&tiny(&["standard"], 1, &out), DeviceChoice::Gpu, &mut train::Quiet).unwrap();
+    let checkpoint = out.join("standard").join(autojoin::run::CHECKPOINT);
+    let before = modified(&checkpoint);
+    let other = CompareConfig { lr: Some(5e-4), ..tiny(&["standard"], 1, &out) };
+    let err = compare::run(&other, DeviceChoice::Gpu, &mut train::Quiet).unwrap_err().to_string();
+    assert!(err.contains("--lr") && err.contains("standard"), "{err}");
+    assert_eq!(modified(&checkpoint), before);
+    std::fs::remove_dir_all(out).unwrap();
+}
+
+/// Stopped mid-run (a fault injected in epoch 1 of the first method), a rerun resumes that run
+/// from its checkpoint, trains the second, and writes the table.
+#[test]
+fn a_comparison_stopped_mid_run_completes_when_rerun() {
+    let out = out_dir("stopped");
+    let args = [
+        "compare",
+        "--methods",
+        "standard,fsri",
+        "--data",
+        "synthetic:160",
+        "--epochs",
+        "2",
+        "--batch-size",
+        "16",
+        "--suites",
+        "clean",
+        "--limit",
+        "16",
+        "--out",
+    ];
+    let run = |fault: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_autojoin"));
+        c.args(args).arg(&out);
+        if let Some(f) = fault {
+            c.env("AUTOJOIN_FAIL_AT", f);
+        }
+        c.output().unwrap()
+    };
+    let stopped = run(Some("1:0"));
+    let said = String::from_utf8_lossy(&stopped.stderr).to_string();
+    assert!(!stopped.status.success() && said.contains("checkpoint after epoch 0"), "{said}");
+    assert!(!out.join("comparison.md").exists());
+    let rerun = run(None);
+    let said = String::from_utf8_lossy(&rerun.stderr).to_string();
+    assert!(rerun.status.success(), "{said}");
+    assert!(said.contains("standard: resuming to 2 epochs") && said.contains("fsri: training 2 epochs"), "{said}");
+    let table = std::fs::read_to_string(out.join("comparison.md")).unwrap();
+    assert!(table.contains("| standard |") && table.contains("| fsri |"), "{table}");
+    std::fs::remove_dir_all(out).unwrap();
+}
