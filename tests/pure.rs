@@ -91,3 +91,28 @@ fn methods_are_registered_once_by_name() {
     assert!(err.contains("standard, fsri, autojoin, maxup, augmix, augmax"), "{err}");
     assert_eq!(TrainConfig::default().method, Method::parse("autojoin").unwrap());
 }
+
+/// The regression loss follows `--loss`, else the method's own (MSE for the baselines from Shen
+/// et al.'s code base); a `config.json` from before `--loss` and `--augmix-jsd` still reads, with
+/// the method's loss and the consistency term on; `--augmix-jsd off` is AugMix's alone.
+#[test]
+fn loss_defaults_per_method_and_older_configs_still_read() {
+    use autojoin::ops::loss::LossKind;
+    use autojoin::train::RegressionLoss;
+    let with = |name: &str, loss| TrainConfig { method: Method::parse(name).unwrap(), loss, ..TrainConfig::default() };
+    assert_eq!(with("autojoin", None).loss_kind(), LossKind::L1);
+    assert_eq!(with("standard", None).loss_kind(), LossKind::L1);
+    for name in ["augmix", "maxup", "augmax"] {
+        assert_eq!(with(name, None).loss_kind(), LossKind::Mse, "{name}");
+        assert_eq!(with(name, Some(RegressionLoss::L1)).loss_kind(), LossKind::L1, "{name}");
+    }
+    let mut old = serde_json::to_value(TrainConfig::default()).unwrap();
+    let fields = old.as_object_mut().unwrap();
+    fields.remove("loss");
+    fields.remove("augmix_jsd");
+    let read: TrainConfig = serde_json::from_value(old).unwrap();
+    assert_eq!(read, TrainConfig::default());
+    let off = TrainConfig { augmix_jsd: false, ..with("standard", None) };
+    let err = off.validate().unwrap_err().to_string();
+    assert!(err.contains("--augmix-jsd") && err.contains("standard"), "{err}");
+}

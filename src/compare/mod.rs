@@ -49,6 +49,9 @@ pub struct CompareConfig {
     pub out: PathBuf,
 }
 
+/// The least loss of MA (points) under a category for which the gap closed is reported.
+pub const MIN_GAP: f64 = 1.0;
+
 /// The comparison files in `--out`.
 pub const COMPARISON_FILES: [&str; 4] = ["comparison.md", "comparison.json", "comparison.csv", "comparison.png"];
 /// A method's evaluation, kept beside its run to be read back by the next `compare`.
@@ -76,14 +79,15 @@ pub struct Comparison {
 impl Comparison {
     /// Share of Standard's loss under `suite` that row `row` wins back:
     /// (MA_row(K) - MA_standard(K)) / (MA_standard(clean) - MA_standard(K)); `None` without a
-    /// Standard row, a clean category, or a gap.
+    /// Standard row, for the clean category, or when Standard loses less than `MIN_GAP` there
+    /// (a ratio of small differences says nothing).
     pub fn gap_closed(&self, row: &Row, suite: Suite) -> Option<f64> {
         let standard = self.rows.iter().find(|r| r.report.method == "standard")?;
         let (clean, _) = standard.report.category(Suite::Clean)?;
         let (base, _) = standard.report.category(suite)?;
         let (ma, _) = row.report.category(suite)?;
         let gap = clean - base;
-        (suite != Suite::Clean && gap.abs() > 1e-9).then(|| (ma - base) / gap)
+        (suite != Suite::Clean && gap >= MIN_GAP).then(|| (ma - base) / gap)
     }
 
     pub fn to_json(&self) -> serde_json::Value {

@@ -25,7 +25,8 @@ pub fn render_markdown(c: &Comparison) -> String {
     let mut s = String::from("# Comparison\n\n");
     s += &format!(
         "Test frames per method: {}. MA (%): higher is better; MAE: lower is better; the best of each \
-         column is in bold. Time per epoch: the median over the run's epochs after the first.\n\n",
+         column is in bold. Time per epoch: the median over the run's epochs after the first (which \
+         compiles every pipeline), or the first alone.\n\n",
         frames.join(", ")
     );
     s += "| method |";
@@ -51,7 +52,8 @@ pub fn render_markdown(c: &Comparison) -> String {
     let perturbed: Vec<Suite> = c.suites.iter().copied().filter(|&s| s != Suite::Clean).collect();
     if c.rows.iter().any(|r| r.report.method == "standard") && !perturbed.is_empty() {
         s += "\n## Gap closed\n\nThe share of Standard's loss under each category (its clean MA minus its MA \
-              there) that a method wins back: (MA − MA_standard) / (MA_standard(clean) − MA_standard).\n\n";
+              there) that a method wins back: (MA − MA_standard) / (MA_standard(clean) − MA_standard); `-` where \
+              Standard loses less than 1 MA point.\n\n";
         s += "| method |";
         for suite in &perturbed {
             s += &format!(" {} |", suite.name());
@@ -63,7 +65,7 @@ pub fn render_markdown(c: &Comparison) -> String {
             s += &format!("| {} |", r.name);
             for &suite in &perturbed {
                 s +=
-                    &format!(" {} |", c.gap_closed(r, suite).map_or("-".to_string(), |g| format!("{:.0}%", 100.0 * g)));
+                    &format!(" {} |", c.gap_closed(r, suite).map_or("-".to_string(), |g| format!("{:.0}%", (100.0 * g).round() + 0.0)));
             }
             s += "\n";
         }

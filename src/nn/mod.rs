@@ -122,7 +122,7 @@ pub fn pilotnet_with(batch: usize, objective: Objective, loss: LossKind, per_sam
             (Some(clean), Some(recon), Some(recon_loss), regression(&mut g, lambda2)?)
         }
         Objective::Consistency { lambda, views } => {
-            (None, None, None, g.consistency_loss("augmix", loss, lambda, views, angle, label)?)
+            (None, None, None, g.consistency_loss("views", loss, lambda, views, angle, label)?)
         }
     };
     let tensors = NetTensors { image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss };

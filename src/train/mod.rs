@@ -72,7 +72,13 @@ pub struct TrainConfig {
     /// AugMix only: `off` trains on one AugMix image with the task loss alone (the variant
     /// Shen et al. ran) instead of the clean image and two mixes with the consistency term.
     #[arg(long, default_value = "on", value_parser = clap::builder::BoolishValueParser::new(), action = clap::ArgAction::Set)]
+    #[serde(default = "on")]
     pub augmix_jsd: bool,
+}
+
+/// What a run from before a switch existed had: the switch on.
+fn on() -> bool {
+    true
 }
 
 /// `--loss`: the regression loss between predicted and true angle.

@@ -12,7 +12,7 @@ impl Recipe for Fsri {
         "fsri"
     }
     fn about(&self) -> &'static str {
-        "the AutoJoin schedule and curriculum, no decoder, L1 loss"
+        "the AutoJoin schedule and curriculum, no decoder, L1 loss by default"
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         nn::pilotnet_with(batch, Objective::Regression, config.loss_kind(), false)

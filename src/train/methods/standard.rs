@@ -12,7 +12,7 @@ impl Recipe for Standard {
         "standard"
     }
     fn about(&self) -> &'static str {
-        "clean images, L1 regression loss"
+        "clean images, regression loss (L1 by default)"
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         nn::pilotnet_with(batch, Objective::Regression, config.loss_kind(), false)
