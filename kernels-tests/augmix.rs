@@ -183,6 +183,7 @@ fn a_pass_reads_an_earlier_passs_8_bit_result() {
                 specs: View::whole(spec_buf),
                 source: View::whole(source),
                 unpacked_source,
+                only: None,
                 network: None,
                 bytes: Some(View::whole(out)),
                 clean: None,
@@ -470,4 +471,74 @@ fn augmax_slopes_match_finite_differences_of_the_mix() {
         let expected = (m + 0.1 * slopes[0].signum()).clamp(0.0, 1.0);
         assert!((m_next - expected).abs() < 1e-6 && (0.0..=1.0).contains(&m_next), "image {i}: m {m} -> {m_next}");
     }
+}
+
+/// The compaction lists exactly the non-identity specs, in order, with the pass grid (GPU = CPU);
+/// a pass over the list writes the listed images as a full pass would and leaves the others'
+/// outputs untouched.
+#[test]
+fn a_pass_over_a_compacted_list_touches_only_the_listed_images() {
+    use autojoin::ops::perturb::{CompactImages, ImageList};
+    use autojoin::perturb::Perturbation;
+    let (h, w, batch): (usize, usize, usize) = (13, 21, 37);
+    let len = h * w * 3;
+    let s = seed(59);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(s);
+    let specs: Vec<Spec> = (0..batch)
+        .map(|i| match i % 4 {
+            0 => Spec::IDENTITY.with_noise_key(i as u32),
+            1 => Perturbation::Lighter(4).spec(0.5),
+            2 => Perturbation::Blur.spec(0.1),
+            _ => Perturbation::Noise.spec(0.2).with_noise_key(i as u32),
+        })
+        .collect();
+    let listed: Vec<u32> = (0..batch as u32).filter(|i| i % 4 != 0).collect();
+    let images: Vec<u32> = (0..batch * len).map(|_| rng.random_range(0..256)).collect();
+    let mut results = Vec::new();
+    for mut b in backends() {
+        let spec_buf = b.alloc(batch * SPEC_WORDS, DType::U32, "specs").unwrap();
+        let source = b.alloc(batch * len, DType::U32, "source").unwrap();
+        let list = ImageList {
+            images: View::whole(b.alloc(batch, DType::U32, "list").unwrap()),
+            grid: View::whole(b.alloc(3, DType::U32, "grid").unwrap()),
+        };
+        let full = b.alloc(batch * len, DType::U32, "full pass").unwrap();
+        let partial = b.alloc(batch * len, DType::U32, "listed pass").unwrap();
+        b.write_u32(spec_buf, 0, &Spec::words(&specs)).unwrap();
+        b.write_u32(source, 0, &images).unwrap();
+        b.write_u32(list.images.buf, 0, &vec![u32::MAX; batch]).unwrap();
+        b.write_u32(partial, 0, &vec![u32::MAX; batch * len]).unwrap();
+        let pass = |only, out| {
+            Perturb {
+                batch,
+                height: h,
+                width: w,
+                specs: View::whole(spec_buf),
+                source: View::whole(source),
+                unpacked_source: true,
+                only,
+                network: None,
+                bytes: Some(View::whole(out)),
+                clean: None,
+            }
+            .op()
+        };
+        let compact = CompactImages { specs: View::whole(spec_buf), batch, height: h, width: w, list };
+        b.execute(&[compact.op(), pass(None, full), pass(Some(list), partial)]).unwrap();
+        let got = b.read_u32(list.images.buf).unwrap();
+        assert_eq!(&got[..listed.len()], listed.as_slice(), "on {}", b.name());
+        assert_eq!(b.read_u32(list.grid.buf).unwrap(), [3, 2, listed.len() as u32], "on {}", b.name());
+        let (full, partial) = (b.read_u32(full).unwrap(), b.read_u32(partial).unwrap());
+        for i in 0..batch {
+            let range = i * len..(i + 1) * len;
+            if i % 4 == 0 {
+                assert!(partial[range].iter().all(|&v| v == u32::MAX), "unlisted image {i} written on {}", b.name());
+            } else {
+                assert_eq!(partial[range.clone()], full[range], "listed image {i} on {}", b.name());
+            }
+        }
+        results.push(partial);
+    }
+    let worst = results[0].iter().zip(&results[1]).map(|(&a, &b)| (a as i64 - b as i64).abs()).max().unwrap();
+    assert!(worst <= 1, "GPU and CPU listed passes differ by {worst} grey levels ({})", describe_seed(s));
 }

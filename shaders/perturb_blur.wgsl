@@ -8,8 +8,8 @@
 @group(0) @binding(1) var<storage, read> specs: array<Spec>;
 @group(0) @binding(2) var<storage, read> src: array<f32>;
 @group(0) @binding(3) var<storage, read_write> dst: array<f32>;
+@group(0) @binding(4) var<storage, read> images: array<u32>;
 
-override WG: u32 = 64u;
 // 0: blur along x (rows), 1: along y (columns).
 override AXIS: u32 = 0u;
 
@@ -23,15 +23,14 @@ fn reflect101(p: i32, len: i32) -> i32 {
     return q;
 }
 
-@compute @workgroup_size(WG)
-fn perturb_blur(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = linear_workgroup(wid, nwg) * WG + lid.x;
-    if i >= shape.batch * pixel_count(shape) { return; }
-    let image = i / pixel_count(shape);
-    let pixel = i - image * pixel_count(shape);
-    let y = i32(pixel / shape.width);
-    let x = i32(pixel % shape.width);
+@compute @workgroup_size(TILE, TILE)
+fn perturb_blur(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let px = tile_pixel(wid, lid, shape);
+    if !in_image(px, shape) { return; }
+    let image = px.image;
+    let i = px.global;
+    let y = i32(px.y);
+    let x = i32(px.x);
     let k = specs[image].blur_k;
     let o = 3u * i;
     if k <= 1u { return; }

@@ -6,8 +6,7 @@
 @group(0) @binding(2) var<storage, read> source: array<u32>;
 @group(0) @binding(3) var<storage, read_write> shifted: array<f32>;
 @group(0) @binding(4) var<storage, read_write> clean: array<f32>;
-
-override WG: u32 = 64u;
+@group(0) @binding(5) var<storage, read> images: array<u32>;
 
 // Byte i of source image `image`: packed four to a word, or (flag bit 3) one value per word as
 // the 8-bit output of an earlier pass (AugMix chains).
@@ -23,13 +22,13 @@ fn shift(v: i32, amount: f32, goal: f32) -> i32 {
     return i32(clamp(round((1.0 - amount) * f32(v) + amount * goal), 0.0, 255.0));
 }
 
-@compute @workgroup_size(WG)
-fn perturb_colour(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                  @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = linear_workgroup(wid, nwg) * WG + lid.x;
-    if i >= shape.batch * pixel_count(shape) { return; }
-    let image = i / pixel_count(shape);
-    let pixel = i - image * pixel_count(shape);
+@compute @workgroup_size(TILE, TILE)
+fn perturb_colour(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let px = tile_pixel(wid, lid, shape);
+    if !in_image(px, shape) { return; }
+    let image = px.image;
+    let pixel = px.index;
+    let i = px.global;
     let sp = specs[image];
     let src = vec3<i32>(i32(load_u8(image, 3u * pixel)), i32(load_u8(image, 3u * pixel + 1u)),
                         i32(load_u8(image, 3u * pixel + 2u)));

@@ -12,8 +12,7 @@
 @group(0) @binding(3) var<storage, read_write> network: array<f32>;
 // The 8-bit result, one u32 per channel value, HWC: invocations cannot share words race-free.
 @group(0) @binding(4) var<storage, read_write> bytes: array<u32>;
-
-override WG: u32 = 64u;
+@group(0) @binding(5) var<storage, read> images: array<u32>;
 
 fn noisy(image: u32, x: i32, y: i32, channel: u32, sp: Spec) -> f32 {
     if x < 0 || y < 0 || x >= i32(shape.width) || y >= i32(shape.height) { return 0.0; }
@@ -24,15 +23,15 @@ fn noisy(image: u32, x: i32, y: i32, channel: u32, sp: Spec) -> f32 {
     return clamp(round(v + sp.noise_sigma * n), 0.0, 255.0);
 }
 
-@compute @workgroup_size(WG)
-fn perturb_finish(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-                  @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = linear_workgroup(wid, nwg) * WG + lid.x;
-    if i >= shape.batch * pixel_count(shape) { return; }
-    let image = i / pixel_count(shape);
-    let pixel = i - image * pixel_count(shape);
-    let y = pixel / shape.width;
-    let x = pixel % shape.width;
+@compute @workgroup_size(TILE, TILE)
+fn perturb_finish(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let px = tile_pixel(wid, lid, shape);
+    if !in_image(px, shape) { return; }
+    let image = px.image;
+    let pixel = px.index;
+    let i = px.global;
+    let y = px.y;
+    let x = px.x;
     let sp = specs[image];
     var rgb = vec3<f32>(0.0);
     if sp.distort <= 0.0 {

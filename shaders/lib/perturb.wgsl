@@ -23,7 +23,8 @@ struct Shape {
     image_words: u32, // u32 words per packed u8 image
     flags: u32,       // bit 0: finish writes the f32 CHW network input; bit 1: finish writes
                       // the 8-bit HWC result; bit 2: colour writes the clean f32 CHW target;
-                      // bit 3: the source is an 8-bit HWC result, not packed bytes
+                      // bit 3: the source is an 8-bit HWC result, not packed bytes;
+                      // bit 4: only the images listed in `images` (workgroup z indexes the list)
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,

@@ -415,6 +415,7 @@ pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures
             specs: View::whole(sp),
             source: View::whole(src),
             unpacked_source: false,
+            only: None,
             network: Some(View::whole(net)),
             bytes: None,
             clean: Some(View::whole(clean)),

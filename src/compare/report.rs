@@ -64,8 +64,10 @@ pub fn render_markdown(c: &Comparison) -> String {
         for r in &c.rows {
             s += &format!("| {} |", r.name);
             for &suite in &perturbed {
-                s +=
-                    &format!(" {} |", c.gap_closed(r, suite).map_or("-".to_string(), |g| format!("{:.0}%", (100.0 * g).round() + 0.0)));
+                s += &format!(
+                    " {} |",
+                    c.gap_closed(r, suite).map_or("-".to_string(), |g| format!("{:.0}%", (100.0 * g).round() + 0.0))
+                );
             }
             s += "\n";
         }

@@ -47,8 +47,15 @@ impl Kernel {
 pub struct Dispatch {
     pipeline: Arc<wgpu::ComputePipeline>,
     bind_group: wgpu::BindGroup,
-    groups: [u32; 3],
+    groups: Grid,
     label: &'static str,
+}
+
+/// How many workgroups a dispatch runs: fixed when it is made, or read on the GPU from three
+/// u32 in a buffer that earlier work wrote (a pass over a list the GPU compacted).
+enum Grid {
+    Fixed([u32; 3]),
+    Indirect(wgpu::Buffer, u64),
 }
 
 impl Dispatch {
@@ -182,7 +189,10 @@ impl Gpu {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
                 size,
-                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC | wgpu::BufferUsages::COPY_DST,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::INDIRECT
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             })
         })
@@ -365,14 +375,31 @@ impl Gpu {
                 entries: &entries,
             })
         })?;
-        Ok(Dispatch { pipeline, bind_group, groups, label: kernel.entry })
+        Ok(Dispatch { pipeline, bind_group, groups: Grid::Fixed(groups), label: kernel.entry })
+    }
+
+    /// As [`Gpu::dispatch`], with the grid read at run time from `args` at byte `offset`
+    /// (x, y, z as u32, each within the device's limit, written by earlier work).
+    pub fn dispatch_indirect(
+        &self,
+        kernel: &Kernel,
+        overrides: &[(&str, f64)],
+        buffers: &[&wgpu::Buffer],
+        args: &wgpu::Buffer,
+        offset: u64,
+    ) -> Result<Dispatch> {
+        let fixed = self.dispatch(kernel, overrides, buffers, [0, 0, 0])?;
+        Ok(Dispatch { groups: Grid::Indirect(args.clone(), offset), ..fixed })
     }
 
     fn record(pass: &mut wgpu::ComputePass<'_>, dispatches: &[&Dispatch]) {
         for d in dispatches {
             pass.set_pipeline(&d.pipeline);
             pass.set_bind_group(0, &d.bind_group, &[]);
-            pass.dispatch_workgroups(d.groups[0], d.groups[1], d.groups[2]);
+            match &d.groups {
+                Grid::Fixed([x, y, z]) => pass.dispatch_workgroups(*x, *y, *z),
+                Grid::Indirect(args, offset) => pass.dispatch_workgroups_indirect(args, *offset),
+            }
         }
     }
 

@@ -100,6 +100,7 @@ impl InputStage {
             specs,
             source: View::whole(self.packed),
             unpacked_source: false,
+            only: None,
             network: None,
             bytes: None,
             clean: None,

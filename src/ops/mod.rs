@@ -60,6 +60,7 @@ pub enum Op {
     Adam(adam::Adam),
     Perturb(perturb::Perturb),
     Schedule(perturb::ScheduleSpecs),
+    CompactImages(perturb::CompactImages),
     Gather(gather::Gather),
     Attack(attack::Attack),
     SelectWorst(maxup::SelectWorst),
@@ -91,6 +92,7 @@ impl Op {
             Op::Adam(op) => op,
             Op::Perturb(op) => op,
             Op::Schedule(op) => op,
+            Op::CompactImages(op) => op,
             Op::Gather(op) => op,
             Op::Attack(op) => op,
             Op::SelectWorst(op) => op,
@@ -142,6 +144,8 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("lib/colour.wgsl", shaders::COLOUR),
         ("lib/perturb.wgsl", shaders::PERTURB),
         ("lib/schedule.wgsl", shaders::SCHEDULE),
+        ("lib/tile.wgsl", shaders::TILE),
+        ("perturb_compact.wgsl", shaders::PERTURB_COMPACT),
         ("perturb_colour.wgsl", shaders::PERTURB_COLOUR),
         ("perturb_blur.wgsl", shaders::PERTURB_BLUR),
         ("perturb_finish.wgsl", shaders::PERTURB_FINISH),
@@ -176,6 +180,8 @@ pub mod shaders {
     pub const COLOUR: &str = include_str!("../../shaders/lib/colour.wgsl");
     pub const PERTURB: &str = include_str!("../../shaders/lib/perturb.wgsl");
     pub const SCHEDULE: &str = include_str!("../../shaders/lib/schedule.wgsl");
+    pub const TILE: &str = include_str!("../../shaders/lib/tile.wgsl");
+    pub const PERTURB_COMPACT: &str = include_str!("../../shaders/perturb_compact.wgsl");
     pub const PERTURB_COLOUR: &str = include_str!("../../shaders/perturb_colour.wgsl");
     pub const PERTURB_BLUR: &str = include_str!("../../shaders/perturb_blur.wgsl");
     pub const PERTURB_FINISH: &str = include_str!("../../shaders/perturb_finish.wgsl");
@@ -249,19 +255,26 @@ impl CpuMemory {
     }
 }
 
-/// The GPU backend's buffers plus a 4-byte dummy bound where a kernel has an unused input.
+/// The GPU backend's buffers plus 4-byte dummies bound where a kernel has an unused binding:
+/// one for outputs and one for inputs (a dispatch may not use one buffer both ways).
 pub struct GpuMemory {
     pub gpu: Arc<Gpu>,
     bufs: Vec<(wgpu::Buffer, DType, usize)>,
     dummy: wgpu::Buffer,
+    dummy_input: wgpu::Buffer,
 }
 
 impl GpuMemory {
     pub fn buffer(&self, id: BufId) -> &wgpu::Buffer {
         &self.bufs[id.0].0
     }
+    /// For an unused output (or read-write) binding.
     pub fn dummy(&self) -> &wgpu::Buffer {
         &self.dummy
+    }
+    /// For an unused read-only binding.
+    pub fn dummy_input(&self) -> &wgpu::Buffer {
+        &self.dummy_input
     }
 }
 
@@ -293,7 +306,8 @@ impl Backend {
 
     pub fn gpu(gpu: Arc<Gpu>) -> Result<Backend> {
         let dummy = gpu.storage(4, "dummy")?;
-        Ok(Backend::Gpu(GpuMemory { gpu, bufs: Vec::new(), dummy }))
+        let dummy_input = gpu.storage(4, "dummy input")?;
+        Ok(Backend::Gpu(GpuMemory { gpu, bufs: Vec::new(), dummy, dummy_input }))
     }
 
     pub fn name(&self) -> String {

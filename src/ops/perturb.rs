@@ -15,21 +15,27 @@ const R: Access = Access::Read;
 
 pub static COLOUR: Kernel = Kernel {
     name: "perturb_colour",
-    sources: &[shaders::INDEX, shaders::PERTURB, shaders::COLOUR, shaders::PERTURB_COLOUR],
+    sources: &[shaders::PERTURB, shaders::TILE, shaders::COLOUR, shaders::PERTURB_COLOUR],
     entry: "perturb_colour",
-    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW],
+    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW, R],
 };
 pub static BLUR: Kernel = Kernel {
     name: "perturb_blur",
-    sources: &[shaders::INDEX, shaders::PERTURB, shaders::PERTURB_BLUR],
+    sources: &[shaders::PERTURB, shaders::TILE, shaders::PERTURB_BLUR],
     entry: "perturb_blur",
-    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW],
+    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, R],
 };
 pub static FINISH: Kernel = Kernel {
     name: "perturb_finish",
-    sources: &[shaders::INDEX, shaders::RNG, shaders::PERTURB, shaders::PERTURB_FINISH],
+    sources: &[shaders::RNG, shaders::PERTURB, shaders::TILE, shaders::PERTURB_FINISH],
     entry: "perturb_finish",
-    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW],
+    bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW, R],
+};
+pub static COMPACT: Kernel = Kernel {
+    name: "perturb_compact",
+    sources: &[shaders::PERTURB, shaders::PERTURB_COMPACT],
+    entry: "perturb_compact",
+    bindings: &[Access::Uniform(16), R, RW, RW],
 };
 pub static SCHEDULE: Kernel = Kernel {
     name: "perturb_schedule",
@@ -37,7 +43,7 @@ pub static SCHEDULE: Kernel = Kernel {
     entry: "perturb_schedule",
     bindings: &[Access::Uniform(16), R, RW],
 };
-pub static KERNELS: [&Kernel; 4] = [&COLOUR, &BLUR, &FINISH, &SCHEDULE];
+pub static KERNELS: [&Kernel; 5] = [&COLOUR, &BLUR, &FINISH, &SCHEDULE, &COMPACT];
 
 /// Words per packed u8 HWC RGB image (each image starts on a word).
 pub fn image_words(height: usize, width: usize) -> usize {
@@ -60,12 +66,23 @@ fn unpack_image(words: &[u32], image: usize, len: usize) -> Vec<u8> {
     words[image * per..(image + 1) * per].iter().flat_map(|w| w.to_le_bytes()).take(len).collect()
 }
 
-/// Perturb `batch` u8 images of `height x width` by their specs. The source is packed four
-/// bytes to a word, or with `unpacked_source` an earlier pass's `bytes` (a chain of ops).
-/// Outputs (each optional): `network`, f32 CHW in [0, 1]; `bytes`, the 8-bit HWC result one
-/// u32 per value; `clean`, the unperturbed image as f32 CHW (the reconstruction target).
+/// A list of images of a batch a pass runs over, and its grid, as [`CompactImages`] writes them.
+#[derive(Clone, Copy, Debug)]
+pub struct ImageList {
+    /// Image indices (one u32 each, the batch at most).
+    pub images: View,
+    /// The pass's grid: tiles across, tiles down, and the list's length (3 u32).
+    pub grid: View,
+}
+
+/// Perturb `batch` u8 images of `height x width` by their specs (with `only`, just the listed
+/// ones: the others' outputs are left as they are). The source is packed four bytes to a word,
+/// or with `unpacked_source` an earlier pass's `bytes` (a chain of ops). Outputs (each
+/// optional): `network`, f32 CHW in [0, 1]; `bytes`, the 8-bit HWC result one u32 per value;
+/// `clean`, the unperturbed image as f32 CHW (the reconstruction target).
 #[derive(Clone, Debug)]
 pub struct Perturb {
+    pub only: Option<ImageList>,
     pub batch: usize,
     pub height: usize,
     pub width: usize,
@@ -119,7 +136,18 @@ impl OpImpl for Perturb {
         let len = h * w * 3;
         let specs = specs_of(mem, self.specs, self.batch);
         let words = mem.u32(self.source.buf)[self.source.offset..].to_vec();
-        for (image, spec) in specs.iter().enumerate() {
+        let images: Vec<usize> = match self.only {
+            Some(list) => {
+                let count = mem.u32(list.grid.buf)[list.grid.offset + 2] as usize;
+                mem.u32(list.images.buf)[list.images.offset..][..count.min(self.batch)]
+                    .iter()
+                    .map(|&i| i as usize)
+                    .collect()
+            }
+            None => (0..self.batch).collect(),
+        };
+        for image in images {
+            let spec = &specs[image];
             let src = if self.unpacked_source {
                 words[image * len..(image + 1) * len].iter().map(|&v| v.min(255) as u8).collect()
             } else {
@@ -153,7 +181,8 @@ impl OpImpl for Perturb {
         let flags = self.network.is_some() as u32
             | (self.bytes.is_some() as u32) << 1
             | (self.clean.is_some() as u32) << 2
-            | (self.unpacked_source as u32) << 3;
+            | (self.unpacked_source as u32) << 3
+            | (self.only.is_some() as u32) << 4;
         let shape = Shape {
             batch: u32_of(self.batch, "batch")?,
             height: u32_of(self.height, "height")?,
@@ -163,7 +192,12 @@ impl OpImpl for Perturb {
             _pad: [0; 3],
         };
         // Views at offsets would need offsets in every kernel; the batch buffers are whole.
-        for v in [Some(self.specs), Some(self.source), self.network, self.bytes, self.clean].into_iter().flatten() {
+        let list = self.only.map(|l| [l.images, l.grid]);
+        for v in [Some(self.specs), Some(self.source), self.network, self.bytes, self.clean]
+            .into_iter()
+            .flatten()
+            .chain(list.into_iter().flatten())
+        {
             if v.offset != 0 {
                 return Err(crate::Error::invalid("perturbation buffers must start at offset 0"));
             }
@@ -174,30 +208,66 @@ impl OpImpl for Perturb {
         let horizontal = mem.gpu.storage(bytes, "perturb horizontal blur")?;
         let specs = mem.buffer(self.specs.buf);
         let out = |v: Option<View>| v.map_or(mem.dummy(), |v| mem.buffer(v.buf));
-        let groups = linear_groups(self.batch * self.height * self.width)?;
-        let wg = [("WG", super::LINEAR_WG as f64)];
+        let images = self.only.map_or(mem.dummy_input(), |l| mem.buffer(l.images.buf));
+        let tiles = |n: usize| u32_of(n.div_ceil(TILE), "image size");
+        let fixed = [tiles(self.width)?, tiles(self.height)?, u32_of(self.batch, "batch")?];
         let g = &mem.gpu;
+        let pass = |kernel: &Kernel, overrides: &[(&str, f64)], buffers: &[&wgpu::Buffer]| match self.only {
+            Some(list) => g.dispatch_indirect(kernel, overrides, buffers, mem.buffer(list.grid.buf), 0),
+            None => g.dispatch(kernel, overrides, buffers, fixed),
+        };
         Ok(vec![
-            g.dispatch(
-                &COLOUR,
-                &wg,
-                &[&uniform, specs, mem.buffer(self.source.buf), &shifted, out(self.clean)],
-                groups,
-            )?,
-            g.dispatch(
-                &BLUR,
-                &[("WG", super::LINEAR_WG as f64), ("AXIS", 0.0)],
-                &[&uniform, specs, &shifted, &horizontal],
-                groups,
-            )?,
-            g.dispatch(
-                &BLUR,
-                &[("WG", super::LINEAR_WG as f64), ("AXIS", 1.0)],
-                &[&uniform, specs, &horizontal, &shifted],
-                groups,
-            )?,
-            g.dispatch(&FINISH, &wg, &[&uniform, specs, &shifted, out(self.network), out(self.bytes)], groups)?,
+            pass(&COLOUR, &[], &[&uniform, specs, mem.buffer(self.source.buf), &shifted, out(self.clean), images])?,
+            pass(&BLUR, &[("AXIS", 0.0)], &[&uniform, specs, &shifted, &horizontal, images])?,
+            pass(&BLUR, &[("AXIS", 1.0)], &[&uniform, specs, &horizontal, &shifted, images])?,
+            pass(&FINISH, &[], &[&uniform, specs, &shifted, out(self.network), out(self.bytes), images])?,
         ])
+    }
+}
+
+/// The side of the square tiles the perturbation passes run on (`TILE` in `shaders/lib/tile.wgsl`).
+const TILE: usize = 8;
+
+/// List the images of a batch whose spec is not the identity, with the grid of a pass over them
+/// (see [`ImageList`]).
+#[derive(Clone, Debug)]
+pub struct CompactImages {
+    pub specs: View,
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub list: ImageList,
+}
+
+impl CompactImages {
+    pub fn op(self) -> Op {
+        Op::CompactImages(self)
+    }
+}
+
+impl OpImpl for CompactImages {
+    fn extents(&self) -> Vec<(View, usize)> {
+        vec![(self.specs, self.batch * SPEC_WORDS), (self.list.images, self.batch), (self.list.grid, 3)]
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let specs = specs_of(mem, self.specs, self.batch);
+        let listed: Vec<u32> = (0..self.batch as u32).filter(|&i| !specs[i as usize].is_identity()).collect();
+        mem.u32_mut(self.list.images.buf)[self.list.images.offset..][..listed.len()].copy_from_slice(&listed);
+        let grid = [self.width.div_ceil(TILE) as u32, self.height.div_ceil(TILE) as u32, listed.len() as u32];
+        mem.u32_mut(self.list.grid.buf)[self.list.grid.offset..][..3].copy_from_slice(&grid);
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        if [self.specs, self.list.images, self.list.grid].iter().any(|v| v.offset != 0) {
+            return Err(crate::Error::invalid("image-list buffers must start at offset 0"));
+        }
+        let tiles = |n: usize| u32_of(n.div_ceil(TILE), "image size");
+        let params = [u32_of(self.batch, "batch")?, tiles(self.width)?, tiles(self.height)?, 0];
+        let uniform = mem.gpu.uniform(&params, "perturb compact");
+        let buffers =
+            [&uniform, mem.buffer(self.specs.buf), mem.buffer(self.list.images.buf), mem.buffer(self.list.grid.buf)];
+        Ok(vec![mem.gpu.dispatch(&COMPACT, &[], &buffers, [1, 1, 1])?])
     }
 }
 
@@ -271,6 +341,7 @@ pub fn apply(
         specs: View::whole(spec_buf),
         source: View::whole(src),
         unpacked_source: false,
+        only: None,
         network: None,
         bytes: Some(View::whole(bytes)),
         clean: None,

@@ -38,6 +38,11 @@ impl Spec {
     pub const IDENTITY: Spec =
         Spec { amount: [0.0; 6], target: [0.0; 6], blur_k: 1, noise_sigma: 0.0, distort: 0.0, noise_key: 0 };
 
+    /// Whether applying it changes nothing (whatever its noise key).
+    pub fn is_identity(&self) -> bool {
+        Spec { noise_key: 0, ..*self } == Spec::IDENTITY
+    }
+
     pub fn with_noise_key(self, noise_key: u32) -> Spec {
         Spec { noise_key, ..self }
     }

@@ -10,7 +10,7 @@ use crate::graph::Mode;
 use crate::input::InputStage;
 use crate::nn::{EVALUATE, Session};
 use crate::ops::augmix::{MIX_WEIGHTS, Mix};
-use crate::ops::perturb::Perturb;
+use crate::ops::perturb::{CompactImages, ImageList, Perturb};
 use crate::ops::{DType, Op, View};
 use crate::perturb::{AUGMIX_DEPTH, AUGMIX_WIDTH, Draw, SPEC_WORDS, augmix_slot};
 
@@ -20,7 +20,10 @@ pub fn chain_buffer(j: usize) -> String {
 }
 
 /// The ops that draw and apply the chains of mixed image `a` (0 or 1) for the step's batch;
-/// returns the three chains' result buffers.
+/// returns the three chains' result buffers. Every pass writes its images' f32 result; a pass
+/// after the first runs only over the images whose chain is that long (listed on the GPU, the
+/// grid read from the list), so a chain of depth d costs d passes and its last one's result
+/// stands.
 pub fn chain_ops(
     session: &mut Session,
     input: &InputStage,
@@ -32,20 +35,26 @@ pub fn chain_ops(
         View::whole(session.scratch("augmix pass 0", b * frame::LEN, DType::U32)?),
         View::whole(session.scratch("augmix pass 1", b * frame::LEN, DType::U32)?),
     ];
+    let list = ImageList {
+        images: View::whole(session.scratch("augmix pass images", b, DType::U32)?),
+        grid: View::whole(session.scratch("augmix pass grid", 3, DType::U32)?),
+    };
     let mut chains = Vec::with_capacity(AUGMIX_WIDTH);
     for j in 0..AUGMIX_WIDTH {
         let chain = View::whole(session.scratch(&chain_buffer(j), b * frame::LEN, DType::F32)?);
         for t in 0..AUGMIX_DEPTH {
             let specs = View::whole(session.scratch(&format!("augmix specs {t}"), b * SPEC_WORDS, DType::U32)?);
             ops.push(input.schedule_op(Draw::AugMixOp(augmix_slot(a, j, t)), specs));
-            let mut pass = input.perturb(specs);
+            let mut pass = Perturb { network: Some(chain), ..input.perturb(specs) };
             if t > 0 {
+                // Only the chains that reach depth t: the draw is the identity past a chain's end.
+                let (height, width) = (frame::HEIGHT, frame::WIDTH);
+                ops.push(CompactImages { specs, batch: b, height, width, list }.op());
+                pass.only = Some(list);
                 pass.source = bytes[(t - 1) % 2];
                 pass.unpacked_source = true;
             }
-            if t + 1 == AUGMIX_DEPTH {
-                pass.network = Some(chain);
-            } else {
+            if t + 1 < AUGMIX_DEPTH {
                 pass.bytes = Some(bytes[t % 2]);
             }
             ops.push(pass.op());
