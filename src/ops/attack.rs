@@ -1,7 +1,7 @@
 //! L-infinity attacks on images in [0, 1]: PGD's random start and the signed-gradient step
 //! shared by FGSM and PGD (kernels in `shaders/attack.wgsl`).
 
-use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, sign, u32_of};
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 use crate::perturb::rng;
@@ -49,17 +49,6 @@ struct Params {
     epsilon: f32,
     key: u32,
     _pad: u32,
-}
-
-/// PyTorch's sign: 0 at 0.
-fn sign(v: f32) -> f32 {
-    if v > 0.0 {
-        1.0
-    } else if v < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
 }
 
 impl OpImpl for Attack {

@@ -3,7 +3,7 @@
 //! Weights go out as `[m, softmax(q)]` for [`super::augmix::Mix`].
 
 use super::augmix::MIX_WEIGHTS;
-use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, sign, u32_of};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
 use crate::perturb::{AUGMIX_WIDTH, SCHEDULE_WORDS, Schedule, augmax_start};
@@ -33,16 +33,6 @@ pub fn weights_of(m: f32, q: [f32; AUGMIX_WIDTH]) -> [f32; MIX_WEIGHTS] {
     let e = q.map(|v| (v - top).exp());
     let sum: f32 = e.iter().sum();
     [m, e[0] / sum, e[1] / sum, e[2] / sum]
-}
-
-fn sign(v: f32) -> f32 {
-    if v > 0.0 {
-        1.0
-    } else if v < 0.0 {
-        -1.0
-    } else {
-        0.0
-    }
 }
 
 fn check_whole(views: &[View]) -> Result<()> {

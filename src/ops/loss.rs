@@ -31,15 +31,7 @@ impl LossKind {
     pub(crate) fn derivative(self, d: f32) -> f32 {
         match self {
             LossKind::Mse => 2.0 * d,
-            LossKind::L1 => {
-                if d > 0.0 {
-                    1.0
-                } else if d < 0.0 {
-                    -1.0
-                } else {
-                    0.0
-                }
-            }
+            LossKind::L1 => super::sign(d),
         }
     }
 }

@@ -519,6 +519,17 @@ pub(crate) fn linear_groups(n: usize) -> Result<[u32; 3]> {
     crate::gpu::linear_grid((n as u64).div_ceil(LINEAR_WG as u64))
 }
 
+/// The sign as WGSL's `sign` and PyTorch's: 0 at 0.
+pub(crate) fn sign(v: f32) -> f32 {
+    if v > 0.0 {
+        1.0
+    } else if v < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
 /// Offsets and sizes go to kernels as u32.
 pub(crate) fn u32_of(v: usize, what: &str) -> Result<u32> {
     u32::try_from(v).map_err(|_| Error::invalid(format!("{what} = {v} exceeds u32")))
