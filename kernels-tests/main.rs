@@ -9,6 +9,7 @@ mod augmix;
 mod conv;
 mod elementwise;
 mod errors;
+mod fuse;
 mod gather;
 mod matmul;
 mod maxup;

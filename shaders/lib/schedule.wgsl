@@ -19,6 +19,7 @@ const STREAM_INTENSITY: u32 = 0x696e7473u;
 const STREAM_NOISE: u32 = 0x6e6f6973u;
 const STREAM_MAXUP: u32 = 0x6d617875u;
 const STREAM_AUGMIX: u32 = 0x61756778u;
+const STREAM_FUSE: u32 = 0x66757365u;
 
 // AugMix: 2 mixed images x 3 chains x depth 3 op slots, then each chain's depth, each mixed
 // image's m, and each chain's Dirichlet draw, at g * 32 + index.

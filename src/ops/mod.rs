@@ -13,6 +13,7 @@ pub mod augmix;
 pub mod consistency;
 pub mod conv;
 pub mod elementwise;
+pub mod fuse;
 pub mod gather;
 pub mod linear;
 pub mod loss;
@@ -69,6 +70,8 @@ pub enum Op {
     Consistency(consistency::Consistency),
     AugMaxStart(augmax::AugMaxStart),
     AugMaxAscend(augmax::AugMaxAscend),
+    FusePlan(fuse::FusePlan),
+    FuseImages(fuse::FuseImages),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -101,6 +104,8 @@ impl Op {
             Op::Consistency(op) => op,
             Op::AugMaxStart(op) => op,
             Op::AugMaxAscend(op) => op,
+            Op::FusePlan(op) => op,
+            Op::FuseImages(op) => op,
         }
     }
 }
@@ -122,6 +127,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(augmix::KERNELS);
     kernels.extend(consistency::KERNELS);
     kernels.extend(augmax::KERNELS);
+    kernels.extend(fuse::KERNELS);
     kernels
 }
 
@@ -159,6 +165,8 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("lib/augmax.wgsl", shaders::AUGMAX),
         ("augmax_start.wgsl", shaders::AUGMAX_START),
         ("augmax_ascend.wgsl", shaders::AUGMAX_ASCEND),
+        ("fuse_plan.wgsl", shaders::FUSE_PLAN),
+        ("fuse_images.wgsl", shaders::FUSE_IMAGES),
     ]
 }
 
@@ -195,6 +203,8 @@ pub mod shaders {
     pub const AUGMAX: &str = include_str!("../../shaders/lib/augmax.wgsl");
     pub const AUGMAX_START: &str = include_str!("../../shaders/augmax_start.wgsl");
     pub const AUGMAX_ASCEND: &str = include_str!("../../shaders/augmax_ascend.wgsl");
+    pub const FUSE_PLAN: &str = include_str!("../../shaders/fuse_plan.wgsl");
+    pub const FUSE_IMAGES: &str = include_str!("../../shaders/fuse_images.wgsl");
 }
 
 /// Element type of a buffer.

@@ -315,6 +315,41 @@ pub fn augmax_start(seed: u32, epoch: u32, g: u32) -> (f32, [f32; AUGMIX_WIDTH])
     (m, q)
 }
 
+/// Images AutoJoin-Fuse fuses in a batch of `batch`: a tenth, rounded up (none below 3, which
+/// leaves no two others to fuse with).
+pub fn fused_count(batch: u32) -> u32 {
+    if batch < 3 { 0 } else { batch.div_ceil(10) }
+}
+
+/// AutoJoin-Fuse's plan of one step: `[i, j, k]` per image i of the batch, j and k the two other
+/// images it is averaged with, or `[i, i, i]` when it is not fused (the GPU twin is
+/// `shaders/fuse_plan.wgsl`).
+pub fn fuse_plan(seed: u32, epoch: u32, step: u32, batch: u32) -> Vec<[u32; 3]> {
+    let draw = |n: u32| {
+        rng::pcg_hash(rng::rng_key(seed, rng::STREAM_FUSE ^ epoch, step.wrapping_mul(4 * batch).wrapping_add(n)))
+    };
+    let mut order: Vec<u32> = (0..batch).collect();
+    let mut plan: Vec<[u32; 3]> = (0..batch).map(|i| [i, i, i]).collect();
+    for s in 0..fused_count(batch) {
+        let r = s + draw(s) % (batch - s);
+        order.swap(s as usize, r as usize);
+        let i = order[s as usize];
+        let mut j = draw(batch + s) % (batch - 1);
+        if j >= i {
+            j += 1;
+        }
+        let mut k = draw(2 * batch + s) % (batch - 2);
+        if k >= i.min(j) {
+            k += 1;
+        }
+        if k >= i.max(j) {
+            k += 1;
+        }
+        plan[i as usize] = [i, j, k];
+    }
+    plan
+}
+
 impl Schedule {
     pub fn autojoin(seed: u32) -> Schedule {
         Schedule {

@@ -27,6 +27,7 @@ pub const STREAM_INTENSITY: u32 = 0x696e_7473;
 pub const STREAM_NOISE: u32 = 0x6e6f_6973;
 pub const STREAM_MAXUP: u32 = 0x6d61_7875;
 pub const STREAM_AUGMIX: u32 = 0x6175_6778;
+pub const STREAM_FUSE: u32 = 0x6675_7365;
 
 #[cfg(test)]
 mod tests {

@@ -71,6 +71,7 @@ methods! {
     standard::Standard,
     fsri::Fsri,
     autojoin::AutoJoin,
+    autojoin_fuse::AutoJoinFuse,
     maxup::MaxUp,
     augmix::AugMix,
     augmax::AugMax,

@@ -1,0 +1,31 @@
+// AutoJoin-Fuse's images: out = (src_i + src_j + src_k) / 3 for image i with plan [i, j, k]
+// (a copy of src_i where j = k = i), over f32 images of `len` values.
+struct Params {
+    batch: u32,
+    len: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> plan: array<u32>;
+@group(0) @binding(2) var<storage, read> src: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+
+override WG: u32 = 256u;
+
+@compute @workgroup_size(WG)
+fn fuse_images(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_id) lid: vec3<u32>) {
+    let e = linear_workgroup(wid, nwg) * WG + lid.x;
+    if e >= p.batch * p.len { return; }
+    let image = e / p.len;
+    let at = e - image * p.len;
+    let j = plan[3u * image + 1u];
+    let k = plan[3u * image + 2u];
+    if j == image {
+        out[e] = src[e];
+    } else {
+        out[e] = (src[e] + src[j * p.len + at] + src[k * p.len + at]) / 3.0;
+    }
+}
