@@ -122,7 +122,7 @@ fn the_schedule_kernel_matches_the_cpu_and_covers_every_op_per_block() {
     let mut stream = Vec::new();
     for step in 0..4 {
         for i in 0..batch as u32 {
-            stream.push(schedule.draw(1, step, batch as u32, i, Draw::Schedule));
+            stream.push(schedule.draw(1, step, batch as u32, i, None));
         }
     }
     for block in stream.chunks_exact(15) {
@@ -215,7 +215,7 @@ fn maxup_copies_are_distinct_single_cases_on_gpu_and_cpu() {
         }
         assert_eq!(results[0], results[1], "GPU and CPU differ for MaxUp copy {copy}");
         for (i, image) in per_image.iter_mut().enumerate() {
-            let (op, c, _) = schedule.draw(2, 3, batch as u32, i as u32, Draw::MaxUpCopy(copy));
+            let (op, c, _) = schedule.draw(2, 3, batch as u32, i as u32, Some(copy));
             let level = op.levels().iter().position(|&l| l == c).expect("a Single level") as u32;
             image.push((op.index(), level));
         }

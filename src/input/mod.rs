@@ -30,7 +30,7 @@ impl InputStage {
     /// images (the network's batch, or a fraction of it when a recipe feeds each image several
     /// times: AugMix's network sees the clean image and two mixed ones).
     pub fn new(session: &mut Session, data: &Dataset, batch: usize) -> Result<InputStage> {
-        if batch == 0 || session.batch() % batch != 0 {
+        if batch == 0 || !session.batch().is_multiple_of(batch) {
             return Err(crate::Error::invalid(format!(
                 "an input batch of {batch} does not divide the network's batch of {}",
                 session.batch()

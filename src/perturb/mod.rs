@@ -434,13 +434,14 @@ impl Schedule {
         op.spec(c).with_noise_key(rng::rng_key(self.seed, rng::STREAM_NOISE ^ epoch, g * AUGMIX_KEYS_PER_IMAGE + slot))
     }
 
-    /// The op and intensity of image `i` of the batch at `step` of `epoch` under the schedule's
-    /// own draw, or a MaxUp copy's (CPU reference).
-    pub fn draw(&self, epoch: u32, step: u32, batch: u32, i: u32, draw: Draw) -> (Perturbation, f32, u32) {
+    /// The op, intensity and noise key of image `i` of the batch at `step` of `epoch` under the
+    /// schedule's own draw, or with `maxup_copy` that MaxUp copy's (CPU reference; AugMix's
+    /// draws, which may be no op at all, are [`Schedule::specs`]').
+    pub fn draw(&self, epoch: u32, step: u32, batch: u32, i: u32, maxup_copy: Option<u32>) -> (Perturbation, f32, u32) {
         use rng::*;
         let n = self.ops.len() as u32;
         let g = step * batch + i;
-        if let Draw::MaxUpCopy(copy) = draw {
+        if let Some(copy) = maxup_copy {
             let (op, c) = self.single_case(self.maxup_case(epoch, g, copy));
             return (op, c, rng_key(self.seed, STREAM_NOISE ^ epoch, g * 4 + copy));
         }
@@ -468,12 +469,13 @@ impl Schedule {
     /// Specs of a whole batch for one draw (CPU reference of the schedule kernel).
     pub fn specs(&self, epoch: u32, step: u32, batch: u32, draw: Draw) -> Vec<Spec> {
         (0..batch)
-            .map(|i| match draw {
-                Draw::AugMixOp(slot) => self.augmix_spec(epoch, step * batch + i, slot),
-                _ => {
-                    let (op, c, key) = self.draw(epoch, step, batch, i, draw);
-                    op.spec(c).with_noise_key(key)
-                }
+            .map(|i| {
+                let (op, c, key) = match draw {
+                    Draw::AugMixOp(slot) => return self.augmix_spec(epoch, step * batch + i, slot),
+                    Draw::Schedule => self.draw(epoch, step, batch, i, None),
+                    Draw::MaxUpCopy(copy) => self.draw(epoch, step, batch, i, Some(copy)),
+                };
+                op.spec(c).with_noise_key(key)
             })
             .collect()
     }

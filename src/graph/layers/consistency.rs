@@ -68,7 +68,7 @@ impl Graph {
         if self.sample_len(pred) != 1 || self.sample_len(target) != 1 {
             return Err(Error::invalid(format!("{name}: a consistency loss compares one value per sample")));
         }
-        if !(1..=MAX_VIEWS).contains(&views) || self.batch % views != 0 {
+        if !(1..=MAX_VIEWS).contains(&views) || !self.batch.is_multiple_of(views) {
             return Err(Error::invalid(format!(
                 "{name}: {views} views do not split a batch of {} (1 to {MAX_VIEWS} views)",
                 self.batch
