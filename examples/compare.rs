@@ -18,6 +18,7 @@ fn main() -> autojoin::Result<()> {
         seed: None,
         suites: "clean,single,combined".into(),
         limit: Some(64),
+        preset: None,
         runs: Vec::new(),
         out: std::env::temp_dir().join("autojoin-compare-example"),
     };

@@ -109,6 +109,10 @@ struct TrainArgs {
     /// Replace the run --out holds (its model, checkpoint, log and reports are deleted).
     #[arg(long, conflicts_with = "resume")]
     force: bool,
+    /// Start from a named set of settings (flags given explicitly still win): `paper` is the
+    /// paper's long run (batch 128, lr 1e-4, lambda 1 and 10, 500 epochs).
+    #[arg(long, value_enum, conflicts_with = "resume")]
+    preset: Option<autojoin::train::Preset>,
     /// Skip the evaluation after training.
     #[arg(long)]
     no_eval: bool,
@@ -480,7 +484,11 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         _ => t::Start::New,
     };
     let given: Vec<&str> = given.iter().map(String::as_str).collect();
-    let config = if a.resume { TrainConfig::for_resume(&a.config, &given)? } else { a.config };
+    let config = match (a.resume, a.preset) {
+        (true, _) => TrainConfig::for_resume(&a.config, &given)?,
+        (false, Some(preset)) => preset.apply(&a.config, &given),
+        (false, None) => a.config,
+    };
     config.validate()?;
     eprintln!(
         "training {} on {} for {} epochs, batch {}, into {}",

@@ -23,6 +23,7 @@ fn tiny(methods: &[&str], epochs: usize, out: &Path) -> CompareConfig {
         seed: None,
         suites: "clean,combined".into(),
         limit: Some(16),
+        preset: None,
         runs: Vec::new(),
         out: out.to_path_buf(),
     }

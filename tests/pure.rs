@@ -116,3 +116,17 @@ fn loss_defaults_per_method_and_older_configs_still_read() {
     let err = off.validate().unwrap_err().to_string();
     assert!(err.contains("--augmix-jsd") && err.contains("standard"), "{err}");
 }
+
+/// `--preset paper` sets the paper's long-run settings except those given explicitly.
+#[test]
+fn the_paper_preset_leaves_given_settings_alone() {
+    use autojoin::train::Preset;
+    let base = TrainConfig { lr: 3e-4, ..TrainConfig::default() };
+    let paper = Preset::Paper.apply(&base, &["lr"]);
+    assert_eq!((paper.batch_size, paper.lr, paper.lambda1, paper.lambda2, paper.epochs), (128, 3e-4, 1.0, 10.0, 500));
+    assert_eq!(Preset::Paper.apply(&base, &[]).lr, 1e-4);
+    assert_eq!(
+        TrainConfig { batch_size: 128, lr: 1e-4, epochs: 500, ..TrainConfig::default() },
+        Preset::Paper.apply(&TrainConfig::default(), &[])
+    );
+}

@@ -18,7 +18,8 @@ use crate::run::{self, RunDir};
 use crate::train::{self, Method, Start, TrainConfig};
 pub use report::{render_chart, render_csv, render_markdown};
 
-/// What to compare. Training settings left out take `autojoin train`'s defaults.
+/// What to compare. Training settings left out take `autojoin train`'s defaults (or the
+/// preset's).
 #[derive(Clone, Debug, clap::Args)]
 pub struct CompareConfig {
     /// Methods to train and compare, comma-separated.
@@ -41,6 +42,9 @@ pub struct CompareConfig {
     /// At most this many test frames per evaluation (default: the whole test split).
     #[arg(long)]
     pub limit: Option<usize>,
+    /// Start every run from a named set of settings (those given here still win).
+    #[arg(long, value_enum)]
+    pub preset: Option<train::Preset>,
     /// Compare these run folders (each finished by `autojoin train`) instead of training.
     #[arg(long, value_delimiter = ',')]
     pub runs: Vec<PathBuf>,
@@ -139,7 +143,8 @@ enum Plan {
 impl CompareConfig {
     /// The training settings of `method`'s run.
     pub fn train_config(&self, method: Method) -> TrainConfig {
-        let d = TrainConfig::default();
+        // The preset's settings, then those given here over them.
+        let d = self.preset.map_or_else(TrainConfig::default, |p| p.apply(&TrainConfig::default(), &[]));
         TrainConfig {
             data: self.data.clone().unwrap_or(d.data.clone()),
             method,

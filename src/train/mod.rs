@@ -76,6 +76,43 @@ pub struct TrainConfig {
     pub augmix_jsd: bool,
 }
 
+/// A named set of training settings (`--preset`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Preset {
+    /// The paper's long runs: batch 128, Adam 1e-4, lambda1 1 and lambda2 10, 500 epochs, the
+    /// curriculum (the short-run defaults stay the default).
+    Paper,
+}
+
+/// Sets one setting of a preset.
+type Setter = fn(&mut TrainConfig);
+
+impl Preset {
+    /// The preset's settings: each field's name (as `given` names them) and what sets it.
+    fn settings(self) -> &'static [(&'static str, Setter)] {
+        match self {
+            Preset::Paper => &[
+                ("batch_size", |c| c.batch_size = 128),
+                ("lr", |c| c.lr = 1e-4),
+                ("lambda1", |c| c.lambda1 = 1.0),
+                ("lambda2", |c| c.lambda2 = 10.0),
+                ("epochs", |c| c.epochs = 500),
+            ],
+        }
+    }
+
+    /// `config` with the preset's settings, except those named in `given` (set explicitly).
+    pub fn apply(self, config: &TrainConfig, given: &[&str]) -> TrainConfig {
+        let mut out = config.clone();
+        for (name, set) in self.settings() {
+            if !given.contains(name) {
+                set(&mut out);
+            }
+        }
+        out
+    }
+}
+
 /// What a run from before a switch existed had: the switch on.
 fn on() -> bool {
     true
