@@ -16,7 +16,7 @@ fn main() -> autojoin::Result<()> {
         println!("{:<28} {:<20} {:>8.2} {}", f.name, f.shape, f.rate(f.gpu_seconds).unwrap_or(f64::NAN), f.unit());
     }
     let batch = std::env::var("AUTOJOIN_BENCH_BATCH").ok().and_then(|b| b.parse().ok()).unwrap_or(32);
-    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0 };
+    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let figures = bench::steps(&gpu, &[Objective::Regression, joint], batch, 3)?;
     for (name, f) in ["standard step", "autojoin step"].iter().zip(figures) {
         println!(

@@ -26,7 +26,7 @@ fn session(backend: Backend, objective: Objective, batch: usize, adam: AdamConfi
 #[test]
 fn three_training_steps_agree_on_cpu_and_gpu() {
     let s = seed(1234);
-    let objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0 };
+    let objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
     let mut cpu = session(Backend::cpu(), objective, 2, adam);
     let mut gpu_session = session(Backend::gpu(gpu()).unwrap(), objective, 2, adam);
@@ -89,7 +89,7 @@ fn checkpoints_round_trip_and_name_bad_tensors() {
     let dir = std::env::temp_dir().join(format!("autojoin-ckpt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("model.safetensors");
-    let net = nn::pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0 }).unwrap();
+    let net = nn::pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 }).unwrap();
     let params = net.graph.params.clone();
     let values = params.initial_values(9);
     nn::save_safetensors(&path, &params, &values).unwrap();

@@ -83,7 +83,7 @@ pub fn step_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, 
     if !json {
         eprintln!("timing one training step at batch {batch} on {} ({} reps each)", gpu.summary.name, reps);
     }
-    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0 };
+    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let figures = steps(&gpu, &[Objective::Regression, joint], batch, reps)?;
     let (standard, autojoin) = (figures[0], figures[1]);
     let mut matmul_backend = crate::ops::Backend::gpu(gpu.clone())?;

@@ -55,11 +55,41 @@ pub struct Graph {
     storages: usize,
     pub nodes: Vec<Node>,
     pub params: ParamSet,
+    /// While set, a layer's parameters are those of the same name already in the graph.
+    sharing: bool,
 }
 
 impl Graph {
     pub fn new(batch: usize) -> Graph {
-        Graph { batch, tensors: Vec::new(), storages: 0, nodes: Vec::new(), params: ParamSet::default() }
+        Graph {
+            batch,
+            tensors: Vec::new(),
+            storages: 0,
+            nodes: Vec::new(),
+            params: ParamSet::default(),
+            sharing: false,
+        }
+    }
+
+    /// Build with `layers` where every layer named like one already in the graph uses that
+    /// layer's parameters (the same weights applied twice: AutoJoin's feedback loop). The
+    /// autograd adds the gradients of both uses.
+    pub fn sharing_parameters<T>(&mut self, layers: impl FnOnce(&mut Graph) -> T) -> T {
+        let before = std::mem::replace(&mut self.sharing, true);
+        let out = layers(self);
+        self.sharing = before;
+        out
+    }
+
+    /// The parameter `name` of `shape`: the existing one while sharing, else a new one.
+    pub(crate) fn param(&mut self, name: &str, shape: &[usize], init: Init) -> ParamId {
+        if self.sharing
+            && let Some(id) = self.params.id_by_name(name)
+        {
+            assert_eq!(self.params.get(id).shape, shape, "a shared parameter {name} keeps its shape");
+            return id;
+        }
+        self.params.add(name, shape, init)
     }
 
     pub fn shape(&self, t: TensorId) -> &[usize] {

@@ -59,6 +59,10 @@ impl ParamSet {
         self.params.iter().enumerate().map(|(i, p)| (ParamId(i), p))
     }
 
+    pub fn id_by_name(&self, name: &str) -> Option<ParamId> {
+        self.params.iter().position(|p| p.name == name).map(ParamId)
+    }
+
     pub fn by_name(&self, name: &str) -> Option<&Param> {
         self.params.iter().find(|p| p.name == name)
     }

@@ -21,8 +21,10 @@ pub const LATENT: usize = 50;
 pub enum Objective {
     /// Encoder + head, L1 regression loss only (Standard, FSRI).
     Regression,
-    /// Encoder + head + decoder: lambda1 * MSE(reconstruction, clean) + lambda2 * L1(angle, label).
-    Joint { lambda1: f32, lambda2: f32 },
+    /// Encoder + head + decoder: lambda1 * MSE(reconstruction, clean) + lambda2 * L1(angle, label),
+    /// and with lambda3 > 0 the feedback loop: + lambda3 * L1(head(encoder(reconstruction)), label),
+    /// the encoder and head the same layers (shared parameters) as the main pass's.
+    Joint { lambda1: f32, lambda2: f32, lambda3: f32 },
     /// Encoder + head over `views` blocks of the same images (block 0 clean; AugMix, AugMax):
     /// the regression loss on block 0 plus lambda times the consistency of all blocks.
     Consistency { lambda: f32, views: usize },
@@ -115,11 +117,19 @@ pub fn pilotnet_with(batch: usize, objective: Objective, loss: LossKind, per_sam
     };
     let (clean, reconstruction, reconstruction_loss, regression_loss) = match objective {
         Objective::Regression => (None, None, None, regression(&mut g, 1.0)?),
-        Objective::Joint { lambda1, lambda2 } => {
+        Objective::Joint { lambda1, lambda2, lambda3 } => {
             let clean = g.input("clean", &frame::SHAPE);
             let recon = decoder(&mut g, z)?;
             let recon_loss = g.loss("reconstruction", LossKind::Mse, lambda1, recon, clean)?;
-            (Some(clean), Some(recon), Some(recon_loss), regression(&mut g, lambda2)?)
+            let regression_loss = regression(&mut g, lambda2)?;
+            if lambda3 > 0.0 {
+                let fed_back = g.sharing_parameters(|g| -> Result<TensorId> {
+                    let z = encoder(g, recon)?;
+                    Ok(head(g, z))
+                })?;
+                g.loss("feedback", loss, lambda3, fed_back, label)?;
+            }
+            (Some(clean), Some(recon), Some(recon_loss), regression_loss)
         }
         Objective::Consistency { lambda, views } => {
             (None, None, None, g.consistency_loss("views", loss, lambda, views, angle, label)?)
@@ -137,7 +147,7 @@ mod tests {
     /// Every intermediate shape of DESIGN §4, and PyTorch's parameter names and layouts.
     #[test]
     fn pilotnet_shapes_and_parameter_names() {
-        let net = pilotnet(4, Objective::Joint { lambda1: 1.0, lambda2: 10.0 }).unwrap();
+        let net = pilotnet(4, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 }).unwrap();
         let g = &net.graph;
         let shapes: Vec<(String, Vec<usize>)> = g
             .nodes
@@ -182,6 +192,45 @@ mod tests {
         assert_eq!(g.params.len(), 2 * (5 + 2 + 2 + 1 + 4));
     }
 
+    /// The feedback loop adds a loss node and no parameters (its encoder and head are the main
+    /// pass's); with lambda3 = 0 the network is AutoJoin's as it was. Its parameter gradient,
+    /// through both uses of every shared layer and the decoder between them, matches a central
+    /// difference along a random direction on the CPU reference.
+    #[test]
+    fn the_feedback_loop_shares_the_encoder_and_its_gradient_matches_a_difference() {
+        use crate::graph::Mode;
+        use crate::ops::Backend;
+        let plain = pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 }).unwrap();
+        let fed = pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 2.0 }).unwrap();
+        assert_eq!(fed.graph.params.total(), plain.graph.params.total());
+        let losses = |net: &Net| -> Vec<String> {
+            net.graph.nodes.iter().filter(|n| n.layer.loss().is_some()).map(|n| n.name.clone()).collect()
+        };
+        assert_eq!(losses(&plain), ["reconstruction", "regression"]);
+        assert_eq!(losses(&fed), ["reconstruction", "regression", "feedback"]);
+        let mut s = Session::new(Backend::cpu(), fed, 4, Default::default()).unwrap();
+        let x: Vec<f32> = (0..frame::LEN).map(|i| 0.5 + 0.4 * ((i as f32) * 0.37).sin()).collect();
+        s.set_labels(&[3.0]).unwrap();
+        s.set_images(&x, None).unwrap();
+        s.compile("gradient", &s.gradient_ops(Mode::Eval)).unwrap();
+        s.run("gradient").unwrap();
+        let grad = s.backend.read_f32(s.built.buffers.grads).unwrap();
+        let theta = s.parameters().unwrap();
+        let v: Vec<f32> = (0..theta.len()).map(|i| if (i * 7919) % 13 < 6 { 1.0 } else { -1.0 }).collect();
+        let analytic: f64 = grad.iter().zip(&v).map(|(g, v)| (g * v) as f64).sum();
+        let h = 1e-4f32;
+        let mut loss_at = |sign: f32| -> f64 {
+            let probe: Vec<f32> = theta.iter().zip(&v).map(|(t, v)| t + sign * h * v).collect();
+            s.set_parameters(&probe).unwrap();
+            s.reset_losses().unwrap();
+            s.evaluate().unwrap();
+            s.losses().unwrap().iter().map(|(_, l)| *l as f64).sum()
+        };
+        let numeric = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h as f64);
+        assert!(analytic.abs() > 1e-2, "a gradient to compare: {analytic}");
+        assert!((numeric - analytic).abs() <= 0.05 * analytic.abs(), "analytic {analytic} numeric {numeric}");
+    }
+
     #[test]
     fn regression_net_has_no_decoder() {
         let net = pilotnet(2, Objective::Regression).unwrap();
@@ -191,7 +240,7 @@ mod tests {
 
     #[test]
     fn initialisation_follows_pytorch_bounds_and_the_seed() {
-        let net = pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0 }).unwrap();
+        let net = pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 }).unwrap();
         let params = &net.graph.params;
         let a = params.initial_values(3);
         assert_eq!(a, params.initial_values(3));

@@ -42,6 +42,11 @@ pub struct TrainConfig {
     /// Weight of the regression (L1) loss.
     #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
     pub lambda2: f32,
+    /// AutoJoin's feedback loop: weight of L1(head(encoder(reconstruction)), label), the encoder
+    /// and head shared with the main pass (0: off).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[serde(default)]
+    pub lambda3: f32,
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     /// Run folder.
@@ -233,7 +238,7 @@ impl TrainConfig {
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return Err(Error::invalid(format!("--lr {} must be a positive, finite number", self.lr)));
         }
-        for (flag, v) in [("--lambda1", self.lambda1), ("--lambda2", self.lambda2)] {
+        for (flag, v) in [("--lambda1", self.lambda1), ("--lambda2", self.lambda2), ("--lambda3", self.lambda3)] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(Error::invalid(format!("{flag} {v} must be a finite number >= 0")));
             }
@@ -253,6 +258,12 @@ impl TrainConfig {
                 )));
             }
         }
+        if self.lambda3 > 0.0 && self.method.name() != "autojoin" {
+            return Err(Error::invalid(format!(
+                "--lambda3 (the feedback loop) applies to --method autojoin, not {}",
+                self.method.name()
+            )));
+        }
         if !self.augmix_jsd && self.method.name() != "augmix" {
             return Err(Error::invalid(format!(
                 "--augmix-jsd off applies to --method augmix, not {}",
@@ -270,8 +281,11 @@ impl TrainConfig {
 
     /// The setting most likely behind a loss that became non-finite.
     fn likely_culprit(&self) -> String {
-        if self.lambda1 > 100.0 || self.lambda2 > 100.0 {
-            format!("--lambda1 {} / --lambda2 {} are large; try smaller weights", self.lambda1, self.lambda2)
+        if self.lambda1 > 100.0 || self.lambda2 > 100.0 || self.lambda3 > 100.0 {
+            format!(
+                "--lambda1 {} / --lambda2 {} / --lambda3 {} are large; try smaller weights",
+                self.lambda1, self.lambda2, self.lambda3
+            )
         } else {
             format!("try a lower --lr (it is {:e})", self.lr)
         }

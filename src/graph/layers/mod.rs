@@ -34,8 +34,8 @@ impl Graph {
         bias: Bias,
     ) -> (ParamId, Option<ParamId>) {
         let init = Init::Uniform { fan_in };
-        let weight = self.params.add(&format!("{name}.weight"), weight_shape, init);
-        let bias = (bias == Bias::Yes).then(|| self.params.add(&format!("{name}.bias"), &[bias_len], init));
+        let weight = self.param(&format!("{name}.weight"), weight_shape, init);
+        let bias = (bias == Bias::Yes).then(|| self.param(&format!("{name}.bias"), &[bias_len], init));
         (weight, bias)
     }
 

@@ -16,7 +16,7 @@ impl Recipe for AutoJoin {
         "the schedule and curriculum, encoder + head + decoder, lambda1 MSE + lambda2 L1 (by default)"
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        nn::pilotnet_with(batch, Objective::Joint { lambda1: config.lambda1, lambda2: config.lambda2 }, config.loss_kind(), false)
+        nn::pilotnet_with(batch, Objective::Joint { lambda1: config.lambda1, lambda2: config.lambda2, lambda3: config.lambda3 }, config.loss_kind(), false)
     }
     fn perturbs(&self) -> bool {
         true
