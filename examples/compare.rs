@@ -4,23 +4,25 @@
 //!
 //!     cargo run --release --example compare
 
-use autojoin::compare::{self, CompareConfig};
+use autojoin::compare::{self, CompareConfig, Shared};
 use autojoin::device::DeviceChoice;
 use autojoin::train::{Method, Quiet};
 
 fn main() -> autojoin::Result<()> {
     let config = CompareConfig {
         methods: vec![Method::parse("standard")?, Method::parse("autojoin")?],
-        data: Some("synthetic:400".into()),
-        epochs: Some(2),
-        batch_size: None,
-        lr: None,
-        seed: None,
-        suites: "clean,single,combined".into(),
-        limit: Some(64),
-        preset: None,
         runs: Vec::new(),
-        out: std::env::temp_dir().join("autojoin-compare-example"),
+        shared: Shared {
+            data: Some("synthetic:400".into()),
+            epochs: Some(2),
+            batch_size: None,
+            lr: None,
+            seed: None,
+            suites: "clean,single,combined".into(),
+            limit: Some(64),
+            preset: None,
+            out: std::env::temp_dir().join("autojoin-compare-example"),
+        },
     };
     let comparison = compare::run(&config, DeviceChoice::Auto, &mut Quiet)?;
     print!("{}", compare::render_markdown(&comparison));

@@ -36,6 +36,14 @@ enum Command {
     /// and write one table of them (comparison.md, .json, .csv, .png). A rerun trains and
     /// evaluates only what is missing.
     Compare(autojoin::compare::CompareConfig),
+    /// One of the paper's ablation studies: AutoJoin variants trained and evaluated alike, in one
+    /// table (default --out runs/ablate-STUDY).
+    Ablate {
+        #[arg(long, value_enum)]
+        study: autojoin::compare::ablate::Study,
+        #[command(flatten)]
+        shared: autojoin::compare::Shared,
+    },
     /// Write one adversarial image (FGSM or PGD, at the network's 200x66) crafted on a run's best
     /// model, and print that model's prediction before and after.
     Attack {
@@ -257,7 +265,7 @@ enum BenchCommand {
 fn main() -> ExitCode {
     let matches = Cli::command().get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
-    let given = given_train_settings(&matches);
+    let given = given_settings(&matches);
     match run(cli, &given) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -267,14 +275,13 @@ fn main() -> ExitCode {
     }
 }
 
-/// The `train` settings given on the command line (not defaults), by field name.
-fn given_train_settings(matches: &clap::ArgMatches) -> Vec<String> {
-    let Some(train) = matches.subcommand_matches("train") else {
+/// The settings of the subcommand given on the command line (not defaults), by field name.
+fn given_settings(matches: &clap::ArgMatches) -> Vec<String> {
+    let Some((_, sub)) = matches.subcommand() else {
         return Vec::new();
     };
-    train
-        .ids()
-        .filter(|id| train.value_source(id.as_str()) == Some(clap::parser::ValueSource::CommandLine))
+    sub.ids()
+        .filter(|id| sub.value_source(id.as_str()) == Some(clap::parser::ValueSource::CommandLine))
         .map(|id| id.as_str().to_string())
         .collect()
 }
@@ -295,6 +302,13 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         Command::Train(args) => train(cli.device, args, given),
         Command::Eval(args) => eval(cli.device, args),
         Command::Compare(config) => compare(cli.device, &config),
+        Command::Ablate { study, mut shared } => {
+            if !given.iter().any(|g| g == "out") {
+                let name = clap::ValueEnum::to_possible_value(&study).expect("every study has a name");
+                shared.out = PathBuf::from(format!("runs/ablate-{}", name.get_name()));
+            }
+            ablate(cli.device, study, &shared)
+        }
         Command::Attack { run, image, label, method, epsilon, pgd_steps, seed, out, json } => {
             autojoin::plot::image_format(&out)?;
             autojoin::fsutil::check_not_an_input(&out, &[&image])?;
@@ -555,14 +569,33 @@ impl autojoin::compare::Progress for CompareBar {
 }
 
 fn compare(device: DeviceChoice, config: &autojoin::compare::CompareConfig) -> Result<()> {
-    let batch = config.batch_size.unwrap_or(autojoin::train::TrainConfig::default().batch_size);
-    let mut progress = CompareBar { train: Bar { bar: None, batch, loss: None }, eval: None };
+    let mut progress =
+        CompareBar { train: Bar { bar: None, batch: config.shared.batch_size(), loss: None }, eval: None };
     let comparison = autojoin::compare::run(config, device, &mut progress)?;
+    report_comparison(progress, &comparison, &config.shared)
+}
+
+fn ablate(
+    device: DeviceChoice,
+    study: autojoin::compare::ablate::Study,
+    shared: &autojoin::compare::Shared,
+) -> Result<()> {
+    let mut progress = CompareBar { train: Bar { bar: None, batch: shared.batch_size(), loss: None }, eval: None };
+    let comparison = autojoin::compare::ablate::run(study, shared, device, &mut progress)?;
+    report_comparison(progress, &comparison, shared)
+}
+
+/// Print the comparison's table and say where its files went.
+fn report_comparison(
+    mut progress: CompareBar,
+    comparison: &autojoin::compare::Comparison,
+    shared: &autojoin::compare::Shared,
+) -> Result<()> {
     if let Some(bar) = progress.eval.take() {
         bar.finish_and_clear();
     }
-    print!("{}", autojoin::compare::render_markdown(&comparison));
-    let files = autojoin::compare::COMPARISON_FILES.map(|f| config.out.join(f).display().to_string());
+    print!("{}", autojoin::compare::render_markdown(comparison));
+    let files = autojoin::compare::COMPARISON_FILES.map(|f| shared.out.join(f).display().to_string());
     eprintln!("wrote {}", files.join(", "));
     Ok(())
 }

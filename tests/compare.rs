@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use autojoin::compare::{self, COMPARISON_FILES, CompareConfig};
+use autojoin::compare::{self, COMPARISON_FILES, CompareConfig, Shared};
 use autojoin::device::DeviceChoice;
 use autojoin::train::{self, Method};
 
@@ -13,9 +13,8 @@ fn out_dir(name: &str) -> PathBuf {
     d
 }
 
-fn tiny(methods: &[&str], epochs: usize, out: &Path) -> CompareConfig {
-    CompareConfig {
-        methods: methods.iter().map(|m| Method::parse(m).unwrap()).collect(),
+fn shared(epochs: usize, out: &Path) -> Shared {
+    Shared {
         data: Some("synthetic:160".into()),
         epochs: Some(epochs),
         batch_size: Some(16),
@@ -24,8 +23,15 @@ fn tiny(methods: &[&str], epochs: usize, out: &Path) -> CompareConfig {
         suites: "clean,combined".into(),
         limit: Some(16),
         preset: None,
-        runs: Vec::new(),
         out: out.to_path_buf(),
+    }
+}
+
+fn tiny(methods: &[&str], epochs: usize, out: &Path) -> CompareConfig {
+    CompareConfig {
+        methods: methods.iter().map(|m| Method::parse(m).unwrap()).collect(),
+        runs: Vec::new(),
+        shared: shared(epochs, out),
     }
 }
 
@@ -82,7 +88,8 @@ fn a_run_of_other_settings_is_refused_not_overwritten() {
     compare::run(&tiny(&["standard"], 1, &out), DeviceChoice::Gpu, &mut train::Quiet).unwrap();
     let checkpoint = out.join("standard").join(autojoin::run::CHECKPOINT);
     let before = modified(&checkpoint);
-    let other = CompareConfig { lr: Some(5e-4), ..tiny(&["standard"], 1, &out) };
+    let mut other = tiny(&["standard"], 1, &out);
+    other.shared.lr = Some(5e-4);
     let err = compare::run(&other, DeviceChoice::Gpu, &mut train::Quiet).unwrap_err().to_string();
     assert!(err.contains("--lr") && err.contains("standard"), "{err}");
     assert_eq!(modified(&checkpoint), before);
@@ -129,4 +136,30 @@ fn a_comparison_stopped_mid_run_completes_when_rerun() {
     let table = std::fs::read_to_string(out.join("comparison.md")).unwrap();
     assert!(table.contains("| standard |") && table.contains("| fsri |"), "{table}");
     std::fs::remove_dir_all(out).unwrap();
+}
+
+/// Every study's variants: AutoJoin first, distinct names and folders, the settings each
+/// ablates; the ops study's sets are valid op lists.
+#[test]
+fn ablation_studies_list_their_variants() {
+    use autojoin::compare::ablate::{self, Study};
+    let out = out_dir("ablate");
+    let s = shared(1, &out);
+    let count = |study| ablate::variants(study, &s).unwrap().len();
+    assert_eq!([Study::Ops, Study::Intensity, Study::Fsri, Study::Dae, Study::Feedback].map(count), [9, 9, 4, 2, 4]);
+    for study in [Study::Ops, Study::Intensity, Study::Fsri, Study::Dae, Study::Feedback] {
+        let variants = ablate::variants(study, &s).unwrap();
+        assert_eq!(variants[0].name, "autojoin");
+        let folders: std::collections::HashSet<_> = variants.iter().map(|v| v.config.out.clone()).collect();
+        assert_eq!(folders.len(), variants.len(), "{study:?}");
+        for v in &variants {
+            v.config.validate().unwrap_or_else(|e| panic!("{study:?} {}: {e}", v.name));
+        }
+    }
+    let ops = ablate::variants(Study::Ops, &s).unwrap();
+    let rgb_only = ops.iter().find(|v| v.name == "RGB only").unwrap();
+    assert_eq!(rgb_only.config.ops.len(), 6);
+    let feedback = ablate::variants(Study::Feedback, &s).unwrap();
+    assert_eq!((feedback[3].config.lambda1, feedback[3].config.lambda3), (1.0, 10.0));
+    assert_eq!(ablate::variants(Study::Dae, &s).unwrap()[1].config.method.name(), "fsri");
 }

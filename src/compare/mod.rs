@@ -7,6 +7,7 @@
 //! back instead of repeated. A folder holding a run trained with other settings is refused,
 //! never overwritten.
 
+pub mod ablate;
 mod report;
 
 use std::path::{Path, PathBuf};
@@ -18,13 +19,23 @@ use crate::run::{self, RunDir};
 use crate::train::{self, Method, Start, TrainConfig};
 pub use report::{render_chart, render_csv, render_markdown};
 
-/// What to compare. Training settings left out take `autojoin train`'s defaults (or the
-/// preset's).
+/// What to compare: methods (or run folders) and the settings they share.
 #[derive(Clone, Debug, clap::Args)]
 pub struct CompareConfig {
     /// Methods to train and compare, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "standard,fsri,autojoin")]
     pub methods: Vec<Method>,
+    /// Compare these run folders (each finished by `autojoin train`) instead of training.
+    #[arg(long, value_delimiter = ',')]
+    pub runs: Vec<PathBuf>,
+    #[command(flatten)]
+    pub shared: Shared,
+}
+
+/// The settings every run of a comparison (or ablation) shares. Training settings left out take
+/// `autojoin train`'s defaults (or the preset's).
+#[derive(Clone, Debug, clap::Args)]
+pub struct Shared {
     /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index (train's default).
     #[arg(long)]
     pub data: Option<String>,
@@ -45,12 +56,16 @@ pub struct CompareConfig {
     /// Start every run from a named set of settings (those given here still win).
     #[arg(long, value_enum)]
     pub preset: Option<train::Preset>,
-    /// Compare these run folders (each finished by `autojoin train`) instead of training.
-    #[arg(long, value_delimiter = ',')]
-    pub runs: Vec<PathBuf>,
-    /// Where each method's run (`DIR/<method>/`) and the comparison files go.
+    /// Where each run (`DIR/<name>/`) and the comparison files go.
     #[arg(long, default_value = "runs/compare")]
     pub out: PathBuf,
+}
+
+/// One row to train: its name in the table, and its settings (`out` its folder).
+#[derive(Clone, Debug)]
+pub struct Variant {
+    pub name: String,
+    pub config: TrainConfig,
 }
 
 /// The least loss of MA (points) under a category for which the gap closed is reported.
@@ -140,9 +155,14 @@ enum Plan {
     Finished,
 }
 
-impl CompareConfig {
-    /// The training settings of `method`'s run.
-    pub fn train_config(&self, method: Method) -> TrainConfig {
+impl Shared {
+    /// The batch size every run trains with.
+    pub fn batch_size(&self) -> usize {
+        self.train_config(Method::parse("standard").expect("standard is a method"), "").batch_size
+    }
+
+    /// The training settings of `method`'s run in `DIR/<folder>/`.
+    pub fn train_config(&self, method: Method, folder: &str) -> TrainConfig {
         // The preset's settings, then those given here over them.
         let d = self.preset.map_or_else(TrainConfig::default, |p| p.apply(&TrainConfig::default(), &[]));
         TrainConfig {
@@ -152,7 +172,7 @@ impl CompareConfig {
             batch_size: self.batch_size.unwrap_or(d.batch_size),
             lr: self.lr.unwrap_or(d.lr),
             seed: self.seed.unwrap_or(d.seed),
-            out: self.out.join(method.name()),
+            out: self.out.join(folder),
             ..d
         }
     }
@@ -164,9 +184,6 @@ impl CompareConfig {
         Ok(EvalRequest { suites: Suite::parse_list(&self.suites)?, limit: self.limit, ..Default::default() })
     }
 }
-
-/// Settings every method's run must share with the comparison.
-const SHARED: [&str; 5] = ["data", "method", "batch_size", "lr", "seed"];
 
 /// Epochs `log.csv` records (0 without one).
 fn logged_epochs(run: &RunDir) -> usize {
@@ -186,10 +203,11 @@ fn plan(config: &TrainConfig) -> Result<Plan> {
     let (want, have) = (serde_json::to_value(config), serde_json::to_value(&saved));
     let (want, have) =
         (want.map_err(|e| Error::invalid(e.to_string()))?, have.map_err(|e| Error::invalid(e.to_string()))?);
-    let differ: Vec<String> = SHARED
+    let fields = want.as_object().map(|o| o.keys().cloned().collect::<Vec<_>>()).unwrap_or_default();
+    let differ: Vec<String> = fields
         .iter()
-        .filter(|k| want.get(**k) != have.get(**k))
-        .map(|k| format!("--{} {} (the comparison asks {})", k.replace('_', "-"), have[*k], want[*k]))
+        .filter(|k| !train::RESUMABLE_SETTINGS.contains(&k.as_str()) && want.get(*k) != have.get(*k))
+        .map(|k| format!("--{} {} (the comparison asks {})", k.replace('_', "-"), have[k], want[k]))
         .collect();
     if !differ.is_empty() {
         return Err(Error::invalid(format!(
@@ -257,39 +275,65 @@ fn evaluation(
 }
 
 /// Train (or resume) every method's run, evaluate each, and write the comparison files into
-/// `config.out`. With `config.runs`, compare those runs instead. Every setting and every folder
-/// is checked before any training starts.
+/// `config.shared.out`. With `config.runs`, compare those runs instead. Every setting and every
+/// folder is checked before any training starts.
 pub fn run(config: &CompareConfig, device: DeviceChoice, progress: &mut dyn Progress) -> Result<Comparison> {
-    let request = config.request()?;
-    request.attacks.validate()?;
-    crate::fsutil::check_writable_folder(&config.out)?;
-    let mut runs: Vec<(String, PathBuf, Option<Plan>)> = Vec::new();
-    if config.runs.is_empty() {
-        if config.methods.is_empty() {
-            return Err(Error::invalid("--methods names no method"));
-        }
-        for (i, &m) in config.methods.iter().enumerate() {
-            if config.methods[..i].contains(&m) {
-                return Err(Error::invalid(format!("--methods names {} twice", m.name())));
-            }
-            let train_config = config.train_config(m);
-            runs.push((m.name().to_string(), train_config.out.clone(), Some(plan(&train_config)?)));
-        }
-    } else {
+    if !config.runs.is_empty() {
+        let mut rows = Vec::new();
         for dir in &config.runs {
             let run = RunDir::new(dir);
             if !run.file(run::MODEL).exists() {
                 return Err(Error::invalid(format!("--runs: {} holds no trained model", dir.display())));
             }
             let method = run.settings()?.method;
-            let name = if runs.iter().any(|(n, _, _)| *n == method) { dir.display().to_string() } else { method };
-            runs.push((name, dir.clone(), None));
+            let name = if rows.iter().any(|(n, _, _)| *n == method) { dir.display().to_string() } else { method };
+            rows.push((name, dir.clone(), None));
         }
+        return run_rows(&config.shared, rows, device, progress);
     }
-    std::fs::create_dir_all(&config.out).map_err(|e| Error::io(&config.out, e))?;
-    let n = runs.len();
+    if config.methods.is_empty() {
+        return Err(Error::invalid("--methods names no method"));
+    }
+    let mut variants = Vec::new();
+    for (i, &m) in config.methods.iter().enumerate() {
+        if config.methods[..i].contains(&m) {
+            return Err(Error::invalid(format!("--methods names {} twice", m.name())));
+        }
+        variants.push(Variant { name: m.name().to_string(), config: config.shared.train_config(m, m.name()) });
+    }
+    run_variants(&config.shared, variants, device, progress)
+}
+
+/// As [`run`] for rows of any settings (an ablation's variants), each trained into its own
+/// `config.out`.
+pub fn run_variants(
+    shared: &Shared,
+    variants: Vec<Variant>,
+    device: DeviceChoice,
+    progress: &mut dyn Progress,
+) -> Result<Comparison> {
+    let mut rows = Vec::with_capacity(variants.len());
+    for v in variants {
+        let plan = plan(&v.config)?;
+        rows.push((v.name, v.config.out.clone(), Some(plan)));
+    }
+    run_rows(shared, rows, device, progress)
+}
+
+/// Train what each row's plan says, evaluate every row alike, and write the comparison.
+fn run_rows(
+    shared: &Shared,
+    rows_to_do: Vec<(String, PathBuf, Option<Plan>)>,
+    device: DeviceChoice,
+    progress: &mut dyn Progress,
+) -> Result<Comparison> {
+    let request = shared.request()?;
+    request.attacks.validate()?;
+    crate::fsutil::check_writable_folder(&shared.out)?;
+    std::fs::create_dir_all(&shared.out).map_err(|e| Error::io(&shared.out, e))?;
+    let n = rows_to_do.len();
     let mut rows = Vec::with_capacity(n);
-    for (k, (name, dir, plan)) in runs.into_iter().enumerate() {
+    for (k, (name, dir, plan)) in rows_to_do.into_iter().enumerate() {
         if let Some(Plan::Train(train_config, start)) = plan {
             let what = match start {
                 Start::Resume => format!("resuming to {} epochs", train_config.epochs),
@@ -308,7 +352,7 @@ pub fn run(config: &CompareConfig, device: DeviceChoice, progress: &mut dyn Prog
         rows.push(Row { name, report, epochs: logged_epochs(&run), seconds_per_epoch, images_per_second });
     }
     let comparison = Comparison { rows, suites: request.suites };
-    write(&comparison, &config.out)?;
+    write(&comparison, &shared.out)?;
     Ok(comparison)
 }
 
