@@ -91,6 +91,35 @@ fn splits_are_deterministic_disjoint_and_complete() {
     assert_eq!(all, (0..1000).collect::<Vec<_>>());
 }
 
+/// A block split deals out whole blocks of neighbouring frames (a recorded drive's neighbours
+/// are near-identical, so a random split leaks training frames into the test set): disjoint and
+/// complete, about 20% / 8% / 72%, and a test frame's neighbours are test frames except at the
+/// edges of its block. `auto` means blocks for recorded data and random for the synthetic set.
+#[test]
+fn block_splits_keep_neighbouring_frames_together() {
+    use autojoin::data::{SPLIT_BLOCK, SplitMode};
+    let len = 5000;
+    let s = Splits::with_mode(len, 3, SplitMode::Blocks, "drive/");
+    let mut all: Vec<usize> = s.train.iter().chain(&s.validation).chain(&s.test).copied().collect();
+    all.sort();
+    assert_eq!(all, (0..len).collect::<Vec<_>>());
+    assert_eq!((s.test.len(), s.validation.len(), s.train.len()), (1000, 400, 3600));
+    let in_test: std::collections::HashSet<usize> = s.test.iter().copied().collect();
+    let crossings = (1..len).filter(|&i| in_test.contains(&i) != in_test.contains(&(i - 1))).count();
+    assert!(crossings <= 2 * s.test.len() / SPLIT_BLOCK, "{crossings} test/other boundaries");
+    let random = Splits::with_mode(len, 3, SplitMode::Random, "drive/");
+    let random_crossings = {
+        let t: std::collections::HashSet<usize> = random.test.iter().copied().collect();
+        (1..len).filter(|&i| t.contains(&i) != t.contains(&(i - 1))).count()
+    };
+    assert!(random_crossings > 10 * crossings, "a random split scatters: {random_crossings}");
+    assert_eq!(Splits::with_mode(len, 3, SplitMode::Auto, "drive/"), s);
+    assert_eq!(Splits::with_mode(len, 3, SplitMode::Auto, "synthetic:5000"), Splits::new(len, 3));
+    // A small source still gets enough blocks for all three splits.
+    let small = Splits::with_mode(60, 1, SplitMode::Blocks, "a.csv");
+    assert!(!small.test.is_empty() && !small.validation.is_empty() && small.train.len() > 30, "{small:?}");
+}
+
 #[test]
 fn synthetic_frames_are_deterministic_and_labels_spread_like_driving() {
     let (a, la) = data::synthetic::render_many(3, 400, 200, 66);

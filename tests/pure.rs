@@ -75,7 +75,14 @@ fn the_run_config_round_trips_and_names_bad_files() {
     let settings = run.settings().unwrap();
     assert_eq!(
         settings,
-        RunSettings { data: config.data.clone(), method: "fsri".into(), batch_size: 32, seed: 0, skip_bad: false }
+        RunSettings {
+            data: config.data.clone(),
+            method: "fsri".into(),
+            batch_size: 32,
+            seed: 0,
+            skip_bad: false,
+            split: autojoin::data::SplitMode::Auto
+        }
     );
     std::fs::write(run.file(autojoin::run::CONFIG), "{\"method\": \"nope\"").unwrap();
     let err = run.read_config::<TrainConfig>().unwrap_err().to_string();
@@ -110,8 +117,11 @@ fn loss_defaults_per_method_and_older_configs_still_read() {
     let fields = old.as_object_mut().unwrap();
     fields.remove("loss");
     fields.remove("augmix_jsd");
+    fields.remove("lambda3");
+    fields.remove("split");
     let read: TrainConfig = serde_json::from_value(old).unwrap();
-    assert_eq!(read, TrainConfig::default());
+    let random = autojoin::data::SplitMode::Random;
+    assert_eq!(read, TrainConfig { split: random, ..TrainConfig::default() }, "older runs were split at random");
     let off = TrainConfig { augmix_jsd: false, ..with("standard", None) };
     let err = off.validate().unwrap_err().to_string();
     assert!(err.contains("--augmix-jsd") && err.contains("standard"), "{err}");

@@ -166,6 +166,35 @@ pub fn load(source: &Source, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
     Ok((data, report))
 }
 
+/// How frames are split (`--split`). A recorded drive has near-identical neighbouring frames, so
+/// a random split leaks the training set into the test set; contiguous blocks do not.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SplitMode {
+    /// Blocks for a SullyChen folder or CSV index, random for the synthetic set (independent
+    /// frames).
+    Auto,
+    /// Contiguous blocks of up to `SPLIT_BLOCK` frames, whole blocks to each split.
+    Blocks,
+    /// Frames at random (how runs split before `--split` existed).
+    Random,
+}
+
+/// Frames per block of a block split (5 s of SullyChen's 20 fps); fewer on a small source, so
+/// that it has at least 20 blocks.
+pub const SPLIT_BLOCK: usize = 100;
+
+impl SplitMode {
+    /// The mode `Auto` stands for on the source `data` (as `--data` names it).
+    pub fn resolve(self, data: &str) -> SplitMode {
+        match self {
+            SplitMode::Auto if data.starts_with("synthetic") => SplitMode::Random,
+            SplitMode::Auto => SplitMode::Blocks,
+            other => other,
+        }
+    }
+}
+
 /// Indices of the train, validation and test splits, deterministic from `seed`: the test split
 /// is 20% of the source, the validation split 10% of the rest (DESIGN §4).
 #[derive(Clone, Debug, PartialEq)]
@@ -176,21 +205,43 @@ pub struct Splits {
 }
 
 impl Splits {
+    /// A random split of `len` frames.
     pub fn new(len: usize, seed: u64) -> Splits {
+        Splits::of_units(&(0..len).map(|i| i..i + 1).collect::<Vec<_>>(), seed)
+    }
+
+    /// The split `mode` (resolved for the source `data`) of `len` frames.
+    pub fn with_mode(len: usize, seed: u64, mode: SplitMode, data: &str) -> Splits {
+        match mode.resolve(data) {
+            SplitMode::Blocks => {
+                let block = SPLIT_BLOCK.min((len / 20).max(1));
+                Splits::of_units(&(0..len).step_by(block).map(|s| s..(s + block).min(len)).collect::<Vec<_>>(), seed)
+            }
+            _ => Splits::new(len, seed),
+        }
+    }
+
+    /// Whole units (ranges of frames) shuffled by `seed`, then dealt out: 20% of them to test,
+    /// 10% of the rest to validation (at least one each when there are three or more).
+    fn of_units(units: &[std::ops::Range<usize>], seed: u64) -> Splits {
         use rand::SeedableRng;
         use rand::seq::SliceRandom;
-        let mut order: Vec<usize> = (0..len).collect();
+        let n = units.len();
+        let mut order: Vec<usize> = (0..n).collect();
         order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5171_75));
-        let test_len = (len / 5).max((len > 2) as usize);
-        let rest = len - test_len;
+        let test_len = (n / 5).max((n > 2) as usize);
+        let rest = n - test_len;
         let validation_len = (rest / 10).max((rest > 2) as usize);
-        let mut test = order[..test_len].to_vec();
-        let mut validation = order[test_len..test_len + validation_len].to_vec();
-        let mut train = order[test_len + validation_len..].to_vec();
-        for v in [&mut train, &mut validation, &mut test] {
+        let frames = |picked: &[usize]| {
+            let mut v: Vec<usize> = picked.iter().flat_map(|&u| units[u].clone()).collect();
             v.sort_unstable();
+            v
+        };
+        Splits {
+            test: frames(&order[..test_len]),
+            validation: frames(&order[test_len..test_len + validation_len]),
+            train: frames(&order[test_len + validation_len..]),
         }
-        Splits { train, validation, test }
     }
 }
 

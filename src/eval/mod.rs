@@ -7,7 +7,7 @@ mod report;
 
 use std::path::{Path, PathBuf};
 
-use crate::data::{self, Dataset, Source, Splits, padded_batches};
+use crate::data::{self, Dataset, Source, padded_batches};
 use crate::device::DeviceChoice;
 use crate::error::{Error, Result};
 use crate::graph::Mode;
@@ -248,7 +248,7 @@ pub fn evaluate(
     let skip_bad = request.skip_bad;
     let (data, test) = match (request.data, request.source) {
         (Some(d), _) => {
-            let test = Splits::new(d.len(), config.seed).test;
+            let test = config.splits(d.len()).test;
             (d, test)
         }
         (None, Some(s)) => {
@@ -259,7 +259,7 @@ pub fn evaluate(
         }
         (None, None) => {
             let (d, _) = data::load(&Source::parse(&config.data)?, skip_bad || config.skip_bad)?;
-            let test = Splits::new(d.len(), config.seed).test;
+            let test = config.splits(d.len()).test;
             (d, test)
         }
     };

@@ -36,6 +36,20 @@ pub struct RunSettings {
     pub batch_size: usize,
     pub seed: u64,
     pub skip_bad: bool,
+    /// How its frames were split (random for runs from before `--split`).
+    #[serde(default = "random_split")]
+    pub split: crate::data::SplitMode,
+}
+
+pub(crate) fn random_split() -> crate::data::SplitMode {
+    crate::data::SplitMode::Random
+}
+
+impl RunSettings {
+    /// The run's train, validation and test splits of a source of `len` frames.
+    pub fn splits(&self, len: usize) -> crate::data::Splits {
+        crate::data::Splits::with_mode(len, self.seed, self.split, &self.data)
+    }
 }
 
 /// A run folder.

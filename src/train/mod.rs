@@ -70,6 +70,12 @@ pub struct TrainConfig {
     /// Ablation: intensities from the five Single levels instead of uniform.
     #[arg(long)]
     pub no_ri: bool,
+    /// How frames are split into train, validation and test: contiguous blocks (a recorded
+    /// drive's neighbouring frames are near-identical), random, or auto (blocks for a folder or
+    /// CSV index, random for the synthetic set).
+    #[arg(long, value_enum, default_value = "auto")]
+    #[serde(default = "crate::run::random_split")]
+    pub split: crate::data::SplitMode,
     /// The regression loss (default: the method's own, L1 for AutoJoin, Standard and FSRI,
     /// MSE for the baselines from Shen et al.'s code base: AugMix, MaxUp, AugMax).
     #[arg(long)]
@@ -448,7 +454,7 @@ pub fn train(
     if let Some(i) = data.labels.iter().position(|l| !l.is_finite()) {
         return Err(Error::invalid(format!("frame {} ({}) has the label {}", i, data.names[i], data.labels[i])));
     }
-    let splits = Splits::new(data.len(), config.seed);
+    let splits = Splits::with_mode(data.len(), config.seed, config.split, &config.data);
     let b = config.batch_size;
     let steps = splits.train.len() / b;
     if steps == 0 {
