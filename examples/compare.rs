@@ -21,6 +21,7 @@ fn main() -> autojoin::Result<()> {
             suites: "clean,single,combined".into(),
             limit: Some(64),
             preset: None,
+            loss: None,
             out: std::env::temp_dir().join("autojoin-compare-example"),
         },
     };

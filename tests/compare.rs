@@ -23,6 +23,7 @@ fn shared(epochs: usize, out: &Path) -> Shared {
         suites: "clean,combined".into(),
         limit: Some(16),
         preset: None,
+        loss: None,
         out: out.to_path_buf(),
     }
 }

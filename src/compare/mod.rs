@@ -56,6 +56,10 @@ pub struct Shared {
     /// Start every run from a named set of settings (those given here still win).
     #[arg(long, value_enum)]
     pub preset: Option<train::Preset>,
+    /// One regression loss for every run (default: each method's own, MSE for the baselines
+    /// from Shen et al.'s code base, L1 otherwise).
+    #[arg(long, value_enum)]
+    pub loss: Option<train::RegressionLoss>,
     /// Where each run (`DIR/<name>/`) and the comparison files go.
     #[arg(long, default_value = "runs/compare")]
     pub out: PathBuf,
@@ -172,6 +176,7 @@ impl Shared {
             batch_size: self.batch_size.unwrap_or(d.batch_size),
             lr: self.lr.unwrap_or(d.lr),
             seed: self.seed.unwrap_or(d.seed),
+            loss: self.loss,
             out: self.out.join(folder),
             ..d
         }
