@@ -121,7 +121,6 @@ impl Recipe for AugMax {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::Source;
     use crate::device::DeviceChoice;
     use crate::perturb::Schedule;
 
@@ -130,14 +129,10 @@ mod tests {
     /// after `STEPS` steps, with the same chains and start.
     #[test]
     fn the_inner_steps_raise_the_loss_of_a_trained_model() {
-        let (data, _) = crate::data::load(&Source::Synthetic { count: 48, seed: 5 }, false).unwrap();
         let config = TrainConfig { method: crate::train::Method::parse("augmax").unwrap(), ..TrainConfig::default() };
         let b = 8;
         let backend = DeviceChoice::Gpu.open().unwrap();
-        let adam = crate::ops::adam::AdamConfig { lr: 1e-3, ..Default::default() };
-        let mut session = Session::new(backend, AugMax.network(&config, b).unwrap(), 1, adam).unwrap();
-        let input = InputStage::new(&mut session, &data, b).unwrap();
-        AugMax.compile(&config, &mut session, &input).unwrap();
+        let (_, mut session, input) = super::super::test_session(&AugMax, &config, backend, 48, b);
         let schedule = Schedule::autojoin(3);
         let batches: Vec<Vec<usize>> = (0..6).map(|k| (k * b..(k + 1) * b).collect()).collect();
         for (step, batch) in batches.iter().cycle().take(16).enumerate() {

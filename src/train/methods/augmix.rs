@@ -74,7 +74,6 @@ impl Recipe for AugMix {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::Source;
     use crate::ops::Backend;
     use crate::perturb::{AUGMIX_DEPTH, AUGMIX_WIDTH, Draw, Schedule, augmix_slot, augmix_weights, reference};
 
@@ -84,12 +83,9 @@ mod tests {
     /// view carries the batch's labels; the step reports the two terms.
     #[test]
     fn a_step_feeds_the_clean_image_and_two_mixes_of_its_chains() {
-        let (data, _) = crate::data::load(&Source::Synthetic { count: 6, seed: 2 }, false).unwrap();
         let config = TrainConfig::default();
         let b = 2;
-        let mut session = Session::new(Backend::cpu(), AugMix.network(&config, b).unwrap(), 1, Default::default()).unwrap();
-        let input = InputStage::new(&mut session, &data, b).unwrap();
-        AugMix.compile(&config, &mut session, &input).unwrap();
+        let (data, mut session, input) = super::super::test_session(&AugMix, &config, Backend::cpu(), 6, b);
         let schedule = Schedule::autojoin(4);
         let (epoch, step) = (1, 2);
         let words = schedule.words(epoch, step, b as u32);

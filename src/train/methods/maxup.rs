@@ -74,7 +74,6 @@ impl Recipe for MaxUp {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::Source;
     use crate::ops::Backend;
     use crate::perturb::Schedule;
 
@@ -82,12 +81,9 @@ mod tests {
     /// loss the step reports is the mean over images of the largest copy loss.
     #[test]
     fn a_step_trains_on_each_images_worst_copy() {
-        let (data, _) = crate::data::load(&Source::Synthetic { count: 6, seed: 2 }, false).unwrap();
         let config = TrainConfig::default();
         let b = 3;
-        let mut session = Session::new(Backend::cpu(), MaxUp.network(&config, b).unwrap(), 1, Default::default()).unwrap();
-        let input = InputStage::new(&mut session, &data, b).unwrap();
-        MaxUp.compile(&config, &mut session, &input).unwrap();
+        let (_, mut session, input) = super::super::test_session(&MaxUp, &config, Backend::cpu(), 6, b);
         let words = Schedule::autojoin(4).words(0, 0, b as u32);
         session.reset_losses().unwrap();
         MaxUp.step(&mut session, &input, &[0, 1, 2], &words).unwrap();

@@ -77,6 +77,25 @@ methods! {
     augmax::AugMax,
 }
 
+/// A recipe's session on `backend` over `frames` synthetic frames, compiled for batch `batch`
+/// (what the recipes' unit tests start from).
+#[cfg(test)]
+fn test_session(
+    recipe: &dyn Recipe,
+    config: &TrainConfig,
+    backend: crate::ops::Backend,
+    frames: usize,
+    batch: usize,
+) -> (crate::data::Dataset, Session, InputStage) {
+    let source = crate::data::Source::Synthetic { count: frames, seed: 2 };
+    let (data, _) = crate::data::load(&source, false).unwrap();
+    let adam = crate::ops::adam::AdamConfig { lr: config.lr, ..Default::default() };
+    let mut session = Session::new(backend, recipe.network(config, batch).unwrap(), 1, adam).unwrap();
+    let input = InputStage::new(&mut session, &data, batch).unwrap();
+    recipe.compile(config, &mut session, &input).unwrap();
+    (data, session, input)
+}
+
 impl Method {
     pub fn parse(name: &str) -> Result<Method> {
         METHODS.iter().copied().find(|m| m.name() == name).ok_or_else(|| {
