@@ -160,26 +160,29 @@ enum Plan {
 }
 
 impl Shared {
-    /// The batch size every run trains with.
-    pub fn batch_size(&self) -> usize {
-        self.train_config(Method::parse("standard").expect("standard is a method"), "").batch_size
-    }
-
-    /// The training settings of `method`'s run in `DIR/<folder>/`.
-    pub fn train_config(&self, method: Method, folder: &str) -> TrainConfig {
-        // The preset's settings, then those given here over them.
+    /// The settings every run shares: `train`'s defaults, the preset's over them, then those
+    /// given here.
+    fn base(&self) -> TrainConfig {
         let d = self.preset.map_or_else(TrainConfig::default, |p| p.apply(&TrainConfig::default(), &[]));
         TrainConfig {
             data: self.data.clone().unwrap_or(d.data.clone()),
-            method,
             epochs: self.epochs.unwrap_or(d.epochs),
             batch_size: self.batch_size.unwrap_or(d.batch_size),
             lr: self.lr.unwrap_or(d.lr),
             seed: self.seed.unwrap_or(d.seed),
             loss: self.loss,
-            out: self.out.join(folder),
             ..d
         }
+    }
+
+    /// The batch size every run trains with.
+    pub fn batch_size(&self) -> usize {
+        self.base().batch_size
+    }
+
+    /// The training settings of `method`'s run in `DIR/<folder>/`.
+    pub fn train_config(&self, method: Method, folder: &str) -> TrainConfig {
+        TrainConfig { method, out: self.out.join(folder), ..self.base() }
     }
 
     fn request(&self) -> Result<EvalRequest> {

@@ -155,6 +155,11 @@ impl Default for TrainConfig {
     }
 }
 
+/// Settings only some methods take, by flag, and whether a run changes it from its default; a
+/// recipe names the ones it takes in [`Recipe::settings`].
+const METHOD_SETTINGS: &[(&str, fn(&TrainConfig) -> bool)] =
+    &[("--lambda3", |c| c.lambda3 != 0.0), ("--augmix-jsd", |c| !c.augmix_jsd)];
+
 /// Settings `--resume` may change (every other one is the run's own).
 pub const RESUMABLE_SETTINGS: [&str; 2] = ["epochs", "out"];
 
@@ -264,17 +269,16 @@ impl TrainConfig {
                 )));
             }
         }
-        if self.lambda3 > 0.0 && self.method.name() != "autojoin" {
-            return Err(Error::invalid(format!(
-                "--lambda3 (the feedback loop) applies to --method autojoin, not {}",
-                self.method.name()
-            )));
-        }
-        if !self.augmix_jsd && self.method.name() != "augmix" {
-            return Err(Error::invalid(format!(
-                "--augmix-jsd off applies to --method augmix, not {}",
-                self.method.name()
-            )));
+        for &(flag, changed) in METHOD_SETTINGS {
+            if changed(self) && !self.method.recipe().settings().contains(&flag) {
+                let takers: Vec<&str> =
+                    METHODS.iter().filter(|m| m.recipe().settings().contains(&flag)).map(|m| m.name()).collect();
+                return Err(Error::invalid(format!(
+                    "{flag} applies to --method {}, not {}",
+                    takers.join(" or "),
+                    self.method.name()
+                )));
+            }
         }
         self.schedule()?;
         crate::fsutil::check_writable_folder(&self.out)

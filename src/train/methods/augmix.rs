@@ -50,6 +50,9 @@ impl Recipe for AugMix {
     fn default_loss(&self) -> LossKind {
         LossKind::Mse
     }
+    fn settings(&self) -> &'static [&'static str] {
+        &["--augmix-jsd"]
+    }
 
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
         let b = input.batch;

@@ -24,4 +24,7 @@ impl Recipe for AutoJoin {
     fn uses_curriculum(&self) -> bool {
         true
     }
+    fn settings(&self) -> &'static [&'static str] {
+        &["--lambda3"]
+    }
 }

@@ -27,6 +27,10 @@ pub trait Recipe: Sync {
     fn default_loss(&self) -> LossKind {
         LossKind::L1
     }
+    /// The method-specific flags it takes (of `train::METHOD_SETTINGS`); others are refused.
+    fn settings(&self) -> &'static [&'static str] {
+        &[]
+    }
 
     /// Compile the session's [`TRAIN`] program for a run of `config`: the input stage, then
     /// forward, backward and Adam.
