@@ -83,6 +83,14 @@ enum Command {
     /// Make, look at and summarise data sets.
     #[command(subcommand)]
     Data(DataCommand),
+    /// Make what the project ships besides code (`frost`: our five frost textures for the
+    /// Unseen suite, as committed in assets/frost/).
+    Assets {
+        #[arg(value_enum)]
+        what: Asset,
+        #[arg(long, default_value = "assets/frost")]
+        out: PathBuf,
+    },
     /// Perturb an image with one op (or write the gallery of all 15).
     Perturb {
         /// Input image (PNG, JPEG, ...).
@@ -104,6 +112,11 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+#[derive(clap::ValueEnum, Clone, Copy)]
+enum Asset {
+    Frost,
 }
 
 #[derive(clap::Args, Clone)]
@@ -299,6 +312,12 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
             print(bench::perturb_report(cli.device, json, batch_size))
         }
         Command::Data(command) => data(command),
+        Command::Assets { what: Asset::Frost, out } => {
+            for path in autojoin::perturb::unseen::frost::write_all(&out)? {
+                eprintln!("wrote {}", path.display());
+            }
+            Ok(())
+        }
         Command::Train(args) => train(cli.device, args, given),
         Command::Eval(args) => eval(cli.device, args),
         Command::Compare(config) => compare(cli.device, &config),

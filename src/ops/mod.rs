@@ -12,6 +12,7 @@ pub mod augmax;
 pub mod augmix;
 pub mod consistency;
 pub mod conv;
+pub mod corrupt;
 pub mod elementwise;
 pub mod fuse;
 pub mod gather;
@@ -72,6 +73,7 @@ pub enum Op {
     AugMaxAscend(augmax::AugMaxAscend),
     FusePlan(fuse::FusePlan),
     FuseImages(fuse::FuseImages),
+    Corrupt(corrupt::Corrupt),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -106,6 +108,7 @@ impl Op {
             Op::AugMaxAscend(op) => op,
             Op::FusePlan(op) => op,
             Op::FuseImages(op) => op,
+            Op::Corrupt(op) => op,
         }
     }
 }
@@ -128,6 +131,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(consistency::KERNELS);
     kernels.extend(augmax::KERNELS);
     kernels.extend(fuse::KERNELS);
+    kernels.extend(corrupt::KERNELS);
     kernels
 }
 
@@ -167,6 +171,15 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("augmax_ascend.wgsl", shaders::AUGMAX_ASCEND),
         ("fuse_plan.wgsl", shaders::FUSE_PLAN),
         ("fuse_images.wgsl", shaders::FUSE_IMAGES),
+        ("lib/unseen.wgsl", shaders::UNSEEN),
+        ("unseen_jpeg.wgsl", shaders::UNSEEN_JPEG),
+        ("unseen_pixelate.wgsl", shaders::UNSEEN_PIXELATE),
+        ("unseen_fog.wgsl", shaders::UNSEEN_FOG),
+        ("unseen_frost.wgsl", shaders::UNSEEN_FROST),
+        ("unseen_snow.wgsl", shaders::UNSEEN_SNOW),
+        ("unseen_motion.wgsl", shaders::UNSEEN_MOTION),
+        ("unseen_zoom.wgsl", shaders::UNSEEN_ZOOM),
+        ("unseen_rain.wgsl", shaders::UNSEEN_RAIN),
     ]
 }
 
@@ -205,6 +218,15 @@ pub mod shaders {
     pub const AUGMAX_ASCEND: &str = include_str!("../../shaders/augmax_ascend.wgsl");
     pub const FUSE_PLAN: &str = include_str!("../../shaders/fuse_plan.wgsl");
     pub const FUSE_IMAGES: &str = include_str!("../../shaders/fuse_images.wgsl");
+    pub const UNSEEN: &str = include_str!("../../shaders/lib/unseen.wgsl");
+    pub const UNSEEN_JPEG: &str = include_str!("../../shaders/unseen_jpeg.wgsl");
+    pub const UNSEEN_PIXELATE: &str = include_str!("../../shaders/unseen_pixelate.wgsl");
+    pub const UNSEEN_FOG: &str = include_str!("../../shaders/unseen_fog.wgsl");
+    pub const UNSEEN_FROST: &str = include_str!("../../shaders/unseen_frost.wgsl");
+    pub const UNSEEN_SNOW: &str = include_str!("../../shaders/unseen_snow.wgsl");
+    pub const UNSEEN_MOTION: &str = include_str!("../../shaders/unseen_motion.wgsl");
+    pub const UNSEEN_ZOOM: &str = include_str!("../../shaders/unseen_zoom.wgsl");
+    pub const UNSEEN_RAIN: &str = include_str!("../../shaders/unseen_rain.wgsl");
 }
 
 /// Element type of a buffer.

@@ -8,6 +8,7 @@
 pub mod colour;
 pub mod reference;
 pub mod rng;
+pub mod unseen;
 
 use crate::error::{Error, Result};
 
