@@ -16,3 +16,4 @@ mod maxup;
 mod model;
 mod perturb;
 mod reduce;
+mod unseen;
