@@ -8,6 +8,7 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use autojoin::bench;
 use autojoin::device::DeviceChoice;
 use autojoin::gpu::{AdapterSummary, adapter};
+use autojoin::perturb::unseen::Corruption;
 use autojoin::perturb::{Perturbation, Spec};
 use autojoin::{Error, Result};
 
@@ -91,23 +92,36 @@ enum Command {
         #[arg(long, default_value = "assets/frost")]
         out: PathBuf,
     },
-    /// Perturb an image with one op (or write the gallery of all 15).
+    /// Perturb an image with one op (or write the gallery of all 15, or of the eight Unseen
+    /// corruptions).
     Perturb {
         /// Input image (PNG, JPEG, ...).
         #[arg(long)]
         image: PathBuf,
-        /// An op (r_darker ... v_lighter, noise, blur, distort) or combined_1 ... combined_6.
+        /// A training op (r_darker ... v_lighter, noise, blur, distort), combined_1 ...
+        /// combined_6, or an Unseen corruption (jpeg, pixelate, fog, frost, snow, motion_blur,
+        /// zoom_blur, rain).
         #[arg(long, required_unless_present = "gallery")]
         op: Option<String>,
-        /// Write one labelled grid of the clean image and all 15 ops.
+        /// Write one labelled grid of the clean image and all 15 ops (with --unseen: the eight
+        /// Unseen corruptions at --severity).
         #[arg(long, conflicts_with = "op")]
         gallery: bool,
-        /// Intensity in [0, 1.5] (the training range is [0, 1]).
-        #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
-        intensity: f32,
-        /// Seed of the noise.
+        /// The gallery shows the Unseen corruptions.
+        #[arg(long, requires = "gallery")]
+        unseen: bool,
+        /// Intensity of a training op, in [0, 1.5] (the training range is [0, 1]; default 0.5).
+        #[arg(long, allow_negative_numbers = true)]
+        intensity: Option<f32>,
+        /// Severity of an Unseen corruption, 1 ..= 5 (default 3).
+        #[arg(long)]
+        severity: Option<u32>,
+        /// Seed of the random draws (noise, fog, frost, snow, motion, rain).
         #[arg(long, default_value_t = 0)]
         seed: u32,
+        /// ImageNet-C's frost textures folder instead of the project's own.
+        #[arg(long)]
+        frost_textures: Option<PathBuf>,
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
@@ -150,9 +164,13 @@ struct EvalArgs {
     /// Evaluate on all of this source instead of the run's own test split.
     #[arg(long)]
     data: Option<String>,
-    /// Comma-separated: clean, single, combined, fgsm, pgd.
+    /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
     #[arg(long, default_value = autojoin::eval::Suite::DEFAULT)]
     suite: String,
+    /// A folder with ImageNet-C's frost1.png .. frost5.jpg (e.g. an installed imagecorruptions
+    /// package's `frost/`) for the frost cases, instead of the project's own textures.
+    #[arg(long)]
+    frost_textures: Option<PathBuf>,
     /// At most this many test frames.
     #[arg(long)]
     limit: Option<usize>,
@@ -355,8 +373,9 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
             }
             Ok(())
         }
-        Command::Perturb { image, op, gallery, intensity, seed, out } => {
-            perturb(cli.device, &image, op.as_deref(), gallery, intensity, seed, &out)
+        Command::Perturb { image, op, gallery, unseen, intensity, severity, seed, frost_textures, out } => {
+            let request = PerturbRequest { op, gallery, unseen, intensity, severity, seed, frost_textures };
+            perturb(cli.device, &image, &request, &out)
         }
     }
 }
@@ -397,29 +416,87 @@ fn print_adapter(index: usize, a: &AdapterSummary) {
     );
 }
 
-fn perturb(
-    device: DeviceChoice,
-    image: &Path,
-    op: Option<&str>,
+struct PerturbRequest {
+    op: Option<String>,
     gallery: bool,
-    intensity: f32,
+    unseen: bool,
+    intensity: Option<f32>,
+    severity: Option<u32>,
     seed: u32,
-    out: &Path,
-) -> Result<()> {
-    use autojoin::perturb::{self, Named};
-    perturb::check_intensity(intensity)?;
-    let named = op.map(Named::parse).transpose()?;
+    frost_textures: Option<PathBuf>,
+}
+
+/// What `perturb` applies: a training op at an intensity, or a corruption at a severity (the
+/// other knob is refused with the right one named).
+enum Knob {
+    Training(autojoin::perturb::Named, f32),
+    Unseen(Option<Corruption>, u32),
+}
+
+impl PerturbRequest {
+    fn knob(&self) -> Result<Knob> {
+        use autojoin::perturb::{self, Named};
+        let corruption = self.op.as_deref().and_then(Corruption::by_name);
+        if corruption.is_some() || self.unseen {
+            if self.intensity.is_some() {
+                let what = corruption.map_or("the Unseen gallery".to_string(), |c| c.name().to_string());
+                return Err(Error::invalid(format!("{what} takes --severity 1..5, not --intensity")));
+            }
+            let severity = self.severity.unwrap_or(3);
+            autojoin::perturb::unseen::check_severity(severity)?;
+            return Ok(Knob::Unseen(corruption, severity));
+        }
+        if self.severity.is_some() {
+            let what = self.op.clone().unwrap_or_else(|| "the gallery of training ops".into());
+            return Err(Error::invalid(format!("{what} takes --intensity (0 ..= 1.5), not --severity")));
+        }
+        let intensity = self.intensity.unwrap_or(0.5);
+        perturb::check_intensity(intensity)?;
+        let named = match self.op.as_deref() {
+            Some(op) => Named::parse(op).map_err(|e| {
+                let unseen: Vec<&str> = Corruption::ALL.iter().map(|c| c.name()).collect();
+                Error::invalid(format!("{e}; Unseen corruptions: {}", unseen.join(", ")))
+            })?,
+            None => Named::Perturbation(autojoin::perturb::Perturbation::Noise),
+        };
+        Ok(Knob::Training(named, intensity))
+    }
+}
+
+fn perturb(device: DeviceChoice, image: &Path, request: &PerturbRequest, out: &Path) -> Result<()> {
+    let knob = request.knob()?;
     autojoin::plot::image_format(out)?;
     autojoin::fsutil::check_not_an_input(out, &[image])?;
     let (width, height, pixels) = autojoin::plot::load_rgb(image)?;
     let mut backend = device.open()?;
-    if gallery {
-        gallery_grid(&mut backend, height, width, &pixels, intensity, seed)?.save(out)?;
-    } else {
-        let spec = named.expect("clap requires --op without --gallery").spec(intensity)?;
-        let spec = spec.with_noise_key(autojoin::perturb::rng::rng_key(seed, 0, 0));
-        let result = autojoin::ops::perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
-        autojoin::plot::save_rgb(out, width, height, &result[0])?;
+    let seed = request.seed;
+    match knob {
+        Knob::Training(named, intensity) if !request.gallery => {
+            let spec = named.spec(intensity)?.with_noise_key(autojoin::perturb::rng::rng_key(seed, 0, 0));
+            let result = autojoin::ops::perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
+            autojoin::plot::save_rgb(out, width, height, &result[0])?;
+        }
+        Knob::Training(_, intensity) => gallery_grid(&mut backend, height, width, &pixels, intensity, seed)?.save(out)?,
+        Knob::Unseen(corruption, severity) => {
+            let textures = autojoin::perturb::unseen::frost::Textures::load(request.frost_textures.as_deref())?;
+            let corruptions = match corruption {
+                Some(c) => vec![c],
+                None => Corruption::ALL.to_vec(),
+            };
+            let images = vec![pixels.as_slice(); corruptions.len()];
+            let cases: Vec<(Corruption, u32)> = corruptions.iter().map(|&c| (c, severity)).collect();
+            let key = autojoin::perturb::rng::rng_key(seed, 0, 0);
+            let results = autojoin::ops::corrupt::apply(&mut backend, height, width, &images, &cases, key, &textures)?;
+            if request.gallery {
+                let names = std::iter::once("clean".to_string()).chain(corruptions.iter().map(|c| c.name().to_string()));
+                let tiles: Vec<(String, &[u8])> =
+                    names.zip(std::iter::once(pixels.as_slice()).chain(results.iter().map(|r| r.as_slice()))).collect();
+                let title = format!("Unseen corruptions at severity {severity}");
+                gallery_canvas(width, height, &title, &tiles).save(out)?;
+            } else {
+                autojoin::plot::save_rgb(out, width, height, &results[0])?;
+            }
+        }
     }
     eprintln!("wrote {}", out.display());
     Ok(())
@@ -638,6 +715,7 @@ fn eval(device: DeviceChoice, a: EvalArgs) -> Result<()> {
         limit: a.limit,
         skip_bad: a.skip_bad,
         attacks: AttackSettings { from: a.attack_from, epsilons: a.epsilons, pgd_steps: a.pgd_steps },
+        frost_textures: a.frost_textures,
     };
     request.attacks.validate()?;
     evaluate_and_report(device, &a.run, request, a.json.as_deref())
@@ -703,7 +781,6 @@ fn gallery_grid(
     intensity: f32,
     seed: u32,
 ) -> Result<autojoin::plot::Canvas> {
-    use autojoin::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
     let mut specs = vec![Spec::IDENTITY];
     specs.extend(
         Perturbation::ALL
@@ -713,18 +790,26 @@ fn gallery_grid(
     );
     let images = vec![image; specs.len()];
     let results = autojoin::ops::perturb::apply(backend, height, width, &images, &specs)?;
+    let names = std::iter::once("clean".to_string()).chain(Perturbation::ALL.iter().map(|o| o.name()));
+    let tiles: Vec<(String, &[u8])> = names.zip(results.iter().map(|r| r.as_slice())).collect();
+    Ok(gallery_canvas(width, height, &format!("autojoin perturbations at intensity {intensity}"), &tiles))
+}
+
+/// Labelled images, four to a row, under a title.
+fn gallery_canvas(width: usize, height: usize, title: &str, tiles: &[(String, &[u8])]) -> autojoin::plot::Canvas {
+    use autojoin::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
     let scale = if width >= 300 { 2 } else { 1 };
     let (gap, label) = (6, CHAR_HEIGHT * scale + 6);
-    let title = 2 * CHAR_HEIGHT * scale + 10;
+    let top = 2 * CHAR_HEIGHT * scale + 10;
     let cols = 4;
-    let mut canvas = Canvas::new(cols * (width + gap) + gap, title + 4 * (height + label + gap) + gap, WHITE);
-    canvas.text(gap, 6, &format!("autojoin perturbations at intensity {intensity}"), BLACK, 2 * scale);
-    let names = std::iter::once("clean".to_string()).chain(Perturbation::ALL.iter().map(|o| o.name()));
-    for (i, (img, name)) in results.iter().zip(names).enumerate() {
+    let rows = tiles.len().div_ceil(cols);
+    let mut canvas = Canvas::new(cols * (width + gap) + gap, top + rows * (height + label + gap) + gap, WHITE);
+    canvas.text(gap, 6, title, BLACK, 2 * scale);
+    for (i, (name, img)) in tiles.iter().enumerate() {
         let x = gap + (i % cols) * (width + gap);
-        let y = title + (i / cols) * (height + label + gap);
+        let y = top + (i / cols) * (height + label + gap);
         canvas.blit(x, y, width, height, img);
-        canvas.text(x, y + height + 3, &name, BLACK, scale);
+        canvas.text(x, y + height + 3, name, BLACK, scale);
     }
-    Ok(canvas)
+    canvas
 }

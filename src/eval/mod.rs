@@ -1,6 +1,7 @@
 //! Evaluation (DESIGN §4): MA and MAE on the test split, clean and under the Single (15 ops x 5
-//! levels) and Combined (6) suites, with every perturbed test image made on the fly on the GPU
-//! from the clean one, batch by batch, never written to disk.
+//! levels), Combined (6), Unseen (7 corruptions x 5 severities; rain as an extra 5) and attack
+//! suites, with every perturbed test image made on the fly on the GPU from the clean one, batch
+//! by batch, never written to disk.
 
 mod attack;
 mod report;
@@ -11,8 +12,9 @@ use crate::data::{self, Dataset, Source, padded_batches};
 use crate::device::DeviceChoice;
 use crate::error::{Error, Result};
 use crate::graph::Mode;
-use crate::input::InputStage;
+use crate::input::{InputStage, UnseenStage};
 use crate::nn::{self, EVALUATE, Objective, Session, TRAIN};
+use crate::perturb::unseen::{self, Corruption, frost::Textures};
 use crate::perturb::{self, Perturbation, Spec};
 use crate::run::RunDir;
 
@@ -21,6 +23,8 @@ pub use report::{render_chart, render_markdown, render_table};
 
 /// The program that evaluates network inputs written by the host (attacked images).
 const GIVEN_INPUT: &str = "given input";
+/// The program that evaluates the Unseen corruptions of the batch.
+const CORRUPTED: &str = "corrupted";
 
 /// Error thresholds of MA, in the unit of e = ERROR_SCALE |prediction - label|.
 pub const THRESHOLDS: [f32; 6] = [1.5, 3.0, 7.5, 15.0, 30.0, 75.0];
@@ -44,15 +48,18 @@ pub enum Suite {
     Clean,
     Single,
     Combined,
+    Unseen,
+    Rain,
     Fgsm,
     Pgd,
 }
 
 impl Suite {
     /// Every suite, in report order.
-    pub const ALL: [Suite; 5] = [Suite::Clean, Suite::Single, Suite::Combined, Suite::Fgsm, Suite::Pgd];
+    pub const ALL: [Suite; 7] =
+        [Suite::Clean, Suite::Single, Suite::Combined, Suite::Unseen, Suite::Rain, Suite::Fgsm, Suite::Pgd];
     /// What `eval` runs unless told otherwise.
-    pub const DEFAULT: &str = "clean,single,combined";
+    pub const DEFAULT: &str = "clean,single,combined,unseen";
 
     pub fn parse_list(s: &str) -> Result<Vec<Suite>> {
         s.split(',')
@@ -69,6 +76,8 @@ impl Suite {
             Suite::Clean => "clean",
             Suite::Single => "single",
             Suite::Combined => "combined",
+            Suite::Unseen => "unseen",
+            Suite::Rain => "rain",
             Suite::Fgsm => "fgsm",
             Suite::Pgd => "pgd",
         }
@@ -79,6 +88,7 @@ impl Suite {
 #[derive(Clone, Debug)]
 pub enum CaseInput {
     Perturb(Spec),
+    Corrupt { corruption: Corruption, severity: u32 },
     Attack { method: AttackMethod, epsilon: f32 },
 }
 
@@ -106,6 +116,16 @@ pub fn cases(suites: &[Suite], attacks: &AttackSettings) -> Vec<Case> {
             Suite::Combined => {
                 for case in 1..=6 {
                     out.push(perturbed(suite, format!("combined_{case}"), perturb::combined(case).expect("1..=6")));
+                }
+            }
+            Suite::Unseen | Suite::Rain => {
+                let corruptions: &[Corruption] =
+                    if suite == Suite::Unseen { &Corruption::UNSEEN } else { &[Corruption::Rain] };
+                for &corruption in corruptions {
+                    for severity in unseen::SEVERITIES {
+                        let input = CaseInput::Corrupt { corruption, severity };
+                        out.push(Case { suite, name: unseen::case_name(corruption, severity), input });
+                    }
                 }
             }
             Suite::Fgsm | Suite::Pgd => {
@@ -220,6 +240,8 @@ pub struct EvalRequest {
     pub limit: Option<usize>,
     pub skip_bad: bool,
     pub attacks: AttackSettings,
+    /// ImageNet-C's frost textures (`frost1.png` .. `frost5.jpg`) instead of the project's own.
+    pub frost_textures: Option<PathBuf>,
 }
 
 impl Default for EvalRequest {
@@ -231,6 +253,7 @@ impl Default for EvalRequest {
             limit: None,
             skip_bad: false,
             attacks: AttackSettings::default(),
+            frost_textures: None,
         }
     }
 }
@@ -244,6 +267,10 @@ pub fn evaluate(
     progress: &mut dyn FnMut(usize, usize, &str),
 ) -> Result<Report> {
     request.attacks.validate()?;
+    let all_cases = cases(&request.suites, &request.attacks);
+    let corrupted = all_cases.iter().any(|c| matches!(c.input, CaseInput::Corrupt { .. }));
+    // Textures are read (and a bad folder refused) before any work.
+    let textures = if corrupted { Some(Textures::load(request.frost_textures.as_deref())?) } else { None };
     let config = RunDir::new(run).settings()?;
     let skip_bad = request.skip_bad;
     let (data, test) = match (request.data, request.source) {
@@ -277,8 +304,16 @@ pub fn evaluate(
     session.compile(EVALUATE, &ops)?;
     // Attacked images come from the source model as network inputs: forward only.
     session.compile(GIVEN_INPUT, &session.forward_ops(Mode::Eval))?;
+    let unseen_stage = match textures {
+        Some(textures) => {
+            let stage = UnseenStage::new(&mut session, batch, textures)?;
+            let ops = [vec![input.gather_op(), stage.op(&input, &session)], session.forward_ops(Mode::Eval)].concat();
+            session.compile(CORRUPTED, &ops)?;
+            Some(stage)
+        }
+        None => None,
+    };
     let batches = padded_batches(&local, batch);
-    let all_cases = cases(&request.suites, &request.attacks);
     let attacked = all_cases.iter().any(|c| matches!(c.input, CaseInput::Attack { .. }));
     let source_run = request.attacks.from.clone().unwrap_or_else(|| run.to_path_buf());
     let mut crafter = if attacked { Some(Crafter::new(&source_run, &test_set, batch, device)?) } else { None };
@@ -291,6 +326,12 @@ pub fn evaluate(
             let key = |i: usize| perturb::rng::rng_key(k as u32, bi as u32, i as u32);
             input.set_batch(&mut session, indices)?;
             match (&case.input, crafter.as_mut()) {
+                (&CaseInput::Corrupt { corruption, severity }, _) => {
+                    let stage = unseen_stage.as_ref().expect("a stage is made when a case corrupts");
+                    let keys: Vec<u32> = (0..batch).map(key).collect();
+                    stage.set(&mut session, corruption, severity, &keys)?;
+                    session.run(CORRUPTED)?;
+                }
                 (CaseInput::Perturb(spec), _) => {
                     let specs: Vec<Spec> = (0..batch).map(|i| spec.with_noise_key(key(i))).collect();
                     input.set_fixed_specs(&mut session, &specs)?;

@@ -8,8 +8,10 @@ use crate::data::Dataset;
 use crate::data::resident::Resident;
 use crate::error::Result;
 use crate::nn::Session;
+use crate::ops::corrupt::Corrupt;
 use crate::ops::perturb::{Perturb, ScheduleSpecs};
 use crate::ops::{BufId, DType, Op, View};
+use crate::perturb::unseen::{Corruption, Tables, UNSEEN_SPEC_WORDS, UnseenSpec, fog_maps, frost::Textures};
 use crate::perturb::{Draw, SCHEDULE_WORDS, SPEC_WORDS, Spec};
 
 pub struct InputStage {
@@ -66,6 +68,11 @@ impl InputStage {
     /// The batch's frames from the resident set, by the indices [`InputStage::set_batch`] wrote.
     pub fn gather_op(&self) -> Op {
         self.resident.gather(View::whole(self.indices), View::whole(self.packed), self.batch).op()
+    }
+
+    /// The gathered batch (packed u8 images).
+    pub fn gathered(&self) -> View {
+        View::whole(self.packed)
     }
 
     /// Draw the batch's specs from the step's schedule words, by `draw`.
@@ -127,5 +134,63 @@ impl InputStage {
 
     pub fn set_fixed_specs(&self, session: &mut Session, specs: &[Spec]) -> Result<()> {
         session.backend.write_u32(self.fixed, 0, &Spec::words(specs))
+    }
+}
+
+/// What the Unseen corruptions read on the backend: their tables for the frame size and the
+/// frost texels (uploaded once), and per batch the specs and fog maps the host draws.
+pub struct UnseenStage {
+    tables: Tables,
+    textures: Textures,
+    batch: usize,
+    table_buf: BufId,
+    frost: BufId,
+    specs: BufId,
+    fog: BufId,
+}
+
+impl UnseenStage {
+    pub fn new(session: &mut Session, batch: usize, textures: Textures) -> Result<UnseenStage> {
+        let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
+        let tables = Tables::new(h, w)?;
+        textures.check(h, w)?;
+        let backend = &mut session.backend;
+        let table_buf = backend.alloc(tables.words.len(), DType::U32, "unseen tables")?;
+        let frost = backend.alloc(textures.texels.len().max(1), DType::U32, "frost texels")?;
+        backend.write_u32(table_buf, 0, &tables.words)?;
+        backend.write_u32(frost, 0, &textures.texels)?;
+        let specs = backend.alloc(batch * UNSEEN_SPEC_WORDS, DType::U32, "unseen specs")?;
+        let fog = backend.alloc(batch * h * w, DType::F32, "fog maps")?;
+        Ok(UnseenStage { tables, textures, batch, table_buf, frost, specs, fog })
+    }
+
+    /// Corrupt the gathered batch of `input` into the session's network input.
+    pub fn op(&self, input: &InputStage, session: &Session) -> Op {
+        Corrupt {
+            batch: self.batch,
+            height: crate::frame::HEIGHT,
+            width: crate::frame::WIDTH,
+            specs: View::whole(self.specs),
+            source: input.gathered(),
+            tables: View::whole(self.table_buf),
+            fog: View::whole(self.fog),
+            frost: View::whole(self.frost),
+            network: Some(session.built.value(session.net.image)),
+            bytes: None,
+        }
+        .op()
+    }
+
+    /// The next run corrupts every image of the batch by `corruption` at `severity`, image i's
+    /// draws keyed by `keys[i]`.
+    pub fn set(&self, session: &mut Session, corruption: Corruption, severity: u32, keys: &[u32]) -> Result<()> {
+        let specs: Vec<UnseenSpec> =
+            keys.iter().map(|&k| UnseenSpec::draw(corruption, severity, k, &self.tables, &self.textures)).collect();
+        session.backend.write_u32(self.specs, 0, &UnseenSpec::words(&specs))?;
+        if corruption == Corruption::Fog {
+            let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
+            session.backend.write_f32(self.fog, 0, &fog_maps(&specs, h, w))?;
+        }
+        Ok(())
     }
 }

@@ -179,3 +179,64 @@ impl OpImpl for Corrupt {
         passes.iter().map(|(kernel, grid)| g.dispatch(kernel, &[], &buffers, *grid)).collect()
     }
 }
+
+/// Corrupt same-sized HWC RGB u8 images, image i by `cases[i]` (corruption, severity) with its
+/// draws keyed from `key`, in one batch on `backend`.
+pub fn apply(
+    backend: &mut super::Backend,
+    height: usize,
+    width: usize,
+    images: &[&[u8]],
+    cases: &[(unseen::Corruption, u32)],
+    key: u32,
+    textures: &unseen::frost::Textures,
+) -> Result<Vec<Vec<u8>>> {
+    let n = images.len();
+    if n != cases.len() || images.iter().any(|i| i.len() != height * width * 3) {
+        return Err(crate::Error::invalid("apply: one case per image, all images height x width x 3"));
+    }
+    let tables = unseen::Tables::new(height, width)?;
+    textures.check(height, width)?;
+    for &(_, severity) in cases {
+        unseen::check_severity(severity)?;
+    }
+    let specs: Vec<UnseenSpec> = cases
+        .iter()
+        .enumerate()
+        .map(|(i, &(c, s))| UnseenSpec::draw(c, s, crate::perturb::rng::pcg_hash(key ^ i as u32), &tables, textures))
+        .collect();
+    let values = height * width * 3;
+    let u32s = super::DType::U32;
+    let bufs = [
+        backend.alloc(n * image_words(height, width), u32s, "corrupt source")?,
+        backend.alloc(n * UNSEEN_SPEC_WORDS, u32s, "corrupt specs")?,
+        backend.alloc(tables.words.len(), u32s, "corrupt tables")?,
+        backend.alloc(n * height * width, super::DType::F32, "fog maps")?,
+        backend.alloc(textures.texels.len().max(1), u32s, "frost texels")?,
+        backend.alloc(n * values, u32s, "corrupt result")?,
+    ];
+    let [src, spec_buf, table_buf, fog, frost, bytes] = bufs;
+    backend.write_u32(src, 0, &super::perturb::pack_images(images))?;
+    backend.write_u32(spec_buf, 0, &UnseenSpec::words(&specs))?;
+    backend.write_u32(table_buf, 0, &tables.words)?;
+    backend.write_f32(fog, 0, &unseen::fog_maps(&specs, height, width))?;
+    backend.write_u32(frost, 0, &textures.texels)?;
+    let op = Corrupt {
+        batch: n,
+        height,
+        width,
+        specs: View::whole(spec_buf),
+        source: View::whole(src),
+        tables: View::whole(table_buf),
+        fog: View::whole(fog),
+        frost: View::whole(frost),
+        network: None,
+        bytes: Some(View::whole(bytes)),
+    };
+    backend.execute(&[op.op()])?;
+    let out = backend.read_u32(bytes)?;
+    for id in bufs {
+        backend.free(id);
+    }
+    Ok(out.chunks_exact(values).map(|c| c.iter().map(|&v| v as u8).collect()).collect())
+}
