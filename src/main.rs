@@ -284,7 +284,8 @@ enum BenchCommand {
         #[arg(long, default_value_t = 2000)]
         count: usize,
     },
-    /// Perturbed images/s at 66x200 for a mixed batch (every image its own op and intensity).
+    /// Perturbed images/s at 66x200 for a mixed batch (every image its own op and intensity),
+    /// by the training ops and by the Unseen corruptions.
     Perturb {
         #[arg(long)]
         json: bool,

@@ -82,6 +82,20 @@ fn perturb_writes_an_image_of_the_input_size_and_the_gallery() {
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let g = image::open(&gallery).unwrap();
     assert!(g.width() > 4 * 45 && g.height() > 4 * 31, "gallery is a 4x4 grid: {}x{}", g.width(), g.height());
+
+    // An Unseen corruption at a severity, and their gallery (3 rows of 4).
+    let fog = dir.join("fog.png");
+    let run = autojoin(&["perturb", "--image", input.to_str().unwrap(), "--op", "fog", "--severity", "4", "--seed", "3", "--out", fog.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let img = image::open(&fog).unwrap().to_rgb8();
+    assert_eq!(img.dimensions(), (45, 31));
+    assert_ne!(img, original, "fog must change the image");
+    let unseen = dir.join("unseen.png");
+    let args = ["perturb", "--image", input.to_str().unwrap(), "--gallery", "--unseen", "--out", unseen.to_str().unwrap()];
+    let run = autojoin(&args);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let g = image::open(&unseen).unwrap();
+    assert!(g.width() > 4 * 45 && g.height() > 3 * 31 && g.height() < 4 * 31 + 200, "{}x{}", g.width(), g.height());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -101,6 +115,16 @@ fn perturb_refuses_bad_requests_with_a_useful_message() {
     assert!(e.contains("r_darker") && e.contains("combined_6"), "unknown ops list the valid ones: {e}");
     let e = stderr(&["perturb", "--image", i, "--op", "noise", "--intensity", "2", "--out", o]);
     assert!(e.contains("[0, 1.5]"), "{e}");
+    let e = stderr(&["perturb", "--image", i, "--op", "fog", "--intensity", "0.5", "--out", o]);
+    assert!(e.contains("fog takes --severity"), "the wrong knob names the right one: {e}");
+    let e = stderr(&["perturb", "--image", i, "--op", "blur", "--severity", "2", "--out", o]);
+    assert!(e.contains("blur takes --intensity"), "{e}");
+    let e = stderr(&["perturb", "--image", i, "--op", "snow", "--severity", "6", "--out", o]);
+    assert!(e.contains("severity 6"), "{e}");
+    let e = stderr(&["perturb", "--image", i, "--op", "sepia", "--out", o]);
+    assert!(e.contains("zoom_blur"), "unknown ops list the corruptions too: {e}");
+    let e = stderr(&["perturb", "--image", i, "--op", "frost", "--frost-textures", "/nonexistent-frost", "--out", o]);
+    assert!(e.contains("/nonexistent-frost") && e.contains("frost1"), "a bad texture folder is named: {e}");
     let missing = dir.join("missing.png");
     let e = stderr(&["perturb", "--image", missing.to_str().unwrap(), "--op", "noise", "--out", o]);
     assert!(e.contains("missing.png"), "an unreadable image names the file: {e}");

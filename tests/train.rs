@@ -113,7 +113,8 @@ fn train_then_evaluate_end_to_end() {
         ..EvalRequest::default()
     };
     let report = eval::evaluate(&out, request, DeviceChoice::Gpu, &mut |_, _, _| {}).unwrap();
-    assert_eq!(report.cases.len(), 1 + 75 + 6 + 2 + 2);
+    assert_eq!(report.cases.len(), 1 + 75 + 6 + 35 + 5 + 2 + 2);
+    assert!(report.cases.iter().any(|c| c.name == "snow@5") && report.category(Suite::Rain).is_some());
     assert_eq!(report.attacked_by.as_deref(), Some("white-box"));
     let ma = |name: &str| report.cases.iter().find(|c| c.name == name).unwrap().ma;
     assert_eq!(ma("fgsm@0"), ma("clean"), "an attack of radius 0 changes nothing");

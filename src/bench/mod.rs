@@ -386,41 +386,80 @@ pub fn step_profile(
 }
 
 pub struct PerturbFigures {
+    /// The training ops (the AutoJoin schedule at c = 1).
     pub gpu_seconds: Option<f64>,
     pub cpu_seconds: f64,
+    /// The Unseen mix: the eight corruptions at every severity in turn.
+    pub unseen_gpu_seconds: Option<f64>,
+    pub unseen_cpu_seconds: f64,
 }
 
-/// Time of perturbing a mixed batch (the AutoJoin schedule at c = 1) of random 66x200 images:
-/// the GPU median of 5 after a warm-up, and one run of the CPU reference.
-pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures> {
+/// Time of perturbing a mixed batch of random 66x200 images, by the training ops (the AutoJoin
+/// schedule at c = 1) and by the Unseen mix: the GPU median of 5 after a warm-up, and one run of
+/// the CPU reference.
+pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures> {
+    use crate::ops::corrupt::Corrupt;
     use crate::ops::perturb::{Perturb, image_words};
     use crate::perturb::SPEC_WORDS;
+    use crate::perturb::unseen::{self, Corruption, SEVERITIES, Tables, UNSEEN_SPEC_WORDS, UnseenSpec};
     let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
     let mut schedule = crate::perturb::Schedule::autojoin(1);
     schedule.hi = 1.0;
     let specs = crate::perturb::Spec::words(&schedule.specs(0, 0, batch as u32, crate::perturb::Draw::Schedule));
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     let source: Vec<u32> = (0..batch * image_words(h, w)).map(|_| rng.random()).collect();
-    let time_on = |backend: &mut Backend, reps: usize| -> Result<f64> {
+    let tables = Tables::new(h, w)?;
+    let textures = unseen::frost::Textures::builtin()?;
+    let mix: Vec<(Corruption, u32)> = Corruption::ALL.iter().flat_map(|&c| SEVERITIES.map(move |s| (c, s))).collect();
+    let unseen_specs: Vec<UnseenSpec> = (0..batch)
+        .map(|i| {
+            let (c, s) = mix[i % mix.len()];
+            UnseenSpec::draw(c, s, i as u32, &tables, &textures)
+        })
+        .collect();
+    let training = |backend: &mut Backend| -> Result<Vec<Op>> {
         let src = backend.alloc(source.len(), DType::U32, "bench source")?;
         let sp = backend.alloc(batch * SPEC_WORDS, DType::U32, "bench specs")?;
         let net = backend.alloc(batch * h * w * 3, DType::F32, "bench network input")?;
         let clean = backend.alloc(batch * h * w * 3, DType::F32, "bench clean")?;
         backend.write_u32(src, 0, &source)?;
         backend.write_u32(sp, 0, &specs)?;
-        let op = Perturb {
-            batch,
-            height: h,
-            width: w,
-            specs: View::whole(sp),
-            source: View::whole(src),
-            unpacked_source: false,
-            only: None,
-            network: Some(View::whole(net)),
-            bytes: None,
-            clean: Some(View::whole(clean)),
-        };
-        let program = backend.compile(&[op.op()])?;
+        Ok(vec![
+            Perturb {
+                batch,
+                height: h,
+                width: w,
+                specs: View::whole(sp),
+                source: View::whole(src),
+                unpacked_source: false,
+                only: None,
+                network: Some(View::whole(net)),
+                bytes: None,
+                clean: Some(View::whole(clean)),
+            }
+            .op(),
+        ])
+    };
+    let corruptions = |backend: &mut Backend| -> Result<Vec<Op>> {
+        let src = backend.alloc(source.len(), DType::U32, "bench source")?;
+        let sp = backend.alloc(batch * UNSEEN_SPEC_WORDS, DType::U32, "bench unseen specs")?;
+        let table_buf = backend.alloc(tables.words.len(), DType::U32, "bench tables")?;
+        let fog = backend.alloc(batch * h * w, DType::F32, "bench fog maps")?;
+        let frost = backend.alloc(textures.texels.len(), DType::U32, "bench frost")?;
+        let net = backend.alloc(batch * h * w * 3, DType::F32, "bench network input")?;
+        backend.write_u32(src, 0, &source)?;
+        backend.write_u32(sp, 0, &UnseenSpec::words(&unseen_specs))?;
+        backend.write_u32(table_buf, 0, &tables.words)?;
+        backend.write_f32(fog, 0, &unseen::fog_maps(&unseen_specs, h, w))?;
+        backend.write_u32(frost, 0, &textures.texels)?;
+        let views = [sp, src, table_buf, fog, frost].map(View::whole);
+        let [specs, source, tables, fog, frost] = views;
+        let op = Corrupt { batch, height: h, width: w, specs, source, tables, fog, frost, network: Some(View::whole(net)), bytes: None };
+        Ok(vec![op.op()])
+    };
+    let time_on = |backend: &mut Backend, reps: usize, ops: &dyn Fn(&mut Backend) -> Result<Vec<Op>>| -> Result<f64> {
+        let ops = ops(backend)?;
+        let program = backend.compile(&ops)?;
         match backend {
             Backend::Gpu(mem) => {
                 mem.gpu.time(&program.dispatches(), 1)?;
@@ -433,12 +472,15 @@ pub fn perturb(gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures
             }
         }
     };
-    let gpu_seconds = match gpu {
-        Some(b) => Some(time_on(b, 5)?),
-        None => None,
+    let mut on_gpu = |ops: &dyn Fn(&mut Backend) -> Result<Vec<Op>>| match gpu.as_deref_mut() {
+        Some(b) => time_on(b, 5, ops).map(Some),
+        None => Ok(None),
     };
-    let cpu_seconds = time_on(&mut Backend::cpu(), 1)?;
-    Ok(PerturbFigures { gpu_seconds, cpu_seconds })
+    let gpu_seconds = on_gpu(&training)?;
+    let unseen_gpu_seconds = on_gpu(&corruptions)?;
+    let cpu_seconds = time_on(&mut Backend::cpu(), 1, &training)?;
+    let unseen_cpu_seconds = time_on(&mut Backend::cpu(), 1, &corruptions)?;
+    Ok(PerturbFigures { gpu_seconds, cpu_seconds, unseen_gpu_seconds, unseen_cpu_seconds })
 }
 
 /// Wall time (seconds, images/s) of one epoch of each of `methods` on `data` at `batch`,

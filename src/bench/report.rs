@@ -132,21 +132,23 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
             "gpu_ms": figures.gpu_seconds.map(|s| s * 1e3),
             "cpu_img_per_s": batch as f64 / figures.cpu_seconds,
             "cpu_ms": figures.cpu_seconds * 1e3,
+            "unseen_gpu_img_per_s": figures.unseen_gpu_seconds.map(|s| batch as f64 / s),
+            "unseen_gpu_ms": figures.unseen_gpu_seconds.map(|s| s * 1e3),
+            "unseen_cpu_img_per_s": batch as f64 / figures.unseen_cpu_seconds,
+            "unseen_cpu_ms": figures.unseen_cpu_seconds * 1e3,
         });
         return pretty(&j);
     }
-    if let Some(s) = figures.gpu_seconds {
-        put!(
-            out,
-            "gpu: {:.1} ms per mixed batch of {batch} at {}x{}, {:.0} images/s",
-            s * 1e3,
-            crate::frame::HEIGHT,
-            crate::frame::WIDTH,
-            batch as f64 / s
-        );
+    let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
+    for (mix, gpu_s, cpu_s) in [
+        ("training ops", figures.gpu_seconds, figures.cpu_seconds),
+        ("unseen mix", figures.unseen_gpu_seconds, figures.unseen_cpu_seconds),
+    ] {
+        if let Some(s) = gpu_s {
+            put!(out, "{mix}: gpu {:.1} ms per mixed batch of {batch} at {h}x{w}, {:.0} images/s", s * 1e3, batch as f64 / s);
+        }
+        put!(out, "{mix}: cpu reference {:.1} ms per batch, {:.0} images/s", cpu_s * 1e3, batch as f64 / cpu_s);
     }
-    let s = figures.cpu_seconds;
-    put!(out, "cpu reference: {:.1} ms per batch, {:.0} images/s", s * 1e3, batch as f64 / s);
     Ok(out)
 }
 

@@ -38,7 +38,8 @@ pub fn render_markdown(r: &Report) -> String {
 const BAR: Rgb = [70, 110, 180];
 const CATEGORY_BAR: Rgb = [200, 90, 60];
 
-/// MA per category and, for Single, per op (mean over its five levels), as horizontal bars.
+/// MA per category and, for Single and Unseen, per op or corruption (mean over its five levels),
+/// as horizontal bars.
 pub fn render_chart(r: &Report) -> Canvas {
     let mut rows: Vec<(String, f64, Rgb)> = Vec::new();
     for suite in Suite::ALL {
@@ -46,12 +47,18 @@ pub fn render_chart(r: &Report) -> Canvas {
             rows.push((format!("{} (mae {mae:.1})", suite.name()), ma, CATEGORY_BAR));
         }
     }
-    let singles: Vec<_> = r.cases.iter().filter(|c| c.suite == Suite::Single).collect();
-    for op in crate::perturb::Perturbation::ALL {
-        let of_op: Vec<f64> =
-            singles.iter().filter(|c| c.name.starts_with(&format!("{}@", op.name()))).map(|c| c.ma).collect();
-        if !of_op.is_empty() {
-            rows.push((op.name(), of_op.iter().sum::<f64>() / of_op.len() as f64, BAR));
+    // Single ops and Unseen corruptions: one bar each, the mean over their five levels.
+    for suite in [Suite::Single, Suite::Unseen, Suite::Rain] {
+        let mut groups: Vec<(&str, Vec<f64>)> = Vec::new();
+        for c in r.cases.iter().filter(|c| c.suite == suite) {
+            let name = c.name.split('@').next().unwrap_or(&c.name);
+            match groups.iter_mut().find(|(n, _)| *n == name) {
+                Some((_, v)) => v.push(c.ma),
+                None => groups.push((name, vec![c.ma])),
+            }
+        }
+        for (name, v) in groups {
+            rows.push((name.to_string(), v.iter().sum::<f64>() / v.len() as f64, BAR));
         }
     }
     for c in r.cases.iter().filter(|c| matches!(c.suite, Suite::Combined | Suite::Fgsm | Suite::Pgd)) {
