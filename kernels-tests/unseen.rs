@@ -166,3 +166,54 @@ fn severity_is_monotone_and_draws_repeat() {
         assert!(by_severity[0] > 0.5, "{}: severity 1 changes nothing ({by_severity:?})", c.name());
     }
 }
+
+/// The deterministic corruptions against what `imagecorruptions` 1.1.2 itself gives on a photo
+/// (`fixtures/imagecorruptions/make.py`): pixelate, zoom blur and motion blur (at a given angle)
+/// pixel for pixel, within one level on at most 0.5 % of the values (the package computes in f64,
+/// we in f32, and both floor); JPEG within 0.3 mean absolute difference with at most 4 % of the
+/// values off by more than one level. JPEG's differences are coefficient flips between libjpeg's
+/// integer DCT and our float one: each moves one 16x16 MCU (at severity 3, the worst, 5 MCUs of
+/// 65 differ, by up to 23 levels; everywhere else the images are equal).
+#[test]
+fn deterministic_corruptions_match_imagecorruptions() {
+    const JPEG_MAD: f64 = 0.3;
+    const JPEG_OFF: f64 = 0.04;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels-tests/fixtures/imagecorruptions");
+    let load = |name: &str| image::open(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}")).to_rgb8().into_raw();
+    let input = load("input.png");
+    let (h, w) = (HEIGHT_NET, WIDTH_NET);
+    let tables = Tables::new(h, w).unwrap();
+    let mut cases: Vec<(String, UnseenSpec)> = Vec::new();
+    for c in [Corruption::Jpeg, Corruption::Pixelate, Corruption::ZoomBlur] {
+        for s in SEVERITIES {
+            cases.push((format!("{}@{s}", c.name()), UnseenSpec::draw(c, s, 0, &tables, textures())));
+        }
+    }
+    for angle in [30.0f64, -20.0] {
+        let spec = UnseenSpec::draw(Corruption::MotionBlur, 2, 0, &tables, textures());
+        let (sin, cos) = (angle.to_radians().sin() as f32, angle.to_radians().cos() as f32);
+        cases.push((format!("motion_blur@2_{angle}"), UnseenSpec { sin, cos, ..spec }));
+    }
+    let specs: Vec<UnseenSpec> = cases.iter().map(|(_, s)| *s).collect();
+    let images = vec![input.clone(); specs.len()];
+    let (out, _) = run(&mut Backend::gpu(gpu()).unwrap(), h, w, &images, &specs);
+    let per = h * w * 3;
+    let mut failures = Vec::new();
+    for (i, (name, spec)) in cases.iter().enumerate() {
+        let want = load(&format!("{name}.png"));
+        let got = &out[i * per..(i + 1) * per];
+        let diffs: Vec<u32> = got.iter().zip(&want).map(|(&a, &b)| a.abs_diff(b as u32)).collect();
+        let mad = diffs.iter().map(|&d| d as f64).sum::<f64>() / per as f64;
+        let share = |above: u32| diffs.iter().filter(|&&d| d > above).count() as f64 / per as f64;
+        let worst = *diffs.iter().max().unwrap();
+        let close = if spec.corruption() == Some(Corruption::Jpeg) {
+            mad <= JPEG_MAD && share(1) <= JPEG_OFF
+        } else {
+            worst <= 1 && share(0) <= 0.005
+        };
+        if !close {
+            failures.push(format!("{name}: MAD {mad:.3}, worst {worst}, {:.4} differ, {:.4} by more than 1", share(0), share(1)));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}

@@ -47,7 +47,7 @@ pub struct Shared {
     pub lr: Option<f32>,
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Comma-separated: clean, single, combined, fgsm, pgd.
+    /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
     #[arg(long, default_value = Suite::DEFAULT)]
     pub suites: String,
     /// At most this many test frames per evaluation (default: the whole test split).
