@@ -96,13 +96,17 @@ fn every_corruption_matches_the_cpu() {
     for (i, &(c, sev)) in cases[..last].iter().enumerate() {
         let range = i * per..(i + 1) * per;
         let (bound, share) = tolerance(c);
-        let diffs: Vec<u32> = cpu[range.clone()].iter().zip(&gpu_bytes[range.clone()]).map(|(a, b)| a.abs_diff(*b)).collect();
+        let diffs: Vec<u32> =
+            cpu[range.clone()].iter().zip(&gpu_bytes[range.clone()]).map(|(a, b)| a.abs_diff(*b)).collect();
         let worst = *diffs.iter().max().unwrap();
         let differing = diffs.iter().filter(|&&d| d > 0).count() as f64 / per as f64;
         let what = format!("{}@{sev} ({})", c.name(), describe_seed(s));
         eprintln!("{what}: worst {worst}, {differing:.5} of values differ");
         assert!(gpu_bytes[range.clone()].iter().all(|&v| v <= 255), "{what}: a value is not 8-bit");
-        assert!(worst <= bound && differing <= share, "{what}: worst {worst} (bound {bound}), {differing:.4} differ (bound {share})");
+        assert!(
+            worst <= bound && differing <= share,
+            "{what}: worst {worst} (bound {bound}), {differing:.4} differ (bound {share})"
+        );
         // The network input is the 8-bit result in CHW over 255, on both backends.
         for (k, (&b, &c)) in gpu_bytes[range.clone()].iter().zip(&cpu[range.clone()]).enumerate() {
             let chw = i * per + (k % 3) * HEIGHT * WIDTH + k / 3;
@@ -151,7 +155,8 @@ fn severity_is_monotone_and_draws_repeat() {
     let per = HEIGHT_NET * WIDTH_NET * 3;
     let mut changes = std::collections::HashMap::new();
     for (i, &(c, sev)) in cases.iter().enumerate() {
-        *changes.entry((c, sev)).or_insert(0.0) += mean_change(&images[i], &out[i * per..(i + 1) * per]) / frames.len() as f64;
+        *changes.entry((c, sev)).or_insert(0.0) +=
+            mean_change(&images[i], &out[i * per..(i + 1) * per]) / frames.len() as f64;
     }
     for c in Corruption::ALL {
         let by_severity: Vec<f64> = SEVERITIES.map(|s| changes[&(c, s)]).collect();
@@ -212,7 +217,11 @@ fn deterministic_corruptions_match_imagecorruptions() {
             worst <= 1 && share(0) <= 0.005
         };
         if !close {
-            failures.push(format!("{name}: MAD {mad:.3}, worst {worst}, {:.4} differ, {:.4} by more than 1", share(0), share(1)));
+            failures.push(format!(
+                "{name}: MAD {mad:.3}, worst {worst}, {:.4} differ, {:.4} by more than 1",
+                share(0),
+                share(1)
+            ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));

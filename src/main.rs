@@ -477,7 +477,9 @@ fn perturb(device: DeviceChoice, image: &Path, request: &PerturbRequest, out: &P
             let result = autojoin::ops::perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
             autojoin::plot::save_rgb(out, width, height, &result[0])?;
         }
-        Knob::Training(_, intensity) => gallery_grid(&mut backend, height, width, &pixels, intensity, seed)?.save(out)?,
+        Knob::Training(_, intensity) => {
+            gallery_grid(&mut backend, height, width, &pixels, intensity, seed)?.save(out)?
+        }
         Knob::Unseen(corruption, severity) => {
             let textures = autojoin::perturb::unseen::frost::Textures::load(request.frost_textures.as_deref())?;
             let corruptions = match corruption {
@@ -489,7 +491,8 @@ fn perturb(device: DeviceChoice, image: &Path, request: &PerturbRequest, out: &P
             let key = autojoin::perturb::rng::rng_key(seed, 0, 0);
             let results = autojoin::ops::corrupt::apply(&mut backend, height, width, &images, &cases, key, &textures)?;
             if request.gallery {
-                let names = std::iter::once("clean".to_string()).chain(corruptions.iter().map(|c| c.name().to_string()));
+                let names =
+                    std::iter::once("clean".to_string()).chain(corruptions.iter().map(|c| c.name().to_string()));
                 let tiles: Vec<(String, &[u8])> =
                     names.zip(std::iter::once(pixels.as_slice()).chain(results.iter().map(|r| r.as_slice()))).collect();
                 let title = format!("Unseen corruptions at severity {severity}");

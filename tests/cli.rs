@@ -85,13 +85,26 @@ fn perturb_writes_an_image_of_the_input_size_and_the_gallery() {
 
     // An Unseen corruption at a severity, and their gallery (3 rows of 4).
     let fog = dir.join("fog.png");
-    let run = autojoin(&["perturb", "--image", input.to_str().unwrap(), "--op", "fog", "--severity", "4", "--seed", "3", "--out", fog.to_str().unwrap()]);
+    let run = autojoin(&[
+        "perturb",
+        "--image",
+        input.to_str().unwrap(),
+        "--op",
+        "fog",
+        "--severity",
+        "4",
+        "--seed",
+        "3",
+        "--out",
+        fog.to_str().unwrap(),
+    ]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let img = image::open(&fog).unwrap().to_rgb8();
     assert_eq!(img.dimensions(), (45, 31));
     assert_ne!(img, original, "fog must change the image");
     let unseen = dir.join("unseen.png");
-    let args = ["perturb", "--image", input.to_str().unwrap(), "--gallery", "--unseen", "--out", unseen.to_str().unwrap()];
+    let args =
+        ["perturb", "--image", input.to_str().unwrap(), "--gallery", "--unseen", "--out", unseen.to_str().unwrap()];
     let run = autojoin(&args);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let g = image::open(&unseen).unwrap();

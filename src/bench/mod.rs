@@ -454,7 +454,18 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
         backend.write_u32(frost, 0, &textures.texels)?;
         let views = [sp, src, table_buf, fog, frost].map(View::whole);
         let [specs, source, tables, fog, frost] = views;
-        let op = Corrupt { batch, height: h, width: w, specs, source, tables, fog, frost, network: Some(View::whole(net)), bytes: None };
+        let op = Corrupt {
+            batch,
+            height: h,
+            width: w,
+            specs,
+            source,
+            tables,
+            fog,
+            frost,
+            network: Some(View::whole(net)),
+            bytes: None,
+        };
         Ok(vec![op.op()])
     };
     let time_on = |backend: &mut Backend, reps: usize, ops: &dyn Fn(&mut Backend) -> Result<Vec<Op>>| -> Result<f64> {

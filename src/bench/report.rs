@@ -145,7 +145,12 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
         ("unseen mix", figures.unseen_gpu_seconds, figures.unseen_cpu_seconds),
     ] {
         if let Some(s) = gpu_s {
-            put!(out, "{mix}: gpu {:.1} ms per mixed batch of {batch} at {h}x{w}, {:.0} images/s", s * 1e3, batch as f64 / s);
+            put!(
+                out,
+                "{mix}: gpu {:.1} ms per mixed batch of {batch} at {h}x{w}, {:.0} images/s",
+                s * 1e3,
+                batch as f64 / s
+            );
         }
         put!(out, "{mix}: cpu reference {:.1} ms per batch, {:.0} images/s", cpu_s * 1e3, batch as f64 / cpu_s);
     }

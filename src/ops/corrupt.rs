@@ -25,8 +25,12 @@ const BINDINGS: &[Access] = &[
 
 macro_rules! unseen_kernel {
     ($name:ident, $file:expr, $entry:literal) => {
-        pub static $name: Kernel =
-            Kernel { name: $entry, sources: &[shaders::RNG, shaders::UNSEEN, $file], entry: $entry, bindings: BINDINGS };
+        pub static $name: Kernel = Kernel {
+            name: $entry,
+            sources: &[shaders::RNG, shaders::UNSEEN, $file],
+            entry: $entry,
+            bindings: BINDINGS,
+        };
     };
 }
 unseen_kernel!(JPEG_BLOCKS, shaders::UNSEEN_JPEG, "jpeg_blocks");

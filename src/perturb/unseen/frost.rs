@@ -83,8 +83,8 @@ impl Textures {
                     .map(|ext| dir.join(format!("frost{n}.{ext}")))
                     .find(|p| p.is_file())
                     .ok_or_else(|| {
-                        Error::invalid(format!("--frost-textures {}: no frost{n}.png or frost{n}.jpg there", dir.display()))
-                    })?;
+                    Error::invalid(format!("--frost-textures {}: no frost{n}.png or frost{n}.jpg there", dir.display()))
+                })?;
                 let img = image::open(&path).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
                 Ok(img.to_rgb8())
             })

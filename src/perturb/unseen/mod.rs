@@ -215,16 +215,50 @@ pub fn motion_weights(radius: usize, sigma: f64) -> Vec<f32> {
 /// Everything a corruption at a severity needs for images of one size.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Params {
-    Jpeg { luma: [u32; 64], chroma: [u32; 64] },
+    Jpeg {
+        luma: [u32; 64],
+        chroma: [u32; 64],
+    },
     /// Small size, the small column/row of every output column/row, and the BOX taps per small
     /// column/row.
-    Pixelate { cols: Vec<u32>, rows: Vec<u32>, col_taps: Vec<(u32, u32, u32)>, row_taps: Vec<(u32, u32, u32)> },
-    Fog { magnitude: f32, decay: f64 },
-    Frost { image: f32, texture: f32 },
-    Snow { mean: f32, sd: f32, threshold: f32, keep: f32, rows: ZoomAxis, cols: ZoomAxis, weights: Vec<f32> },
-    MotionBlur { weights: Vec<f32> },
-    ZoomBlur { zooms: Vec<(ZoomAxis, ZoomAxis)> },
-    Rain { p24: u32, length: u32, slope: i32, alpha: f32, side: f32, haze: f32, scene_blur: f32 },
+    Pixelate {
+        cols: Vec<u32>,
+        rows: Vec<u32>,
+        col_taps: Vec<(u32, u32, u32)>,
+        row_taps: Vec<(u32, u32, u32)>,
+    },
+    Fog {
+        magnitude: f32,
+        decay: f64,
+    },
+    Frost {
+        image: f32,
+        texture: f32,
+    },
+    Snow {
+        mean: f32,
+        sd: f32,
+        threshold: f32,
+        keep: f32,
+        rows: ZoomAxis,
+        cols: ZoomAxis,
+        weights: Vec<f32>,
+    },
+    MotionBlur {
+        weights: Vec<f32>,
+    },
+    ZoomBlur {
+        zooms: Vec<(ZoomAxis, ZoomAxis)>,
+    },
+    Rain {
+        p24: u32,
+        length: u32,
+        slope: i32,
+        alpha: f32,
+        side: f32,
+        haze: f32,
+        scene_blur: f32,
+    },
 }
 
 impl Params {
@@ -330,7 +364,6 @@ impl Params {
             ],
         }
     }
-
 }
 
 /// The largest snow layer (rows, cols) at this size over all severities.
@@ -360,7 +393,9 @@ pub struct Tables {
 impl Tables {
     pub fn new(height: usize, width: usize) -> Result<Tables> {
         if height < 8 || width < 8 {
-            return Err(Error::invalid(format!("the Unseen corruptions need images of 8x8 at least, not {height}x{width}")));
+            return Err(Error::invalid(format!(
+                "the Unseen corruptions need images of 8x8 at least, not {height}x{width}"
+            )));
         }
         let mut words = Vec::new();
         let mut offsets = HashMap::new();
@@ -576,13 +611,21 @@ mod tests {
         // The snow layers of the spec's table.
         let layers: Vec<(u32, u32, u32, u32, u32, u32)> = (1..=5)
             .map(|s| match Params::new(Corruption::Snow, s, 66, 200).unwrap() {
-                Params::Snow { rows, cols, .. } => (rows.len, cols.len, rows.start, cols.start, rows.zoomed, cols.zoomed),
+                Params::Snow { rows, cols, .. } => {
+                    (rows.len, cols.len, rows.start, cols.start, rows.zoomed, cols.zoomed)
+                }
                 _ => unreachable!(),
             })
             .collect();
         assert_eq!(
             layers,
-            [(22, 67, 22, 66, 66, 201), (33, 100, 16, 50, 66, 200), (17, 50, 24, 75, 68, 200), (15, 45, 25, 77, 68, 202), (27, 80, 19, 60, 68, 200)]
+            [
+                (22, 67, 22, 66, 66, 201),
+                (33, 100, 16, 50, 66, 200),
+                (17, 50, 24, 75, 68, 200),
+                (15, 45, 25, 77, 68, 202),
+                (27, 80, 19, 60, 68, 200)
+            ]
         );
     }
 

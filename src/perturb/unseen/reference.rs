@@ -169,7 +169,8 @@ pub fn fancy_upsample(plane: &[i32], ch: usize, cw: usize, h: usize, w: usize) -
 fn jpeg(img: &Image, luma: &[u32; 64], chroma: &[u32; 64]) -> Vec<u8> {
     let (h, w) = (img.height, img.width);
     let basis = dct_basis();
-    let ycc: Vec<[i32; 3]> = img.data.chunks_exact(3).map(|p| rgb_to_ycc(p[0] as i32, p[1] as i32, p[2] as i32)).collect();
+    let ycc: Vec<[i32; 3]> =
+        img.data.chunks_exact(3).map(|p| rgb_to_ycc(p[0] as i32, p[1] as i32, p[2] as i32)).collect();
     let (ch, cw) = (h.div_ceil(2), w.div_ceil(2));
     // 2x2 sums with a bias of 1, 2 alternating by column; odd edges replicate.
     let down = |k: usize| -> Vec<i32> {
@@ -263,11 +264,23 @@ pub fn motion_offset(i: usize, sin: f32, cos: f32) -> (i64, i64) {
     ((i * sin - 0.5).ceil() as i64, (i * cos - 0.5).ceil() as i64)
 }
 
+/// A motion trail: its tap weights and the sine and cosine of its angle.
+struct Trail<'a> {
+    weights: &'a [f32],
+    sin: f32,
+    cos: f32,
+}
+
 /// The package's one-sided motion blur of an `h` x `w` plane at (row, col), edges clamped.
-fn motion_at(value: impl Fn(i64, i64) -> f32, h: usize, w: usize, row: usize, col: usize, weights: &[f32], sin: f32, cos: f32) -> f32 {
+fn motion_at(
+    value: impl Fn(i64, i64) -> f32,
+    (h, w): (usize, usize),
+    (row, col): (usize, usize),
+    trail: &Trail,
+) -> f32 {
     let mut sum = 0.0f32;
-    for (i, &k) in weights.iter().enumerate() {
-        let (oy, ox) = motion_offset(i, sin, cos);
+    for (i, &k) in trail.weights.iter().enumerate() {
+        let (oy, ox) = motion_offset(i, trail.sin, trail.cos);
         if oy.unsigned_abs() as usize >= h || ox.unsigned_abs() as usize >= w {
             break;
         }
@@ -280,11 +293,12 @@ fn motion_at(value: impl Fn(i64, i64) -> f32, h: usize, w: usize, row: usize, co
 
 fn motion_blur(img: &Image, weights: &[f32], spec: &UnseenSpec) -> Vec<u8> {
     let (h, w) = (img.height, img.width);
+    let trail = Trail { weights, sin: spec.sin, cos: spec.cos };
     let mut out = Vec::with_capacity(img.data.len());
     for y in 0..h {
         for x in 0..w {
             for c in 0..3 {
-                let v = motion_at(|r, q| img.at(r, q, c), h, w, y, x, weights, spec.sin, spec.cos);
+                let v = motion_at(|r, q| img.at(r, q, c), (h, w), (y, x), &trail);
                 out.push(floor_u8(v));
             }
         }
@@ -336,9 +350,8 @@ pub fn snow_noise(key: u32, row: u32, col: u32, window_cols: u32, mean: f32, sd:
 fn snow(img: &Image, params: &Params, spec: &UnseenSpec) -> Vec<u8> {
     let Params::Snow { mean, sd, threshold, keep, rows, cols, weights } = params else { unreachable!() };
     let (n0, n1) = (rows.zoomed as usize, cols.zoomed as usize);
-    let noise = |r: usize, c: usize| {
-        snow_noise(spec.key, r as u32 - rows.start, c as u32 - cols.start, cols.len, *mean, *sd)
-    };
+    let noise =
+        |r: usize, c: usize| snow_noise(spec.key, r as u32 - rows.start, c as u32 - cols.start, cols.len, *mean, *sd);
     let layer: Vec<f32> = (0..n0 * n1)
         .map(|i| {
             let v = zoomed(noise, rows, cols, i / n1, i % n1);
@@ -346,8 +359,9 @@ fn snow(img: &Image, params: &Params, spec: &UnseenSpec) -> Vec<u8> {
         })
         .collect();
     let (h, w) = (img.height, img.width);
+    let trail = Trail { weights, sin: spec.sin, cos: spec.cos };
     let flakes = |y: usize, x: usize| {
-        let v = motion_at(|r, q| layer[r as usize * n1 + q as usize], n0, n1, y, x, weights, spec.sin, spec.cos);
+        let v = motion_at(|r, q| layer[r as usize * n1 + q as usize], (n0, n1), (y, x), &trail);
         (255.0 * v).round_ties_even() / 255.0
     };
     let mut out = Vec::with_capacity(img.data.len());
