@@ -155,6 +155,8 @@ impl Forward<'_> {
 /// The backward pass's view of a node.
 pub struct Backward<'a> {
     pub at: Context<'a>,
+    /// The mode of the forward pass this one reverses.
+    pub mode: Mode,
     pub(super) params_written: &'a mut HashSet<ParamId>,
     /// Whether parameter gradients are wanted (an attack wants only the input's).
     pub(super) params: bool,

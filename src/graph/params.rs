@@ -16,6 +16,9 @@ pub struct Param {
     pub offset: usize,
     pub len: usize,
     pub init: Init,
+    /// Adam trains it; a non-trained state tensor (BatchNorm's running statistics) gets no
+    /// gradient, so Adam leaves it exactly as its layer writes it.
+    pub trained: bool,
 }
 
 /// How a parameter starts.
@@ -45,10 +48,24 @@ pub struct ParamSet {
 
 impl ParamSet {
     pub fn add(&mut self, name: &str, shape: &[usize], init: Init) -> ParamId {
+        self.push(name, shape, init, true)
+    }
+
+    /// A non-trained state tensor, saved and loaded with the parameters.
+    pub fn add_state(&mut self, name: &str, shape: &[usize], init: Init) -> ParamId {
+        self.push(name, shape, init, false)
+    }
+
+    fn push(&mut self, name: &str, shape: &[usize], init: Init, trained: bool) -> ParamId {
         let offset = self.total();
         let len = shape.iter().product();
-        self.params.push(Param { name: name.to_string(), shape: shape.to_vec(), offset, len, init });
+        self.params.push(Param { name: name.to_string(), shape: shape.to_vec(), offset, len, init, trained });
         ParamId(self.params.len() - 1)
+    }
+
+    /// Elements Adam trains (state tensors not counted).
+    pub fn trained_total(&self) -> usize {
+        self.params.iter().filter(|p| p.trained).map(|p| p.len).sum()
     }
 
     pub fn get(&self, id: ParamId) -> &Param {

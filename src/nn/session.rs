@@ -64,7 +64,7 @@ impl Session {
     /// asked for), no update.
     pub fn gradient_ops(&self, mode: Mode) -> Vec<Op> {
         let mut ops = self.built.forward(mode, true, true);
-        ops.extend(self.built.backward(true));
+        ops.extend(self.built.backward(mode, true));
         ops
     }
 
@@ -72,7 +72,7 @@ impl Session {
     /// gradients: what an attack step needs).
     pub fn input_gradient_ops(&self, mode: Mode) -> Vec<Op> {
         let mut ops = self.built.forward(mode, true, true);
-        ops.extend(self.built.backward(false));
+        ops.extend(self.built.backward(mode, false));
         ops
     }
 

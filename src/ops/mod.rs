@@ -10,6 +10,7 @@ pub mod adam;
 pub mod attack;
 pub mod augmax;
 pub mod augmix;
+pub mod batchnorm;
 pub mod consistency;
 pub mod conv;
 pub mod corrupt;
@@ -21,6 +22,7 @@ pub mod loss;
 pub mod matmul;
 pub mod maxup;
 pub mod perturb;
+pub mod pool;
 pub mod reduce;
 
 use std::cell::RefCell;
@@ -74,6 +76,8 @@ pub enum Op {
     FusePlan(fuse::FusePlan),
     FuseImages(fuse::FuseImages),
     Corrupt(corrupt::Corrupt),
+    BatchNorm(batchnorm::BatchNormOp),
+    Pool(pool::PoolOp),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -109,6 +113,8 @@ impl Op {
             Op::FusePlan(op) => op,
             Op::FuseImages(op) => op,
             Op::Corrupt(op) => op,
+            Op::BatchNorm(op) => op,
+            Op::Pool(op) => op,
         }
     }
 }
@@ -132,6 +138,8 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(augmax::KERNELS);
     kernels.extend(fuse::KERNELS);
     kernels.extend(corrupt::KERNELS);
+    kernels.extend(batchnorm::KERNELS);
+    kernels.extend(pool::KERNELS);
     kernels
 }
 
@@ -171,6 +179,8 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("augmax_ascend.wgsl", shaders::AUGMAX_ASCEND),
         ("fuse_plan.wgsl", shaders::FUSE_PLAN),
         ("fuse_images.wgsl", shaders::FUSE_IMAGES),
+        ("batchnorm.wgsl", shaders::BATCHNORM),
+        ("pool.wgsl", shaders::POOL),
         ("lib/unseen.wgsl", shaders::UNSEEN),
         ("unseen_jpeg.wgsl", shaders::UNSEEN_JPEG),
         ("unseen_pixelate.wgsl", shaders::UNSEEN_PIXELATE),
@@ -218,6 +228,8 @@ pub mod shaders {
     pub const AUGMAX_ASCEND: &str = include_str!("../../shaders/augmax_ascend.wgsl");
     pub const FUSE_PLAN: &str = include_str!("../../shaders/fuse_plan.wgsl");
     pub const FUSE_IMAGES: &str = include_str!("../../shaders/fuse_images.wgsl");
+    pub const BATCHNORM: &str = include_str!("../../shaders/batchnorm.wgsl");
+    pub const POOL: &str = include_str!("../../shaders/pool.wgsl");
     pub const UNSEEN: &str = include_str!("../../shaders/lib/unseen.wgsl");
     pub const UNSEEN_JPEG: &str = include_str!("../../shaders/unseen_jpeg.wgsl");
     pub const UNSEEN_PIXELATE: &str = include_str!("../../shaders/unseen_pixelate.wgsl");

@@ -3,11 +3,13 @@
 
 mod activation;
 mod add;
+mod batchnorm;
 mod consistency;
 mod conv;
 mod input;
 mod linear;
 mod loss;
+mod pool;
 mod reshape;
 
 use super::{Graph, Init, ParamId, TensorId};

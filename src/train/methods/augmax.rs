@@ -59,7 +59,7 @@ fn worst_mix_ops(
     // The twin's labels: the first block of the network's (every block holds the batch's).
     let labels = Elementwise::scale(main_labels, twin.built.value(twin.net.label), b, 1.0);
     let mut inner = twin.built.forward(Mode::Eval, true, false);
-    inner.extend(twin.built.backward(false));
+    inner.extend(twin.built.backward(Mode::Eval, false));
 
     let (mut ops, clean) = clean_ops(session, input, true)?;
     ops.push(labels);
