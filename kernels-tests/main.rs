@@ -16,4 +16,5 @@ mod maxup;
 mod model;
 mod perturb;
 mod reduce;
+mod resnet;
 mod unseen;

@@ -1,0 +1,71 @@
+//! ResNet's layer kinds (BatchNorm2d, MaxPool2d, global average pooling, bias-free convolutions,
+//! the residual add) on the GPU against the CPU reference, in both modes.
+
+use autojoin::graph::{Bias, Built, Graph, Mode, TensorId};
+use autojoin::ops::Backend;
+use autojoin::ops::activation::Kind;
+use autojoin::ops::loss::LossKind;
+use rand::{Rng, SeedableRng};
+
+use crate::harness::{assert_close, describe_seed, gpu, seed};
+
+/// A residual block at odd sizes (input [3, 7, 9], 5 channels, batch 3).
+fn block() -> (Graph, TensorId, TensorId, TensorId) {
+    let mut g = Graph::new(3);
+    let x = g.input("x", &[3, 7, 9]);
+    let label = g.input("label", &[1]);
+    g.want_grad(x);
+    let h = g.conv2d("conv1", x, 5, [3, 3], 1, [1; 4], Bias::No).unwrap();
+    let h = g.batch_norm2d("bn1", h).unwrap();
+    let h = g.activation(Kind::Relu, h);
+    let pooled = g.max_pool2d("maxpool", h, 3, 2, 1).unwrap();
+    let h = g.conv2d("conv2", pooled, 5, [1, 1], 1, [0; 4], Bias::No).unwrap();
+    let h = g.batch_norm2d("bn2", h).unwrap();
+    let h = g.add("residual", h, pooled).unwrap();
+    let h = g.activation(Kind::Relu, h);
+    let z = g.global_avg_pool("avgpool", h).unwrap();
+    let angle = g.linear("fc", z, 1, Bias::Yes);
+    g.loss("l1", LossKind::L1, 1.0, angle, label).unwrap();
+    (g, x, label, angle)
+}
+
+/// Training mode then evaluation mode, each forward and backward, on one backend: (prediction,
+/// parameter gradients, input gradient) per mode and the parameters after (running statistics
+/// updated by the training pass).
+fn run(backend: &mut Backend, images: &[f32], labels: &[f32]) -> Vec<(String, Vec<f32>)> {
+    let (g, x, label, angle) = block();
+    let built: Built = g.build(backend, 5).unwrap();
+    backend.write_f32(built.value(x).buf, 0, images).unwrap();
+    backend.write_f32(built.value(label).buf, 0, labels).unwrap();
+    let mut out = Vec::new();
+    for mode in [Mode::Train, Mode::Eval] {
+        let grads = built.grad(x).unwrap();
+        // Poison what the pass writes: every value must come from it.
+        let n = backend.read_f32(built.buffers.grads).unwrap().len();
+        backend.write_f32(built.buffers.grads, 0, &vec![f32::NAN; n]).unwrap();
+        backend.write_f32(grads.buf, 0, &vec![f32::NAN; images.len()]).unwrap();
+        let mut ops = built.forward(mode, true, false);
+        ops.extend(built.backward(mode, true));
+        backend.execute(&ops).unwrap();
+        out.push((format!("{mode:?} prediction"), backend.read_f32(built.value(angle).buf).unwrap()));
+        out.push((format!("{mode:?} parameter gradients"), backend.read_f32(built.buffers.grads).unwrap()));
+        out.push((format!("{mode:?} input gradient"), backend.read_f32(grads.buf).unwrap()));
+        out.push((format!("parameters after {mode:?}"), backend.read_f32(built.buffers.params).unwrap()));
+    }
+    out
+}
+
+/// Tolerance ‖gpu − cpu‖ / ‖cpu‖ ≤ 1e-4 (f32 reductions in a different order).
+#[test]
+fn resnet_layers_agree_on_cpu_and_gpu_in_both_modes() {
+    let s = seed(6000);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(s);
+    let images: Vec<f32> = (0..3 * 3 * 7 * 9).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let labels: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let cpu = run(&mut Backend::cpu(), &images, &labels);
+    let gpu_out = run(&mut Backend::gpu(gpu()).unwrap(), &images, &labels);
+    for ((what, c), (_, g)) in cpu.iter().zip(&gpu_out) {
+        assert!(g.iter().all(|v| v.is_finite()), "{what}: a value was not written ({})", describe_seed(s));
+        assert_close(c, g, 1e-4, &format!("{what} ({})", describe_seed(s)));
+    }
+}
