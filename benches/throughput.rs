@@ -17,7 +17,7 @@ fn main() -> autojoin::Result<()> {
     }
     let batch = std::env::var("AUTOJOIN_BENCH_BATCH").ok().and_then(|b| b.parse().ok()).unwrap_or(32);
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
-    let figures = bench::steps(&gpu, &[Objective::Regression, joint], batch, 3)?;
+    let figures = bench::steps(&gpu, autojoin::nn::Model::Pilotnet, &[Objective::Regression, joint], batch, 3)?;
     for (name, f) in ["standard step", "autojoin step"].iter().zip(figures) {
         println!(
             "{name:<14} batch {batch}: {:.1} ms, {:.1} img/s, {:.2} GFLOP/s",

@@ -254,6 +254,8 @@ enum BenchCommand {
         /// Also list the GPU time of every dispatch of the AutoJoin step.
         #[arg(long)]
         profile: bool,
+        #[arg(long, value_enum, default_value = "pilotnet")]
+        model: autojoin::nn::Model,
     },
     /// Wall time of one epoch of Standard and of each method (default AutoJoin) on the same data and batch size (the
     /// second of two, once the driver has compiled every pipeline).
@@ -267,6 +269,8 @@ enum BenchCommand {
         /// Methods to time beside Standard.
         #[arg(long, value_delimiter = ',', default_value = "autojoin")]
         methods: Vec<autojoin::train::Method>,
+        #[arg(long, value_enum, default_value = "pilotnet")]
+        model: autojoin::nn::Model,
     },
     /// FGSM and PGD crafting time per batch beside one Standard training step of the same batch.
     Attack {
@@ -324,8 +328,8 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         Command::Bench(BenchCommand::Kernels { json, no_cpu, tilings }) => {
             print(bench::kernels_report(cli.device, json, !no_cpu, tilings))
         }
-        Command::Bench(BenchCommand::Step { json, batch_size, reps, profile }) => {
-            print(bench::step_report(cli.device, json, batch_size, reps, profile))
+        Command::Bench(BenchCommand::Step { json, batch_size, reps, profile, model }) => {
+            print(bench::step_report(cli.device, json, model, batch_size, reps, profile))
         }
         Command::Bench(BenchCommand::Perturb { json, batch_size }) => {
             print(bench::perturb_report(cli.device, json, batch_size))
@@ -365,8 +369,8 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         Command::Bench(BenchCommand::Attack { json, batch_size, reps, pgd_steps }) => {
             print(bench::attack_report(cli.device, json, batch_size, reps, pgd_steps))
         }
-        Command::Bench(BenchCommand::Epoch { json, data, batch_size, methods }) => {
-            print(bench::epoch_report(cli.device, json, &data, batch_size, &methods))
+        Command::Bench(BenchCommand::Epoch { json, data, batch_size, methods, model }) => {
+            print(bench::epoch_report(cli.device, json, model, &data, batch_size, &methods))
         }
         Command::Bench(BenchCommand::Synth { count }) => {
             for ((w, h), s) in bench::synth(count) {

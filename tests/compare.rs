@@ -20,6 +20,7 @@ fn shared(epochs: usize, out: &Path) -> Shared {
         batch_size: Some(16),
         lr: None,
         seed: None,
+        model: autojoin::nn::Model::Pilotnet,
         suites: "clean,combined".into(),
         limit: Some(16),
         preset: None,

@@ -78,6 +78,7 @@ fn the_run_config_round_trips_and_names_bad_files() {
         RunSettings {
             data: config.data.clone(),
             method: "fsri".into(),
+            model: autojoin::nn::Model::Pilotnet,
             batch_size: 32,
             seed: 0,
             skip_bad: false,

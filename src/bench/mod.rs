@@ -277,12 +277,14 @@ impl StepFigure {
 /// the first run includes the driver's shader compilation).
 fn warm_session(
     gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    model: crate::nn::Model,
     objective: crate::nn::Objective,
     batch: usize,
 ) -> Result<crate::nn::Session> {
     use crate::frame::LEN as IMAGE_LEN;
-    use crate::nn::{Session, pilotnet};
-    let mut session = Session::new(Backend::gpu(gpu.clone())?, pilotnet(batch, objective)?, 1, Default::default())?;
+    use crate::nn::Session;
+    let net = model.net(batch, objective, crate::ops::loss::LossKind::L1, false)?;
+    let mut session = Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
     let images: Vec<f32> = (0..batch * IMAGE_LEN).map(|_| rng.random_range(0.0..1.0)).collect();
     let labels: Vec<f32> = (0..batch).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -304,11 +306,12 @@ fn train_dispatches(session: &crate::nn::Session) -> Result<Vec<&crate::gpu::Dis
 /// timed in turn, rep by rep, so that a slow spell of a shared machine hits them alike.
 pub fn steps(
     gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    model: crate::nn::Model,
     objectives: &[crate::nn::Objective],
     batch: usize,
     reps: usize,
 ) -> Result<Vec<StepFigure>> {
-    let sessions = objectives.iter().map(|&o| warm_session(gpu, o, batch)).collect::<Result<Vec<_>>>()?;
+    let sessions = objectives.iter().map(|&o| warm_session(gpu, model, o, batch)).collect::<Result<Vec<_>>>()?;
     let mut samples = vec![Vec::new(); sessions.len()];
     for _ in 0..reps {
         for (session, times) in sessions.iter().zip(&mut samples) {
@@ -341,7 +344,7 @@ pub fn attacks(
     steps: usize,
 ) -> Result<AttackFigures> {
     use crate::eval::{AttackMethod, attack_ops};
-    let standard = warm_session(gpu, crate::nn::Objective::Regression, batch)?;
+    let standard = warm_session(gpu, crate::nn::Model::Pilotnet, crate::nn::Objective::Regression, batch)?;
     let mut net = crate::nn::pilotnet(batch, crate::nn::Objective::Regression)?;
     net.graph.want_grad(net.tensors.image);
     let mut source = crate::nn::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
@@ -373,10 +376,11 @@ pub fn attacks(
 /// --profile`): which kernels the step's time goes to.
 pub fn step_profile(
     gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    model: crate::nn::Model,
     objective: crate::nn::Objective,
     batch: usize,
 ) -> Result<Vec<(String, f64)>> {
-    let session = warm_session(gpu, objective, batch)?;
+    let session = warm_session(gpu, model, objective, batch)?;
     let mut out = Vec::new();
     for d in train_dispatches(&session)? {
         gpu.time(&[d], 1)?;
@@ -501,6 +505,7 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
 pub fn epochs(
     data: &crate::data::Dataset,
     name: &str,
+    model: crate::nn::Model,
     batch: usize,
     device: crate::device::DeviceChoice,
     methods: &[crate::train::Method],
@@ -512,6 +517,7 @@ pub fn epochs(
         let config = TrainConfig {
             data: name.into(),
             method,
+            model,
             epochs: 2,
             batch_size: batch,
             out: dir.join(method.name()),

@@ -71,7 +71,14 @@ fn candidate_tilings() -> Vec<Tiling> {
 }
 
 /// `bench step`: Standard and AutoJoin step times (and, with `profile`, every dispatch's).
-pub fn step_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, profile: bool) -> Result<String> {
+pub fn step_report(
+    device: DeviceChoice,
+    json: bool,
+    model: crate::nn::Model,
+    batch: usize,
+    reps: usize,
+    profile: bool,
+) -> Result<String> {
     let mut out = String::new();
     if device == DeviceChoice::Cpu {
         return Err(Error::invalid("bench step times the GPU step; run it without --device cpu"));
@@ -81,10 +88,10 @@ pub fn step_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, 
     }
     let gpu = std::sync::Arc::new(crate::gpu::Gpu::new()?);
     if !json {
-        eprintln!("timing one training step at batch {batch} on {} ({} reps each)", gpu.summary.name, reps);
+        eprintln!("timing one {} training step at batch {batch} on {} ({} reps each)", model.name(), gpu.summary.name, reps);
     }
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
-    let figures = steps(&gpu, &[Objective::Regression, joint], batch, reps)?;
+    let figures = steps(&gpu, model, &[Objective::Regression, joint], batch, reps)?;
     let (standard, autojoin) = (figures[0], figures[1]);
     let mut matmul_backend = crate::ops::Backend::gpu(gpu.clone())?;
     let matmul = matmul_tilings(&mut matmul_backend, 512, &[crate::ops::matmul::tiling_for(512, 512)])?[0].1;
@@ -92,6 +99,7 @@ pub fn step_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, 
     if json {
         let report = serde_json::json!({
             "adapter": gpu.summary.name,
+            "model": model.name(),
             "batch_size": batch,
             "standard": standard.to_json(),
             "autojoin": autojoin.to_json(),
@@ -106,7 +114,7 @@ pub fn step_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, 
     }
     put!(out, "matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x");
     if profile {
-        let rows = step_profile(&gpu, joint, batch)?;
+        let rows = step_profile(&gpu, model, joint, batch)?;
         let total: f64 = rows.iter().map(|(_, s)| s).sum();
         put!(out, "\nAutoJoin step, dispatch by dispatch (total {:.1} ms):", total * 1e3);
         for (i, (label, s)) in rows.iter().enumerate() {
@@ -161,6 +169,7 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
 pub fn epoch_report(
     device: DeviceChoice,
     json: bool,
+    model: crate::nn::Model,
     data: &str,
     batch: usize,
     methods: &[crate::train::Method],
@@ -171,7 +180,7 @@ pub fn epoch_report(
     let mut methods: Vec<_> = methods.iter().copied().filter(|&m| m != standard).collect();
     methods.insert(0, standard);
     let (dataset, _) = crate::data::load(&crate::data::Source::parse(data)?, false)?;
-    let figures = epochs(&dataset, data, batch, device, &methods)?;
+    let figures = epochs(&dataset, data, model, batch, device, &methods)?;
     let base = figures[0].1;
     if json {
         let mut j = serde_json::json!({ "adapter": figures[0].3, "data": data, "batch_size": batch });

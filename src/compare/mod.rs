@@ -47,6 +47,9 @@ pub struct Shared {
     pub lr: Option<f32>,
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The backbone every run trains.
+    #[arg(long, value_enum, default_value = "pilotnet")]
+    pub model: crate::nn::Model,
     /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
     #[arg(long, default_value = Suite::DEFAULT)]
     pub suites: String,
@@ -170,6 +173,7 @@ impl Shared {
             batch_size: self.batch_size.unwrap_or(d.batch_size),
             lr: self.lr.unwrap_or(d.lr),
             seed: self.seed.unwrap_or(d.seed),
+            model: self.model,
             loss: self.loss,
             ..d
         }

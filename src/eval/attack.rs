@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::frame;
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{self, Objective, Session};
+use crate::nn::{self, Session};
 use crate::ops::attack::{Attack, Form};
 use crate::ops::elementwise::Elementwise;
 use crate::ops::{BufId, DType, Op, View};
@@ -113,7 +113,7 @@ pub struct Crafter {
 impl Crafter {
     /// The best model of `run` at `batch`, with the input gradient on, over `data`.
     pub fn new(run: &Path, data: &Dataset, batch: usize, device: DeviceChoice) -> Result<Crafter> {
-        let mut net = nn::pilotnet(batch, Objective::Regression)?;
+        let mut net = super::regression_net(run, batch)?;
         net.graph.want_grad(net.tensors.image);
         let mut session = Session::new(device.open()?, net, 0, Default::default())?;
         let weights = RunDir::new(run).load_model(&session.built.graph.params)?;

@@ -221,11 +221,18 @@ impl Report {
 
 /// The network of a run, for inference: encoder and head at `batch`, best weights loaded.
 pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Session> {
-    let mut session = Session::new(device.open()?, nn::pilotnet(batch, Objective::Regression)?, 0, Default::default())?;
+    let net = regression_net(run, batch)?;
+    let mut session = Session::new(device.open()?, net, 0, Default::default())?;
     let weights = RunDir::new(run).load_model(&session.built.graph.params)?;
     session.set_parameters(&weights)?;
     session.drop_program(TRAIN);
     Ok(session)
+}
+
+/// The network of a run's model (encoder and head) at `batch`, untrained.
+pub fn regression_net(run: &Path, batch: usize) -> Result<nn::Net> {
+    let model = RunDir::new(run).settings()?.model;
+    model.net(batch, Objective::Regression, crate::ops::loss::LossKind::L1, false)
 }
 
 /// What to evaluate a run on.

@@ -1,7 +1,8 @@
-//! Models: the PilotNet encoder and regression head, the AutoJoin decoder, and a
-//! [`Session`] that owns one built network on a backend and runs training steps.
+//! Models: the PilotNet and ResNet-50 encoders and regression heads, the AutoJoin decoder, and
+//! a [`Session`] that owns one built network on a backend and runs training steps.
 
 mod checkpoint;
+pub mod resnet;
 mod session;
 
 pub use checkpoint::{load_safetensors, load_safetensors_subset, load_tensors, save_safetensors, save_tensors};
@@ -13,8 +14,48 @@ use crate::graph::{Bias, Graph, TensorId};
 use crate::ops::activation::Kind;
 use crate::ops::loss::LossKind;
 
-/// Width of the encoder output z.
+/// Width of PilotNet's encoder output z.
 pub const LATENT: usize = 50;
+
+/// `--model`: the backbone (encoder and head; the decoder is the same for both).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Model {
+    /// Nvidia's PilotNet (DESIGN §4).
+    #[default]
+    Pilotnet,
+    /// torchvision's ResNet-50.
+    Resnet50,
+}
+
+/// A backbone's layers: PilotNet, or a ResNet of some shape (ResNet-50, or a narrow one in
+/// tests that follows the same code path).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backbone {
+    PilotNet,
+    ResNet(resnet::ResNetShape),
+}
+
+impl Model {
+    pub fn backbone(self) -> Backbone {
+        match self {
+            Model::Pilotnet => Backbone::PilotNet,
+            Model::Resnet50 => Backbone::ResNet(resnet::RESNET50),
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Model::Pilotnet => "pilotnet",
+            Model::Resnet50 => "resnet50",
+        }
+    }
+
+    /// The whole network for `objective` at `batch` (see [`Backbone::net`]).
+    pub fn net(self, batch: usize, objective: Objective, loss: LossKind, per_sample: bool) -> Result<Net> {
+        self.backbone().net(batch, objective, loss, per_sample)
+    }
+}
 
 /// Which parts the network has and how its losses are weighted.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -95,19 +136,40 @@ pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
     Ok(h)
 }
 
-/// The whole network for one objective at one batch size, with the L1 regression loss.
+/// PilotNet for one objective at one batch size, with the L1 regression loss.
 pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
-    pilotnet_with(batch, objective, LossKind::L1, false)
+    Backbone::PilotNet.net(batch, objective, LossKind::L1, false)
 }
 
-/// As [`pilotnet`] with the regression loss `loss`; with `per_sample`, each sample's regression
-/// loss is kept in the loss tensor (MaxUp picks by it).
-pub fn pilotnet_with(batch: usize, objective: Objective, loss: LossKind, per_sample: bool) -> Result<Net> {
+impl Backbone {
+    fn encoder(self, g: &mut Graph, x: TensorId) -> Result<TensorId> {
+        match self {
+            Backbone::PilotNet => encoder(g, x),
+            Backbone::ResNet(shape) => resnet::encoder(g, x, shape),
+        }
+    }
+
+    fn head(self, g: &mut Graph, z: TensorId) -> TensorId {
+        match self {
+            Backbone::PilotNet => head(g, z),
+            Backbone::ResNet(_) => resnet::head(g, z),
+        }
+    }
+
+    /// The network for one objective at one batch size with the regression loss `loss`; with
+    /// `per_sample`, each sample's regression loss is kept in the loss tensor (MaxUp picks by
+    /// it).
+    pub fn net(self, batch: usize, objective: Objective, loss: LossKind, per_sample: bool) -> Result<Net> {
+        build_net(self, batch, objective, loss, per_sample)
+    }
+}
+
+fn build_net(backbone: Backbone, batch: usize, objective: Objective, loss: LossKind, per_sample: bool) -> Result<Net> {
     let mut g = Graph::new(batch);
     let image = g.input("image", &frame::SHAPE);
     let label = g.input("label", &[1]);
-    let z = encoder(&mut g, image)?;
-    let angle = head(&mut g, z);
+    let z = backbone.encoder(&mut g, image)?;
+    let angle = backbone.head(&mut g, z);
     let regression = |g: &mut Graph, weight: f32| {
         if per_sample {
             g.loss_per_sample("regression", loss, weight, angle, label)
@@ -124,8 +186,8 @@ pub fn pilotnet_with(batch: usize, objective: Objective, loss: LossKind, per_sam
             let regression_loss = regression(&mut g, lambda2)?;
             if lambda3 > 0.0 {
                 let fed_back = g.sharing_parameters(|g| -> Result<TensorId> {
-                    let z = encoder(g, recon)?;
-                    Ok(head(g, z))
+                    let z = backbone.encoder(g, recon)?;
+                    Ok(backbone.head(g, z))
                 })?;
                 g.loss("feedback", loss, lambda3, fed_back, label)?;
             }

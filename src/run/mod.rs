@@ -33,6 +33,9 @@ pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 pub struct RunSettings {
     pub data: String,
     pub method: String,
+    /// The backbone (PilotNet for runs from before `--model`).
+    #[serde(default)]
+    pub model: nn::Model,
     pub batch_size: usize,
     pub seed: u64,
     pub skip_bad: bool,

@@ -28,6 +28,10 @@ pub struct TrainConfig {
     pub data: String,
     #[arg(long, default_value = "autojoin")]
     pub method: Method,
+    /// The backbone: PilotNet or ResNet-50 (torchvision's).
+    #[arg(long, value_enum, default_value = "pilotnet")]
+    #[serde(default)]
+    pub model: crate::nn::Model,
     #[arg(long, default_value_t = 5, allow_negative_numbers = true)]
     pub epochs: usize,
     /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit

@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::frame;
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{self, Net, Objective, Session, TRAIN};
+use crate::nn::{Net, Objective, Session, TRAIN};
 use crate::ops::augmax::{AUGMAX_STATE, AugMaxAscend, AugMaxStart};
 use crate::ops::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::elementwise::Elementwise;
@@ -50,7 +50,7 @@ fn worst_mix_ops(
     steps: usize,
 ) -> Result<(Vec<Op>, Mix)> {
     let b = input.batch;
-    let mut attacker = nn::pilotnet_with(b, Objective::Regression, config.loss_kind(), false)?;
+    let mut attacker = config.model.net(b, Objective::Regression, config.loss_kind(), false)?;
     attacker.graph.want_grad(attacker.tensors.image);
     let main_labels = session.built.value(session.net.label);
     let twin = session.add_twin(ATTACKER, attacker)?;
@@ -93,7 +93,7 @@ impl Recipe for AugMax {
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         let objective = Objective::Consistency { lambda: LAMBDA, views: VIEWS };
-        nn::pilotnet_with(VIEWS * batch, objective, config.loss_kind(), false)
+        config.model.net(VIEWS * batch, objective, config.loss_kind(), false)
     }
     fn perturbs(&self) -> bool {
         true

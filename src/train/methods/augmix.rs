@@ -10,7 +10,7 @@ use super::chains::{chain_ops, clean_ops, compile_clean_validation, view_of, vie
 use crate::error::Result;
 use crate::frame;
 use crate::input::InputStage;
-use crate::nn::{self, Net, Objective, Session, TRAIN};
+use crate::nn::{Net, Objective, Session, TRAIN};
 use crate::ops::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::loss::LossKind;
 use crate::ops::{DType, View};
@@ -36,9 +36,9 @@ impl Recipe for AugMix {
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         if config.augmix_jsd {
             let objective = Objective::Consistency { lambda: LAMBDA, views: VIEWS };
-            nn::pilotnet_with(VIEWS * batch, objective, config.loss_kind(), false)
+            config.model.net(VIEWS * batch, objective, config.loss_kind(), false)
         } else {
-            nn::pilotnet_with(batch, Objective::Regression, config.loss_kind(), false)
+            config.model.net(batch, Objective::Regression, config.loss_kind(), false)
         }
     }
     fn perturbs(&self) -> bool {

@@ -3,7 +3,7 @@
 
 use super::Recipe;
 use crate::error::Result;
-use crate::nn::{self, Net, Objective};
+use crate::nn::{Net, Objective};
 use crate::train::TrainConfig;
 
 pub struct AutoJoin;
@@ -16,7 +16,7 @@ impl Recipe for AutoJoin {
         "the schedule and curriculum, encoder + head + decoder, lambda1 MSE + lambda2 L1 (by default)"
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        nn::pilotnet_with(batch, Objective::Joint { lambda1: config.lambda1, lambda2: config.lambda2, lambda3: config.lambda3 }, config.loss_kind(), false)
+        config.model.net(batch, Objective::Joint { lambda1: config.lambda1, lambda2: config.lambda2, lambda3: config.lambda3 }, config.loss_kind(), false)
     }
     fn perturbs(&self) -> bool {
         true

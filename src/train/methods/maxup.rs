@@ -8,7 +8,7 @@ use super::Recipe;
 use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{self, Net, Objective, Session, TRAIN};
+use crate::nn::{Net, Objective, Session, TRAIN};
 use crate::ops::elementwise::Elementwise;
 use crate::ops::loss::LossKind;
 use crate::ops::maxup::SelectWorst;
@@ -35,7 +35,7 @@ impl Recipe for MaxUp {
         "the worst of 4 Single-case copies of each image (MSE by default)"
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        nn::pilotnet_with(batch, Objective::Regression, config.loss_kind(), true)
+        config.model.net(batch, Objective::Regression, config.loss_kind(), true)
     }
     fn perturbs(&self) -> bool {
         true

@@ -2,7 +2,7 @@
 
 use super::Recipe;
 use crate::error::Result;
-use crate::nn::{self, Net, Objective};
+use crate::nn::{Net, Objective};
 use crate::train::TrainConfig;
 
 pub struct Standard;
@@ -15,7 +15,7 @@ impl Recipe for Standard {
         "clean images, regression loss (L1 by default)"
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        nn::pilotnet_with(batch, Objective::Regression, config.loss_kind(), false)
+        config.model.net(batch, Objective::Regression, config.loss_kind(), false)
     }
     fn perturbs(&self) -> bool {
         false

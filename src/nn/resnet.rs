@@ -1,0 +1,107 @@
+//! ResNet-50 as torchvision builds it (the paper's second backbone), with the AutoJoin decoder:
+//! a 7x7 stride-2 stem (no bias) + BN + ReLU + 3x3 stride-2 max-pool, bottleneck stages
+//! [3, 4, 6, 3] of widths 64/128/256/512 (expansion 4, stride on the 3x3 conv, a 1x1 conv + BN
+//! downsample on each stage's first block), global average pooling to z in R^2048. Names are
+//! torchvision's `resnet50` state dict's. On 3x66x200 the maps are 33x100 after the stem,
+//! 17x50 after the pool and stage 1, then 9x25, 5x13, 3x7, and 1x1 after pooling.
+
+use crate::error::Result;
+use crate::graph::{Bias, Graph, TensorId};
+use crate::ops::activation::Kind;
+
+/// A ResNet's base width and blocks per stage.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ResNetShape {
+    pub base: usize,
+    pub blocks: [usize; 4],
+}
+
+/// torchvision's resnet50.
+pub const RESNET50: ResNetShape = ResNetShape { base: 64, blocks: [3, 4, 6, 3] };
+/// Bottleneck expansion: a block's output has 4x its width.
+const EXPANSION: usize = 4;
+
+impl ResNetShape {
+    /// Width of z (2048 for ResNet-50).
+    pub fn latent(&self) -> usize {
+        self.base * 8 * EXPANSION
+    }
+}
+
+pub fn encoder(g: &mut Graph, x: TensorId, shape: ResNetShape) -> Result<TensorId> {
+    let h = g.conv2d("conv1", x, shape.base, [7, 7], 2, [3; 4], Bias::No)?;
+    let h = g.batch_norm2d("bn1", h)?;
+    let h = g.activation(Kind::Relu, h);
+    let mut h = g.max_pool2d("maxpool", h, 3, 2, 1)?;
+    let mut inplanes = shape.base;
+    for (stage, &blocks) in shape.blocks.iter().enumerate() {
+        let planes = shape.base << stage;
+        for block in 0..blocks {
+            let stride = if stage > 0 && block == 0 { 2 } else { 1 };
+            h = bottleneck(g, &format!("layer{}.{block}", stage + 1), h, inplanes, planes, stride)?;
+            inplanes = planes * EXPANSION;
+        }
+    }
+    g.global_avg_pool("avgpool", h)
+}
+
+/// 1x1 conv, BN, ReLU, 3x3 conv (the block's stride), BN, ReLU, 1x1 conv to 4 planes, BN, plus
+/// the block's input (through a 1x1 conv + BN where the shape changes), ReLU.
+fn bottleneck(g: &mut Graph, name: &str, x: TensorId, inplanes: usize, planes: usize, stride: usize) -> Result<TensorId> {
+    let h = g.conv2d(&format!("{name}.conv1"), x, planes, [1, 1], 1, [0; 4], Bias::No)?;
+    let h = g.batch_norm2d(&format!("{name}.bn1"), h)?;
+    let h = g.activation(Kind::Relu, h);
+    let h = g.conv2d(&format!("{name}.conv2"), h, planes, [3, 3], stride, [1; 4], Bias::No)?;
+    let h = g.batch_norm2d(&format!("{name}.bn2"), h)?;
+    let h = g.activation(Kind::Relu, h);
+    let h = g.conv2d(&format!("{name}.conv3"), h, planes * EXPANSION, [1, 1], 1, [0; 4], Bias::No)?;
+    let h = g.batch_norm2d(&format!("{name}.bn3"), h)?;
+    let identity = if stride != 1 || inplanes != planes * EXPANSION {
+        let d = g.conv2d(&format!("{name}.downsample.0"), x, planes * EXPANSION, [1, 1], stride, [0; 4], Bias::No)?;
+        g.batch_norm2d(&format!("{name}.downsample.1"), d)?
+    } else {
+        x
+    };
+    let h = g.add(&format!("{name}.add"), h, identity)?;
+    Ok(g.activation(Kind::Relu, h))
+}
+
+/// torchvision's `fc`: Linear 2048 -> 1.
+pub fn head(g: &mut Graph, z: TensorId) -> TensorId {
+    g.linear("fc", z, 1, Bias::Yes)
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::nn::{Model, Objective};
+
+    /// The spatial sizes of the issue and torchvision's parameter count: 23,508,032 trained
+    /// values in the encoder (conv and BN weights and biases, no fc), 2049 in fc; every BN has
+    /// its running statistics and count as state.
+    #[test]
+    fn resnet50_has_torchvision_shapes_and_counts() {
+        let net = Model::Resnet50.net(1, Objective::Regression, crate::ops::loss::LossKind::L1, false).unwrap();
+        let g = &net.graph;
+        let shape_of = |name: &str| {
+            let n = g.nodes.iter().find(|n| n.name == name).unwrap_or_else(|| panic!("no node {name}"));
+            g.shape(n.output).to_vec()
+        };
+        assert_eq!(shape_of("bn1"), [64, 33, 100]);
+        assert_eq!(shape_of("maxpool"), [64, 17, 50]);
+        assert_eq!(shape_of("layer1.2.add"), [256, 17, 50]);
+        assert_eq!(shape_of("layer2.3.add"), [512, 9, 25]);
+        assert_eq!(shape_of("layer3.5.add"), [1024, 5, 13]);
+        assert_eq!(shape_of("layer4.2.add"), [2048, 3, 7]);
+        assert_eq!(shape_of("avgpool"), [2048]);
+        let params = &g.params;
+        let trained = |p: &&crate::graph::Param| p.trained && !p.name.starts_with("fc.");
+        let encoder: usize = params.iter().map(|(_, p)| p).filter(trained).map(|p| p.len).sum();
+        assert_eq!(encoder, 23_508_032);
+        assert_eq!(params.trained_total(), 23_508_032 + 2049);
+        for name in ["conv1.weight", "bn1.running_var", "bn1.num_batches_tracked", "layer1.0.downsample.0.weight", "layer4.2.bn3.bias"] {
+            assert!(params.by_name(name).is_some(), "{name}");
+        }
+        assert_eq!(params.by_name("bn1.num_batches_tracked").unwrap().shape, Vec::<usize>::new());
+        assert!(params.by_name("layer1.1.downsample.0.weight").is_none());
+    }
+}
