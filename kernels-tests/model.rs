@@ -1,7 +1,9 @@
 //! Whole networks: CPU and GPU training steps agree; checkpoints round-trip.
 
 use autojoin::frame::LEN as IMAGE_LEN;
-use autojoin::nn::{self, Objective, Session};
+use autojoin::nn::resnet::ResNetShape;
+use autojoin::nn::{self, Backbone, Objective, Session};
+use autojoin::ops::loss::LossKind;
 use autojoin::ops::Backend;
 use autojoin::ops::adam::AdamConfig;
 use rand::{Rng, SeedableRng};
@@ -15,21 +17,20 @@ fn batch(seed: u64, n: usize) -> (Vec<f32>, Vec<f32>) {
     (images, labels)
 }
 
-fn session(backend: Backend, objective: Objective, batch: usize, adam: AdamConfig) -> Session {
-    Session::new(backend, nn::pilotnet(batch, objective).unwrap(), 11, adam).unwrap()
-}
+const JOINT: Objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
 
-/// Three Adam steps of the joint loss from the same parameters and batch on both backends.
-/// Tolerances: parameters ‖gpu−cpu‖/‖cpu‖ ≤ 1e-5; the updates themselves (parameters minus their
-/// initial values, about lr per step under Adam) ≤ 1e-2, since Adam divides each gradient by its
-/// own magnitude and so amplifies rounding in the few near-zero gradients.
-#[test]
-fn three_training_steps_agree_on_cpu_and_gpu() {
-    let s = seed(1234);
-    let objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
+/// Three Adam steps from the same parameters and batches on both backends; the loss names the
+/// objective reports. Tolerances (‖gpu−cpu‖/‖cpu‖): parameters ≤ `tolerances.0`; the updates
+/// themselves (parameters minus their initial values, about lr per step under Adam) ≤
+/// `tolerances.1`,
+/// since Adam divides each gradient by its own magnitude and so amplifies rounding in the few
+/// near-zero gradients.
+fn three_steps_agree(backbone: Backbone, objective: Objective, losses: &[&str], tolerances: (f64, f64), test: u64) {
+    let s = seed(test);
     let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
-    let mut cpu = session(Backend::cpu(), objective, 2, adam);
-    let mut gpu_session = session(Backend::gpu(gpu()).unwrap(), objective, 2, adam);
+    let make = |backend| Session::new(backend, backbone.net(2, objective, LossKind::L1, false).unwrap(), 11, adam).unwrap();
+    let mut cpu = make(Backend::cpu());
+    let mut gpu_session = make(Backend::gpu(gpu()).unwrap());
     let initial = cpu.parameters().unwrap();
     assert_eq!(initial, gpu_session.parameters().unwrap(), "same seed, same initial parameters");
     for step in 0..3 {
@@ -41,17 +42,34 @@ fn three_training_steps_agree_on_cpu_and_gpu() {
             sess.train_step().unwrap();
         }
         let (c, g) = (cpu.losses().unwrap(), gpu_session.losses().unwrap());
-        let what = format!("step {step} losses ({})", describe_seed(s));
+        let what = format!("{backbone:?} step {step} losses ({})", describe_seed(s));
         let values = |l: &[(String, f32)]| l.iter().map(|(_, v)| *v).collect::<Vec<f32>>();
-        assert_eq!(c.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), ["reconstruction", "regression"]);
+        assert_eq!(c.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), losses);
         assert_close(&values(&c), &values(&g), 1e-4, &what);
     }
     let (c, g) = (cpu.parameters().unwrap(), gpu_session.parameters().unwrap());
-    assert_close(&c, &g, 1e-5, "parameters after 3 steps");
+    assert_close(&c, &g, tolerances.0, &format!("{backbone:?} parameters after 3 steps"));
     let dc: Vec<f32> = c.iter().zip(&initial).map(|(a, b)| a - b).collect();
     let dg: Vec<f32> = g.iter().zip(&initial).map(|(a, b)| a - b).collect();
     assert!(dc.iter().any(|&d| d != 0.0), "training must move the parameters");
-    assert_close(&dc, &dg, 1e-2, "parameter updates after 3 steps");
+    assert_close(&dc, &dg, tolerances.1, &format!("{backbone:?} parameter updates after 3 steps"));
+}
+
+#[test]
+fn three_training_steps_agree_on_cpu_and_gpu() {
+    three_steps_agree(Backbone::PilotNet, JOINT, &["reconstruction", "regression"], (1e-5, 1e-2), 1234);
+}
+
+/// A narrow ResNet on ResNet-50's code path (base width 4, one bottleneck per stage: stem,
+/// max-pool, every BatchNorm in training mode, downsamples, global pooling), Standard's and
+/// AutoJoin's objectives. The running statistics are part of the parameters compared; batch
+/// statistics summed in another order (f64 on the CPU, an f32 tree on the GPU) and then divided
+/// by a small standard deviation move them most, hence 1e-4 for the parameters.
+#[test]
+fn three_resnet_steps_agree_on_cpu_and_gpu() {
+    let narrow = Backbone::ResNet(ResNetShape { base: 4, blocks: [1, 1, 1, 1] });
+    three_steps_agree(narrow, Objective::Regression, &["regression"], (1e-4, 2e-2), 1235);
+    three_steps_agree(narrow, JOINT, &["reconstruction", "regression"], (1e-4, 2e-2), 1236);
 }
 
 /// The gradient with respect to the input image (for FGSM/PGD), from a program that computes
