@@ -185,6 +185,9 @@ impl Graph {
 
     /// Activations, gradients, extras and loss slots, over the given parameter buffers.
     fn allocate(self, backend: &mut Backend, shared: SharedParams) -> Result<Built> {
+        if let Some(limit) = backend.max_binding_bytes() {
+            self.check_fits(limit)?;
+        }
         let flows = self.gradient_flags();
         let batch = self.batch;
         let mut values = vec![None; self.storages];
@@ -231,6 +234,39 @@ impl Graph {
         };
         let values = values.into_iter().map(|v| v.expect("every storage has a tensor")).collect();
         Ok(Built { graph: self, values, grads, flows, extras, buffers, losses, loss_names })
+    }
+}
+
+impl Graph {
+    /// Refuse, before anything is allocated, a network whose largest tensor at this batch
+    /// exceeds `limit` bytes per binding: the error names the tensor (the node writing it), its
+    /// size, the limit, and the largest batch that fits.
+    fn check_fits(&self, limit: u64) -> Result<()> {
+        let per_sample = |t: &TensorInfo| 4 * t.shape.iter().product::<usize>() as u64;
+        let Some((largest, node)) = self
+            .tensors
+            .iter()
+            .enumerate()
+            .max_by_key(|(_, t)| per_sample(t))
+            .map(|(i, t)| (t, self.nodes.iter().find(|n| n.output.0 == i)))
+        else {
+            return Ok(());
+        };
+        let bytes = per_sample(largest) * self.batch as u64;
+        if bytes <= limit {
+            return Ok(());
+        }
+        let name = node.map_or("a tensor", |n| n.name.as_str());
+        let fits = limit / per_sample(largest).max(1);
+        let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+        Err(crate::Error::invalid(format!(
+            "{name}'s output {:?} needs {:.1} MiB at batch {}; the adapter allows {:.1} MiB per storage binding; \
+             the largest batch that fits is {fits}",
+            largest.shape,
+            mib(bytes),
+            self.batch,
+            mib(limit)
+        )))
     }
 }
 
@@ -502,6 +538,19 @@ mod tests {
         };
         check(built.buffers.params, &param_grads, "parameter gradient");
         check(built.value(x).buf, &input_grad, "input gradient");
+    }
+
+    /// A tensor over the adapter's binding limit is refused before anything is allocated, by
+    /// name, size, limit and the largest batch that fits.
+    #[test]
+    fn a_tensor_over_the_binding_limit_is_refused_with_the_batch_that_fits() {
+        let mut g = Graph::new(30);
+        let x = g.input("x", &[10]);
+        g.linear("wide", x, 1000, Bias::No);
+        let err = g.check_fits(100_000).unwrap_err().to_string();
+        assert!(err.contains("wide") && err.contains("[1000]") && err.contains("batch 30"), "{err}");
+        assert!(err.contains("largest batch that fits is 25"), "{err}");
+        assert!(g.check_fits(120_000).is_ok());
     }
 
     /// A layer that keeps an extra buffer: ReLU that saves its output for the backward pass.

@@ -383,6 +383,14 @@ impl Backend {
         }
     }
 
+    /// The most bytes one storage binding may hold (`None` on the CPU: no limit).
+    pub fn max_binding_bytes(&self) -> Option<u64> {
+        match self {
+            Backend::Cpu(_) => None,
+            Backend::Gpu(m) => Some(m.gpu.limits().max_storage_buffer_binding_size as u64),
+        }
+    }
+
     /// Release a buffer's memory. The id stays reserved and holds nothing: an op that names it
     /// is refused when compiled.
     pub fn free(&mut self, id: BufId) {
