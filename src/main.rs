@@ -578,7 +578,7 @@ impl autojoin::train::Progress for Bar {
         }
         let parts: Vec<String> = l.train.iter().map(|(name, v)| format!("{name} {v:.4}")).collect();
         eprintln!(
-            "epoch {:>3}: train {:.4} ({}), validation {:.4}{}, c {:.1}, {:.1} s, {:.0} img/s",
+            "epoch {:>3}: train {:.4} ({}), validation {:.4}{}, c {:.1}, {:.1} s, {:.*} img/s",
             l.epoch,
             l.train_total,
             parts.join(", "),
@@ -586,6 +586,8 @@ impl autojoin::train::Progress for Bar {
             if l.new_best { " (best)" } else { "" },
             l.c,
             l.seconds,
+            // Slow runs (a ResNet-50 on a CPU driver) still show a rate.
+            if l.images_per_second < 10.0 { 2 } else { 0 },
             l.images_per_second
         );
     }

@@ -265,11 +265,15 @@ pub struct StepFigure {
     pub seconds: f64,
     pub img_per_s: f64,
     pub gflops: f64,
+    /// GPU storage the step's session allocated: network, parameters, Adam moments and the
+    /// temporaries its programs hold.
+    pub memory_bytes: u64,
 }
 
 impl StepFigure {
     pub fn to_json(&self) -> serde_json::Value {
-        serde_json::json!({ "img_per_s": self.img_per_s, "gflops": self.gflops, "ms": self.seconds * 1e3 })
+        serde_json::json!({ "img_per_s": self.img_per_s, "gflops": self.gflops, "ms": self.seconds * 1e3,
+            "gpu_memory_mib": self.memory_bytes as f64 / (1u64 << 20) as f64 })
     }
 }
 
@@ -311,7 +315,13 @@ pub fn steps(
     batch: usize,
     reps: usize,
 ) -> Result<Vec<StepFigure>> {
-    let sessions = objectives.iter().map(|&o| warm_session(gpu, model, o, batch)).collect::<Result<Vec<_>>>()?;
+    let mut memory = Vec::new();
+    let mut sessions = Vec::new();
+    for &objective in objectives {
+        let before = gpu.storage_bytes();
+        sessions.push(warm_session(gpu, model, objective, batch)?);
+        memory.push(gpu.storage_bytes() - before);
+    }
     let mut samples = vec![Vec::new(); sessions.len()];
     for _ in 0..reps {
         for (session, times) in sessions.iter().zip(&mut samples) {
@@ -321,9 +331,11 @@ pub fn steps(
     Ok(sessions
         .iter()
         .zip(samples)
-        .map(|(session, times)| {
+        .zip(memory)
+        .map(|((session, times), memory_bytes)| {
             let seconds = median(&times);
-            StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops: session.flops_per_step() / seconds / 1e9 }
+            let gflops = session.flops_per_step() / seconds / 1e9;
+            StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops, memory_bytes }
         })
         .collect())
 }

@@ -108,9 +108,10 @@ pub fn step_report(
         });
         return pretty(&report);
     }
-    put!(out, "{:<10} {:>10} {:>10} {:>10}", "graph", "ms/step", "img/s", "GFLOP/s");
+    put!(out, "{:<10} {:>10} {:>10} {:>10} {:>12}", "graph", "ms/step", "img/s", "GFLOP/s", "GPU MiB");
     for (name, f) in [("standard", standard), ("autojoin", autojoin)] {
-        put!(out, "{name:<10} {:>10.1} {:>10.1} {:>10.2}", f.seconds * 1e3, f.img_per_s, f.gflops);
+        let mib = f.memory_bytes as f64 / (1u64 << 20) as f64;
+        put!(out, "{name:<10} {:>10.1} {:>10.1} {:>10.2} {mib:>12.0}", f.seconds * 1e3, f.img_per_s, f.gflops);
     }
     put!(out, "matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x");
     if profile {

@@ -94,6 +94,9 @@ pub struct Gpu {
     modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<PipelineKey, (Arc<wgpu::ComputePipeline>, wgpu::BindGroupLayout)>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
+    /// Bytes of every storage buffer created so far (buffers are kept for a session's life, so
+    /// the difference across building one is its footprint).
+    storage_bytes: std::sync::atomic::AtomicU64,
 }
 
 impl Gpu {
@@ -141,7 +144,13 @@ impl Gpu {
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
             uncaptured,
+            storage_bytes: std::sync::atomic::AtomicU64::new(0),
         })
+    }
+
+    /// Bytes of storage buffers created so far on this device.
+    pub fn storage_bytes(&self) -> u64 {
+        self.storage_bytes.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     pub fn limits(&self) -> &wgpu::Limits {
@@ -185,6 +194,7 @@ impl Gpu {
     pub fn storage(&self, bytes: u64, label: &str) -> Result<wgpu::Buffer> {
         let size = bytes.max(4).next_multiple_of(4);
         self.check_size(size, label)?;
+        self.storage_bytes.fetch_add(size, std::sync::atomic::Ordering::Relaxed);
         self.scoped(label, || {
             self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(label),
