@@ -9,7 +9,8 @@ use rand::{Rng, SeedableRng};
 
 use crate::harness::{assert_close, describe_seed, gpu, seed};
 
-/// A residual block at odd sizes (input [3, 7, 9], 5 channels, batch 3).
+/// A residual block at odd sizes (input [3, 7, 9], 5 channels, batch 3): conv without bias,
+/// BatchNorm, ReLU, max-pool, a 1x1 conv, BatchNorm, the residual add, global average pooling.
 fn block() -> (Graph, TensorId, TensorId, TensorId) {
     let mut g = Graph::new(3);
     let x = g.input("x", &[3, 7, 9]);
@@ -53,6 +54,40 @@ fn run(backend: &mut Backend, images: &[f32], labels: &[f32]) -> Vec<(String, Ve
         out.push((format!("parameters after {mode:?}"), backend.read_f32(built.buffers.params).unwrap()));
     }
     out
+}
+
+/// The block's parameter and input gradients on the CPU reference against central finite
+/// differences through the batch statistics (training mode); running statistics get none.
+#[test]
+fn resnet_layers_autograd_matches_finite_differences() {
+    let (g, x, label, _) = block();
+    let mut backend = Backend::cpu();
+    let built = g.build(&mut backend, 3).unwrap();
+    let values: Vec<f32> = (0..built.len(x)).map(|i| ((i as f32 + 1.0) * 0.713).sin() * 1.3 + 0.1).collect();
+    backend.write_f32(built.value(x).buf, 0, &values).unwrap();
+    backend.write_f32(built.value(label).buf, 0, &[0.9, -0.4, 0.2]).unwrap();
+    let mut ops = built.forward(Mode::Train, true, false);
+    ops.extend(built.backward(Mode::Train, true));
+    backend.execute(&ops).unwrap();
+    let param_grads = backend.read_f32(built.buffers.grads).unwrap();
+    let input_grad = backend.read_f32(built.grad(x).unwrap().buf).unwrap();
+    for p in built.graph.params.iter().map(|(_, p)| p).filter(|p| !p.trained) {
+        assert!(param_grads[p.offset..p.offset + p.len].iter().all(|&v| v == 0.0), "{} got a gradient", p.name);
+    }
+    let forward = built.forward(Mode::Train, false, false);
+    let loss = |b: &Backend| -> f64 {
+        b.execute(&forward).unwrap();
+        b.read_f32(built.buffers.losses).unwrap().iter().map(|&v| v as f64).sum()
+    };
+    let mut check = |buf, analytic: &[f32], what: &str| {
+        let numeric = autojoin::ops::numeric_gradient(&mut backend, buf, 1e-3, &loss).unwrap();
+        for (i, (&a, n)) in analytic.iter().zip(numeric).enumerate() {
+            let a = a as f64;
+            assert!((n - a).abs() <= 3e-3 + 3e-2 * a.abs(), "{what}[{i}]: analytic {a} numeric {n}");
+        }
+    };
+    check(built.buffers.params, &param_grads, "parameter gradient");
+    check(built.value(x).buf, &input_grad, "input gradient");
 }
 
 /// Tolerance ‖gpu − cpu‖ / ‖cpu‖ ≤ 1e-4 (f32 reductions in a different order).

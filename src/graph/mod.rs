@@ -486,60 +486,6 @@ mod tests {
         check(built.value(x).buf, &input_grad, "input gradient");
     }
 
-    /// ResNet's layer kinds in one residual block (conv without bias, BatchNorm in training
-    /// mode, ReLU, max-pool, a 1x1 conv, the residual add, global average pooling) at odd sizes
-    /// and batch 3: parameter and input gradients against central finite differences through
-    /// the batch statistics. Running statistics get no gradient.
-    #[test]
-    fn resnet_layers_autograd_matches_finite_differences() {
-        let mut g = Graph::new(3);
-        let x = g.input("x", &[3, 7, 9]);
-        let label = g.input("label", &[1]);
-        g.want_grad(x);
-        let h = g.conv2d("conv1", x, 5, [3, 3], 1, [1; 4], Bias::No).unwrap();
-        let h = g.batch_norm2d("bn1", h).unwrap();
-        let h = g.activation(Kind::Relu, h);
-        let pooled = g.max_pool2d("maxpool", h, 3, 2, 1).unwrap();
-        assert_eq!(g.shape(pooled), &[5, 4, 5]);
-        let h = g.conv2d("conv2", pooled, 5, [1, 1], 1, [0; 4], Bias::No).unwrap();
-        let h = g.batch_norm2d("bn2", h).unwrap();
-        let h = g.add("residual", h, pooled).unwrap();
-        let h = g.activation(Kind::Relu, h);
-        let z = g.global_avg_pool("avgpool", h).unwrap();
-        assert_eq!(g.shape(z), &[5]);
-        let angle = g.linear("fc", z, 1, Bias::Yes);
-        g.loss("l1", LossKind::L1, 1.0, angle, label).unwrap();
-
-        let mut backend = Backend::cpu();
-        let built = g.build(&mut backend, 3).unwrap();
-        let x_len = built.len(x);
-        let values: Vec<f32> = (0..x_len).map(|i| ((i as f32 + 1.0) * 0.713).sin() * 1.3 + 0.1).collect();
-        backend.write_f32(built.value(x).buf, 0, &values).unwrap();
-        backend.write_f32(built.value(label).buf, 0, &[0.9, -0.4, 0.2]).unwrap();
-        let mut ops = built.forward(Mode::Train, true, false);
-        ops.extend(built.backward(Mode::Train, true));
-        backend.execute(&ops).unwrap();
-        let param_grads = backend.read_f32(built.buffers.grads).unwrap();
-        let input_grad = backend.read_f32(built.grad(x).unwrap().buf).unwrap();
-        for p in built.graph.params.iter().map(|(_, p)| p).filter(|p| !p.trained) {
-            assert!(param_grads[p.offset..p.offset + p.len].iter().all(|&v| v == 0.0), "{} got a gradient", p.name);
-        }
-        let forward = built.forward(Mode::Train, false, false);
-        let loss = |b: &Backend| -> f64 {
-            b.execute(&forward).unwrap();
-            b.read_f32(built.buffers.losses).unwrap().iter().map(|&v| v as f64).sum()
-        };
-        let mut check = |buf: BufId, analytic: &[f32], what: &str| {
-            let numeric = crate::ops::numeric_gradient(&mut backend, buf, 1e-3, &loss).unwrap();
-            for (i, (&a, n)) in analytic.iter().zip(numeric).enumerate() {
-                let a = a as f64;
-                assert!((n - a).abs() <= 3e-3 + 3e-2 * a.abs(), "{what}[{i}]: analytic {a} numeric {n}");
-            }
-        };
-        check(built.buffers.params, &param_grads, "parameter gradient");
-        check(built.value(x).buf, &input_grad, "input gradient");
-    }
-
     /// A tensor over the adapter's binding limit is refused before anything is allocated, by
     /// name, size, limit and the largest batch that fits.
     #[test]

@@ -112,20 +112,7 @@ impl OpImpl for Corrupt {
                 source[image * words..(image + 1) * words].iter().flat_map(|v| v.to_le_bytes()).take(len).collect();
             let inputs = reference::Inputs { fog: &fog[image * h * w..(image + 1) * h * w], frost: &frost };
             let out = reference::corrupt(&src, h, w, spec, &inputs);
-            if let Some(v) = self.network {
-                let mut d = mem.f32_mut(v.buf);
-                for (i, px) in out.chunks_exact(3).enumerate() {
-                    for c in 0..3 {
-                        d[v.offset + image * len + c * h * w + i] = px[c] as f32 / 255.0;
-                    }
-                }
-            }
-            if let Some(v) = self.bytes {
-                let mut d = mem.u32_mut(v.buf);
-                for (i, &b) in out.iter().enumerate() {
-                    d[v.offset + image * len + i] = b as u32;
-                }
-            }
+            super::perturb::write_image(mem, (self.network, self.bytes), image, h, w, &out);
         }
     }
 

@@ -66,6 +66,33 @@ fn unpack_image(words: &[u32], image: usize, len: usize) -> Vec<u8> {
     words[image * per..(image + 1) * per].iter().flat_map(|w| w.to_le_bytes()).take(len).collect()
 }
 
+/// Write image `image` of a batch (8-bit HWC `data`) to the outputs given: `network` as f32 CHW
+/// in [0, 1], `bytes` one u32 per value (the CPU side of the perturbation passes' outputs).
+pub(super) fn write_image(
+    mem: &CpuMemory,
+    (network, bytes): (Option<View>, Option<View>),
+    image: usize,
+    h: usize,
+    w: usize,
+    data: &[u8],
+) {
+    let len = h * w * 3;
+    if let Some(v) = network {
+        let mut d = mem.f32_mut(v.buf);
+        for (i, px) in data.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                d[v.offset + image * len + c * h * w + i] = px[c] as f32 / 255.0;
+            }
+        }
+    }
+    if let Some(v) = bytes {
+        let mut d = mem.u32_mut(v.buf);
+        for (i, &b) in data.iter().enumerate() {
+            d[v.offset + image * len + i] = b as u32;
+        }
+    }
+}
+
 /// A list of images of a batch a pass runs over, and its grid, as [`CompactImages`] writes them.
 #[derive(Clone, Copy, Debug)]
 pub struct ImageList {
@@ -154,26 +181,8 @@ impl OpImpl for Perturb {
                 unpack_image(&words, image, len)
             };
             let out = reference::perturb(&src, h, w, spec);
-            let planar = |data: &[u8], dst: View| {
-                let mut d = mem.f32_mut(dst.buf);
-                for (i, px) in data.chunks_exact(3).enumerate() {
-                    for c in 0..3 {
-                        d[dst.offset + image * len + c * h * w + i] = px[c] as f32 / 255.0;
-                    }
-                }
-            };
-            if let Some(v) = self.network {
-                planar(&out, v);
-            }
-            if let Some(v) = self.clean {
-                planar(&src, v);
-            }
-            if let Some(v) = self.bytes {
-                let mut d = mem.u32_mut(v.buf);
-                for (i, &b) in out.iter().enumerate() {
-                    d[v.offset + image * len + i] = b as u32;
-                }
-            }
+            write_image(mem, (self.network, self.bytes), image, h, w, &out);
+            write_image(mem, (self.clean, None), image, h, w, &src);
         }
     }
 
