@@ -614,7 +614,7 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         "training {} on {} for {} epochs, batch {}, into {}",
         config.method.name(),
         config.data,
-        config.epochs,
+        config.total_epochs(),
         config.batch_size,
         config.out.display()
     );

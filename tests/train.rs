@@ -37,19 +37,16 @@ fn tiny_data() -> data::Dataset {
     data::load(&Source::Synthetic { count: 60, seed: 0 }, false).unwrap().0
 }
 
-#[test]
-fn resuming_continues_exactly() {
-    let (a, b) = (run_dir("straight"), run_dir("resumed"));
-    train::train(&tiny(method("autojoin"), 2, &a), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet)
-        .unwrap();
-    train::train(&tiny(method("autojoin"), 1, &b), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet)
-        .unwrap();
-    let resumed =
-        train::train(&tiny(method("autojoin"), 2, &b), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet)
-            .unwrap();
-    assert_eq!(resumed.epochs.len(), 1, "only the missing epoch runs");
+/// A run of `config(2)` against `config(1)` resumed as `config(2)`: the same best weights,
+/// parameters, Adam moments, log (timings aside) and every file in `also`.
+fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, also: &[&str]) {
+    let (a, b) = (run_dir(&format!("{name}-straight")), run_dir(&format!("{name}-resumed")));
+    train::train(&config(&a, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    train::train(&config(&b, 1), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    let resumed = train::train(&config(&b, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
+    assert_eq!(resumed.epochs.len(), 1, "{name}: only the missing epoch runs");
     let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
-    assert!(model(&a) == model(&b), "the best weights differ between the straight and the resumed run");
+    assert!(model(&a) == model(&b), "{name}: the best weights differ between the straight and the resumed run");
     // The checkpoint's tensors (its metadata holds the log, whose timings differ).
     let (ca, cb) = (
         std::fs::read(a.join("checkpoint.safetensors")).unwrap(),
@@ -57,25 +54,36 @@ fn resuming_continues_exactly() {
     );
     let (ta, tb) =
         (safetensors::SafeTensors::deserialize(&ca).unwrap(), safetensors::SafeTensors::deserialize(&cb).unwrap());
-    for name in ["parameters", "adam.m", "adam.v"] {
-        assert!(ta.tensor(name).unwrap().data() == tb.tensor(name).unwrap().data(), "{name} differs after resuming");
+    for tensor in ["parameters", "adam.m", "adam.v"] {
+        assert!(ta.tensor(tensor).unwrap().data() == tb.tensor(tensor).unwrap().data(), "{name}: {tensor} differs");
     }
-    // Same losses and curriculum in the log (timings aside).
+    // Same losses and curriculum in the log (the seconds and images/s columns aside).
     let strip = |p: &Path| -> Vec<String> {
-        std::fs::read_to_string(p.join("log.csv"))
-            .unwrap()
-            .lines()
-            .map(|l| {
-                let f: Vec<&str> = l.split(',').collect();
-                [&f[..6], &f[8..]].concat().join(",")
-            })
-            .collect()
+        let text = std::fs::read_to_string(p.join("log.csv")).unwrap();
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let keep: Vec<usize> = (0..header.len()).filter(|&i| !["seconds", "images_per_s"].contains(&header[i])).collect();
+        text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap()).collect::<Vec<_>>().join(",")).collect()
     };
-    assert_eq!(strip(&a), strip(&b));
-    assert_eq!(strip(&a).len(), 3, "header and two epochs");
+    assert_eq!(strip(&a), strip(&b), "{name}");
+    assert_eq!(strip(&a).len(), 3, "{name}: header and two epochs");
+    for file in also {
+        assert_eq!(std::fs::read(a.join(file)).unwrap(), std::fs::read(b.join(file)).unwrap(), "{name}: {file}");
+    }
     for d in [a, b] {
         std::fs::remove_dir_all(d).unwrap();
     }
+}
+
+#[test]
+fn resuming_continues_exactly() {
+    resumes_exactly("autojoin", |out, epochs| tiny(method("autojoin"), epochs, out), &[]);
+}
+
+/// Shen et al. across a round: the levels chosen after round 1 drive round 2 alike.
+#[test]
+fn shen_resumes_exactly_across_rounds() {
+    let config = |out: &Path, rounds| TrainConfig { rounds, round_epochs: 1, ..tiny(method("shen"), 1, out) };
+    resumes_exactly("shen", config, &["levels.csv"]);
 }
 
 #[test]
@@ -140,10 +148,13 @@ fn every_method_overfits_one_batch() {
     const STEPS: usize = 100;
     const FRACTION: f32 = 0.25;
     let data = tiny_data();
-    let batch: Vec<usize> = (0..8).collect();
+    let frames: Vec<usize> = (0..8).collect();
     for &m in METHODS {
         let config = tiny(m, 1, &run_dir("overfit"));
         let recipe = m.recipe();
+        // The first batch of the method's own epoch over frames 0..8 (Shen et al.'s mixes clean
+        // frames and factor copies).
+        let batch = recipe.epoch_order(&config, &frames, 0, "")[..frames.len()].to_vec();
         let adam = autojoin::ops::adam::AdamConfig { lr: config.lr, ..Default::default() };
         let backend = DeviceChoice::Gpu.open().unwrap();
         let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();

@@ -513,7 +513,8 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
 /// Wall time (seconds, images/s) of one epoch of each of `methods` on `data` at `batch`,
 /// each a real training run into a temporary folder (validation and checkpointing included),
 /// and the adapter's name. Each run trains two epochs and reports the second: the first also
-/// pays for the driver compiling every pipeline on first use.
+/// pays for the driver compiling every pipeline on first use. A Shen et al. epoch is one pass
+/// over its 10x set (the clean frames and 9 copies).
 pub fn epochs(
     data: &crate::data::Dataset,
     name: &str,
@@ -531,12 +532,16 @@ pub fn epochs(
             method,
             model,
             epochs: 2,
+            // Shen et al.: one round of three epochs, so that the second is a pass over the
+            // 10x set without the round's choice of levels.
+            rounds: 1,
+            round_epochs: 3,
             batch_size: batch,
             out: dir.join(method.name()),
             ..TrainConfig::default()
         };
         let outcome = train::train(&config, Some(data.clone()), device, train::Start::Replace, &mut Quiet)?;
-        let e = outcome.epochs.last().expect("two epochs ran");
+        let e = &outcome.epochs[1];
         figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -228,7 +228,7 @@ fn plan(config: &TrainConfig) -> Result<Plan> {
             differ.join(", ")
         )));
     }
-    if logged_epochs(&run) >= config.epochs && run.file(run::MODEL).exists() {
+    if logged_epochs(&run) >= config.total_epochs() && run.file(run::MODEL).exists() {
         return Ok(Plan::Finished);
     }
     Ok(Plan::Train(TrainConfig { epochs: config.epochs, out: config.out.clone(), ..saved }, Start::Resume))
@@ -348,8 +348,8 @@ fn run_rows(
     for (k, (name, dir, plan)) in rows_to_do.into_iter().enumerate() {
         if let Some(Plan::Train(train_config, start)) = plan {
             let what = match start {
-                Start::Resume => format!("resuming to {} epochs", train_config.epochs),
-                _ => format!("training {} epochs", train_config.epochs),
+                Start::Resume => format!("resuming to {} epochs", train_config.total_epochs()),
+                _ => format!("training {} epochs", train_config.total_epochs()),
             };
             progress.stage(k, n, &name, &what);
             train::train(&train_config, None, device, start, progress)?;

@@ -203,6 +203,16 @@ impl Session {
         Ok(self.built.loss_names().iter().cloned().zip(values).collect())
     }
 
+    /// A fresh Adam: moments zeroed and the step count restarted (the parameters stay).
+    pub fn reset_optimizer(&mut self) -> Result<()> {
+        let n = self.built.graph.params.total();
+        for buf in [self.built.buffers.m, self.built.buffers.v] {
+            self.backend.write_f32(buf, 0, &vec![0.0; n])?;
+        }
+        self.step = 0;
+        Ok(())
+    }
+
     pub fn reset_losses(&mut self) -> Result<()> {
         let n = self.backend.len(self.built.buffers.losses);
         self.backend.write_f32(self.built.buffers.losses, 0, &vec![0.0; n])

@@ -89,6 +89,25 @@ pub struct TrainConfig {
     #[arg(long, default_value = "on", value_parser = clap::builder::BoolishValueParser::new(), action = clap::ArgAction::Set)]
     #[serde(default = "on")]
     pub augmix_jsd: bool,
+    /// Shen et al. only: rounds of training, each ending in a choice of every factor's hardest
+    /// level (the run trains rounds x round-epochs epochs).
+    #[arg(long, default_value_t = SHEN_ROUNDS)]
+    #[serde(default = "shen_rounds")]
+    pub rounds: usize,
+    /// Shen et al. only: epochs per round (each a pass over the clean set and its 9 copies).
+    #[arg(long, default_value_t = SHEN_ROUND_EPOCHS)]
+    #[serde(default = "shen_round_epochs")]
+    pub round_epochs: usize,
+}
+
+/// Shen et al.'s defaults: 50 rounds (the code's value) of 20 epochs.
+pub const SHEN_ROUNDS: usize = 50;
+pub const SHEN_ROUND_EPOCHS: usize = 20;
+fn shen_rounds() -> usize {
+    SHEN_ROUNDS
+}
+fn shen_round_epochs() -> usize {
+    SHEN_ROUND_EPOCHS
 }
 
 /// A named set of training settings (`--preset`).
@@ -162,10 +181,15 @@ impl Default for TrainConfig {
 /// Settings only some methods take, by flag, and whether a run changes it from its default; a
 /// recipe names the ones it takes in [`Recipe::settings`].
 const METHOD_SETTINGS: &[(&str, fn(&TrainConfig) -> bool)] =
-    &[("--lambda3", |c| c.lambda3 != 0.0), ("--augmix-jsd", |c| !c.augmix_jsd)];
+    &[
+        ("--lambda3", |c| c.lambda3 != 0.0),
+        ("--augmix-jsd", |c| !c.augmix_jsd),
+        ("--rounds", |c| c.rounds != SHEN_ROUNDS),
+        ("--round-epochs", |c| c.round_epochs != SHEN_ROUND_EPOCHS),
+    ];
 
 /// Settings `--resume` may change (every other one is the run's own).
-pub const RESUMABLE_SETTINGS: [&str; 2] = ["epochs", "out"];
+pub const RESUMABLE_SETTINGS: [&str; 3] = ["epochs", "rounds", "out"];
 
 /// A setting as a user would type it (f32 settings without f64 noise).
 fn setting_text(v: &serde_json::Value) -> String {
@@ -221,7 +245,12 @@ impl TrainConfig {
                 conflicts.join(", ")
             )));
         }
-        Ok(TrainConfig { epochs: requested.epochs, out: requested.out.clone(), ..saved })
+        Ok(TrainConfig { epochs: requested.epochs, rounds: requested.rounds, out: requested.out.clone(), ..saved })
+    }
+
+    /// Epochs the run trains in all (`--epochs`; Shen et al.: rounds x round epochs).
+    pub fn total_epochs(&self) -> usize {
+        self.method.recipe().epochs(self)
     }
 
     fn schedule(&self) -> Result<Schedule> {
@@ -247,7 +276,7 @@ impl TrainConfig {
     /// Every setting checked before any work starts (the CLI and an embedding program get the
     /// same errors): ranges, the data source (readable, and within memory), the output folder.
     pub fn validate(&self) -> Result<()> {
-        if self.epochs == 0 || self.batch_size == 0 {
+        if self.total_epochs() == 0 || self.batch_size == 0 {
             return Err(Error::invalid("--epochs and --batch-size must be positive"));
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
@@ -355,6 +384,8 @@ struct LoopState {
     c: f32,
     best: f32,
     log: String,
+    /// The method's own state between epochs (see [`Recipe::epoch_end`]).
+    recipe: String,
 }
 
 /// The curriculum: after an epoch, a new best validation loss raises c by 0.1 (capped at 1).
@@ -392,6 +423,7 @@ impl LoopState {
             ("c".to_string(), self.c.to_bits().to_string()),
             ("best".to_string(), self.best.to_bits().to_string()),
             ("log".to_string(), self.log.clone()),
+            ("recipe".to_string(), self.recipe.clone()),
         ])
     }
 
@@ -409,6 +441,8 @@ impl LoopState {
             c: f32::from_bits(num("c")? as u32),
             best: f32::from_bits(num("best")? as u32),
             log: meta.get("log").ok_or_else(|| bad("log"))?.clone(),
+            // Checkpoints from before method state hold none.
+            recipe: meta.get("recipe").cloned().unwrap_or_default(),
         })
     }
 }
@@ -515,7 +549,6 @@ fn run_training(
     }
     let recipe = config.method.recipe();
     let b = config.batch_size;
-    let steps = splits.train.len() / b;
     let adapter = backend.name();
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
     let mut session = Session::new(backend, recipe.network(config, b)?, config.seed, adam)?;
@@ -523,7 +556,14 @@ fn run_training(
     recipe.compile(config, &mut session, &input)?;
     recipe.compile_validation(&mut session, &input)?;
 
-    let mut state = LoopState { epochs_done: 0, adam_step: 0, c: 0.0, best: f32::INFINITY, log: String::new() };
+    let mut state = LoopState {
+        epochs_done: 0,
+        adam_step: 0,
+        c: 0.0,
+        best: f32::INFINITY,
+        log: String::new(),
+        recipe: String::new(),
+    };
     if start == Start::Resume {
         state = LoopState::from_metadata(&run.load_checkpoint(&mut session)?, run)?;
         session.step = state.adam_step;
@@ -538,14 +578,15 @@ fn run_training(
     let mut schedule = config.schedule()?;
     let validation = padded_batches(&splits.validation, b);
     let mut logs = Vec::new();
-    for epoch in state.epochs_done..config.epochs {
+    for epoch in state.epochs_done..config.total_epochs() {
         let stopped = |what: String, state: &LoopState| {
             Error::invalid(format!("training stopped in epoch {epoch}: {what}. {}", kept_on_disk(run, state)))
         };
         let start = Instant::now();
+        let order = recipe.epoch_order(config, &splits.train, epoch, &state.recipe);
+        let steps = order.len() / b;
         progress.epoch_start(epoch, steps);
         schedule.hi = config.intensity_max.unwrap_or(state.c).max(schedule.lo);
-        let order = shuffled(&splits.train, config.seed, epoch);
         session.reset_losses()?;
         let mut checked = 0;
         for step in 0..steps {
@@ -572,6 +613,8 @@ fn run_training(
         }
         let train_losses = mean_losses(&session, steps)?;
         let train_total = total(&train_losses);
+        let end = methods::EpochEnd { config, run, session: &mut session, input: &input, train: &splits.train, epoch };
+        recipe.epoch_end(end, &mut state.recipe).map_err(|e| stopped(e.to_string(), &state))?;
         // Validation: the losses on clean validation frames.
         session.reset_losses()?;
         for (indices, _) in &validation {
@@ -633,7 +676,7 @@ fn kept_on_disk(run: &RunDir, state: &LoopState) -> String {
 }
 
 /// The training indices in epoch `epoch`'s order (deterministic from the seed).
-fn shuffled(indices: &[usize], seed: u64, epoch: usize) -> Vec<usize> {
+pub(crate) fn shuffled(indices: &[usize], seed: u64, epoch: usize) -> Vec<usize> {
     use rand::SeedableRng;
     use rand::seq::SliceRandom;
     let mut order = indices.to_vec();

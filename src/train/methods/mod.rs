@@ -47,6 +47,24 @@ pub trait Recipe: Sync {
         session.compile(EVALUATE, &ops)
     }
 
+    /// Epochs a run of `config` trains.
+    fn epochs(&self, config: &TrainConfig) -> usize {
+        config.epochs
+    }
+
+    /// What epoch `epoch`'s steps take, in order, `batch` at a time: data-set indices (the
+    /// training frames shuffled), or codes the method's own `step` reads. `state` is the
+    /// method's state (see [`Recipe::epoch_end`]).
+    fn epoch_order(&self, config: &TrainConfig, train: &[usize], epoch: usize, _state: &str) -> Vec<usize> {
+        super::shuffled(train, config.seed, epoch)
+    }
+
+    /// After an epoch's steps, before its validation: the method's own bookkeeping, over a
+    /// state the checkpoint keeps (empty at the start of a run).
+    fn epoch_end(&self, _: EpochEnd<'_>, _state: &mut String) -> Result<()> {
+        Ok(())
+    }
+
     /// One training step on the data-set indices `batch`, with the step's schedule words.
     fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], schedule: &[u32]) -> Result<()> {
         input.set_batch(session, batch)?;
@@ -55,6 +73,17 @@ pub trait Recipe: Sync {
         }
         session.train_step()
     }
+}
+
+/// What [`Recipe::epoch_end`] may use.
+pub struct EpochEnd<'a> {
+    pub config: &'a TrainConfig,
+    pub run: &'a crate::run::RunDir,
+    pub session: &'a mut Session,
+    pub input: &'a InputStage,
+    /// The training frames.
+    pub train: &'a [usize],
+    pub epoch: usize,
 }
 
 /// A registered training method.
@@ -79,6 +108,7 @@ methods! {
     maxup::MaxUp,
     augmix::AugMix,
     augmax::AugMax,
+    shen::Shen,
 }
 
 /// A recipe's session on `backend` over `frames` synthetic frames, compiled for batch `batch`
