@@ -527,19 +527,20 @@ pub fn epochs(
     let dir = std::env::temp_dir().join(format!("autojoin-bench-epoch-{}", std::process::id()));
     let mut figures = Vec::new();
     for &method in methods {
-        let config = TrainConfig {
+        let mut config = TrainConfig {
             data: name.into(),
             method,
             model,
             epochs: 2,
-            // Shen et al.: one round of three epochs, so that the second is a pass over the
-            // 10x set without the round's choice of levels.
-            rounds: 1,
-            round_epochs: 3,
             batch_size: batch,
             out: dir.join(method.name()),
             ..TrainConfig::default()
         };
+        if method.recipe().settings().contains(&"--round-epochs") {
+            // Shen et al.: one round of three epochs, so that the second is a pass over the
+            // 10x set without the round's choice of levels.
+            (config.rounds, config.round_epochs) = (1, 3);
+        }
         let outcome = train::train(&config, Some(data.clone()), device, train::Start::Replace, &mut Quiet)?;
         let e = &outcome.epochs[1];
         figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
