@@ -152,9 +152,10 @@ fn every_method_overfits_one_batch() {
     for &m in METHODS {
         let config = tiny(m, 1, &run_dir("overfit"));
         let recipe = m.recipe();
-        // The first batch of the method's own epoch over frames 0..8 (Shen et al.'s mixes clean
-        // frames and factor copies).
-        let batch = recipe.epoch_order(&config, &frames, 0, "")[..frames.len()].to_vec();
+        // The first batch of the method's own epoch over frames 0..8, in order (the frames
+        // themselves for most; Shen et al.'s mixes clean frames and factor copies).
+        let mut batch = recipe.epoch_order(&config, &frames, 0, "")[..frames.len()].to_vec();
+        batch.sort();
         let adam = autojoin::ops::adam::AdamConfig { lr: config.lr, ..Default::default() };
         let backend = DeviceChoice::Gpu.open().unwrap();
         let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();
