@@ -132,10 +132,10 @@ fn code_plane(plane: &[i32], h: usize, w: usize, table: &[u32; 64], basis: &[f32
                 plane[y * w + x] as f32
             });
             let coded = code_block(&block, table, basis);
-            for i in 0..64 {
+            for (i, &v) in coded.iter().enumerate() {
                 let (y, x) = (by * 8 + i / 8, bx * 8 + i % 8);
                 if y < h && x < w {
-                    out[y * w + x] = coded[i] as i32;
+                    out[y * w + x] = v as i32;
                 }
             }
         }
@@ -219,9 +219,9 @@ fn pixelate(
         }
     }
     let mut out = Vec::with_capacity(h * w * 3);
-    for y in 0..h {
-        for x in 0..w {
-            let (r, q) = (rows[y] as usize, cols[x] as usize);
+    for &r in rows {
+        for &q in cols {
+            let (r, q) = (r as usize, q as usize);
             for c in 0..3 {
                 out.push(box_sample(row_taps[r], |i| narrow[(i * sw + q) * 3 + c]) as u8);
             }
