@@ -3,9 +3,9 @@
 use autojoin::frame::LEN as IMAGE_LEN;
 use autojoin::nn::resnet::ResNetShape;
 use autojoin::nn::{self, Backbone, Objective, Session};
-use autojoin::ops::loss::LossKind;
 use autojoin::ops::Backend;
 use autojoin::ops::adam::AdamConfig;
+use autojoin::ops::loss::LossKind;
 use rand::{Rng, SeedableRng};
 
 use crate::harness::{assert_close, describe_seed, gpu, seed};
@@ -28,7 +28,8 @@ const JOINT: Objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3
 fn three_steps_agree(backbone: Backbone, objective: Objective, losses: &[&str], tolerances: (f64, f64), test: u64) {
     let s = seed(test);
     let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
-    let make = |backend| Session::new(backend, backbone.net(2, objective, LossKind::L1, false).unwrap(), 11, adam).unwrap();
+    let make =
+        |backend| Session::new(backend, backbone.net(2, objective, LossKind::L1, false).unwrap(), 11, adam).unwrap();
     let mut cpu = make(Backend::cpu());
     let mut gpu_session = make(Backend::gpu(gpu()).unwrap());
     let initial = cpu.parameters().unwrap();

@@ -43,7 +43,8 @@ fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, als
     let (a, b) = (run_dir(&format!("{name}-straight")), run_dir(&format!("{name}-resumed")));
     train::train(&config(&a, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
     train::train(&config(&b, 1), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
-    let resumed = train::train(&config(&b, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
+    let resumed =
+        train::train(&config(&b, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
     assert_eq!(resumed.epochs.len(), 1, "{name}: only the missing epoch runs");
     let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
     assert!(model(&a) == model(&b), "{name}: the best weights differ between the straight and the resumed run");
@@ -61,7 +62,8 @@ fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, als
     let strip = |p: &Path| -> Vec<String> {
         let text = std::fs::read_to_string(p.join("log.csv")).unwrap();
         let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-        let keep: Vec<usize> = (0..header.len()).filter(|&i| !["seconds", "images_per_s"].contains(&header[i])).collect();
+        let keep: Vec<usize> =
+            (0..header.len()).filter(|&i| !["seconds", "images_per_s"].contains(&header[i])).collect();
         text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap()).collect::<Vec<_>>().join(",")).collect()
     };
     assert_eq!(strip(&a), strip(&b), "{name}");

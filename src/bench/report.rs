@@ -88,7 +88,12 @@ pub fn step_report(
     }
     let gpu = std::sync::Arc::new(crate::gpu::Gpu::new()?);
     if !json {
-        eprintln!("timing one {} training step at batch {batch} on {} ({} reps each)", model.name(), gpu.summary.name, reps);
+        eprintln!(
+            "timing one {} training step at batch {batch} on {} ({} reps each)",
+            model.name(),
+            gpu.summary.name,
+            reps
+        );
     }
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let figures = steps(&gpu, model, &[Objective::Regression, joint], batch, reps)?;

@@ -47,7 +47,14 @@ pub fn encoder(g: &mut Graph, x: TensorId, shape: ResNetShape) -> Result<TensorI
 
 /// 1x1 conv, BN, ReLU, 3x3 conv (the block's stride), BN, ReLU, 1x1 conv to 4 planes, BN, plus
 /// the block's input (through a 1x1 conv + BN where the shape changes), ReLU.
-fn bottleneck(g: &mut Graph, name: &str, x: TensorId, inplanes: usize, planes: usize, stride: usize) -> Result<TensorId> {
+fn bottleneck(
+    g: &mut Graph,
+    name: &str,
+    x: TensorId,
+    inplanes: usize,
+    planes: usize,
+    stride: usize,
+) -> Result<TensorId> {
     let h = g.conv2d(&format!("{name}.conv1"), x, planes, [1, 1], 1, [0; 4], Bias::No)?;
     let h = g.batch_norm2d(&format!("{name}.bn1"), h)?;
     let h = g.activation(Kind::Relu, h);
@@ -98,7 +105,13 @@ mod tests {
         let encoder: usize = params.iter().map(|(_, p)| p).filter(trained).map(|p| p.len).sum();
         assert_eq!(encoder, 23_508_032);
         assert_eq!(params.trained_total(), 23_508_032 + 2049);
-        for name in ["conv1.weight", "bn1.running_var", "bn1.num_batches_tracked", "layer1.0.downsample.0.weight", "layer4.2.bn3.bias"] {
+        for name in [
+            "conv1.weight",
+            "bn1.running_var",
+            "bn1.num_batches_tracked",
+            "layer1.0.downsample.0.weight",
+            "layer4.2.bn3.bias",
+        ] {
             assert!(params.by_name(name).is_some(), "{name}");
         }
         assert_eq!(params.by_name("bn1.num_batches_tracked").unwrap().shape, Vec::<usize>::new());

@@ -19,8 +19,12 @@ const BINDINGS: &[Access] = &[
 
 macro_rules! bn_kernel {
     ($name:ident, $entry:literal) => {
-        pub static $name: Kernel =
-            Kernel { name: "batchnorm", sources: &[shaders::INDEX, shaders::BATCHNORM], entry: $entry, bindings: BINDINGS };
+        pub static $name: Kernel = Kernel {
+            name: "batchnorm",
+            sources: &[shaders::INDEX, shaders::BATCHNORM],
+            entry: $entry,
+            bindings: BINDINGS,
+        };
     };
 }
 bn_kernel!(STATS, "bn_stats");

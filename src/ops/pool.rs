@@ -59,11 +59,27 @@ impl PoolGeom {
 #[derive(Clone, Copy, Debug)]
 pub enum PoolPass {
     /// Max pooling: y and the argmax (u32 per output, an index within the plane).
-    MaxForward { x: View, y: View, argmax: View },
+    MaxForward {
+        x: View,
+        y: View,
+        argmax: View,
+    },
     /// dx (written or added) from dy through the saved argmax.
-    MaxBackward { dy: View, argmax: View, dx: View, accumulate: bool },
-    AvgForward { x: View, y: View },
-    AvgBackward { dy: View, dx: View, accumulate: bool },
+    MaxBackward {
+        dy: View,
+        argmax: View,
+        dx: View,
+        accumulate: bool,
+    },
+    AvgForward {
+        x: View,
+        y: View,
+    },
+    AvgBackward {
+        dy: View,
+        dx: View,
+        accumulate: bool,
+    },
 }
 
 #[derive(Clone, Debug)]
@@ -124,7 +140,10 @@ impl OpImpl for PoolOp {
                     let mut best: Option<(f32, usize)> = None;
                     for ky in 0..g.k {
                         for kx in 0..g.k {
-                            let (yy, xx) = ((oy * g.stride + ky) as isize - g.pad as isize, (ox * g.stride + kx) as isize - g.pad as isize);
+                            let (yy, xx) = (
+                                (oy * g.stride + ky) as isize - g.pad as isize,
+                                (ox * g.stride + kx) as isize - g.pad as isize,
+                            );
                             if yy < 0 || xx < 0 || yy >= g.h as isize || xx >= g.w as isize {
                                 continue;
                             }
@@ -169,7 +188,9 @@ impl OpImpl for PoolOp {
         let (oh, ow) = g.out();
         let (kernel, x, argmax, out, accumulate, n) = match self.pass {
             PoolPass::MaxForward { x, y, argmax } => (&MAX_FORWARD, x, Some(argmax), y, false, g.out_len()),
-            PoolPass::MaxBackward { dy, argmax, dx, accumulate } => (&MAX_BACKWARD, dy, Some(argmax), dx, accumulate, g.in_len()),
+            PoolPass::MaxBackward { dy, argmax, dx, accumulate } => {
+                (&MAX_BACKWARD, dy, Some(argmax), dx, accumulate, g.in_len())
+            }
             PoolPass::AvgForward { x, y } => (&AVG_FORWARD, x, None, y, false, g.planes),
             PoolPass::AvgBackward { dy, dx, accumulate } => (&AVG_BACKWARD, dy, None, dx, accumulate, g.in_len()),
         };
@@ -191,7 +212,8 @@ impl OpImpl for PoolOp {
             _pad: 0,
         };
         let uniform = mem.gpu.uniform(&p, "pool params");
-        let buffers = [&uniform, mem.buffer(x.buf), argmax.map_or(mem.dummy(), |a| mem.buffer(a.buf)), mem.buffer(out.buf)];
+        let buffers =
+            [&uniform, mem.buffer(x.buf), argmax.map_or(mem.dummy(), |a| mem.buffer(a.buf)), mem.buffer(out.buf)];
         Ok(vec![mem.gpu.dispatch(kernel, &[], &buffers, linear_groups(n)?)?])
     }
 }

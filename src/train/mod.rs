@@ -180,13 +180,12 @@ impl Default for TrainConfig {
 
 /// Settings only some methods take, by flag, and whether a run changes it from its default; a
 /// recipe names the ones it takes in [`Recipe::settings`].
-const METHOD_SETTINGS: &[(&str, fn(&TrainConfig) -> bool)] =
-    &[
-        ("--lambda3", |c| c.lambda3 != 0.0),
-        ("--augmix-jsd", |c| !c.augmix_jsd),
-        ("--rounds", |c| c.rounds != SHEN_ROUNDS),
-        ("--round-epochs", |c| c.round_epochs != SHEN_ROUND_EPOCHS),
-    ];
+const METHOD_SETTINGS: &[(&str, fn(&TrainConfig) -> bool)] = &[
+    ("--lambda3", |c| c.lambda3 != 0.0),
+    ("--augmix-jsd", |c| !c.augmix_jsd),
+    ("--rounds", |c| c.rounds != SHEN_ROUNDS),
+    ("--round-epochs", |c| c.round_epochs != SHEN_ROUND_EPOCHS),
+];
 
 /// Settings `--resume` may change (every other one is the run's own).
 pub const RESUMABLE_SETTINGS: [&str; 3] = ["epochs", "rounds", "out"];

@@ -21,14 +21,22 @@ struct Pool {
 impl Pool {
     fn geom(&self, batch: usize) -> PoolGeom {
         let planes = batch * self.c;
-        if self.k == 0 { PoolGeom::global(planes, self.h, self.w) } else { PoolGeom::max(planes, self.h, self.w, self.k, self.stride, self.pad) }
+        if self.k == 0 {
+            PoolGeom::global(planes, self.h, self.w)
+        } else {
+            PoolGeom::max(planes, self.h, self.w, self.k, self.stride, self.pad)
+        }
     }
 }
 
 impl Layer for Pool {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
         let (x, y) = (cx.input(0), cx.output());
-        let pass = if self.k == 0 { PoolPass::AvgForward { x, y } } else { PoolPass::MaxForward { x, y, argmax: cx.extra(0) } };
+        let pass = if self.k == 0 {
+            PoolPass::AvgForward { x, y }
+        } else {
+            PoolPass::MaxForward { x, y, argmax: cx.extra(0) }
+        };
         vec![PoolOp::op(self.geom(cx.batch()), pass)]
     }
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
@@ -65,7 +73,9 @@ impl Graph {
     pub fn max_pool2d(&mut self, name: &str, x: TensorId, k: usize, stride: usize, pad: usize) -> Result<TensorId> {
         let [c, h, w] = self.image_shape(name, x)?;
         if k == 0 || stride == 0 || 2 * pad > k || h + 2 * pad < k || w + 2 * pad < k {
-            return Err(Error::invalid(format!("{name}: a {k}x{k} max-pool, stride {stride}, padding {pad} of {h}x{w}")));
+            return Err(Error::invalid(format!(
+                "{name}: a {k}x{k} max-pool, stride {stride}, padding {pad} of {h}x{w}"
+            )));
         }
         let layer = Pool { batch: self.batch, c, h, w, k, stride, pad };
         let (oh, ow) = layer.geom(1).out();
