@@ -110,7 +110,7 @@ fn loss_defaults_per_method_and_older_configs_still_read() {
     let with = |name: &str, loss| TrainConfig { method: Method::parse(name).unwrap(), loss, ..TrainConfig::default() };
     assert_eq!(with("autojoin", None).loss_kind(), LossKind::L1);
     assert_eq!(with("standard", None).loss_kind(), LossKind::L1);
-    for name in ["augmix", "maxup", "augmax"] {
+    for name in ["augmix", "maxup", "augmax", "shen"] {
         assert_eq!(with(name, None).loss_kind(), LossKind::Mse, "{name}");
         assert_eq!(with(name, Some(RegressionLoss::L1)).loss_kind(), LossKind::L1, "{name}");
     }
@@ -120,12 +120,22 @@ fn loss_defaults_per_method_and_older_configs_still_read() {
     fields.remove("augmix_jsd");
     fields.remove("lambda3");
     fields.remove("split");
+    for newer in ["model", "rounds", "round_epochs"] {
+        fields.remove(newer);
+    }
     let read: TrainConfig = serde_json::from_value(old).unwrap();
     let random = autojoin::data::SplitMode::Random;
     assert_eq!(read, TrainConfig { split: random, ..TrainConfig::default() }, "older runs were split at random");
     let off = TrainConfig { augmix_jsd: false, ..with("standard", None) };
     let err = off.validate().unwrap_err().to_string();
     assert!(err.contains("--augmix-jsd") && err.contains("standard"), "{err}");
+    // Shen et al.'s rounds: its own flags, positive; a run trains rounds x round epochs.
+    let rounds = TrainConfig { rounds: 3, ..with("autojoin", None) };
+    assert!(rounds.validate().unwrap_err().to_string().contains("--rounds applies to --method shen"));
+    let none = TrainConfig { rounds: 0, ..with("shen", None) };
+    assert!(none.validate().unwrap_err().to_string().contains("--rounds and --round-epochs must be positive"));
+    assert_eq!(TrainConfig { rounds: 3, round_epochs: 2, ..with("shen", None) }.total_epochs(), 6);
+    assert_eq!(with("autojoin", None).total_epochs(), TrainConfig::default().epochs);
 }
 
 /// `--preset paper` sets the paper's long-run settings except those given explicitly.

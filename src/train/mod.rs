@@ -275,8 +275,11 @@ impl TrainConfig {
     /// Every setting checked before any work starts (the CLI and an embedding program get the
     /// same errors): ranges, the data source (readable, and within memory), the output folder.
     pub fn validate(&self) -> Result<()> {
-        if self.total_epochs() == 0 || self.batch_size == 0 {
+        if self.epochs == 0 || self.batch_size == 0 {
             return Err(Error::invalid("--epochs and --batch-size must be positive"));
+        }
+        if self.rounds == 0 || self.round_epochs == 0 {
+            return Err(Error::invalid("--rounds and --round-epochs must be positive"));
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return Err(Error::invalid(format!("--lr {} must be a positive, finite number", self.lr)));
