@@ -4,6 +4,7 @@ mod harness;
 mod loss;
 
 mod activation;
+mod advbn;
 mod attack;
 mod augmix;
 mod conv;

@@ -41,7 +41,7 @@ fn tiny_data() -> data::Dataset {
 /// parameters, Adam moments, log (timings aside) and every file in `also`.
 fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, also: &[&str]) {
     let (a, b) = (run_dir(&format!("{name}-straight")), run_dir(&format!("{name}-resumed")));
-    train::train(&config(&a, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    let straight = train::train(&config(&a, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
     train::train(&config(&b, 1), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
     let resumed =
         train::train(&config(&b, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
@@ -67,7 +67,7 @@ fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, als
         text.lines().map(|l| keep.iter().map(|&i| l.split(',').nth(i).unwrap()).collect::<Vec<_>>().join(",")).collect()
     };
     assert_eq!(strip(&a), strip(&b), "{name}");
-    assert_eq!(strip(&a).len(), 3, "{name}: header and two epochs");
+    assert_eq!(strip(&a).len(), 1 + straight.epochs.len(), "{name}: header and every epoch");
     for file in also {
         assert_eq!(std::fs::read(a.join(file)).unwrap(), std::fs::read(b.join(file)).unwrap(), "{name}: {file}");
     }
@@ -79,6 +79,14 @@ fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, als
 #[test]
 fn resuming_continues_exactly() {
     resumes_exactly("autojoin", |out, epochs| tiny(method("autojoin"), epochs, out), &[]);
+}
+
+/// AdvBN within phase 2 (its step program compiled afresh, Adam's moments from the checkpoint).
+#[test]
+fn advbn_resumes_exactly() {
+    let config =
+        |out: &Path, epochs| TrainConfig { advbn_pretrain: 1, advbn_epochs: epochs, ..tiny(method("advbn"), 1, out) };
+    resumes_exactly("advbn", config, &[]);
 }
 
 /// Shen et al. across a round: the levels chosen after round 1 drive round 2 alike.
@@ -152,11 +160,13 @@ fn every_method_overfits_one_batch() {
     let data = tiny_data();
     let frames: Vec<usize> = (0..8).collect();
     for &m in METHODS {
-        let config = tiny(m, 1, &run_dir("overfit"));
+        let mut config = tiny(m, 1, &run_dir("overfit"));
         let recipe = m.recipe();
-        // The first batch of the method's own epoch over frames 0..8, in order (the frames
-        // themselves for most; Shen et al.'s mixes clean frames and factor copies).
-        let mut batch = recipe.epoch_order(&config, &frames, 0, "")[..frames.len()].to_vec();
+        // The first batch over frames 0..8, in order, of the epoch the method's benchmark times
+        // (the frames themselves for most; Shen et al.'s mixes clean frames and factor copies;
+        // AdvBN's is a phase-2 step).
+        let epoch = recipe.benchmark(&mut config);
+        let mut batch = recipe.epoch_order(&config, &frames, epoch, "")[..frames.len()].to_vec();
         batch.sort();
         let adam = autojoin::ops::adam::AdamConfig { lr: config.lr, ..Default::default() };
         let backend = DeviceChoice::Gpu.open().unwrap();

@@ -512,9 +512,10 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
 
 /// Wall time (seconds, images/s) of one epoch of each of `methods` on `data` at `batch`,
 /// each a real training run into a temporary folder (validation and checkpointing included),
-/// and the adapter's name. Each run trains two epochs and reports the second: the first also
-/// pays for the driver compiling every pipeline on first use. A Shen et al. epoch is one pass
-/// over its 10x set (the clean frames and 9 copies).
+/// and the adapter's name. Each run trains the few epochs its recipe's
+/// [`crate::train::Recipe::benchmark`] asks for and reports the one it names (not the first,
+/// which also pays for the driver compiling every pipeline on first use). A Shen et al. epoch
+/// is one pass over its 10x set (the clean frames and 9 copies); an AdvBN epoch one of phase 2.
 pub fn epochs(
     data: &crate::data::Dataset,
     name: &str,
@@ -531,18 +532,13 @@ pub fn epochs(
             data: name.into(),
             method,
             model,
-            epochs: 2,
             batch_size: batch,
             out: dir.join(method.name()),
             ..TrainConfig::default()
         };
-        if method.recipe().settings().contains(&"--round-epochs") {
-            // Shen et al.: one round of three epochs, so that the second is a pass over the
-            // 10x set without the round's choice of levels.
-            (config.rounds, config.round_epochs) = (1, 3);
-        }
+        let timed = method.recipe().benchmark(&mut config);
         let outcome = train::train(&config, Some(data.clone()), device, train::Start::Replace, &mut Quiet)?;
-        let e = &outcome.epochs[1];
+        let e = &outcome.epochs[timed];
         figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
     }
     let _ = std::fs::remove_dir_all(&dir);

@@ -231,8 +231,9 @@ pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Sess
 
 /// The network of a run's model (encoder and head) at `batch`, untrained.
 pub fn regression_net(run: &Path, batch: usize) -> Result<nn::Net> {
-    let model = RunDir::new(run).settings()?.model;
-    model.net(batch, Objective::Regression, crate::ops::loss::LossKind::L1, false)
+    let settings = RunDir::new(run).settings()?;
+    let backbone = crate::train::Method::parse(&settings.method)?.recipe().backbone(settings.model);
+    backbone.net(batch, Objective::Regression, crate::ops::loss::LossKind::L1, false)
 }
 
 /// What to evaluate a run on.

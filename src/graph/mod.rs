@@ -270,6 +270,23 @@ impl Graph {
     }
 }
 
+/// A part of a network: the nodes its `to` tensors need, looking no further up than its `from`
+/// tensors, which it takes as given (a head trained on the features of a frozen encoder).
+#[derive(Clone, Debug, Default)]
+pub struct Part {
+    pub from: Vec<TensorId>,
+    pub to: Vec<TensorId>,
+}
+
+/// Where a [`Built::forward_part`] puts its losses: written to their slots, added to them, or
+/// to the scratch slots (a pass whose losses do not count).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LossSlots {
+    Write,
+    Add,
+    Scratch,
+}
+
 /// The buffers two builds of one network share (see [`Graph::build_sharing`]).
 struct SharedParams {
     params: BufId,
@@ -346,20 +363,41 @@ impl Built {
     /// `accumulate_losses`) and, with `grads`, seed their prediction's gradient for
     /// [`Built::backward`].
     pub fn forward(&self, mode: Mode, grads: bool, accumulate_losses: bool) -> Vec<Op> {
-        self.forward_into(mode, grads, accumulate_losses, self.buffers.losses)
+        self.forward_into(None, mode, grads, accumulate_losses, self.buffers.losses)
     }
 
     /// A forward pass without gradients whose loss values go to the scratch slots: it does not
     /// count in the losses a step reports (MaxUp scoring its copies). Per-sample losses are
     /// written as usual.
     pub fn forward_scratch(&self, mode: Mode) -> Vec<Op> {
-        self.forward_into(mode, false, false, self.buffers.scratch_losses)
+        self.forward_into(None, mode, false, false, self.buffers.scratch_losses)
     }
 
-    fn forward_into(&self, mode: Mode, grads: bool, accumulate_losses: bool, slots: BufId) -> Vec<Op> {
+    /// The forward pass of `part` only, its losses written as `slots` says.
+    pub fn forward_part(&self, part: &Part, mode: Mode, grads: bool, slots: LossSlots) -> Vec<Op> {
+        let nodes = self.part_nodes(part);
+        let (accumulate, buf) = match slots {
+            LossSlots::Write => (false, self.buffers.losses),
+            LossSlots::Add => (true, self.buffers.losses),
+            LossSlots::Scratch => (false, self.buffers.scratch_losses),
+        };
+        self.forward_into(Some(&nodes), mode, grads, accumulate, buf)
+    }
+
+    fn forward_into(
+        &self,
+        nodes: Option<&[bool]>,
+        mode: Mode,
+        grads: bool,
+        accumulate_losses: bool,
+        slots: BufId,
+    ) -> Vec<Op> {
         let mut ops = Vec::new();
         let mut seeded = HashSet::new();
         for (index, node) in self.graph.nodes.iter().enumerate() {
+            if nodes.is_some_and(|n| !n[index]) {
+                continue;
+            }
             let mut cx =
                 Forward { at: self.context(index), mode, grads, accumulate_losses, slots, seeded: &mut seeded };
             ops.extend(node.layer.forward(&mut cx));
@@ -367,25 +405,71 @@ impl Built {
         ops
     }
 
+    /// Which nodes `part` runs: those its `to` tensors need, looking no further up than its
+    /// `from` tensors.
+    fn part_nodes(&self, part: &Part) -> Vec<bool> {
+        let mut needed = vec![false; self.graph.tensors.len()];
+        for t in &part.to {
+            needed[t.0] = true;
+        }
+        let mut nodes = vec![false; self.graph.nodes.len()];
+        for (index, node) in self.graph.nodes.iter().enumerate().rev() {
+            if needed[node.output.0] && !part.from.contains(&node.output) {
+                nodes[index] = true;
+                for t in &node.inputs {
+                    needed[t.0] = true;
+                }
+            }
+        }
+        nodes
+    }
+
     /// The backward pass: one reverse walk from the losses. With `params`, gradients of
     /// parameters go to the flat gradient buffer (a parameter no gradient reaches gets zero);
     /// without, only tensors' gradients are computed (an attack's input gradient).
     pub fn backward(&self, mode: Mode, params: bool) -> Vec<Op> {
+        self.backward_into(None, &[], mode, params)
+    }
+
+    /// The backward pass of `part` (after its [`Built::forward_part`] with gradients): from
+    /// its losses down to its `from` tensors, of which only inputs that asked for a gradient
+    /// get one. Parameters outside the part get zero, so an update leaves them as they are
+    /// (a frozen encoder).
+    pub fn backward_part(&self, part: &Part, mode: Mode, params: bool) -> Vec<Op> {
+        let nodes = self.part_nodes(part);
+        self.backward_into(Some(&nodes), &part.from, mode, params)
+    }
+
+    fn backward_into(&self, nodes: Option<&[bool]>, stop: &[TensorId], mode: Mode, params: bool) -> Vec<Op> {
+        let runs = |index: usize| nodes.is_none_or(|n| n[index]);
         let mut ops = Vec::new();
         // Gradient buffers written so far: the first write overwrites, later ones add. Loss nodes
         // seeded their prediction's gradient in the forward pass.
-        let mut written: HashSet<BufId> =
-            self.loss_nodes().filter_map(|n| self.grad(n.inputs[0])).map(|g| g.buf).collect();
+        let mut written: HashSet<BufId> = HashSet::new();
+        for (index, node) in self.graph.nodes.iter().enumerate() {
+            if runs(index) && node.layer.loss().is_some() {
+                written.extend(self.grad(node.inputs[0]).map(|g| g.buf));
+            }
+        }
         let mut params_written: HashSet<ParamId> = HashSet::new();
         for (index, node) in self.graph.nodes.iter().enumerate().rev() {
+            if !runs(index) {
+                continue;
+            }
             let Some(dy) = self.grad(node.output) else {
                 continue;
             };
             if !written.contains(&dy.buf) {
                 continue; // nothing flows back through this node
             }
-            let dxs: Vec<Option<(View, bool)>> =
-                node.inputs.iter().map(|&t| self.grad(t).map(|g| (g, !written.insert(g.buf)))).collect();
+            let dxs: Vec<Option<(View, bool)>> = node
+                .inputs
+                .iter()
+                .map(|&t| {
+                    let stopped = stop.contains(&t) && !self.graph.tensors[t.0].wants_grad;
+                    if stopped { None } else { self.grad(t).map(|g| (g, !written.insert(g.buf))) }
+                })
+                .collect();
             let mut cx = Backward { at: self.context(index), mode, params_written: &mut params_written, params };
             ops.extend(node.layer.backward(&mut cx, dy, &dxs));
         }
@@ -484,6 +568,57 @@ mod tests {
         };
         check(built.buffers.params, &param_grads, "parameter gradient");
         check(built.value(x).buf, &input_grad, "input gradient");
+    }
+
+    /// A part runs only the nodes its targets need: the forward pass of a head from given
+    /// features computes what the whole pass computes there; its backward pass gives the head's
+    /// parameters the whole pass's gradients, stops at the features (no gradient into the
+    /// layers below, whose parameters get zero) and leaves the other loss's slot alone.
+    #[test]
+    fn a_part_runs_and_differentiates_only_what_its_targets_need() {
+        let mut g = Graph::new(3);
+        let x = g.input("x", &[5]);
+        let label = g.input("label", &[1]);
+        let h = g.linear("below", x, 4, Bias::Yes);
+        let f = g.activation(Kind::Elu, h);
+        let angle = g.linear("head", f, 1, Bias::Yes);
+        let loss = g.loss("task", LossKind::Mse, 1.0, angle, label).unwrap();
+        let other = g.linear("other", x, 1, Bias::No);
+        g.loss("other", LossKind::Mse, 1.0, other, label).unwrap();
+        let mut backend = Backend::cpu();
+        let built = g.build(&mut backend, 3).unwrap();
+        let xs: Vec<f32> = (0..15).map(|i| (i as f32 * 0.9).sin()).collect();
+        backend.write_f32(built.value(x).buf, 0, &xs).unwrap();
+        backend.write_f32(built.value(label).buf, 0, &[2.0, -1.0, 0.5]).unwrap();
+        let mut whole = built.forward(Mode::Train, true, false);
+        whole.extend(built.backward(Mode::Train, true));
+        backend.execute(&whole).unwrap();
+        let (grads, losses) =
+            (backend.read_f32(built.buffers.grads).unwrap(), backend.read_f32(built.buffers.losses).unwrap());
+        let features = backend.read_f32(built.value(f).buf).unwrap();
+
+        backend.write_f32(built.buffers.losses, 0, &[-7.0, -7.0]).unwrap();
+        backend.write_f32(built.buffers.grads, 0, &vec![f32::NAN; built.graph.params.total()]).unwrap();
+        backend.write_f32(built.value(f).buf, 0, &vec![0.0; 12]).unwrap();
+        let below = Part { from: Vec::new(), to: vec![f] };
+        backend.execute(&built.forward_part(&below, Mode::Eval, false, LossSlots::Write)).unwrap();
+        assert_eq!(backend.read_f32(built.value(f).buf).unwrap(), features);
+        let head = Part { from: vec![f], to: vec![loss] };
+        let mut ops = built.forward_part(&head, Mode::Train, true, LossSlots::Write);
+        ops.extend(built.backward_part(&head, Mode::Train, true));
+        backend.execute(&ops).unwrap();
+        assert!(built.grad(h).is_some(), "the layer below takes a gradient in the whole pass");
+        let part_losses = backend.read_f32(built.buffers.losses).unwrap();
+        assert_eq!(part_losses, [losses[0], -7.0], "the part writes its own loss only");
+        let part_grads = backend.read_f32(built.buffers.grads).unwrap();
+        for (_, p) in built.graph.params.iter() {
+            let got = &part_grads[p.offset..p.offset + p.len];
+            if p.name.starts_with("head.") {
+                assert_eq!(got, &grads[p.offset..p.offset + p.len], "{}", p.name);
+            } else {
+                assert!(got.iter().all(|&v| v == 0.0), "{} outside the part gets zero: {got:?}", p.name);
+            }
+        }
     }
 
     /// A tensor over the adapter's binding limit is refused before anything is allocated, by

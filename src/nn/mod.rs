@@ -28,11 +28,13 @@ pub enum Model {
     Resnet50,
 }
 
-/// A backbone's layers: PilotNet, or a ResNet of some shape (ResNet-50, or a narrow one in
-/// tests that follows the same code path).
+/// A backbone's layers: PilotNet (plain, or with BatchNorm after each convolution as AdvBN
+/// trains it), or a ResNet of some shape (ResNet-50, or a narrow one in tests that follows the
+/// same code path).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Backbone {
     PilotNet,
+    PilotNetBn,
     ResNet(resnet::ResNetShape),
 }
 
@@ -94,20 +96,36 @@ pub struct NetTensors {
     pub reconstruction_loss: Option<TensorId>,
 }
 
+/// PilotNet's convolutions: (name, out channels, kernel, stride). The first four are the
+/// features below AdvBN's cut.
+const PILOTNET_CONVS: [(&str, usize, usize, usize); 5] =
+    [("conv1", 24, 5, 2), ("conv2", 36, 5, 2), ("conv3", 48, 5, 2), ("conv4", 64, 3, 1), ("conv5", 64, 3, 1)];
+const PILOTNET_CUT: usize = 4;
+
+/// PilotNet's conv `index` (0-based) and its ELU; with `norm`, a BatchNorm between them named
+/// `bn{index + 1}{suffix}` (the AutoJoin authors' `nvidia_advbn`).
+fn pilotnet_conv(g: &mut Graph, h: TensorId, index: usize, norm: Option<&str>) -> Result<TensorId> {
+    let (name, co, k, stride) = PILOTNET_CONVS[index];
+    let mut h = g.conv2d(name, h, co, [k, k], stride, [0; 4], Bias::Yes)?;
+    if let Some(suffix) = norm {
+        h = g.batch_norm2d(&format!("bn{}{suffix}", index + 1), h)?;
+    }
+    Ok(g.activation(Kind::Elu, h))
+}
+
 /// PilotNet encoder (DESIGN §4): five convs and two linear layers, ELU after every layer.
 pub fn encoder(g: &mut Graph, x: TensorId) -> Result<TensorId> {
-    let mut h = x;
-    for (name, co, k, stride) in
-        [("conv1", 24, 5, 2), ("conv2", 36, 5, 2), ("conv3", 48, 5, 2), ("conv4", 64, 3, 1), ("conv5", 64, 3, 1)]
-    {
-        h = g.conv2d(name, h, co, [k, k], stride, [0; 4], Bias::Yes)?;
-        h = g.activation(Kind::Elu, h);
-    }
+    Backbone::PilotNet.encoder(g, x)
+}
+
+/// PilotNet's layers from the cut to z: conv5, then fc1 and fc2, ELU after each.
+fn pilotnet_after_cut(g: &mut Graph, f: TensorId, norm: Option<&str>) -> Result<TensorId> {
+    let h = pilotnet_conv(g, f, PILOTNET_CUT, norm)?;
     let flat = g.sample_len(h);
-    h = g.reshape(h, &[flat])?;
-    h = g.linear("fc1", h, 100, Bias::Yes);
-    h = g.activation(Kind::Elu, h);
-    h = g.linear("fc2", h, LATENT, Bias::Yes);
+    let h = g.reshape(h, &[flat])?;
+    let h = g.linear("fc1", h, 100, Bias::Yes);
+    let h = g.activation(Kind::Elu, h);
+    let h = g.linear("fc2", h, LATENT, Bias::Yes);
     Ok(g.activation(Kind::Elu, h))
 }
 
@@ -142,16 +160,43 @@ pub fn pilotnet(batch: usize, objective: Objective) -> Result<Net> {
 }
 
 impl Backbone {
-    fn encoder(self, g: &mut Graph, x: TensorId) -> Result<TensorId> {
+    /// The layers below AdvBN's cut: PilotNet's conv1-4, ResNet's stem and stage 1.
+    pub fn features(self, g: &mut Graph, x: TensorId) -> Result<TensorId> {
         match self {
-            Backbone::PilotNet => encoder(g, x),
-            Backbone::ResNet(shape) => resnet::encoder(g, x, shape),
+            Backbone::PilotNet | Backbone::PilotNetBn => {
+                let mut h = x;
+                for index in 0..PILOTNET_CUT {
+                    h = pilotnet_conv(g, h, index, self.norm(""))?;
+                }
+                Ok(h)
+            }
+            Backbone::ResNet(shape) => resnet::features(g, x, shape),
         }
     }
 
-    fn head(self, g: &mut Graph, z: TensorId) -> TensorId {
+    /// The layers from the cut to z, every BatchNorm named with `bn_suffix` (AdvBN's
+    /// adversarial twins of the clean ones: the same convolutions and linear layers under
+    /// [`Graph::sharing_parameters`], their own normalisation).
+    pub fn after_cut(self, g: &mut Graph, f: TensorId, bn_suffix: &str) -> Result<TensorId> {
         match self {
-            Backbone::PilotNet => head(g, z),
+            Backbone::PilotNet | Backbone::PilotNetBn => pilotnet_after_cut(g, f, self.norm(bn_suffix)),
+            Backbone::ResNet(shape) => resnet::after_cut(g, f, shape, bn_suffix),
+        }
+    }
+
+    /// PilotNet's BatchNorm naming, where it has BatchNorm.
+    fn norm(self, suffix: &str) -> Option<&str> {
+        (self == Backbone::PilotNetBn).then_some(suffix)
+    }
+
+    fn encoder(self, g: &mut Graph, x: TensorId) -> Result<TensorId> {
+        let f = self.features(g, x)?;
+        self.after_cut(g, f, "")
+    }
+
+    pub fn head(self, g: &mut Graph, z: TensorId) -> TensorId {
+        match self {
+            Backbone::PilotNet | Backbone::PilotNetBn => head(g, z),
             Backbone::ResNet(_) => resnet::head(g, z),
         }
     }
@@ -161,6 +206,14 @@ impl Backbone {
     /// it).
     pub fn net(self, batch: usize, objective: Objective, loss: LossKind, per_sample: bool) -> Result<Net> {
         build_net(self, batch, objective, loss, per_sample)
+    }
+
+    /// The least value of the activation at the cut (ELU: -1, ReLU: 0).
+    pub fn feature_floor(self) -> f32 {
+        match self {
+            Backbone::PilotNet | Backbone::PilotNetBn => -1.0,
+            Backbone::ResNet(_) => 0.0,
+        }
     }
 }
 

@@ -28,21 +28,39 @@ impl ResNetShape {
     }
 }
 
-pub fn encoder(g: &mut Graph, x: TensorId, shape: ResNetShape) -> Result<TensorId> {
+/// The stem and stage 1 (below AdvBN's cut).
+pub fn features(g: &mut Graph, x: TensorId, shape: ResNetShape) -> Result<TensorId> {
     let h = g.conv2d("conv1", x, shape.base, [7, 7], 2, [3; 4], Bias::No)?;
     let h = g.batch_norm2d("bn1", h)?;
     let h = g.activation(Kind::Relu, h);
-    let mut h = g.max_pool2d("maxpool", h, 3, 2, 1)?;
-    let mut inplanes = shape.base;
-    for (stage, &blocks) in shape.blocks.iter().enumerate() {
+    let h = g.max_pool2d("maxpool", h, 3, 2, 1)?;
+    stages(g, h, shape, 0..1, "")
+}
+
+/// Stages 2-4 and the pooling to z, BatchNorms named with `bn_suffix`.
+pub fn after_cut(g: &mut Graph, f: TensorId, shape: ResNetShape, bn_suffix: &str) -> Result<TensorId> {
+    let h = stages(g, f, shape, 1..4, bn_suffix)?;
+    g.global_avg_pool("avgpool", h)
+}
+
+fn stages(
+    g: &mut Graph,
+    mut h: TensorId,
+    shape: ResNetShape,
+    range: std::ops::Range<usize>,
+    bn_suffix: &str,
+) -> Result<TensorId> {
+    for stage in range {
         let planes = shape.base << stage;
-        for block in 0..blocks {
+        let mut inplanes = if stage == 0 { shape.base } else { planes * EXPANSION / 2 };
+        for block in 0..shape.blocks[stage] {
             let stride = if stage > 0 && block == 0 { 2 } else { 1 };
-            h = bottleneck(g, &format!("layer{}.{block}", stage + 1), h, inplanes, planes, stride)?;
+            let name = format!("layer{}.{block}", stage + 1);
+            h = bottleneck(g, &name, h, inplanes, planes, stride, bn_suffix)?;
             inplanes = planes * EXPANSION;
         }
     }
-    g.global_avg_pool("avgpool", h)
+    Ok(h)
 }
 
 /// 1x1 conv, BN, ReLU, 3x3 conv (the block's stride), BN, ReLU, 1x1 conv to 4 planes, BN, plus
@@ -54,18 +72,20 @@ fn bottleneck(
     inplanes: usize,
     planes: usize,
     stride: usize,
+    bn_suffix: &str,
 ) -> Result<TensorId> {
+    let bn = |g: &mut Graph, layer: &str, h| g.batch_norm2d(&format!("{name}.{layer}{bn_suffix}"), h);
     let h = g.conv2d(&format!("{name}.conv1"), x, planes, [1, 1], 1, [0; 4], Bias::No)?;
-    let h = g.batch_norm2d(&format!("{name}.bn1"), h)?;
+    let h = bn(g, "bn1", h)?;
     let h = g.activation(Kind::Relu, h);
     let h = g.conv2d(&format!("{name}.conv2"), h, planes, [3, 3], stride, [1; 4], Bias::No)?;
-    let h = g.batch_norm2d(&format!("{name}.bn2"), h)?;
+    let h = bn(g, "bn2", h)?;
     let h = g.activation(Kind::Relu, h);
     let h = g.conv2d(&format!("{name}.conv3"), h, planes * EXPANSION, [1, 1], 1, [0; 4], Bias::No)?;
-    let h = g.batch_norm2d(&format!("{name}.bn3"), h)?;
+    let h = bn(g, "bn3", h)?;
     let identity = if stride != 1 || inplanes != planes * EXPANSION {
         let d = g.conv2d(&format!("{name}.downsample.0"), x, planes * EXPANSION, [1, 1], stride, [0; 4], Bias::No)?;
-        g.batch_norm2d(&format!("{name}.downsample.1"), d)?
+        bn(g, "downsample.1", d)?
     } else {
         x
     };

@@ -186,10 +186,15 @@ impl Session {
     /// One training step on the current batch: Adam's scalars for the next step, then the
     /// [`TRAIN`] program (queued; does not wait on the GPU).
     pub fn train_step(&mut self) -> Result<()> {
+        self.train_step_of(TRAIN)
+    }
+
+    /// As [`Session::train_step`], with the step program `program` (a method with several).
+    pub fn train_step_of(&mut self, program: &str) -> Result<()> {
         self.step += 1;
         let scalars = self.adam.step_scalars(self.step);
         self.backend.write_f32(self.built.buffers.scalars, 0, &scalars)?;
-        self.run(TRAIN)
+        self.run(program)
     }
 
     /// The [`EVALUATE`] program: forward pass and losses only.

@@ -7,6 +7,7 @@
 
 pub mod activation;
 pub mod adam;
+pub mod advbn;
 pub mod attack;
 pub mod augmax;
 pub mod augmix;
@@ -78,6 +79,7 @@ pub enum Op {
     Corrupt(corrupt::Corrupt),
     BatchNorm(batchnorm::BatchNormOp),
     Pool(pool::PoolOp),
+    FeatureShift(advbn::ShiftOp),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -115,6 +117,7 @@ impl Op {
             Op::Corrupt(op) => op,
             Op::BatchNorm(op) => op,
             Op::Pool(op) => op,
+            Op::FeatureShift(op) => op,
         }
     }
 }
@@ -140,6 +143,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(corrupt::KERNELS);
     kernels.extend(batchnorm::KERNELS);
     kernels.extend(pool::KERNELS);
+    kernels.extend(advbn::KERNELS);
     kernels
 }
 
@@ -181,6 +185,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("fuse_images.wgsl", shaders::FUSE_IMAGES),
         ("batchnorm.wgsl", shaders::BATCHNORM),
         ("pool.wgsl", shaders::POOL),
+        ("advbn.wgsl", shaders::ADVBN),
         ("lib/unseen.wgsl", shaders::UNSEEN),
         ("unseen_jpeg.wgsl", shaders::UNSEEN_JPEG),
         ("unseen_pixelate.wgsl", shaders::UNSEEN_PIXELATE),
@@ -230,6 +235,7 @@ pub mod shaders {
     pub const FUSE_IMAGES: &str = include_str!("../../shaders/fuse_images.wgsl");
     pub const BATCHNORM: &str = include_str!("../../shaders/batchnorm.wgsl");
     pub const POOL: &str = include_str!("../../shaders/pool.wgsl");
+    pub const ADVBN: &str = include_str!("../../shaders/advbn.wgsl");
     pub const UNSEEN: &str = include_str!("../../shaders/lib/unseen.wgsl");
     pub const UNSEEN_JPEG: &str = include_str!("../../shaders/unseen_jpeg.wgsl");
     pub const UNSEEN_PIXELATE: &str = include_str!("../../shaders/unseen_pixelate.wgsl");

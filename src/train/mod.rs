@@ -98,11 +98,28 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = SHEN_ROUND_EPOCHS)]
     #[serde(default = "shen_round_epochs")]
     pub round_epochs: usize,
+    /// AdvBN only: epochs of phase 1 (Standard with BatchNorm) before the adversarial phase.
+    #[arg(long, default_value_t = ADVBN_PRETRAIN)]
+    #[serde(default = "advbn_pretrain")]
+    pub advbn_pretrain: usize,
+    /// AdvBN only: epochs of phase 2 (frozen features, adversarial feature statistics).
+    #[arg(long, default_value_t = ADVBN_EPOCHS)]
+    #[serde(default = "advbn_epochs")]
+    pub advbn_epochs: usize,
 }
 
 /// Shen et al.'s defaults: 50 rounds (the code's value) of 20 epochs.
 pub const SHEN_ROUNDS: usize = 50;
 pub const SHEN_ROUND_EPOCHS: usize = 20;
+/// AdvBN's defaults: 20 epochs of each phase (phase 2 is the authors' 20-epoch fine-tuning).
+pub const ADVBN_PRETRAIN: usize = 20;
+pub const ADVBN_EPOCHS: usize = 20;
+fn advbn_pretrain() -> usize {
+    ADVBN_PRETRAIN
+}
+fn advbn_epochs() -> usize {
+    ADVBN_EPOCHS
+}
 fn shen_rounds() -> usize {
     SHEN_ROUNDS
 }
@@ -185,10 +202,12 @@ const METHOD_SETTINGS: &[(&str, fn(&TrainConfig) -> bool)] = &[
     ("--augmix-jsd", |c| !c.augmix_jsd),
     ("--rounds", |c| c.rounds != SHEN_ROUNDS),
     ("--round-epochs", |c| c.round_epochs != SHEN_ROUND_EPOCHS),
+    ("--advbn-pretrain", |c| c.advbn_pretrain != ADVBN_PRETRAIN),
+    ("--advbn-epochs", |c| c.advbn_epochs != ADVBN_EPOCHS),
 ];
 
 /// Settings `--resume` may change (every other one is the run's own).
-pub const RESUMABLE_SETTINGS: [&str; 3] = ["epochs", "rounds", "out"];
+pub const RESUMABLE_SETTINGS: [&str; 4] = ["epochs", "rounds", "advbn_epochs", "out"];
 
 /// A setting as a user would type it (f32 settings without f64 noise).
 fn setting_text(v: &serde_json::Value) -> String {
@@ -225,9 +244,9 @@ impl TrainConfig {
             )));
         }
         let saved: TrainConfig = run.read_config()?;
-        let (want, have) = (serde_json::to_value(requested), serde_json::to_value(&saved));
-        let (want, have) =
-            (want.map_err(|e| Error::invalid(e.to_string()))?, have.map_err(|e| Error::invalid(e.to_string()))?);
+        let invalid = |e: serde_json::Error| Error::invalid(e.to_string());
+        let (want, mut have) =
+            (serde_json::to_value(requested).map_err(invalid)?, serde_json::to_value(&saved).map_err(invalid)?);
         let conflicts: Vec<String> = given
             .iter()
             .filter(|k| !RESUMABLE_SETTINGS.contains(k) && want.get(**k) != have.get(**k))
@@ -244,7 +263,11 @@ impl TrainConfig {
                 conflicts.join(", ")
             )));
         }
-        Ok(TrainConfig { epochs: requested.epochs, rounds: requested.rounds, out: requested.out.clone(), ..saved })
+        // The settings a resume may change, where given; the folder is the one asked for.
+        for key in RESUMABLE_SETTINGS.iter().filter(|k| given.contains(k) || **k == "out") {
+            have[*key] = want[*key].clone();
+        }
+        serde_json::from_value(have).map_err(invalid)
     }
 
     /// Epochs the run trains in all (`--epochs`; Shen et al.: rounds x round epochs).
@@ -280,6 +303,11 @@ impl TrainConfig {
         }
         if self.rounds == 0 || self.round_epochs == 0 {
             return Err(Error::invalid("--rounds and --round-epochs must be positive"));
+        }
+        if self.advbn_pretrain == 0 || self.advbn_epochs == 0 {
+            return Err(Error::invalid(
+                "--advbn-pretrain and --advbn-epochs must be positive (phase 2 fine-tunes phase 1's model)",
+            ));
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return Err(Error::invalid(format!("--lr {} must be a positive, finite number", self.lr)));
@@ -584,6 +612,10 @@ fn run_training(
         let stopped = |what: String, state: &LoopState| {
             Error::invalid(format!("training stopped in epoch {epoch}: {what}. {}", kept_on_disk(run, state)))
         };
+        if epoch > 0 && epoch == recipe.selection_starts(config) {
+            // The method's own phase starts: its best model is chosen among its epochs.
+            state.best = f32::INFINITY;
+        }
         let start = Instant::now();
         let order = recipe.epoch_order(config, &splits.train, epoch, &state.recipe);
         let steps = order.len() / b;

@@ -47,6 +47,25 @@ pub trait Recipe: Sync {
         session.compile(EVALUATE, &ops)
     }
 
+    /// The backbone's layers this method trains on `model` (what evaluation builds).
+    fn backbone(&self, model: crate::nn::Model) -> crate::nn::Backbone {
+        model.backbone()
+    }
+
+    /// The first epoch whose weights may become the run's model (the best validation loss is
+    /// forgotten there: a method whose own phase follows a pretraining one).
+    fn selection_starts(&self, _: &TrainConfig) -> usize {
+        0
+    }
+
+    /// Set `config` up for a benchmark of one representative epoch, and say which (0-based)
+    /// is timed: by default two epochs, the second timed (the first also pays for the driver
+    /// compiling every pipeline on first use).
+    fn benchmark(&self, config: &mut TrainConfig) -> usize {
+        config.epochs = 2;
+        1
+    }
+
     /// Epochs a run of `config` trains.
     fn epochs(&self, config: &TrainConfig) -> usize {
         config.epochs
@@ -109,6 +128,7 @@ methods! {
     augmix::AugMix,
     augmax::AugMax,
     shen::Shen,
+    advbn::AdvBn,
 }
 
 /// A recipe's session on `backend` over `frames` synthetic frames, compiled for batch `batch`

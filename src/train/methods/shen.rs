@@ -130,6 +130,12 @@ impl Recipe for Shen {
     fn epochs(&self, config: &TrainConfig) -> usize {
         config.rounds * config.round_epochs
     }
+    fn benchmark(&self, config: &mut TrainConfig) -> usize {
+        // One round of three epochs: the second is a pass over the 10x set without the round's
+        // choice of levels.
+        (config.rounds, config.round_epochs) = (1, 3);
+        1
+    }
 
     fn epoch_order(&self, config: &TrainConfig, train: &[usize], epoch: usize, state: &str) -> Vec<usize> {
         let levels = Levels::of(state).map(|l| l.current).unwrap_or([1; FACTORS]);

@@ -1,0 +1,391 @@
+//! AdvBN (Shu et al., NeurIPS 2021): adversarial feature statistics at a cut of the backbone.
+//! The network has BatchNorm after every convolution (PilotNet as the AutoJoin authors'
+//! `nvidia_advbn`: conv -> BN -> ELU) and, after the cut (PilotNet: after conv4; ResNet-50:
+//! after stage 1), a second path through the same convolutions and linear layers with its own,
+//! adversarial BatchNorms (`NAME_adv`). Only the layers after the cut get adversarial twins: the
+//! authors' PilotNet has them below the cut too, but never uses them.
+//!
+//! Phase 1 (`--advbn-pretrain` epochs) trains the clean path as Standard. At its end the clean
+//! BatchNorms after the cut are copied into the adversarial ones and Adam restarts. Phase 2
+//! (`--advbn-epochs`) freezes the layers below the cut (their BatchNorms in evaluation mode) and
+//! per batch: f = features, mu its channel means over (N, H, W), multipliers a = b = 1 per
+//! channel shared by the batch; 6 steps of a, b += 0.2 sign(grad) of the adversarial path's task
+//! loss (evaluation mode) on f~ = max(b (f - mu) + a mu, floor) (ELU's -1, ReLU's 0), clipped to
+//! [-0.1, 2.1]; then one training step on loss(head_clean(f)) + loss(head_adv(f~)). The run's
+//! model is the best of phase 2 by the clean path's validation loss, and evaluation uses the
+//! clean BatchNorms.
+
+use super::{EpochEnd, Recipe};
+use crate::error::{Error, Result};
+use crate::frame;
+use crate::graph::{Graph, LossSlots, Mode, Part, TensorId};
+use crate::input::InputStage;
+use crate::nn::{Backbone, Model, Net, NetTensors, Session, TRAIN};
+use crate::ops::advbn::{FeatureShift, STATE_PER_CHANNEL, ShiftPass};
+use crate::ops::elementwise::Elementwise;
+use crate::ops::loss::LossKind;
+use crate::ops::{DType, View};
+use crate::train::TrainConfig;
+
+pub struct AdvBn;
+
+/// Sign-ascent steps on the multipliers, their size, and the range they are clipped to.
+pub const STEPS: usize = 6;
+pub const STEP: f32 = 0.2;
+pub const LOW: f32 = -0.1;
+pub const HIGH: f32 = 2.1;
+/// The adversarial BatchNorms' names: the clean one's with this suffix on the layer name.
+pub const ADVERSARIAL: &str = "_adv";
+/// The phase-2 step program.
+const ADVERSARIAL_STEP: &str = "advbn step";
+/// Marks a phase-2 step's codes (the frame index in the low bits).
+const PHASE2: usize = 1 << 48;
+const MEANS: &str = "advbn channel means";
+const MULTIPLIERS: &str = "advbn multipliers";
+
+/// The network AdvBN trains on `model`: the backbone with BatchNorm.
+fn backbone(model: Model) -> Backbone {
+    match model.backbone() {
+        Backbone::PilotNet => Backbone::PilotNetBn,
+        other => other,
+    }
+}
+
+/// The dual network and the tensors phase 2 works on.
+pub struct Dual {
+    pub net: Net,
+    /// The features at the cut.
+    pub features: TensorId,
+    /// The adversarial path's input, f~.
+    pub shifted: TensorId,
+    pub adversarial_loss: TensorId,
+    pub floor: f32,
+}
+
+/// The clean network (encoder, head, task loss) with the adversarial path beside it: input f~,
+/// the layers after the cut over the same parameters but their own BatchNorms, the same head,
+/// the task loss as `adversarial`.
+pub fn dual(model: Model, batch: usize, loss: LossKind) -> Result<Dual> {
+    let backbone = backbone(model);
+    let mut g = Graph::new(batch);
+    let image = g.input("image", &frame::SHAPE);
+    let label = g.input("label", &[1]);
+    let features = backbone.features(&mut g, image)?;
+    let z = backbone.after_cut(&mut g, features, "")?;
+    let angle = backbone.head(&mut g, z);
+    let regression_loss = g.loss("regression", loss, 1.0, angle, label)?;
+    let shape = g.shape(features).to_vec();
+    let shifted = g.input("shifted features", &shape);
+    g.want_grad(shifted);
+    let adversarial_angle = g.sharing_parameters(|g| -> Result<TensorId> {
+        let z = backbone.after_cut(g, shifted, ADVERSARIAL)?;
+        Ok(backbone.head(g, z))
+    })?;
+    let adversarial_loss = g.loss("adversarial", loss, 1.0, adversarial_angle, label)?;
+    let tensors = NetTensors {
+        image,
+        label,
+        clean: None,
+        z,
+        angle,
+        reconstruction: None,
+        regression_loss,
+        reconstruction_loss: None,
+    };
+    Ok(Dual { net: Net { graph: g, tensors }, features, shifted, adversarial_loss, floor: backbone.feature_floor() })
+}
+
+/// The clean path: the whole encoder and head to the task loss.
+fn clean_part(session: &Session) -> Part {
+    Part { from: Vec::new(), to: vec![session.net.regression_loss] }
+}
+
+fn in_phase2(config: &TrainConfig, epoch: usize) -> bool {
+    epoch >= config.advbn_pretrain
+}
+
+/// The phase-2 step: features in evaluation mode, the sign-ascent steps on the multipliers,
+/// then the training step of both paths after the cut, and Adam (the layers below the cut get
+/// no gradient, so Adam, restarted at the phase change, leaves them as they are).
+fn adversarial_step_ops(
+    config: &TrainConfig,
+    session: &mut Session,
+    input: &InputStage,
+    steps: usize,
+) -> Result<Vec<crate::ops::Op>> {
+    let d = dual(config.model, input.batch, config.loss_kind())?;
+    let shape = d.net.graph.shape(d.features).to_vec();
+    let &[c, h, w] = shape.as_slice() else {
+        return Err(Error::invalid(format!("AdvBN's cut is a feature map, not {shape:?}")));
+    };
+    let shift = FeatureShift {
+        n: input.batch,
+        c,
+        hw: h * w,
+        f: session.built.value(d.features),
+        mu: View::whole(session.scratch(MEANS, c, DType::F32)?),
+        state: View::whole(session.scratch(MULTIPLIERS, STATE_PER_CHANNEL * c, DType::F32)?),
+        floor: d.floor,
+        step: STEP,
+        lo: LOW,
+        hi: HIGH,
+    };
+    let built = &session.built;
+    let shifted = built.value(d.shifted);
+    let shifted_grad = built.grad(d.shifted).ok_or_else(|| Error::invalid("AdvBN needs the gradient of f~"))?;
+    let mut ops = input.ops(session, false);
+    let features = Part { from: Vec::new(), to: vec![d.features] };
+    ops.extend(built.forward_part(&features, Mode::Eval, false, LossSlots::Scratch));
+    ops.push(shift.op(ShiftPass::Mean));
+    ops.push(Elementwise::fill(shift.state, 2 * c, 1.0));
+    let attack = Part { from: vec![d.shifted], to: vec![d.adversarial_loss] };
+    for _ in 0..steps {
+        ops.push(shift.op(ShiftPass::Apply { out: shifted }));
+        ops.extend(built.forward_part(&attack, Mode::Eval, true, LossSlots::Scratch));
+        ops.extend(built.backward_part(&attack, Mode::Eval, false));
+        ops.push(shift.op(ShiftPass::Ascend { grad: shifted_grad }));
+    }
+    ops.push(shift.op(ShiftPass::Apply { out: shifted }));
+    let heads = Part { from: vec![d.features, d.shifted], to: vec![session.net.regression_loss, d.adversarial_loss] };
+    ops.extend(built.forward_part(&heads, Mode::Train, true, LossSlots::Add));
+    ops.extend(built.backward_part(&heads, Mode::Train, true));
+    ops.extend(session.update_ops());
+    Ok(ops)
+}
+
+/// Copy every clean BatchNorm that has an adversarial twin into it (weights and statistics).
+fn copy_clean_norms(session: &mut Session) -> Result<()> {
+    let mut values = session.parameters()?;
+    let params = &session.built.graph.params;
+    for (_, p) in params.iter() {
+        if let Some((layer, field)) = p.name.rsplit_once('.')
+            && let Some(clean) = layer.strip_suffix(ADVERSARIAL)
+        {
+            let source = params
+                .by_name(&format!("{clean}.{field}"))
+                .ok_or_else(|| Error::invalid(format!("{} has no clean twin", p.name)))?;
+            values.copy_within(source.offset..source.offset + source.len, p.offset);
+        }
+    }
+    session.set_parameters(&values)
+}
+
+impl Recipe for AdvBn {
+    fn name(&self) -> &'static str {
+        "advbn"
+    }
+    fn about(&self) -> &'static str {
+        "AdvBN: Standard with BatchNorm, then a frozen encoder and adversarial feature statistics at the cut (6 sign-ascent steps)"
+    }
+    fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
+        Ok(dual(config.model, batch, config.loss_kind())?.net)
+    }
+    fn backbone(&self, model: Model) -> Backbone {
+        backbone(model)
+    }
+    fn perturbs(&self) -> bool {
+        false
+    }
+    fn uses_curriculum(&self) -> bool {
+        false
+    }
+    fn settings(&self) -> &'static [&'static str] {
+        &["--advbn-pretrain", "--advbn-epochs"]
+    }
+    fn epochs(&self, config: &TrainConfig) -> usize {
+        config.advbn_pretrain + config.advbn_epochs
+    }
+    fn selection_starts(&self, config: &TrainConfig) -> usize {
+        config.advbn_pretrain
+    }
+    fn benchmark(&self, config: &mut TrainConfig) -> usize {
+        // One epoch of Standard-BN, then two of phase 2; the second is timed.
+        (config.advbn_pretrain, config.advbn_epochs) = (1, 2);
+        2
+    }
+
+    fn compile(&self, config: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
+        let clean = clean_part(session);
+        let mut ops = input.ops(session, false);
+        ops.extend(session.built.forward_part(&clean, Mode::Train, true, LossSlots::Add));
+        ops.extend(session.built.backward_part(&clean, Mode::Train, true));
+        ops.extend(session.update_ops());
+        session.compile(TRAIN, &ops)?;
+        let adversarial = adversarial_step_ops(config, session, input, STEPS)?;
+        session.compile(ADVERSARIAL_STEP, &adversarial)
+    }
+
+    fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+        let clean = clean_part(session);
+        let ops = [input.ops(session, false), session.built.forward_part(&clean, Mode::Eval, false, LossSlots::Add)];
+        session.compile(crate::nn::EVALUATE, &ops.concat())
+    }
+
+    fn epoch_order(&self, config: &TrainConfig, train: &[usize], epoch: usize, _: &str) -> Vec<usize> {
+        let flag = if in_phase2(config, epoch) { PHASE2 } else { 0 };
+        crate::train::shuffled(train, config.seed, epoch).into_iter().map(|f| f | flag).collect()
+    }
+
+    fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], _: &[u32]) -> Result<()> {
+        let frames: Vec<usize> = batch.iter().map(|&c| c & !PHASE2).collect();
+        input.set_batch(session, &frames)?;
+        session.train_step_of(if batch[0] & PHASE2 != 0 { ADVERSARIAL_STEP } else { TRAIN })
+    }
+
+    fn epoch_end(&self, end: EpochEnd<'_>, _: &mut String) -> Result<()> {
+        if end.epoch + 1 == end.config.advbn_pretrain {
+            copy_clean_norms(end.session)?;
+            end.session.reset_optimizer()?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::DeviceChoice;
+    use crate::ops::Backend;
+
+    fn config() -> TrainConfig {
+        TrainConfig { method: crate::train::Method::parse("advbn").unwrap(), ..TrainConfig::default() }
+    }
+
+    /// The ops that shift the features by the multipliers in the state and evaluate the
+    /// adversarial path's loss, with (`grads`) its gradient and one ascent step.
+    fn probe(session: &mut Session, d: &Dual, batch: usize, grads: bool) -> (FeatureShift, Vec<crate::ops::Op>) {
+        let [c, h, w] = d.net.graph.shape(d.features).try_into().unwrap();
+        let shift = FeatureShift {
+            n: batch,
+            c,
+            hw: h * w,
+            f: session.built.value(d.features),
+            mu: View::whole(session.scratch(MEANS, c, DType::F32).unwrap()),
+            state: View::whole(session.scratch(MULTIPLIERS, STATE_PER_CHANNEL * c, DType::F32).unwrap()),
+            floor: d.floor,
+            step: STEP,
+            lo: LOW,
+            hi: HIGH,
+        };
+        let attack = Part { from: vec![d.shifted], to: vec![d.adversarial_loss] };
+        let built = &session.built;
+        let mut ops = vec![shift.op(ShiftPass::Apply { out: built.value(d.shifted) })];
+        ops.extend(built.forward_part(&attack, Mode::Eval, grads, LossSlots::Write));
+        if grads {
+            ops.extend(built.backward_part(&attack, Mode::Eval, false));
+            ops.push(shift.op(ShiftPass::Ascend { grad: built.grad(d.shifted).unwrap() }));
+        }
+        (shift, ops)
+    }
+
+    /// dL/da and dL/db as the ascent step sums them, through the adversarial path of the whole
+    /// PilotNet (ELU features, the clamp, BatchNorm in evaluation mode), against a central
+    /// difference of the adversarial loss (MSE, labels far from the predictions for a loss
+    /// that reacts) along a random direction of (a, b), on the CPU reference.
+    #[test]
+    fn the_multipliers_gradient_matches_a_directional_difference() {
+        let batch = 3;
+        let d = dual(Model::Pilotnet, batch, LossKind::Mse).unwrap();
+        let net = dual(Model::Pilotnet, batch, LossKind::Mse).unwrap().net;
+        let mut s = Session::new(Backend::cpu(), net, 5, Default::default()).unwrap();
+        let x: Vec<f32> = (0..batch * frame::LEN).map(|i| 0.5 + 0.4 * ((i as f32) * 0.37).sin()).collect();
+        s.set_images(&x, None).unwrap();
+        s.set_labels(&[6.0, -5.0, 7.0]).unwrap();
+        let features = Part { from: Vec::new(), to: vec![d.features] };
+        let (shift, _) = probe(&mut s, &d, batch, false);
+        let mut ops = s.built.forward_part(&features, Mode::Eval, false, LossSlots::Scratch);
+        ops.push(shift.op(ShiftPass::Mean));
+        s.compile("features", &ops).unwrap();
+        s.run("features").unwrap();
+        let c = shift.c;
+        let multipliers: Vec<f32> = (0..2 * c).map(|k| 0.6 + 0.8 * ((k as f32 * 0.71).sin() * 0.5 + 0.5)).collect();
+        let state = |m: &[f32]| [m, &vec![0.0; 2 * c][..]].concat();
+        let (_, with_grads) = probe(&mut s, &d, batch, true);
+        s.compile("gradient", &with_grads).unwrap();
+        s.backend.write_f32(shift.state.buf, 0, &state(&multipliers)).unwrap();
+        s.run("gradient").unwrap();
+        let after = s.backend.read_f32(shift.state.buf).unwrap();
+        let v: Vec<f32> = (0..2 * c).map(|k| if (k * 7919) % 13 < 6 { 1.0 } else { -1.0 }).collect();
+        let analytic: f64 = after[2 * c..].iter().zip(&v).map(|(g, v)| (g * v) as f64).sum();
+        let (_, loss_only) = probe(&mut s, &d, batch, false);
+        s.compile("loss", &loss_only).unwrap();
+        let h = 1e-2f32;
+        let mut loss_at = |sign: f32| -> f64 {
+            let m: Vec<f32> = multipliers.iter().zip(&v).map(|(m, v)| m + sign * h * v).collect();
+            s.backend.write_f32(shift.state.buf, 0, &state(&m)).unwrap();
+            s.run("loss").unwrap();
+            s.losses().unwrap()[1].1 as f64
+        };
+        let numeric = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h as f64);
+        assert!(analytic.abs() > 1e-3, "a gradient to compare: {analytic}");
+        assert!((numeric - analytic).abs() <= 0.05 * analytic.abs(), "analytic {analytic} numeric {numeric}");
+    }
+
+    fn gpu_session(batch: usize) -> (Session, InputStage) {
+        let (_, session, input) =
+            super::super::test_session(&AdvBn, &config(), DeviceChoice::Gpu.open().unwrap(), 48, batch);
+        (session, input)
+    }
+
+    /// With no ascent steps the adversarial path sees the clean features (a = b = 1).
+    #[test]
+    fn with_no_steps_the_adversarial_features_are_the_clean_ones() {
+        let batch = 5;
+        let (mut session, input) = gpu_session(batch);
+        let d = dual(Model::Pilotnet, batch, LossKind::L1).unwrap();
+        let ops = adversarial_step_ops(&config(), &mut session, &input, 0).unwrap();
+        session.compile("probe", &ops).unwrap();
+        input.set_batch(&mut session, &(0..batch).collect::<Vec<_>>()).unwrap();
+        session.run("probe").unwrap();
+        let (clean, shifted) = (session.read(d.features).unwrap(), session.read(d.shifted).unwrap());
+        assert!(clean.iter().zip(&shifted).all(|(a, b)| (a - b).abs() <= 1e-6 * a.abs().max(1.0)));
+        assert!(clean.iter().any(|&v| v != 0.0));
+    }
+
+    /// The phase change copies the clean BatchNorms after the cut into their twins; a phase-2
+    /// step then leaves every parameter and statistic below the cut exactly as it was, moves
+    /// the layers after it, and the ascent moved the multipliers off 1.
+    #[test]
+    fn phase_two_trains_only_the_layers_after_the_cut() {
+        let batch = 6;
+        let (mut session, input) = gpu_session(batch);
+        let frames: Vec<usize> = (0..batch).collect();
+        for _ in 0..3 {
+            AdvBn.step(&mut session, &input, &frames, &[]).unwrap();
+        }
+        copy_clean_norms(&mut session).unwrap();
+        session.reset_optimizer().unwrap();
+        let params = session.built.graph.params.clone();
+        let before = session.parameters().unwrap();
+        let value = |values: &[f32], name: &str| {
+            let p = params.by_name(name).unwrap_or_else(|| panic!("{name}"));
+            values[p.offset..p.offset + p.len].to_vec()
+        };
+        for field in ["weight", "bias", "running_mean", "running_var", "num_batches_tracked"] {
+            assert_eq!(value(&before, &format!("bn5_adv.{field}")), value(&before, &format!("bn5.{field}")));
+        }
+        assert_ne!(value(&before, "bn5.running_mean"), vec![0.0; 64], "phase 1 moved the statistics");
+        let codes: Vec<usize> = frames.iter().map(|f| f | PHASE2).collect();
+        AdvBn.step(&mut session, &input, &codes, &[]).unwrap();
+        let after = session.parameters().unwrap();
+        let below_cut = ["conv1", "bn1", "conv2", "bn2", "conv3", "bn3", "conv4", "bn4"];
+        let moved = |p: &crate::graph::Param| before[p.offset..p.offset + p.len] != after[p.offset..p.offset + p.len];
+        for (_, p) in params.iter() {
+            let layer = p.name.rsplit_once('.').unwrap().0;
+            if below_cut.contains(&layer) {
+                assert!(!moved(p), "{} changed in phase 2", p.name);
+            } else {
+                // Every layer after the cut moves (a single bias may see a zero gradient).
+                let layer_moved = params.iter().any(|(_, q)| q.name.starts_with(&format!("{layer}.")) && moved(q));
+                assert!(layer_moved, "{layer} did not change in phase 2");
+            }
+        }
+        let c = 64;
+        let state = session.scratch(MULTIPLIERS, 4 * c, DType::F32).unwrap();
+        let multipliers = session.backend.read_f32(state).unwrap();
+        assert!(multipliers[..2 * c].iter().all(|m| (LOW..=HIGH).contains(m)));
+        assert!(multipliers[..2 * c].iter().any(|&m| m != 1.0), "the ascent moved the multipliers");
+        let losses = session.losses().unwrap();
+        assert_eq!(losses.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), ["regression", "adversarial"]);
+    }
+}
