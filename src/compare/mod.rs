@@ -231,7 +231,7 @@ fn plan(config: &TrainConfig) -> Result<Plan> {
     if logged_epochs(&run) >= config.total_epochs() && run.file(run::MODEL).exists() {
         return Ok(Plan::Finished);
     }
-    Ok(Plan::Train(TrainConfig { epochs: config.epochs, out: config.out.clone(), ..saved }, Start::Resume))
+    Ok(Plan::Train(saved.with_settings_of(config, &train::RESUMABLE_SETTINGS)?, Start::Resume))
 }
 
 /// The median of the run's epoch seconds and images/s (epoch 0 left out when there are more).

@@ -245,7 +245,7 @@ impl TrainConfig {
         }
         let saved: TrainConfig = run.read_config()?;
         let invalid = |e: serde_json::Error| Error::invalid(e.to_string());
-        let (want, mut have) =
+        let (want, have) =
             (serde_json::to_value(requested).map_err(invalid)?, serde_json::to_value(&saved).map_err(invalid)?);
         let conflicts: Vec<String> = given
             .iter()
@@ -263,8 +263,17 @@ impl TrainConfig {
                 conflicts.join(", ")
             )));
         }
-        // The settings a resume may change, where given; the folder is the one asked for.
-        for key in RESUMABLE_SETTINGS.iter().filter(|k| given.contains(k) || **k == "out") {
+        let keys: Vec<&str> = RESUMABLE_SETTINGS.iter().copied().filter(|k| given.contains(k) || *k == "out").collect();
+        saved.with_settings_of(requested, &keys)
+    }
+
+    /// This run's settings with `keys` (field names) taken from `other`: a resumed run with the
+    /// resumable settings asked for.
+    pub fn with_settings_of(&self, other: &TrainConfig, keys: &[&str]) -> Result<TrainConfig> {
+        let invalid = |e: serde_json::Error| Error::invalid(e.to_string());
+        let (want, mut have) =
+            (serde_json::to_value(other).map_err(invalid)?, serde_json::to_value(self).map_err(invalid)?);
+        for key in keys {
             have[*key] = want[*key].clone();
         }
         serde_json::from_value(have).map_err(invalid)
@@ -717,4 +726,28 @@ pub(crate) fn shuffled(indices: &[usize], seed: u64, epoch: usize) -> Vec<usize>
     order
         .shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed ^ (epoch as u64 + 1).wrapping_mul(0x2545_F491_4F6C_DD1D)));
     order
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A resume keeps the run's own settings, takes a resumable one only where it is given,
+    /// and refuses any other that differs.
+    #[test]
+    fn a_resume_changes_only_the_resumable_settings_it_is_given() {
+        let dir = std::env::temp_dir().join(format!("autojoin-for-resume-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let saved = TrainConfig { epochs: 7, advbn_epochs: 3, lr: 0.01, out: dir.clone(), ..TrainConfig::default() };
+        std::fs::write(dir.join(crate::run::CONFIG), serde_json::to_string(&saved).unwrap()).unwrap();
+        std::fs::write(dir.join(crate::run::CHECKPOINT), b"").unwrap();
+        let requested = TrainConfig { epochs: 9, out: dir.clone(), ..TrainConfig::default() };
+        assert_eq!(TrainConfig::for_resume(&requested, &["out"]).unwrap(), saved);
+        let more = TrainConfig::for_resume(&requested, &["out", "epochs"]).unwrap();
+        assert_eq!(more, TrainConfig { epochs: 9, ..saved.clone() });
+        let err = TrainConfig::for_resume(&requested, &["lr"]).unwrap_err().to_string();
+        assert!(err.contains("--lr 0.001 (the run has 0.01)"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }
