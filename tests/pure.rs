@@ -94,9 +94,9 @@ fn the_run_config_round_trips_and_names_bad_files() {
 #[test]
 fn methods_are_registered_once_by_name() {
     let names: Vec<&str> = METHODS.iter().map(|m| m.name()).collect();
-    assert_eq!(names, ["standard", "fsri", "autojoin", "autojoin-fuse", "maxup", "augmix", "augmax", "shen"]);
+    assert_eq!(names, ["standard", "fsri", "autojoin", "autojoin-fuse", "maxup", "augmix", "augmax", "shen", "advbn"]);
     let err = Method::parse("augmix-typo").unwrap_err().to_string();
-    assert!(err.contains("standard, fsri, autojoin, autojoin-fuse, maxup, augmix, augmax, shen"), "{err}");
+    assert!(err.contains("standard, fsri, autojoin, autojoin-fuse, maxup, augmix, augmax, shen, advbn"), "{err}");
     assert_eq!(TrainConfig::default().method, Method::parse("autojoin").unwrap());
 }
 
