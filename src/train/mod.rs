@@ -106,6 +106,11 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = ADVBN_EPOCHS)]
     #[serde(default = "advbn_epochs")]
     pub advbn_epochs: usize,
+    /// AdvBN only: skip phase 1 and start phase 2 from this run's best weights (a Standard run
+    /// of the same backbone; BatchNorms it lacks start as the identity).
+    #[arg(long)]
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
 }
 
 /// Shen et al.'s defaults: 50 rounds (the code's value) of 20 epochs.
@@ -204,6 +209,7 @@ const METHOD_SETTINGS: &[(&str, fn(&TrainConfig) -> bool)] = &[
     ("--round-epochs", |c| c.round_epochs != SHEN_ROUND_EPOCHS),
     ("--advbn-pretrain", |c| c.advbn_pretrain != ADVBN_PRETRAIN),
     ("--advbn-epochs", |c| c.advbn_epochs != ADVBN_EPOCHS),
+    ("--init-from", |c| c.init_from.is_some()),
 ];
 
 /// Settings `--resume` may change (every other one is the run's own).
@@ -353,6 +359,7 @@ impl TrainConfig {
             }
         }
         self.schedule()?;
+        self.method.recipe().check(self)?;
         crate::fsutil::check_writable_folder(&self.out)
     }
 
@@ -606,6 +613,8 @@ fn run_training(
     if start == Start::Resume {
         state = LoopState::from_metadata(&run.load_checkpoint(&mut session)?, run)?;
         session.step = state.adam_step;
+    } else {
+        recipe.start(config, &mut session)?;
     }
     let frames = HashMap::from([
         ("train", splits.train.len()),

@@ -6,7 +6,8 @@
 //! authors' PilotNet has them below the cut too, but never uses them.
 //!
 //! Phase 1 (`--advbn-pretrain` epochs) trains the clean path as Standard. At its end the clean
-//! BatchNorms after the cut are copied into the adversarial ones and Adam restarts. Phase 2
+//! BatchNorms after the cut are copied into the adversarial ones and Adam restarts; or
+//! `--init-from RUN` loads another run's weights instead of phase 1. Phase 2
 //! (`--advbn-epochs`) freezes the layers below the cut (their BatchNorms in evaluation mode) and
 //! per batch: f = features, mu its channel means over (N, H, W), multipliers a = b = 1 per
 //! channel shared by the batch; 6 steps of a, b += 0.2 sign(grad) of the adversarial path's task
@@ -100,8 +101,42 @@ fn clean_part(session: &Session) -> Part {
     Part { from: Vec::new(), to: vec![session.net.regression_loss] }
 }
 
+/// Epochs of phase 1: none when the run starts from another's weights.
+fn pretrain(config: &TrainConfig) -> usize {
+    if config.init_from.is_some() { 0 } else { config.advbn_pretrain }
+}
+
 fn in_phase2(config: &TrainConfig, epoch: usize) -> bool {
-    epoch >= config.advbn_pretrain
+    epoch >= pretrain(config)
+}
+
+/// Load `run`'s best weights into the session by name. A tensor the file lacks must be one
+/// that starts constant (BatchNorm's: weight 1, bias 0, running mean 0 and variance 1), which
+/// keeps its start: a Standard PilotNet loads into the BatchNorm one as the same function.
+fn load_from(run: &std::path::Path, session: &mut Session) -> Result<()> {
+    let path = crate::run::RunDir::new(run).file(crate::run::MODEL);
+    let (tensors, _) = crate::nn::load_tensors(&path)?;
+    let mut values = session.parameters()?;
+    for (_, p) in session.built.graph.params.iter() {
+        match tensors.get(&p.name) {
+            Some(t) if t.len() == p.len => values[p.offset..p.offset + p.len].copy_from_slice(t),
+            Some(t) => {
+                return Err(Error::invalid(format!(
+                    "--init-from: {}: tensor {} has {} values; this network's has {} ({:?})",
+                    path.display(),
+                    p.name,
+                    t.len(),
+                    p.len,
+                    p.shape
+                )));
+            }
+            None if matches!(p.init, crate::graph::Init::Constant(_)) => {}
+            None => {
+                return Err(Error::invalid(format!("--init-from: {}: tensor {} is missing", path.display(), p.name)));
+            }
+        }
+    }
+    session.set_parameters(&values)
 }
 
 /// The phase-2 step: features in evaluation mode, the sign-ascent steps on the multipliers,
@@ -190,13 +225,48 @@ impl Recipe for AdvBn {
         false
     }
     fn settings(&self) -> &'static [&'static str] {
-        &["--advbn-pretrain", "--advbn-epochs"]
+        &["--advbn-pretrain", "--advbn-epochs", "--init-from"]
     }
     fn epochs(&self, config: &TrainConfig) -> usize {
-        config.advbn_pretrain + config.advbn_epochs
+        pretrain(config) + config.advbn_epochs
     }
     fn selection_starts(&self, config: &TrainConfig) -> usize {
-        config.advbn_pretrain
+        pretrain(config)
+    }
+
+    fn check(&self, config: &TrainConfig) -> Result<()> {
+        let Some(from) = &config.init_from else {
+            return Ok(());
+        };
+        if config.advbn_pretrain != crate::train::ADVBN_PRETRAIN {
+            return Err(Error::invalid("--init-from takes the place of phase 1; drop --advbn-pretrain"));
+        }
+        let run = crate::run::RunDir::new(from);
+        if !run.file(crate::run::MODEL).exists() {
+            return Err(Error::invalid(format!(
+                "--init-from {}: no {} there (a finished run's folder)",
+                from.display(),
+                crate::run::MODEL
+            )));
+        }
+        let theirs = run.settings()?.model;
+        if theirs != config.model {
+            return Err(Error::invalid(format!(
+                "--init-from {} is a {} run; this one trains {} (--model)",
+                from.display(),
+                theirs.name(),
+                config.model.name()
+            )));
+        }
+        Ok(())
+    }
+
+    fn start(&self, config: &TrainConfig, session: &mut Session) -> Result<()> {
+        if let Some(from) = &config.init_from {
+            load_from(from, session)?;
+            copy_clean_norms(session)?;
+        }
+        Ok(())
     }
     fn benchmark(&self, config: &mut TrainConfig) -> usize {
         // One epoch of Standard-BN, then two of phase 2; the second is timed.
@@ -233,7 +303,7 @@ impl Recipe for AdvBn {
     }
 
     fn epoch_end(&self, end: EpochEnd<'_>, _: &mut String) -> Result<()> {
-        if end.epoch + 1 == end.config.advbn_pretrain {
+        if end.epoch + 1 == pretrain(end.config) {
             copy_clean_norms(end.session)?;
             end.session.reset_optimizer()?;
         }
@@ -319,6 +389,39 @@ mod tests {
         let numeric = (loss_at(1.0) - loss_at(-1.0)) / (2.0 * h as f64);
         assert!(analytic.abs() > 1e-3, "a gradient to compare: {analytic}");
         assert!((numeric - analytic).abs() <= 0.05 * analytic.abs(), "analytic {analytic} numeric {numeric}");
+    }
+
+    /// A Standard PilotNet's weights load into AdvBN's network (BatchNorms at the identity) as
+    /// the same function, up to BatchNorm's eps; a file that lacks a convolution's tensor is
+    /// refused by name.
+    #[test]
+    fn a_standard_run_loads_as_the_same_function() {
+        let dir = std::env::temp_dir().join(format!("autojoin-advbn-init-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let batch = 2;
+        let standard = Model::Pilotnet.net(batch, crate::nn::Objective::Regression, LossKind::L1, false).unwrap();
+        let mut plain = Session::new(Backend::cpu(), standard, 9, Default::default()).unwrap();
+        let run = crate::run::RunDir::new(&dir);
+        run.save_model(&plain.built.graph.params, &plain.parameters().unwrap()).unwrap();
+        let mut advbn = Session::new(Backend::cpu(), dual(Model::Pilotnet, batch, LossKind::L1).unwrap().net, 1, Default::default()).unwrap();
+        load_from(&dir, &mut advbn).unwrap();
+        let x: Vec<f32> = (0..batch * frame::LEN).map(|i| 0.5 + 0.4 * ((i as f32) * 0.13).sin()).collect();
+        let predict = |s: &mut Session| {
+            s.set_images(&x, None).unwrap();
+            s.evaluate().unwrap();
+            s.read(s.net.angle).unwrap()
+        };
+        let (a, b) = (predict(&mut plain), predict(&mut advbn));
+        for (a, b) in a.iter().zip(&b) {
+            assert!((a - b).abs() <= 1e-4 * a.abs().max(1e-2), "Standard {a}, AdvBN {b}");
+        }
+        let conv1 = plain.built.graph.params.by_name("conv1.weight").unwrap().clone();
+        let values = plain.parameters().unwrap();
+        let only = [("conv1.weight", conv1.shape.clone(), &values[conv1.offset..conv1.offset + conv1.len])];
+        crate::nn::save_tensors(&run.file(crate::run::MODEL), &only, None).unwrap();
+        let err = load_from(&dir, &mut advbn).unwrap_err().to_string();
+        assert!(err.contains("conv1.bias is missing"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     fn gpu_session(batch: usize) -> (Session, InputStage) {

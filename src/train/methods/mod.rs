@@ -32,6 +32,17 @@ pub trait Recipe: Sync {
         &[]
     }
 
+    /// Settings checked before any work starts, beyond those every method shares.
+    fn check(&self, _: &TrainConfig) -> Result<()> {
+        Ok(())
+    }
+
+    /// A new run's session before its first epoch (a method that starts from another run's
+    /// weights loads them here).
+    fn start(&self, _: &TrainConfig, _: &mut Session) -> Result<()> {
+        Ok(())
+    }
+
     /// Compile the session's [`TRAIN`] program for a run of `config`: the input stage, then
     /// forward, backward and Adam.
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
