@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use autojoin::data::{self, Source, Splits};
+use autojoin::data::{self, Source, SplitMode, Splits};
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("autojoin-data-{name}-{}", std::process::id()));
@@ -97,7 +97,7 @@ fn splits_are_deterministic_disjoint_and_complete() {
 /// edges of its block. `auto` means blocks for recorded data and random for the synthetic set.
 #[test]
 fn block_splits_keep_neighbouring_frames_together() {
-    use autojoin::data::{SPLIT_BLOCK, SplitMode};
+    use autojoin::data::SPLIT_BLOCK;
     let len = 5000;
     let s = Splits::with_mode(len, 3, SplitMode::Blocks, "drive/");
     let mut all: Vec<usize> = s.train.iter().chain(&s.validation).chain(&s.test).copied().collect();
@@ -118,6 +118,68 @@ fn block_splits_keep_neighbouring_frames_together() {
     // A small source still gets enough blocks for all three splits.
     let small = Splits::with_mode(60, 1, SplitMode::Blocks, "a.csv");
     assert!(!small.test.is_empty() && !small.validation.is_empty() && small.train.len() > 30, "{small:?}");
+}
+
+/// The authors' layout: `labels_train.csv` (`NAME.ext,...,ANGLE`, images in `train/` as
+/// `NAME.jpg`) and `labels_test.csv` (images in `test/clean/`). The test split is exactly the
+/// test index, validation a tenth of the training index; `--split random` may still mix them.
+#[test]
+fn the_authors_train_and_test_indexes_are_the_given_split() {
+    let d = dir("authors");
+    std::fs::create_dir_all(d.join("train")).unwrap();
+    std::fs::create_dir_all(d.join("test/clean")).unwrap();
+    let mut train = String::new();
+    for i in 0..30 {
+        jpeg(&d.join(format!("train/{i}.jpg")), 455, 256, i as u8);
+        train += &format!("{i}.png,frame {i},{}\n", i as f32 * 1.5);
+    }
+    jpeg(&d.join("test/clean/t0.jpg"), 455, 256, 100);
+    jpeg(&d.join("test/clean/t1.jpg"), 455, 256, 101);
+    std::fs::write(d.join("labels_train.csv"), train).unwrap();
+    std::fs::write(d.join("labels_test.csv"), "t0.jpg,-15.06\nt1.jpg,30.12\n").unwrap();
+    let name = d.to_str().unwrap();
+    let source = Source::parse(name).unwrap();
+    assert_eq!(source, Source::Authors(d.clone()));
+    let (set, _) = data::load(&source, false).unwrap();
+    assert_eq!(set.len(), 32);
+    assert!((set.labels[31] - 2.0).abs() < 1e-6 && (set.labels[3] - 4.5 / 15.06).abs() < 1e-6);
+    let s = Splits::of(&set, 3, SplitMode::Auto, name).unwrap();
+    assert_eq!(s.test, [30, 31]);
+    assert_eq!(s.validation.len(), 3);
+    let mut all: Vec<usize> = s.train.iter().chain(&s.validation).copied().collect();
+    all.sort();
+    assert_eq!(all, (0..30).collect::<Vec<_>>());
+    assert_eq!(s, Splits::of(&set, 3, SplitMode::Given, name).unwrap());
+    assert_eq!(Splits::of(&set, 3, SplitMode::Random, name).unwrap(), Splits::new(32, 3));
+    std::fs::remove_file(d.join("labels_test.csv")).unwrap();
+    let err = source.check().unwrap_err().to_string();
+    assert!(err.contains("labels_test.csv"), "{err}");
+}
+
+/// A CSV index whose header names a `split` column gives each frame's split (train, val or
+/// test); a bad split names the file and line; `--split given` on a source without one is
+/// refused.
+#[test]
+fn a_split_column_gives_each_frames_split() {
+    let d = dir("split-column");
+    for i in 0..6 {
+        jpeg(&d.join(format!("{i}.jpg")), 200, 66, i as u8);
+    }
+    let rows =
+        "split,angle,path\ntrain,1,0.jpg\ntest,2,1.jpg\nval,3,2.jpg\ntrain,4,3.jpg\nTEST,5,4.jpg\ntrain,6,5.jpg\n";
+    let index = d.join("index.csv");
+    std::fs::write(&index, rows).unwrap();
+    let name = index.to_str().unwrap();
+    let (set, _) = data::load(&Source::parse(name).unwrap(), false).unwrap();
+    assert_eq!(set.labels.iter().map(|l| (l * 15.06).round()).collect::<Vec<_>>(), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+    let s = Splits::of(&set, 1, SplitMode::Auto, name).unwrap();
+    assert_eq!((s.train, s.validation, s.test), (vec![0, 3, 5], vec![2], vec![1, 4]));
+    std::fs::write(&index, "path,angle,split\n0.jpg,1,train\n1.jpg,2,holdout\n").unwrap();
+    let err = data::load(&Source::parse(name).unwrap(), false).unwrap_err().to_string();
+    assert!(err.contains("index.csv:3") && err.contains("holdout"), "{err}");
+    let (synthetic, _) = data::load(&Source::parse("synthetic:20").unwrap(), false).unwrap();
+    let err = Splits::of(&synthetic, 1, SplitMode::Given, "synthetic:20").unwrap_err().to_string();
+    assert!(err.contains("--split given"), "{err}");
 }
 
 #[test]

@@ -1,7 +1,9 @@
-//! SullyChen folders (`data.txt` of `NAME.jpg ANGLE` or `NAME.jpg ANGLE,DATE TIME`) and CSV
-//! indexes (`path,angle`, optional header, paths relative to the index). Angles are
-//! steering-wheel degrees; frames are decoded with `image` and resized to 200 x 66 by area
-//! averaging, on all cores.
+//! SullyChen folders (`data.txt` of `NAME.jpg ANGLE` or `NAME.jpg ANGLE,DATE TIME`), CSV
+//! indexes (`path,angle`, optional header, paths relative to the index; with a header naming
+//! `path`, `angle` and `split`, each frame's split given) and the AutoJoin authors' layout
+//! (`labels_train.csv` and `labels_test.csv` of `NAME.ext,...,ANGLE`, images `train/NAME.jpg`
+//! and `test/clean/NAME.jpg`). Angles are steering-wheel degrees; frames are decoded with `image`
+//! and resized to 200 x 66 by area averaging, on all cores.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -17,6 +19,28 @@ pub const STEERING_RATIO: f32 = 15.06;
 pub enum Format {
     SullyChen,
     Csv,
+    /// The authors' `labels_*.csv`: the first field names the image (its extension replaced by
+    /// `.jpg`), the last is the angle.
+    Authors,
+}
+
+/// Which split a source puts a frame in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    Train,
+    Validation,
+    Test,
+}
+
+impl Role {
+    fn parse(text: &str) -> std::result::Result<Role, String> {
+        match text.trim().to_ascii_lowercase().as_str() {
+            "train" => Ok(Role::Train),
+            "val" | "validation" => Ok(Role::Validation),
+            "test" => Ok(Role::Test),
+            other => Err(format!("split {other:?}: expected train, val or test")),
+        }
+    }
 }
 
 /// A bad entry: where it is and what is wrong.
@@ -33,12 +57,46 @@ impl fmt::Display for Problem {
     }
 }
 
-/// One line of an index: its number, the image it names and the angle (wheel degrees).
+/// One line of an index: its number, the image it names, the angle (wheel degrees) and the
+/// split the index puts it in, if it says.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Entry {
     pub line: usize,
     pub image: PathBuf,
     pub angle: f32,
+    pub role: Option<Role>,
+}
+
+/// A CSV header's `path`, `angle` and `split` columns (a header naming `split`).
+#[derive(Clone, Copy, Debug)]
+struct Columns {
+    path: usize,
+    angle: usize,
+    split: usize,
+    count: usize,
+}
+
+impl Columns {
+    fn of_header(line: &str) -> Option<std::result::Result<Columns, String>> {
+        let names: Vec<String> = line.split(',').map(|n| n.trim().trim_matches('"').to_ascii_lowercase()).collect();
+        let split = names.iter().position(|n| n == "split")?;
+        let find = |name: &str| {
+            names.iter().position(|n| n == name).ok_or(format!("a header with a split column names `{name}` too"))
+        };
+        Some(find("path").and_then(|path| Ok(Columns { path, angle: find("angle")?, split, count: names.len() })))
+    }
+
+    fn parse(&self, line: &str, dir: &Path) -> std::result::Result<(PathBuf, f32, Option<Role>), String> {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.len() != self.count {
+            return Err(format!("{} fields, the header has {}", fields.len(), self.count));
+        }
+        let name = fields[self.path].trim().trim_matches('"');
+        if name.is_empty() {
+            return Err("no image name".into());
+        }
+        Ok((dir.join(name), parse_angle(fields[self.angle])?, Some(Role::parse(fields[self.split])?)))
+    }
 }
 
 /// The entries of an index file's text, and each line that is not one as a problem naming
@@ -46,11 +104,31 @@ pub struct Entry {
 pub fn parse_index(text: &str, format: Format, index: &Path, dir: &Path) -> (Vec<Entry>, Vec<Problem>) {
     let mut entries = Vec::new();
     let mut problems = Vec::new();
+    let mut columns = None;
     for (i, line) in text.lines().enumerate() {
-        match parse_line(format, line, i == 0, dir) {
-            Ok(Some((image, angle))) => entries.push(Entry { line: i + 1, image, angle }),
+        let problem = |what| Problem { file: index.to_path_buf(), line: i + 1, what };
+        if i == 0 && format == Format::Csv {
+            match Columns::of_header(line) {
+                Some(Ok(c)) => {
+                    columns = Some(c);
+                    continue;
+                }
+                Some(Err(what)) => {
+                    problems.push(problem(what));
+                    return (entries, problems);
+                }
+                None => {}
+            }
+        }
+        let parsed = match columns {
+            _ if line.trim().is_empty() => Ok(None),
+            Some(c) => c.parse(line.trim(), dir).map(Some),
+            None => parse_line(format, line, i == 0, dir).map(|e| e.map(|(image, angle)| (image, angle, None))),
+        };
+        match parsed {
+            Ok(Some((image, angle, role))) => entries.push(Entry { line: i + 1, image, angle, role }),
             Ok(None) => {}
-            Err(what) => problems.push(Problem { file: index.to_path_buf(), line: i + 1, what }),
+            Err(what) => problems.push(problem(what)),
         }
     }
     (entries, problems)
@@ -81,13 +159,21 @@ fn parse_line(
             let angle = rest.trim().split(',').next().unwrap_or("");
             (name, angle)
         }
-        Format::Csv => {
+        Format::Csv | Format::Authors => {
             let (path, angle) = line.rsplit_once(',').ok_or("expected `path,angle`")?;
             // A first line whose angle is not a number is a header.
             if first && angle.trim().parse::<f32>().is_err() {
                 return Ok(None);
             }
-            (path.trim().trim_matches('"'), angle)
+            let path = path.trim().trim_matches('"');
+            if format == Format::Authors {
+                let name = path.split(',').next().unwrap_or("").trim().trim_matches('"');
+                if name.is_empty() {
+                    return Err("no image name".into());
+                }
+                return Ok(Some((dir.join(Path::new(name).with_extension("jpg")), parse_angle(angle)?)));
+            }
+            (path, angle)
         }
     };
     if name.is_empty() {
@@ -100,7 +186,15 @@ fn decode(path: &Path) -> std::result::Result<Vec<u8>, String> {
     crate::frame::load(path).map_err(|e| e.to_string())
 }
 
-pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
+/// Load the frames of an index; each frame's split is `role`, or the index's own where it gives
+/// one.
+pub fn load_index(
+    index: &Path,
+    dir: &Path,
+    format: Format,
+    role: Option<Role>,
+    skip_bad: bool,
+) -> Result<(Dataset, LoadReport)> {
     let text = std::fs::read_to_string(index).map_err(|e| Error::io(index, e))?;
     let mut report = LoadReport::default();
     let fail = |report: &mut LoadReport, problem: Problem| -> Result<()> {
@@ -117,6 +211,7 @@ pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> R
     }
     let (mut images, errors) = decode_all(&entries);
     let mut data = Dataset::default();
+    let mut roles = Vec::new();
     // Keep the frames that decoded, moving each down into place (the buffer is never copied).
     let mut kept = 0;
     for (i, (entry, error)) in entries.iter().zip(errors).enumerate() {
@@ -126,12 +221,16 @@ pub fn load_index(index: &Path, dir: &Path, format: Format, skip_bad: bool) -> R
                 kept += 1;
                 data.labels.push(entry.angle / STEERING_RATIO);
                 data.names.push(entry.image.display().to_string());
+                roles.push(entry.role.or(role));
             }
             Some(what) => fail(&mut report, Problem { file: index.to_path_buf(), line: entry.line, what })?,
         }
     }
     images.truncate(kept * LEN);
     data.images = images;
+    if roles.iter().any(Option::is_some) {
+        data.roles = Some(roles.into_iter().map(|r| r.unwrap_or(Role::Train)).collect());
+    }
     Ok((data, report))
 }
 

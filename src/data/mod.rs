@@ -12,18 +12,24 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result};
 use crate::frame::{HEIGHT, LEN as IMAGE_BYTES, WIDTH};
 
-pub use files::{Entry, Format, Problem, STEERING_RATIO, parse_index};
+pub use files::{Entry, Format, Problem, Role, STEERING_RATIO, parse_index};
+
+/// The AutoJoin authors' index files in a data folder.
+pub const AUTHORS_TRAIN: &str = "labels_train.csv";
+pub const AUTHORS_TEST: &str = "labels_test.csv";
 
 /// Frames in the default synthetic set.
 pub const DEFAULT_SYNTHETIC: usize = 3000;
 
 /// Where data comes from, named by one string: `synthetic`, `synthetic:COUNT`, a folder with
-/// `data.txt` (SullyChen format), or a `.csv` index.
+/// `data.txt` (SullyChen format) or with the AutoJoin authors' `labels_train.csv` and
+/// `labels_test.csv`, or a `.csv` index.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Source {
     Synthetic { count: usize, seed: u64 },
     SullyChen(PathBuf),
     Csv(PathBuf),
+    Authors(PathBuf),
 }
 
 impl Source {
@@ -44,10 +50,14 @@ impl Source {
             return Ok(Source::Csv(path));
         }
         if path.is_dir() {
+            if !path.join("data.txt").exists() && path.join(AUTHORS_TRAIN).exists() {
+                return Ok(Source::Authors(path));
+            }
             return Ok(Source::SullyChen(path));
         }
         Err(Error::invalid(format!(
-            "{s:?} is not a data source: use synthetic, synthetic:COUNT, a folder holding data.txt, or a .csv index"
+            "{s:?} is not a data source: use synthetic, synthetic:COUNT, a folder holding data.txt (or \
+             {AUTHORS_TRAIN} and {AUTHORS_TEST}), or a .csv index"
         )))
     }
 
@@ -58,6 +68,7 @@ impl Source {
             Source::Synthetic { count, .. } => check_fits_in_memory(*count, &self.describe()),
             Source::SullyChen(dir) => readable(&dir.join("data.txt")),
             Source::Csv(path) => readable(path),
+            Source::Authors(dir) => readable(&dir.join(AUTHORS_TRAIN)).and_then(|_| readable(&dir.join(AUTHORS_TEST))),
         }
     }
 
@@ -66,6 +77,7 @@ impl Source {
             Source::Synthetic { count, seed } => format!("synthetic:{count} (seed {seed})"),
             Source::SullyChen(p) => format!("{} (SullyChen)", p.display()),
             Source::Csv(p) => format!("{} (CSV index)", p.display()),
+            Source::Authors(p) => format!("{} (the authors' train and test index)", p.display()),
         }
     }
 }
@@ -77,6 +89,8 @@ pub struct Dataset {
     pub labels: Vec<f32>,
     /// Where each frame came from (file name, or `synthetic #i`).
     pub names: Vec<String>,
+    /// Each frame's split, where the source gives them.
+    pub roles: Option<Vec<Role>>,
 }
 
 impl Dataset {
@@ -98,6 +112,7 @@ impl Dataset {
             d.labels.push(self.labels[i]);
             d.names.push(self.names[i].clone());
         }
+        d.roles = self.roles.as_ref().map(|r| indices.iter().map(|&i| r[i]).collect());
         d
     }
 }
@@ -152,12 +167,28 @@ pub fn load(source: &Source, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
             check_fits_in_memory(*count, &source.describe())?;
             let (images, labels) = synthetic::render_many(*seed, *count, WIDTH, HEIGHT);
             let names = (0..*count).map(|i| format!("synthetic #{i}")).collect();
-            (Dataset { images, labels, names }, LoadReport::default())
+            (Dataset { images, labels, names, roles: None }, LoadReport::default())
         }
-        Source::SullyChen(dir) => files::load_index(&dir.join("data.txt"), dir, files::Format::SullyChen, skip_bad)?,
+        Source::SullyChen(dir) => {
+            files::load_index(&dir.join("data.txt"), dir, files::Format::SullyChen, None, skip_bad)?
+        }
         Source::Csv(path) => {
             let dir = path.parent().map_or(PathBuf::from("."), Path::to_path_buf);
-            files::load_index(path, &dir, files::Format::Csv, skip_bad)?
+            files::load_index(path, &dir, files::Format::Csv, None, skip_bad)?
+        }
+        Source::Authors(dir) => {
+            let load = |index: &str, images: PathBuf, role| {
+                files::load_index(&dir.join(index), &images, files::Format::Authors, Some(role), skip_bad)
+            };
+            let (mut train, mut report) = load(AUTHORS_TRAIN, dir.join("train"), Role::Train)?;
+            let (test, test_report) = load(AUTHORS_TEST, dir.join("test").join("clean"), Role::Test)?;
+            train.images.extend(test.images);
+            train.labels.extend(test.labels);
+            train.names.extend(test.names);
+            let roles = [train.roles.take(), test.roles].into_iter().flatten().flatten().collect();
+            train.roles = Some(roles);
+            report.skipped.extend(test_report.skipped);
+            (train, report)
         }
     };
     if data.is_empty() {
@@ -178,6 +209,10 @@ pub enum SplitMode {
     Blocks,
     /// Frames at random (how runs split before `--split` existed).
     Random,
+    /// The source's own (the authors' `labels_train.csv`/`labels_test.csv`, or a CSV index's
+    /// `split` column); validation is 10% of the given training frames, at random, unless the
+    /// source names validation frames too. What `auto` uses when a source gives one.
+    Given,
 }
 
 /// Frames per block of a block split (5 s of SullyChen's 20 fps); fewer on a small source, so
@@ -185,9 +220,11 @@ pub enum SplitMode {
 pub const SPLIT_BLOCK: usize = 100;
 
 impl SplitMode {
-    /// The mode `Auto` stands for on the source `data` (as `--data` names it).
-    pub fn resolve(self, data: &str) -> SplitMode {
+    /// The mode `Auto` stands for on the source `data` (as `--data` names it), `given` when the
+    /// source splits its frames itself.
+    pub fn resolve(self, data: &str, given: bool) -> SplitMode {
         match self {
+            SplitMode::Auto if given => SplitMode::Given,
             SplitMode::Auto if data.starts_with("synthetic") => SplitMode::Random,
             SplitMode::Auto => SplitMode::Blocks,
             other => other,
@@ -210,15 +247,54 @@ impl Splits {
         Splits::of_units(&(0..len).map(|i| i..i + 1).collect::<Vec<_>>(), seed)
     }
 
-    /// The split `mode` (resolved for the source `data`) of `len` frames.
+    /// The split `mode` (resolved for the source `data`) of `len` frames that carry no split
+    /// of their own.
     pub fn with_mode(len: usize, seed: u64, mode: SplitMode, data: &str) -> Splits {
-        match mode.resolve(data) {
+        match mode.resolve(data, false) {
             SplitMode::Blocks => {
                 let block = SPLIT_BLOCK.min((len / 20).max(1));
                 Splits::of_units(&(0..len).step_by(block).map(|s| s..(s + block).min(len)).collect::<Vec<_>>(), seed)
             }
             _ => Splits::new(len, seed),
         }
+    }
+
+    /// The split `mode` of `frames`, loaded from the source `data`: its own split where it has
+    /// one and the mode allows (`auto` or `given`).
+    pub fn of(frames: &Dataset, seed: u64, mode: SplitMode, data: &str) -> Result<Splits> {
+        let Some(roles) = &frames.roles else {
+            if mode == SplitMode::Given {
+                return Err(Error::invalid(format!(
+                    "--split given: {data} has no split of its own (a folder with {AUTHORS_TRAIN} and \
+                     {AUTHORS_TEST}, or a CSV index with a split column)"
+                )));
+            }
+            return Ok(Splits::with_mode(frames.len(), seed, mode, data));
+        };
+        if mode.resolve(data, true) != SplitMode::Given {
+            return Ok(Splits::with_mode(frames.len(), seed, mode, data));
+        }
+        let with = |role: Role| (0..roles.len()).filter(|&i| roles[i] == role).collect::<Vec<usize>>();
+        let (mut train, mut validation, test) = (with(Role::Train), with(Role::Validation), with(Role::Test));
+        if validation.is_empty() {
+            // 10% of the training frames at random (as the authors' train_test_split).
+            use rand::SeedableRng;
+            use rand::seq::SliceRandom;
+            let count = (train.len() / 10).max((train.len() > 2) as usize);
+            let mut order = train.clone();
+            order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x7a11_da7e));
+            validation = order[..count].to_vec();
+            validation.sort_unstable();
+            train.retain(|i| validation.binary_search(i).is_err());
+        }
+        if train.is_empty() || test.is_empty() {
+            return Err(Error::invalid(format!(
+                "{data}: its own split gives {} training and {} test frames; both need some",
+                train.len(),
+                test.len()
+            )));
+        }
+        Ok(Splits { train, validation, test })
     }
 
     /// Whole units (ranges of frames) shuffled by `seed`, then dealt out: 20% of them to test,

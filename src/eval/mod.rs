@@ -283,7 +283,7 @@ pub fn evaluate(
     let skip_bad = request.skip_bad;
     let (data, test) = match (request.data, request.source) {
         (Some(d), _) => {
-            let test = config.splits(d.len()).test;
+            let test = config.splits(&d)?.test;
             (d, test)
         }
         (None, Some(s)) => {
@@ -294,7 +294,7 @@ pub fn evaluate(
         }
         (None, None) => {
             let (d, _) = data::load(&Source::parse(&config.data)?, skip_bad || config.skip_bad)?;
-            let test = config.splits(d.len()).test;
+            let test = config.splits(&d)?.test;
             (d, test)
         }
     };

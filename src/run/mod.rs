@@ -49,9 +49,9 @@ pub(crate) fn random_split() -> crate::data::SplitMode {
 }
 
 impl RunSettings {
-    /// The run's train, validation and test splits of a source of `len` frames.
-    pub fn splits(&self, len: usize) -> crate::data::Splits {
-        crate::data::Splits::with_mode(len, self.seed, self.split, &self.data)
+    /// The run's train, validation and test splits of its source's `frames`.
+    pub fn splits(&self, frames: &crate::data::Dataset) -> crate::Result<crate::data::Splits> {
+        crate::data::Splits::of(frames, self.seed, self.split, &self.data)
     }
 }
 

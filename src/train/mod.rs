@@ -542,7 +542,7 @@ pub fn train(
     if let Some(i) = data.labels.iter().position(|l| !l.is_finite()) {
         return Err(Error::invalid(format!("frame {} ({}) has the label {}", i, data.names[i], data.labels[i])));
     }
-    let splits = Splits::with_mode(data.len(), config.seed, config.split, &config.data);
+    let splits = Splits::of(&data, config.seed, config.split, &config.data)?;
     let b = config.batch_size;
     let steps = splits.train.len() / b;
     if steps == 0 {
