@@ -8,6 +8,18 @@ use crate::error::{Error, Result};
 pub type Rgb = [u8; 3];
 pub const WHITE: Rgb = [255, 255, 255];
 pub const BLACK: Rgb = [0, 0, 0];
+/// Colours of the series of a chart, in order.
+pub const PALETTE: [Rgb; 8] = [
+    [90, 90, 90],
+    [70, 110, 180],
+    [200, 90, 60],
+    [80, 160, 90],
+    [150, 90, 170],
+    [220, 170, 40],
+    [60, 170, 180],
+    [170, 60, 100],
+];
+const GRID: Rgb = [220, 220, 220];
 
 /// Rows of a 5-pixel-wide glyph, most significant of the low 5 bits on the left.
 fn glyph(c: char) -> [u8; 7] {
@@ -118,7 +130,30 @@ impl Canvas {
         }
     }
 
-    /// Write as PNG, atomically.
+    /// A line from (x0, y0) to (x1, y1), two pixels thick (Bresenham).
+    pub fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), c: Rgb) {
+        let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
+        let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
+        let (mut x, mut y, mut err) = (x0, y0, dx + dy);
+        loop {
+            if x >= 0 && y >= 0 {
+                self.fill_rect(x as usize, y as usize, 2, 2, c);
+            }
+            if x == x1 && y == y1 {
+                break;
+            }
+            let e2 = 2 * err;
+            if e2 >= dy {
+                err += dy;
+                x += sx;
+            }
+            if e2 <= dx {
+                err += dx;
+                y += sy;
+            }
+        }
+    }
+
     /// Save as the extension says (see [`save_rgb`]).
     pub fn save(&self, path: &Path) -> Result<()> {
         save_rgb(path, self.width, self.height, &self.pixels)
@@ -164,4 +199,68 @@ pub fn load_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
         .map_err(|e| Error::invalid(format!("{}: cannot decode image: {e}", path.display())))?
         .to_rgb8();
     Ok((img.width() as usize, img.height() as usize, img.into_raw()))
+}
+
+/// One line of a [`line_chart`]: a value per x (0, 1, ...); non-finite values are gaps.
+pub struct Series {
+    pub name: String,
+    pub values: Vec<f64>,
+}
+
+/// A line chart of `series` over x = 0, 1, ... (`x_label` under the axis), y linear or (`log`)
+/// log10, with grid lines at nice values and a legend.
+pub fn line_chart(title: &str, x_label: &str, series: &[Series], log: bool) -> Canvas {
+    let (left, top, plot_w, plot_h) = (56, 36, 420, 200);
+    let legend_w = 16 + series.iter().map(|s| s.name.len()).max().unwrap_or(0) * CHAR_WIDTH;
+    let mut canvas = Canvas::new(left + plot_w + legend_w + 24, top + plot_h + 36, WHITE);
+    canvas.text(8, 8, title, BLACK, 2);
+    let scale = |v: f64| if log { v.log10() } else { v };
+    let shown: Vec<f64> = series
+        .iter()
+        .flat_map(|s| &s.values)
+        .copied()
+        .filter(|v| v.is_finite() && (!log || *v > 0.0))
+        .map(scale)
+        .collect();
+    let points = series.iter().map(|s| s.values.len()).max().unwrap_or(0);
+    let (mut lo, mut hi) = shown.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    if !lo.is_finite() {
+        (lo, hi) = (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        (lo, hi) = (lo - 0.5, hi + 0.5);
+    }
+    let y_of = |v: f64| top as f64 + plot_h as f64 * (1.0 - (scale(v) - lo) / (hi - lo));
+    let x_of = |i: usize| left as f64 + plot_w as f64 * i as f64 / (points.max(2) - 1) as f64;
+    // Five grid lines, labelled with the value they stand for.
+    for k in 0..5 {
+        let at = lo + (hi - lo) * k as f64 / 4.0;
+        let value = if log { 10f64.powf(at) } else { at };
+        let y = (top as f64 + plot_h as f64 * (1.0 - k as f64 / 4.0)).round() as usize;
+        canvas.fill_rect(left, y, plot_w, 1, GRID);
+        let label = if value.abs() >= 100.0 { format!("{value:.0}") } else { format!("{value:.3}") };
+        canvas.text(4, y.saturating_sub(CHAR_HEIGHT / 2), &label[..label.len().min(8)], BLACK, 1);
+    }
+    canvas.text(left + plot_w / 2, top + plot_h + 20, x_label, BLACK, 1);
+    canvas.text(left, top + plot_h + 8, "0", BLACK, 1);
+    let last = points.saturating_sub(1).to_string();
+    canvas.text(left + plot_w - last.len() * CHAR_WIDTH, top + plot_h + 8, &last, BLACK, 1);
+    for (n, s) in series.iter().enumerate() {
+        let colour = PALETTE[n % PALETTE.len()];
+        let drawable = |v: f64| v.is_finite() && (!log || v > 0.0);
+        for i in 1..s.values.len() {
+            let (a, b) = (s.values[i - 1], s.values[i]);
+            if drawable(a) && drawable(b) {
+                let p = |i: usize, v: f64| (x_of(i).round() as i64, y_of(v).round() as i64);
+                canvas.line(p(i - 1, a), p(i, b), colour);
+            }
+        }
+        if s.values.len() == 1 && drawable(s.values[0]) {
+            canvas.fill_rect(x_of(0) as usize, y_of(s.values[0]) as usize, 4, 4, colour);
+        }
+        let y = top + n * 14;
+        canvas.fill_rect(left + plot_w + 12, y, 10, 10, colour);
+        canvas.text(left + plot_w + 26, y + 2, &s.name, BLACK, 1);
+    }
+    canvas
 }

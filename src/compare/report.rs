@@ -3,7 +3,7 @@
 
 use super::Comparison;
 use crate::eval::Suite;
-use crate::plot::{BLACK, CHAR_HEIGHT, CHAR_WIDTH, Canvas, Rgb, WHITE};
+use crate::plot::{BLACK, CHAR_HEIGHT, CHAR_WIDTH, Canvas, PALETTE, WHITE};
 
 /// The best row index of each (suite, MA or MAE) column: highest MA, lowest MAE.
 fn best(c: &Comparison, suite: Suite, ma: bool) -> Option<usize> {
@@ -103,16 +103,6 @@ pub fn render_csv(c: &Comparison) -> String {
 }
 
 /// One colour per method, in row order.
-const PALETTE: [Rgb; 8] = [
-    [90, 90, 90],
-    [70, 110, 180],
-    [200, 90, 60],
-    [80, 160, 90],
-    [150, 90, 170],
-    [220, 170, 40],
-    [60, 170, 180],
-    [170, 60, 100],
-];
 
 /// MA per category as grouped vertical bars (one group per category, one bar per method), with
 /// each bar's value and a legend.

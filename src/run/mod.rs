@@ -23,7 +23,9 @@ pub const CHECKPOINT: &str = "checkpoint.safetensors";
 /// Held by the one process that writes the run; holds its pid.
 pub const LOCK: &str = "lock";
 /// Files a finished or interrupted run leaves (a folder holding any of them holds a run).
-pub const RUN_FILES: [&str; 4] = [CONFIG, LOG, MODEL, CHECKPOINT];
+/// The losses (and c) per epoch as a chart, redrawn after every epoch.
+pub const CURVES: &str = "curves.png";
+pub const RUN_FILES: [&str; 5] = [CONFIG, LOG, MODEL, CHECKPOINT, CURVES];
 /// What evaluation adds.
 pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 

@@ -1,6 +1,7 @@
 //! Training: one recipe per method (`methods/`), the curriculum, the loop, and exact resume
 //! through the run folder ([`crate::run`]).
 
+mod curves;
 mod methods;
 
 use std::collections::HashMap;
@@ -707,6 +708,9 @@ fn run_training(
         run.save_checkpoint(&session, state.to_metadata())?;
         *saved_any = true;
         run.write_log(&state.log)?;
+        if let Some(chart) = curves::render(&state.log) {
+            chart.save(&run.file(crate::run::CURVES))?;
+        }
         progress.epoch_end(&log);
         logs.push(log);
     }
