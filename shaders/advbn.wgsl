@@ -23,57 +23,43 @@ struct Params {
 @group(0) @binding(4) var<storage, read_write> state: array<f32>;
 @group(0) @binding(5) var<storage, read_write> out: array<f32>;
 
-const WG: u32 = 256u;
-var<workgroup> partial: array<vec2<f32>, WG>;
-
-// Element k (0 .. n hw) of channel ch: its index in [n, c, hw].
-fn element(ch: u32, k: u32) -> u32 { return (k / p.hw) * p.c * p.hw + ch * p.hw + k % p.hw; }
-
-fn reduce(lid: u32, v: vec2<f32>) -> vec2<f32> {
-    partial[lid] = v;
-    workgroupBarrier();
-    for (var half = WG / 2u; half > 0u; half /= 2u) {
-        if lid < half { partial[lid] += partial[lid + half]; }
-        workgroupBarrier();
-    }
-    return partial[0];
-}
+fn element(ch: u32, k: u32) -> u32 { return channel_element(ch, k, p.c, p.hw); }
 
 fn shifted(ch: u32, x: f32) -> f32 {
     return state[p.c + ch] * (x - mu[ch]) + state[ch] * mu[ch];
 }
 
 // One workgroup per channel: its mean.
-@compute @workgroup_size(WG)
+@compute @workgroup_size(CHANNEL_WG)
 fn advbn_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let ch = wid.x;
     let count = p.n * p.hw;
     var s = 0.0;
-    for (var k = lid.x; k < count; k += WG) { s += f[element(ch, k)]; }
-    let total = reduce(lid.x, vec2<f32>(s, 0.0)).x;
+    for (var k = lid.x; k < count; k += CHANNEL_WG) { s += f[element(ch, k)]; }
+    let total = channel_sum(lid.x, vec2<f32>(s, 0.0)).x;
     if lid.x == 0u { mu[ch] = total / f32(count); }
 }
 
-@compute @workgroup_size(WG)
+@compute @workgroup_size(CHANNEL_WG)
 fn advbn_shift(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = linear_workgroup(wid, nwg) * WG + lid.x;
+    let i = linear_workgroup(wid, nwg) * CHANNEL_WG + lid.x;
     if i >= p.n * p.c * p.hw { return; }
     let ch = (i / p.hw) % p.c;
     out[i] = max(shifted(ch, f[i]), p.floor);
 }
 
 // One workgroup per channel: both sums, then the step.
-@compute @workgroup_size(WG)
+@compute @workgroup_size(CHANNEL_WG)
 fn advbn_ascend(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let ch = wid.x;
     let m = mu[ch];
     var s = vec2<f32>(0.0);
-    for (var k = lid.x; k < p.n * p.hw; k += WG) {
+    for (var k = lid.x; k < p.n * p.hw; k += CHANNEL_WG) {
         let e = element(ch, k);
         if shifted(ch, f[e]) >= p.floor { s += grad[e] * vec2<f32>(m, f[e] - m); }
     }
-    let total = reduce(lid.x, s);
+    let total = channel_sum(lid.x, s);
     // Every invocation has read the multipliers before the first one writes them.
     if lid.x == 0u {
         state[2u * p.c + ch] = total.x;

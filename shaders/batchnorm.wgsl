@@ -31,13 +31,7 @@ struct Params {
 @group(0) @binding(5) var<storage, read_write> out: array<f32>;
 @group(0) @binding(6) var<storage, read_write> grads: array<f32>;
 
-const BN_WG: u32 = 256u;
-var<workgroup> partial: array<f32, BN_WG>;
-var<workgroup> partial2: array<f32, BN_WG>;
-
-
-// Element k (0 .. n hw) of channel ch: its index in [n, c, hw].
-fn element(ch: u32, k: u32) -> u32 { return (k / p.hw) * p.c * p.hw + ch * p.hw + k % p.hw; }
+fn element(ch: u32, k: u32) -> u32 { return channel_element(ch, k, p.c, p.hw); }
 
 // The mean and inverse standard deviation channel ch normalises with.
 fn moments(ch: u32) -> vec2<f32> {
@@ -47,37 +41,22 @@ fn moments(ch: u32) -> vec2<f32> {
     return vec2<f32>(stats[ch], stats[p.c + ch]);
 }
 
-fn reduce_pair(lid: u32, a: f32, b: f32) -> vec2<f32> {
-    partial[lid] = a;
-    partial2[lid] = b;
-    workgroupBarrier();
-    for (var half = BN_WG / 2u; half > 0u; half /= 2u) {
-        if lid < half {
-            partial[lid] += partial[lid + half];
-            partial2[lid] += partial2[lid + half];
-        }
-        workgroupBarrier();
-    }
-    let r = vec2<f32>(partial[0], partial2[0]);
-    workgroupBarrier();
-    return r;
-}
 
 // One workgroup per channel: the batch mean and biased variance (two passes), then the running
 // statistics: (1 - momentum) old + momentum new, the variance unbiased; the count goes up by one.
-@compute @workgroup_size(BN_WG)
+@compute @workgroup_size(CHANNEL_WG)
 fn bn_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let ch = wid.x;
     let count = p.n * p.hw;
     var s = 0.0;
-    for (var k = lid.x; k < count; k += BN_WG) { s += x[p.x_off + element(ch, k)]; }
-    let mean = reduce_pair(lid.x, s, 0.0).x / f32(count);
+    for (var k = lid.x; k < count; k += CHANNEL_WG) { s += x[p.x_off + element(ch, k)]; }
+    let mean = channel_sum(lid.x, vec2<f32>(s, 0.0)).x / f32(count);
     var q = 0.0;
-    for (var k = lid.x; k < count; k += BN_WG) {
+    for (var k = lid.x; k < count; k += CHANNEL_WG) {
         let d = x[p.x_off + element(ch, k)] - mean;
         q += d * d;
     }
-    let variance = reduce_pair(lid.x, q, 0.0).x / f32(count);
+    let variance = channel_sum(lid.x, vec2<f32>(q, 0.0)).x / f32(count);
     if lid.x == 0u {
         stats[ch] = mean;
         stats[p.c + ch] = inverseSqrt(variance + p.eps);
@@ -89,10 +68,10 @@ fn bn_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id)
 }
 
 // y = (x - mean) invstd gamma + beta.
-@compute @workgroup_size(BN_WG)
+@compute @workgroup_size(CHANNEL_WG)
 fn bn_apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
             @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = linear_workgroup(wid, nwg) * BN_WG + lid.x;
+    let i = linear_workgroup(wid, nwg) * CHANNEL_WG + lid.x;
     if i >= p.n * p.c * p.hw { return; }
     let ch = (i / p.hw) % p.c;
     let m = moments(ch);
@@ -101,19 +80,19 @@ fn bn_apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
 
 // One workgroup per channel: sum dy and sum dy * xhat (kept for the input gradient), which are
 // dbeta and dgamma.
-@compute @workgroup_size(BN_WG)
+@compute @workgroup_size(CHANNEL_WG)
 fn bn_backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     let ch = wid.x;
     let m = moments(ch);
     var s = 0.0;
     var sx = 0.0;
-    for (var k = lid.x; k < p.n * p.hw; k += BN_WG) {
+    for (var k = lid.x; k < p.n * p.hw; k += CHANNEL_WG) {
         let e = element(ch, k);
         let g = dy[p.dy_off + e];
         s += g;
         sx += g * (x[p.x_off + e] - m.x) * m.y;
     }
-    let r = reduce_pair(lid.x, s, sx);
+    let r = channel_sum(lid.x, vec2<f32>(s, sx));
     if lid.x == 0u {
         stats[2u * p.c + ch] = r.x;
         stats[3u * p.c + ch] = r.y;
@@ -132,10 +111,10 @@ fn bn_backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
 
 // dx = gamma invstd / N (N dy - sum dy - xhat sum(dy xhat)) through the batch statistics, or
 // gamma invstd dy with the running ones.
-@compute @workgroup_size(BN_WG)
+@compute @workgroup_size(CHANNEL_WG)
 fn bn_backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                      @builtin(local_invocation_id) lid: vec3<u32>) {
-    let i = linear_workgroup(wid, nwg) * BN_WG + lid.x;
+    let i = linear_workgroup(wid, nwg) * CHANNEL_WG + lid.x;
     if i >= p.n * p.c * p.hw { return; }
     let ch = (i / p.hw) % p.c;
     let m = moments(ch);

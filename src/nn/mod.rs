@@ -113,11 +113,6 @@ fn pilotnet_conv(g: &mut Graph, h: TensorId, index: usize, norm: Option<&str>) -
     Ok(g.activation(Kind::Elu, h))
 }
 
-/// PilotNet encoder (DESIGN §4): five convs and two linear layers, ELU after every layer.
-pub fn encoder(g: &mut Graph, x: TensorId) -> Result<TensorId> {
-    Backbone::PilotNet.encoder(g, x)
-}
-
 /// PilotNet's layers from the cut to z: conv5, then fc1 and fc2, ELU after each.
 fn pilotnet_after_cut(g: &mut Graph, f: TensorId, norm: Option<&str>) -> Result<TensorId> {
     let h = pilotnet_conv(g, f, PILOTNET_CUT, norm)?;
@@ -189,6 +184,8 @@ impl Backbone {
         (self == Backbone::PilotNetBn).then_some(suffix)
     }
 
+    /// The encoder to z (PilotNet, DESIGN §4: five convs and two linear layers, ELU after
+    /// every layer).
     fn encoder(self, g: &mut Graph, x: TensorId) -> Result<TensorId> {
         let f = self.features(g, x)?;
         self.after_cut(g, f, "")

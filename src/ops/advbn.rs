@@ -12,8 +12,12 @@ const BINDINGS: &[Access] =
 
 macro_rules! advbn_kernel {
     ($name:ident, $entry:literal) => {
-        pub static $name: Kernel =
-            Kernel { name: "advbn", sources: &[shaders::INDEX, shaders::ADVBN], entry: $entry, bindings: BINDINGS };
+        pub static $name: Kernel = Kernel {
+            name: "advbn",
+            sources: &[shaders::INDEX, shaders::CHANNELS, shaders::ADVBN],
+            entry: $entry,
+            bindings: BINDINGS,
+        };
     };
 }
 advbn_kernel!(MEAN, "advbn_mean");

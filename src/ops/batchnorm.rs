@@ -21,7 +21,7 @@ macro_rules! bn_kernel {
     ($name:ident, $entry:literal) => {
         pub static $name: Kernel = Kernel {
             name: "batchnorm",
-            sources: &[shaders::INDEX, shaders::BATCHNORM],
+            sources: &[shaders::INDEX, shaders::CHANNELS, shaders::BATCHNORM],
             entry: $entry,
             bindings: BINDINGS,
         };

@@ -183,6 +183,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("augmax_ascend.wgsl", shaders::AUGMAX_ASCEND),
         ("fuse_plan.wgsl", shaders::FUSE_PLAN),
         ("fuse_images.wgsl", shaders::FUSE_IMAGES),
+        ("lib/channels.wgsl", shaders::CHANNELS),
         ("batchnorm.wgsl", shaders::BATCHNORM),
         ("pool.wgsl", shaders::POOL),
         ("advbn.wgsl", shaders::ADVBN),
@@ -233,6 +234,7 @@ pub mod shaders {
     pub const AUGMAX_ASCEND: &str = include_str!("../../shaders/augmax_ascend.wgsl");
     pub const FUSE_PLAN: &str = include_str!("../../shaders/fuse_plan.wgsl");
     pub const FUSE_IMAGES: &str = include_str!("../../shaders/fuse_images.wgsl");
+    pub const CHANNELS: &str = include_str!("../../shaders/lib/channels.wgsl");
     pub const BATCHNORM: &str = include_str!("../../shaders/batchnorm.wgsl");
     pub const POOL: &str = include_str!("../../shaders/pool.wgsl");
     pub const ADVBN: &str = include_str!("../../shaders/advbn.wgsl");
