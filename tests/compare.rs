@@ -165,3 +165,18 @@ fn ablation_studies_list_their_variants() {
     assert_eq!((feedback[3].config.lambda1, feedback[3].config.lambda3), (1.0, 10.0));
     assert_eq!(ablate::variants(Study::Dae, &s).unwrap()[1].config.method.name(), "fsri");
 }
+
+/// Every method trains the epochs compare asks for, spread over its own schedule: Shen et al.'s
+/// rounds, AdvBN's two phases.
+#[test]
+fn every_method_trains_the_same_number_of_epochs() {
+    let s = shared(6, &out_dir("epochs"));
+    for m in train::METHODS {
+        let config = s.train_config(*m, m.name());
+        assert_eq!(config.total_epochs(), 6, "{}", m.name());
+    }
+    let advbn = s.train_config(Method::parse("advbn").unwrap(), "advbn");
+    assert_eq!((advbn.advbn_pretrain, advbn.advbn_epochs), (3, 3));
+    let shen = shared(40, &out_dir("epochs")).train_config(Method::parse("shen").unwrap(), "shen");
+    assert_eq!((shen.rounds, shen.round_epochs), (2, 20));
+}

@@ -185,8 +185,13 @@ impl Shared {
     }
 
     /// The training settings of `method`'s run in `DIR/<folder>/`.
+    /// Every method trains the same number of epochs, spread over its own schedule (Shen et al.'s
+    /// rounds, AdvBN's two phases).
     pub fn train_config(&self, method: Method, folder: &str) -> TrainConfig {
-        TrainConfig { method, out: self.out.join(folder), ..self.base() }
+        let mut config = TrainConfig { method, out: self.out.join(folder), ..self.base() };
+        let epochs = config.epochs;
+        method.recipe().fit_epochs(&mut config, epochs);
+        config
     }
 
     fn request(&self) -> Result<EvalRequest> {

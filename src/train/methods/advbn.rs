@@ -268,6 +268,11 @@ impl Recipe for AdvBn {
         }
         Ok(())
     }
+    /// Half the epochs to each phase (at least one each).
+    fn fit_epochs(&self, config: &mut TrainConfig, epochs: usize) {
+        config.advbn_pretrain = (epochs / 2).max(1);
+        config.advbn_epochs = epochs.saturating_sub(config.advbn_pretrain).max(1);
+    }
     fn benchmark(&self, config: &mut TrainConfig) -> usize {
         // One epoch of Standard-BN, then two of phase 2; the second is timed.
         (config.advbn_pretrain, config.advbn_epochs) = (1, 2);

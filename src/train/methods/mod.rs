@@ -77,6 +77,12 @@ pub trait Recipe: Sync {
         1
     }
 
+    /// Spread a budget of `epochs` epochs over the method's own schedule (`compare` trains every
+    /// method for the same number).
+    fn fit_epochs(&self, config: &mut TrainConfig, epochs: usize) {
+        config.epochs = epochs;
+    }
+
     /// Epochs a run of `config` trains.
     fn epochs(&self, config: &TrainConfig) -> usize {
         config.epochs

@@ -130,6 +130,14 @@ impl Recipe for Shen {
     fn epochs(&self, config: &TrainConfig) -> usize {
         config.rounds * config.round_epochs
     }
+    /// Whole rounds of `--round-epochs`, or one round of them all when fewer.
+    fn fit_epochs(&self, config: &mut TrainConfig, epochs: usize) {
+        if epochs >= config.round_epochs {
+            config.rounds = epochs / config.round_epochs;
+        } else {
+            (config.rounds, config.round_epochs) = (1, epochs.max(1));
+        }
+    }
     fn benchmark(&self, config: &mut TrainConfig) -> usize {
         // One round of three epochs: the second is a pass over the 10x set without the round's
         // choice of levels.
