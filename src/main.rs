@@ -610,6 +610,14 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         (false, None) => a.config,
     };
     config.validate()?;
+    let longer = t::TrainConfig { epochs: config.epochs + 1, ..config.clone() };
+    if given.contains(&"epochs") && longer.total_epochs() == config.total_epochs() {
+        return Err(Error::invalid(format!(
+            "--epochs does not set how long --method {} trains; its own {} do",
+            config.method.name(),
+            config.method.recipe().settings().join(", ")
+        )));
+    }
     eprintln!(
         "training {} on {} for {} epochs, batch {}, into {}",
         config.method.name(),

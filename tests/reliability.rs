@@ -65,6 +65,7 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         (&["train", "--out", "/proc/version/run"], "/proc/version"),
         (&["train", "--resume", "--out", o], "no checkpoint"),
         (&["train", "--method", "advbn", "--advbn-epochs", "0", "--out", o], "--advbn-epochs"),
+        (&["train", "--method", "shen", "--epochs", "3", "--out", o], "--rounds, --round-epochs"),
         (&["train", "--method", "advbn", "--init-from", "/nonexistent-run", "--out", o], "/nonexistent-run"),
         (&["train", "--method", "fsri", "--init-from", "/nonexistent-run", "--out", o], "--method advbn"),
         (&["perturb", "--image", "x.png", "--op", "blur", "--intensity", "-0.1", "--out", "y.png"], "-0.1"),
@@ -166,7 +167,7 @@ fn a_lost_device_ends_with_a_message_and_the_last_checkpoint_which_resumes() {
     assert!(!r.status.success() && said.contains("device lost") && said.contains("epoch 1"), "{said}");
     assert!(said.contains("checkpoint after epoch 0"), "{said}");
     assert!(!said.contains("panicked"), "{said}");
-    assert_eq!(names_in(&out), ["checkpoint.safetensors", "config.json", "log.csv", "model.safetensors"]);
+    assert_eq!(names_in(&out), ["checkpoint.safetensors", "config.json", "curves.png", "log.csv", "model.safetensors"]);
     assert!(train(&out, &["--epochs", "2", "--resume"], &[]).status.success());
     std::fs::remove_dir_all(&out).unwrap();
 }
@@ -186,7 +187,10 @@ fn a_crash_during_the_checkpoint_write_resumes_exactly_without_leftovers() {
     assert_eq!(log.lines().count(), 2, "the log holds epoch 0 only, as the checkpoint does: {log}");
     let resumed = train(&crashed, &["--epochs", "2", "--resume"], &[]);
     assert!(resumed.status.success(), "{}", text(&resumed));
-    assert_eq!(names_in(&crashed), ["checkpoint.safetensors", "config.json", "log.csv", "model.safetensors"]);
+    assert_eq!(
+        names_in(&crashed),
+        ["checkpoint.safetensors", "config.json", "curves.png", "log.csv", "model.safetensors"]
+    );
     assert_eq!(
         std::fs::read(straight.join("model.safetensors")).unwrap(),
         std::fs::read(crashed.join("model.safetensors")).unwrap()

@@ -116,7 +116,7 @@ fn train_then_evaluate_end_to_end() {
         train::train(&tiny(method("fsri"), 1, &out), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet)
             .unwrap();
     assert_eq!(outcome.epochs.len(), 1);
-    for f in ["config.json", "log.csv", "model.safetensors", "checkpoint.safetensors"] {
+    for f in ["config.json", "log.csv", "curves.png", "model.safetensors", "checkpoint.safetensors"] {
         assert!(out.join(f).exists(), "{f}");
     }
     let config: TrainConfig = autojoin::run::RunDir::new(&out).read_config().unwrap();
