@@ -149,22 +149,8 @@ fn adversarial_step_ops(
     steps: usize,
 ) -> Result<Vec<crate::ops::Op>> {
     let d = dual(config.model, input.batch, config.loss_kind())?;
-    let shape = d.net.graph.shape(d.features).to_vec();
-    let &[c, h, w] = shape.as_slice() else {
-        return Err(Error::invalid(format!("AdvBN's cut is a feature map, not {shape:?}")));
-    };
-    let shift = FeatureShift {
-        n: input.batch,
-        c,
-        hw: h * w,
-        f: session.built.value(d.features),
-        mu: View::whole(session.scratch(MEANS, c, DType::F32)?),
-        state: View::whole(session.scratch(MULTIPLIERS, STATE_PER_CHANNEL * c, DType::F32)?),
-        floor: d.floor,
-        step: STEP,
-        lo: LOW,
-        hi: HIGH,
-    };
+    let shift = feature_shift(session, &d, input.batch)?;
+    let c = shift.c;
     let built = &session.built;
     let shifted = built.value(d.shifted);
     let shifted_grad = built.grad(d.shifted).ok_or_else(|| Error::invalid("AdvBN needs the gradient of f~"))?;
@@ -186,6 +172,26 @@ fn adversarial_step_ops(
     ops.extend(built.backward_part(&heads, Mode::Train, true));
     ops.extend(session.update_ops());
     Ok(ops)
+}
+
+/// The shift of `d`'s features at `batch`, over the session's mean and multiplier buffers.
+fn feature_shift(session: &mut Session, d: &Dual, batch: usize) -> Result<FeatureShift> {
+    let shape = d.net.graph.shape(d.features).to_vec();
+    let &[c, h, w] = shape.as_slice() else {
+        return Err(Error::invalid(format!("AdvBN's cut is a feature map, not {shape:?}")));
+    };
+    Ok(FeatureShift {
+        n: batch,
+        c,
+        hw: h * w,
+        f: session.built.value(d.features),
+        mu: View::whole(session.scratch(MEANS, c, DType::F32)?),
+        state: View::whole(session.scratch(MULTIPLIERS, STATE_PER_CHANNEL * c, DType::F32)?),
+        floor: d.floor,
+        step: STEP,
+        lo: LOW,
+        hi: HIGH,
+    })
 }
 
 /// Copy every clean BatchNorm that has an adversarial twin into it (weights and statistics).
@@ -329,19 +335,7 @@ mod tests {
     /// The ops that shift the features by the multipliers in the state and evaluate the
     /// adversarial path's loss, with (`grads`) its gradient and one ascent step.
     fn probe(session: &mut Session, d: &Dual, batch: usize, grads: bool) -> (FeatureShift, Vec<crate::ops::Op>) {
-        let [c, h, w] = d.net.graph.shape(d.features).try_into().unwrap();
-        let shift = FeatureShift {
-            n: batch,
-            c,
-            hw: h * w,
-            f: session.built.value(d.features),
-            mu: View::whole(session.scratch(MEANS, c, DType::F32).unwrap()),
-            state: View::whole(session.scratch(MULTIPLIERS, STATE_PER_CHANNEL * c, DType::F32).unwrap()),
-            floor: d.floor,
-            step: STEP,
-            lo: LOW,
-            hi: HIGH,
-        };
+        let shift = feature_shift(session, d, batch).unwrap();
         let attack = Part { from: vec![d.shifted], to: vec![d.adversarial_loss] };
         let built = &session.built;
         let mut ops = vec![shift.op(ShiftPass::Apply { out: built.value(d.shifted) })];
