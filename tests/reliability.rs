@@ -68,6 +68,7 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         (&["train", "--method", "shen", "--epochs", "3", "--out", o], "--rounds, --round-epochs"),
         (&["train", "--method", "advbn", "--init-from", "/nonexistent-run", "--out", o], "/nonexistent-run"),
         (&["train", "--method", "fsri", "--init-from", "/nonexistent-run", "--out", o], "--method advbn"),
+        (&["train", "--method", "advbn", "--init-from", o, "--out", o, "--force"], "own folder"),
         (&["perturb", "--image", "x.png", "--op", "blur", "--intensity", "-0.1", "--out", "y.png"], "-0.1"),
         (&["data", "synth", "--count", "100000000000", "--out", o], "10000000"),
         (&["eval", "--run", o, "--json", "/nonexistent/r.json"], "/nonexistent"),

@@ -247,6 +247,15 @@ impl Recipe for AdvBn {
         if config.advbn_pretrain != crate::train::ADVBN_PRETRAIN {
             return Err(Error::invalid("--init-from takes the place of phase 1; drop --advbn-pretrain"));
         }
+        let same = |a: &std::path::Path, b: &std::path::Path| {
+            a == b || a.canonicalize().ok().is_some_and(|a| Some(a) == b.canonicalize().ok())
+        };
+        if same(from, &config.out) {
+            return Err(Error::invalid(format!(
+                "--init-from {} is this run's own folder (--out); start the new run elsewhere",
+                from.display()
+            )));
+        }
         let run = crate::run::RunDir::new(from);
         if !run.file(crate::run::MODEL).exists() {
             return Err(Error::invalid(format!(
