@@ -202,8 +202,8 @@ pub fn load(source: &Source, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SplitMode {
-    /// Blocks for a SullyChen folder or CSV index, random for the synthetic set (independent
-    /// frames).
+    /// The source's own split where it has one; else blocks for a SullyChen folder or CSV index,
+    /// random for the synthetic set (independent frames).
     Auto,
     /// Contiguous blocks of up to `SPLIT_BLOCK` frames, whole blocks to each split.
     Blocks,

@@ -76,8 +76,9 @@ pub struct TrainConfig {
     #[arg(long)]
     pub no_ri: bool,
     /// How frames are split into train, validation and test: contiguous blocks (a recorded
-    /// drive's neighbouring frames are near-identical), random, or auto (blocks for a folder or
-    /// CSV index, random for the synthetic set).
+    /// drive's neighbouring frames are near-identical), random, the source's own, or auto (the
+    /// source's own where it has one, else blocks for a folder or CSV index and random for the
+    /// synthetic set).
     #[arg(long, value_enum, default_value = "auto")]
     #[serde(default = "crate::run::random_split")]
     pub split: crate::data::SplitMode,
