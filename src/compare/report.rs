@@ -102,8 +102,6 @@ pub fn render_csv(c: &Comparison) -> String {
     s
 }
 
-/// One colour per method, in row order.
-
 /// MA per category as grouped vertical bars (one group per category, one bar per method), with
 /// each bar's value and a legend.
 pub fn render_chart(c: &Comparison) -> Canvas {

@@ -599,7 +599,7 @@ mod tests {
 
         backend.write_f32(built.buffers.losses, 0, &[-7.0, -7.0]).unwrap();
         backend.write_f32(built.buffers.grads, 0, &vec![f32::NAN; built.graph.params.total()]).unwrap();
-        backend.write_f32(built.value(f).buf, 0, &vec![0.0; 12]).unwrap();
+        backend.write_f32(built.value(f).buf, 0, &[0.0; 12]).unwrap();
         let below = Part { from: Vec::new(), to: vec![f] };
         backend.execute(&built.forward_part(&below, Mode::Eval, false, LossSlots::Write)).unwrap();
         assert_eq!(backend.read_f32(built.value(f).buf).unwrap(), features);
