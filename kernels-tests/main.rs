@@ -9,6 +9,7 @@ mod attack;
 mod augmix;
 mod conv;
 mod elementwise;
+mod epilogue;
 mod errors;
 mod fuse;
 mod gather;

@@ -1,4 +1,4 @@
-// Activations and their backward passes. Backward uses the forward *output* y, which determines
+// Activations (lib/activate.wgsl) and their backward passes. Backward uses the forward *output* y, which determines
 // the derivative for all three (ELU with alpha = 1: y > 0 ? 1 : y + 1).
 struct Params {
     n: u32,
@@ -18,9 +18,6 @@ struct Params {
 
 override WG: u32 = 256u;
 
-fn elu(v: f32) -> f32 { return select(exp(v) - 1.0, v, v > 0.0); }
-fn relu(v: f32) -> f32 { return max(v, 0.0); }
-fn sigmoid(v: f32) -> f32 { return 1.0 / (1.0 + exp(-v)); }
 fn elu_grad(y: f32) -> f32 { return select(y + 1.0, 1.0, y > 0.0); }
 fn relu_grad(y: f32) -> f32 { return select(0.0, 1.0, y > 0.0); }
 fn sigmoid_grad(y: f32) -> f32 { return y * (1.0 - y); }

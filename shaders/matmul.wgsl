@@ -1,12 +1,12 @@
 // Batched, strided matrix multiply on the shared GEMM core (lib/gemm.wgsl):
-//   C[b, m, n] = alpha * sum_k A[b, m, k] * B[b, k, n]  (+ bias[n])  (+ C[b, m, n] if accumulate)
+//   C[b, m, n] = act(alpha * sum_k A[b, m, k] * B[b, k, n]  (+ bias[n])  (+ C[b, m, n] if accumulate))
 // A and B are read through row/column strides, so transposed operands (linear backward) need no
 // copy. The batch is the grid's z dimension.
 struct Params {
     m: u32,
     n: u32,
     k: u32,
-    flags: u32,      // bit 0: add bias[n]; bit 1: accumulate into C
+    flags: u32,      // bit 0: add bias[n]; bit 1: accumulate into C; bits 2..3: act (lib/activate.wgsl)
     a_off: u32,
     a_row: u32,      // stride between rows m of A
     a_col: u32,      // stride between columns k of A
@@ -53,7 +53,7 @@ fn gemm_store(row: u32, col: u32, value: f32) {
     if (p.flags & 1u) != 0u { v += bias[p.bias_off + col]; }
     let o = p.c_off + batch * p.c_batch + row * p.c_row + col;
     if (p.flags & 2u) != 0u { v += c[o]; }
-    c[o] = v;
+    c[o] = activate(epilogue_activation(p.flags), v);
 }
 
 @compute @workgroup_size(WG_X, WG_Y)

@@ -20,7 +20,7 @@ struct Conv {
     in1_off: u32,
     bias_off: u32,
     out_off: u32,
-    flags: u32,     // bit 0: add bias; bit 1: accumulate into out
+    flags: u32,     // bit 0: add bias; bit 1: accumulate into out; bits 2..3: activation (lib/activate.wgsl)
     k_split: u32,   // weight gradient: reduction terms per split (grid z)
     _pad0: u32,
     _pad1: u32,
@@ -67,5 +67,5 @@ fn store_out(index: u32, bias_index: u32, value: f32) {
     if (cv.flags & 1u) != 0u { v += bias[cv.bias_off + bias_index]; }
     let o = cv.out_off + index;
     if (cv.flags & 2u) != 0u { v += out[o]; }
-    out[o] = v;
+    out[o] = activate(epilogue_activation(cv.flags), v);
 }

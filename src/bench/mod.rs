@@ -268,12 +268,14 @@ pub struct StepFigure {
     /// GPU storage the step's session allocated: network, parameters, Adam moments and the
     /// temporaries its programs hold.
     pub memory_bytes: u64,
+    /// GPU dispatches the step records.
+    pub dispatches: usize,
 }
 
 impl StepFigure {
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::json!({ "img_per_s": self.img_per_s, "gflops": self.gflops, "ms": self.seconds * 1e3,
-            "gpu_memory_mib": self.memory_bytes as f64 / (1u64 << 20) as f64 })
+            "gpu_memory_mib": self.memory_bytes as f64 / (1u64 << 20) as f64, "dispatches": self.dispatches })
     }
 }
 
@@ -335,9 +337,10 @@ pub fn steps(
         .map(|((session, times), memory_bytes)| {
             let seconds = median(&times);
             let gflops = session.flops_per_step() / seconds / 1e9;
-            StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops, memory_bytes }
+            let dispatches = train_dispatches(session)?.len();
+            Ok(StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops, memory_bytes, dispatches })
         })
-        .collect())
+        .collect::<Result<_>>()?)
 }
 
 /// GPU times (medians) of crafting one batch with FGSM and with PGD on a PilotNet, measured rep
@@ -382,6 +385,20 @@ pub fn attacks(
         samples[2].extend(gpu.time(&pgd, 1)?);
     }
     Ok(AttackFigures { standard_step: median(&samples[0]), fgsm: median(&samples[1]), pgd: median(&samples[2]) })
+}
+
+/// Dispatches of the training step of `objective` at `batch` with every activation a node of
+/// its own (what `bench step --profile` sets beside the fused step's count).
+pub fn unfused_step_dispatches(
+    gpu: &std::sync::Arc<crate::gpu::Gpu>,
+    model: crate::nn::Model,
+    objective: crate::nn::Objective,
+    batch: usize,
+) -> Result<usize> {
+    let mut net = model.net(batch, objective, crate::ops::loss::LossKind::L1, false)?;
+    net.graph = net.graph.without_fused_epilogues();
+    let session = crate::nn::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
+    Ok(train_dispatches(&session)?.len())
 }
 
 /// Per-dispatch GPU time of the training step of `objective`, in program order (`bench step

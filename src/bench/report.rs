@@ -113,16 +113,38 @@ pub fn step_report(
         });
         return pretty(&report);
     }
-    put!(out, "{:<10} {:>10} {:>10} {:>10} {:>12}", "graph", "ms/step", "img/s", "GFLOP/s", "GPU MiB");
+    put!(
+        out,
+        "{:<10} {:>10} {:>10} {:>10} {:>12} {:>11}",
+        "graph",
+        "ms/step",
+        "img/s",
+        "GFLOP/s",
+        "GPU MiB",
+        "dispatches"
+    );
     for (name, f) in [("standard", standard), ("autojoin", autojoin)] {
         let mib = f.memory_bytes as f64 / (1u64 << 20) as f64;
-        put!(out, "{name:<10} {:>10.1} {:>10.1} {:>10.2} {mib:>12.0}", f.seconds * 1e3, f.img_per_s, f.gflops);
+        put!(
+            out,
+            "{name:<10} {:>10.1} {:>10.1} {:>10.2} {mib:>12.0} {:>11}",
+            f.seconds * 1e3,
+            f.img_per_s,
+            f.gflops,
+            f.dispatches
+        );
     }
     put!(out, "matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x");
     if profile {
         let rows = step_profile(&gpu, model, joint, batch)?;
         let total: f64 = rows.iter().map(|(_, s)| s).sum();
-        put!(out, "\nAutoJoin step, dispatch by dispatch (total {:.1} ms):", total * 1e3);
+        let unfused = unfused_step_dispatches(&gpu, model, joint, batch)?;
+        put!(
+            out,
+            "\nAutoJoin step, dispatch by dispatch (total {:.1} ms; {} dispatches, {unfused} with activations unfused):",
+            total * 1e3,
+            rows.len()
+        );
         for (i, (label, s)) in rows.iter().enumerate() {
             put!(out, "{i:>4} {label:<24} {:>9.2} ms {:>5.1}%", s * 1e3, 100.0 * s / total);
         }

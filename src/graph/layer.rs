@@ -2,8 +2,10 @@
 
 use std::collections::HashSet;
 use std::ops::Deref;
+use std::sync::Arc;
 
 use super::{Built, Node, ParamId};
+use crate::ops::activation::Kind;
 use crate::ops::{BufId, DType, Op, View};
 
 /// How layers behave: training (batch statistics) or evaluation (running statistics). Whether
@@ -82,6 +84,17 @@ pub trait Layer: std::fmt::Debug + Send + Sync {
 
     /// `Some` for a loss node.
     fn loss(&self) -> Option<LossNode> {
+        None
+    }
+
+    /// `Some` for an activation node: its kind, which a producer may fuse.
+    fn activation(&self) -> Option<Kind> {
+        None
+    }
+
+    /// This layer applying `kind` to its output as it stores it (its GEMM epilogue), if it can:
+    /// the graph then drops the activation node, a dispatch and a pass over memory fewer.
+    fn with_activation(&self, _kind: Kind) -> Option<Arc<dyn Layer>> {
         None
     }
 }

@@ -57,6 +57,8 @@ pub struct Graph {
     pub params: ParamSet,
     /// While set, a layer's parameters are those of the same name already in the graph.
     sharing: bool,
+    /// Whether [`Graph::build`] fuses activations into the layers that produce their inputs.
+    fuse_epilogues: bool,
 }
 
 impl Graph {
@@ -68,7 +70,54 @@ impl Graph {
             nodes: Vec::new(),
             params: ParamSet::default(),
             sharing: false,
+            fuse_epilogues: true,
         }
+    }
+
+    /// Build with every activation a node of its own (the same values; for comparing dispatch
+    /// counts and checking the fused epilogues).
+    pub fn without_fused_epilogues(mut self) -> Graph {
+        self.fuse_epilogues = false;
+        self
+    }
+
+    /// Fuse each activation into the layer producing its input where that layer can take it as
+    /// its epilogue and nothing else reads the pre-activation value: the producer then writes
+    /// the activation's output (the two tensors share memory) and the activation node does
+    /// nothing.
+    fn fuse_activations(&mut self) {
+        let mut uses = vec![0usize; self.tensors.len()];
+        let mut producer = vec![None; self.tensors.len()];
+        for (index, node) in self.nodes.iter().enumerate() {
+            node.inputs.iter().for_each(|t| uses[t.0] += 1);
+            producer[node.output.0] = Some(index);
+        }
+        for a in 0..self.nodes.len() {
+            let Some(kind) = self.nodes[a].layer.activation() else {
+                continue;
+            };
+            let x = self.nodes[a].inputs[0];
+            let shared = self.tensors.iter().filter(|t| t.storage == self.tensors[x.0].storage).count();
+            if uses[x.0] != 1 || shared != 1 || self.tensors[x.0].wants_grad {
+                continue;
+            }
+            let Some(fused) = producer[x.0].and_then(|p| self.nodes[p].layer.with_activation(kind)) else {
+                continue;
+            };
+            self.nodes[producer[x.0].expect("checked above")].layer = fused;
+            self.nodes[a].layer = layers::fused_away();
+            self.tensors[x.0].storage = self.tensors[self.nodes[a].output.0].storage;
+        }
+        // Number the storages still in use 0, 1, ... in order of first use.
+        let mut renumbered = vec![None; self.storages];
+        let mut next = 0;
+        for t in &mut self.tensors {
+            t.storage = *renumbered[t.storage].get_or_insert_with(|| {
+                next += 1;
+                next - 1
+            });
+        }
+        self.storages = next;
     }
 
     /// Build with `layers` where every layer named like one already in the graph uses that
@@ -184,7 +233,10 @@ impl Graph {
     }
 
     /// Activations, gradients, extras and loss slots, over the given parameter buffers.
-    fn allocate(self, backend: &mut Backend, shared: SharedParams) -> Result<Built> {
+    fn allocate(mut self, backend: &mut Backend, shared: SharedParams) -> Result<Built> {
+        if self.fuse_epilogues {
+            self.fuse_activations();
+        }
         if let Some(limit) = backend.max_binding_bytes() {
             self.check_fits(limit)?;
         }

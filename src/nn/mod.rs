@@ -373,6 +373,38 @@ mod tests {
     /// d loss / d image through the whole PilotNet (what FGSM/PGD follow) against a central
     /// difference along a random direction v: (L(x + h v) - L(x - h v)) / 2h = <grad, v>,
     /// on the CPU reference. The label is far from the prediction, so L1 is smooth there.
+    /// Every PilotNet activation follows a convolution or a linear layer, so the build fuses each
+    /// into its producer: one op fewer per activation, and the same losses and gradients, bit
+    /// for bit, as with separate activation nodes.
+    #[test]
+    fn fused_epilogues_compute_what_separate_activations_do() {
+        use crate::graph::Mode;
+        use crate::ops::Backend;
+        let objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
+        let activations =
+            pilotnet(2, objective).unwrap().graph.nodes.iter().filter(|n| n.layer.activation().is_some()).count();
+        let step = |fuse: bool| {
+            let mut net = pilotnet(2, objective).unwrap();
+            if !fuse {
+                net.graph = net.graph.without_fused_epilogues();
+            }
+            let mut s = Session::new(Backend::cpu(), net, 4, Default::default()).unwrap();
+            let x: Vec<f32> = (0..2 * frame::LEN).map(|i| 0.5 + 0.4 * ((i as f32) * 0.37).sin()).collect();
+            s.set_labels(&[3.0, -2.0]).unwrap();
+            s.set_images(&x, None).unwrap();
+            let ops = s.gradient_ops(Mode::Train);
+            s.compile("gradient", &ops).unwrap();
+            s.run("gradient").unwrap();
+            let grads = s.backend.read_f32(s.built.buffers.grads).unwrap();
+            (ops.len(), s.losses().unwrap(), grads)
+        };
+        let (fused, separate) = (step(true), step(false));
+        assert!(activations >= 10, "PilotNet with a decoder has {activations} activations");
+        assert_eq!(fused.0 + activations, separate.0, "one op fewer per activation");
+        assert_eq!(fused.1, separate.1, "losses");
+        assert!(fused.2.iter().zip(&separate.2).all(|(a, b)| a.to_bits() == b.to_bits()), "gradients differ");
+    }
+
     #[test]
     fn the_input_gradient_of_the_whole_network_matches_a_directional_difference() {
         use crate::graph::Mode;

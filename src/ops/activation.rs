@@ -6,7 +6,7 @@ use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
-const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATION];
+const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATE, shaders::ACTIVATION];
 const BINDINGS: &[Access] =
     &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite];
 
@@ -31,6 +31,21 @@ pub enum Kind {
 }
 
 impl Kind {
+    /// The number `lib/activate.wgsl` knows this activation by (0 is none).
+    pub fn code(kind: Option<Kind>) -> u32 {
+        match kind {
+            None => 0,
+            Some(Kind::Elu) => 1,
+            Some(Kind::Relu) => 2,
+            Some(Kind::Sigmoid) => 3,
+        }
+    }
+
+    /// `v` through the activation, if any (a GEMM epilogue's CPU reference).
+    pub fn apply_opt(kind: Option<Kind>, v: f32) -> f32 {
+        kind.map_or(v, |k| k.apply(v))
+    }
+
     pub fn apply(self, x: f32) -> f32 {
         match self {
             Kind::Elu => {

@@ -7,6 +7,7 @@
 //! gradient is that convolution's forward pass, and PyTorch's ConvTranspose2d weight layout
 //! `[in, out, kh, kw]` is exactly that convolution's `[co, ci, kh, kw]`.
 
+use super::activation::Kind;
 use super::matmul::{Tiling, tiling_for};
 use super::reduce::SumAxis;
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
@@ -18,19 +19,19 @@ const BINDINGS: &[Access] =
 
 pub static FORWARD: Kernel = Kernel {
     name: "conv_forward",
-    sources: &[shaders::GEMM, shaders::CONV, shaders::CONV_FORWARD],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::CONV_FORWARD],
     entry: "conv_forward",
     bindings: BINDINGS,
 };
 pub static BACKWARD_INPUT: Kernel = Kernel {
     name: "conv_backward_input",
-    sources: &[shaders::GEMM, shaders::CONV, shaders::CONV_BACKWARD_INPUT],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::CONV_BACKWARD_INPUT],
     entry: "conv_backward_input",
     bindings: BINDINGS,
 };
 pub static BACKWARD_WEIGHT: Kernel = Kernel {
     name: "conv_backward_weight",
-    sources: &[shaders::GEMM, shaders::CONV, shaders::CONV_BACKWARD_WEIGHT],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::CONV_BACKWARD_WEIGHT],
     entry: "conv_backward_weight",
     bindings: BINDINGS,
 };
@@ -249,11 +250,20 @@ pub struct ConvOp {
     pub geom: ConvGeom,
     pub pass: Pass,
     pub accumulate: bool,
+    /// Applied to each output element as it is stored (a layer's fused epilogue).
+    pub activation: Option<Kind>,
 }
 
 impl ConvOp {
     pub fn op(geom: ConvGeom, pass: Pass, accumulate: bool) -> Op {
-        Op::Conv(ConvOp { geom, pass, accumulate })
+        Op::Conv(ConvOp { geom, pass, accumulate, activation: None })
+    }
+
+    /// `pass` with `activation` applied to its output: a convolution's forward pass or a
+    /// transposed one's (`BackwardInput`), overwriting its output.
+    pub fn activated(geom: ConvGeom, pass: Pass, activation: Option<Kind>) -> Op {
+        assert!(!matches!(pass, Pass::BackwardWeight { .. }), "a weight gradient has no activation");
+        Op::Conv(ConvOp { geom, pass, accumulate: false, activation })
     }
 }
 
@@ -319,13 +329,14 @@ impl OpImpl for ConvOp {
         if self.accumulate {
             result.iter_mut().zip(out.iter()).for_each(|(r, o)| *r += o);
         }
+        result.iter_mut().for_each(|r| *r = Kind::apply_opt(self.activation, *r));
         out.copy_from_slice(&result);
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         let g = &self.geom;
         let mut params = g.params()?;
-        let flag = |bias: bool| bias as u32 | (self.accumulate as u32) << 1;
+        let flag = |bias: bool| bias as u32 | (self.accumulate as u32) << 1 | Kind::code(self.activation) << 2;
         let bm = super::matmul::BLOCK;
         let grid = |t: Tiling, cols: usize, rows: usize, z: usize| -> Result<[u32; 3]> {
             Ok([

@@ -2,6 +2,7 @@
 //!
 //! Shapes follow PyTorch: x `[batch, in]`, weight `[out, in]`, optional bias `[out]`, y `[batch, out]`.
 
+use super::activation::Kind;
 use super::matmul::{Layout, Matmul};
 use super::reduce::SumAxis;
 use super::{Op, View};
@@ -18,9 +19,15 @@ pub struct Linear {
 impl Linear {
     /// y = x @ weightᵀ + bias
     pub fn forward(&self, x: View, y: View) -> Op {
+        self.forward_with(x, y, None)
+    }
+
+    /// y = act(x @ weightᵀ + bias), the activation applied as y is stored.
+    pub fn forward_with(&self, x: View, y: View, activation: Option<Kind>) -> Op {
         Matmul {
             b_layout: Layout::transposed(self.inputs),
             bias: self.bias,
+            activation,
             ..Matmul::new(x, self.weight, y, self.batch, self.outputs, self.inputs)
         }
         .op()

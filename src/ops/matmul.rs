@@ -1,12 +1,13 @@
 //! Batched strided matrix multiply, the core of linear layers (and later of convolutions).
 
+use super::activation::Kind;
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
 
 pub static MATMUL: Kernel = Kernel {
     name: "matmul",
-    sources: &[shaders::GEMM, shaders::MATMUL],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::MATMUL],
     entry: "matmul",
     bindings: &[
         Access::Uniform(size_of::<Params>() as u64),
@@ -60,7 +61,7 @@ impl Layout {
     }
 }
 
-/// `C[b] = alpha * A[b] @ B[b] (+ bias) (+ C[b])`, with A `[m, k]`, B `[k, n]`, C `[m, n]`
+/// `C[b] = act(alpha * A[b] @ B[b] (+ bias) (+ C[b]))`, with A `[m, k]`, B `[k, n]`, C `[m, n]`
 /// row-major (C's row stride may exceed n).
 #[derive(Clone, Debug)]
 pub struct Matmul {
@@ -78,6 +79,8 @@ pub struct Matmul {
     pub bias: Option<View>,
     pub alpha: f32,
     pub accumulate: bool,
+    /// Applied to each element of C as it is stored (the epilogue of a linear layer).
+    pub activation: Option<Kind>,
     /// `None` picks [`tiling_for`].
     pub tiling: Option<Tiling>,
 }
@@ -100,6 +103,7 @@ impl Matmul {
             bias: None,
             alpha: 1.0,
             accumulate: false,
+            activation: None,
             tiling: None,
         }
     }
@@ -185,7 +189,8 @@ impl OpImpl for Matmul {
                 if let Some(bias) = &bias {
                     v += bias[j];
                 }
-                c[base + j] = if self.accumulate { c[base + j] + v } else { v };
+                let v = if self.accumulate { c[base + j] + v } else { v };
+                c[base + j] = Kind::apply_opt(self.activation, v);
             }
         }
     }
@@ -202,7 +207,7 @@ impl OpImpl for Matmul {
             m: u32_of(self.m, "m")?,
             n: u32_of(self.n, "n")?,
             k: u32_of(self.k, "k")?,
-            flags: self.bias.is_some() as u32 | (self.accumulate as u32) << 1,
+            flags: self.bias.is_some() as u32 | (self.accumulate as u32) << 1 | Kind::code(self.activation) << 2,
             a_off: u32_of(self.a.offset, "offset")?,
             a_row: u32_of(self.a_layout.row, "stride")?,
             a_col: u32_of(self.a_layout.col, "stride")?,

@@ -152,6 +152,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
     vec![
         ("lib/index.wgsl", shaders::INDEX),
         ("elementwise.wgsl", shaders::ELEMENTWISE),
+        ("lib/activate.wgsl", shaders::ACTIVATE),
         ("activation.wgsl", shaders::ACTIVATION),
         ("lib/gemm.wgsl", shaders::GEMM),
         ("matmul.wgsl", shaders::MATMUL),
@@ -203,6 +204,7 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
 pub mod shaders {
     pub const INDEX: &str = include_str!("../../shaders/lib/index.wgsl");
     pub const ELEMENTWISE: &str = include_str!("../../shaders/elementwise.wgsl");
+    pub const ACTIVATE: &str = include_str!("../../shaders/lib/activate.wgsl");
     pub const ACTIVATION: &str = include_str!("../../shaders/activation.wgsl");
     pub const GEMM: &str = include_str!("../../shaders/lib/gemm.wgsl");
     pub const MATMUL: &str = include_str!("../../shaders/matmul.wgsl");

@@ -4,19 +4,24 @@
 //! (see `ops::conv`), so its forward pass is that convolution's input gradient and its input
 //! gradient that convolution's forward pass.
 
-use super::{Bias, channel_bias_grad};
+use std::sync::Arc;
+
+use super::{Bias, channel_bias_grad, pre_activation_grad, pre_activation_scratch};
 use crate::error::Result;
-use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use crate::graph::{Backward, Extra, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use crate::ops::activation::Kind;
 use crate::ops::conv::{ConvGeom, ConvOp, Pass};
 use crate::ops::{Op, View};
 
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 struct Conv {
     geom: ConvGeom,
     weight: ParamId,
     bias: Option<ParamId>,
     /// Whether the layer's input is the geometry's y (a transposed convolution) or its x.
     transposed: bool,
+    /// An activation fused into the epilogue (see [`Layer::with_activation`]).
+    activation: Option<Kind>,
 }
 
 impl Conv {
@@ -43,11 +48,12 @@ impl Conv {
 impl Layer for Conv {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
         let pass = self.apply(cx.input(0), cx.param(self.weight), self.bias.map(|b| cx.param(b)), cx.output());
-        vec![ConvOp::op(self.geom, pass, false)]
+        vec![ConvOp::activated(self.geom, pass, self.activation)]
     }
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
         let g = self.geom;
         let mut ops = Vec::new();
+        let dy = pre_activation_grad(cx, self.activation, dy, &mut ops);
         if cx.wants_param_grads() {
             let (dweight, acc) = cx.param_grad(self.weight);
             // The weight gradient pairs the geometry's x with its y's gradient, whichever side is ours.
@@ -69,6 +75,13 @@ impl Layer for Conv {
     fn macs(&self, _: usize) -> Macs {
         let m = self.geom.macs();
         Macs { forward: m, param_grads: m, input_grad: m }
+    }
+    fn extras(&self) -> Vec<Extra> {
+        let output_len = if self.transposed { self.geom.x_len() } else { self.geom.y_len() };
+        pre_activation_scratch(self.activation, output_len)
+    }
+    fn with_activation(&self, kind: Kind) -> Option<Arc<dyn Layer>> {
+        self.activation.is_none().then(|| Arc::new(Conv { activation: Some(kind), ..self.clone() }) as Arc<dyn Layer>)
     }
 }
 
@@ -116,6 +129,6 @@ impl Graph {
         let (g, k) = (geom, geom.kh * geom.kw);
         let out_shape = if transposed { vec![g.ci, g.h, g.w] } else { vec![g.co, g.oh, g.ow] };
         let (weight, bias) = self.weight_and_bias(name, &[g.co, g.ci, g.kh, g.kw], out_shape[0], g.ci * k, bias);
-        self.push(name, Conv { geom, weight, bias, transposed }, vec![x], out_shape)
+        self.push(name, Conv { geom, weight, bias, transposed, activation: None }, vec![x], out_shape)
     }
 }

@@ -1,16 +1,22 @@
 //! A fully connected layer, PyTorch's `nn.Linear`: weight `[out, in]`, optional bias `[out]`.
 
-use super::Bias;
-use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use std::sync::Arc;
+
+use super::{Bias, pre_activation_grad, pre_activation_scratch};
+use crate::graph::{Backward, Extra, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use crate::ops::activation::Kind;
 use crate::ops::linear::Linear as LinearOp;
 use crate::ops::{Op, View};
 
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 struct Linear {
+    batch: usize,
     inputs: usize,
     outputs: usize,
     weight: ParamId,
     bias: Option<ParamId>,
+    /// An activation fused into the epilogue (see [`Layer::with_activation`]).
+    activation: Option<Kind>,
 }
 
 impl Linear {
@@ -27,11 +33,12 @@ impl Linear {
 
 impl Layer for Linear {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
-        vec![self.op(cx).forward(cx.input(0), cx.output())]
+        vec![self.op(cx).forward_with(cx.input(0), cx.output(), self.activation)]
     }
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
         let layer = self.op(cx);
         let mut ops = Vec::new();
+        let dy = pre_activation_grad(cx, self.activation, dy, &mut ops);
         if cx.wants_param_grads() {
             let dweight = cx.param_grad(self.weight);
             let dbias = self.bias.map(|b| cx.param_grad(b));
@@ -47,12 +54,19 @@ impl Layer for Linear {
         let m = batch * self.inputs * self.outputs;
         Macs { forward: m, param_grads: m, input_grad: m }
     }
+    fn extras(&self) -> Vec<Extra> {
+        pre_activation_scratch(self.activation, self.batch * self.outputs)
+    }
+    fn with_activation(&self, kind: Kind) -> Option<Arc<dyn Layer>> {
+        self.activation.is_none().then(|| Arc::new(Linear { activation: Some(kind), ..self.clone() }) as Arc<dyn Layer>)
+    }
 }
 
 impl Graph {
     pub fn linear(&mut self, name: &str, x: TensorId, outputs: usize, bias: Bias) -> TensorId {
         let inputs = self.sample_len(x);
         let (weight, bias) = self.weight_and_bias(name, &[outputs, inputs], outputs, inputs, bias);
-        self.push(name, Linear { inputs, outputs, weight, bias }, vec![x], vec![outputs])
+        let layer = Linear { batch: self.batch, inputs, outputs, weight, bias, activation: None };
+        self.push(name, layer, vec![x], vec![outputs])
     }
 }

@@ -12,10 +12,13 @@ mod loss;
 mod pool;
 mod reshape;
 
-use super::{Graph, Init, ParamId, TensorId};
+pub(crate) use activation::fused_away;
+
+use super::{Backward, Extra, Graph, Init, ParamId, TensorId};
 use crate::error::{Error, Result};
+use crate::ops::activation::{Activation, Kind};
 use crate::ops::reduce::SumAxis;
-use crate::ops::{Op, View};
+use crate::ops::{DType, Op, View};
 
 /// Whether a layer with weights also has a bias.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -53,4 +56,21 @@ impl Graph {
 /// `dbias (+)= dy` summed over batch and pixels, for an `[n, channels, pixels]` gradient.
 fn channel_bias_grad(dy: View, (dbias, accumulate): (View, bool), n: usize, channels: usize, pixels: usize) -> Op {
     Op::SumAxis(SumAxis { x: dy, out: dbias, outer: n, mid: channels, inner: pixels, scale: 1.0, accumulate })
+}
+
+/// The extra buffer a layer with a fused activation keeps for its backward pass: the gradient
+/// before the activation, `len` elements.
+fn pre_activation_scratch(activation: Option<Kind>, len: usize) -> Vec<Extra> {
+    activation.map(|_| Extra { label: "pre-activation gradient", len, dtype: DType::F32 }).into_iter().collect()
+}
+
+/// The gradient a layer's own backward ops start from: `dy` itself, or, with a fused activation,
+/// `dy` times the activation's derivative at the layer's output, written to its scratch (extra 0).
+fn pre_activation_grad(cx: &Backward<'_>, activation: Option<Kind>, dy: View, ops: &mut Vec<Op>) -> View {
+    let Some(kind) = activation else {
+        return dy;
+    };
+    let scratch = cx.extra(0);
+    ops.push(Activation::backward(kind, cx.output(), dy, scratch, cx.output_len(), false));
+    scratch
 }
