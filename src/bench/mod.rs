@@ -330,7 +330,7 @@ pub fn steps(
             times.extend(gpu.time(&train_dispatches(session)?, 1)?);
         }
     }
-    Ok(sessions
+    sessions
         .iter()
         .zip(samples)
         .zip(memory)
@@ -340,7 +340,7 @@ pub fn steps(
             let dispatches = train_dispatches(session)?.len();
             Ok(StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops, memory_bytes, dispatches })
         })
-        .collect::<Result<_>>()?)
+        .collect()
 }
 
 /// GPU times (medians) of crafting one batch with FGSM and with PGD on a PilotNet, measured rep
