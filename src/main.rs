@@ -296,6 +296,29 @@ enum BenchCommand {
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
     },
+    /// Test images/s of the evaluation: synthetic frames through every case of the suites, on a
+    /// PilotNet trained one epoch (the timing starts at the first case).
+    Eval {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value_t = 256)]
+        frames: usize,
+        #[arg(long, default_value_t = 128)]
+        batch_size: usize,
+        /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
+        #[arg(long, default_value = autojoin::eval::Suite::DEFAULT)]
+        suites: String,
+    },
+    /// Every benchmark (kernels, PilotNet and ResNet-50 steps, perturbation, evaluation, epochs,
+    /// attacks), each sized to what is left of the budget: a table, or one JSON document with
+    /// --json (the table then goes to stderr).
+    All {
+        #[arg(long)]
+        json: bool,
+        /// Seconds the whole run may take (about; the kernels and a PilotNet step always run).
+        #[arg(long, default_value_t = 600.0, allow_negative_numbers = true)]
+        budget_s: f64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -333,6 +356,23 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         }
         Command::Bench(BenchCommand::Perturb { json, batch_size }) => {
             print(bench::perturb_report(cli.device, json, batch_size))
+        }
+        Command::Bench(BenchCommand::Eval { json, frames, batch_size, suites }) => {
+            let suites = autojoin::eval::Suite::parse_list(&suites)?;
+            print(bench::eval_report(cli.device, json, frames, batch_size, &suites))
+        }
+        Command::Bench(BenchCommand::All { json, budget_s }) => {
+            if cli.device == autojoin::device::DeviceChoice::Cpu {
+                return Err(autojoin::Error::invalid("bench all times the GPU; run it without --device cpu"));
+            }
+            let report = bench::all(budget_s, &mut |name| eprintln!("bench all: {name}"))?;
+            if json {
+                eprint!("{}", report.table());
+                println!("{}", serde_json::to_string_pretty(&report.to_json()).expect("JSON values serialise"));
+            } else {
+                print!("{}", report.table());
+            }
+            Ok(())
         }
         Command::Data(command) => data(command),
         Command::Assets { what: Asset::Frost, out } => {

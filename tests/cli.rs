@@ -146,3 +146,28 @@ fn perturb_refuses_bad_requests_with_a_useful_message() {
     assert!(e.contains("junk.png"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `bench all` with a budget too small for anything but the kernels and a small step: one JSON
+/// document on stdout (the table on stderr) with those two sections and every other benchmark
+/// left out with its reason; a budget that is not a positive number is refused.
+#[test]
+fn bench_all_writes_one_json_document_within_a_small_budget() {
+    let out = autojoin(&["bench", "all", "--json", "--budget-s", "1"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON document");
+    let sections = doc["sections"].as_object().expect("sections");
+    assert!(sections.contains_key("kernels") && sections.contains_key("step pilotnet"), "{doc}");
+    assert_eq!(sections["step pilotnet"]["size"], "batch 8", "the smallest step for a tiny budget");
+    assert!(sections["kernels"]["figures"]["best_matmul_gflops"].as_f64().unwrap() > 0.0);
+    let skipped = doc["skipped"].as_object().expect("skipped");
+    for name in ["perturb", "eval", "epoch", "attack", "step resnet50"] {
+        assert!(skipped[name].as_str().is_some_and(|why| why.contains("budget")), "{name}: {doc}");
+    }
+    assert!(stderr.contains("step pilotnet (batch 8"), "the table goes to stderr: {stderr}");
+    for bad in ["0", "-3", "nan"] {
+        let out = autojoin(&["bench", "all", "--budget-s", bad]);
+        assert!(!out.status.success());
+        assert!(String::from_utf8_lossy(&out.stderr).contains("--budget-s"), "{bad}");
+    }
+}

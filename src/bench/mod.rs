@@ -1,9 +1,11 @@
 //! `autojoin bench kernels`: throughput of each kernel on the chosen adapter and of the same op
 //! on the CPU reference, at the sizes training uses.
 
+mod all;
 mod report;
 
-pub use report::{attack_report, epoch_report, kernels_report, perturb_report, step_report};
+pub use all::{AllReport, Section, all};
+pub use report::{attack_report, epoch_report, eval_report, kernels_report, perturb_report, step_report};
 
 use rand::{Rng, SeedableRng};
 
@@ -574,4 +576,69 @@ pub fn synth(count: usize) -> Vec<((usize, usize), f64)> {
             ((w, h), start.elapsed().as_secs_f64())
         })
         .collect()
+}
+
+/// Throughput of the evaluation: `frames` test frames through every case of `suites`.
+#[derive(Clone, Debug)]
+pub struct EvalFigure {
+    pub frames: usize,
+    pub cases: usize,
+    pub batch: usize,
+    /// From the first case's start to the last case's end (model load, frames and pipeline
+    /// compilation excluded).
+    pub seconds: f64,
+    pub adapter: String,
+}
+
+impl EvalFigure {
+    /// Test images (frames x cases) per second.
+    pub fn images_per_s(&self) -> f64 {
+        (self.frames * self.cases) as f64 / self.seconds
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({ "frames": self.frames, "cases": self.cases, "batch_size": self.batch,
+            "seconds": self.seconds, "img_per_s": self.images_per_s() })
+    }
+}
+
+/// Time the evaluation of a PilotNet (Standard, one epoch on a few synthetic frames) on
+/// `frames` synthetic test frames at `batch`, every case of `suites`, as `eval` runs it.
+pub fn evaluation(
+    device: crate::device::DeviceChoice,
+    frames: usize,
+    batch: usize,
+    suites: &[crate::eval::Suite],
+) -> Result<EvalFigure> {
+    use crate::train::{self, Quiet, TrainConfig};
+    if frames == 0 || batch == 0 {
+        return Err(Error::invalid("--frames and --batch-size must be positive"));
+    }
+    let dir = std::env::temp_dir().join(format!("autojoin-bench-eval-{}", std::process::id()));
+    // Enough frames that the training split makes one batch.
+    let config = TrainConfig {
+        data: format!("synthetic:{}", (2 * batch).max(64)),
+        method: train::Method::parse("standard")?,
+        epochs: 1,
+        batch_size: batch,
+        out: dir.clone(),
+        ..TrainConfig::default()
+    };
+    let outcome = train::train(&config, None, device, train::Start::Replace, &mut Quiet);
+    let timed = outcome.and_then(|outcome| {
+        let request = crate::eval::EvalRequest {
+            source: Some(format!("synthetic:{frames}")),
+            suites: suites.to_vec(),
+            ..Default::default()
+        };
+        let mut first = None;
+        let report = crate::eval::evaluate(&dir, request, device, &mut |_, _, _| {
+            first.get_or_insert_with(std::time::Instant::now);
+        })?;
+        let seconds = first.map_or(0.0, |t| t.elapsed().as_secs_f64());
+        Ok((report.cases.len(), seconds, outcome.adapter))
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+    let (cases, seconds, adapter) = timed?;
+    Ok(EvalFigure { frames, cases, batch: batch.min(frames), seconds, adapter })
 }

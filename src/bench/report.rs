@@ -63,7 +63,7 @@ pub fn kernels_report(device: DeviceChoice, json: bool, with_cpu: bool, tilings:
 }
 
 /// Workgroup shapes `bench kernels --tilings` tries.
-fn candidate_tilings() -> Vec<Tiling> {
+pub(super) fn candidate_tilings() -> Vec<Tiling> {
     [(8, 8), (16, 4), (4, 16), (32, 1), (16, 16), (32, 8)]
         .into_iter()
         .map(|(wg_x, wg_y)| Tiling { wg_x, wg_y })
@@ -98,8 +98,10 @@ pub fn step_report(
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let figures = steps(&gpu, model, &[Objective::Regression, joint], batch, reps)?;
     let (standard, autojoin) = (figures[0], figures[1]);
+    // The denominator: the best 512^3 matmul any candidate tiling reaches in this run.
     let mut matmul_backend = crate::ops::Backend::gpu(gpu.clone())?;
-    let matmul = matmul_tilings(&mut matmul_backend, 512, &[crate::ops::matmul::tiling_for(512, 512)])?[0].1;
+    let matmul =
+        matmul_tilings(&mut matmul_backend, 512, &candidate_tilings())?.iter().map(|t| t.1).fold(0.0, f64::max);
     let per_image_ratio = autojoin.seconds / standard.seconds;
     if json {
         let report = serde_json::json!({
@@ -108,7 +110,8 @@ pub fn step_report(
             "batch_size": batch,
             "standard": standard.to_json(),
             "autojoin": autojoin.to_json(),
-            "matmul_gflops": matmul,
+            "best_matmul_gflops": matmul,
+            "autojoin_share_of_best_matmul": autojoin.gflops / matmul,
             "autojoin_over_standard_time": per_image_ratio,
         });
         return pretty(&report);
@@ -134,7 +137,11 @@ pub fn step_report(
             f.dispatches
         );
     }
-    put!(out, "matmul 512^3: {matmul:.2} GFLOP/s; AutoJoin step / Standard step: {per_image_ratio:.2}x");
+    put!(
+        out,
+        "best matmul 512^3: {matmul:.2} GFLOP/s (AutoJoin step {:.2} of it); AutoJoin step / Standard step: {per_image_ratio:.2}x",
+        autojoin.gflops / matmul
+    );
     if profile {
         let rows = step_profile(&gpu, model, joint, batch)?;
         let total: f64 = rows.iter().map(|(_, s)| s).sum();
@@ -150,6 +157,34 @@ pub fn step_report(
         }
     }
     Ok(out)
+}
+
+/// `bench eval`: test images/s through every case of `suites`.
+pub fn eval_report(
+    device: DeviceChoice,
+    json: bool,
+    frames: usize,
+    batch: usize,
+    suites: &[crate::eval::Suite],
+) -> Result<String> {
+    if device == DeviceChoice::Cpu {
+        return Err(Error::invalid("bench eval times the GPU evaluation; run it without --device cpu"));
+    }
+    let f = evaluation(device, frames, batch, suites)?;
+    if json {
+        let mut j = f.to_json();
+        j["adapter"] = f.adapter.clone().into();
+        return pretty(&j);
+    }
+    Ok(format!(
+        "{} cases x {} frames at batch {} in {:.1} s: {:.0} test images/s on {}\n",
+        f.cases,
+        f.frames,
+        f.batch,
+        f.seconds,
+        f.images_per_s(),
+        f.adapter
+    ))
 }
 
 /// `bench perturb`: mixed-batch perturbation throughput on the GPU and the CPU reference.

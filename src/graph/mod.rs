@@ -538,15 +538,26 @@ impl Built {
         self.flows[t.0]
     }
 
-    /// Multiply-adds of one training step: every node's forward pass and parameter gradients,
-    /// and its input gradient where its input takes one.
+    /// Multiply-adds of one training step (see [`Graph::step_macs`]).
     pub fn step_macs(&self) -> usize {
-        self.graph
-            .nodes
+        self.graph.macs_with(&self.flows)
+    }
+}
+
+impl Graph {
+    /// Multiply-adds of one training step: every node's forward pass and parameter gradients,
+    /// and its input gradient where its input takes one (known before any allocation, so a
+    /// benchmark can size its work).
+    pub fn step_macs(&self) -> usize {
+        self.macs_with(&self.gradient_flags())
+    }
+
+    fn macs_with(&self, flows: &[bool]) -> usize {
+        self.nodes
             .iter()
             .map(|node| {
-                let m = node.layer.macs(self.graph.batch);
-                let input_grad = node.inputs.first().is_some_and(|&t| self.has_grad(t));
+                let m = node.layer.macs(self.batch);
+                let input_grad = node.inputs.first().is_some_and(|&t| flows[t.0]);
                 m.forward + m.param_grads + if input_grad { m.input_grad } else { 0 }
             })
             .sum()
