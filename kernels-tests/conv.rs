@@ -1,4 +1,5 @@
 use autojoin::ops::conv::{ConvGeom, ConvOp, Pass};
+use autojoin::ops::matmul::Tiling;
 use autojoin::ops::reduce::SumAxis;
 use autojoin::ops::{Backend, DType, Op, View, numeric_gradient};
 
@@ -50,16 +51,15 @@ fn all_three_passes_match_cpu() {
                 ],
             );
             let (x, w) = (p.at("x", 1), p.at("weight", 2));
+            // Accumulating passes on the workgroup-memory tiling, the others on the register one.
+            let tiling = accumulate.then_some(Tiling::STAGED);
+            let pass = |pass| Op::Conv(ConvOp { geom: g, pass, accumulate, activation: None, tiling });
             p.run(&[
-                ConvOp::op(g, Pass::Forward { x, weight: w, bias: Some(p.view("bias")), y: p.view("y") }, accumulate),
-                ConvOp::op(
-                    g,
-                    Pass::BackwardInput { dy: p.view("dy"), weight: w, bias: None, dx: p.view("dx") },
-                    accumulate,
-                ),
-                ConvOp::op(g, Pass::BackwardWeight { x, dy: p.view("dy"), dweight: p.view("dweight") }, accumulate),
+                pass(Pass::Forward { x, weight: w, bias: Some(p.view("bias")), y: p.view("y") }),
+                pass(Pass::BackwardInput { dy: p.view("dy"), weight: w, bias: None, dx: p.view("dx") }),
+                pass(Pass::BackwardWeight { x, dy: p.view("dy"), dweight: p.view("dweight") }),
             ]);
-            let what = |pass: &str| format!("{name} {pass} accumulate={accumulate}");
+            let what = |pass: &str| format!("{name} {pass} accumulate={accumulate} {tiling:?}");
             p.assert_close("y", 0..g.y_len(), TOL, &what("forward"));
             p.assert_close("dx", 0..g.x_len(), TOL, &what("input gradient"));
             p.assert_close("dweight", 0..g.weight_len(), TOL, &what("weight gradient"));

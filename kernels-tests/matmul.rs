@@ -1,5 +1,5 @@
 use autojoin::ops::linear::Linear;
-use autojoin::ops::matmul::{Layout, Matmul};
+use autojoin::ops::matmul::{Layout, Matmul, Tiling};
 use autojoin::ops::{Backend, DType, View, numeric_gradient};
 
 use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
@@ -10,7 +10,9 @@ const SHAPES: [(usize, usize, usize); 6] =
 
 #[test]
 fn plain_transposed_and_accumulating_products_match_cpu() {
-    for (t, &(m, n, k)) in SHAPES.iter().enumerate() {
+    // Each shape twice: the register-blocked tiling, then the workgroup-memory one.
+    let cases = SHAPES.iter().enumerate().flat_map(|(t, s)| [(t, s, None), (t, s, Some(Tiling::STAGED))]);
+    for (t, &(m, n, k), tiling) in cases {
         for variant in 0..4 {
             let r = Init::Random(-1.0, 1.0);
             let p = Pair::new(
@@ -22,7 +24,8 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
                     ("c", (m * (n + 2)) + 4, if variant == 3 { r } else { Init::Output }),
                 ],
             );
-            let mut op = Matmul { c_row: n + 2, ..Matmul::new(p.at("a", 1), p.at("b", 2), p.at("c", 4), m, n, k) };
+            let mut op =
+                Matmul { c_row: n + 2, tiling, ..Matmul::new(p.at("a", 1), p.at("b", 2), p.at("c", 4), m, n, k) };
             match variant {
                 0 => {}
                 1 => op.a_layout = Layout::transposed(m), // A stored as [k, m]
@@ -49,7 +52,7 @@ fn plain_transposed_and_accumulating_products_match_cpu() {
                 &pick(&c),
                 &pick(&g),
                 TOL,
-                &format!("matmul {m}x{n}x{k} variant {variant} ({})", crate::harness::describe_seed(p.seed)),
+                &format!("matmul {m}x{n}x{k} variant {variant} {tiling:?} ({})", crate::harness::describe_seed(p.seed)),
             );
         }
     }

@@ -81,6 +81,5 @@ fn conv_backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_inv
     let y = phase_axis(ry, cv.pad_top, cv.h, cv.kh);
     let x = phase_axis(rx, cv.pad_left, cv.w, cv.kw);
     ph = Phase(ry, rx, u32(y.x), u32(x.x), u32(y.y), u32(x.y), y.z, x.z, u32(y.w), u32(x.w));
-    let origin = gemm_origin(wid, lid);
-    gemm_block(cv.ci, cv.n * ph.count_y * ph.count_x, origin.x, origin.y, 0u, cv.co * ph.taps_y * ph.taps_x);
+    gemm(cv.ci, cv.n * ph.count_y * ph.count_x, 0u, cv.co * ph.taps_y * ph.taps_x, wid, lid);
 }

@@ -48,6 +48,5 @@ fn conv_backward_weight(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_in
     let terms = cv.n * cv.oh * cv.ow;
     let begin = split * cv.k_split;
     let end = min(begin + cv.k_split, terms);
-    let origin = gemm_origin(wid, lid);
-    gemm_block(cv.co, cv.ci * cv.kh * cv.kw, origin.x, origin.y, begin, max(begin, end));
+    gemm(cv.co, cv.ci * cv.kh * cv.kw, begin, max(begin, end), wid, lid);
 }

@@ -39,6 +39,5 @@ fn gemm_store(row: u32, col: u32, value: f32) {
 
 @compute @workgroup_size(WG_X, WG_Y)
 fn conv_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
-    let origin = gemm_origin(wid, lid);
-    gemm_block(cv.co, cv.n * cv.oh * cv.ow, origin.x, origin.y, 0u, cv.ci * cv.kh * cv.kw);
+    gemm(cv.co, cv.n * cv.oh * cv.ow, 0u, cv.ci * cv.kh * cv.kw, wid, lid);
 }

@@ -59,6 +59,5 @@ fn gemm_store(row: u32, col: u32, value: f32) {
 @compute @workgroup_size(WG_X, WG_Y)
 fn matmul(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
     batch = wid.z;
-    let origin = gemm_origin(wid, lid);
-    gemm_block(p.m, p.n, origin.x, origin.y, 0u, p.k);
+    gemm(p.m, p.n, 0u, p.k, wid, lid);
 }

@@ -18,8 +18,18 @@ struct Cli {
     /// Where to run: gpu, cpu (the reference backend) or auto (GPU when an adapter exists).
     #[arg(long, global = true, default_value = "auto")]
     device: DeviceChoice,
+    /// GEMM kernels' layout: register-blocked (fastest on lavapipe and CPU drivers) or staged
+    /// through workgroup memory (64x64 tiles, meant for discrete GPUs).
+    #[arg(long, global = true, value_enum, default_value = "registers")]
+    tiling: TilingArg,
     #[command(subcommand)]
     command: Command,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum TilingArg {
+    Registers,
+    Workgroup,
 }
 
 #[derive(Subcommand)]
@@ -325,6 +335,7 @@ fn main() -> ExitCode {
     let matches = Cli::command().get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let given = given_settings(&matches);
+    autojoin::ops::matmul::set_staged_by_default(matches!(cli.tiling, TilingArg::Workgroup));
     match run(cli, &given) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -98,3 +98,83 @@ fn gemm_block(m: u32, n: u32, row0: u32, col0: u32, k_begin: u32, k_end: u32) {
 fn gemm_origin(wid: vec3<u32>, lid: vec3<u32>) -> vec2<u32> {
     return vec2<u32>(wid.y * WG_Y * BLOCK + lid.y, wid.x * WG_X * BLOCK + lid.x);
 }
+
+// The workgroup-memory variant (TILED = true; the launcher then uses a 16 x 16 workgroup): each
+// workgroup computes a 64 x 64 tile of C. Per step of 8 along k, its 256 invocations stage the
+// 64 x 8 slice of A and the 8 x 64 slice of B in workgroup memory (each loads 2 + 2 elements
+// through the same accessors), then each sums a 4 x 4 register block from there: a discrete GPU
+// reads each operand element from memory once per tile instead of once per 8 x 8 block.
+override TILED: bool = false;
+const TILE: u32 = 64u;       // rows and columns of C per workgroup
+const TILE_K: u32 = 8u;      // k per staged slice
+const TILE_THREADS: u32 = 16u; // invocations per workgroup side
+var<workgroup> tile_a: array<f32, 512>; // [TILE_K][TILE]
+var<workgroup> tile_b: array<f32, 512>; // [TILE_K][TILE]
+
+// One staged element: A[row, k] (or B[k, col]) for k < k_end, else 0.
+fn tile_a_at(r: GemmRow, k: u32, k_end: u32) -> f32 {
+    return select(0.0, gemm_a(r, gemm_k(min(k, k_end - 1u))), k < k_end);
+}
+fn tile_b_at(c: GemmCol, k: u32, k_end: u32) -> f32 {
+    return select(0.0, gemm_b(c, gemm_k(min(k, k_end - 1u))), k < k_end);
+}
+
+fn gemm_store_tiled(m: u32, n: u32, row: u32, col0: u32, v: vec4<f32>) {
+    if row >= m { return; }
+    for (var j = 0u; j < 4u; j++) {
+        let col = col0 + j * TILE_THREADS;
+        if col < n { gemm_store(row, col, v[j]); }
+    }
+}
+
+fn gemm_tiled(m: u32, n: u32, k_begin: u32, k_end: u32, wid: vec3<u32>, lid: vec3<u32>) {
+    let t = lid.y * TILE_THREADS + lid.x;
+    let row0 = wid.y * TILE;
+    let col0 = wid.x * TILE;
+    // The row of A and the column of B this invocation stages, and its two k offsets.
+    let load_row = gemm_row(min(row0 + t % TILE, max(m, 1u) - 1u));
+    let load_col = gemm_col(min(col0 + t % TILE, max(n, 1u) - 1u));
+    let kk = t / TILE;
+    let slot = kk * TILE + t % TILE;
+    // Rows lid.y + 16 i and columns lid.x + 16 j of the tile: neighbours read neighbours.
+    var acc: array<vec4<f32>, 4>;
+    let steps = workgroupUniformLoad(&tile_steps);
+    for (var s = 0u; s < steps; s++) {
+        let k0 = k_begin + s * TILE_K;
+        tile_a[slot] = tile_a_at(load_row, k0 + kk, k_end);
+        tile_a[slot + 4u * TILE] = tile_a_at(load_row, k0 + kk + 4u, k_end);
+        tile_b[slot] = tile_b_at(load_col, k0 + kk, k_end);
+        tile_b[slot + 4u * TILE] = tile_b_at(load_col, k0 + kk + 4u, k_end);
+        workgroupBarrier();
+        for (var j = 0u; j < TILE_K; j++) {
+            let a = j * TILE + lid.y;
+            let b = j * TILE + lid.x;
+            let bv = vec4<f32>(tile_b[b], tile_b[b + 16u], tile_b[b + 32u], tile_b[b + 48u]);
+            acc[0] = fma(vec4<f32>(tile_a[a]), bv, acc[0]);
+            acc[1] = fma(vec4<f32>(tile_a[a + 16u]), bv, acc[1]);
+            acc[2] = fma(vec4<f32>(tile_a[a + 32u]), bv, acc[2]);
+            acc[3] = fma(vec4<f32>(tile_a[a + 48u]), bv, acc[3]);
+        }
+        workgroupBarrier();
+    }
+    gemm_store_tiled(m, n, row0 + lid.y, col0 + lid.x, acc[0]);
+    gemm_store_tiled(m, n, row0 + lid.y + 16u, col0 + lid.x, acc[1]);
+    gemm_store_tiled(m, n, row0 + lid.y + 32u, col0 + lid.x, acc[2]);
+    gemm_store_tiled(m, n, row0 + lid.y + 48u, col0 + lid.x, acc[3]);
+}
+
+// Steps of TILE_K the workgroup takes, shared through workgroup memory so that the loop around
+// the barriers is uniform by construction (a function's arguments are not, to the validator).
+var<workgroup> tile_steps: u32;
+
+// C[row, col] over k in [k_begin, k_end) for this invocation's share of the grid, by whichever
+// variant the pipeline was made with.
+fn gemm(m: u32, n: u32, k_begin: u32, k_end: u32, wid: vec3<u32>, lid: vec3<u32>) {
+    if TILED {
+        if lid.x == 0u && lid.y == 0u { tile_steps = (max(k_end, k_begin) - k_begin + TILE_K - 1u) / TILE_K; }
+        gemm_tiled(m, n, k_begin, k_end, wid, lid);
+    } else {
+        let origin = gemm_origin(wid, lid);
+        gemm_block(m, n, origin.x, origin.y, k_begin, k_end);
+    }
+}

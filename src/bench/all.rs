@@ -100,7 +100,7 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
             .collect();
         lines.push(format!("best matmul 512^3: {best_matmul:.2} GFLOP/s"));
         let json = serde_json::json!({ "kernels": figures.iter().map(KernelFigure::to_json).collect::<Vec<_>>(),
-            "matmul_tilings": tilings.iter().map(|(t, g)| serde_json::json!({"wg": [t.wg_x, t.wg_y], "gflops": g})).collect::<Vec<_>>(),
+            "matmul_tilings": tilings.iter().map(|(t, g)| serde_json::json!({"tiling": t.name(), "gflops": g})).collect::<Vec<_>>(),
             "best_matmul_gflops": best_matmul });
         Ok((json, lines))
     })?;

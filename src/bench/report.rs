@@ -38,7 +38,7 @@ pub fn kernels_report(device: DeviceChoice, json: bool, with_cpu: bool, tilings:
             "adapter": name,
             "kernels": figures.iter().map(KernelFigure::to_json).collect::<Vec<_>>(),
             "matmul_tilings": tiling_figures.iter().map(|(t, g)| serde_json::json!({
-                "wg": [t.wg_x, t.wg_y], "gflops": g
+                "tiling": t.name(), "wg": [t.wg_x, t.wg_y], "gflops": g
             })).collect::<Vec<_>>(),
         });
         return pretty(&report);
@@ -57,16 +57,18 @@ pub fn kernels_report(device: DeviceChoice, json: bool, with_cpu: bool, tilings:
         );
     }
     for (t, g) in &tiling_figures {
-        put!(out, "matmul 512^3 workgroup {}x{}: {g:.2} GFLOP/s", t.wg_x, t.wg_y);
+        put!(out, "matmul 512^3 {}: {g:.2} GFLOP/s", t.name());
     }
     Ok(out)
 }
 
-/// Workgroup shapes `bench kernels --tilings` tries.
+/// Tilings `bench kernels --tilings` tries: register-blocked workgroup shapes and the
+/// workgroup-memory variant.
 pub(super) fn candidate_tilings() -> Vec<Tiling> {
     [(8, 8), (16, 4), (4, 16), (32, 1), (16, 16), (32, 8)]
         .into_iter()
-        .map(|(wg_x, wg_y)| Tiling { wg_x, wg_y })
+        .map(|(wg_x, wg_y)| Tiling::registers(wg_x, wg_y))
+        .chain([Tiling::STAGED])
         .collect()
 }
 

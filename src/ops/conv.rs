@@ -252,18 +252,20 @@ pub struct ConvOp {
     pub accumulate: bool,
     /// Applied to each output element as it is stored (a layer's fused epilogue).
     pub activation: Option<Kind>,
+    /// `None` picks [`tiling_for`].
+    pub tiling: Option<Tiling>,
 }
 
 impl ConvOp {
     pub fn op(geom: ConvGeom, pass: Pass, accumulate: bool) -> Op {
-        Op::Conv(ConvOp { geom, pass, accumulate, activation: None })
+        Op::Conv(ConvOp { geom, pass, accumulate, activation: None, tiling: None })
     }
 
     /// `pass` with `activation` applied to its output: a convolution's forward pass or a
     /// transposed one's (`BackwardInput`), overwriting its output.
     pub fn activated(geom: ConvGeom, pass: Pass, activation: Option<Kind>) -> Op {
         assert!(!matches!(pass, Pass::BackwardWeight { .. }), "a weight gradient has no activation");
-        Op::Conv(ConvOp { geom, pass, accumulate: false, activation })
+        Op::Conv(ConvOp { geom, pass, accumulate: false, activation, tiling: None })
     }
 }
 
@@ -337,26 +339,24 @@ impl OpImpl for ConvOp {
         let g = &self.geom;
         let mut params = g.params()?;
         let flag = |bias: bool| bias as u32 | (self.accumulate as u32) << 1 | Kind::code(self.activation) << 2;
-        let bm = super::matmul::BLOCK;
         let grid = |t: Tiling, cols: usize, rows: usize, z: usize| -> Result<[u32; 3]> {
-            Ok([
-                u32_of(cols.div_ceil(t.wg_x as usize * bm), "conv grid")?,
-                u32_of(rows.div_ceil(t.wg_y as usize * bm), "conv grid")?,
-                u32_of(z, "conv grid")?,
-            ])
+            let [x, y] = t.groups(rows, cols)?;
+            Ok([x, y, u32_of(z, "conv grid")?])
         };
         // Input-gradient taps reach past the edges of dy whatever the padding.
         let padded = |checked_always: bool| (checked_always || !g.taps_inside()) as u32 as f64;
         let overrides = |t: Tiling, checked_always: bool| {
-            [("WG_X", t.wg_x as f64), ("WG_Y", t.wg_y as f64), ("PADDED", padded(checked_always))]
+            let [x, y, tiled] = t.overrides();
+            [x, y, tiled, ("PADDED", padded(checked_always))]
         };
+        let tiling = |rows: usize, cols: usize| self.tiling.unwrap_or_else(|| tiling_for(rows, cols));
         let off = |v: View| u32_of(v.offset, "offset");
         match self.pass {
             Pass::Forward { x, weight, bias, y } => {
                 (params.in0_off, params.in1_off, params.out_off) = (off(x)?, off(weight)?, off(y)?);
                 params.bias_off = bias.map_or(Ok(0), off)?;
                 params.flags = flag(bias.is_some());
-                let t = tiling_for(g.co, g.n * g.oh * g.ow);
+                let t = tiling(g.co, g.n * g.oh * g.ow);
                 let uniform = mem.gpu.uniform(&params, "conv_forward");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
                 let buffers = [&uniform, mem.buffer(x.buf), mem.buffer(weight.buf), bias, mem.buffer(y.buf)];
@@ -367,7 +367,7 @@ impl OpImpl for ConvOp {
                 (params.in0_off, params.in1_off, params.out_off) = (off(dy)?, off(weight)?, off(dx)?);
                 params.bias_off = bias.map_or(Ok(0), off)?;
                 params.flags = flag(bias.is_some());
-                let t = tiling_for(g.ci, g.n * g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride));
+                let t = tiling(g.ci, g.n * g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride));
                 let uniform = mem.gpu.uniform(&params, "conv_backward_input");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
                 let buffers = [&uniform, mem.buffer(dy.buf), mem.buffer(weight.buf), bias, mem.buffer(dx.buf)];
@@ -381,7 +381,7 @@ impl OpImpl for ConvOp {
                 let splits = terms.div_ceil(WEIGHT_TERMS_PER_SPLIT).clamp(1, MAX_WEIGHT_SPLITS);
                 params.k_split = u32_of(terms.div_ceil(splits), "conv split")?;
                 (params.in0_off, params.in1_off) = (off(x)?, off(dy)?);
-                let t = tiling_for(g.co, g.ci * g.kh * g.kw);
+                let t = tiling(g.co, g.ci * g.kh * g.kw);
                 let cols = g.ci * g.kh * g.kw;
                 let groups = grid(t, cols, g.co, splits)?;
                 let inputs = [mem.buffer(x.buf), mem.buffer(dy.buf)];

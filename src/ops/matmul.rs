@@ -22,21 +22,74 @@ pub static KERNELS: [&Kernel; 1] = [&MATMUL];
 /// Rows and columns of C each invocation computes (fixed in `matmul.wgsl`).
 pub const BLOCK: usize = 8;
 
-/// Workgroup shape of the matmul kernel, an `override` in the shader. 8x8 was the fastest
-/// measured on lavapipe; real GPUs may prefer others.
+/// How a GEMM kernel (matmul and the three convolutions) is laid out on the GPU: the
+/// register-blocked variant in a `wg_x` x `wg_y` workgroup (each invocation an 8x8 block of C;
+/// 8x8 was the fastest measured on lavapipe), or the workgroup-memory variant (`staged`: 16x16
+/// invocations, a 64x64 tile of C per workgroup, operands staged in workgroup memory), which
+/// discrete GPUs are expected to prefer. Both are `override` constants of `lib/gemm.wgsl`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Tiling {
     pub wg_x: u32,
     pub wg_y: u32,
+    pub staged: bool,
 }
 
-/// Workgroup shape for a `rows` x `cols` GEMM: about 64 invocations of 8x8 blocks, but no more
-/// blocks per workgroup than the matrix has, so that small outputs (conv2's 36 channels; a
-/// weight gradient of 8 x 27) do not compute mostly clamped, discarded blocks.
+/// Rows and columns of C a staged workgroup computes (`TILE` in `lib/gemm.wgsl`).
+const TILE: usize = 64;
+
+impl Tiling {
+    pub const STAGED: Tiling = Tiling { wg_x: 16, wg_y: 16, staged: true };
+
+    pub fn registers(wg_x: u32, wg_y: u32) -> Tiling {
+        Tiling { wg_x, wg_y, staged: false }
+    }
+
+    /// Columns and rows of C one workgroup computes.
+    pub fn group_cols(self) -> usize {
+        if self.staged { TILE } else { self.wg_x as usize * BLOCK }
+    }
+    pub fn group_rows(self) -> usize {
+        if self.staged { TILE } else { self.wg_y as usize * BLOCK }
+    }
+
+    /// The shader's `override` values for this tiling.
+    pub fn overrides(self) -> [(&'static str, f64); 3] {
+        [("WG_X", self.wg_x as f64), ("WG_Y", self.wg_y as f64), ("TILED", self.staged as u32 as f64)]
+    }
+
+    /// Workgroups along x and y for a `rows` x `cols` C.
+    pub fn groups(self, rows: usize, cols: usize) -> Result<[u32; 2]> {
+        Ok([
+            u32_of(cols.div_ceil(self.group_cols()), "GEMM grid")?,
+            u32_of(rows.div_ceil(self.group_rows()), "GEMM grid")?,
+        ])
+    }
+
+    pub fn name(self) -> String {
+        if self.staged { "workgroup-memory 64x64".into() } else { format!("registers {}x{}", self.wg_x, self.wg_y) }
+    }
+}
+
+/// Which variant GEMM kernels use when an op does not say (`--tiling`); the register-blocked one
+/// until set.
+static STAGED_BY_DEFAULT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Make every GEMM kernel compiled from now on use the workgroup-memory variant (or not).
+pub fn set_staged_by_default(staged: bool) {
+    STAGED_BY_DEFAULT.store(staged, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The tiling of a `rows` x `cols` GEMM: the workgroup-memory one when chosen, else about 64
+/// invocations of 8x8 blocks, but no more blocks per workgroup than the matrix has, so that small
+/// outputs (conv2's 36 channels; a weight gradient of 8 x 27) do not compute mostly clamped,
+/// discarded blocks.
 pub fn tiling_for(rows: usize, cols: usize) -> Tiling {
+    if STAGED_BY_DEFAULT.load(std::sync::atomic::Ordering::Relaxed) {
+        return Tiling::STAGED;
+    }
     let wg_y = rows.div_ceil(BLOCK).clamp(1, 8) as u32;
     let wg_x = (cols.div_ceil(BLOCK) as u32).clamp(1, 64 / wg_y);
-    Tiling { wg_x, wg_y }
+    Tiling::registers(wg_x, wg_y)
 }
 
 /// Strides of one operand: element (r, c) of batch b sits at `offset + b*batch + r*row + c*col`.
@@ -197,8 +250,8 @@ impl OpImpl for Matmul {
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         let t = self.tiling.unwrap_or_else(|| tiling_for(self.m, self.n));
-        if t.wg_x == 0 || t.wg_y == 0 {
-            return Err(Error::invalid("matmul workgroup dimensions must be positive"));
+        if t.wg_x == 0 || t.wg_y == 0 || (t.staged && t != Tiling::STAGED) {
+            return Err(Error::invalid("matmul workgroup dimensions must be positive (16x16 when staged)"));
         }
         if self.m == 0 || self.n == 0 || self.batches == 0 {
             return Ok(Vec::new());
@@ -225,15 +278,11 @@ impl OpImpl for Matmul {
         };
         let uniform = mem.gpu.uniform(&params, "matmul");
         let bias = self.bias.map_or(mem.dummy(), |v| mem.buffer(v.buf));
-        let groups = [
-            u32_of(self.n.div_ceil(t.wg_x as usize * BLOCK), "matmul grid")?,
-            u32_of(self.m.div_ceil(t.wg_y as usize * BLOCK), "matmul grid")?,
-            u32_of(self.batches, "matmul batches")?,
-        ];
-        let overrides = [("WG_X", t.wg_x as f64), ("WG_Y", t.wg_y as f64)];
+        let [gx, gy] = t.groups(self.m, self.n)?;
+        let groups = [gx, gy, u32_of(self.batches, "matmul batches")?];
         let d = mem.gpu.dispatch(
             &MATMUL,
-            &overrides,
+            &t.overrides(),
             &[&uniform, mem.buffer(self.a.buf), mem.buffer(self.b.buf), bias, mem.buffer(self.c.buf)],
             groups,
         )?;
