@@ -153,3 +153,43 @@ fn linear_backward_matches_finite_differences() {
         }
     }
 }
+
+/// Under `TilingMode::Auto` a shape's first use times both tilings on scratch buffers (the op's
+/// own output keeps its values) and writes the choice to the cache; its second use reads it back.
+#[test]
+fn auto_tiling_tries_both_variants_once_then_remembers_the_choice() {
+    use autojoin::gpu::{Gpu, TilingMode};
+    use autojoin::ops::tuning::{self, Chosen};
+    let gpu = std::sync::Arc::new(Gpu::new().unwrap());
+    gpu.set_tiling_mode(TilingMode::Auto);
+    let mut backend = Backend::gpu(gpu).unwrap();
+    let (m, n, k) = (37, 29, 23);
+    let mut view = |len: usize, value: f32| {
+        let id = backend.alloc(len, DType::F32, "auto tiling").unwrap();
+        backend.write_f32(id, 0, &vec![value; len]).unwrap();
+        View::whole(id)
+    };
+    let (a, b, c) = (view(m * k, 0.5), view(k * n, 0.25), view(m * n, 7.0));
+    let op = Matmul::new(a, b, c, m, n, k);
+    let Backend::Gpu(mem) = &backend else { unreachable!() };
+    // A shape no earlier run has cached.
+    let shape = format!("kernel test {} {:?}", std::process::id(), std::time::SystemTime::now());
+    let compile = |t, scratch: &autojoin::ops::GpuMemory| {
+        use autojoin::ops::OpImpl;
+        Matmul { tiling: Some(t), ..op.clone() }.compile_gpu(scratch)
+    };
+    let extents = [(a, m * k), (b, k * n), (c, m * n)];
+    let registers = autojoin::ops::matmul::tiling_for(m, n);
+    let first = tuning::choose(mem, None, registers, "matmul", shape.clone(), &extents, &compile).unwrap();
+    assert_eq!(first.1, Chosen::Trial);
+    assert!(first.0 == registers || first.0 == Tiling::STAGED);
+    assert!(backend.read_f32(c.buf).unwrap().iter().all(|&v| v == 7.0), "the trial ran on scratch buffers");
+    let Backend::Gpu(mem) = &backend else { unreachable!() };
+    let second = tuning::choose(mem, None, registers, "matmul", shape.clone(), &extents, &compile).unwrap();
+    assert_eq!(second, (first.0, Chosen::Cached));
+    let path = tuning::cache_path().expect("a cache location");
+    let mut entries = tuning::load(&path);
+    assert!(entries.keys().any(|k| k.ends_with(&shape)), "the choice is in {}", path.display());
+    entries.retain(|k, _| !k.ends_with(&shape));
+    tuning::save(&path, &entries);
+}

@@ -18,10 +18,12 @@ struct Cli {
     /// Where to run: gpu, cpu (the reference backend) or auto (GPU when an adapter exists).
     #[arg(long, global = true, default_value = "auto")]
     device: DeviceChoice,
-    /// GEMM kernels' layout: register-blocked (fastest on lavapipe and CPU drivers) or staged
-    /// through workgroup memory (64x64 tiles, meant for discrete GPUs).
-    #[arg(long, global = true, value_enum, default_value = "registers")]
-    tiling: TilingArg,
+    /// GEMM kernels' layout: register-blocked (fastest on lavapipe), staged through workgroup
+    /// memory (64x64 tiles, for discrete GPUs), or auto: per kernel shape by a short timed
+    /// trial, cached in $XDG_CACHE_HOME/autojoin/tilings.json. Default: auto on GPUs,
+    /// registers on CPU drivers.
+    #[arg(long, global = true, value_enum)]
+    tiling: Option<TilingArg>,
     #[command(subcommand)]
     command: Command,
 }
@@ -30,6 +32,7 @@ struct Cli {
 enum TilingArg {
     Registers,
     Workgroup,
+    Auto,
 }
 
 #[derive(Subcommand)]
@@ -335,7 +338,12 @@ fn main() -> ExitCode {
     let matches = Cli::command().get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let given = given_settings(&matches);
-    autojoin::ops::matmul::set_staged_by_default(matches!(cli.tiling, TilingArg::Workgroup));
+    use autojoin::gpu::TilingMode;
+    autojoin::gpu::set_default_tiling(cli.tiling.map(|t| match t {
+        TilingArg::Registers => TilingMode::Registers,
+        TilingArg::Workgroup => TilingMode::Staged,
+        TilingArg::Auto => TilingMode::Auto,
+    }));
     match run(cli, &given) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -97,6 +97,25 @@ pub struct Gpu {
     /// Bytes of every storage buffer created so far (buffers are kept for a session's life, so
     /// the difference across building one is its footprint).
     storage_bytes: std::sync::atomic::AtomicU64,
+    tiling: Mutex<TilingMode>,
+}
+
+/// How GEMM kernels are laid out where an op does not say: always register-blocked, always
+/// staged through workgroup memory, or per kernel shape by a timed trial (cached on disk).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TilingMode {
+    Registers,
+    Staged,
+    Auto,
+}
+
+/// The mode devices opened from now on start with (`--tiling`); `None`: `Auto` on GPUs,
+/// `Registers` on CPU drivers such as lavapipe, where it is the faster (measured) and a trial
+/// of every shape would only cost time.
+static DEFAULT_TILING: Mutex<Option<TilingMode>> = Mutex::new(None);
+
+pub fn set_default_tiling(mode: Option<TilingMode>) {
+    *DEFAULT_TILING.lock().unwrap() = mode;
 }
 
 impl Gpu {
@@ -136,16 +155,35 @@ impl Gpu {
             }
         });
         Ok(Gpu {
-            summary,
             device,
             queue,
             limits,
             timestamps,
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
+            tiling: Mutex::new(DEFAULT_TILING.lock().unwrap().unwrap_or(if summary.device_type == "Cpu" {
+                TilingMode::Registers
+            } else {
+                TilingMode::Auto
+            })),
+            summary,
             uncaptured,
             storage_bytes: std::sync::atomic::AtomicU64::new(0),
         })
+    }
+
+    /// How this device lays out GEMM kernels (see [`TilingMode`]).
+    pub fn tiling_mode(&self) -> TilingMode {
+        *self.tiling.lock().unwrap()
+    }
+
+    pub fn set_tiling_mode(&self, mode: TilingMode) {
+        *self.tiling.lock().unwrap() = mode;
+    }
+
+    /// Take `bytes` of released scratch buffers off [`Gpu::storage_bytes`].
+    pub fn forget_storage(&self, bytes: u64) {
+        self.storage_bytes.fetch_sub(bytes, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Bytes of storage buffers created so far on this device.

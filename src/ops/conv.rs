@@ -10,7 +10,7 @@
 use super::activation::Kind;
 use super::matmul::{Tiling, tiling_for};
 use super::reduce::SumAxis;
-use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
+use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, tuning, u32_of};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
 
@@ -252,7 +252,7 @@ pub struct ConvOp {
     pub accumulate: bool,
     /// Applied to each output element as it is stored (a layer's fused epilogue).
     pub activation: Option<Kind>,
-    /// `None` picks [`tiling_for`].
+    /// `None`: as the device's [`crate::gpu::TilingMode`] says.
     pub tiling: Option<Tiling>,
 }
 
@@ -349,14 +349,23 @@ impl OpImpl for ConvOp {
             let [x, y, tiled] = t.overrides();
             [x, y, tiled, ("PADDED", padded(checked_always))]
         };
-        let tiling = |rows: usize, cols: usize| self.tiling.unwrap_or_else(|| tiling_for(rows, cols));
+        let kernel = match self.pass {
+            Pass::Forward { .. } => "conv_forward",
+            Pass::BackwardInput { .. } => "conv_backward_input",
+            Pass::BackwardWeight { .. } => "conv_backward_weight",
+        };
+        let tiling = |rows: usize, cols: usize| -> Result<Tiling> {
+            let compile = |t, scratch: &GpuMemory| ConvOp { tiling: Some(t), ..self.clone() }.compile_gpu(scratch);
+            let shape = format!("{:?} accumulate={}", self.geom, self.accumulate);
+            Ok(tuning::choose(mem, self.tiling, tiling_for(rows, cols), kernel, shape, &self.extents(), &compile)?.0)
+        };
         let off = |v: View| u32_of(v.offset, "offset");
         match self.pass {
             Pass::Forward { x, weight, bias, y } => {
                 (params.in0_off, params.in1_off, params.out_off) = (off(x)?, off(weight)?, off(y)?);
                 params.bias_off = bias.map_or(Ok(0), off)?;
                 params.flags = flag(bias.is_some());
-                let t = tiling(g.co, g.n * g.oh * g.ow);
+                let t = tiling(g.co, g.n * g.oh * g.ow)?;
                 let uniform = mem.gpu.uniform(&params, "conv_forward");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
                 let buffers = [&uniform, mem.buffer(x.buf), mem.buffer(weight.buf), bias, mem.buffer(y.buf)];
@@ -367,7 +376,7 @@ impl OpImpl for ConvOp {
                 (params.in0_off, params.in1_off, params.out_off) = (off(dy)?, off(weight)?, off(dx)?);
                 params.bias_off = bias.map_or(Ok(0), off)?;
                 params.flags = flag(bias.is_some());
-                let t = tiling(g.ci, g.n * g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride));
+                let t = tiling(g.ci, g.n * g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride))?;
                 let uniform = mem.gpu.uniform(&params, "conv_backward_input");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
                 let buffers = [&uniform, mem.buffer(dy.buf), mem.buffer(weight.buf), bias, mem.buffer(dx.buf)];
@@ -381,7 +390,7 @@ impl OpImpl for ConvOp {
                 let splits = terms.div_ceil(WEIGHT_TERMS_PER_SPLIT).clamp(1, MAX_WEIGHT_SPLITS);
                 params.k_split = u32_of(terms.div_ceil(splits), "conv split")?;
                 (params.in0_off, params.in1_off) = (off(x)?, off(dy)?);
-                let t = tiling(g.co, g.ci * g.kh * g.kw);
+                let t = tiling(g.co, g.ci * g.kh * g.kw)?;
                 let cols = g.ci * g.kh * g.kw;
                 let groups = grid(t, cols, g.co, splits)?;
                 let inputs = [mem.buffer(x.buf), mem.buffer(dy.buf)];

@@ -70,23 +70,10 @@ impl Tiling {
     }
 }
 
-/// Which variant GEMM kernels use when an op does not say (`--tiling`); the register-blocked one
-/// until set.
-static STAGED_BY_DEFAULT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-
-/// Make every GEMM kernel compiled from now on use the workgroup-memory variant (or not).
-pub fn set_staged_by_default(staged: bool) {
-    STAGED_BY_DEFAULT.store(staged, std::sync::atomic::Ordering::Relaxed);
-}
-
-/// The tiling of a `rows` x `cols` GEMM: the workgroup-memory one when chosen, else about 64
-/// invocations of 8x8 blocks, but no more blocks per workgroup than the matrix has, so that small
+/// The register-blocked tiling of a `rows` x `cols` GEMM: about 64 invocations of 8x8 blocks, but no more blocks per workgroup than the matrix has, so that small
 /// outputs (conv2's 36 channels; a weight gradient of 8 x 27) do not compute mostly clamped,
 /// discarded blocks.
 pub fn tiling_for(rows: usize, cols: usize) -> Tiling {
-    if STAGED_BY_DEFAULT.load(std::sync::atomic::Ordering::Relaxed) {
-        return Tiling::STAGED;
-    }
     let wg_y = rows.div_ceil(BLOCK).clamp(1, 8) as u32;
     let wg_x = (cols.div_ceil(BLOCK) as u32).clamp(1, 64 / wg_y);
     Tiling::registers(wg_x, wg_y)
@@ -134,7 +121,7 @@ pub struct Matmul {
     pub accumulate: bool,
     /// Applied to each element of C as it is stored (the epilogue of a linear layer).
     pub activation: Option<Kind>,
-    /// `None` picks [`tiling_for`].
+    /// `None`: as the device's [`crate::gpu::TilingMode`] says.
     pub tiling: Option<Tiling>,
 }
 
@@ -249,12 +236,22 @@ impl OpImpl for Matmul {
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        let t = self.tiling.unwrap_or_else(|| tiling_for(self.m, self.n));
-        if t.wg_x == 0 || t.wg_y == 0 || (t.staged && t != Tiling::STAGED) {
-            return Err(Error::invalid("matmul workgroup dimensions must be positive (16x16 when staged)"));
-        }
         if self.m == 0 || self.n == 0 || self.batches == 0 {
             return Ok(Vec::new());
+        }
+        let shape =
+            format!("{}x{}x{} x{} {:?} {:?}", self.m, self.n, self.k, self.batches, self.a_layout, self.b_layout);
+        let (t, _) = super::tuning::choose(
+            mem,
+            self.tiling,
+            tiling_for(self.m, self.n),
+            "matmul",
+            shape,
+            &self.extents(),
+            &|t, scratch| Matmul { tiling: Some(t), ..self.clone() }.compile_gpu(scratch),
+        )?;
+        if t.wg_x == 0 || t.wg_y == 0 || (t.staged && t != Tiling::STAGED) {
+            return Err(Error::invalid("matmul workgroup dimensions must be positive (16x16 when staged)"));
         }
         let params = Params {
             m: u32_of(self.m, "m")?,

@@ -25,8 +25,10 @@ pub mod maxup;
 pub mod perturb;
 pub mod pool;
 pub mod reduce;
+pub mod tuning;
 
 use std::cell::RefCell;
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
@@ -329,6 +331,27 @@ impl GpuMemory {
     /// For an unused read-only binding.
     pub fn dummy_input(&self) -> &wgpu::Buffer {
         &self.dummy_input
+    }
+
+    /// A memory whose buffers named in `extents` are fresh ones as large as those views reach
+    /// (the rest stand in with the dummy): an op compiled against it runs without touching the
+    /// real data (a tiling trial). Also the bytes it allocated.
+    fn scratch_copy(&self, extents: &[(View, usize)]) -> Result<(GpuMemory, u64)> {
+        let mut reach: HashMap<usize, usize> = HashMap::new();
+        for (view, len) in extents {
+            let end = reach.entry(view.buf.0).or_default();
+            *end = (*end).max(view.offset + len);
+        }
+        let mut bufs: Vec<_> = self.bufs.iter().map(|&(_, dtype, len)| (self.dummy.clone(), dtype, len)).collect();
+        let mut bytes = 0;
+        for (&id, &elements) in &reach {
+            let size = (elements.max(1) * 4) as u64;
+            bufs[id].0 = self.gpu.storage(size, "tiling trial")?;
+            bytes += size.next_multiple_of(4);
+        }
+        let copy =
+            GpuMemory { gpu: self.gpu.clone(), bufs, dummy: self.dummy.clone(), dummy_input: self.dummy_input.clone() };
+        Ok((copy, bytes))
     }
 }
 
