@@ -1,7 +1,5 @@
 //! ELU, ReLU and Sigmoid; the backward pass reads the forward output.
 
-use std::sync::Arc;
-
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::activation::{Activation as ActivationOp, Kind};
 use crate::ops::{Op, View};
@@ -26,34 +24,6 @@ impl Layer for Activation {
     fn activation(&self) -> Option<Kind> {
         Some(self.0)
     }
-}
-
-/// An activation its producer applies as it stores its output: same memory, no ops either way
-/// (the producer's backward pass takes the derivative).
-#[derive(Debug)]
-struct FusedAway;
-
-impl Layer for FusedAway {
-    fn forward(&self, _: &mut Forward<'_>) -> Vec<Op> {
-        Vec::new()
-    }
-    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<(View, bool)>]) -> Vec<Op> {
-        Vec::new()
-    }
-    fn params(&self) -> Vec<ParamId> {
-        Vec::new()
-    }
-    fn macs(&self, _: usize) -> Macs {
-        Macs::default()
-    }
-    fn aliases_input(&self) -> bool {
-        true
-    }
-}
-
-/// The node that replaces an activation fused into its producer.
-pub(crate) fn fused_away() -> Arc<dyn Layer> {
-    Arc::new(FusedAway)
 }
 
 impl Graph {

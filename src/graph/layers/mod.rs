@@ -12,7 +12,7 @@ mod loss;
 mod pool;
 mod reshape;
 
-pub(crate) use activation::fused_away;
+pub(crate) use reshape::fused_away;
 
 use super::{Backward, Extra, Graph, Init, ParamId, TensorId};
 use crate::error::{Error, Result};

@@ -1,4 +1,7 @@
-//! Same memory, new shape (flatten, unflatten): no ops either way.
+//! Same memory, new shape (flatten, unflatten): no ops either way. Also what an activation node
+//! becomes once its producer applies it (see `Graph::fuse_activations`).
+
+use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
@@ -23,6 +26,11 @@ impl Layer for Reshape {
     fn aliases_input(&self) -> bool {
         true
     }
+}
+
+/// The node that replaces an activation fused into its producer: the same memory, no ops.
+pub(crate) fn fused_away() -> Arc<dyn Layer> {
+    Arc::new(Reshape)
 }
 
 impl Graph {
