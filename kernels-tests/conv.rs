@@ -1,4 +1,5 @@
-use autojoin::ops::conv::{ConvGeom, ConvOp, Pass};
+use autojoin::ops::activation::{Derivative, Kind};
+use autojoin::ops::conv::{ConvGeom, ConvInput, ConvOp, Pass};
 use autojoin::ops::matmul::Tiling;
 use autojoin::ops::reduce::SumAxis;
 use autojoin::ops::{Backend, DType, Op, View, numeric_gradient};
@@ -53,7 +54,8 @@ fn all_three_passes_match_cpu() {
             let (x, w) = (p.at("x", 1), p.at("weight", 2));
             // Accumulating passes on the workgroup-memory tiling, the others on the register one.
             let tiling = accumulate.then_some(Tiling::STAGED);
-            let pass = |pass| Op::Conv(ConvOp { geom: g, pass, accumulate, activation: None, tiling });
+            let pass =
+                |pass| Op::Conv(ConvOp { geom: g, pass, accumulate, activation: None, tiling, derivative: None });
             p.run(&[
                 pass(Pass::Forward { x, weight: w, bias: Some(p.view("bias")), y: p.view("y") }),
                 pass(Pass::BackwardInput { dy: p.view("dy"), weight: w, bias: None, dx: p.view("dx") }),
@@ -64,6 +66,91 @@ fn all_three_passes_match_cpu() {
             p.assert_close("dx", 0..g.x_len(), TOL, &what("input gradient"));
             p.assert_close("dweight", 0..g.weight_len(), TOL, &what("weight gradient"));
         }
+    }
+}
+
+/// Every pass with a data input read through an activation's derivative (a fused activation's
+/// backward pass), for each kind and on both tilings, and a channel bias gradient read the same
+/// way: GPU = CPU.
+#[test]
+fn passes_reading_an_input_through_a_derivative_match_cpu() {
+    let kinds = [Kind::Elu, Kind::Relu, Kind::Sigmoid];
+    for (t, (name, g)) in geometries().into_iter().enumerate().filter(|(t, _)| [1, 2, 4, 6].contains(t)) {
+        for (k, kind) in kinds.into_iter().enumerate() {
+            let r = Init::Random(-1.0, 1.0);
+            let p = Pair::new(
+                seed(700 + t as u64 * 3 + k as u64),
+                &[
+                    ("x", g.x_len(), r),
+                    ("x_act", g.x_len() + 2, Init::Random(-0.9, 1.0)), // read at offset 2
+                    ("weight", g.weight_len(), r),
+                    ("dy", g.y_len(), r),
+                    ("dy_act", g.y_len(), Init::Random(-0.9, 1.0)),
+                    ("y", g.y_len(), Init::Output),
+                    ("dx", g.x_len(), Init::Output),
+                    ("dweight_x", g.weight_len(), Init::Output),
+                    ("dweight_dy", g.weight_len(), Init::Output),
+                    ("dbias", g.co, Init::Output),
+                ],
+            );
+            let tiling = (k == 1).then_some(Tiling::STAGED);
+            let (x, dy, w) = (p.view("x"), p.view("dy"), p.view("weight"));
+            let on_x = Some((ConvInput::X, Derivative { kind, y: p.at("x_act", 2) }));
+            let on_dy = Some((ConvInput::Dy, Derivative { kind, y: p.view("dy_act") }));
+            let op = |pass, derivative| {
+                Op::Conv(ConvOp { geom: g, pass, accumulate: false, activation: None, tiling, derivative })
+            };
+            let bias = SumAxis {
+                x: dy,
+                out: p.view("dbias"),
+                outer: g.n,
+                mid: g.co,
+                inner: g.oh * g.ow,
+                scale: 1.0,
+                accumulate: false,
+                derivative: on_dy.map(|(_, d)| d),
+            };
+            p.run(&[
+                op(Pass::Forward { x, weight: w, bias: None, y: p.view("y") }, on_x),
+                op(Pass::BackwardInput { dy, weight: w, bias: None, dx: p.view("dx") }, on_dy),
+                op(Pass::BackwardWeight { x, dy, dweight: p.view("dweight_x") }, on_x),
+                op(Pass::BackwardWeight { x, dy, dweight: p.view("dweight_dy") }, on_dy),
+                Op::SumAxis(bias),
+            ]);
+            let what = |pass: &str| format!("{name} {pass} through {kind:?} {tiling:?}");
+            p.assert_close("y", 0..g.y_len(), TOL, &what("forward (x)"));
+            p.assert_close("dx", 0..g.x_len(), TOL, &what("input gradient (dy)"));
+            p.assert_close("dweight_x", 0..g.weight_len(), TOL, &what("weight gradient (x)"));
+            p.assert_close("dweight_dy", 0..g.weight_len(), TOL, &what("weight gradient (dy)"));
+            p.assert_close("dbias", 0..g.co, TOL, &what("bias gradient (dy)"));
+        }
+    }
+}
+
+/// By hand: dy = [2, 2, 2] read through ELU's derivative at y = [-0.5, 1, 0] is [1, 2, 2], so
+/// its sum is 5 (a derivative that were ignored would give 6, one taken at the input 4.21).
+#[test]
+fn a_sum_through_the_elu_derivative_matches_a_hand_computed_value() {
+    for mut backend in [Backend::cpu(), Backend::gpu(crate::harness::gpu()).unwrap()] {
+        let mut buffer = |values: &[f32]| {
+            let id = backend.alloc(values.len(), DType::F32, "hand case").unwrap();
+            backend.write_f32(id, 0, values).unwrap();
+            View::whole(id)
+        };
+        let (dy, y, out) = (buffer(&[2.0; 3]), buffer(&[-0.5, 1.0, 0.0]), buffer(&[f32::NAN]));
+        let sum = SumAxis {
+            x: dy,
+            out,
+            outer: 1,
+            mid: 1,
+            inner: 3,
+            scale: 1.0,
+            accumulate: false,
+            derivative: Some(Derivative { kind: Kind::Elu, y }),
+        };
+        backend.execute(&[Op::SumAxis(sum)]).unwrap();
+        let got = backend.read_f32(out.buf).unwrap()[0];
+        assert!((got - 5.0).abs() < 1e-6, "{}: {got}", backend.name());
     }
 }
 
@@ -115,6 +202,7 @@ fn backward_matches_finite_differences() {
                 inner: g.oh * g.ow,
                 scale: 1.0,
                 accumulate: false,
+                derivative: None,
             }),
         ])
         .unwrap();

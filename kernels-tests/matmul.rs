@@ -1,3 +1,4 @@
+use autojoin::ops::activation::{Derivative, Kind};
 use autojoin::ops::linear::Linear;
 use autojoin::ops::matmul::{Layout, Matmul, Tiling};
 use autojoin::ops::{Backend, DType, View, numeric_gradient};
@@ -95,18 +96,21 @@ fn linear_case(batch: usize, inputs: usize, outputs: usize) -> (Pair, Linear) {
 
 #[test]
 fn linear_forward_and_backward_match_cpu() {
-    for &(batch, inputs, outputs) in &[(1, 1, 1), (7, 33, 5), (129, 50, 10), (16, 1152, 100)] {
+    // Each shape with its own fused activation (or none): the forward pass applies it, and the
+    // three gradients read dy through its derivative at that output.
+    let kinds = [None, Some(Kind::Elu), Some(Kind::Relu), Some(Kind::Sigmoid)];
+    let shapes = [(1, 1, 1), (7, 33, 5), (129, 50, 10), (16, 1152, 100)];
+    for (&(batch, inputs, outputs), activation) in shapes.iter().zip(kinds) {
         let (p, layer) = linear_case(batch, inputs, outputs);
-        let mut ops =
-            vec![layer.forward(p.view("x"), p.view("y")), layer.backward_input(p.view("dy"), p.view("dx"), false)];
-        ops.extend(layer.backward_params(
-            p.view("x"),
-            p.view("dy"),
-            (p.view("dweight"), false),
-            Some((p.view("dbias"), false)),
-        ));
+        let through = activation.map(|kind| Derivative { kind, y: p.view("y") });
+        let dy = (p.view("dy"), through);
+        let mut ops = vec![
+            layer.forward_with(p.view("x"), p.view("y"), activation),
+            layer.backward_input(dy, p.view("dx"), false),
+        ];
+        ops.extend(layer.backward_params(p.view("x"), dy, (p.view("dweight"), false), Some((p.view("dbias"), false))));
         p.run(&ops);
-        let shape = format!("{batch}x{inputs}->{outputs}");
+        let shape = format!("{batch}x{inputs}->{outputs} {activation:?}");
         p.assert_close("y", 0..batch * outputs, TOL, &format!("linear forward {shape}"));
         p.assert_close("dx", 0..batch * inputs, TOL, &format!("linear dx {shape}"));
         p.assert_close("dweight", 0..outputs * inputs, TOL, &format!("linear dweight {shape}"));
@@ -138,8 +142,8 @@ fn linear_backward_matches_finite_differences() {
     let g = fill(lens[4], 2.1);
     b.write_f32(ids[4], 0, &g).unwrap();
     let layer = Linear { batch, inputs, outputs, weight: v(1), bias: Some(v(2)) };
-    let mut ops = vec![layer.backward_input(v(4), v(5), false)];
-    ops.extend(layer.backward_params(v(0), v(4), (v(6), false), Some((v(7), false))));
+    let mut ops = vec![layer.backward_input((v(4), None), v(5), false)];
+    ops.extend(layer.backward_params(v(0), (v(4), None), (v(6), false), Some((v(7), false))));
     b.execute(&ops).unwrap();
     let loss = |b: &Backend| -> f64 {
         b.execute(&[layer.forward(v(0), v(3))]).unwrap();

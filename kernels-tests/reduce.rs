@@ -1,4 +1,5 @@
 use autojoin::ops::Op;
+use autojoin::ops::activation::{Derivative, Kind};
 use autojoin::ops::reduce::SumAxis;
 
 use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
@@ -8,17 +9,23 @@ use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
 const SHAPES: [(usize, usize, usize); 7] =
     [(1, 1, 1), (1, 1, 1_000_003), (1, 37, 501), (129, 4_161, 1), (5, 3, 1_001), (128, 24, 3_038), (3, 7, 1)];
 
+/// Every shape plain and adding to its output; the adding one also reads x through ELU's
+/// derivative (a fused activation's bias gradient), so every path (serial, one workgroup per
+/// output, split) is checked both ways.
 #[test]
 fn sum_axis_matches_cpu() {
     for (t, &(outer, mid, inner)) in SHAPES.iter().enumerate() {
         for accumulate in [false, true] {
+            let len = outer * mid * inner;
             let p = Pair::new(
                 seed(t as u64 * 2 + accumulate as u64),
                 &[
-                    ("x", outer * mid * inner + 2, Init::Random(-1.0, 1.0)),
+                    ("x", len + 2, Init::Random(-1.0, 1.0)),
                     ("out", mid + 1, if accumulate { Init::Random(-1.0, 1.0) } else { Init::Output }),
+                    ("y", len, Init::Random(-0.9, 1.0)),
                 ],
             );
+            let derivative = accumulate.then(|| Derivative { kind: Kind::Elu, y: p.view("y") });
             let op = Op::SumAxis(SumAxis {
                 x: p.at("x", 2),
                 out: p.at("out", 1),
@@ -27,6 +34,7 @@ fn sum_axis_matches_cpu() {
                 inner,
                 scale: 0.5,
                 accumulate,
+                derivative,
             });
             p.run(&[op]);
             p.assert_close("out", 1..mid + 1, TOL, &format!("sum {outer}x{mid}x{inner} accumulate={accumulate}"));

@@ -18,9 +18,6 @@ struct Params {
 
 override WG: u32 = 256u;
 
-fn elu_grad(y: f32) -> f32 { return select(y + 1.0, 1.0, y > 0.0); }
-fn relu_grad(y: f32) -> f32 { return select(0.0, 1.0, y > 0.0); }
-fn sigmoid_grad(y: f32) -> f32 { return y * (1.0 - y); }
 
 fn index(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
     return linear_workgroup(wid, nwg) * WG + lid.x;

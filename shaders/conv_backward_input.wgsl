@@ -58,7 +58,7 @@ fn tap_k(tap: vec3<u32>) -> GemmK {
 fn gemm_k(k: u32) -> GemmK { return tap_k(count_from(k, ph.taps_y, ph.taps_x)); }
 fn gemm_k_next(s: GemmK) -> GemmK { return tap_k(count_up(s.tap, ph.taps_y, ph.taps_x)); }
 
-fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1[r.w + k.w]; }
+fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1_at(r.w + k.w); }
 // Taps reach past the edges of dy even without padding, so this load is always checked.
 fn gemm_b(c: GemmCol, k: GemmK) -> f32 {
     return load_2d(c.base + k.off, c.ty - i32(k.tap.y), c.tx - i32(k.tap.z), cv.oh, cv.ow);

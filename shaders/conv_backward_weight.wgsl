@@ -32,7 +32,7 @@ fn position_k(pos: vec3<u32>) -> GemmK {
 fn gemm_k(k: u32) -> GemmK { return position_k(count_from(k, cv.oh, cv.ow)); }
 fn gemm_k_next(s: GemmK) -> GemmK { return position_k(count_up(s.pos, cv.oh, cv.ow)); }
 
-fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1[r.dy + k.dy]; }
+fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1_at(r.dy + k.dy); }
 fn gemm_b(c: GemmCol, k: GemmK) -> f32 { return load_2d(k.base + c.off, k.iy + c.ky, k.ix + c.kx, cv.h, cv.w); }
 
 var<private> split: u32;

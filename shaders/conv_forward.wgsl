@@ -26,7 +26,7 @@ fn tap_k(tap: vec3<u32>, k: u32) -> GemmK {
 fn gemm_k(k: u32) -> GemmK { return tap_k(count_from(k, cv.kh, cv.kw), k); }
 fn gemm_k_next(s: GemmK) -> GemmK { return tap_k(count_up(s.tap, cv.kh, cv.kw), s.k + 1u); }
 
-fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1[r.w + k.k]; }
+fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return in1_at(r.w + k.k); }
 fn gemm_b(c: GemmCol, k: GemmK) -> f32 {
     return load_2d(c.base + k.off, c.iy + i32(k.tap.y), c.ix + i32(k.tap.z), cv.h, cv.w);
 }

@@ -20,7 +20,7 @@ struct Params {
     c_batch: u32,
     bias_off: u32,
     alpha: f32,
-    _pad0: u32,
+    act_shift: i32,  // index in act_y of a[i] minus i (A read through a derivative)
     _pad1: u32,
     _pad2: u32,
 }
@@ -30,6 +30,12 @@ struct Params {
 @group(0) @binding(2) var<storage, read> b: array<f32>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> c: array<f32>;
+// The forward output of a fused activation when A is its output's gradient: A is read times the
+// activation's derivative there (the activation's backward pass, done on the fly).
+@group(0) @binding(5) var<storage, read> act_y: array<f32>;
+
+// Activation code (lib/activate.wgsl) whose derivative A is read through; 0: none.
+override A_DERIVATIVE: u32 = 0u;
 
 // Workgroup shape: 8 x 8 was fastest on lavapipe; the launcher narrows WG_Y for short matrices.
 override WG_X: u32 = 8u;
@@ -45,7 +51,11 @@ fn gemm_row(row: u32) -> GemmRow { return GemmRow(p.a_off + batch * p.a_batch + 
 fn gemm_col(col: u32) -> GemmCol { return GemmCol(p.b_off + batch * p.b_batch + col * p.b_col); }
 fn gemm_k(k: u32) -> GemmK { return GemmK(k * p.a_col, k * p.b_row); }
 fn gemm_k_next(s: GemmK) -> GemmK { return GemmK(s.a + p.a_col, s.b + p.b_row); }
-fn gemm_a(r: GemmRow, k: GemmK) -> f32 { return a[r.a + k.a]; }
+fn gemm_a(r: GemmRow, k: GemmK) -> f32 {
+    let i = r.a + k.a;
+    if A_DERIVATIVE == 0u { return a[i]; }
+    return a[i] * derivative(A_DERIVATIVE, act_y[u32(i32(i) + p.act_shift)]);
+}
 fn gemm_b(col: GemmCol, k: GemmK) -> f32 { return b[col.b + k.b]; }
 
 fn gemm_store(row: u32, col: u32, value: f32) {

@@ -15,11 +15,21 @@ struct Params {
     out_off: u32,
     accumulate: u32,
     scale: f32,
+    act_shift: i32,  // index in act_y of x[i] minus i (x read through a derivative)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;
+// The forward output of a fused activation when x is its output's gradient (a bias gradient):
+// x is read times the activation's derivative there.
+@group(0) @binding(3) var<storage, read> act_y: array<f32>;
+
+// Activation code (lib/activate.wgsl) whose derivative x is read through; 0: none.
+override X_DERIVATIVE: u32 = 0u;
 
 override WG: u32 = 256u;
 const MAX_WG: u32 = 1024u;
@@ -34,7 +44,9 @@ fn store(j: u32, split: u32, sum: f32) {
 fn term(j: u32, t: u32) -> f32 {
     let o = t / p.inner;
     let i = t - o * p.inner;
-    return x[p.x_off + (o * p.mid + j) * p.inner + i];
+    let k = p.x_off + (o * p.mid + j) * p.inner + i;
+    if X_DERIVATIVE == 0u { return x[k]; }
+    return x[k] * derivative(X_DERIVATIVE, act_y[u32(i32(k) + p.act_shift)]);
 }
 
 @compute @workgroup_size(WG)

@@ -22,7 +22,7 @@ struct Conv {
     out_off: u32,
     flags: u32,     // bit 0: add bias; bit 1: accumulate into out; bits 2..3: activation (lib/activate.wgsl)
     k_split: u32,   // weight gradient: reduction terms per split (grid z)
-    _pad0: u32,
+    act_shift: i32, // index in act_y of in0[i] or in1[i] (whichever reads through it) minus i
     _pad1: u32,
 }
 
@@ -31,19 +31,37 @@ struct Conv {
 @group(0) @binding(2) var<storage, read> in1: array<f32>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> out: array<f32>;
+// The forward output of a fused activation, when in0 or in1 is its output's gradient: that
+// input is read times the activation's derivative there (its backward pass, done on the fly).
+@group(0) @binding(5) var<storage, read> act_y: array<f32>;
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
 // False when no tap can fall outside the input (no padding): the launcher then lets loads skip
 // the bounds test, which costs as much as the multiply-add it guards.
 override PADDED: bool = true;
+// Activation codes (lib/activate.wgsl) whose derivative in0 / in1 is read through; 0: none.
+override IN0_DERIVATIVE: u32 = 0u;
+override IN1_DERIVATIVE: u32 = 0u;
+
+fn through_derivative(code: u32, value: f32, i: u32) -> f32 {
+    return value * derivative(code, act_y[u32(i32(i) + cv.act_shift)]);
+}
+fn in0_at(i: u32) -> f32 {
+    if IN0_DERIVATIVE == 0u { return in0[i]; }
+    return through_derivative(IN0_DERIVATIVE, in0[i], i);
+}
+fn in1_at(i: u32) -> f32 {
+    if IN1_DERIVATIVE == 0u { return in1[i]; }
+    return through_derivative(IN1_DERIVATIVE, in1[i], i);
+}
 
 // in0[index] where index = row * width + column plus an image base, all pre-added by the
 // caller; 0 when (row, column) is outside [0, height) x [0, width).
 fn load_2d(index: i32, row: i32, column: i32, height: u32, width: u32) -> f32 {
-    if !PADDED { return in0[u32(index)]; }
+    if !PADDED { return in0_at(u32(index)); }
     let inside = row >= 0 && row < i32(height) && column >= 0 && column < i32(width);
-    return select(0.0, in0[select(0u, u32(index), inside)], inside);
+    return select(0.0, in0_at(select(0u, u32(index), inside)), inside);
 }
 
 // Step a mixed-radix counter (slow, mid, fast) with digits below (-, mid_n, fast_n) by one.

@@ -158,14 +158,14 @@ fn cases() -> Vec<Case> {
             shape: "128x100 -> 1152".into(),
             work: mm(128, 1152, 100),
             buffers: vec![128 * 100, 100 * 1152, 100, 128 * 1152],
-            op: |v| fc1(v).backward_input(v[0], v[3], false),
+            op: |v| fc1(v).backward_input((v[0], None), v[3], false),
         },
         Case {
             name: "linear_backward_weight fc1",
             shape: "100x1152 over 128".into(),
             work: mm(100, 1152, 128),
             buffers: vec![128 * 1152, 128 * 100, 100 * 1152, 100],
-            op: |v| fc1(&[v[0], v[2], v[3]]).backward_params(v[0], v[1], (v[2], false), None).remove(0),
+            op: |v| fc1(&[v[0], v[2], v[3]]).backward_params(v[0], (v[1], None), (v[2], false), None).remove(0),
         },
         Case {
             name: "linear_forward decoder fc",

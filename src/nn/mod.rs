@@ -374,8 +374,9 @@ mod tests {
     /// difference along a random direction v: (L(x + h v) - L(x - h v)) / 2h = <grad, v>,
     /// on the CPU reference. The label is far from the prediction, so L1 is smooth there.
     /// Every PilotNet activation follows a convolution or a linear layer, so the build fuses each
-    /// into its producer: one op fewer per activation, and the same losses and gradients, bit
-    /// for bit, as with separate activation nodes.
+    /// into its producer (forward: the epilogue; backward: its ops read dy through the
+    /// derivative): two ops fewer per activation, and the same losses and gradients, bit for
+    /// bit, as with separate activation nodes.
     #[test]
     fn fused_epilogues_compute_what_separate_activations_do() {
         use crate::graph::Mode;
@@ -400,7 +401,7 @@ mod tests {
         };
         let (fused, separate) = (step(true), step(false));
         assert!(activations >= 10, "PilotNet with a decoder has {activations} activations");
-        assert_eq!(fused.0 + activations, separate.0, "one op fewer per activation");
+        assert_eq!(fused.0 + 2 * activations, separate.0, "no activation op forward or backward");
         assert_eq!(fused.1, separate.1, "losses");
         assert!(fused.2.iter().zip(&separate.2).all(|(a, b)| a.to_bits() == b.to_bits()), "gradients differ");
     }

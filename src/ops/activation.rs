@@ -82,6 +82,48 @@ impl Kind {
     }
 }
 
+/// An input read through an activation's derivative: each element times `kind'` at the same
+/// element of `y`, the activation's forward output (a view of the input's length and layout).
+/// How a layer with a fused activation takes the activation's backward pass: where its ops read
+/// their output's gradient, with no pass of its own.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Derivative {
+    pub kind: Kind,
+    pub y: View,
+}
+
+impl Derivative {
+    /// `values`, the `values.len()` elements of an input from its view's offset, times the
+    /// derivative (CPU reference).
+    pub fn apply(&self, mem: &CpuMemory, values: &mut [f32]) {
+        let y = mem.f32(self.y.buf);
+        for (v, &y) in values.iter_mut().zip(&y[self.y.offset..]) {
+            *v *= self.kind.derivative_from_output(y);
+        }
+    }
+
+    /// The `len` elements of `input` from its offset, times the derivative if there is one
+    /// (CPU reference).
+    pub fn applied(derivative: Option<Derivative>, mem: &CpuMemory, input: View, len: usize) -> Vec<f32> {
+        let mut values = mem.f32(input.buf)[input.offset..input.offset + len].to_vec();
+        if let Some(d) = derivative {
+            d.apply(mem, &mut values);
+        }
+        values
+    }
+
+    /// The shader's activation code (an `override`) and the index shift from the input to `y`.
+    pub fn gpu_terms(derivative: Option<Derivative>, input: View) -> Result<(u32, i32)> {
+        let Some(d) = derivative else {
+            return Ok((0, 0));
+        };
+        let shift = d.y.offset as i64 - input.offset as i64;
+        let shift =
+            i32::try_from(shift).map_err(|_| crate::Error::invalid("activation offsets differ by more than i32"))?;
+        Ok((Kind::code(Some(d.kind)), shift))
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Direction {
     /// out = f(x)

@@ -153,6 +153,7 @@ impl OpImpl for Consistency {
             inner: self.samples,
             scale: 1.0 / self.samples as f32,
             accumulate: self.accumulate_value,
+            derivative: None,
         };
         dispatches.extend(sum.dispatches(mem, &terms, mem.buffer(self.values.buf))?);
         Ok(dispatches)

@@ -7,15 +7,21 @@
 //! gradient is that convolution's forward pass, and PyTorch's ConvTranspose2d weight layout
 //! `[in, out, kh, kw]` is exactly that convolution's `[co, ci, kh, kw]`.
 
-use super::activation::Kind;
+use super::activation::{Derivative, Kind};
 use super::matmul::{Tiling, tiling_for};
 use super::reduce::SumAxis;
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, tuning, u32_of};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
 
-const BINDINGS: &[Access] =
-    &[Access::Uniform(size_of::<ConvParams>() as u64), Access::Read, Access::Read, Access::Read, Access::ReadWrite];
+const BINDINGS: &[Access] = &[
+    Access::Uniform(size_of::<ConvParams>() as u64),
+    Access::Read,
+    Access::Read,
+    Access::Read,
+    Access::ReadWrite,
+    Access::Read,
+];
 
 pub static FORWARD: Kernel = Kernel {
     name: "conv_forward",
@@ -226,7 +232,8 @@ struct ConvParams {
     out_off: u32,
     flags: u32,
     k_split: u32,
-    _pad: [u32; 2],
+    act_shift: i32,
+    _pad: u32,
 }
 
 impl ConvParams {
@@ -254,18 +261,43 @@ pub struct ConvOp {
     pub activation: Option<Kind>,
     /// `None`: as the device's [`crate::gpu::TilingMode`] says.
     pub tiling: Option<Tiling>,
+    /// One of the pass's data inputs read through an activation's derivative (a fused
+    /// activation's backward pass, where its layer's gradients read dy).
+    pub derivative: Option<(ConvInput, Derivative)>,
+}
+
+/// A data input of a pass: its x (Forward, BackwardWeight) or its dy (BackwardInput,
+/// BackwardWeight).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvInput {
+    X,
+    Dy,
 }
 
 impl ConvOp {
     pub fn op(geom: ConvGeom, pass: Pass, accumulate: bool) -> Op {
-        Op::Conv(ConvOp { geom, pass, accumulate, activation: None, tiling: None })
+        Op::Conv(ConvOp { geom, pass, accumulate, activation: None, tiling: None, derivative: None })
+    }
+
+    /// `pass` (adding to its output with `accumulate`) with one of its inputs, if given, read
+    /// through a derivative.
+    pub fn through(geom: ConvGeom, pass: Pass, accumulate: bool, derivative: Option<(ConvInput, Derivative)>) -> Op {
+        if let Some((input, _)) = derivative {
+            let valid = matches!(
+                (pass, input),
+                (Pass::Forward { .. } | Pass::BackwardWeight { .. }, ConvInput::X)
+                    | (Pass::BackwardInput { .. } | Pass::BackwardWeight { .. }, ConvInput::Dy)
+            );
+            assert!(valid, "{pass:?} has no {input:?} input");
+        }
+        Op::Conv(ConvOp { geom, pass, accumulate, activation: None, tiling: None, derivative })
     }
 
     /// `pass` with `activation` applied to its output: a convolution's forward pass or a
     /// transposed one's (`BackwardInput`), overwriting its output.
     pub fn activated(geom: ConvGeom, pass: Pass, activation: Option<Kind>) -> Op {
         assert!(!matches!(pass, Pass::BackwardWeight { .. }), "a weight gradient has no activation");
-        Op::Conv(ConvOp { geom, pass, accumulate: false, activation, tiling: None })
+        Op::Conv(ConvOp { geom, pass, accumulate: false, activation, tiling: None, derivative: None })
     }
 }
 
@@ -278,6 +310,30 @@ fn add_channel_bias(values: &mut [f32], bias: &[f32], pixels: usize) {
 
 impl OpImpl for ConvOp {
     fn extents(&self) -> Vec<(View, usize)> {
+        let g = &self.geom;
+        let mut e = self.extents_of_pass();
+        if let Some((input, d)) = self.derivative {
+            e.push((d.y, if input == ConvInput::X { g.x_len() } else { g.y_len() }));
+        }
+        e
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        self.run_cpu_pass(mem)
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        self.compile_gpu_pass(mem)
+    }
+}
+
+impl ConvOp {
+    /// The derivative `input` is read through, if it is the one.
+    fn derivative_of(&self, input: ConvInput) -> Option<Derivative> {
+        self.derivative.filter(|(i, _)| *i == input).map(|(_, d)| d)
+    }
+
+    fn extents_of_pass(&self) -> Vec<(View, usize)> {
         let g = &self.geom;
         match self.pass {
             Pass::Forward { x, weight, bias, y } => {
@@ -296,13 +352,15 @@ impl OpImpl for ConvOp {
         }
     }
 
-    fn run_cpu(&self, mem: &CpuMemory) {
+    fn run_cpu_pass(&self, mem: &CpuMemory) {
         let g = self.geom;
         let slice = |v: View, len: usize| mem.f32(v.buf)[v.offset..v.offset + len].to_vec();
+        let through =
+            |input: ConvInput, v: View, len: usize| Derivative::applied(self.derivative_of(input), mem, v, len);
         // Inputs are copied out first so an output may share a buffer with nothing borrowed.
         let (out_view, len, mut result) = match self.pass {
             Pass::Forward { x, weight, bias, y } => {
-                let (x, w) = (slice(x, g.x_len()), slice(weight, g.weight_len()));
+                let (x, w) = (through(ConvInput::X, x, g.x_len()), slice(weight, g.weight_len()));
                 let mut r = vec![0.0f32; g.y_len()];
                 g.for_each_tap(|xi, yi, wi| r[yi] += w[wi] * x[xi]);
                 if let Some(bias) = bias {
@@ -311,7 +369,7 @@ impl OpImpl for ConvOp {
                 (y, g.y_len(), r)
             }
             Pass::BackwardInput { dy, weight, bias, dx } => {
-                let (dy, w) = (slice(dy, g.y_len()), slice(weight, g.weight_len()));
+                let (dy, w) = (through(ConvInput::Dy, dy, g.y_len()), slice(weight, g.weight_len()));
                 let mut r = vec![0.0f32; g.x_len()];
                 g.for_each_tap(|xi, yi, wi| r[xi] += w[wi] * dy[yi]);
                 if let Some(bias) = bias {
@@ -320,7 +378,7 @@ impl OpImpl for ConvOp {
                 (dx, g.x_len(), r)
             }
             Pass::BackwardWeight { x, dy, dweight } => {
-                let (x, dy) = (slice(x, g.x_len()), slice(dy, g.y_len()));
+                let (x, dy) = (through(ConvInput::X, x, g.x_len()), through(ConvInput::Dy, dy, g.y_len()));
                 let mut r = vec![0.0f32; g.weight_len()];
                 g.for_each_tap(|xi, yi, wi| r[wi] += x[xi] * dy[yi]);
                 (dweight, g.weight_len(), r)
@@ -335,9 +393,21 @@ impl OpImpl for ConvOp {
         out.copy_from_slice(&result);
     }
 
-    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+    fn compile_gpu_pass(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         let g = &self.geom;
         let mut params = g.params()?;
+        // The input read through a derivative is in0 but for a weight gradient's dy (in1).
+        let (in0, in1) = match self.pass {
+            Pass::Forward { x, .. } => (Some((x, ConvInput::X)), None),
+            Pass::BackwardInput { dy, .. } => (Some((dy, ConvInput::Dy)), None),
+            Pass::BackwardWeight { x, dy, .. } => (Some((x, ConvInput::X)), Some((dy, ConvInput::Dy))),
+        };
+        let codes = |input: Option<(View, ConvInput)>| -> Result<(u32, i32)> {
+            input.map_or(Ok((0, 0)), |(v, which)| Derivative::gpu_terms(self.derivative_of(which), v))
+        };
+        let ((in0_code, in0_shift), (in1_code, in1_shift)) = (codes(in0)?, codes(in1)?);
+        params.act_shift = in0_shift + in1_shift; // at most one is read through a derivative
+        let act_y = self.derivative.map_or(mem.dummy_input(), |(_, d)| mem.buffer(d.y.buf));
         let flag = |bias: bool| bias as u32 | (self.accumulate as u32) << 1 | Kind::code(self.activation) << 2;
         let grid = |t: Tiling, cols: usize, rows: usize, z: usize| -> Result<[u32; 3]> {
             let [x, y] = t.groups(rows, cols)?;
@@ -347,7 +417,8 @@ impl OpImpl for ConvOp {
         let padded = |checked_always: bool| (checked_always || !g.taps_inside()) as u32 as f64;
         let overrides = |t: Tiling, checked_always: bool| {
             let [x, y, tiled] = t.overrides();
-            [x, y, tiled, ("PADDED", padded(checked_always))]
+            let codes = [("IN0_DERIVATIVE", in0_code as f64), ("IN1_DERIVATIVE", in1_code as f64)];
+            [x, y, tiled, ("PADDED", padded(checked_always)), codes[0], codes[1]]
         };
         let kernel = match self.pass {
             Pass::Forward { .. } => "conv_forward",
@@ -368,7 +439,7 @@ impl OpImpl for ConvOp {
                 let t = tiling(g.co, g.n * g.oh * g.ow)?;
                 let uniform = mem.gpu.uniform(&params, "conv_forward");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
-                let buffers = [&uniform, mem.buffer(x.buf), mem.buffer(weight.buf), bias, mem.buffer(y.buf)];
+                let buffers = [&uniform, mem.buffer(x.buf), mem.buffer(weight.buf), bias, mem.buffer(y.buf), act_y];
                 let groups = grid(t, g.n * g.oh * g.ow, g.co, 1)?;
                 Ok(vec![mem.gpu.dispatch(&FORWARD, &overrides(t, false), &buffers, groups)?])
             }
@@ -379,7 +450,7 @@ impl OpImpl for ConvOp {
                 let t = tiling(g.ci, g.n * g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride))?;
                 let uniform = mem.gpu.uniform(&params, "conv_backward_input");
                 let bias = bias.map_or(mem.dummy(), |b| mem.buffer(b.buf));
-                let buffers = [&uniform, mem.buffer(dy.buf), mem.buffer(weight.buf), bias, mem.buffer(dx.buf)];
+                let buffers = [&uniform, mem.buffer(dy.buf), mem.buffer(weight.buf), bias, mem.buffer(dx.buf), act_y];
                 // The grid covers the largest phase; smaller phases skip the extra columns.
                 let phase_pixels = g.h.div_ceil(g.stride) * g.w.div_ceil(g.stride);
                 let groups = grid(t, g.n * phase_pixels, g.ci, g.stride * g.stride)?;
@@ -398,13 +469,13 @@ impl OpImpl for ConvOp {
                     params.out_off = off(dweight)?;
                     params.flags = flag(false);
                     let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
-                    let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), mem.buffer(dweight.buf)];
+                    let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), mem.buffer(dweight.buf), act_y];
                     return Ok(vec![mem.gpu.dispatch(&BACKWARD_WEIGHT, &overrides(t, false), &buffers, groups)?]);
                 }
                 // Each split writes its own slice; a column sum over the slices finishes the job.
                 let partials = mem.gpu.storage((splits * g.weight_len() * 4) as u64, "conv weight partials")?;
                 let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
-                let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), &partials];
+                let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), &partials, act_y];
                 let mut dispatches =
                     vec![mem.gpu.dispatch(&BACKWARD_WEIGHT, &overrides(t, false), &buffers, groups)?];
                 // Only the offsets of these views matter: the buffers are passed directly.
@@ -416,6 +487,7 @@ impl OpImpl for ConvOp {
                     inner: 1,
                     scale: 1.0,
                     accumulate: self.accumulate,
+                    derivative: None,
                 };
                 dispatches.extend(sum.dispatches(mem, &partials, mem.buffer(dweight.buf))?);
                 Ok(dispatches)

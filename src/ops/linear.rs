@@ -2,7 +2,7 @@
 //!
 //! Shapes follow PyTorch: x `[batch, in]`, weight `[out, in]`, optional bias `[out]`, y `[batch, out]`.
 
-use super::activation::Kind;
+use super::activation::{Derivative, Kind};
 use super::matmul::{Layout, Matmul};
 use super::reduce::SumAxis;
 use super::{Op, View};
@@ -33,20 +33,39 @@ impl Linear {
         .op()
     }
 
-    /// dx (+)= dy @ weight
-    pub fn backward_input(&self, dy: View, dx: View, accumulate: bool) -> Op {
-        Matmul { accumulate, ..Matmul::new(dy, self.weight, dx, self.batch, self.inputs, self.outputs) }.op()
+    /// dx (+)= dy @ weight, dy read through a derivative if given (a fused activation's).
+    pub fn backward_input(&self, (dy, through): (View, Option<Derivative>), dx: View, accumulate: bool) -> Op {
+        let product = Matmul::new(dy, self.weight, dx, self.batch, self.inputs, self.outputs);
+        Matmul { accumulate, a_derivative: through, ..product }.op()
     }
 
-    /// dweight (+)= dyᵀ @ x and dbias (+)= column sums of dy; each gradient says where it goes
-    /// and whether it adds to what is there.
-    pub fn backward_params(&self, x: View, dy: View, dweight: (View, bool), dbias: Option<(View, bool)>) -> Vec<Op> {
+    /// dweight (+)= dyᵀ @ x and dbias (+)= column sums of dy, dy read through a derivative if
+    /// given; each gradient says where it goes and whether it adds to what is there.
+    pub fn backward_params(
+        &self,
+        x: View,
+        (dy, through): (View, Option<Derivative>),
+        dweight: (View, bool),
+        dbias: Option<(View, bool)>,
+    ) -> Vec<Op> {
         let dw = Matmul {
             a_layout: Layout::transposed(self.outputs),
             accumulate: dweight.1,
+            a_derivative: through,
             ..Matmul::new(dy, x, dweight.0, self.outputs, self.inputs, self.batch)
         };
-        let db = dbias.map(|(db, acc)| SumAxis::columns(dy, db, self.batch, self.outputs, acc));
+        let db = dbias.map(|(db, accumulate)| {
+            Op::SumAxis(SumAxis {
+                x: dy,
+                out: db,
+                outer: self.batch,
+                mid: self.outputs,
+                inner: 1,
+                scale: 1.0,
+                accumulate,
+                derivative: through,
+            })
+        });
         std::iter::once(dw.op()).chain(db).collect()
     }
 }

@@ -143,6 +143,7 @@ impl OpImpl for Loss {
             inner: self.n,
             scale: self.weight / self.n as f32,
             accumulate: self.accumulate_value,
+            derivative: None,
         };
         dispatches.extend(sum.dispatches(mem, &terms, mem.buffer(self.value.buf))?);
         if let Some((view, samples)) = self.per_sample {
@@ -155,6 +156,7 @@ impl OpImpl for Loss {
                 inner: len,
                 scale: self.weight / len as f32,
                 accumulate: false,
+                derivative: None,
             };
             dispatches.extend(rows.dispatches(mem, &terms, mem.buffer(view.buf))?);
         }

@@ -1,6 +1,6 @@
 //! Batched strided matrix multiply, the core of linear layers (and later of convolutions).
 
-use super::activation::Kind;
+use super::activation::{Derivative, Kind};
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
@@ -15,6 +15,7 @@ pub static MATMUL: Kernel = Kernel {
         Access::Read,
         Access::Read,
         Access::ReadWrite,
+        Access::Read,
     ],
 };
 pub static KERNELS: [&Kernel; 1] = [&MATMUL];
@@ -121,6 +122,9 @@ pub struct Matmul {
     pub accumulate: bool,
     /// Applied to each element of C as it is stored (the epilogue of a linear layer).
     pub activation: Option<Kind>,
+    /// A read through an activation's derivative (`y` laid out as A): a fused activation's
+    /// backward pass where its layer's gradients read dy.
+    pub a_derivative: Option<Derivative>,
     /// `None`: as the device's [`crate::gpu::TilingMode`] says.
     pub tiling: Option<Tiling>,
 }
@@ -144,6 +148,7 @@ impl Matmul {
             alpha: 1.0,
             accumulate: false,
             activation: None,
+            a_derivative: None,
             tiling: None,
         }
     }
@@ -180,7 +185,8 @@ struct Params {
     c_batch: u32,
     bias_off: u32,
     alpha: f32,
-    _pad: [u32; 3],
+    act_shift: i32,
+    _pad: [u32; 2],
 }
 
 impl OpImpl for Matmul {
@@ -194,18 +200,26 @@ impl OpImpl for Matmul {
         if let Some(bias) = self.bias {
             e.push((bias, self.n));
         }
+        if let Some(d) = self.a_derivative {
+            e.push((d.y, Self::span(self.a_layout, self.m, self.k, self.batches)));
+        }
         e
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
-        let a = mem.f32(self.a.buf);
+        let a = Derivative::applied(
+            self.a_derivative,
+            mem,
+            self.a,
+            Self::span(self.a_layout, self.m, self.k, self.batches),
+        );
         let b = mem.f32(self.b.buf);
         let bias = self.bias.map(|v| mem.f32(v.buf)[v.offset..v.offset + self.n].to_vec());
         let (al, bl) = (self.a_layout, self.b_layout);
         let mut result = vec![0.0f32; self.n];
         let mut out_rows = Vec::with_capacity(self.batches * self.m);
         for batch in 0..self.batches {
-            let a0 = self.a.offset + batch * al.batch;
+            let a0 = batch * al.batch; // `a` holds A's span from its offset
             let b0 = self.b.offset + batch * bl.batch;
             for i in 0..self.m {
                 result.fill(0.0);
@@ -253,6 +267,7 @@ impl OpImpl for Matmul {
         if t.wg_x == 0 || t.wg_y == 0 || (t.staged && t != Tiling::STAGED) {
             return Err(Error::invalid("matmul workgroup dimensions must be positive (16x16 when staged)"));
         }
+        let (a_derivative, act_shift) = Derivative::gpu_terms(self.a_derivative, self.a)?;
         let params = Params {
             m: u32_of(self.m, "m")?,
             n: u32_of(self.n, "n")?,
@@ -271,16 +286,19 @@ impl OpImpl for Matmul {
             c_batch: u32_of(self.c_batch, "stride")?,
             bias_off: u32_of(self.bias.map_or(0, |v| v.offset), "offset")?,
             alpha: self.alpha,
-            _pad: [0; 3],
+            act_shift,
+            _pad: [0; 2],
         };
         let uniform = mem.gpu.uniform(&params, "matmul");
         let bias = self.bias.map_or(mem.dummy(), |v| mem.buffer(v.buf));
+        let act_y = self.a_derivative.map_or(mem.dummy_input(), |d| mem.buffer(d.y.buf));
         let [gx, gy] = t.groups(self.m, self.n)?;
         let groups = [gx, gy, u32_of(self.batches, "matmul batches")?];
+        let [x, y, tiled] = t.overrides();
         let d = mem.gpu.dispatch(
             &MATMUL,
-            &t.overrides(),
-            &[&uniform, mem.buffer(self.a.buf), mem.buffer(self.b.buf), bias, mem.buffer(self.c.buf)],
+            &[x, y, tiled, ("A_DERIVATIVE", a_derivative as f64)],
+            &[&uniform, mem.buffer(self.a.buf), mem.buffer(self.b.buf), bias, mem.buffer(self.c.buf), act_y],
             groups,
         )?;
         Ok(vec![d])

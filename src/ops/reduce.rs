@@ -1,14 +1,15 @@
 //! Sums over all axes of a `[outer, mid, inner]` view but the middle one (see `reduce.wgsl`).
 
+use super::activation::Derivative;
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel, linear_grid};
 
 const SUM_AXIS_FIELDS: Kernel = Kernel {
     name: "reduce",
-    sources: &[shaders::INDEX, shaders::REDUCE],
+    sources: &[shaders::INDEX, shaders::ACTIVATE, shaders::REDUCE],
     entry: "sum_axis",
-    bindings: &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::ReadWrite],
+    bindings: &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::ReadWrite, Access::Read],
 };
 pub static SUM_AXIS: Kernel = SUM_AXIS_FIELDS;
 pub static SUM_AXIS_SERIAL: Kernel = Kernel { entry: "sum_axis_serial", ..SUM_AXIS_FIELDS };
@@ -31,20 +32,31 @@ pub struct SumAxis {
     pub inner: usize,
     pub scale: f32,
     pub accumulate: bool,
+    /// x read through a fused activation's derivative (a bias gradient).
+    pub derivative: Option<Derivative>,
 }
 
 impl SumAxis {
     /// Sum of all `n` elements (times `scale`) into one value.
     pub fn total(x: View, out: View, n: usize, scale: f32) -> Op {
-        Op::SumAxis(SumAxis { x, out, outer: 1, mid: 1, inner: n, scale, accumulate: false })
+        Op::SumAxis(SumAxis { x, out, outer: 1, mid: 1, inner: n, scale, accumulate: false, derivative: None })
     }
     /// Sums of each row of a `[rows, cols]` matrix.
     pub fn rows(x: View, out: View, rows: usize, cols: usize) -> Op {
-        Op::SumAxis(SumAxis { x, out, outer: 1, mid: rows, inner: cols, scale: 1.0, accumulate: false })
+        Op::SumAxis(SumAxis {
+            x,
+            out,
+            outer: 1,
+            mid: rows,
+            inner: cols,
+            scale: 1.0,
+            accumulate: false,
+            derivative: None,
+        })
     }
     /// Sums of each column of a `[rows, cols]` matrix.
     pub fn columns(x: View, out: View, rows: usize, cols: usize, accumulate: bool) -> Op {
-        Op::SumAxis(SumAxis { x, out, outer: rows, mid: cols, inner: 1, scale: 1.0, accumulate })
+        Op::SumAxis(SumAxis { x, out, outer: rows, mid: cols, inner: 1, scale: 1.0, accumulate, derivative: None })
     }
 }
 
@@ -59,16 +71,21 @@ struct Params {
     out_off: u32,
     accumulate: u32,
     scale: f32,
+    act_shift: i32,
+    _pad: [u32; 3],
 }
 
 impl OpImpl for SumAxis {
     fn extents(&self) -> Vec<(View, usize)> {
-        vec![(self.x, self.outer * self.mid * self.inner), (self.out, self.mid)]
+        let len = self.outer * self.mid * self.inner;
+        let mut e = vec![(self.x, len), (self.out, self.mid)];
+        e.extend(self.derivative.map(|d| (d.y, len)));
+        e
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
-        let data = mem.f32(self.x.buf);
-        let x = &data[self.x.offset..];
+        let data = Derivative::applied(self.derivative, mem, self.x, self.outer * self.mid * self.inner);
+        let x = &data[..];
         let mut sums = vec![0.0f64; self.mid];
         for o in 0..self.outer {
             for (j, sum) in sums.iter_mut().enumerate() {
@@ -95,6 +112,8 @@ impl SumAxis {
     /// their own scratch buffers call this directly).
     pub(crate) fn dispatches(&self, mem: &GpuMemory, x: &wgpu::Buffer, out: &wgpu::Buffer) -> Result<Vec<Dispatch>> {
         let terms = self.outer * self.inner;
+        let (code, act_shift) = Derivative::gpu_terms(self.derivative, self.x)?;
+        let act_y = self.derivative.map_or(mem.dummy_input(), |d| mem.buffer(d.y.buf));
         let splits = terms.div_ceil(TERMS_PER_GROUP).max(1);
         let mut params = Params {
             outer: u32_of(self.outer, "outer")?,
@@ -105,22 +124,26 @@ impl SumAxis {
             out_off: u32_of(self.out.offset, "offset")?,
             accumulate: self.accumulate as u32,
             scale: self.scale,
+            act_shift,
+            _pad: [0; 3],
         };
-        let overrides = [("WG", WG as f64)];
+        let overrides = [("WG", WG as f64), ("X_DERIVATIVE", code as f64)];
+        // Stage 2 sums partials, which already went through the derivative.
+        let plain = [("WG", WG as f64), ("X_DERIVATIVE", 0.0)];
         let groups = |count: usize| linear_grid(count as u64);
         if terms <= SERIAL_TERMS {
             let uniform = mem.gpu.uniform(&params, "sum_axis_serial");
             let d = mem.gpu.dispatch(
                 &SUM_AXIS_SERIAL,
                 &overrides,
-                &[&uniform, x, out],
+                &[&uniform, x, out, act_y],
                 groups(self.mid.div_ceil(WG as usize))?,
             )?;
             return Ok(vec![d]);
         }
         if splits == 1 {
             let uniform = mem.gpu.uniform(&params, "sum_axis");
-            let d = mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&uniform, x, out], groups(self.mid)?)?;
+            let d = mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&uniform, x, out, act_y], groups(self.mid)?)?;
             return Ok(vec![d]);
         }
         // Stage 1: `splits` partial sums per output; stage 2: sum the partials of each output.
@@ -140,11 +163,15 @@ impl SumAxis {
                 out_off: u32_of(self.out.offset, "offset")?,
                 accumulate,
                 scale: final_scale,
+                act_shift: 0,
+                _pad: [0; 3],
             },
             "sum_axis stage 2",
         );
-        let first = mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&stage1, x, &partials], groups(self.mid * splits)?)?;
-        let second = mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&stage2, &partials, out], groups(self.mid)?)?;
+        let first =
+            mem.gpu.dispatch(&SUM_AXIS, &overrides, &[&stage1, x, &partials, act_y], groups(self.mid * splits)?)?;
+        let second =
+            mem.gpu.dispatch(&SUM_AXIS, &plain, &[&stage2, &partials, out, mem.dummy_input()], groups(self.mid)?)?;
         Ok(vec![first, second])
     }
 }

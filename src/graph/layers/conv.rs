@@ -6,11 +6,11 @@
 
 use std::sync::Arc;
 
-use super::{Bias, channel_bias_grad, pre_activation_grad, pre_activation_scratch};
+use super::{Bias, channel_bias_grad, output_derivative};
 use crate::error::Result;
-use crate::graph::{Backward, Extra, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::activation::Kind;
-use crate::ops::conv::{ConvGeom, ConvOp, Pass};
+use crate::ops::conv::{ConvGeom, ConvInput, ConvOp, Pass};
 use crate::ops::{Op, View};
 
 #[derive(Clone, Debug)]
@@ -53,19 +53,23 @@ impl Layer for Conv {
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
         let g = self.geom;
         let mut ops = Vec::new();
-        let dy = pre_activation_grad(cx, self.activation, dy, &mut ops);
+        // dy is the geometry's x-side for a transposed convolution, its y-side otherwise; with a
+        // fused activation every op reads it through the activation's derivative.
+        let derivative = output_derivative(cx, self.activation);
+        let side = if self.transposed { ConvInput::X } else { ConvInput::Dy };
+        let through = derivative.map(|d| (side, d));
         if cx.wants_param_grads() {
             let (dweight, acc) = cx.param_grad(self.weight);
             // The weight gradient pairs the geometry's x with its y's gradient, whichever side is ours.
             let (x, gy) = if self.transposed { (dy, cx.input(0)) } else { (cx.input(0), dy) };
-            ops.push(ConvOp::op(g, Pass::BackwardWeight { x, dy: gy, dweight }, acc));
+            ops.push(ConvOp::through(g, Pass::BackwardWeight { x, dy: gy, dweight }, acc, through));
             if let Some(b) = self.bias {
                 let (channels, pixels) = if self.transposed { (g.ci, g.h * g.w) } else { (g.co, g.oh * g.ow) };
-                ops.push(channel_bias_grad(dy, cx.param_grad(b), g.n, channels, pixels));
+                ops.push(channel_bias_grad(dy, cx.param_grad(b), [g.n, channels, pixels], derivative));
             }
         }
         if let Some((dx, acc)) = dxs[0] {
-            ops.push(ConvOp::op(g, self.reverse(dy, cx.param(self.weight), dx), acc));
+            ops.push(ConvOp::through(g, self.reverse(dy, cx.param(self.weight), dx), acc, through));
         }
         ops
     }
@@ -75,10 +79,6 @@ impl Layer for Conv {
     fn macs(&self, _: usize) -> Macs {
         let m = self.geom.macs();
         Macs { forward: m, param_grads: m, input_grad: m }
-    }
-    fn extras(&self) -> Vec<Extra> {
-        let output_len = if self.transposed { self.geom.x_len() } else { self.geom.y_len() };
-        pre_activation_scratch(self.activation, output_len)
     }
     fn with_activation(&self, kind: Kind) -> Option<Arc<dyn Layer>> {
         self.activation.is_none().then(|| Arc::new(Conv { activation: Some(kind), ..self.clone() }) as Arc<dyn Layer>)

@@ -2,15 +2,14 @@
 
 use std::sync::Arc;
 
-use super::{Bias, pre_activation_grad, pre_activation_scratch};
-use crate::graph::{Backward, Extra, Forward, Graph, Layer, Macs, ParamId, TensorId};
+use super::{Bias, output_derivative};
+use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::activation::Kind;
 use crate::ops::linear::Linear as LinearOp;
 use crate::ops::{Op, View};
 
 #[derive(Clone, Debug)]
 struct Linear {
-    batch: usize,
     inputs: usize,
     outputs: usize,
     weight: ParamId,
@@ -38,13 +37,14 @@ impl Layer for Linear {
     fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
         let layer = self.op(cx);
         let mut ops = Vec::new();
-        let dy = pre_activation_grad(cx, self.activation, dy, &mut ops);
+        // With a fused activation every op reads dy through the activation's derivative.
+        let through = output_derivative(cx, self.activation);
         if cx.wants_param_grads() {
             let dweight = cx.param_grad(self.weight);
             let dbias = self.bias.map(|b| cx.param_grad(b));
-            ops.extend(layer.backward_params(cx.input(0), dy, dweight, dbias));
+            ops.extend(layer.backward_params(cx.input(0), (dy, through), dweight, dbias));
         }
-        ops.extend(dxs[0].map(|(dx, acc)| layer.backward_input(dy, dx, acc)));
+        ops.extend(dxs[0].map(|(dx, acc)| layer.backward_input((dy, through), dx, acc)));
         ops
     }
     fn params(&self) -> Vec<ParamId> {
@@ -53,9 +53,6 @@ impl Layer for Linear {
     fn macs(&self, batch: usize) -> Macs {
         let m = batch * self.inputs * self.outputs;
         Macs { forward: m, param_grads: m, input_grad: m }
-    }
-    fn extras(&self) -> Vec<Extra> {
-        pre_activation_scratch(self.activation, self.batch * self.outputs)
     }
     fn with_activation(&self, kind: Kind) -> Option<Arc<dyn Layer>> {
         self.activation.is_none().then(|| Arc::new(Linear { activation: Some(kind), ..self.clone() }) as Arc<dyn Layer>)
@@ -66,7 +63,7 @@ impl Graph {
     pub fn linear(&mut self, name: &str, x: TensorId, outputs: usize, bias: Bias) -> TensorId {
         let inputs = self.sample_len(x);
         let (weight, bias) = self.weight_and_bias(name, &[outputs, inputs], outputs, inputs, bias);
-        let layer = Linear { batch: self.batch, inputs, outputs, weight, bias, activation: None };
+        let layer = Linear { inputs, outputs, weight, bias, activation: None };
         self.push(name, layer, vec![x], vec![outputs])
     }
 }

@@ -14,11 +14,11 @@ mod reshape;
 
 pub(crate) use reshape::fused_away;
 
-use super::{Backward, Extra, Graph, Init, ParamId, TensorId};
+use super::{Context, Graph, Init, ParamId, TensorId};
 use crate::error::{Error, Result};
-use crate::ops::activation::{Activation, Kind};
+use crate::ops::activation::{Derivative, Kind};
 use crate::ops::reduce::SumAxis;
-use crate::ops::{DType, Op, View};
+use crate::ops::{Op, View};
 
 /// Whether a layer with weights also has a bias.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -53,24 +53,28 @@ impl Graph {
     }
 }
 
-/// `dbias (+)= dy` summed over batch and pixels, for an `[n, channels, pixels]` gradient.
-fn channel_bias_grad(dy: View, (dbias, accumulate): (View, bool), n: usize, channels: usize, pixels: usize) -> Op {
-    Op::SumAxis(SumAxis { x: dy, out: dbias, outer: n, mid: channels, inner: pixels, scale: 1.0, accumulate })
+/// `dbias (+)= dy` summed over batch and pixels, for an `[n, channels, pixels]` gradient read
+/// through `derivative` if given.
+fn channel_bias_grad(
+    dy: View,
+    (dbias, accumulate): (View, bool),
+    [n, channels, pixels]: [usize; 3],
+    derivative: Option<Derivative>,
+) -> Op {
+    Op::SumAxis(SumAxis {
+        x: dy,
+        out: dbias,
+        outer: n,
+        mid: channels,
+        inner: pixels,
+        scale: 1.0,
+        accumulate,
+        derivative,
+    })
 }
 
-/// The extra buffer a layer with a fused activation keeps for its backward pass: the gradient
-/// before the activation, `len` elements.
-fn pre_activation_scratch(activation: Option<Kind>, len: usize) -> Vec<Extra> {
-    activation.map(|_| Extra { label: "pre-activation gradient", len, dtype: DType::F32 }).into_iter().collect()
-}
-
-/// The gradient a layer's own backward ops start from: `dy` itself, or, with a fused activation,
-/// `dy` times the activation's derivative at the layer's output, written to its scratch (extra 0).
-fn pre_activation_grad(cx: &Backward<'_>, activation: Option<Kind>, dy: View, ops: &mut Vec<Op>) -> View {
-    let Some(kind) = activation else {
-        return dy;
-    };
-    let scratch = cx.extra(0);
-    ops.push(Activation::backward(kind, cx.output(), dy, scratch, cx.output_len(), false));
-    scratch
+/// How a layer with a fused `activation` reads its output's gradient: through the activation's
+/// derivative at its output (the activation's backward pass, done by the ops that read dy).
+fn output_derivative(cx: &Context<'_>, activation: Option<Kind>) -> Option<Derivative> {
+    activation.map(|kind| Derivative { kind, y: cx.output() })
 }
