@@ -191,9 +191,11 @@ fn auto_tiling_tries_both_variants_once_then_remembers_the_choice() {
     let Backend::Gpu(mem) = &backend else { unreachable!() };
     let second = tuning::choose(mem, None, registers, "matmul", shape.clone(), &extents, &compile).unwrap();
     assert_eq!(second, (first.0, Chosen::Cached));
-    let path = tuning::cache_path().expect("a cache location");
-    let mut entries = tuning::load(&path);
-    assert!(entries.keys().any(|k| k.ends_with(&shape)), "the choice is in {}", path.display());
-    entries.retain(|k, _| !k.ends_with(&shape));
-    tuning::save(&path, &entries);
+    // Without HOME or XDG_CACHE_HOME the choice lives in this process only.
+    if let Some(path) = tuning::cache_path() {
+        let mut entries = tuning::load(&path);
+        assert!(entries.keys().any(|k| k.ends_with(&shape)), "the choice is in {}", path.display());
+        entries.retain(|k, _| !k.ends_with(&shape));
+        tuning::save(&path, &entries);
+    }
 }
