@@ -17,22 +17,25 @@ fn random_images(seed: u64, n: usize) -> Vec<Vec<u8>> {
     (0..n).map(|_| (0..HEIGHT * WIDTH * 3).map(|_| rng.random()).collect()).collect()
 }
 
+/// Where the network input starts in its buffer (a block of a larger batch, as MaxUp's copies).
+const NETWORK_OFFSET: usize = 5;
+
 /// Run one mixed batch through `Perturb` on a backend; returns (8-bit result, network input,
-/// clean target).
+/// clean target). The network input's buffer before its view stays untouched.
 fn run(backend: &mut Backend, images: &[Vec<u8>], specs: &[Spec]) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
     let n = images.len();
     let values = n * HEIGHT * WIDTH * 3;
     let src = backend.alloc(n * image_words(HEIGHT, WIDTH), DType::U32, "source").unwrap();
     let spec_buf = backend.alloc(n * SPEC_WORDS, DType::U32, "specs").unwrap();
     let bytes = backend.alloc(values, DType::U32, "bytes").unwrap();
-    let network = backend.alloc(values, DType::F32, "network").unwrap();
+    let network = backend.alloc(NETWORK_OFFSET + values, DType::F32, "network").unwrap();
     let clean = backend.alloc(values, DType::F32, "clean").unwrap();
     let refs: Vec<&[u8]> = images.iter().map(|v| v.as_slice()).collect();
     backend.write_u32(src, 0, &pack_images(&refs)).unwrap();
     backend.write_u32(spec_buf, 0, &Spec::words(specs)).unwrap();
     // Poison the outputs: u32::MAX is no 8-bit value, NaN no pixel.
     backend.write_u32(bytes, 0, &vec![u32::MAX; values]).unwrap();
-    backend.write_f32(network, 0, &vec![f32::NAN; values]).unwrap();
+    backend.write_f32(network, 0, &vec![f32::NAN; NETWORK_OFFSET + values]).unwrap();
     backend.write_f32(clean, 0, &vec![f32::NAN; values]).unwrap();
     let op = Perturb {
         batch: n,
@@ -42,12 +45,18 @@ fn run(backend: &mut Backend, images: &[Vec<u8>], specs: &[Spec]) -> (Vec<u32>, 
         source: View::whole(src),
         unpacked_source: false,
         only: None,
-        network: Some(View::whole(network)),
+        network: Some(View::at(network, NETWORK_OFFSET)),
         bytes: Some(View::whole(bytes)),
         clean: Some(View::whole(clean)),
     };
     backend.execute(&[op.op()]).unwrap();
-    (backend.read_u32(bytes).unwrap(), backend.read_f32(network).unwrap(), backend.read_f32(clean).unwrap())
+    let mut input = backend.read_f32(network).unwrap();
+    assert!(
+        input.drain(..NETWORK_OFFSET).all(f32::is_nan),
+        "{}: wrote before the network input's view",
+        backend.name()
+    );
+    (backend.read_u32(bytes).unwrap(), input, backend.read_f32(clean).unwrap())
 }
 
 /// Every op at intensities {0, 0.02, 0.5, 1.0} and every Combined case, all in one mixed batch

@@ -1,5 +1,6 @@
-// AugMix's loss for a regressor fed K views of each of B images (view k of image i is sample
-// k * B + i; view 0 is the clean image): per image, with d_k = p_k - mean_k p_k,
+// Losses over K views of each of B images (view k of image i is sample k * B + i).
+//
+// AugMix's loss for a regressor (view 0 is the clean image): per image, with d_k = p_k - mean_k p_k,
 //   task_i = weight * l(p_0 - y_i)                      (l: d^2 for MSE, |d| for L1)
 //   cons_i = lambda * (1/K) sum_k D(d_k)                (D: d^2 for MSE, |d| + e^-|d| - 1 for L1:
 //                                                        the KL divergence of the task loss's own
@@ -7,6 +8,11 @@
 // L = mean_i task_i + mean_i cons_i, with the gradient through the mean (no stop-gradient):
 //   dL/dp_j = [j = 0] weight * l'(p_0 - y) / B + lambda / (B K) * (D'(d_j) - mean_k D'(d_k)).
 // The two terms per image go to `terms` ([task; cons], B each) for sum_axis to reduce.
+//
+// MaxUp's loss on one pass over K copies of each image (models with batch statistics):
+//   worst_i = weight * max_k l(p_k - y_i),   L = mean_i worst_i,
+//   dL/dp_j = weight * l'(p_j - y_i) / B for each image's worst copy j (the first on a tie), else 0
+// (the max's subgradient), with `lambda` unused; `terms` holds worst_i.
 struct Params {
     samples: u32,   // B
     views: u32,     // K <= 4
@@ -60,6 +66,27 @@ fn consistency_terms(@builtin(global_invocation_id) gid: vec3<u32>) {
     for (var k = 0u; k < p.views; k++) {
         var g = per_view * (divergence_slope(views[k] - mean) - mean_slope);
         if k == 0u { g += p.weight * task_slope(d0) / b; }
+        let o = p.grad_off + k * p.samples + i;
+        grad[o] = select(g, grad[o] + g, (p.flags & 2u) != 0u);
+    }
+}
+
+@compute @workgroup_size(WG)
+fn worst_view_terms(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if i >= p.samples { return; }
+    let y = truth[p.target_off + i];
+    var worst = 0u;
+    var worst_term = task(pred[p.pred_off + i] - y);
+    for (var k = 1u; k < p.views; k++) {
+        let t = task(pred[p.pred_off + k * p.samples + i] - y);
+        if t > worst_term { worst = k; worst_term = t; }
+    }
+    terms[i] = p.weight * worst_term;
+    if (p.flags & 1u) == 0u { return; }
+    for (var k = 0u; k < p.views; k++) {
+        var g = 0.0;
+        if k == worst { g = p.weight * task_slope(pred[p.pred_off + k * p.samples + i] - y) / f32(p.samples); }
         let o = p.grad_off + k * p.samples + i;
         grad[o] = select(g, grad[o] + g, (p.flags & 2u) != 0u);
     }

@@ -59,7 +59,7 @@ fn perturb_finish(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocati
         }
     }
     if (shape.flags & 1u) != 0u {
-        let base = image * 3u * pixel_count(shape) + pixel;
+        let base = shape.network_off + image * 3u * pixel_count(shape) + pixel;
         network[base] = rgb.x / 255.0;
         network[base + pixel_count(shape)] = rgb.y / 255.0;
         network[base + 2u * pixel_count(shape)] = rgb.z / 255.0;

@@ -25,7 +25,7 @@ struct Shape {
                       // the 8-bit HWC result; bit 2: colour writes the clean f32 CHW target;
                       // bit 3: the source is an 8-bit HWC result, not packed bytes;
                       // bit 4: only the images listed in `images` (workgroup z indexes the list)
-    _pad0: u32,
+    network_off: u32, // where the network input starts (a view of several blocks of the batch)
     _pad1: u32,
     _pad2: u32,
 }

@@ -82,6 +82,12 @@ pub trait Layer: std::fmt::Debug + Send + Sync {
         false
     }
 
+    /// Whether training mode normalises with statistics over the batch (so a sample's output
+    /// depends on the others in its batch).
+    fn batch_statistics(&self) -> bool {
+        false
+    }
+
     /// `Some` for a loss node.
     fn loss(&self) -> Option<LossNode> {
         None

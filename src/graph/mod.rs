@@ -160,6 +160,12 @@ impl Graph {
         self.shape(t).iter().product()
     }
 
+    /// Whether a layer normalises with batch statistics in training mode (a sample's loss then
+    /// depends on the rest of its batch).
+    pub fn has_batch_statistics(&self) -> bool {
+        self.nodes.iter().any(|n| n.layer.batch_statistics())
+    }
+
     /// Add a node computing `layer` from `inputs`; its output has per-sample `shape`. Layer
     /// files call this from their own `Graph` methods.
     pub fn push(

@@ -71,6 +71,9 @@ pub enum Objective {
     /// Encoder + head over `views` blocks of the same images (block 0 clean; AugMix, AugMax):
     /// the regression loss on block 0 plus lambda times the consistency of all blocks.
     Consistency { lambda: f32, views: usize },
+    /// Encoder + head over `views` blocks of copies of the same images (MaxUp on a network with
+    /// batch statistics): the regression loss of each image's worst copy.
+    WorstOf { views: usize },
 }
 
 /// A PilotNet graph and the tensors a caller touches.
@@ -246,6 +249,7 @@ fn build_net(backbone: Backbone, batch: usize, objective: Objective, loss: LossK
         Objective::Consistency { lambda, views } => {
             (None, None, None, g.consistency_loss("views", loss, lambda, views, angle, label)?)
         }
+        Objective::WorstOf { views } => (None, None, None, g.worst_view_loss("regression", loss, views, angle, label)?),
     };
     let tensors = NetTensors { image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss };
     Ok(Net { graph: g, tensors })

@@ -1,5 +1,7 @@
-//! AugMix's loss for a regressor: the task loss on the clean view plus lambda times the
-//! consistency of all views' predictions (kernel and formulas in `shaders/consistency.wgsl`).
+//! Losses over several views of the same images (kernels and formulas in
+//! `shaders/consistency.wgsl`): AugMix's for a regressor, the task loss on the clean view plus
+//! lambda times the consistency of all views' predictions; and MaxUp's, the task loss of each
+//! image's worst view.
 
 use super::loss::LossKind;
 use super::reduce::SumAxis;
@@ -22,7 +24,8 @@ pub static TERMS: Kernel = Kernel {
         Access::ReadWrite,
     ],
 };
-pub static KERNELS: [&Kernel; 1] = [&TERMS];
+pub static WORST_TERMS: Kernel = Kernel { entry: "worst_view_terms", ..TERMS };
+pub static KERNELS: [&Kernel; 2] = [&TERMS, &WORST_TERMS];
 
 /// `values[0] (+)= mean_i weight * l(p_0i - y_i)` and `values[1] (+)= mean_i lambda * (1/K)
 /// sum_k D(p_ki - mean_k p_ki)`, with `grad (+)=` the gradient of their sum. Predictions are
@@ -67,13 +70,6 @@ impl Consistency {
             LossKind::Mse => (d * d, 2.0 * d),
             LossKind::L1 => (d.abs() + (-d.abs()).exp() - 1.0, d.signum() * (1.0 - (-d.abs()).exp())),
         }
-    }
-
-    fn check(&self) -> Result<()> {
-        if !(1..=MAX_VIEWS).contains(&self.views) {
-            return Err(Error::invalid(format!("a consistency loss takes 1 to {MAX_VIEWS} views, not {}", self.views)));
-        }
-        Ok(())
     }
 }
 
@@ -124,7 +120,46 @@ impl OpImpl for Consistency {
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        self.check()?;
+        let losses = ViewLosses {
+            kind: self.kind,
+            pred: self.pred,
+            target: self.target,
+            samples: self.samples,
+            views: self.views,
+            weight: self.weight,
+            lambda: self.lambda,
+            grad: self.grad,
+        };
+        losses.dispatches(mem, &TERMS, self.values, 2, self.accumulate_value)
+    }
+}
+
+/// What both view losses' kernels take.
+struct ViewLosses {
+    kind: LossKind,
+    pred: View,
+    target: View,
+    samples: usize,
+    views: usize,
+    weight: f32,
+    lambda: f32,
+    grad: Option<(View, bool)>,
+}
+
+impl ViewLosses {
+    /// `kernel` writes `slots` terms per image (slot-major); each slot's mean over the images
+    /// goes to (or, `accumulate`, adds to) `values[slot]`.
+    fn dispatches(
+        &self,
+        mem: &GpuMemory,
+        kernel: &'static Kernel,
+        values: View,
+        slots: usize,
+        accumulate: bool,
+    ) -> Result<Vec<Dispatch>> {
+        if !(1..=MAX_VIEWS).contains(&self.views) {
+            return Err(Error::invalid(format!("a loss over views takes 1 to {MAX_VIEWS}, not {}", self.views)));
+        }
         let (grad_off, flags, grad_buf) = match self.grad {
             Some((g, acc)) => (g.offset, 1 | (acc as u32) << 1, mem.buffer(g.buf)),
             None => (0, 0, mem.dummy()),
@@ -139,23 +174,95 @@ impl OpImpl for Consistency {
             weight: self.weight,
             lambda: self.lambda,
         };
-        let terms = mem.gpu.storage(2 * self.samples as u64 * 4, "consistency terms")?;
-        let uniform = mem.gpu.uniform(&params, "consistency");
+        let terms = mem.gpu.storage((slots * self.samples) as u64 * 4, "view-loss terms")?;
+        let uniform = mem.gpu.uniform(&params, kernel.entry);
         let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms];
         let groups = crate::gpu::linear_grid((self.samples as u64).div_ceil(64))?;
-        let mut dispatches = vec![mem.gpu.dispatch(&TERMS, &[], &buffers, groups)?];
+        let mut dispatches = vec![mem.gpu.dispatch(kernel, &[], &buffers, groups)?];
         // Only the offsets of these views matter: the buffers are passed directly.
         let sum = SumAxis {
-            x: View::at(self.values.buf, 0),
-            out: self.values,
+            x: View::at(values.buf, 0),
+            out: values,
             outer: 1,
-            mid: 2,
+            mid: slots,
             inner: self.samples,
             scale: 1.0 / self.samples as f32,
-            accumulate: self.accumulate_value,
+            accumulate,
             derivative: None,
         };
-        dispatches.extend(sum.dispatches(mem, &terms, mem.buffer(self.values.buf))?);
+        dispatches.extend(sum.dispatches(mem, &terms, mem.buffer(values.buf))?);
         Ok(dispatches)
+    }
+}
+
+/// `value (+)= mean_i weight * max_k l(p_ki - y_i)` and `grad (+)=` its gradient: weight *
+/// l'(p_ki - y_i) / samples at each image's worst view k (the first on a tie), zero at the others.
+/// Predictions are `views * samples` values, view-major; the first `samples` targets count.
+#[derive(Clone, Debug)]
+pub struct WorstView {
+    pub kind: LossKind,
+    pub pred: View,
+    pub target: View,
+    pub samples: usize,
+    pub views: usize,
+    pub weight: f32,
+    pub grad: Option<(View, bool)>,
+    pub value: View,
+    pub accumulate_value: bool,
+}
+
+impl WorstView {
+    pub fn op(self) -> Op {
+        Op::WorstView(self)
+    }
+}
+
+impl OpImpl for WorstView {
+    fn extents(&self) -> Vec<(View, usize)> {
+        let n = self.views * self.samples;
+        let mut e = vec![(self.pred, n), (self.target, self.samples), (self.value, 1)];
+        e.extend(self.grad.map(|(g, _)| (g, n)));
+        e
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        let (b, k) = (self.samples, self.views);
+        let pred = mem.f32(self.pred.buf)[self.pred.offset..][..b * k].to_vec();
+        let target = mem.f32(self.target.buf)[self.target.offset..][..b].to_vec();
+        let mut sum = 0.0f64;
+        let mut grads = vec![0.0f32; b * k];
+        for i in 0..b {
+            let d = |v: usize| pred[v * b + i] - target[i];
+            let worst = (1..k).fold(0, |w, v| if self.kind.term(d(v)) > self.kind.term(d(w)) { v } else { w });
+            sum += (self.weight * self.kind.term(d(worst))) as f64;
+            grads[worst * b + i] = self.weight * self.kind.derivative(d(worst)) / b as f32;
+        }
+        {
+            let mut out = mem.f32_mut(self.value.buf);
+            let o = &mut out[self.value.offset];
+            let value = (sum / b as f64) as f32;
+            *o = if self.accumulate_value { *o + value } else { value };
+        }
+        if let Some((grad, accumulate)) = self.grad {
+            let mut out = mem.f32_mut(grad.buf);
+            for (i, g) in grads.into_iter().enumerate() {
+                let o = &mut out[grad.offset + i];
+                *o = if accumulate { *o + g } else { g };
+            }
+        }
+    }
+
+    fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
+        let losses = ViewLosses {
+            kind: self.kind,
+            pred: self.pred,
+            target: self.target,
+            samples: self.samples,
+            views: self.views,
+            weight: self.weight,
+            lambda: 0.0,
+            grad: self.grad,
+        };
+        losses.dispatches(mem, &WORST_TERMS, self.value, 1, self.accumulate_value)
     }
 }

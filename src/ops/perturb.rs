@@ -141,7 +141,8 @@ struct Shape {
     width: u32,
     image_words: u32,
     flags: u32,
-    _pad: [u32; 3],
+    network_off: u32,
+    _pad: [u32; 2],
 }
 
 fn specs_of(mem: &CpuMemory, view: View, count: usize) -> Vec<Spec> {
@@ -198,11 +199,13 @@ impl OpImpl for Perturb {
             width: u32_of(self.width, "width")?,
             image_words: u32_of(image_words(self.height, self.width), "image size")?,
             flags,
-            _pad: [0; 3],
+            network_off: u32_of(self.network.map_or(0, |v| v.offset), "offset")?,
+            _pad: [0; 2],
         };
-        // Views at offsets would need offsets in every kernel; the batch buffers are whole.
+        // Views at offsets would need offsets in every kernel; the batch buffers are whole but
+        // for the network input (which may be one of several blocks of the network's batch).
         let list = self.only.map(|l| [l.images, l.grid]);
-        for v in [Some(self.specs), Some(self.source), self.network, self.bytes, self.clean]
+        for v in [Some(self.specs), Some(self.source), self.bytes, self.clean]
             .into_iter()
             .flatten()
             .chain(list.into_iter().flatten())

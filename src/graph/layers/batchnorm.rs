@@ -69,6 +69,9 @@ impl Layer for BatchNorm {
         let n = batch * self.c * self.hw;
         Macs { forward: 2 * n, param_grads: 2 * n, input_grad: 2 * n }
     }
+    fn batch_statistics(&self) -> bool {
+        true
+    }
     fn extras(&self) -> Vec<Extra> {
         vec![Extra { label: "batch-norm statistics", len: 4 * self.c, dtype: DType::F32 }]
     }

@@ -65,8 +65,17 @@ impl Graph {
         pred: TensorId,
         target: TensorId,
     ) -> Result<TensorId> {
+        self.check_view_loss(name, views, pred, target)?;
+        Ok(self.push(name, Consistency { kind, lambda, views }, vec![pred, target], vec![1]))
+    }
+}
+
+impl Graph {
+    /// A loss over `views` blocks of the batch compares one value per sample, and the views
+    /// split the batch.
+    pub(super) fn check_view_loss(&self, name: &str, views: usize, pred: TensorId, target: TensorId) -> Result<()> {
         if self.sample_len(pred) != 1 || self.sample_len(target) != 1 {
-            return Err(Error::invalid(format!("{name}: a consistency loss compares one value per sample")));
+            return Err(Error::invalid(format!("{name}: a loss over views compares one value per sample")));
         }
         if !(1..=MAX_VIEWS).contains(&views) || !self.batch.is_multiple_of(views) {
             return Err(Error::invalid(format!(
@@ -74,6 +83,6 @@ impl Graph {
                 self.batch
             )));
         }
-        Ok(self.push(name, Consistency { kind, lambda, views }, vec![pred, target], vec![1]))
+        Ok(())
     }
 }

@@ -11,6 +11,7 @@ mod linear;
 mod loss;
 mod pool;
 mod reshape;
+mod worst_view;
 
 pub(crate) use reshape::fused_away;
 

@@ -1,10 +1,16 @@
 //! MaxUp (Gong et al. 2021): each image in `MAXUP_COPIES` copies, each a different Single case
 //! (op, level) drawn uniformly without replacement from the enabled ops' 5 levels; the loss is
-//! the per-image maximum over the copies. The step scores every copy with a forward pass whose
-//! losses do not count, picks each image's worst copy on the GPU, and runs forward + backward +
-//! Adam on those B images (exact for PilotNet, which has no batch statistics). One program.
+//! the per-image maximum over the copies. On a network without batch statistics (PilotNet) the
+//! step scores every copy with a forward pass whose losses do not count, picks each image's
+//! worst copy on the GPU, and runs forward + backward + Adam on those B images: exact, since a
+//! copy's loss does not depend on the others. With BatchNorm (ResNet-50) it would not be (the
+//! B worst alone have other batch statistics than the 4B scored), so the step is one training
+//! pass over all 4B copies whose loss is each image's worst (`Objective::WorstOf`; the gradient
+//! flows through the worst copy only, the others shaping the batch statistics), as the original
+//! trains. One program either way.
 
 use super::Recipe;
+use super::chains::{compile_clean_validation, view_of, views};
 use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::InputStage;
@@ -12,6 +18,7 @@ use crate::nn::{Net, Objective, Session, TRAIN};
 use crate::ops::elementwise::Elementwise;
 use crate::ops::loss::LossKind;
 use crate::ops::maxup::SelectWorst;
+use crate::ops::perturb::Perturb;
 use crate::ops::{DType, View};
 use crate::perturb::{Draw, MAXUP_COPIES, SPEC_WORDS};
 use crate::train::TrainConfig;
@@ -35,7 +42,11 @@ impl Recipe for MaxUp {
         "the worst of 4 Single-case copies of each image (MSE by default)"
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        config.model.net(batch, Objective::Regression, config.loss_kind(), true)
+        let scored = config.model.net(batch, Objective::Regression, config.loss_kind(), true)?;
+        if !scored.graph.has_batch_statistics() {
+            return Ok(scored);
+        }
+        config.model.net(COPIES * batch, Objective::WorstOf { views: COPIES }, config.loss_kind(), false)
     }
     fn perturbs(&self) -> bool {
         true
@@ -48,6 +59,9 @@ impl Recipe for MaxUp {
     }
 
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
+        if views(session, input) > 1 {
+            return compile_one_pass(session, input);
+        }
         let b = session.batch();
         let loss = session.net.regression_loss;
         let per_sample = session.built.value(loss);
@@ -69,6 +83,24 @@ impl Recipe for MaxUp {
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
     }
+
+    fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
+        compile_clean_validation(session, input)
+    }
+}
+
+/// The step over all copies at once: copy k of the batch perturbed into view k of the network
+/// input, then forward + backward + Adam with the worst-copy loss.
+fn compile_one_pass(session: &mut Session, input: &InputStage) -> Result<()> {
+    let b = input.batch;
+    let mut ops = vec![input.gather_op()];
+    for k in 0..COPIES {
+        let specs = View::whole(session.scratch(&specs_buffer(k), b * SPEC_WORDS, DType::U32)?);
+        ops.push(input.schedule_op(Draw::MaxUpCopy(k as u32), specs));
+        ops.push(Perturb { network: Some(view_of(session, input, k)), ..input.perturb(specs) }.op());
+    }
+    ops.extend(session.step_ops());
+    session.compile(TRAIN, &ops)
 }
 
 #[cfg(test)]
@@ -105,5 +137,59 @@ mod tests {
         }
         let reported = session.losses().unwrap()[0].1;
         assert!((reported - maxima / b as f32).abs() <= 1e-5 * reported.abs().max(1.0), "{reported} vs {}", maxima / b as f32);
+    }
+
+    /// PilotNet is scored and then trained at the batch; ResNet-50 (BatchNorm) trains on all
+    /// four copies at once.
+    #[test]
+    fn batch_statistics_choose_the_one_pass_step() {
+        let pilotnet = MaxUp.network(&TrainConfig::default(), 3).unwrap();
+        assert_eq!(pilotnet.graph.batch, 3);
+        let config = TrainConfig { model: crate::nn::Model::Resnet50, ..TrainConfig::default() };
+        let resnet = MaxUp.network(&config, 3).unwrap();
+        assert!(resnet.graph.has_batch_statistics());
+        assert_eq!(resnet.graph.batch, COPIES * 3);
+    }
+
+    /// One step of the one-pass form on the CPU reference (PilotNet with BatchNorm): view k of
+    /// the network input is copy k's perturbation of the frame, by the schedule's own CPU draws,
+    /// and the loss the step reports is the mean over images of the largest copy loss of the
+    /// predictions that pass made.
+    #[test]
+    fn one_pass_over_every_copy_reports_each_images_worst() {
+        use crate::frame;
+        use crate::nn::Backbone;
+        use crate::perturb::reference;
+        let b = 2;
+        let net = Backbone::PilotNetBn.net(COPIES * b, Objective::WorstOf { views: COPIES }, LossKind::Mse, false).unwrap();
+        let source = crate::data::Source::Synthetic { count: 6, seed: 2 };
+        let (data, _) = crate::data::load(&source, false).unwrap();
+        let mut session = Session::new(Backend::cpu(), net, 1, Default::default()).unwrap();
+        let input = InputStage::new(&mut session, &data, b).unwrap();
+        MaxUp.compile(&TrainConfig::default(), &mut session, &input).unwrap();
+        let schedule = Schedule::autojoin(4);
+        let (epoch, step) = (1, 3);
+        let words = schedule.words(epoch, step, b as u32);
+        let batch = [4, 1];
+        session.reset_losses().unwrap();
+        MaxUp.step(&mut session, &input, &batch, &words).unwrap();
+        let image = session.read(session.net.image).unwrap();
+        let angle = session.read(session.net.angle).unwrap();
+        let mut maxima = 0.0;
+        for (i, &index) in batch.iter().enumerate() {
+            let hwc = &data.images[index * frame::LEN..][..frame::LEN];
+            let mut worst = f32::MIN;
+            for k in 0..COPIES {
+                let spec = schedule.specs(epoch, step, b as u32, Draw::MaxUpCopy(k as u32))[i];
+                let expected = frame::to_network(&reference::perturb(hwc, frame::HEIGHT, frame::WIDTH, &spec));
+                let sample = k * b + i;
+                assert_eq!(&image[sample * frame::LEN..][..frame::LEN], expected.as_slice(), "copy {k} of image {i}");
+                worst = worst.max((angle[sample] - data.labels[index]).powi(2));
+            }
+            maxima += worst;
+        }
+        let reported = session.losses().unwrap()[0].1;
+        let want = maxima / b as f32;
+        assert!((reported - want).abs() <= 1e-5 * want.max(1.0), "reported {reported}, want {want}");
     }
 }
