@@ -1,7 +1,7 @@
 //! Whole networks: CPU and GPU training steps agree; checkpoints round-trip.
 
 use autojoin::frame::LEN as IMAGE_LEN;
-use autojoin::nn::resnet::ResNetShape;
+use autojoin::nn::resnet::{ResNetNorm, ResNetShape};
 use autojoin::nn::{self, Backbone, Objective, Session};
 use autojoin::ops::Backend;
 use autojoin::ops::adam::AdamConfig;
@@ -68,9 +68,19 @@ fn three_training_steps_agree_on_cpu_and_gpu() {
 /// by a small standard deviation move them most, hence 1e-4 for the parameters.
 #[test]
 fn three_resnet_steps_agree_on_cpu_and_gpu() {
-    let narrow = Backbone::ResNet(ResNetShape { base: 4, blocks: [1, 1, 1, 1] });
+    let narrow = Backbone::ResNet(ResNetShape { base: 4, blocks: [1, 1, 1, 1], norm: ResNetNorm::Batch });
     three_steps_agree(narrow, Objective::Regression, &["regression"], (1e-4, 2e-2), 1235);
     three_steps_agree(narrow, JOINT, &["reconstruction", "regression"], (1e-4, 2e-2), 1236);
+}
+
+/// The same narrow ResNet with AugMax's DuBIN (instance statistics on half of every stage 1-3
+/// block's bn1, every other normalisation a DualBN), one sample of the two through each
+/// BatchNorm of every DualBN.
+#[test]
+fn three_dubin_resnet_steps_agree_on_cpu_and_gpu() {
+    let shape = ResNetShape { base: 4, blocks: [1, 1, 1, 1], norm: ResNetNorm::Batch };
+    let dubin = Backbone::ResNet(shape.dubin(autojoin::graph::Route { main: 1, of: 2 }));
+    three_steps_agree(dubin, Objective::Regression, &["regression"], (1e-4, 2e-2), 1237);
 }
 
 /// The gradient with respect to the input image (for FGSM/PGD), from a program that computes

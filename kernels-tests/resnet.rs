@@ -1,7 +1,8 @@
 //! ResNet's layer kinds (BatchNorm2d, MaxPool2d, global average pooling, bias-free convolutions,
-//! the residual add) on the GPU against the CPU reference, in both modes.
+//! the residual add) and AugMax's DuBIN and DualBN on the GPU against the CPU reference, in both
+//! modes, and their gradients against finite differences.
 
-use autojoin::graph::{Bias, Built, Graph, Mode, TensorId};
+use autojoin::graph::{Bias, Built, Graph, Mode, Route, TensorId};
 use autojoin::ops::Backend;
 use autojoin::ops::activation::Kind;
 use autojoin::ops::loss::LossKind;
@@ -11,17 +12,20 @@ use crate::harness::{assert_close, describe_seed, gpu, seed};
 
 /// A residual block at odd sizes (input [3, 7, 9], 5 channels, batch 3): conv without bias,
 /// BatchNorm, ReLU, max-pool, a 1x1 conv, BatchNorm, the residual add, global average pooling.
-fn block() -> (Graph, TensorId, TensorId, TensorId) {
+/// With `dubin`, bn1 is a DuBIN (2 channels of instance statistics; in training 1 sample through
+/// the main BatchNorm and 2 through the auxiliary one, in evaluation all 3 through the main one)
+/// and bn2 a DualBN routed to the auxiliary BatchNorm in both modes.
+fn block(dubin: bool) -> (Graph, TensorId, TensorId, TensorId) {
     let mut g = Graph::new(3);
     let x = g.input("x", &[3, 7, 9]);
     let label = g.input("label", &[1]);
     g.want_grad(x);
     let h = g.conv2d("conv1", x, 5, [3, 3], 1, [1; 4], Bias::No).unwrap();
-    let h = g.batch_norm2d("bn1", h).unwrap();
-    let h = g.activation(Kind::Relu, h);
+    let h = if dubin { g.dual_norm2d("bn1", h, true, Route { main: 1, of: 3 }) } else { g.batch_norm2d("bn1", h) };
+    let h = g.activation(Kind::Relu, h.unwrap());
     let pooled = g.max_pool2d("maxpool", h, 3, 2, 1).unwrap();
     let h = g.conv2d("conv2", pooled, 5, [1, 1], 1, [0; 4], Bias::No).unwrap();
-    let h = g.batch_norm2d("bn2", h).unwrap();
+    let h = if dubin { g.dual_norm2d("bn2", h, false, Route::AUX) } else { g.batch_norm2d("bn2", h) }.unwrap();
     let h = g.add("residual", h, pooled).unwrap();
     let h = g.activation(Kind::Relu, h);
     let z = g.global_avg_pool("avgpool", h).unwrap();
@@ -33,8 +37,8 @@ fn block() -> (Graph, TensorId, TensorId, TensorId) {
 /// Training mode then evaluation mode, each forward and backward, on one backend: (prediction,
 /// parameter gradients, input gradient) per mode and the parameters after (running statistics
 /// updated by the training pass).
-fn run(backend: &mut Backend, images: &[f32], labels: &[f32]) -> Vec<(String, Vec<f32>)> {
-    let (g, x, label, angle) = block();
+fn run(backend: &mut Backend, dubin: bool, images: &[f32], labels: &[f32]) -> Vec<(String, Vec<f32>)> {
+    let (g, x, label, angle) = block(dubin);
     let built: Built = g.build(backend, 5).unwrap();
     backend.write_f32(built.value(x).buf, 0, images).unwrap();
     backend.write_f32(built.value(label).buf, 0, labels).unwrap();
@@ -60,7 +64,13 @@ fn run(backend: &mut Backend, images: &[f32], labels: &[f32]) -> Vec<(String, Ve
 /// differences through the batch statistics (training mode); running statistics get none.
 #[test]
 fn resnet_layers_autograd_matches_finite_differences() {
-    let (g, x, label, _) = block();
+    for dubin in [false, true] {
+        autograd_matches_finite_differences(dubin);
+    }
+}
+
+fn autograd_matches_finite_differences(dubin: bool) {
+    let (g, x, label, _) = block(dubin);
     let mut backend = Backend::cpu();
     let built = g.build(&mut backend, 3).unwrap();
     let values: Vec<f32> = (0..built.len(x)).map(|i| ((i as f32 + 1.0) * 0.713).sin() * 1.3 + 0.1).collect();
@@ -83,7 +93,7 @@ fn resnet_layers_autograd_matches_finite_differences() {
         let numeric = autojoin::ops::numeric_gradient(&mut backend, buf, 1e-3, &loss).unwrap();
         for (i, (&a, n)) in analytic.iter().zip(numeric).enumerate() {
             let a = a as f64;
-            assert!((n - a).abs() <= 3e-3 + 3e-2 * a.abs(), "{what}[{i}]: analytic {a} numeric {n}");
+            assert!((n - a).abs() <= 3e-3 + 3e-2 * a.abs(), "{what}[{i}] (DuBIN {dubin}): analytic {a} numeric {n}");
         }
     };
     check(built.buffers.params, &param_grads, "parameter gradient");
@@ -97,10 +107,54 @@ fn resnet_layers_agree_on_cpu_and_gpu_in_both_modes() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(s);
     let images: Vec<f32> = (0..3 * 3 * 7 * 9).map(|_| rng.random_range(-1.0..1.0)).collect();
     let labels: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let cpu = run(&mut Backend::cpu(), &images, &labels);
-    let gpu_out = run(&mut Backend::gpu(gpu()).unwrap(), &images, &labels);
-    for ((what, c), (_, g)) in cpu.iter().zip(&gpu_out) {
-        assert!(g.iter().all(|v| v.is_finite()), "{what}: a value was not written ({})", describe_seed(s));
-        assert_close(c, g, 1e-4, &format!("{what} ({})", describe_seed(s)));
+    for dubin in [false, true] {
+        let cpu = run(&mut Backend::cpu(), dubin, &images, &labels);
+        let gpu_out = run(&mut Backend::gpu(gpu()).unwrap(), dubin, &images, &labels);
+        for ((what, c), (_, g)) in cpu.iter().zip(&gpu_out) {
+            let what = format!("{what}, DuBIN {dubin} ({})", describe_seed(s));
+            assert!(g.iter().all(|v| v.is_finite()), "{what}: a value was not written");
+            assert_close(c, g, 1e-4, &what);
+        }
+    }
+}
+
+/// Instance statistics on a slice of the channels, by hand: x [n 2, 2 channels, hw 2] with
+/// channel 0 the slice: sample 0 holds 1, 3 (mean 2, variance 1), sample 1 holds 0, 4 (mean 2,
+/// variance 4), so both normalise to -1, 1 (within eps), and gamma 2, beta 0.5 give -1.5, 2.5.
+/// Channel 1 is another part's: left as it was (NaN).
+#[test]
+fn instance_statistics_on_a_channel_slice_worked_by_hand() {
+    use autojoin::ops::batchnorm::{BatchNorm, BatchNormOp, BnPass, Statistics};
+    use autojoin::ops::{DType, View};
+    for mut b in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let x = b.alloc(8, DType::F32, "x").unwrap();
+        b.write_f32(x, 0, &[1.0, 3.0, 7.0, 7.0, 0.0, 4.0, 7.0, 7.0]).unwrap();
+        let y = b.alloc(8, DType::F32, "y").unwrap();
+        b.write_f32(y, 0, &[f32::NAN; 8]).unwrap();
+        let params = b.alloc(2, DType::F32, "params").unwrap();
+        b.write_f32(params, 0, &[2.0, 0.5]).unwrap();
+        let stats = b.alloc(8, DType::F32, "stats").unwrap();
+        let bn = BatchNorm {
+            n: 2,
+            c: 1,
+            hw: 2,
+            stride: 2,
+            gamma: View::at(params, 0),
+            beta: View::at(params, 1),
+            statistics: Statistics::Instance,
+            stats: View::whole(stats),
+        };
+        let (x, y) = (View::whole(x), View::whole(y));
+        // Asking for running statistics changes nothing: an InstanceNorm has none.
+        b.execute(&[
+            BatchNormOp::op(bn, BnPass::Stats { x }),
+            BatchNormOp::op(bn, BnPass::Normalize { x, y, running: true }),
+        ])
+        .unwrap();
+        let out = b.read_f32(y.buf).unwrap();
+        for (i, want) in [(0, -1.5), (1, 2.5), (4, -1.5), (5, 2.5)] {
+            assert!((out[i] - want).abs() < 1e-4, "on {}: y[{i}] = {}, want {want}", b.name(), out[i]);
+        }
+        assert!([2, 3, 6, 7].iter().all(|&i| out[i].is_nan()), "on {}: wrote outside the slice: {out:?}", b.name());
     }
 }

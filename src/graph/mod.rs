@@ -19,7 +19,7 @@ use std::collections::HashSet;
 use std::sync::Arc;
 
 pub use layer::{Backward, Context, Extra, Forward, Layer, Macs, Mode};
-pub use layers::Bias;
+pub use layers::{Bias, Route};
 pub use params::{Init, Param, ParamId, ParamSet};
 
 use crate::error::Result;

@@ -3,25 +3,52 @@
 //! [3, 4, 6, 3] of widths 64/128/256/512 (expansion 4, stride on the 3x3 conv, a 1x1 conv + BN
 //! downsample on each stage's first block), global average pooling to z in R^2048. Names are
 //! torchvision's `resnet50` state dict's. On 3x66x200 the maps are 33x100 after the stem,
-//! 17x50 after the pool and stage 1, then 9x25, 5x13, 3x7, and 1x1 after pooling.
+//! 17x50 after the pool and stage 1, then 9x25, 5x13, 3x7, and 1x1 after pooling. AugMax trains
+//! it with DuBIN (its `Bottleneck_DuBIN` layout): an InstanceNorm on half the channels of bn1 in
+//! every block of stages 1-3, and every normalisation a DualBN.
 
 use crate::error::Result;
-use crate::graph::{Bias, Graph, TensorId};
+use crate::graph::{Bias, Graph, Route, TensorId};
 use crate::ops::activation::Kind;
 
-/// A ResNet's base width and blocks per stage.
+/// A ResNet's base width, blocks per stage and normalisation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ResNetShape {
     pub base: usize,
     pub blocks: [usize; 4],
+    pub norm: ResNetNorm,
+}
+
+/// How a ResNet normalises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResNetNorm {
+    /// torchvision's BatchNorm2d.
+    Batch,
+    /// AugMax's DuBIN, its DualBNs routed so.
+    DuBin(Route),
 }
 
 /// torchvision's resnet50.
-pub const RESNET50: ResNetShape = ResNetShape { base: 64, blocks: [3, 4, 6, 3] };
+pub const RESNET50: ResNetShape = ResNetShape { base: 64, blocks: [3, 4, 6, 3], norm: ResNetNorm::Batch };
+/// Stages (0-based) whose blocks' bn1 is a DuBIN (IBN-a's layout).
+const INSTANCE_STAGES: std::ops::Range<usize> = 0..3;
 /// Bottleneck expansion: a block's output has 4x its width.
 const EXPANSION: usize = 4;
 
 impl ResNetShape {
+    /// This ResNet with DuBIN, routed by `route`.
+    pub fn dubin(self, route: Route) -> ResNetShape {
+        ResNetShape { norm: ResNetNorm::DuBin(route), ..self }
+    }
+
+    /// A normalisation of this ResNet's kind; `instance`: where DuBIN has an InstanceNorm.
+    fn norm(self, g: &mut Graph, name: &str, h: TensorId, instance: bool) -> Result<TensorId> {
+        match self.norm {
+            ResNetNorm::Batch => g.batch_norm2d(name, h),
+            ResNetNorm::DuBin(route) => g.dual_norm2d(name, h, instance, route),
+        }
+    }
+
     /// Width of z (2048 for ResNet-50).
     pub fn latent(&self) -> usize {
         self.base * 8 * EXPANSION
@@ -31,7 +58,7 @@ impl ResNetShape {
 /// The stem and stage 1 (below AdvBN's cut).
 pub fn features(g: &mut Graph, x: TensorId, shape: ResNetShape) -> Result<TensorId> {
     let h = g.conv2d("conv1", x, shape.base, [7, 7], 2, [3; 4], Bias::No)?;
-    let h = g.batch_norm2d("bn1", h)?;
+    let h = shape.norm(g, "bn1", h, false)?;
     let h = g.activation(Kind::Relu, h);
     let h = g.max_pool2d("maxpool", h, 3, 2, 1)?;
     stages(g, h, shape, 0..1, "")
@@ -56,36 +83,40 @@ fn stages(
         for block in 0..shape.blocks[stage] {
             let stride = if stage > 0 && block == 0 { 2 } else { 1 };
             let name = format!("layer{}.{block}", stage + 1);
-            h = bottleneck(g, &name, h, inplanes, planes, stride, bn_suffix)?;
+            let instance = INSTANCE_STAGES.contains(&stage);
+            h = bottleneck(g, &name, h, Block { inplanes, planes, stride, instance, shape }, bn_suffix)?;
             inplanes = planes * EXPANSION;
         }
     }
     Ok(h)
 }
 
-/// 1x1 conv, BN, ReLU, 3x3 conv (the block's stride), BN, ReLU, 1x1 conv to 4 planes, BN, plus
-/// the block's input (through a 1x1 conv + BN where the shape changes), ReLU.
-fn bottleneck(
-    g: &mut Graph,
-    name: &str,
-    x: TensorId,
+/// A bottleneck block's widths and stride, and whether its bn1 is a DuBIN (with DuBIN).
+struct Block {
     inplanes: usize,
     planes: usize,
     stride: usize,
-    bn_suffix: &str,
-) -> Result<TensorId> {
-    let bn = |g: &mut Graph, layer: &str, h| g.batch_norm2d(&format!("{name}.{layer}{bn_suffix}"), h);
+    instance: bool,
+    shape: ResNetShape,
+}
+
+/// 1x1 conv, BN, ReLU, 3x3 conv (the block's stride), BN, ReLU, 1x1 conv to 4 planes, BN, plus
+/// the block's input (through a 1x1 conv + BN where the shape changes), ReLU.
+fn bottleneck(g: &mut Graph, name: &str, x: TensorId, block: Block, bn_suffix: &str) -> Result<TensorId> {
+    let Block { inplanes, planes, stride, instance, shape } = block;
+    let bn =
+        |g: &mut Graph, layer: &str, h, instance| shape.norm(g, &format!("{name}.{layer}{bn_suffix}"), h, instance);
     let h = g.conv2d(&format!("{name}.conv1"), x, planes, [1, 1], 1, [0; 4], Bias::No)?;
-    let h = bn(g, "bn1", h)?;
+    let h = bn(g, "bn1", h, instance)?;
     let h = g.activation(Kind::Relu, h);
     let h = g.conv2d(&format!("{name}.conv2"), h, planes, [3, 3], stride, [1; 4], Bias::No)?;
-    let h = bn(g, "bn2", h)?;
+    let h = bn(g, "bn2", h, false)?;
     let h = g.activation(Kind::Relu, h);
     let h = g.conv2d(&format!("{name}.conv3"), h, planes * EXPANSION, [1, 1], 1, [0; 4], Bias::No)?;
-    let h = bn(g, "bn3", h)?;
+    let h = bn(g, "bn3", h, false)?;
     let identity = if stride != 1 || inplanes != planes * EXPANSION {
         let d = g.conv2d(&format!("{name}.downsample.0"), x, planes * EXPANSION, [1, 1], stride, [0; 4], Bias::No)?;
-        bn(g, "downsample.1", d)?
+        bn(g, "downsample.1", d, false)?
     } else {
         x
     };

@@ -13,6 +13,7 @@ mod pool;
 mod reshape;
 mod worst_view;
 
+pub use batchnorm::Route;
 pub(crate) use reshape::fused_away;
 
 use super::{Context, Graph, Init, ParamId, TensorId};

@@ -3,20 +3,23 @@
 //! found by 5 steps of sign ascent with step 0.1 on (m, q) from m ~ U[0, 1), q ~ U[0, 1)^3.
 //! The inner steps run on a twin of the network at batch B (the same parameters, evaluation
 //! mode, the task loss, input gradient only); the chain rule from the input gradient to (m, q)
-//! is a GPU reduction (`ops::augmax`). Then one pass over [x, x_max, x_mix] (3B): task loss on
+//! is a GPU reduction (`ops::augmax`). Then one pass over [x, x_mix, x_max] (3B): task loss on
 //! the clean image + 10 x consistency. All in one step program.
 //!
-//! DuBIN (AugMax's normalisation) applies to networks with normalisation layers; PilotNet has
-//! none, so AugMax trains it as it is (the paper's "AugMax without DuBIN" ablation), which keeps
-//! every method on the same network and checkpoint layout.
+//! DuBIN (AugMax's normalisation) applies to networks with normalisation layers: ResNet-50 trains
+//! with it (`ResNetNorm::DuBin`), the clean and AugMix views through the main BatchNorm of every
+//! DualBN, the worst mix through the auxiliary one, the inner steps on the auxiliary one and
+//! evaluation on the main one, as the original routes them. PilotNet has no normalisation, so
+//! AugMax trains it as it is (the paper's "AugMax without DuBIN" ablation), which keeps every
+//! method on the same PilotNet network and checkpoint layout.
 
 use super::Recipe;
 use super::chains::{chain_ops, clean_ops, compile_clean_validation, view_of};
 use crate::error::{Error, Result};
 use crate::frame;
-use crate::graph::Mode;
+use crate::graph::{Mode, Route};
 use crate::input::InputStage;
-use crate::nn::{Net, Objective, Session, TRAIN};
+use crate::nn::{Backbone, Model, Net, Objective, Session, TRAIN};
 use crate::ops::augmax::{AUGMAX_STATE, AugMaxAscend, AugMaxStart};
 use crate::ops::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::elementwise::Elementwise;
@@ -31,8 +34,22 @@ pub const LAMBDA: f32 = 10.0;
 /// Sign-ascent steps on (m, q), and their size.
 pub const STEPS: usize = 5;
 pub const ALPHA: f32 = 0.1;
-/// Views of each image: clean, AugMax, AugMix.
+/// Views of each image: clean, AugMix, AugMax (the first two through DuBIN's main BatchNorms).
 const VIEWS: usize = 3;
+const MIX_VIEW: usize = 1;
+const MAX_VIEW: usize = 2;
+/// DuBIN's routes: training (clean and AugMix views main, the worst mix auxiliary), and the
+/// inner steps.
+const TRAINING: Route = Route { main: 2, of: VIEWS };
+const INNER: Route = Route::AUX;
+
+/// The network AugMax trains on `model`, its DualBNs routed by `route`: ResNet with DuBIN.
+fn backbone(model: Model, route: Route) -> Backbone {
+    match model.backbone() {
+        Backbone::ResNet(shape) => Backbone::ResNet(shape.dubin(route)),
+        other => other,
+    }
+}
 
 /// The twin the inner steps run on.
 pub const ATTACKER: &str = "augmax attacker";
@@ -40,7 +57,7 @@ const STATE: &str = "augmax state";
 const WEIGHTS: &str = "augmax weights";
 const MIX_WEIGHTS_BUFFER: &str = "augmax augmix weights";
 
-/// The step's ops up to the worst mix: the clean batch (view 0), the AugMix image (view 2),
+/// The step's ops up to the worst mix: the clean batch (view 0), the AugMix image (view 1),
 /// then `steps` sign-ascent steps on (m, q) on the attacker twin. Returns them and the mix of
 /// the (m, q) they end with, to point at its destination.
 fn worst_mix_ops(
@@ -50,7 +67,7 @@ fn worst_mix_ops(
     steps: usize,
 ) -> Result<(Vec<Op>, Mix)> {
     let b = input.batch;
-    let mut attacker = config.model.net(b, Objective::Regression, config.loss_kind(), false)?;
+    let mut attacker = backbone(config.model, INNER).net(b, Objective::Regression, config.loss_kind(), false)?;
     attacker.graph.want_grad(attacker.tensors.image);
     let main_labels = session.built.value(session.net.label);
     let twin = session.add_twin(ATTACKER, attacker)?;
@@ -63,11 +80,11 @@ fn worst_mix_ops(
 
     let (mut ops, clean) = clean_ops(session, input, true)?;
     ops.push(labels);
-    // View 2: an AugMix image from the second set of chains.
+    // An AugMix image from the second set of chains.
     let mix_weights = View::whole(session.scratch(MIX_WEIGHTS_BUFFER, b * MIX_WEIGHTS, DType::F32)?);
     let chains = chain_ops(session, input, 1, &mut ops)?;
     ops.push(MixWeights { schedule: input.schedule(), weights: mix_weights, batch: b, image: 1 }.op());
-    let out = view_of(session, input, 2);
+    let out = view_of(session, input, MIX_VIEW);
     ops.push(Mix { batch: b, len: frame::LEN, weights: mix_weights, x: clean, chains, out }.op());
     // The worst mix of the first set.
     let state = View::whole(session.scratch(STATE, b * AUGMAX_STATE, DType::F32)?);
@@ -93,7 +110,10 @@ impl Recipe for AugMax {
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         let objective = Objective::Consistency { lambda: LAMBDA, views: VIEWS };
-        config.model.net(VIEWS * batch, objective, config.loss_kind(), false)
+        backbone(config.model, TRAINING).net(VIEWS * batch, objective, config.loss_kind(), false)
+    }
+    fn backbone(&self, model: Model) -> Backbone {
+        backbone(model, Route::MAIN)
     }
     fn perturbs(&self) -> bool {
         true
@@ -107,7 +127,7 @@ impl Recipe for AugMax {
 
     fn compile(&self, config: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
         let (mut ops, mut worst) = worst_mix_ops(config, session, input, STEPS)?;
-        worst.out = view_of(session, input, 1);
+        worst.out = view_of(session, input, MAX_VIEW);
         ops.push(worst.op());
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
@@ -121,6 +141,32 @@ impl Recipe for AugMax {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// ResNet-50 trains with DuBIN (IBN-a's layout: an InstanceNorm in bn1 of stages 1-3 only,
+    /// DualBNs everywhere) and is evaluated on a network with the same parameters, so its
+    /// checkpoint loads there; PilotNet stays as it is.
+    #[test]
+    fn resnet_trains_with_dubin_and_evaluates_on_the_same_parameters() {
+        let config = TrainConfig { model: Model::Resnet50, ..TrainConfig::default() };
+        let train = AugMax.network(&config, 2).unwrap();
+        let params = &train.graph.params;
+        for name in [
+            "bn1.bn.1.bias",
+            "layer1.0.bn1.IN.weight",
+            "layer3.5.bn1.BN.bn.1.running_var",
+            "layer4.0.bn1.bn.0.weight",
+            "layer2.0.downsample.1.bn.0.num_batches_tracked",
+        ] {
+            assert!(params.by_name(name).is_some(), "{name}");
+        }
+        for name in ["layer4.0.bn1.IN.weight", "layer1.0.bn2.IN.weight", "bn1.weight"] {
+            assert!(params.by_name(name).is_none(), "{name}");
+        }
+        let names = |net: &Net| net.graph.params.iter().map(|(_, p)| p.name.clone()).collect::<Vec<_>>();
+        let evaluated = AugMax.backbone(Model::Resnet50).net(5, Objective::Regression, LossKind::L1, false).unwrap();
+        assert_eq!(names(&train), names(&evaluated));
+        assert_eq!(AugMax.backbone(Model::Pilotnet), Backbone::PilotNet);
+    }
     use crate::device::DeviceChoice;
     use crate::perturb::Schedule;
 
