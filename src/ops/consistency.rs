@@ -102,21 +102,7 @@ impl OpImpl for Consistency {
             }
             grads[i] += self.weight * slope / b as f32;
         }
-        {
-            let mut out = mem.f32_mut(self.values.buf);
-            for (slot, value) in [task, cons].into_iter().enumerate() {
-                let o = &mut out[self.values.offset + slot];
-                let value = (value / b as f64) as f32;
-                *o = if self.accumulate_value { *o + value } else { value };
-            }
-        }
-        if let Some((grad, accumulate)) = self.grad {
-            let mut out = mem.f32_mut(grad.buf);
-            for (i, g) in grads.into_iter().enumerate() {
-                let o = &mut out[grad.offset + i];
-                *o = if accumulate { *o + g } else { g };
-            }
-        }
+        store(mem, (self.values, self.accumulate_value), &[task / b as f64, cons / b as f64], self.grad, grads);
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
@@ -131,6 +117,31 @@ impl OpImpl for Consistency {
             grad: self.grad,
         };
         losses.dispatches(mem, &TERMS, self.values, 2, self.accumulate_value)
+    }
+}
+
+/// The CPU references' results: `values[slot]` written or (accumulate) added, and the gradient
+/// where one is wanted.
+fn store(
+    mem: &CpuMemory,
+    (values, accumulate_value): (View, bool),
+    means: &[f64],
+    grad: Option<(View, bool)>,
+    grads: Vec<f32>,
+) {
+    {
+        let mut out = mem.f32_mut(values.buf);
+        for (slot, &mean) in means.iter().enumerate() {
+            let o = &mut out[values.offset + slot];
+            *o = if accumulate_value { *o + mean as f32 } else { mean as f32 };
+        }
+    }
+    if let Some((grad, accumulate)) = grad {
+        let mut out = mem.f32_mut(grad.buf);
+        for (i, g) in grads.into_iter().enumerate() {
+            let o = &mut out[grad.offset + i];
+            *o = if accumulate { *o + g } else { g };
+        }
     }
 }
 
@@ -237,19 +248,7 @@ impl OpImpl for WorstView {
             sum += (self.weight * self.kind.term(d(worst))) as f64;
             grads[worst * b + i] = self.weight * self.kind.derivative(d(worst)) / b as f32;
         }
-        {
-            let mut out = mem.f32_mut(self.value.buf);
-            let o = &mut out[self.value.offset];
-            let value = (sum / b as f64) as f32;
-            *o = if self.accumulate_value { *o + value } else { value };
-        }
-        if let Some((grad, accumulate)) = self.grad {
-            let mut out = mem.f32_mut(grad.buf);
-            for (i, g) in grads.into_iter().enumerate() {
-                let o = &mut out[grad.offset + i];
-                *o = if accumulate { *o + g } else { g };
-            }
-        }
+        store(mem, (self.value, self.accumulate_value), &[sum / b as f64], self.grad, grads);
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
