@@ -1,43 +1,51 @@
-//! AugMix's loss (`ops::consistency`): inputs `[pred, target]` over a batch of `views` blocks
-//! of the same images (block 0 clean); two terms, "regression" (the task loss on block 0) and
-//! "consistency" (lambda times the divergence of every block's prediction from their mean).
+//! Losses over a batch of `views` blocks of the same images (`ops::consistency`), inputs `[pred,
+//! target]`:
+//! - AugMix's (block 0 clean): two terms, "regression" (the task loss on block 0) and
+//!   "consistency" (lambda times the divergence of every block's prediction from their mean);
+//! - MaxUp's on one pass over every copy: the task loss of each image's worst block, one term
+//!   reported under the node's name.
 
 use crate::error::{Error, Result};
 use crate::graph::layer::LossNode;
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
-use crate::ops::consistency::{Consistency as ConsistencyOp, MAX_VIEWS};
+use crate::ops::consistency::{Consistency as ConsistencyOp, MAX_VIEWS, WorstView};
 use crate::ops::loss::LossKind;
 use crate::ops::{Op, View};
 
-/// The names of the two terms, in slot order.
+/// The names of the consistency loss's two terms, in slot order.
 pub const TERMS: &[&str] = &["regression", "consistency"];
 
+/// How the views' predictions make the loss.
 #[derive(Debug)]
-struct Consistency {
-    kind: LossKind,
-    lambda: f32,
-    views: usize,
+enum Combine {
+    Consistency { lambda: f32 },
+    Worst,
 }
 
-impl Layer for Consistency {
+#[derive(Debug)]
+struct ViewLoss {
+    kind: LossKind,
+    views: usize,
+    combine: Combine,
+}
+
+impl Layer for ViewLoss {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
         let (values, accumulate_value) = cx.loss_slot();
         let grad = cx.seed_grad();
-        vec![
-            ConsistencyOp {
-                kind: self.kind,
-                pred: cx.input(0),
-                target: cx.input(1),
-                samples: cx.batch() / self.views,
-                views: self.views,
-                weight: 1.0,
-                lambda: self.lambda,
-                grad,
-                values,
-                accumulate_value,
+        let (kind, views, pred, target) = (self.kind, self.views, cx.input(0), cx.input(1));
+        let samples = cx.batch() / views;
+        vec![match self.combine {
+            Combine::Consistency { lambda } => {
+                let weight = 1.0;
+                ConsistencyOp { kind, pred, target, samples, views, weight, lambda, grad, values, accumulate_value }
+                    .op()
             }
-            .op(),
-        ]
+            Combine::Worst => {
+                WorstView { kind, pred, target, samples, views, weight: 1.0, grad, value: values, accumulate_value }
+                    .op()
+            }
+        }]
     }
     fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<(View, bool)>]) -> Vec<Op> {
         Vec::new() // the forward pass seeded the prediction's gradient
@@ -49,7 +57,10 @@ impl Layer for Consistency {
         Macs::default()
     }
     fn loss(&self) -> Option<LossNode> {
-        Some(LossNode { terms: TERMS })
+        Some(match self.combine {
+            Combine::Consistency { .. } => LossNode { terms: TERMS },
+            Combine::Worst => LossNode::SINGLE,
+        })
     }
 }
 
@@ -65,24 +76,33 @@ impl Graph {
         pred: TensorId,
         target: TensorId,
     ) -> Result<TensorId> {
-        self.check_view_loss(name, views, pred, target)?;
-        Ok(self.push(name, Consistency { kind, lambda, views }, vec![pred, target], vec![1]))
+        self.view_loss(name, ViewLoss { kind, views, combine: Combine::Consistency { lambda } }, pred, target)
     }
-}
 
-impl Graph {
-    /// A loss over `views` blocks of the batch compares one value per sample, and the views
-    /// split the batch.
-    pub(super) fn check_view_loss(&self, name: &str, views: usize, pred: TensorId, target: TensorId) -> Result<()> {
+    /// The task loss `kind` of each image's worst of `views` blocks of the batch, averaged over
+    /// the images (one value per sample).
+    pub fn worst_view_loss(
+        &mut self,
+        name: &str,
+        kind: LossKind,
+        views: usize,
+        pred: TensorId,
+        target: TensorId,
+    ) -> Result<TensorId> {
+        self.view_loss(name, ViewLoss { kind, views, combine: Combine::Worst }, pred, target)
+    }
+
+    fn view_loss(&mut self, name: &str, loss: ViewLoss, pred: TensorId, target: TensorId) -> Result<TensorId> {
         if self.sample_len(pred) != 1 || self.sample_len(target) != 1 {
             return Err(Error::invalid(format!("{name}: a loss over views compares one value per sample")));
         }
+        let views = loss.views;
         if !(1..=MAX_VIEWS).contains(&views) || !self.batch.is_multiple_of(views) {
             return Err(Error::invalid(format!(
                 "{name}: {views} views do not split a batch of {} (1 to {MAX_VIEWS} views)",
                 self.batch
             )));
         }
-        Ok(())
+        Ok(self.push(name, loss, vec![pred, target], vec![1]))
     }
 }

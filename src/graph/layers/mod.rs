@@ -11,7 +11,6 @@ mod linear;
 mod loss;
 mod pool;
 mod reshape;
-mod worst_view;
 
 pub use batchnorm::Route;
 pub(crate) use reshape::fused_away;
