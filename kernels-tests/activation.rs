@@ -50,3 +50,29 @@ fn backward_matches_finite_differences() {
         }
     }
 }
+
+/// The in-place derivative pass: GPU = CPU over an odd length at an offset, each element of the
+/// gradient scaled by the derivative at the same element of y and the elements around the view
+/// left alone; and by hand for ELU (y 2, -0.5, -1 give slopes 1, 0.5, 0) on both backends.
+#[test]
+fn the_in_place_derivative_pass_matches_cpu_and_a_case_by_hand() {
+    use autojoin::ops::activation::Derivative;
+    for (t, kind) in KINDS.into_iter().enumerate() {
+        let n = 2_999;
+        let p = Pair::new(
+            seed(40 + t as u64),
+            &[("x", n, Init::Random(-4.0, 4.0)), ("y", n, Init::Output), ("g", n + 4, Init::Random(-1.0, 1.0))],
+        );
+        let scale = Activation::scale_by_derivative(Derivative { kind, y: p.view("y") }, p.at("g", 2), n);
+        p.run(&[Activation::forward(kind, p.view("x"), p.view("y"), n), scale]);
+        p.assert_close("g", 0..n + 4, TOL, &format!("{kind:?} derivative pass"));
+    }
+    for mut b in [Backend::cpu(), Backend::gpu(crate::harness::gpu()).unwrap()] {
+        let (y, g) = (b.alloc(3, DType::F32, "y").unwrap(), b.alloc(5, DType::F32, "g").unwrap());
+        b.write_f32(y, 0, &[2.0, -0.5, -1.0]).unwrap();
+        b.write_f32(g, 0, &[9.0, 4.0, 4.0, 4.0, 9.0]).unwrap();
+        let d = Derivative { kind: Kind::Elu, y: View::whole(y) };
+        b.execute(&[Activation::scale_by_derivative(d, View::at(g, 1), 3)]).unwrap();
+        assert_eq!(b.read_f32(g).unwrap(), [9.0, 4.0, 2.0, 0.0, 9.0], "on {}", b.name());
+    }
+}

@@ -5,14 +5,18 @@ use autojoin::ops::{Backend, DType, View, numeric_gradient};
 
 use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, seed};
 
-/// (m, n, k): degenerate, odd, not multiples of the 8x8 block or the 8x8 workgroup, and k = 1.
-const SHAPES: [(usize, usize, usize); 6] =
-    [(1, 1, 1), (13, 17, 19), (67, 33, 129), (130, 7, 3), (5, 200, 1), (64, 64, 64)];
+/// (m, n, k): degenerate, odd, not multiples of the 8x8 block or the 8x8 workgroup, and k = 1;
+/// 4 rows or fewer (4-row blocks by default).
+const SHAPES: [(usize, usize, usize); 8] =
+    [(1, 1, 1), (13, 17, 19), (67, 33, 129), (130, 7, 3), (5, 200, 1), (64, 64, 64), (3, 37, 11), (4, 130, 9)];
 
 #[test]
 fn plain_transposed_and_accumulating_products_match_cpu() {
-    // Each shape twice: the register-blocked tiling, then the workgroup-memory one.
-    let cases = SHAPES.iter().enumerate().flat_map(|(t, s)| [(t, s, None), (t, s, Some(Tiling::STAGED))]);
+    // Each shape three times: the default register-blocked tiling, the workgroup-memory one, and
+    // 4-row blocks two rows of invocations high (several row groups on the larger shapes).
+    let short = Tiling { short: true, ..Tiling::registers(8, 2) };
+    let cases =
+        SHAPES.iter().enumerate().flat_map(|(t, s)| [(t, s, None), (t, s, Some(Tiling::STAGED)), (t, s, Some(short))]);
     for (t, &(m, n, k), tiling) in cases {
         for variant in 0..4 {
             let r = Init::Random(-1.0, 1.0);

@@ -17,6 +17,8 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
 
 override WG: u32 = 256u;
+// The activation code (lib/activate.wgsl) scale_by_derivative differentiates.
+override KIND: u32 = 0u;
 
 
 fn index(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
@@ -68,4 +70,12 @@ fn sigmoid_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
                     @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
     if i < p.n { store_grad(i, dy[p.dy_off + i] * sigmoid_grad(x[p.x_off + i])); }
+}
+
+// out *= f'(y) in place (x holds y): a fused activation's backward pass on its own.
+@compute @workgroup_size(WG)
+fn scale_by_derivative(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                       @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { out[p.out_off + i] *= derivative(KIND, x[p.x_off + i]); }
 }

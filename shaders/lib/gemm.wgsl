@@ -21,6 +21,11 @@
 //   fn gemm_store(row: u32, col: u32, value: f32)      called for row < m, col < n only
 
 const BLOCK: u32 = 8u; // rows and columns of C per invocation
+// With SHORT a block is 4 rows by 8 columns: for a C of 4 rows or fewer (a transposed
+// convolution to 3 channels), where 8-row blocks would mostly compute clamped rows only to
+// discard them. The override folds the other four rows away.
+override SHORT: bool = false;
+fn block_rows() -> u32 { return select(BLOCK, BLOCK / 2u, SHORT); }
 
 fn gemm_store_row(m: u32, n: u32, row: u32, col0: u32, lo: vec4<f32>, hi: vec4<f32>) {
     if row >= m { return; }
@@ -61,10 +66,6 @@ fn gemm_block(m: u32, n: u32, row0: u32, col0: u32, k_begin: u32, k_end: u32) {
         let a1 = vec4<f32>(gemm_a(r1, ks));
         let a2 = vec4<f32>(gemm_a(r2, ks));
         let a3 = vec4<f32>(gemm_a(r3, ks));
-        let a4 = vec4<f32>(gemm_a(r4, ks));
-        let a5 = vec4<f32>(gemm_a(r5, ks));
-        let a6 = vec4<f32>(gemm_a(r6, ks));
-        let a7 = vec4<f32>(gemm_a(r7, ks));
         acc[0] = fma(a0, lo, acc[0]);
         acc[1] = fma(a0, hi, acc[1]);
         acc[2] = fma(a1, lo, acc[2]);
@@ -73,14 +74,20 @@ fn gemm_block(m: u32, n: u32, row0: u32, col0: u32, k_begin: u32, k_end: u32) {
         acc[5] = fma(a2, hi, acc[5]);
         acc[6] = fma(a3, lo, acc[6]);
         acc[7] = fma(a3, hi, acc[7]);
-        acc[8] = fma(a4, lo, acc[8]);
-        acc[9] = fma(a4, hi, acc[9]);
-        acc[10] = fma(a5, lo, acc[10]);
-        acc[11] = fma(a5, hi, acc[11]);
-        acc[12] = fma(a6, lo, acc[12]);
-        acc[13] = fma(a6, hi, acc[13]);
-        acc[14] = fma(a7, lo, acc[14]);
-        acc[15] = fma(a7, hi, acc[15]);
+        if !SHORT {
+            let a4 = vec4<f32>(gemm_a(r4, ks));
+            let a5 = vec4<f32>(gemm_a(r5, ks));
+            let a6 = vec4<f32>(gemm_a(r6, ks));
+            let a7 = vec4<f32>(gemm_a(r7, ks));
+            acc[8] = fma(a4, lo, acc[8]);
+            acc[9] = fma(a4, hi, acc[9]);
+            acc[10] = fma(a5, lo, acc[10]);
+            acc[11] = fma(a5, hi, acc[11]);
+            acc[12] = fma(a6, lo, acc[12]);
+            acc[13] = fma(a6, hi, acc[13]);
+            acc[14] = fma(a7, lo, acc[14]);
+            acc[15] = fma(a7, hi, acc[15]);
+        }
         ks = gemm_k_next(ks);
     }
     // acc is passed by value, row by row: indexing it with a variable would force it into memory.
@@ -88,6 +95,7 @@ fn gemm_block(m: u32, n: u32, row0: u32, col0: u32, k_begin: u32, k_end: u32) {
     gemm_store_row(m, n, row0 + WG_Y, col0, acc[2], acc[3]);
     gemm_store_row(m, n, row0 + 2u * WG_Y, col0, acc[4], acc[5]);
     gemm_store_row(m, n, row0 + 3u * WG_Y, col0, acc[6], acc[7]);
+    if SHORT { return; }
     gemm_store_row(m, n, row0 + 4u * WG_Y, col0, acc[8], acc[9]);
     gemm_store_row(m, n, row0 + 5u * WG_Y, col0, acc[10], acc[11]);
     gemm_store_row(m, n, row0 + 6u * WG_Y, col0, acc[12], acc[13]);
@@ -96,7 +104,7 @@ fn gemm_block(m: u32, n: u32, row0: u32, col0: u32, k_begin: u32, k_end: u32) {
 
 // First row and column of this invocation's block.
 fn gemm_origin(wid: vec3<u32>, lid: vec3<u32>) -> vec2<u32> {
-    return vec2<u32>(wid.y * WG_Y * BLOCK + lid.y, wid.x * WG_X * BLOCK + lid.x);
+    return vec2<u32>(wid.y * WG_Y * block_rows() + lid.y, wid.x * WG_X * BLOCK + lid.x);
 }
 
 // The workgroup-memory variant (TILED = true; the launcher then uses a 16 x 16 workgroup): each

@@ -59,6 +59,10 @@ pub struct Graph {
     sharing: bool,
     /// Whether [`Graph::build`] fuses activations into the layers that produce their inputs.
     fuse_epilogues: bool,
+    /// Whether convolutions with a fused activation take its backward pass as a pass of their
+    /// own (see [`Backend::prefers_derivative_passes`]); `build` turns it on where the backend
+    /// prefers it.
+    derivative_passes: bool,
 }
 
 impl Graph {
@@ -71,7 +75,21 @@ impl Graph {
             params: ParamSet::default(),
             sharing: false,
             fuse_epilogues: true,
+            derivative_passes: false,
         }
+    }
+
+    /// Build with a fused activation's backward pass, in convolutions, as a pass over the
+    /// layer's output gradient before the GEMMs that read it (the same values).
+    pub fn with_derivative_passes(mut self) -> Graph {
+        self.derivative_passes = true;
+        self
+    }
+
+    /// Whether the built graph's convolutions take their fused activations' backward passes on
+    /// their own.
+    pub fn derivative_passes(&self) -> bool {
+        self.derivative_passes
     }
 
     /// Build with every activation a node of its own (the same values; for comparing dispatch
@@ -240,6 +258,7 @@ impl Graph {
 
     /// Activations, gradients, extras and loss slots, over the given parameter buffers.
     fn allocate(mut self, backend: &mut Backend, shared: SharedParams) -> Result<Built> {
+        self.derivative_passes |= backend.prefers_derivative_passes();
         if self.fuse_epilogues {
             self.fuse_activations();
         }

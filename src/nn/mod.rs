@@ -388,10 +388,17 @@ mod tests {
         let objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
         let activations =
             pilotnet(2, objective).unwrap().graph.nodes.iter().filter(|n| n.layer.activation().is_some()).count();
-        let step = |fuse: bool| {
+        let conv_count = |net: &Net| net.graph.nodes.iter().filter(|n| n.name.contains("conv")).count();
+        let convs = conv_count(&pilotnet(2, objective).unwrap());
+        // Fused (into the epilogue, the backward pass inside the GEMMs' loads), fused with the
+        // convolutions' backward passes as passes of their own, or separate.
+        let step = |fuse: bool, passes: bool| {
             let mut net = pilotnet(2, objective).unwrap();
             if !fuse {
                 net.graph = net.graph.without_fused_epilogues();
+            }
+            if passes {
+                net.graph = net.graph.with_derivative_passes();
             }
             let mut s = Session::new(Backend::cpu(), net, 4, Default::default()).unwrap();
             let x: Vec<f32> = (0..2 * frame::LEN).map(|i| 0.5 + 0.4 * ((i as f32) * 0.37).sin()).collect();
@@ -403,11 +410,16 @@ mod tests {
             let grads = s.backend.read_f32(s.built.buffers.grads).unwrap();
             (ops.len(), s.losses().unwrap(), grads)
         };
-        let (fused, separate) = (step(true), step(false));
+        let (fused, passes, separate) = (step(true, false), step(true, true), step(false, false));
         assert!(activations >= 10, "PilotNet with a decoder has {activations} activations");
         assert_eq!(fused.0 + 2 * activations, separate.0, "no activation op forward or backward");
-        assert_eq!(fused.1, separate.1, "losses");
-        assert!(fused.2.iter().zip(&separate.2).all(|(a, b)| a.to_bits() == b.to_bits()), "gradients differ");
+        // Every convolution has a fused activation (conv1 a weight gradient, if no input one).
+        assert_eq!(convs, 9, "PilotNet's and the decoder's convolutions");
+        assert_eq!(fused.0 + convs, passes.0, "one derivative pass per convolution");
+        for (what, other) in [("separate", &separate), ("with derivative passes", &passes)] {
+            assert_eq!(fused.1, other.1, "losses, {what}");
+            assert!(fused.2.iter().zip(&other.2).all(|(a, b)| a.to_bits() == b.to_bits()), "gradients differ, {what}");
+        }
     }
 
     #[test]

@@ -20,8 +20,16 @@ pub static SIGMOID_FORWARD: Kernel = kernel("sigmoid_forward");
 pub static ELU_BACKWARD: Kernel = kernel("elu_backward");
 pub static RELU_BACKWARD: Kernel = kernel("relu_backward");
 pub static SIGMOID_BACKWARD: Kernel = kernel("sigmoid_backward");
-pub static KERNELS: [&Kernel; 6] =
-    [&ELU_FORWARD, &RELU_FORWARD, &SIGMOID_FORWARD, &ELU_BACKWARD, &RELU_BACKWARD, &SIGMOID_BACKWARD];
+pub static SCALE_BY_DERIVATIVE: Kernel = kernel("scale_by_derivative");
+pub static KERNELS: [&Kernel; 7] = [
+    &ELU_FORWARD,
+    &RELU_FORWARD,
+    &SIGMOID_FORWARD,
+    &ELU_BACKWARD,
+    &RELU_BACKWARD,
+    &SIGMOID_BACKWARD,
+    &SCALE_BY_DERIVATIVE,
+];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Kind {
@@ -130,6 +138,10 @@ pub enum Direction {
     Forward { x: View },
     /// out (+)= dy * f'(y), with y the forward output
     Backward { y: View, dy: View, accumulate: bool },
+    /// out *= f'(y) in place: a fused activation's backward pass as a pass of its own over the
+    /// layer's output gradient (where reading it through the derivative inside every GEMM load
+    /// costs more; see `Graph::with_derivative_passes`).
+    Scale { y: View },
 }
 
 #[derive(Clone, Debug)]
@@ -146,6 +158,9 @@ impl Activation {
     }
     pub fn backward(kind: Kind, y: View, dy: View, dx: View, n: usize, accumulate: bool) -> Op {
         Op::Activation(Activation { kind, direction: Direction::Backward { y, dy, accumulate }, out: dx, n })
+    }
+    pub fn scale_by_derivative(d: Derivative, dy: View, n: usize) -> Op {
+        Op::Activation(Activation { kind: d.kind, direction: Direction::Scale { y: d.y }, out: dy, n })
     }
 }
 
@@ -167,6 +182,7 @@ impl OpImpl for Activation {
             Direction::Backward { y, dy, .. } => {
                 vec![(y, self.n), (dy, self.n), (self.out, self.n)]
             }
+            Direction::Scale { y } => vec![(y, self.n), (self.out, self.n)],
         }
     }
 
@@ -188,6 +204,13 @@ impl OpImpl for Activation {
                     out[o + i] = if accumulate { out[o + i] + g } else { g };
                 }
             }
+            Direction::Scale { y } => {
+                let ys = mem.f32(y.buf)[y.offset..y.offset + n].to_vec();
+                let mut out = mem.f32_mut(self.out.buf);
+                for (g, y) in out[o..o + n].iter_mut().zip(ys) {
+                    *g *= self.kind.derivative_from_output(y);
+                }
+            }
         }
     }
 
@@ -199,7 +222,13 @@ impl OpImpl for Activation {
             (Direction::Backward { y, dy, accumulate }, Kind::Elu) => (&ELU_BACKWARD, y, Some(dy), accumulate),
             (Direction::Backward { y, dy, accumulate }, Kind::Relu) => (&RELU_BACKWARD, y, Some(dy), accumulate),
             (Direction::Backward { y, dy, accumulate }, Kind::Sigmoid) => (&SIGMOID_BACKWARD, y, Some(dy), accumulate),
+            (Direction::Scale { y }, _) => (&SCALE_BY_DERIVATIVE, y, None, false),
         };
+        if let Direction::Scale { y } = self.direction
+            && y.buf == self.out.buf
+        {
+            return Err(crate::Error::invalid("an in-place derivative pass needs y in another buffer"));
+        }
         let params = Params {
             n: u32_of(self.n, "n")?,
             out_off: u32_of(self.out.offset, "offset")?,
@@ -210,9 +239,11 @@ impl OpImpl for Activation {
         };
         let uniform = mem.gpu.uniform(&params, kernel.entry);
         let dy_buf = dy.map_or(mem.dummy(), |v| mem.buffer(v.buf));
+        let code = [("KIND", Kind::code(Some(self.kind)) as f64)];
+        let overrides: &[(&str, f64)] = if matches!(self.direction, Direction::Scale { .. }) { &code } else { &[] };
         let d = mem.gpu.dispatch(
             kernel,
-            &[],
+            overrides,
             &[&uniform, mem.buffer(x.buf), dy_buf, mem.buffer(self.out.buf)],
             linear_groups(self.n)?,
         )?;

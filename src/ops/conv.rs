@@ -416,9 +416,9 @@ impl ConvOp {
         // Input-gradient taps reach past the edges of dy whatever the padding.
         let padded = |checked_always: bool| (checked_always || !g.taps_inside()) as u32 as f64;
         let overrides = |t: Tiling, checked_always: bool| {
-            let [x, y, tiled] = t.overrides();
+            let [x, y, tiled, short] = t.overrides();
             let codes = [("IN0_DERIVATIVE", in0_code as f64), ("IN1_DERIVATIVE", in1_code as f64)];
-            [x, y, tiled, ("PADDED", padded(checked_always)), codes[0], codes[1]]
+            [x, y, tiled, short, ("PADDED", padded(checked_always)), codes[0], codes[1]]
         };
         let kernel = match self.pass {
             Pass::Forward { .. } => "conv_forward",

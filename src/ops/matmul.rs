@@ -33,16 +33,19 @@ pub struct Tiling {
     pub wg_x: u32,
     pub wg_y: u32,
     pub staged: bool,
+    /// Register blocks of 4 rows instead of 8 (`SHORT` in `lib/gemm.wgsl`), for a C of 4 rows
+    /// or fewer.
+    pub short: bool,
 }
 
 /// Rows and columns of C a staged workgroup computes (`TILE` in `lib/gemm.wgsl`).
 const TILE: usize = 64;
 
 impl Tiling {
-    pub const STAGED: Tiling = Tiling { wg_x: 16, wg_y: 16, staged: true };
+    pub const STAGED: Tiling = Tiling { wg_x: 16, wg_y: 16, staged: true, short: false };
 
     pub fn registers(wg_x: u32, wg_y: u32) -> Tiling {
-        Tiling { wg_x, wg_y, staged: false }
+        Tiling { wg_x, wg_y, staged: false, short: false }
     }
 
     /// Columns and rows of C one workgroup computes.
@@ -50,12 +53,20 @@ impl Tiling {
         if self.staged { TILE } else { self.wg_x as usize * BLOCK }
     }
     pub fn group_rows(self) -> usize {
-        if self.staged { TILE } else { self.wg_y as usize * BLOCK }
+        match (self.staged, self.short) {
+            (true, _) => TILE,
+            (false, short) => self.wg_y as usize * if short { BLOCK / 2 } else { BLOCK },
+        }
     }
 
     /// The shader's `override` values for this tiling.
-    pub fn overrides(self) -> [(&'static str, f64); 3] {
-        [("WG_X", self.wg_x as f64), ("WG_Y", self.wg_y as f64), ("TILED", self.staged as u32 as f64)]
+    pub fn overrides(self) -> [(&'static str, f64); 4] {
+        [
+            ("WG_X", self.wg_x as f64),
+            ("WG_Y", self.wg_y as f64),
+            ("TILED", self.staged as u32 as f64),
+            ("SHORT", self.short as u32 as f64),
+        ]
     }
 
     /// Workgroups along x and y for a `rows` x `cols` C.
@@ -67,17 +78,23 @@ impl Tiling {
     }
 
     pub fn name(self) -> String {
-        if self.staged { "workgroup-memory 64x64".into() } else { format!("registers {}x{}", self.wg_x, self.wg_y) }
+        match (self.staged, self.short) {
+            (true, _) => "workgroup-memory 64x64".into(),
+            (false, false) => format!("registers {}x{}", self.wg_x, self.wg_y),
+            (false, true) => format!("registers {}x{} of 4-row blocks", self.wg_x, self.wg_y),
+        }
     }
 }
 
-/// The register-blocked tiling of a `rows` x `cols` GEMM: about 64 invocations of 8x8 blocks, but no more blocks per workgroup than the matrix has, so that small
-/// outputs (conv2's 36 channels; a weight gradient of 8 x 27) do not compute mostly clamped,
-/// discarded blocks.
+/// The register-blocked tiling of a `rows` x `cols` GEMM: about 64 invocations of 8x8 blocks,
+/// but no more blocks per workgroup than the matrix has, so that small outputs (conv2's 36
+/// channels; a weight gradient of 8 x 27) do not compute mostly clamped, discarded blocks; and
+/// for 4 rows or fewer (a transposed convolution to 3 channels), blocks of 4 rows.
 pub fn tiling_for(rows: usize, cols: usize) -> Tiling {
+    let short = rows <= BLOCK / 2;
     let wg_y = rows.div_ceil(BLOCK).clamp(1, 8) as u32;
     let wg_x = (cols.div_ceil(BLOCK) as u32).clamp(1, 64 / wg_y);
-    Tiling::registers(wg_x, wg_y)
+    Tiling { short, ..Tiling::registers(wg_x, wg_y) }
 }
 
 /// Strides of one operand: element (r, c) of batch b sits at `offset + b*batch + r*row + c*col`.
@@ -294,10 +311,10 @@ impl OpImpl for Matmul {
         let act_y = self.a_derivative.map_or(mem.dummy_input(), |d| mem.buffer(d.y.buf));
         let [gx, gy] = t.groups(self.m, self.n)?;
         let groups = [gx, gy, u32_of(self.batches, "matmul batches")?];
-        let [x, y, tiled] = t.overrides();
+        let [x, y, tiled, short] = t.overrides();
         let d = mem.gpu.dispatch(
             &MATMUL,
-            &[x, y, tiled, ("A_DERIVATIVE", a_derivative as f64)],
+            &[x, y, tiled, short, ("A_DERIVATIVE", a_derivative as f64)],
             &[&uniform, mem.buffer(self.a.buf), mem.buffer(self.b.buf), bias, mem.buffer(self.c.buf), act_y],
             groups,
         )?;

@@ -426,6 +426,18 @@ impl Backend {
         }
     }
 
+    /// Whether a layer with a fused activation should scale its output gradient by the
+    /// derivative in a pass of its own before its GEMMs read it, rather than inside every load:
+    /// so on register-blocked GEMMs (CPU drivers), where each operand element is loaded once per
+    /// use and the derivative with it (lavapipe, PilotNet AutoJoin at batch 128: 5.4 s a step
+    /// through the loads, 4.4 s with the passes); not where GEMMs stage tiles (a GPU).
+    pub fn prefers_derivative_passes(&self) -> bool {
+        match self {
+            Backend::Cpu(_) => false,
+            Backend::Gpu(m) => m.gpu.tiling_mode() == crate::gpu::TilingMode::Registers,
+        }
+    }
+
     /// Release a buffer's memory. The id stays reserved and holds nothing: an op that names it
     /// is refused when compiled.
     pub fn free(&mut self, id: BufId) {

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use super::{Bias, channel_bias_grad, output_derivative};
 use crate::error::Result;
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
-use crate::ops::activation::Kind;
+use crate::ops::activation::{Activation, Kind};
 use crate::ops::conv::{ConvGeom, ConvInput, ConvOp, Pass};
 use crate::ops::{Op, View};
 
@@ -54,8 +54,14 @@ impl Layer for Conv {
         let g = self.geom;
         let mut ops = Vec::new();
         // dy is the geometry's x-side for a transposed convolution, its y-side otherwise; with a
-        // fused activation every op reads it through the activation's derivative.
-        let derivative = output_derivative(cx, self.activation);
+        // fused activation every op reads it through the activation's derivative, or a pass
+        // scales it by the derivative first (no other op reads this layer's output gradient).
+        let mut derivative = output_derivative(cx, self.activation);
+        if let Some(d) = derivative.filter(|_| cx.built.graph.derivative_passes()) {
+            let len = if self.transposed { g.n * g.ci * g.h * g.w } else { g.n * g.co * g.oh * g.ow };
+            ops.push(Activation::scale_by_derivative(d, dy, len));
+            derivative = None;
+        }
         let side = if self.transposed { ConvInput::X } else { ConvInput::Dy };
         let through = derivative.map(|d| (side, d));
         if cx.wants_param_grads() {
