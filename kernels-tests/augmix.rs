@@ -5,7 +5,7 @@
 
 use autojoin::ops::augmax::{AUGMAX_STATE, AugMaxAscend, AugMaxStart, weights_of};
 use autojoin::ops::augmix::{MIX_WEIGHTS, Mix, MixWeights};
-use autojoin::ops::consistency::Consistency;
+use autojoin::ops::consistency::{Consistency, ViewPredictions};
 use autojoin::ops::loss::LossKind;
 use autojoin::ops::perturb::{Perturb, ScheduleSpecs, pack_images};
 use autojoin::ops::{Backend, DType, View};
@@ -197,14 +197,16 @@ fn a_pass_reads_an_earlier_passs_8_bit_result() {
 
 fn consistency(p: &Pair, kind: LossKind, samples: usize, views: usize, accumulate: bool) -> Consistency {
     Consistency {
-        kind,
-        pred: p.at("pred", 1),
-        target: p.view("target"),
-        samples,
-        views,
-        weight: 1.5,
+        on: ViewPredictions {
+            kind,
+            pred: p.at("pred", 1),
+            target: p.view("target"),
+            samples,
+            views,
+            weight: 1.5,
+            grad: Some((p.at("grad", 2), accumulate)),
+        },
         lambda: 12.0,
-        grad: Some((p.at("grad", 2), accumulate)),
         values: p.at("values", 1),
         accumulate_value: accumulate,
     }
@@ -250,14 +252,16 @@ fn consistency_values_worked_by_hand() {
             b.write_f32(ids[0], 1, &pred).unwrap();
             b.write_f32(ids[1], 0, &[0.5]).unwrap();
             let op = Consistency {
-                kind,
-                pred: View::at(ids[0], 1),
-                target: View::whole(ids[1]),
-                samples: 1,
-                views: 3,
-                weight: 1.5,
+                on: ViewPredictions {
+                    kind,
+                    pred: View::at(ids[0], 1),
+                    target: View::whole(ids[1]),
+                    samples: 1,
+                    views: 3,
+                    weight: 1.5,
+                    grad: Some((View::at(ids[2], 2), false)),
+                },
                 lambda: 12.0,
-                grad: Some((View::at(ids[2], 2), false)),
                 values: View::at(ids[3], 1),
                 accumulate_value: false,
             };
@@ -289,14 +293,16 @@ fn the_consistency_gradient_matches_finite_differences() {
         b.write_f32(pred, 0, &p).unwrap();
         b.write_f32(target, 0, &[-5.0, -6.0, 9.0, -7.0, 10.0]).unwrap();
         let op = Consistency {
-            kind,
-            pred: View::at(pred, 1),
-            target: View::whole(target),
-            samples,
-            views,
-            weight: 1.5,
+            on: ViewPredictions {
+                kind,
+                pred: View::at(pred, 1),
+                target: View::whole(target),
+                samples,
+                views,
+                weight: 1.5,
+                grad: Some((View::at(grad, 2), false)),
+            },
             lambda: 12.0,
-            grad: Some((View::at(grad, 2), false)),
             values: View::at(values, 1),
             accumulate_value: false,
         }

@@ -1,7 +1,7 @@
 //! MaxUp's worst-copy selection and its one-pass worst-copy loss against their CPU references,
 //! each with a case by hand.
 
-use autojoin::ops::consistency::WorstView;
+use autojoin::ops::consistency::{ViewPredictions, WorstView};
 use autojoin::ops::loss::LossKind;
 use autojoin::ops::maxup::SelectWorst;
 use autojoin::ops::{Backend, DType, View};
@@ -61,17 +61,10 @@ fn a_selection_worked_by_hand() {
 }
 
 fn worst_view(p: &Pair, kind: LossKind, samples: usize, views: usize, accumulate: bool) -> WorstView {
-    WorstView {
-        kind,
-        pred: p.at("pred", 1),
-        target: p.view("target"),
-        samples,
-        views,
-        weight: 1.5,
-        grad: Some((p.at("grad", 2), accumulate)),
-        value: p.at("value", 1),
-        accumulate_value: accumulate,
-    }
+    let grad = Some((p.at("grad", 2), accumulate));
+    let on =
+        ViewPredictions { kind, pred: p.at("pred", 1), target: p.view("target"), samples, views, weight: 1.5, grad };
+    WorstView { on, value: p.at("value", 1), accumulate_value: accumulate }
 }
 
 /// GPU = CPU for both losses, 1 to 4 copies, odd batches, overwriting (into NaN) and adding.
@@ -113,17 +106,9 @@ fn a_worst_copy_loss_worked_by_hand() {
             b.write_f32(ids[0], 0, &pred).unwrap();
             b.write_f32(ids[1], 0, &[0.0, 1.0]).unwrap();
             b.write_f32(ids[2], 0, &[f32::NAN; 6]).unwrap();
-            let op = WorstView {
-                kind,
-                pred: View::whole(ids[0]),
-                target: View::whole(ids[1]),
-                samples: 2,
-                views: 3,
-                weight: 1.5,
-                grad: Some((View::whole(ids[2]), false)),
-                value: View::whole(ids[3]),
-                accumulate_value: false,
-            };
+            let (pred, target, into) = (View::whole(ids[0]), View::whole(ids[1]), Some((View::whole(ids[2]), false)));
+            let on = ViewPredictions { kind, pred, target, samples: 2, views: 3, weight: 1.5, grad: into };
+            let op = WorstView { on, value: View::whole(ids[3]), accumulate_value: false };
             b.execute(&[op.op()]).unwrap();
             let got = b.read_f32(ids[3]).unwrap()[0];
             assert!((got - value).abs() <= 1e-5 * value, "{kind:?} on {}: loss {got}, want {value}", b.name());

@@ -32,17 +32,25 @@ pub static KERNELS: [&Kernel; 2] = [&TERMS, &WORST_TERMS];
 /// `views * samples` values, view-major; the first `samples` targets count.
 #[derive(Clone, Debug)]
 pub struct Consistency {
+    pub on: ViewPredictions,
+    pub lambda: f32,
+    /// Two consecutive slots: the task term, then the consistency term.
+    pub values: View,
+    pub accumulate_value: bool,
+}
+
+/// What both losses over views read: `views * samples` predictions, view-major, of the task
+/// loss `kind`; the first `samples` targets count; `weight` scales the task loss, and the
+/// gradient goes to `grad` (written or added) when one is wanted.
+#[derive(Clone, Copy, Debug)]
+pub struct ViewPredictions {
     pub kind: LossKind,
     pub pred: View,
     pub target: View,
     pub samples: usize,
     pub views: usize,
     pub weight: f32,
-    pub lambda: f32,
     pub grad: Option<(View, bool)>,
-    /// Two consecutive slots: the task term, then the consistency term.
-    pub values: View,
-    pub accumulate_value: bool,
 }
 
 #[repr(C)]
@@ -75,97 +83,81 @@ impl Consistency {
 
 impl OpImpl for Consistency {
     fn extents(&self) -> Vec<(View, usize)> {
-        let n = self.views * self.samples;
-        let mut e = vec![(self.pred, n), (self.target, self.samples), (self.values, 2)];
-        e.extend(self.grad.map(|(g, _)| (g, n)));
-        e
+        self.on.extents(self.values, 2)
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
-        let (b, k) = (self.samples, self.views);
-        let pred = mem.f32(self.pred.buf)[self.pred.offset..][..b * k].to_vec();
-        let target = mem.f32(self.target.buf)[self.target.offset..][..b].to_vec();
+        let on = &self.on;
+        let (b, k) = (on.samples, on.views);
+        let (pred, target) = on.read(mem);
         let (mut task, mut cons) = (0.0f64, 0.0f64);
         let mut grads = vec![0.0f32; b * k];
         for i in 0..b {
             let views: Vec<f32> = (0..k).map(|v| pred[v * b + i]).collect();
             let mean = views.iter().sum::<f32>() / k as f32;
             let d0 = views[0] - target[i];
-            let (term, slope) = (self.kind.term(d0), self.kind.derivative(d0));
-            task += (self.weight * term) as f64;
+            let (term, slope) = (on.kind.term(d0), on.kind.derivative(d0));
+            task += (on.weight * term) as f64;
             let divergences: Vec<(f32, f32)> =
-                views.iter().map(|&p| Consistency::divergence(self.kind, p - mean)).collect();
+                views.iter().map(|&p| Consistency::divergence(on.kind, p - mean)).collect();
             cons += (self.lambda * divergences.iter().map(|d| d.0).sum::<f32>() / k as f32) as f64;
             let mean_slope = divergences.iter().map(|d| d.1).sum::<f32>() / k as f32;
             for (v, &(_, s)) in divergences.iter().enumerate() {
                 grads[v * b + i] = self.lambda / (b * k) as f32 * (s - mean_slope);
             }
-            grads[i] += self.weight * slope / b as f32;
+            grads[i] += on.weight * slope / b as f32;
         }
-        store(mem, (self.values, self.accumulate_value), &[task / b as f64, cons / b as f64], self.grad, grads);
+        on.store(mem, (self.values, self.accumulate_value), &[task / b as f64, cons / b as f64], grads);
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        let losses = ViewLosses {
-            kind: self.kind,
-            pred: self.pred,
-            target: self.target,
-            samples: self.samples,
-            views: self.views,
-            weight: self.weight,
-            lambda: self.lambda,
-            grad: self.grad,
-        };
-        losses.dispatches(mem, &TERMS, self.values, 2, self.accumulate_value)
+        self.on.dispatches(mem, &TERMS, self.lambda, (self.values, 2), self.accumulate_value)
     }
 }
 
-/// The CPU references' results: `values[slot]` written or (accumulate) added, and the gradient
-/// where one is wanted.
-fn store(
-    mem: &CpuMemory,
-    (values, accumulate_value): (View, bool),
-    means: &[f64],
-    grad: Option<(View, bool)>,
-    grads: Vec<f32>,
-) {
-    {
-        let mut out = mem.f32_mut(values.buf);
-        for (slot, &mean) in means.iter().enumerate() {
-            let o = &mut out[values.offset + slot];
-            *o = if accumulate_value { *o + mean as f32 } else { mean as f32 };
+impl ViewPredictions {
+    /// What a loss writing `slots` values to `values` touches.
+    fn extents(&self, values: View, slots: usize) -> Vec<(View, usize)> {
+        let n = self.views * self.samples;
+        let mut e = vec![(self.pred, n), (self.target, self.samples), (values, slots)];
+        e.extend(self.grad.map(|(g, _)| (g, n)));
+        e
+    }
+
+    /// The predictions and the targets (CPU reference).
+    fn read(&self, mem: &CpuMemory) -> (Vec<f32>, Vec<f32>) {
+        let pred = mem.f32(self.pred.buf)[self.pred.offset..][..self.samples * self.views].to_vec();
+        let target = mem.f32(self.target.buf)[self.target.offset..][..self.samples].to_vec();
+        (pred, target)
+    }
+
+    /// The CPU reference's results: `values[slot]` written or (accumulate) added, and the
+    /// gradient where one is wanted.
+    fn store(&self, mem: &CpuMemory, (values, accumulate_value): (View, bool), means: &[f64], grads: Vec<f32>) {
+        {
+            let mut out = mem.f32_mut(values.buf);
+            for (slot, &mean) in means.iter().enumerate() {
+                let o = &mut out[values.offset + slot];
+                *o = if accumulate_value { *o + mean as f32 } else { mean as f32 };
+            }
+        }
+        if let Some((grad, accumulate)) = self.grad {
+            let mut out = mem.f32_mut(grad.buf);
+            for (i, g) in grads.into_iter().enumerate() {
+                let o = &mut out[grad.offset + i];
+                *o = if accumulate { *o + g } else { g };
+            }
         }
     }
-    if let Some((grad, accumulate)) = grad {
-        let mut out = mem.f32_mut(grad.buf);
-        for (i, g) in grads.into_iter().enumerate() {
-            let o = &mut out[grad.offset + i];
-            *o = if accumulate { *o + g } else { g };
-        }
-    }
-}
 
-/// What both view losses' kernels take.
-struct ViewLosses {
-    kind: LossKind,
-    pred: View,
-    target: View,
-    samples: usize,
-    views: usize,
-    weight: f32,
-    lambda: f32,
-    grad: Option<(View, bool)>,
-}
-
-impl ViewLosses {
     /// `kernel` writes `slots` terms per image (slot-major); each slot's mean over the images
     /// goes to (or, `accumulate`, adds to) `values[slot]`.
     fn dispatches(
         &self,
         mem: &GpuMemory,
         kernel: &'static Kernel,
-        values: View,
-        slots: usize,
+        lambda: f32,
+        (values, slots): (View, usize),
         accumulate: bool,
     ) -> Result<Vec<Dispatch>> {
         if !(1..=MAX_VIEWS).contains(&self.views) {
@@ -183,7 +175,7 @@ impl ViewLosses {
             grad_off: u32_of(grad_off, "offset")?,
             flags: flags | ((self.kind == LossKind::L1) as u32) << 2,
             weight: self.weight,
-            lambda: self.lambda,
+            lambda,
         };
         let terms = mem.gpu.storage((slots * self.samples) as u64 * 4, "view-loss terms")?;
         let uniform = mem.gpu.uniform(&params, kernel.entry);
@@ -211,13 +203,7 @@ impl ViewLosses {
 /// Predictions are `views * samples` values, view-major; the first `samples` targets count.
 #[derive(Clone, Debug)]
 pub struct WorstView {
-    pub kind: LossKind,
-    pub pred: View,
-    pub target: View,
-    pub samples: usize,
-    pub views: usize,
-    pub weight: f32,
-    pub grad: Option<(View, bool)>,
+    pub on: ViewPredictions,
     pub value: View,
     pub accumulate_value: bool,
 }
@@ -230,38 +216,25 @@ impl WorstView {
 
 impl OpImpl for WorstView {
     fn extents(&self) -> Vec<(View, usize)> {
-        let n = self.views * self.samples;
-        let mut e = vec![(self.pred, n), (self.target, self.samples), (self.value, 1)];
-        e.extend(self.grad.map(|(g, _)| (g, n)));
-        e
+        self.on.extents(self.value, 1)
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
-        let (b, k) = (self.samples, self.views);
-        let pred = mem.f32(self.pred.buf)[self.pred.offset..][..b * k].to_vec();
-        let target = mem.f32(self.target.buf)[self.target.offset..][..b].to_vec();
+        let on = &self.on;
+        let (b, k) = (on.samples, on.views);
+        let (pred, target) = on.read(mem);
         let mut sum = 0.0f64;
         let mut grads = vec![0.0f32; b * k];
         for i in 0..b {
             let d = |v: usize| pred[v * b + i] - target[i];
-            let worst = (1..k).fold(0, |w, v| if self.kind.term(d(v)) > self.kind.term(d(w)) { v } else { w });
-            sum += (self.weight * self.kind.term(d(worst))) as f64;
-            grads[worst * b + i] = self.weight * self.kind.derivative(d(worst)) / b as f32;
+            let worst = (1..k).fold(0, |w, v| if on.kind.term(d(v)) > on.kind.term(d(w)) { v } else { w });
+            sum += (on.weight * on.kind.term(d(worst))) as f64;
+            grads[worst * b + i] = on.weight * on.kind.derivative(d(worst)) / b as f32;
         }
-        store(mem, (self.value, self.accumulate_value), &[sum / b as f64], self.grad, grads);
+        on.store(mem, (self.value, self.accumulate_value), &[sum / b as f64], grads);
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
-        let losses = ViewLosses {
-            kind: self.kind,
-            pred: self.pred,
-            target: self.target,
-            samples: self.samples,
-            views: self.views,
-            weight: self.weight,
-            lambda: 0.0,
-            grad: self.grad,
-        };
-        losses.dispatches(mem, &WORST_TERMS, self.value, 1, self.accumulate_value)
+        self.on.dispatches(mem, &WORST_TERMS, 0.0, (self.value, 1), self.accumulate_value)
     }
 }

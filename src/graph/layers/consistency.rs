@@ -8,7 +8,7 @@
 use crate::error::{Error, Result};
 use crate::graph::layer::LossNode;
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
-use crate::ops::consistency::{Consistency as ConsistencyOp, MAX_VIEWS, WorstView};
+use crate::ops::consistency::{Consistency as ConsistencyOp, MAX_VIEWS, ViewPredictions, WorstView};
 use crate::ops::loss::LossKind;
 use crate::ops::{Op, View};
 
@@ -33,18 +33,18 @@ impl Layer for ViewLoss {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
         let (values, accumulate_value) = cx.loss_slot();
         let grad = cx.seed_grad();
-        let (kind, views, pred, target) = (self.kind, self.views, cx.input(0), cx.input(1));
-        let samples = cx.batch() / views;
+        let on = ViewPredictions {
+            kind: self.kind,
+            pred: cx.input(0),
+            target: cx.input(1),
+            samples: cx.batch() / self.views,
+            views: self.views,
+            weight: 1.0,
+            grad,
+        };
         vec![match self.combine {
-            Combine::Consistency { lambda } => {
-                let weight = 1.0;
-                ConsistencyOp { kind, pred, target, samples, views, weight, lambda, grad, values, accumulate_value }
-                    .op()
-            }
-            Combine::Worst => {
-                WorstView { kind, pred, target, samples, views, weight: 1.0, grad, value: values, accumulate_value }
-                    .op()
-            }
+            Combine::Consistency { lambda } => ConsistencyOp { on, lambda, values, accumulate_value }.op(),
+            Combine::Worst => WorstView { on, value: values, accumulate_value }.op(),
         }]
     }
     fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<(View, bool)>]) -> Vec<Op> {
