@@ -58,7 +58,7 @@ impl Layer for Conv {
         // scales it by the derivative first (no other op reads this layer's output gradient).
         let mut derivative = output_derivative(cx, self.activation);
         if let Some(d) = derivative.filter(|_| cx.built.graph.derivative_passes()) {
-            let len = if self.transposed { g.n * g.ci * g.h * g.w } else { g.n * g.co * g.oh * g.ow };
+            let len = if self.transposed { g.x_len() } else { g.y_len() };
             ops.push(Activation::scale_by_derivative(d, dy, len));
             derivative = None;
         }
