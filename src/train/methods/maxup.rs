@@ -19,7 +19,7 @@ use crate::ops::elementwise::Elementwise;
 use crate::ops::loss::LossKind;
 use crate::ops::maxup::SelectWorst;
 use crate::ops::perturb::Perturb;
-use crate::ops::{DType, View};
+use crate::ops::{DType, Op, View};
 use crate::perturb::{Draw, MAXUP_COPIES, SPEC_WORDS};
 use crate::train::TrainConfig;
 
@@ -70,8 +70,7 @@ impl Recipe for MaxUp {
         let mut copies = Vec::with_capacity(COPIES);
         let mut ops = vec![input.gather_op()];
         for k in 0..COPIES {
-            let specs = View::whole(session.scratch(&specs_buffer(k), b * SPEC_WORDS, DType::U32)?);
-            ops.push(input.schedule_op(Draw::MaxUpCopy(k as u32), specs));
+            let specs = draw_copy(session, input, k, &mut ops)?;
             ops.push(input.perturb_op(session, specs));
             ops.extend(session.forward_scratch_ops(Mode::Eval));
             ops.push(Elementwise::scale(per_sample, View::at(losses.buf, k * b), b, 1.0));
@@ -89,14 +88,19 @@ impl Recipe for MaxUp {
     }
 }
 
+/// Draw copy `k`'s specs for the batch (an op onto `ops`); returns where they go.
+fn draw_copy(session: &mut Session, input: &InputStage, k: usize, ops: &mut Vec<Op>) -> Result<View> {
+    let specs = View::whole(session.scratch(&specs_buffer(k), input.batch * SPEC_WORDS, DType::U32)?);
+    ops.push(input.schedule_op(Draw::MaxUpCopy(k as u32), specs));
+    Ok(specs)
+}
+
 /// The step over all copies at once: copy k of the batch perturbed into view k of the network
 /// input, then forward + backward + Adam with the worst-copy loss.
 fn compile_one_pass(session: &mut Session, input: &InputStage) -> Result<()> {
-    let b = input.batch;
     let mut ops = vec![input.gather_op()];
     for k in 0..COPIES {
-        let specs = View::whole(session.scratch(&specs_buffer(k), b * SPEC_WORDS, DType::U32)?);
-        ops.push(input.schedule_op(Draw::MaxUpCopy(k as u32), specs));
+        let specs = draw_copy(session, input, k, &mut ops)?;
         ops.push(Perturb { network: Some(view_of(session, input, k)), ..input.perturb(specs) }.op());
     }
     ops.extend(session.step_ops());
