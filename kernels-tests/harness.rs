@@ -52,15 +52,21 @@ pub struct Pair {
 }
 
 impl Pair {
-    /// One buffer per `(name, elements, init)`.
+    /// One f32 buffer per `(name, elements, init)`.
     pub fn new(seed: u64, specs: &[(&'static str, usize, Init)]) -> Pair {
+        let typed: Vec<_> = specs.iter().map(|&(name, len, init)| (name, len, init, DType::F32)).collect();
+        Pair::typed(seed, &typed)
+    }
+
+    /// One buffer per `(name, elements, init, element type)`.
+    pub fn typed(seed: u64, specs: &[(&'static str, usize, Init, DType)]) -> Pair {
         let mut cpu = Backend::cpu();
         let mut gpu_backend = Backend::gpu(gpu()).expect("GPU backend");
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut bufs = Vec::new();
-        for &(name, len, init) in specs {
-            let c = cpu.alloc(len, DType::F32, name).unwrap();
-            let g = gpu_backend.alloc(len, DType::F32, name).unwrap();
+        for &(name, len, init, dtype) in specs {
+            let c = cpu.alloc(len, dtype, name).unwrap();
+            let g = gpu_backend.alloc(len, dtype, name).unwrap();
             assert_eq!(c, g, "both backends number buffers alike");
             let (host, device) = match init {
                 Init::Random(lo, hi) => {

@@ -13,6 +13,7 @@ mod epilogue;
 mod errors;
 mod fuse;
 mod gather;
+mod half;
 mod matmul;
 mod maxup;
 mod model;

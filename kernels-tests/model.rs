@@ -1,11 +1,12 @@
 //! Whole networks: CPU and GPU training steps agree; checkpoints round-trip.
 
 use autojoin::frame::LEN as IMAGE_LEN;
+use autojoin::graph::Precision;
 use autojoin::nn::resnet::{ResNetNorm, ResNetShape};
 use autojoin::nn::{self, Backbone, Objective, Session};
-use autojoin::ops::Backend;
 use autojoin::ops::adam::AdamConfig;
 use autojoin::ops::loss::LossKind;
+use autojoin::ops::{Backend, DType};
 use rand::{Rng, SeedableRng};
 
 use crate::harness::{assert_close, describe_seed, gpu, seed};
@@ -26,10 +27,26 @@ const JOINT: Objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3
 /// since Adam divides each gradient by its own magnitude and so amplifies rounding in the few
 /// near-zero gradients.
 fn three_steps_agree(backbone: Backbone, objective: Objective, losses: &[&str], tolerances: (f64, f64), test: u64) {
+    three_steps_agree_at(Precision::F32, backbone, objective, losses, (1e-4, tolerances.0, tolerances.1), test);
+}
+
+/// As [`three_steps_agree`] with activations stored at `precision`; `tolerances` are those of
+/// the losses, the parameters and the updates.
+fn three_steps_agree_at(
+    precision: Precision,
+    backbone: Backbone,
+    objective: Objective,
+    losses: &[&str],
+    tolerances: (f64, f64, f64),
+    test: u64,
+) {
     let s = seed(test);
     let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
-    let make =
-        |backend| Session::new(backend, backbone.net(2, objective, LossKind::L1, false).unwrap(), 11, adam).unwrap();
+    let make = |backend| {
+        let mut net = backbone.net(2, objective, LossKind::L1, false).unwrap();
+        net.graph = net.graph.with_precision(precision);
+        Session::new(backend, net, 11, adam).unwrap()
+    };
     let mut cpu = make(Backend::cpu());
     let mut gpu_session = make(Backend::gpu(gpu()).unwrap());
     let initial = cpu.parameters().unwrap();
@@ -43,17 +60,17 @@ fn three_steps_agree(backbone: Backbone, objective: Objective, losses: &[&str], 
             sess.train_step().unwrap();
         }
         let (c, g) = (cpu.losses().unwrap(), gpu_session.losses().unwrap());
-        let what = format!("{backbone:?} step {step} losses ({})", describe_seed(s));
+        let what = format!("{backbone:?} {precision:?} step {step} losses ({})", describe_seed(s));
         let values = |l: &[(String, f32)]| l.iter().map(|(_, v)| *v).collect::<Vec<f32>>();
         assert_eq!(c.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), losses);
-        assert_close(&values(&c), &values(&g), 1e-4, &what);
+        assert_close(&values(&c), &values(&g), tolerances.0, &what);
     }
     let (c, g) = (cpu.parameters().unwrap(), gpu_session.parameters().unwrap());
-    assert_close(&c, &g, tolerances.0, &format!("{backbone:?} parameters after 3 steps"));
+    assert_close(&c, &g, tolerances.1, &format!("{backbone:?} {precision:?} parameters after 3 steps"));
     let dc: Vec<f32> = c.iter().zip(&initial).map(|(a, b)| a - b).collect();
     let dg: Vec<f32> = g.iter().zip(&initial).map(|(a, b)| a - b).collect();
     assert!(dc.iter().any(|&d| d != 0.0), "training must move the parameters");
-    assert_close(&dc, &dg, tolerances.1, &format!("{backbone:?} parameter updates after 3 steps"));
+    assert_close(&dc, &dg, tolerances.2, &format!("{backbone:?} {precision:?} parameter updates after 3 steps"));
 }
 
 #[test]
@@ -137,4 +154,58 @@ fn checkpoints_round_trip_and_name_bad_tensors() {
     std::fs::write(&path, b"not a checkpoint").unwrap();
     assert!(nn::load_safetensors(&path, &params).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Activations stored as halves on both backends (the CPU rounds where the GPU stores), on
+/// PilotNet's AutoJoin step. A store that rounds the other way on one backend (their f32
+/// results differ in the last bits) moves a value by 2^-11 of itself, and Adam's normalised
+/// step passes that on to the updates, hence looser bounds than at f32: losses ≤ 1e-4,
+/// parameters ≤ 5e-4, updates ≤ 5e-2.
+#[test]
+fn three_half_precision_steps_agree_on_cpu_and_gpu() {
+    let joint = ["reconstruction", "regression"];
+    three_steps_agree_at(Precision::F16, Backbone::PilotNet, JOINT, &joint, (1e-4, 5e-4, 5e-2), 1240);
+}
+
+/// After one step at f16 on both backends, every activation stored as halves holds nearly the
+/// same halves: the network input, the clean image and the first layer's output (computed
+/// from the same inputs on both) are the same halves in at least 99% of elements (where the
+/// reference did not round as the GPU stores, almost none would be), and every later one is
+/// within 5e-3 of the reference overall, as single rounding flips compound layer by layer
+/// (measured: PilotNet's fc1 holds 57% equal halves, the narrow ResNet's last block 28%).
+#[test]
+fn half_precision_activations_hold_the_reference_halves() {
+    let narrow = Backbone::ResNet(ResNetShape { base: 4, blocks: [1, 1, 1, 1], norm: ResNetNorm::Batch });
+    for (t, backbone) in [Backbone::PilotNet, narrow].into_iter().enumerate() {
+        let s = seed(1250 + t as u64);
+        let (images, labels) = batch(s, 2);
+        let stepped = |backend| {
+            let mut net = backbone.net(2, JOINT, LossKind::L1, false).unwrap();
+            net.graph = net.graph.with_precision(Precision::F16);
+            let mut session = Session::new(backend, net, 11, AdamConfig::default()).unwrap();
+            session.set_images(&images, Some(&images)).unwrap();
+            session.set_labels(&labels).unwrap();
+            session.train_step().unwrap();
+            session
+        };
+        let (cpu, gpu_session) = (stepped(Backend::cpu()), stepped(Backend::gpu(gpu()).unwrap()));
+        let mut checked = 0;
+        let nodes = &cpu.built.graph.nodes;
+        let inputs: Vec<_> = nodes.iter().filter(|n| n.inputs.is_empty()).map(|n| n.output).collect();
+        for node in nodes {
+            let buf = cpu.built.value(node.output).buf;
+            if cpu.backend.dtype(buf) != DType::F16 {
+                continue;
+            }
+            let (c, g) = (cpu.backend.read_f32(buf).unwrap(), gpu_session.backend.read_f32(buf).unwrap());
+            let same = c.iter().zip(&g).filter(|(a, b)| a.to_bits() == b.to_bits()).count();
+            let what = format!("{backbone:?} {} ({})", node.name, describe_seed(s));
+            if node.inputs.iter().all(|t| inputs.contains(t)) {
+                assert!(same * 100 >= c.len() * 99, "{what}: only {same} of {} halves equal", c.len());
+            }
+            assert_close(&c, &g, 5e-3, &what);
+            checked += 1;
+        }
+        assert!(checked >= 10, "{backbone:?}: only {checked} tensors hold halves");
+    }
 }

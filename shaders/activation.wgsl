@@ -12,9 +12,10 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> dy: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+// Any of them may hold halves (elemI, see the prelude).
+@group(0) @binding(1) var<storage, read> x: array<elem1>;
+@group(0) @binding(2) var<storage, read> dy: array<elem2>;
+@group(0) @binding(3) var<storage, read_write> out: array<elem3>;
 
 override WG: u32 = 256u;
 // The activation code (lib/activate.wgsl) scale_by_derivative differentiates.
@@ -27,49 +28,53 @@ fn index(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
 
 fn store_grad(i: u32, g: f32) {
     let o = p.out_off + i;
-    out[o] = select(g, out[o] + g, p.accumulate != 0u);
+    out[o] = elem3(select(g, f32(out[o]) + g, p.accumulate != 0u));
 }
+
+fn x_at(i: u32) -> f32 { return f32(x[p.x_off + i]); }
+fn dy_at(i: u32) -> f32 { return f32(dy[p.dy_off + i]); }
+fn store_out(i: u32, v: f32) { out[p.out_off + i] = elem3(v); }
 
 @compute @workgroup_size(WG)
 fn elu_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
-    if i < p.n { out[p.out_off + i] = elu(x[p.x_off + i]); }
+    if i < p.n { store_out(i, elu(x_at(i))); }
 }
 
 @compute @workgroup_size(WG)
 fn relu_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                 @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
-    if i < p.n { out[p.out_off + i] = relu(x[p.x_off + i]); }
+    if i < p.n { store_out(i, relu(x_at(i))); }
 }
 
 @compute @workgroup_size(WG)
 fn sigmoid_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                    @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
-    if i < p.n { out[p.out_off + i] = sigmoid(x[p.x_off + i]); }
+    if i < p.n { store_out(i, sigmoid(x_at(i))); }
 }
 
 @compute @workgroup_size(WG)
 fn elu_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                 @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
-    if i < p.n { store_grad(i, dy[p.dy_off + i] * elu_grad(x[p.x_off + i])); }
+    if i < p.n { store_grad(i, dy_at(i) * elu_grad(x_at(i))); }
 }
 
 @compute @workgroup_size(WG)
 fn relu_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                  @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
-    if i < p.n { store_grad(i, dy[p.dy_off + i] * relu_grad(x[p.x_off + i])); }
+    if i < p.n { store_grad(i, dy_at(i) * relu_grad(x_at(i))); }
 }
 
 @compute @workgroup_size(WG)
 fn sigmoid_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                     @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
-    if i < p.n { store_grad(i, dy[p.dy_off + i] * sigmoid_grad(x[p.x_off + i])); }
+    if i < p.n { store_grad(i, dy_at(i) * sigmoid_grad(x_at(i))); }
 }
 
 // out *= f'(y) in place (x holds y): a fused activation's backward pass on its own.
@@ -77,5 +82,5 @@ fn sigmoid_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
 fn scale_by_derivative(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                        @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
-    if i < p.n { out[p.out_off + i] *= derivative(KIND, x[p.x_off + i]); }
+    if i < p.n { store_out(i, f32(out[p.out_off + i]) * derivative(KIND, x_at(i))); }
 }

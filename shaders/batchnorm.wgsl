@@ -32,11 +32,12 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
+// x and out may hold halves (elemI, see the prelude); statistics and parameters are f32.
+@group(0) @binding(1) var<storage, read> x: array<elem1>;
 @group(0) @binding(2) var<storage, read> dy: array<f32>;
 @group(0) @binding(3) var<storage, read_write> params: array<f32>;
 @group(0) @binding(4) var<storage, read_write> stats: array<f32>;
-@group(0) @binding(5) var<storage, read_write> out: array<f32>;
+@group(0) @binding(5) var<storage, read_write> out: array<elem5>;
 @group(0) @binding(6) var<storage, read_write> grads: array<f32>;
 
 fn instance() -> bool { return (p.flags & 16u) != 0u; }
@@ -79,11 +80,11 @@ fn bn_stats(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id)
     let g = select(ch, s * p.c + ch, instance());
     let count = group_count();
     var sum = 0.0;
-    for (var k = lid.x; k < count; k += CHANNEL_WG) { sum += x[p.x_off + element(s, ch, k)]; }
+    for (var k = lid.x; k < count; k += CHANNEL_WG) { sum += f32(x[p.x_off + element(s, ch, k)]); }
     let mean = channel_sum(lid.x, vec2<f32>(sum, 0.0)).x / f32(count);
     var q = 0.0;
     for (var k = lid.x; k < count; k += CHANNEL_WG) {
-        let d = x[p.x_off + element(s, ch, k)] - mean;
+        let d = f32(x[p.x_off + element(s, ch, k)]) - mean;
         q += d * d;
     }
     let variance = channel_sum(lid.x, vec2<f32>(q, 0.0)).x / f32(count);
@@ -107,7 +108,7 @@ fn bn_apply(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
     let ch = (i / p.hw) % p.c;
     let m = moments(group_of(i), ch);
     let e = at(i);
-    out[p.out_off + e] = (x[p.x_off + e] - m.x) * m.y * params[p.gamma_off + ch] + params[p.beta_off + ch];
+    out[p.out_off + e] = elem5((f32(x[p.x_off + e]) - m.x) * m.y * params[p.gamma_off + ch] + params[p.beta_off + ch]);
 }
 
 // One workgroup per channel: per group, sum dy and sum dy * xhat (kept for the input gradient);
@@ -126,7 +127,7 @@ fn bn_backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
             let e = element(s, ch, k);
             let d = dy[p.dy_off + e];
             sum += d;
-            sx += d * (x[p.x_off + e] - m.x) * m.y;
+            sx += d * (f32(x[p.x_off + e]) - m.x) * m.y;
         }
         let r = channel_sum(lid.x, vec2<f32>(sum, sx));
         total += r;
@@ -162,9 +163,9 @@ fn bn_backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgro
     var d = scale * dy[p.dy_off + e];
     if !uses_running() {
         let count = f32(group_count());
-        let xhat = (x[p.x_off + e] - m.x) * m.y;
+        let xhat = (f32(x[p.x_off + e]) - m.x) * m.y;
         d = scale * (dy[p.dy_off + e] - stats[2u * groups() + g] / count - xhat * stats[3u * groups() + g] / count);
     }
-    if (p.flags & 2u) != 0u { d += out[p.out_off + e]; }
-    out[p.out_off + e] = d;
+    if (p.flags & 2u) != 0u { d += f32(out[p.out_off + e]); }
+    out[p.out_off + e] = elem5(d);
 }

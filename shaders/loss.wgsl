@@ -14,8 +14,9 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> pred: array<f32>;
-@group(0) @binding(2) var<storage, read> truth: array<f32>;
+// Predictions and targets may hold halves (elemI, see the prelude); terms and gradients are f32.
+@group(0) @binding(1) var<storage, read> pred: array<elem1>;
+@group(0) @binding(2) var<storage, read> truth: array<elem2>;
 @group(0) @binding(3) var<storage, read_write> grad: array<f32>;
 @group(0) @binding(4) var<storage, read_write> terms: array<f32>;
 
@@ -27,12 +28,14 @@ fn store_grad(i: u32, g: f32) {
     grad[o] = select(g, grad[o] + g, (p.flags & 2u) != 0u);
 }
 
+fn difference(i: u32) -> f32 { return f32(pred[p.pred_off + i]) - f32(truth[p.target_off + i]); }
+
 @compute @workgroup_size(WG)
 fn mse_terms(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = linear_workgroup(wid, nwg) * WG + lid.x;
     if i >= p.n { return; }
-    let d = pred[p.pred_off + i] - truth[p.target_off + i];
+    let d = difference(i);
     terms[i] = d * d;
     store_grad(i, p.weight * 2.0 * d / f32(p.n));
 }
@@ -42,7 +45,7 @@ fn l1_terms(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
             @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = linear_workgroup(wid, nwg) * WG + lid.x;
     if i >= p.n { return; }
-    let d = pred[p.pred_off + i] - truth[p.target_off + i];
+    let d = difference(i);
     terms[i] = abs(d);
     store_grad(i, p.weight * sign(d) / f32(p.n));
 }

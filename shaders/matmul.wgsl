@@ -26,13 +26,14 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> a: array<f32>;
-@group(0) @binding(2) var<storage, read> b: array<f32>;
+// Operands, output and act_y may hold halves (elemI, see the prelude); the bias is a parameter.
+@group(0) @binding(1) var<storage, read> a: array<elem1>;
+@group(0) @binding(2) var<storage, read> b: array<elem2>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> c: array<f32>;
+@group(0) @binding(4) var<storage, read_write> c: array<elem4>;
 // The forward output of a fused activation when A is its output's gradient: A is read times the
 // activation's derivative there (the activation's backward pass, done on the fly).
-@group(0) @binding(5) var<storage, read> act_y: array<f32>;
+@group(0) @binding(5) var<storage, read> act_y: array<elem5>;
 
 // Activation code (lib/activate.wgsl) whose derivative A is read through; 0: none.
 override A_DERIVATIVE: u32 = 0u;
@@ -53,17 +54,17 @@ fn gemm_k(k: u32) -> GemmK { return GemmK(k * p.a_col, k * p.b_row); }
 fn gemm_k_next(s: GemmK) -> GemmK { return GemmK(s.a + p.a_col, s.b + p.b_row); }
 fn gemm_a(r: GemmRow, k: GemmK) -> f32 {
     let i = r.a + k.a;
-    if A_DERIVATIVE == 0u { return a[i]; }
-    return a[i] * derivative(A_DERIVATIVE, act_y[u32(i32(i) + p.act_shift)]);
+    if A_DERIVATIVE == 0u { return f32(a[i]); }
+    return f32(a[i]) * derivative(A_DERIVATIVE, f32(act_y[u32(i32(i) + p.act_shift)]));
 }
-fn gemm_b(col: GemmCol, k: GemmK) -> f32 { return b[col.b + k.b]; }
+fn gemm_b(col: GemmCol, k: GemmK) -> f32 { return f32(b[col.b + k.b]); }
 
 fn gemm_store(row: u32, col: u32, value: f32) {
     var v = p.alpha * value;
     if (p.flags & 1u) != 0u { v += bias[p.bias_off + col]; }
     let o = p.c_off + batch * p.c_batch + row * p.c_row + col;
-    if (p.flags & 2u) != 0u { v += c[o]; }
-    c[o] = activate(epilogue_activation(p.flags), v);
+    if (p.flags & 2u) != 0u { v += f32(c[o]); }
+    c[o] = elem4(activate(epilogue_activation(p.flags), v));
 }
 
 @compute @workgroup_size(WG_X, WG_Y)

@@ -5,7 +5,8 @@
 @group(0) @binding(1) var<storage, read> specs: array<Spec>;
 @group(0) @binding(2) var<storage, read> source: array<u32>;
 @group(0) @binding(3) var<storage, read_write> shifted: array<f32>;
-@group(0) @binding(4) var<storage, read_write> clean: array<f32>;
+// May hold halves (elem4, see the prelude).
+@group(0) @binding(4) var<storage, read_write> clean: array<elem4>;
 @group(0) @binding(5) var<storage, read> images: array<u32>;
 
 // Byte i of source image `image`: packed four to a word, or (flag bit 3) one value per word as
@@ -34,9 +35,9 @@ fn perturb_colour(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocati
                         i32(load_u8(image, 3u * pixel + 2u)));
     if (shape.flags & 4u) != 0u {
         let base = image * 3u * pixel_count(shape) + pixel;
-        clean[base] = f32(src.x) / 255.0;
-        clean[base + pixel_count(shape)] = f32(src.y) / 255.0;
-        clean[base + 2u * pixel_count(shape)] = f32(src.z) / 255.0;
+        clean[base] = elem4(f32(src.x) / 255.0);
+        clean[base + pixel_count(shape)] = elem4(f32(src.y) / 255.0);
+        clean[base + 2u * pixel_count(shape)] = elem4(f32(src.z) / 255.0);
     }
     var rgb = vec3<i32>(shift(src.x, sp.amount_r, sp.target_r), shift(src.y, sp.amount_g, sp.target_g),
                         shift(src.z, sp.amount_b, sp.target_b));

@@ -9,7 +9,8 @@
 @group(0) @binding(0) var<uniform> shape: Shape;
 @group(0) @binding(1) var<storage, read> specs: array<Spec>;
 @group(0) @binding(2) var<storage, read> blurred: array<f32>;
-@group(0) @binding(3) var<storage, read_write> network: array<f32>;
+// May hold halves (elem3, see the prelude).
+@group(0) @binding(3) var<storage, read_write> network: array<elem3>;
 // The 8-bit result, one u32 per channel value, HWC: invocations cannot share words race-free.
 @group(0) @binding(4) var<storage, read_write> bytes: array<u32>;
 @group(0) @binding(5) var<storage, read> images: array<u32>;
@@ -60,9 +61,9 @@ fn perturb_finish(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocati
     }
     if (shape.flags & 1u) != 0u {
         let base = shape.network_off + image * 3u * pixel_count(shape) + pixel;
-        network[base] = rgb.x / 255.0;
-        network[base + pixel_count(shape)] = rgb.y / 255.0;
-        network[base + 2u * pixel_count(shape)] = rgb.z / 255.0;
+        network[base] = elem3(rgb.x / 255.0);
+        network[base + pixel_count(shape)] = elem3(rgb.y / 255.0);
+        network[base + 2u * pixel_count(shape)] = elem3(rgb.z / 255.0);
     }
     if (shape.flags & 2u) != 0u {
         bytes[3u * i] = u32(rgb.x);

@@ -17,9 +17,10 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
+// x and out may hold halves (elemI, see the prelude).
+@group(0) @binding(1) var<storage, read> x: array<elem1>;
 @group(0) @binding(2) var<storage, read_write> argmax: array<u32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+@group(0) @binding(3) var<storage, read_write> out: array<elem3>;
 
 const POOL_WG: u32 = 256u;
 
@@ -44,7 +45,7 @@ fn maxpool_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
             let xx = i32(ox * p.stride + kx) - i32(p.pad);
             if xx < 0 || xx >= i32(p.w) { continue; }
             let i = u32(y) * p.w + u32(xx);
-            let v = x[p.x_off + plane * p.h * p.w + i];
+            let v = f32(x[p.x_off + plane * p.h * p.w + i]);
             if !found || v > best {
                 best = v;
                 at = i;
@@ -52,7 +53,7 @@ fn maxpool_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
             }
         }
     }
-    out[p.out_off + o] = best;
+    out[p.out_off + o] = elem3(best);
     argmax[o] = at;
 }
 
@@ -73,11 +74,11 @@ fn maxpool_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
     for (var oy = oy0; oy <= min(y / i32(p.stride), i32(p.oh) - 1); oy++) {
         for (var ox = ox0; ox <= min(xx / i32(p.stride), i32(p.ow) - 1); ox++) {
             let o = plane * p.oh * p.ow + u32(oy) * p.ow + u32(ox);
-            if argmax[o] == i { g += x[p.x_off + o]; }
+            if argmax[o] == i { g += f32(x[p.x_off + o]); }
         }
     }
-    if p.accumulate != 0u { g += out[p.out_off + e]; }
-    out[p.out_off + e] = g;
+    if p.accumulate != 0u { g += f32(out[p.out_off + e]); }
+    out[p.out_off + e] = elem3(g);
 }
 
 // One invocation per plane: the mean of its h x w values.
@@ -87,8 +88,8 @@ fn avgpool_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroup
     let plane = index(wid, nwg, lid);
     if plane >= p.planes { return; }
     var s = 0.0;
-    for (var i = 0u; i < p.h * p.w; i++) { s += x[p.x_off + plane * p.h * p.w + i]; }
-    out[p.out_off + plane] = s / f32(p.h * p.w);
+    for (var i = 0u; i < p.h * p.w; i++) { s += f32(x[p.x_off + plane * p.h * p.w + i]); }
+    out[p.out_off + plane] = elem3(s / f32(p.h * p.w));
 }
 
 // One invocation per input element: its plane's gradient over h w.
@@ -97,7 +98,7 @@ fn avgpool_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
                     @builtin(local_invocation_id) lid: vec3<u32>) {
     let e = index(wid, nwg, lid);
     if e >= p.planes * p.h * p.w { return; }
-    var g = x[p.x_off + e / (p.h * p.w)] / f32(p.h * p.w);
-    if p.accumulate != 0u { g += out[p.out_off + e]; }
-    out[p.out_off + e] = g;
+    var g = f32(x[p.x_off + e / (p.h * p.w)]) / f32(p.h * p.w);
+    if p.accumulate != 0u { g += f32(out[p.out_off + e]); }
+    out[p.out_off + e] = elem3(g);
 }

@@ -22,11 +22,12 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
+// x and act_y may hold halves (elemI, see the prelude); the sums stay f32.
+@group(0) @binding(1) var<storage, read> x: array<elem1>;
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;
 // The forward output of a fused activation when x is its output's gradient (a bias gradient):
 // x is read times the activation's derivative there.
-@group(0) @binding(3) var<storage, read> act_y: array<f32>;
+@group(0) @binding(3) var<storage, read> act_y: array<elem3>;
 
 // Activation code (lib/activate.wgsl) whose derivative x is read through; 0: none.
 override X_DERIVATIVE: u32 = 0u;
@@ -45,8 +46,8 @@ fn term(j: u32, t: u32) -> f32 {
     let o = t / p.inner;
     let i = t - o * p.inner;
     let k = p.x_off + (o * p.mid + j) * p.inner + i;
-    if X_DERIVATIVE == 0u { return x[k]; }
-    return x[k] * derivative(X_DERIVATIVE, act_y[u32(i32(k) + p.act_shift)]);
+    if X_DERIVATIVE == 0u { return f32(x[k]); }
+    return f32(x[k]) * derivative(X_DERIVATIVE, f32(act_y[u32(i32(k) + p.act_shift)]));
 }
 
 @compute @workgroup_size(WG)

@@ -269,6 +269,10 @@ enum BenchCommand {
         profile: bool,
         #[arg(long, value_enum, default_value = "pilotnet")]
         model: autojoin::nn::Model,
+        /// Comma-separated activation precisions to time (default: f32, and f16 where the
+        /// adapter has SHADER_F16).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        precision: Vec<autojoin::graph::Precision>,
     },
     /// Wall time of one epoch of Standard and of each method (default AutoJoin) on the same data and batch size (the
     /// second of two, once the driver has compiled every pipeline).
@@ -370,8 +374,8 @@ fn run(cli: Cli, given: &[String]) -> Result<()> {
         Command::Bench(BenchCommand::Kernels { json, no_cpu, tilings }) => {
             print(bench::kernels_report(cli.device, json, !no_cpu, tilings))
         }
-        Command::Bench(BenchCommand::Step { json, batch_size, reps, profile, model }) => {
-            print(bench::step_report(cli.device, json, model, batch_size, reps, profile))
+        Command::Bench(BenchCommand::Step { json, batch_size, reps, profile, model, precision }) => {
+            print(bench::step_report(cli.device, json, model, batch_size, reps, profile, &precision))
         }
         Command::Bench(BenchCommand::Perturb { json, batch_size }) => {
             print(bench::perturb_report(cli.device, json, batch_size))

@@ -27,13 +27,14 @@ struct Conv {
 }
 
 @group(0) @binding(0) var<uniform> cv: Conv;
-@group(0) @binding(1) var<storage, read> in0: array<f32>;
-@group(0) @binding(2) var<storage, read> in1: array<f32>;
+// Inputs, output and act_y may hold halves (elemI, see the prelude); the bias is a parameter.
+@group(0) @binding(1) var<storage, read> in0: array<elem1>;
+@group(0) @binding(2) var<storage, read> in1: array<elem2>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(4) var<storage, read_write> out: array<elem4>;
 // The forward output of a fused activation, when in0 or in1 is its output's gradient: that
 // input is read times the activation's derivative there (its backward pass, done on the fly).
-@group(0) @binding(5) var<storage, read> act_y: array<f32>;
+@group(0) @binding(5) var<storage, read> act_y: array<elem5>;
 
 override WG_X: u32 = 8u;
 override WG_Y: u32 = 8u;
@@ -45,15 +46,15 @@ override IN0_DERIVATIVE: u32 = 0u;
 override IN1_DERIVATIVE: u32 = 0u;
 
 fn through_derivative(code: u32, value: f32, i: u32) -> f32 {
-    return value * derivative(code, act_y[u32(i32(i) + cv.act_shift)]);
+    return value * derivative(code, f32(act_y[u32(i32(i) + cv.act_shift)]));
 }
 fn in0_at(i: u32) -> f32 {
-    if IN0_DERIVATIVE == 0u { return in0[i]; }
-    return through_derivative(IN0_DERIVATIVE, in0[i], i);
+    if IN0_DERIVATIVE == 0u { return f32(in0[i]); }
+    return through_derivative(IN0_DERIVATIVE, f32(in0[i]), i);
 }
 fn in1_at(i: u32) -> f32 {
-    if IN1_DERIVATIVE == 0u { return in1[i]; }
-    return through_derivative(IN1_DERIVATIVE, in1[i], i);
+    if IN1_DERIVATIVE == 0u { return f32(in1[i]); }
+    return through_derivative(IN1_DERIVATIVE, f32(in1[i]), i);
 }
 
 // in0[index] where index = row * width + column plus an image base, all pre-added by the
@@ -84,6 +85,6 @@ fn store_out(index: u32, bias_index: u32, value: f32) {
     var v = value;
     if (cv.flags & 1u) != 0u { v += bias[cv.bias_off + bias_index]; }
     let o = cv.out_off + index;
-    if (cv.flags & 2u) != 0u { v += out[o]; }
-    out[o] = activate(epilogue_activation(cv.flags), v);
+    if (cv.flags & 2u) != 0u { v += f32(out[o]); }
+    out[o] = elem4(activate(epilogue_activation(cv.flags), v));
 }

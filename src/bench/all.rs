@@ -111,13 +111,19 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let pilotnet_macs = Model::Pilotnet.net(1, joint, crate::ops::loss::LossKind::L1, false)?.graph.step_macs() as f64;
     let left = budget_s - start.elapsed().as_secs_f64();
-    let step_cost = |b: usize| 8.0 * 2.0 * pilotnet_macs * b as f64 / (0.5 * best_matmul.max(1e-3) * 1e9);
+    // Each precision: a Standard and an AutoJoin session, each warmed by one step and timed by 3.
+    let precisions = super::precisions(&gpu);
+    let step_cases: Vec<_> =
+        precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
+    let steps_per_size = 4.0 * step_cases.len() as f64;
+    let step_cost =
+        |b: usize| steps_per_size * 2.0 * pilotnet_macs * b as f64 / (0.5 * best_matmul.max(1e-3) * 1e9);
     let step_batch = [BATCH, 32, 8].into_iter().find(|&b| step_cost(b) <= 0.3 * SAFETY * left).unwrap_or(8);
     let mut per_image = 0.0;
     let step_section = timed("step pilotnet", format!("batch {step_batch}"), &mut || {
-        let f = steps(&gpu, Model::Pilotnet, &[Objective::Regression, joint], step_batch, 3)?;
+        let f = steps(&gpu, Model::Pilotnet, &step_cases, step_batch, 3)?;
         per_image = f[0].seconds / step_batch as f64;
-        Ok(step_figures(&f, best_matmul))
+        Ok(step_figures(&f, &precisions, best_matmul))
     })?;
     out.sections.push(step_section);
 
@@ -166,8 +172,8 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
             "step resnet50",
             2.0,
             vec![BATCH, 32, 8, 2],
-            // Two graphs, a warm-up and 3 reps each.
-            Box::new(move |b| 8.0 * resnet_ratio * per_image * b as f64),
+            // Two graphs per precision, a warm-up and 3 reps each.
+            Box::new(move |b| steps_per_size * resnet_ratio * per_image * b as f64),
         ),
     ];
     let mut weights_left: f64 = plans.iter().map(|p| p.1).sum();
@@ -246,8 +252,8 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
                 ))
             }),
             _ => timed(name, format!("batch {size}"), &mut || {
-                let f = steps(&gpu, Model::Resnet50, &[Objective::Regression, joint], size, 3)?;
-                Ok(step_figures(&f, best_matmul))
+                let f = steps(&gpu, Model::Resnet50, &step_cases, size, 3)?;
+                Ok(step_figures(&f, &precisions, best_matmul))
             }),
         }?;
         out.sections.push(section);
@@ -261,26 +267,34 @@ fn epoch_batch(frames: usize) -> usize {
     if frames >= 10 * BATCH { BATCH } else { 32 }
 }
 
-/// JSON and table lines of a Standard and an AutoJoin step, with their share of the best matmul.
-fn step_figures(f: &[StepFigure], best_matmul: f64) -> (serde_json::Value, Vec<String>) {
-    let (standard, autojoin) = (f[0], f[1]);
+/// JSON and table lines of a Standard and an AutoJoin step at each precision (`f` in pairs, in
+/// the order of `precisions`), with their share of the best matmul. The top-level figures are
+/// f32's; each precision's are under "precisions".
+fn step_figures(f: &[StepFigure], precisions: &[Precision], best_matmul: f64) -> (serde_json::Value, Vec<String>) {
     let share = |s: &StepFigure| s.gflops / best_matmul;
-    let lines = [("standard", standard), ("autojoin", autojoin)]
-        .iter()
-        .map(|(name, s)| {
-            format!(
-                "{name:<9} {:>9.1} ms {:>9.0} img/s {:>7.2} GFLOP/s ({:.2} of the best matmul) {:>5} dispatches",
+    let mut lines = Vec::new();
+    let mut by_precision = Vec::new();
+    for (precision, pair) in precisions.iter().zip(f.chunks(2)) {
+        let (standard, autojoin) = (pair[0], pair[1]);
+        for (name, s) in [("standard", standard), ("autojoin", autojoin)] {
+            lines.push(format!(
+                "{name:<9} {:<4} {:>9.1} ms {:>9.0} img/s {:>7.2} GFLOP/s ({:.2} of the best matmul) {:>5} dispatches {:>7.0} MiB",
+                precision.name(),
                 s.seconds * 1e3,
                 s.img_per_s,
                 s.gflops,
-                share(s),
-                s.dispatches
-            )
-        })
-        .chain([format!("AutoJoin / Standard step time: {:.2}", autojoin.seconds / standard.seconds)])
-        .collect();
+                share(&s),
+                s.dispatches,
+                s.memory_bytes as f64 / (1u64 << 20) as f64
+            ));
+        }
+        lines.push(format!("AutoJoin / Standard step time at {}: {:.2}", precision.name(), autojoin.seconds / standard.seconds));
+        by_precision.push(serde_json::json!({ "precision": precision, "standard": standard.to_json(),
+            "autojoin": autojoin.to_json(), "autojoin_over_standard_time": autojoin.seconds / standard.seconds }));
+    }
+    let (standard, autojoin) = (f[0], f[1]);
     let json = serde_json::json!({ "standard": standard.to_json(), "autojoin": autojoin.to_json(),
         "standard_share_of_best_matmul": share(&standard), "autojoin_share_of_best_matmul": share(&autojoin),
-        "autojoin_over_standard_time": autojoin.seconds / standard.seconds });
+        "autojoin_over_standard_time": autojoin.seconds / standard.seconds, "precisions": by_precision });
     (json, lines)
 }

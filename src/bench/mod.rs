@@ -11,6 +11,7 @@ use rand::{Rng, SeedableRng};
 
 use crate::error::{Error, Result};
 use crate::gpu::median;
+use crate::graph::Precision;
 use crate::ops::activation::{Activation, Kind};
 use crate::ops::elementwise::Elementwise;
 use crate::ops::linear::Linear;
@@ -287,11 +288,13 @@ fn warm_session(
     gpu: &std::sync::Arc<crate::gpu::Gpu>,
     model: crate::nn::Model,
     objective: crate::nn::Objective,
+    precision: Precision,
     batch: usize,
 ) -> Result<crate::nn::Session> {
     use crate::frame::LEN as IMAGE_LEN;
     use crate::nn::Session;
-    let net = model.net(batch, objective, crate::ops::loss::LossKind::L1, false)?;
+    let mut net = model.net(batch, objective, crate::ops::loss::LossKind::L1, false)?;
+    net.graph = net.graph.with_precision(precision);
     let mut session = Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
     let images: Vec<f32> = (0..batch * IMAGE_LEN).map(|_| rng.random_range(0.0..1.0)).collect();
@@ -310,20 +313,26 @@ fn train_dispatches(session: &crate::nn::Session) -> Result<Vec<&crate::gpu::Dis
         .dispatches())
 }
 
-/// Median GPU times of the training steps of each objective at `batch`. The objectives are
-/// timed in turn, rep by rep, so that a slow spell of a shared machine hits them alike.
+/// The precisions benchmarks time on `gpu` unless told: f32, and f16 where the adapter has
+/// SHADER_F16.
+pub fn precisions(gpu: &crate::gpu::Gpu) -> Vec<Precision> {
+    if gpu.has_f16() { vec![Precision::F32, Precision::F16] } else { vec![Precision::F32] }
+}
+
+/// Median GPU times of the training steps of each (objective, precision) at `batch`. The cases
+/// are timed in turn, rep by rep, so that a slow spell of a shared machine hits them alike.
 pub fn steps(
     gpu: &std::sync::Arc<crate::gpu::Gpu>,
     model: crate::nn::Model,
-    objectives: &[crate::nn::Objective],
+    cases: &[(crate::nn::Objective, Precision)],
     batch: usize,
     reps: usize,
 ) -> Result<Vec<StepFigure>> {
     let mut memory = Vec::new();
     let mut sessions = Vec::new();
-    for &objective in objectives {
+    for &(objective, precision) in cases {
         let before = gpu.storage_bytes();
-        sessions.push(warm_session(gpu, model, objective, batch)?);
+        sessions.push(warm_session(gpu, model, objective, precision, batch)?);
         memory.push(gpu.storage_bytes() - before);
     }
     let mut samples = vec![Vec::new(); sessions.len()];
@@ -361,7 +370,8 @@ pub fn attacks(
     steps: usize,
 ) -> Result<AttackFigures> {
     use crate::eval::{AttackMethod, attack_ops};
-    let standard = warm_session(gpu, crate::nn::Model::Pilotnet, crate::nn::Objective::Regression, batch)?;
+    let standard =
+        warm_session(gpu, crate::nn::Model::Pilotnet, crate::nn::Objective::Regression, Precision::F32, batch)?;
     let mut net = crate::nn::pilotnet(batch, crate::nn::Objective::Regression)?;
     net.graph.want_grad(net.tensors.image);
     let mut source = crate::nn::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
@@ -411,7 +421,7 @@ pub fn step_profile(
     objective: crate::nn::Objective,
     batch: usize,
 ) -> Result<Vec<(String, f64)>> {
-    let session = warm_session(gpu, model, objective, batch)?;
+    let session = warm_session(gpu, model, objective, Precision::F32, batch)?;
     let mut out = Vec::new();
     for d in train_dispatches(&session)? {
         gpu.time(&[d], 1)?;

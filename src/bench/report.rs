@@ -72,7 +72,8 @@ pub(super) fn candidate_tilings() -> Vec<Tiling> {
         .collect()
 }
 
-/// `bench step`: Standard and AutoJoin step times (and, with `profile`, every dispatch's).
+/// `bench step`: Standard and AutoJoin step times at each of `precisions` (empty: f32, and f16
+/// where the adapter has it) and, with `profile`, every dispatch's at f32.
 pub fn step_report(
     device: DeviceChoice,
     json: bool,
@@ -80,6 +81,7 @@ pub fn step_report(
     batch: usize,
     reps: usize,
     profile: bool,
+    precisions: &[Precision],
 ) -> Result<String> {
     let mut out = String::new();
     if device == DeviceChoice::Cpu {
@@ -89,6 +91,13 @@ pub fn step_report(
         return Err(Error::invalid("--batch-size and --reps must be positive"));
     }
     let gpu = std::sync::Arc::new(crate::gpu::Gpu::new()?);
+    let precisions = if precisions.is_empty() { super::precisions(&gpu) } else { precisions.to_vec() };
+    if precisions.contains(&Precision::F16) && !gpu.has_f16() {
+        return Err(Error::invalid(format!(
+            "--precision f16: {} lacks SHADER_F16 (half-precision storage in shaders)",
+            gpu.summary.name
+        )));
+    }
     if !json {
         eprintln!(
             "timing one {} training step at batch {batch} on {} ({} reps each)",
@@ -98,7 +107,9 @@ pub fn step_report(
         );
     }
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
-    let figures = steps(&gpu, model, &[Objective::Regression, joint], batch, reps)?;
+    let cases: Vec<_> =
+        precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
+    let figures = steps(&gpu, model, &cases, batch, reps)?;
     let (standard, autojoin) = (figures[0], figures[1]);
     // The denominator: the best 512^3 matmul any candidate tiling reaches in this run.
     let mut matmul_backend = crate::ops::Backend::gpu(gpu.clone())?;
@@ -115,33 +126,39 @@ pub fn step_report(
             "best_matmul_gflops": matmul,
             "autojoin_share_of_best_matmul": autojoin.gflops / matmul,
             "autojoin_over_standard_time": per_image_ratio,
+            "precisions": precisions.iter().zip(figures.chunks(2)).map(|(p, f)| serde_json::json!({
+                "precision": p, "standard": f[0].to_json(), "autojoin": f[1].to_json() })).collect::<Vec<_>>(),
         });
         return pretty(&report);
     }
     put!(
         out,
-        "{:<10} {:>10} {:>10} {:>10} {:>12} {:>11}",
+        "{:<10} {:>9} {:>10} {:>10} {:>10} {:>12} {:>11}",
         "graph",
+        "precision",
         "ms/step",
         "img/s",
         "GFLOP/s",
         "GPU MiB",
         "dispatches"
     );
-    for (name, f) in [("standard", standard), ("autojoin", autojoin)] {
-        let mib = f.memory_bytes as f64 / (1u64 << 20) as f64;
-        put!(
-            out,
-            "{name:<10} {:>10.1} {:>10.1} {:>10.2} {mib:>12.0} {:>11}",
-            f.seconds * 1e3,
-            f.img_per_s,
-            f.gflops,
-            f.dispatches
-        );
+    for (precision, f) in precisions.iter().zip(figures.chunks(2)) {
+        for (name, f) in [("standard", f[0]), ("autojoin", f[1])] {
+            let mib = f.memory_bytes as f64 / (1u64 << 20) as f64;
+            put!(
+                out,
+                "{name:<10} {:>9} {:>10.1} {:>10.1} {:>10.2} {mib:>12.0} {:>11}",
+                precision.name(),
+                f.seconds * 1e3,
+                f.img_per_s,
+                f.gflops,
+                f.dispatches
+            );
+        }
     }
     put!(
         out,
-        "best matmul 512^3: {matmul:.2} GFLOP/s (AutoJoin step {:.2} of it); AutoJoin step / Standard step: {per_image_ratio:.2}x",
+        "best matmul 512^3: {matmul:.2} GFLOP/s (AutoJoin step at f32 {:.2} of it); AutoJoin step / Standard step at f32: {per_image_ratio:.2}x",
         autojoin.gflops / matmul
     );
     if profile {

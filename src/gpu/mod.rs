@@ -29,7 +29,13 @@ pub enum Access {
 }
 
 /// A compute entry point and its bindings. `sources` are concatenated in order (shared snippets
-/// from `shaders/lib/` first), which is the only preprocessing WGSL gets.
+/// from `shaders/lib/` first) after a prelude of element types, which is the only
+/// preprocessing WGSL gets.
+///
+/// The prelude declares `alias elemI = f32;` for every binding I. A kernel that declares a
+/// storage binding as `array<elemI>` (and converts on load and store: `f32(x[i])`,
+/// `x[i] = elemI(v)`) takes a buffer of halves there too: bound to one, the kernel is compiled
+/// with `alias elemI = f16;` (see [`Gpu::storage_f16`]). Arithmetic stays f32.
 pub struct Kernel {
     pub name: &'static str,
     pub sources: &'static [&'static str],
@@ -38,8 +44,28 @@ pub struct Kernel {
 }
 
 impl Kernel {
+    /// The WGSL with every binding's elements f32.
     pub fn source(&self) -> String {
-        self.sources.concat()
+        self.source_with(&[])
+    }
+
+    /// The WGSL with binding I's elements f16 where `halves[I]`.
+    pub fn source_with(&self, halves: &[bool]) -> String {
+        let half = |i: usize| halves.get(i).copied().unwrap_or(false);
+        let mut prelude = String::new();
+        if halves.iter().any(|&h| h) {
+            prelude.push_str("enable f16;\n");
+        }
+        for i in 0..self.bindings.len() {
+            prelude.push_str(&format!("alias elem{i} = {};\n", if half(i) { "f16" } else { "f32" }));
+        }
+        prelude + &self.sources.concat()
+    }
+
+    /// Whether binding `i` is declared with the prelude's element type, so takes halves.
+    pub fn takes_halves(&self, i: usize) -> bool {
+        let declared = format!("array<elem{i}>");
+        self.sources.iter().any(|s| s.contains(&declared))
     }
 }
 
@@ -84,6 +110,8 @@ pub fn linear_grid(count: u64) -> Result<[u32; 3]> {
 }
 
 type PipelineKey = (&'static str, &'static str, String);
+/// A kernel and which of its bindings hold halves.
+type ModuleKey = (&'static str, Vec<bool>);
 
 pub struct Gpu {
     pub summary: AdapterSummary,
@@ -91,13 +119,17 @@ pub struct Gpu {
     queue: wgpu::Queue,
     limits: wgpu::Limits,
     timestamps: bool,
-    modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
+    modules: Mutex<HashMap<ModuleKey, wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<PipelineKey, (Arc<wgpu::ComputePipeline>, wgpu::BindGroupLayout)>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
     /// Bytes of every storage buffer created so far (buffers are kept for a session's life, so
     /// the difference across building one is its footprint).
     storage_bytes: std::sync::atomic::AtomicU64,
     tiling: Mutex<TilingMode>,
+    /// Whether the device was opened with `SHADER_F16` (buffers of halves need it).
+    f16: bool,
+    /// The storage buffers that hold halves ([`Gpu::storage_f16`]).
+    halves: Mutex<std::collections::HashSet<wgpu::Buffer>>,
 }
 
 /// How GEMM kernels are laid out where an op does not say: always register-blocked, always
@@ -133,7 +165,8 @@ impl Gpu {
         let summary = AdapterSummary::of(&adapter);
         let limits = adapter.limits();
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
-        let features = if timestamps { wgpu::Features::TIMESTAMP_QUERY } else { wgpu::Features::empty() };
+        let f16 = adapter.features().contains(wgpu::Features::SHADER_F16);
+        let features = adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("autojoin"),
             required_features: features,
@@ -169,7 +202,14 @@ impl Gpu {
             summary,
             uncaptured,
             storage_bytes: std::sync::atomic::AtomicU64::new(0),
+            f16,
+            halves: Mutex::new(std::collections::HashSet::new()),
         })
+    }
+
+    /// Whether kernels may read and write half-precision storage here (`SHADER_F16`).
+    pub fn has_f16(&self) -> bool {
+        self.f16
     }
 
     /// How this device lays out GEMM kernels (see [`TilingMode`]).
@@ -246,6 +286,25 @@ impl Gpu {
         })
     }
 
+    /// A zero-filled storage buffer of `elements` halves; kernels bound to it are compiled with
+    /// f16 elements there (see [`Kernel`]).
+    pub fn storage_f16(&self, elements: u64, label: &str) -> Result<wgpu::Buffer> {
+        if !self.f16 {
+            return Err(Error::invalid(format!(
+                "{label}: half-precision storage needs the SHADER_F16 feature, which {} does not offer",
+                self.summary.name
+            )));
+        }
+        let buffer = self.storage(elements * 2, label)?;
+        self.halves.lock().unwrap().insert(buffer.clone());
+        Ok(buffer)
+    }
+
+    /// Whether `buffer` holds halves.
+    pub fn holds_halves(&self, buffer: &wgpu::Buffer) -> bool {
+        self.halves.lock().unwrap().contains(buffer)
+    }
+
     /// A uniform buffer holding one parameter struct.
     pub fn uniform<T: bytemuck::Pod>(&self, params: &T, label: &str) -> wgpu::Buffer {
         self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
@@ -310,23 +369,25 @@ impl Gpu {
         &self,
         kernel: &Kernel,
         overrides: &[(&str, f64)],
+        halves: &[bool],
     ) -> Result<(Arc<wgpu::ComputePipeline>, wgpu::BindGroupLayout)> {
-        let key: PipelineKey = (kernel.name, kernel.entry, format!("{overrides:?}"));
+        let key: PipelineKey = (kernel.name, kernel.entry, format!("{overrides:?} {halves:?}"));
         if let Some((p, l)) = self.pipelines.lock().unwrap().get(&key) {
             return Ok((p.clone(), l.clone()));
         }
         let module = {
             let mut modules = self.modules.lock().unwrap();
-            match modules.get(kernel.name) {
+            let module_key = (kernel.name, halves.to_vec());
+            match modules.get(&module_key) {
                 Some(m) => m.clone(),
                 None => {
                     let m = self.scoped(&format!("compiling shader {}", kernel.name), || {
                         self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
                             label: Some(kernel.name),
-                            source: wgpu::ShaderSource::Wgsl(kernel.source().into()),
+                            source: wgpu::ShaderSource::Wgsl(kernel.source_with(halves).into()),
                         })
                     })?;
-                    modules.insert(kernel.name, m.clone());
+                    modules.insert(module_key, m.clone());
                     m
                 }
             }
@@ -410,7 +471,15 @@ impl Gpu {
         if let Some(g) = groups.iter().find(|&&g| g > MAX_GROUPS_PER_DIM) {
             return Err(Error::invalid(format!("{}: {g} workgroups in one dimension", kernel.entry)));
         }
-        let (pipeline, layout) = self.pipeline(kernel, overrides)?;
+        let halves: Vec<bool> = buffers.iter().map(|b| self.holds_halves(b)).collect();
+        if let Some(i) = (0..halves.len()).find(|&i| halves[i] && !kernel.takes_halves(i)) {
+            return Err(Error::invalid(format!(
+                "kernel {}::{} reads binding {i} as f32 but was given a buffer of halves \
+                 (half precision covers the kernels of PilotNet's and ResNet-50's training steps)",
+                kernel.name, kernel.entry
+            )));
+        }
+        let (pipeline, layout) = self.pipeline(kernel, overrides, &halves)?;
         let entries: Vec<wgpu::BindGroupEntry> = buffers
             .iter()
             .enumerate()

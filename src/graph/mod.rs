@@ -20,6 +20,7 @@ use std::sync::Arc;
 
 pub use layer::{Backward, Context, Extra, Forward, Layer, Macs, Mode};
 pub use layers::{Bias, Route};
+
 pub use params::{Init, Param, ParamId, ParamSet};
 
 use crate::error::Result;
@@ -63,6 +64,28 @@ pub struct Graph {
     /// own (see [`Backend::prefers_derivative_passes`]); `build` turns it on where the backend
     /// prefers it.
     derivative_passes: bool,
+    precision: Precision,
+}
+
+/// How activations are stored: gradients, parameters, Adam's moments and all arithmetic are
+/// f32 either way.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    /// Activations (every layer output and image input with more than one element per sample;
+    /// per-sample scalars such as predictions, labels and losses stay f32) in half precision.
+    F16,
+}
+
+impl Precision {
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F32 => "f32",
+            Precision::F16 => "f16",
+        }
+    }
 }
 
 impl Graph {
@@ -76,7 +99,42 @@ impl Graph {
             sharing: false,
             fuse_epilogues: true,
             derivative_passes: false,
+            precision: Precision::F32,
         }
+    }
+
+    /// Build with activations stored at `precision`.
+    pub fn with_precision(mut self, precision: Precision) -> Graph {
+        self.precision = precision;
+        self
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// The element type of each storage: halves under [`Precision::F16`] unless a tensor in it
+    /// is a per-sample scalar or a loss's output.
+    fn storage_dtypes(&self) -> Vec<DType> {
+        let mut dtypes = vec![DType::F32; self.storages];
+        if self.precision == Precision::F32 {
+            return dtypes;
+        }
+        let mut scalar = vec![false; self.storages];
+        for node in &self.nodes {
+            if node.layer.loss().is_some() {
+                scalar[self.tensors[node.output.0].storage] = true;
+            }
+        }
+        for t in &self.tensors {
+            scalar[t.storage] |= t.shape.iter().product::<usize>() <= 1;
+        }
+        for (dtype, scalar) in dtypes.iter_mut().zip(scalar) {
+            if !scalar {
+                *dtype = DType::F16;
+            }
+        }
+        dtypes
     }
 
     /// Build with a fused activation's backward pass, in convolutions, as a pass over the
@@ -262,17 +320,24 @@ impl Graph {
         if self.fuse_epilogues {
             self.fuse_activations();
         }
+        if self.precision == Precision::F16 && !backend.has_f16() {
+            return Err(crate::Error::invalid(format!(
+                "--precision f16 needs half-precision storage in shaders (SHADER_F16), which {} lacks; use --precision f32",
+                backend.name()
+            )));
+        }
         if let Some(limit) = backend.max_binding_bytes() {
             self.check_fits(limit)?;
         }
         let flows = self.gradient_flags();
         let batch = self.batch;
+        let dtypes = self.storage_dtypes();
         let mut values = vec![None; self.storages];
         let mut grads = vec![None; self.storages];
         for (i, t) in self.tensors.iter().enumerate() {
             let len = batch * t.shape.iter().product::<usize>();
             if values[t.storage].is_none() {
-                values[t.storage] = Some(backend.alloc(len, DType::F32, "activation")?);
+                values[t.storage] = Some(backend.alloc(len, dtypes[t.storage], "activation")?);
             }
             if flows[i] && grads[t.storage].is_none() {
                 grads[t.storage] = Some(backend.alloc(len, DType::F32, "gradient")?);

@@ -120,7 +120,8 @@ impl Session {
     /// session's parameters as the twin `name`: what it computes from them is the trained
     /// network's, and an update through either moves both.
     pub fn add_twin(&mut self, name: &str, net: Net) -> Result<&Twin> {
-        let built = net.graph.build_sharing(&mut self.backend, &self.built)?;
+        let graph = net.graph.with_precision(self.built.graph.precision());
+        let built = graph.build_sharing(&mut self.backend, &self.built)?;
         self.twins.insert(name.to_string(), Twin { net: net.tensors, built });
         Ok(&self.twins[name])
     }

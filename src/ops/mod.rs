@@ -260,6 +260,9 @@ pub mod shaders {
 pub enum DType {
     F32,
     U32,
+    /// Half-precision floats (activations under `--precision f16`): ops compute in f32 and
+    /// round to f16 when they store. Read and written from the host as f32.
+    F16,
 }
 
 /// Host storage of the CPU backend.
@@ -267,15 +270,31 @@ pub enum DType {
 pub enum HostData {
     F32(Vec<f32>),
     U32(Vec<u32>),
+    /// f32 values that are all f16 values: the reference rounds every element an op touched
+    /// in such a buffer after the op ran, where the GPU rounds at its store.
+    F16(Vec<f32>),
 }
 
 impl HostData {
     fn len(&self) -> usize {
         match self {
-            HostData::F32(v) => v.len(),
+            HostData::F32(v) | HostData::F16(v) => v.len(),
             HostData::U32(v) => v.len(),
         }
     }
+
+    fn dtype(&self) -> DType {
+        match self {
+            HostData::F32(_) => DType::F32,
+            HostData::U32(_) => DType::U32,
+            HostData::F16(_) => DType::F16,
+        }
+    }
+}
+
+/// `v` rounded to the nearest f16 (ties to even), as an f32.
+pub fn round_to_f16(v: f32) -> f32 {
+    half::f16::from_f32(v).to_f32()
 }
 
 /// The CPU backend's buffers. Ops borrow inputs shared and outputs exclusively; an op never
@@ -287,29 +306,39 @@ pub struct CpuMemory {
 }
 
 impl CpuMemory {
+    /// An f32 or f16 buffer's values.
     pub fn f32(&self, id: BufId) -> std::cell::Ref<'_, [f32]> {
         std::cell::Ref::map(self.bufs[id.0].borrow(), |d| match d {
-            HostData::F32(v) => v.as_slice(),
+            HostData::F32(v) | HostData::F16(v) => v.as_slice(),
             HostData::U32(_) => panic!("buffer {} holds u32, not f32", id.0),
         })
     }
     pub fn f32_mut(&self, id: BufId) -> std::cell::RefMut<'_, [f32]> {
         std::cell::RefMut::map(self.bufs[id.0].borrow_mut(), |d| match d {
-            HostData::F32(v) => v.as_mut_slice(),
+            HostData::F32(v) | HostData::F16(v) => v.as_mut_slice(),
             HostData::U32(_) => panic!("buffer {} holds u32, not f32", id.0),
         })
     }
     pub fn u32_mut(&self, id: BufId) -> std::cell::RefMut<'_, [u32]> {
         std::cell::RefMut::map(self.bufs[id.0].borrow_mut(), |d| match d {
             HostData::U32(v) => v.as_mut_slice(),
-            HostData::F32(_) => panic!("buffer {} holds f32, not u32", id.0),
+            _ => panic!("buffer {} holds floats, not u32", id.0),
         })
     }
     pub fn u32(&self, id: BufId) -> std::cell::Ref<'_, [u32]> {
         std::cell::Ref::map(self.bufs[id.0].borrow(), |d| match d {
             HostData::U32(v) => v.as_slice(),
-            HostData::F32(_) => panic!("buffer {} holds f32, not u32", id.0),
+            _ => panic!("buffer {} holds floats, not u32", id.0),
         })
+    }
+
+    /// Round to f16 what an op touched in buffers of halves (its stores, as the GPU's).
+    fn round_halves(&self, extents: &[(View, usize)]) {
+        for &(view, count) in extents {
+            if let HostData::F16(v) = &mut *self.bufs[view.buf.0].borrow_mut() {
+                v[view.offset..view.offset + count].iter_mut().for_each(|x| *x = round_to_f16(*x));
+            }
+        }
     }
 }
 
@@ -347,13 +376,21 @@ impl GpuMemory {
         let mut bufs: Vec<_> = self.bufs.iter().map(|&(_, dtype, len)| (self.dummy.clone(), dtype, len)).collect();
         let mut bytes = 0;
         for (&id, &elements) in &reach {
-            let size = (elements.max(1) * 4) as u64;
-            bufs[id].0 = self.gpu.storage(size, "tiling trial")?;
-            bytes += size.next_multiple_of(4);
+            let buffer = alloc_gpu(&self.gpu, elements.max(1), bufs[id].1, "tiling trial")?;
+            bytes += buffer.size();
+            bufs[id].0 = buffer;
         }
         let copy =
             GpuMemory { gpu: self.gpu.clone(), bufs, dummy: self.dummy.clone(), dummy_input: self.dummy_input.clone() };
         Ok((copy, bytes))
+    }
+}
+
+/// A zero-filled GPU buffer of `len` elements of `dtype`.
+fn alloc_gpu(gpu: &Gpu, len: usize, dtype: DType, label: &str) -> Result<wgpu::Buffer> {
+    match dtype {
+        DType::F16 => gpu.storage_f16(len as u64, label),
+        DType::F32 | DType::U32 => gpu.storage(len as u64 * 4, label),
     }
 }
 
@@ -407,14 +444,32 @@ impl Backend {
                 m.bufs.push(RefCell::new(match dtype {
                     DType::F32 => HostData::F32(vec![0.0; len]),
                     DType::U32 => HostData::U32(vec![0; len]),
+                    DType::F16 => HostData::F16(vec![0.0; len]),
                 }));
                 Ok(BufId(m.bufs.len() - 1))
             }
             Backend::Gpu(m) => {
-                let buffer = m.gpu.storage(len as u64 * 4, label)?;
+                let buffer = alloc_gpu(&m.gpu, len, dtype, label)?;
                 m.bufs.push((buffer, dtype, len));
                 Ok(BufId(m.bufs.len() - 1))
             }
+        }
+    }
+
+    /// Whether buffers of halves ([`DType::F16`]) can be made here: always on the CPU
+    /// reference, where the adapter has `SHADER_F16` on a GPU.
+    pub fn has_f16(&self) -> bool {
+        match self {
+            Backend::Cpu(_) => true,
+            Backend::Gpu(m) => m.gpu.has_f16(),
+        }
+    }
+
+    /// The element type of buffer `id`.
+    pub fn dtype(&self, id: BufId) -> DType {
+        match self {
+            Backend::Cpu(m) => m.bufs[id.0].borrow().dtype(),
+            Backend::Gpu(m) => m.bufs[id.0].1,
         }
     }
 
@@ -447,6 +502,7 @@ impl Backend {
                 *data = match &*data {
                     HostData::F32(_) => HostData::F32(Vec::new()),
                     HostData::U32(_) => HostData::U32(Vec::new()),
+                    HostData::F16(_) => HostData::F16(Vec::new()),
                 };
             }
             Backend::Gpu(m) => {
@@ -464,14 +520,13 @@ impl Backend {
         }
     }
 
+    /// Check that `count` elements at `offset` fit buffer `id` and that it holds `dtype` (f32
+    /// data also goes to and from buffers of halves).
     fn check_write(&self, id: BufId, offset: usize, count: usize, dtype: DType) -> Result<()> {
         let len = self.len(id);
-        let actual = match self {
-            Backend::Cpu(m) => match &*m.bufs[id.0].borrow() {
-                HostData::F32(_) => DType::F32,
-                HostData::U32(_) => DType::U32,
-            },
-            Backend::Gpu(m) => m.bufs[id.0].1,
+        let actual = match self.dtype(id) {
+            DType::F16 if dtype == DType::F32 => DType::F32,
+            other => other,
         };
         if actual != dtype {
             return Err(Error::invalid(format!("buffer {} holds {actual:?}, not {dtype:?}", id.0)));
@@ -485,10 +540,27 @@ impl Backend {
         Ok(())
     }
 
+    /// Write f32 values (rounded to f16 into a buffer of halves, which takes writes at even
+    /// offsets only: the GPU copies whole 4-byte words).
     pub fn write_f32(&mut self, id: BufId, offset: usize, data: &[f32]) -> Result<()> {
         self.check_write(id, offset, data.len(), DType::F32)?;
+        let halves = self.dtype(id) == DType::F16;
+        if halves && offset % 2 == 1 {
+            return Err(Error::invalid(format!("buffer {} holds halves: writes must start at an even offset", id.0)));
+        }
         match self {
-            Backend::Cpu(m) => m.f32_mut(id)[offset..offset + data.len()].copy_from_slice(data),
+            Backend::Cpu(m) => {
+                let mut target = m.f32_mut(id);
+                let target = &mut target[offset..offset + data.len()];
+                target.copy_from_slice(data);
+                if halves {
+                    target.iter_mut().for_each(|x| *x = round_to_f16(*x));
+                }
+            }
+            Backend::Gpu(m) if halves => {
+                let bits: Vec<half::f16> = data.iter().map(|&x| half::f16::from_f32(x)).collect();
+                m.gpu.write(&m.bufs[id.0].0, offset as u64 * 2, &bits)
+            }
             Backend::Gpu(m) => m.gpu.write(&m.bufs[id.0].0, offset as u64 * 4, data),
         }
         Ok(())
@@ -497,10 +569,7 @@ impl Backend {
     pub fn write_u32(&mut self, id: BufId, offset: usize, data: &[u32]) -> Result<()> {
         self.check_write(id, offset, data.len(), DType::U32)?;
         match self {
-            Backend::Cpu(m) => match &mut *m.bufs[id.0].borrow_mut() {
-                HostData::U32(v) => v[offset..offset + data.len()].copy_from_slice(data),
-                HostData::F32(_) => unreachable!("dtype checked above"),
-            },
+            Backend::Cpu(m) => m.u32_mut(id)[offset..offset + data.len()].copy_from_slice(data),
             Backend::Gpu(m) => m.gpu.write(&m.bufs[id.0].0, offset as u64 * 4, data),
         }
         Ok(())
@@ -511,6 +580,10 @@ impl Backend {
         self.check_write(id, 0, 0, DType::F32)?;
         match self {
             Backend::Cpu(m) => Ok(m.f32(id).to_vec()),
+            Backend::Gpu(m) if m.bufs[id.0].1 == DType::F16 => {
+                let bits: Vec<half::f16> = m.gpu.read(&m.bufs[id.0].0, m.bufs[id.0].2)?;
+                Ok(bits.iter().map(|h| h.to_f32()).collect())
+            }
             Backend::Gpu(m) => m.gpu.read(&m.bufs[id.0].0, m.bufs[id.0].2),
         }
     }
@@ -564,6 +637,7 @@ impl Backend {
             (Backend::Cpu(m), Program::Cpu(ops)) => {
                 for op in ops {
                     op.imp().run_cpu(m);
+                    m.round_halves(&op.imp().extents());
                 }
                 Ok(())
             }
@@ -653,6 +727,22 @@ mod tests {
         for kernel in all_kernels() {
             validate(&format!("{}::{}", kernel.name, kernel.entry), &kernel.source());
         }
+    }
+
+    /// Kernels that take halves, validated with every binding that may hold them holding them.
+    #[test]
+    fn every_kernel_validates_with_halves_where_it_takes_them() {
+        let mut with_halves = 0;
+        for kernel in all_kernels() {
+            let halves: Vec<bool> = (0..kernel.bindings.len()).map(|i| kernel.takes_halves(i)).collect();
+            if halves.iter().any(|&h| h) {
+                validate(&format!("{}::{} (f16)", kernel.name, kernel.entry), &kernel.source_with(&halves));
+                with_halves += 1;
+            }
+        }
+        // The training step's kernels: convolutions, matmul, activations, elementwise, sums,
+        // losses, perturbation, normalisation, pooling.
+        assert!(with_halves >= 25, "only {with_halves} kernels take halves");
     }
 
     /// Each kernel's Rust binding list is its WGSL's: binding i of group 0 exists with the same

@@ -113,6 +113,11 @@ pub struct TrainConfig {
     #[arg(long)]
     #[serde(default)]
     pub init_from: Option<PathBuf>,
+    /// How activations are stored: f16 halves their memory (arithmetic, gradients, weights and
+    /// Adam's state stay f32); needs an adapter with SHADER_F16. Evaluation runs f32.
+    #[arg(long, value_enum, default_value = "f32")]
+    #[serde(default)]
+    pub precision: crate::graph::Precision,
 }
 
 /// Shen et al.'s defaults: 50 rounds (the code's value) of 20 epochs.
@@ -599,7 +604,9 @@ fn run_training(
     let b = config.batch_size;
     let adapter = backend.name();
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
-    let mut session = Session::new(backend, recipe.network(config, b)?, config.seed, adam)?;
+    let mut net = recipe.network(config, b)?;
+    net.graph = net.graph.with_precision(config.precision);
+    let mut session = Session::new(backend, net, config.seed, adam)?;
     let input = InputStage::new(&mut session, &data, b)?;
     recipe.compile(config, &mut session, &input)?;
     recipe.compile_validation(&mut session, &input)?;

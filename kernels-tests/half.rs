@@ -1,0 +1,174 @@
+//! Half-precision storage (`--precision f16`): kernels bound to buffers of halves compute in
+//! f32 and round once where they store, which the CPU reference does after each op.
+
+use autojoin::data::synthetic;
+use autojoin::frame;
+use autojoin::graph::Precision;
+use autojoin::nn::{Backbone, Objective, Session};
+use autojoin::ops::activation::Kind;
+use autojoin::ops::adam::AdamConfig;
+use autojoin::ops::conv::{ConvGeom, ConvOp, Pass};
+use autojoin::ops::loss::LossKind;
+use autojoin::ops::matmul::{Matmul, Tiling};
+use autojoin::ops::{Backend, DType, Op, View};
+
+use crate::harness::{Init, Pair, REDUCTION_TOLERANCE, describe_seed, gpu, seed};
+
+/// A half holds 11 significant bits: where the backends' f32 results differ in their last bits
+/// (another summation order), a store may round the other way, moving that element by up to
+/// 2^-11 of itself; ‖gpu−cpu‖/‖cpu‖ ≤ 1e-3 allows that for every element.
+const HALF_TOLERANCE: f64 = 1e-3;
+
+/// A buffer of halves written from the same inputs on both backends: within
+/// [`HALF_TOLERANCE`], and the same halves in at least 99% of elements (rounding flips are
+/// rare; a reference that did not round would match almost nowhere).
+fn assert_same_halves(p: &Pair, name: &str, len: usize, what: &str) {
+    p.assert_close(name, 0..len, HALF_TOLERANCE, what);
+    let (c, g) = (p.cpu.read_f32(p.buf(name)).unwrap(), p.gpu.read_f32(p.buf(name)).unwrap());
+    let same = c[..len].iter().zip(&g[..len]).filter(|(a, b)| a.to_bits() == b.to_bits()).count();
+    assert!(same * 100 >= len * 99, "{what}: only {same} of {len} halves equal ({})", describe_seed(p.seed));
+}
+
+#[test]
+fn host_writes_round_to_the_nearest_half_on_both_backends() {
+    for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let id = backend.alloc(6, DType::F16, "halves").unwrap();
+        // 1/3 -> 0.333251953125 (nearest of 11 bits); 65504 is the largest half, 70000
+        // overflows; 1e-8 is under half the least subnormal (2^-24).
+        backend.write_f32(id, 0, &[1.0 / 3.0, 65504.0, 70000.0, 1e-8, -2.5, 6e-8]).unwrap();
+        let read = backend.read_f32(id).unwrap();
+        assert_eq!(read, [0.333_251_95, 65504.0, f32::INFINITY, 0.0, -2.5, 2f32.powi(-24)], "{}", backend.name());
+        // The GPU copies whole 4-byte words: a write must start on an even element.
+        assert!(backend.write_f32(id, 1, &[1.0]).is_err());
+    }
+}
+
+/// A product of halves accumulates in f32 and rounds once: [2048, 1, 1] · [1, 1, 1] is 2050
+/// (a half; summed in halves it would be 2048, since 2049 rounds to even), and
+/// 1.25 × 1.0029296875 = 1.253662109375 rounds to 1.25390625 (spacing 2^-10 there).
+#[test]
+fn a_half_matmul_accumulates_in_f32_and_rounds_once_worked_by_hand() {
+    for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let a = backend.alloc(4, DType::F16, "a").unwrap();
+        let b = backend.alloc(4, DType::F16, "b").unwrap();
+        let c = backend.alloc(2, DType::F16, "c").unwrap();
+        backend.write_f32(a, 0, &[2048.0, 1.0, 1.0, 1.25]).unwrap();
+        backend.write_f32(b, 0, &[1.0, 1.0, 1.0, 1.002_929_7]).unwrap();
+        backend.write_f32(c, 0, &[f32::NAN; 2]).unwrap();
+        let sum = Matmul::new(View::whole(a), View::whole(b), View::whole(c), 1, 1, 3).op();
+        let product = Matmul::new(View::at(a, 3), View::at(b, 3), View::at(c, 1), 1, 1, 1).op();
+        backend.execute(&[sum, product]).unwrap();
+        assert_eq!(backend.read_f32(c).unwrap(), [2050.0, 1.253_906_2], "{}", backend.name());
+    }
+}
+
+/// Matmuls on operands and outputs of halves (bias f32, an ELU epilogue, accumulation), on odd
+/// shapes and both tilings: GPU = CPU within [`HALF_TOLERANCE`]; outputs start NaN on the GPU.
+#[test]
+fn half_matmuls_match_the_half_reference() {
+    let shapes = [(13, 17, 19), (67, 33, 129), (3, 37, 11), (130, 7, 3)];
+    for (t, &(m, n, k)) in shapes.iter().enumerate() {
+        for (variant, tiling) in [None, Some(Tiling::STAGED)].into_iter().enumerate() {
+            let r = Init::Random(-1.0, 1.0);
+            let accumulate = variant == 1;
+            let p = Pair::typed(
+                seed(900 + t as u64 * 2 + variant as u64),
+                &[
+                    ("a", m * k + 1, r, DType::F16),
+                    ("b", k * n + 2, r, DType::F16),
+                    ("bias", n, r, DType::F32),
+                    ("c", m * n, if accumulate { r } else { Init::Output }, DType::F16),
+                ],
+            );
+            let op = Matmul {
+                bias: Some(p.view("bias")),
+                accumulate,
+                activation: (!accumulate).then_some(Kind::Elu),
+                tiling,
+                ..Matmul::new(p.at("a", 1), p.at("b", 2), p.view("c"), m, n, k)
+            };
+            p.run(&[op.op()]);
+            assert_same_halves(&p, "c", m * n, &format!("half matmul {m}x{n}x{k} {tiling:?}"));
+        }
+    }
+}
+
+/// The three convolution passes as a training step mixes them: x and y halves, dy, dx and
+/// dweight f32. y: see [`assert_same_halves`]; the f32 gradients (from the same halves on both
+/// backends) within 1e-4, as at f32; outputs start NaN on the GPU.
+#[test]
+fn half_convolutions_match_the_half_reference() {
+    let geometries = [
+        ConvGeom::conv(3, 4, 15, 20, 7, [5, 5], 2, [0; 4]).unwrap(),
+        ConvGeom::conv(2, 3, 11, 13, 5, [3, 3], 1, [1, 1, 1, 1]).unwrap(),
+        ConvGeom::transposed(2, 8, 9, 13, 3, [3, 3], 2, [1, 0], [1, 1]).unwrap(),
+    ];
+    for (t, g) in geometries.into_iter().enumerate() {
+        let r = Init::Random(-1.0, 1.0);
+        let p = Pair::typed(
+            seed(950 + t as u64),
+            &[
+                ("x", g.x_len(), r, DType::F16),
+                ("weight", g.weight_len(), r, DType::F32),
+                ("bias", g.co.max(g.ci), r, DType::F32),
+                ("y", g.y_len(), Init::Output, DType::F16),
+                ("dy", g.y_len(), r, DType::F32),
+                ("dx", g.x_len(), Init::Output, DType::F32),
+                ("dweight", g.weight_len(), Init::Output, DType::F32),
+            ],
+        );
+        let (x, w) = (p.view("x"), p.view("weight"));
+        let pass = |pass| ConvOp::op(g, pass, false);
+        let ops: Vec<Op> = vec![
+            ConvOp::activated(
+                g,
+                Pass::Forward { x, weight: w, bias: Some(p.view("bias")), y: p.view("y") },
+                Some(Kind::Relu),
+            ),
+            pass(Pass::BackwardInput { dy: p.view("dy"), weight: w, bias: None, dx: p.view("dx") }),
+            pass(Pass::BackwardWeight { x, dy: p.view("dy"), dweight: p.view("dweight") }),
+        ];
+        p.run(&ops);
+        assert_same_halves(&p, "y", g.y_len(), &format!("half conv {t} forward"));
+        p.assert_close("dx", 0..g.x_len(), REDUCTION_TOLERANCE, &format!("half conv {t} input gradient"));
+        p.assert_close("dweight", 0..g.weight_len(), REDUCTION_TOLERANCE, &format!("half conv {t} weight gradient"));
+    }
+}
+
+/// Twenty AutoJoin steps on synthetic frames (batch 8, the same seed and batches) at f16 and at
+/// f32 on the GPU: both lower their losses, and f16's loss at every step stays within 0.5% of
+/// f32's (measured on lavapipe: 0.015% at worst).
+#[test]
+fn twenty_half_precision_steps_follow_the_f32_loss_curve() {
+    const BATCH: usize = 8;
+    const STEPS: usize = 20;
+    let (frames, labels) = synthetic::render_many(7, BATCH * 4, frame::WIDTH, frame::HEIGHT);
+    let images: Vec<f32> = frame::to_network(&frames);
+    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
+    let curve = |precision: Precision| -> Vec<f32> {
+        let mut net = Backbone::PilotNet.net(BATCH, joint, LossKind::L1, false).unwrap();
+        net.graph = net.graph.with_precision(precision);
+        let adam = AdamConfig { lr: 1e-3, ..AdamConfig::default() };
+        let mut session = Session::new(Backend::gpu(gpu()).unwrap(), net, 3, adam).unwrap();
+        (0..STEPS)
+            .map(|step| {
+                let at = (step % 4) * BATCH;
+                let batch = &images[at * frame::LEN..(at + BATCH) * frame::LEN];
+                session.reset_losses().unwrap();
+                session.set_images(batch, Some(batch)).unwrap();
+                session.set_labels(&labels[at..at + BATCH]).unwrap();
+                session.train_step().unwrap();
+                session.losses().unwrap().iter().map(|(_, v)| v).sum()
+            })
+            .collect()
+    };
+    let (full, half) = (curve(Precision::F32), curve(Precision::F16));
+    // The four batches' losses repeat each cycle; both runs lower them.
+    let cycle = |curve: &[f32], c: usize| curve[4 * c..4 * c + 4].iter().sum::<f32>();
+    for (name, curve) in [("f32", &full), ("f16", &half)] {
+        assert!(cycle(curve, STEPS / 4 - 1) < cycle(curve, 0), "{name} must learn: {curve:?}");
+    }
+    let worst = full.iter().zip(&half).map(|(f, h)| ((f - h) / f).abs()).fold(0.0, f32::max);
+    eprintln!("f16 loss curve: at worst {:.3}% from f32's", worst * 100.0);
+    assert!(worst <= 0.005, "f16 strays {:.2}% from f32 at worst\nf32 {full:?}\nf16 {half:?}", worst * 100.0);
+}
