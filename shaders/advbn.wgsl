@@ -17,11 +17,12 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> f: array<f32>;
+// Features and the shifted output may hold halves (elemI, see the prelude).
+@group(0) @binding(1) var<storage, read> f: array<elem1>;
 @group(0) @binding(2) var<storage, read> grad: array<f32>;
 @group(0) @binding(3) var<storage, read_write> mu: array<f32>;
 @group(0) @binding(4) var<storage, read_write> state: array<f32>;
-@group(0) @binding(5) var<storage, read_write> out: array<f32>;
+@group(0) @binding(5) var<storage, read_write> out: array<elem5>;
 
 fn element(ch: u32, k: u32) -> u32 { return channel_element(ch, k, p.c, p.hw); }
 
@@ -35,7 +36,7 @@ fn advbn_mean(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     let ch = wid.x;
     let count = p.n * p.hw;
     var s = 0.0;
-    for (var k = lid.x; k < count; k += CHANNEL_WG) { s += f[element(ch, k)]; }
+    for (var k = lid.x; k < count; k += CHANNEL_WG) { s += f32(f[element(ch, k)]); }
     let total = channel_sum(lid.x, vec2<f32>(s, 0.0)).x;
     if lid.x == 0u { mu[ch] = total / f32(count); }
 }
@@ -46,7 +47,7 @@ fn advbn_shift(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     let i = linear_workgroup(wid, nwg) * CHANNEL_WG + lid.x;
     if i >= p.n * p.c * p.hw { return; }
     let ch = (i / p.hw) % p.c;
-    out[i] = max(shifted(ch, f[i]), p.floor);
+    out[i] = elem5(max(shifted(ch, f32(f[i])), p.floor));
 }
 
 // One workgroup per channel: both sums, then the step.
@@ -57,7 +58,8 @@ fn advbn_ascend(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation
     var s = vec2<f32>(0.0);
     for (var k = lid.x; k < p.n * p.hw; k += CHANNEL_WG) {
         let e = element(ch, k);
-        if shifted(ch, f[e]) >= p.floor { s += grad[e] * vec2<f32>(m, f[e] - m); }
+        let fe = f32(f[e]);
+        if shifted(ch, fe) >= p.floor { s += grad[e] * vec2<f32>(m, fe - m); }
     }
     let total = channel_sum(lid.x, s);
     // Every invocation has read the multipliers before the first one writes them.

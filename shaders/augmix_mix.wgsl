@@ -10,11 +10,12 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> weights: array<f32>;
-@group(0) @binding(2) var<storage, read> x: array<f32>;
-@group(0) @binding(3) var<storage, read> c0: array<f32>;
-@group(0) @binding(4) var<storage, read> c1: array<f32>;
-@group(0) @binding(5) var<storage, read> c2: array<f32>;
-@group(0) @binding(6) var<storage, read_write> out: array<f32>;
+// Images may hold halves (elemI, see the prelude); the weights are f32.
+@group(0) @binding(2) var<storage, read> x: array<elem2>;
+@group(0) @binding(3) var<storage, read> c0: array<elem3>;
+@group(0) @binding(4) var<storage, read> c1: array<elem4>;
+@group(0) @binding(5) var<storage, read> c2: array<elem5>;
+@group(0) @binding(6) var<storage, read_write> out: array<elem6>;
 
 override WG: u32 = 256u;
 
@@ -25,6 +26,6 @@ fn augmix_mix(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     if i >= p.batch * p.len { return; }
     let w = 4u * (i / p.len);
     let m = weights[w];
-    let chains = weights[w + 1u] * c0[i] + weights[w + 2u] * c1[i] + weights[w + 3u] * c2[i];
-    out[p.out_off + i] = (1.0 - m) * x[p.x_off + i] + m * chains;
+    let chains = weights[w + 1u] * f32(c0[i]) + weights[w + 2u] * f32(c1[i]) + weights[w + 3u] * f32(c2[i]);
+    out[p.out_off + i] = elem6((1.0 - m) * f32(x[p.x_off + i]) + m * chains);
 }

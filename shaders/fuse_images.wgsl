@@ -9,8 +9,9 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> plan: array<u32>;
-@group(0) @binding(2) var<storage, read> src: array<f32>;
-@group(0) @binding(3) var<storage, read_write> out: array<f32>;
+// Images may hold halves (elemI, see the prelude).
+@group(0) @binding(2) var<storage, read> src: array<elem2>;
+@group(0) @binding(3) var<storage, read_write> out: array<elem3>;
 
 override WG: u32 = 256u;
 
@@ -24,8 +25,8 @@ fn fuse_images(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     let j = plan[3u * image + 1u];
     let k = plan[3u * image + 2u];
     if j == image {
-        out[e] = src[e];
+        out[e] = elem3(f32(src[e]));
     } else {
-        out[e] = (src[e] + src[j * p.len + at] + src[k * p.len + at]) / 3.0;
+        out[e] = elem3((f32(src[e]) + f32(src[j * p.len + at]) + f32(src[k * p.len + at])) / 3.0);
     }
 }

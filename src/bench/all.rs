@@ -113,11 +113,9 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
     let left = budget_s - start.elapsed().as_secs_f64();
     // Each precision: a Standard and an AutoJoin session, each warmed by one step and timed by 3.
     let precisions = super::precisions(&gpu);
-    let step_cases: Vec<_> =
-        precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
+    let step_cases: Vec<_> = precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
     let steps_per_size = 4.0 * step_cases.len() as f64;
-    let step_cost =
-        |b: usize| steps_per_size * 2.0 * pilotnet_macs * b as f64 / (0.5 * best_matmul.max(1e-3) * 1e9);
+    let step_cost = |b: usize| steps_per_size * 2.0 * pilotnet_macs * b as f64 / (0.5 * best_matmul.max(1e-3) * 1e9);
     let step_batch = [BATCH, 32, 8].into_iter().find(|&b| step_cost(b) <= 0.3 * SAFETY * left).unwrap_or(8);
     let mut per_image = 0.0;
     let step_section = timed("step pilotnet", format!("batch {step_batch}"), &mut || {
@@ -288,7 +286,11 @@ fn step_figures(f: &[StepFigure], precisions: &[Precision], best_matmul: f64) ->
                 s.memory_bytes as f64 / (1u64 << 20) as f64
             ));
         }
-        lines.push(format!("AutoJoin / Standard step time at {}: {:.2}", precision.name(), autojoin.seconds / standard.seconds));
+        lines.push(format!(
+            "AutoJoin / Standard step time at {}: {:.2}",
+            precision.name(),
+            autojoin.seconds / standard.seconds
+        ));
         by_precision.push(serde_json::json!({ "precision": precision, "standard": standard.to_json(),
             "autojoin": autojoin.to_json(), "autojoin_over_standard_time": autojoin.seconds / standard.seconds }));
     }

@@ -107,8 +107,7 @@ pub fn step_report(
         );
     }
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
-    let cases: Vec<_> =
-        precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
+    let cases: Vec<_> = precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
     let figures = steps(&gpu, model, &cases, batch, reps)?;
     let (standard, autojoin) = (figures[0], figures[1]);
     // The denominator: the best 512^3 matmul any candidate tiling reaches in this run.

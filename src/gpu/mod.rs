@@ -475,7 +475,7 @@ impl Gpu {
         if let Some(i) = (0..halves.len()).find(|&i| halves[i] && !kernel.takes_halves(i)) {
             return Err(Error::invalid(format!(
                 "kernel {}::{} reads binding {i} as f32 but was given a buffer of halves \
-                 (half precision covers the kernels of PilotNet's and ResNet-50's training steps)",
+                 (a kernel takes halves where its WGSL declares the binding array<elem{i}>)",
                 kernel.name, kernel.entry
             )));
         }
