@@ -276,7 +276,7 @@ fn step_figures(f: &[StepFigure], precisions: &[Precision], best_matmul: f64) ->
         let (standard, autojoin) = (pair[0], pair[1]);
         for (name, s) in [("standard", standard), ("autojoin", autojoin)] {
             lines.push(format!(
-                "{name:<9} {:<4} {:>9.1} ms {:>9.0} img/s {:>7.2} GFLOP/s ({:.2} of the best matmul) {:>5} dispatches {:>7.0} MiB",
+                "{name:<9} {:<4} {:>9.1} ms {:>9.1} img/s {:>7.2} GFLOP/s ({:.2} of the best matmul) {:>5} dispatches {:>7.0} MiB",
                 precision.name(),
                 s.seconds * 1e3,
                 s.img_per_s,
