@@ -137,7 +137,7 @@ fn half_convolutions_match_the_half_reference() {
 
 /// Twenty AutoJoin steps on synthetic frames (batch 8, the same seed and batches) at f16 and at
 /// f32 on the GPU: both lower their losses, and f16's loss at every step stays within 0.5% of
-/// f32's (measured on lavapipe: 0.015% at worst).
+/// f32's (measured on lavapipe: 0.022% at worst, with the gradients halves and loss-scaled).
 #[test]
 fn twenty_half_precision_steps_follow_the_f32_loss_curve() {
     const BATCH: usize = 8;
@@ -171,4 +171,98 @@ fn twenty_half_precision_steps_follow_the_f32_loss_curve() {
     let worst = full.iter().zip(&half).map(|(f, h)| ((f - h) / f).abs()).fold(0.0, f32::max);
     eprintln!("f16 loss curve: at worst {:.3}% from f32's", worst * 100.0);
     assert!(worst <= 0.005, "f16 strays {:.2}% from f32 at worst\nf32 {full:?}\nf16 {half:?}", worst * 100.0);
+}
+
+/// Adam on gradients of a loss scaled by 1024 (a power of two: dividing it out is exact) moves
+/// the parameters exactly as on the unscaled gradients; with one gradient not finite the
+/// overflow check flags the step, Adam leaves parameters and moments as they were, and the
+/// scale's update halves the scale, counts the skip and clears the flag. Both backends.
+#[test]
+fn a_scaled_adam_step_is_the_unscaled_one_and_an_overflowed_one_is_skipped() {
+    use autojoin::ops::adam::{Adam, AdamConfig};
+    use autojoin::ops::loss_scale::{LossScale, State};
+    for mut b in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let n = 5;
+        let alloc = |b: &mut Backend, what| b.alloc(n, DType::F32, what).unwrap();
+        let (params, plain_params) = (alloc(&mut b, "params"), alloc(&mut b, "plain params"));
+        let (grads, plain_grads) = (alloc(&mut b, "grads"), alloc(&mut b, "plain grads"));
+        let moments: Vec<_> = (0..4).map(|_| alloc(&mut b, "moment")).collect();
+        let scalars = b.alloc(3, DType::F32, "scalars").unwrap();
+        let state = b.alloc(State::WORDS, DType::U32, "loss scale").unwrap();
+        let g = [0.5f32, -2.0, 1e-3, 0.0, 7.0];
+        let config = AdamConfig { lr: 1e-2, ..AdamConfig::default() };
+        for (id, values) in [(params, [1.0, -1.0, 0.5, 2.0, 0.0]), (plain_params, [1.0, -1.0, 0.5, 2.0, 0.0])] {
+            b.write_f32(id, 0, &values).unwrap();
+        }
+        b.write_f32(plain_grads, 0, &g).unwrap();
+        b.write_f32(grads, 0, &g.map(|x| x * 1024.0)).unwrap();
+        b.write_f32(scalars, 0, &config.step_scalars(1)).unwrap();
+        b.write_u32(state, 0, &State { scale: 1024.0, clean_steps: 0, overflowed: false, skipped: 0 }.words()).unwrap();
+        let v = View::whole;
+        let adam = |p, g, m, mv, scale| {
+            Adam { config, params: v(p), grads: v(g), m: v(m), v: v(mv), n, scalars: v(scalars), loss_scale: scale }
+                .op()
+        };
+        let scaled_step = [
+            LossScale::FindOverflow { grads: v(grads), n, state: v(state) }.op(),
+            adam(params, grads, moments[0], moments[1], Some(v(state))),
+            LossScale::Update { state: v(state), interval: 2000 }.op(),
+        ];
+        b.execute(&scaled_step).unwrap();
+        b.execute(&[adam(plain_params, plain_grads, moments[2], moments[3], None)]).unwrap();
+        let name = b.name();
+        assert_eq!(b.read_f32(params).unwrap(), b.read_f32(plain_params).unwrap(), "{name}: scaled = unscaled");
+        let after_one = State::from_words(&b.read_u32(state).unwrap());
+        assert_eq!(after_one, State { scale: 1024.0, clean_steps: 1, overflowed: false, skipped: 0 }, "{name}");
+        // An overflowed step: nothing moves, the scale halves.
+        let before = (b.read_f32(params).unwrap(), b.read_f32(moments[0]).unwrap(), b.read_f32(moments[1]).unwrap());
+        b.write_f32(grads, 0, &[1.0, f32::INFINITY, 1.0, 1.0, 1.0]).unwrap();
+        b.write_f32(scalars, 0, &config.step_scalars(2)).unwrap();
+        b.execute(&scaled_step).unwrap();
+        let after = (b.read_f32(params).unwrap(), b.read_f32(moments[0]).unwrap(), b.read_f32(moments[1]).unwrap());
+        assert_eq!(before, after, "{name}: an overflowed step changes nothing");
+        let skipped = State::from_words(&b.read_u32(state).unwrap());
+        assert_eq!(skipped, State { scale: 512.0, clean_steps: 0, overflowed: false, skipped: 1 }, "{name}");
+    }
+}
+
+/// A half-precision session whose loss scale starts at 2^24: the steering gradient (10/8 per
+/// image, times 2^24) overflows the head's half gradients, so the first steps are skipped
+/// (parameters unchanged) and the scale halves each time until a step goes through; the CPU
+/// reference skips the same steps.
+#[test]
+fn half_precision_training_backs_off_an_overflowing_scale() {
+    use autojoin::ops::loss_scale::State;
+    let (frames, labels) = synthetic::render_many(9, 8, frame::WIDTH, frame::HEIGHT);
+    let images = frame::to_network(&frames);
+    let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
+    let mut histories = Vec::new();
+    for backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let mut net = Backbone::PilotNet.net(8, joint, LossKind::L1, false).unwrap();
+        net.graph = net.graph.with_precision(Precision::F16);
+        let mut s = Session::new(backend, net, 3, AdamConfig::default()).unwrap();
+        let state = s.built.buffers.loss_scale.expect("f16 sessions scale their loss");
+        let top = State { scale: 16_777_216.0, ..State::initial() };
+        s.backend.write_u32(state, 0, &top.words()).unwrap();
+        s.set_images(&images, Some(&images)).unwrap();
+        s.set_labels(&labels).unwrap();
+        let mut history = Vec::new();
+        for _ in 0..12 {
+            let before = s.parameters().unwrap();
+            s.train_step().unwrap();
+            let after = s.parameters().unwrap();
+            history.push((State::from_words(&s.backend.read_u32(state).unwrap()), before == after));
+        }
+        let name = s.backend.name();
+        let skips = history.iter().take_while(|(_, unchanged)| *unchanged).count();
+        eprintln!("{name}: {skips} steps skipped before the scale fit");
+        assert!(skips >= 1, "{name}: the first step must overflow at 2^24: {history:?}");
+        assert!(skips < 12, "{name}: some step must go through: {history:?}");
+        let (state, _) = history[skips];
+        assert_eq!(state.skipped as usize, skips, "{name}");
+        assert_eq!(state.scale, 16_777_216.0 / (1u32 << skips) as f32, "{name}: halved once per skip");
+        assert!(history[skips..].iter().all(|(s, unchanged)| !unchanged || s.skipped as usize > skips), "{name}");
+        histories.push(history.iter().map(|(s, unchanged)| (s.scale, *unchanged)).collect::<Vec<_>>());
+    }
+    assert_eq!(histories[0][..4], histories[1][..4], "the CPU reference skips the steps the GPU does");
 }

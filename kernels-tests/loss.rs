@@ -29,6 +29,7 @@ fn losses_and_gradients_match_cpu() {
                     n,
                     weight: 3.5,
                     grad: Some((p.view("grad"), accumulate)),
+                    grad_scale: None,
                     value: p.at("value", 1),
                     accumulate_value: accumulate,
                     per_sample: Some((p.at("per_sample", 1), samples)),
@@ -63,6 +64,7 @@ fn loss_values_of_a_hand_computed_case() {
                 n: 4,
                 weight: 2.0,
                 grad: Some((v(2), false)),
+                grad_scale: None,
                 value: v(3),
                 accumulate_value: false,
                 per_sample: Some((v(4), 2)),
@@ -105,6 +107,7 @@ fn adam_matches_cpu_over_several_steps() {
         v: p.at("v", 5),
         n,
         scalars: p.view("scalars"),
+        loss_scale: None,
     };
     for t in 1..=3 {
         for b in [&mut p.cpu, &mut p.gpu] {
@@ -128,7 +131,10 @@ fn adam_first_step_moves_each_parameter_by_lr() {
     let config = AdamConfig { lr: 0.1, ..AdamConfig::default() };
     b.write_f32(ids[4], 0, &config.step_scalars(1)).unwrap();
     let v = |i: usize| View::whole(ids[i]);
-    b.execute(&[Adam { config, params: v(0), grads: v(1), m: v(2), v: v(3), n: 3, scalars: v(4) }.op()]).unwrap();
+    b.execute(&[
+        Adam { config, params: v(0), grads: v(1), m: v(2), v: v(3), n: 3, scalars: v(4), loss_scale: None }.op()
+    ])
+    .unwrap();
     let p = b.read_f32(ids[0]).unwrap();
     for (got, want) in p.iter().zip([0.9, 1.1, 0.9]) {
         assert!((got - want).abs() < 1e-5, "{p:?}");

@@ -62,8 +62,16 @@ fn a_selection_worked_by_hand() {
 
 fn worst_view(p: &Pair, kind: LossKind, samples: usize, views: usize, accumulate: bool) -> WorstView {
     let grad = Some((p.at("grad", 2), accumulate));
-    let on =
-        ViewPredictions { kind, pred: p.at("pred", 1), target: p.view("target"), samples, views, weight: 1.5, grad };
+    let on = ViewPredictions {
+        kind,
+        pred: p.at("pred", 1),
+        target: p.view("target"),
+        samples,
+        views,
+        weight: 1.5,
+        grad,
+        grad_scale: None,
+    };
     WorstView { on, value: p.at("value", 1), accumulate_value: accumulate }
 }
 
@@ -107,7 +115,8 @@ fn a_worst_copy_loss_worked_by_hand() {
             b.write_f32(ids[1], 0, &[0.0, 1.0]).unwrap();
             b.write_f32(ids[2], 0, &[f32::NAN; 6]).unwrap();
             let (pred, target, into) = (View::whole(ids[0]), View::whole(ids[1]), Some((View::whole(ids[2]), false)));
-            let on = ViewPredictions { kind, pred, target, samples: 2, views: 3, weight: 1.5, grad: into };
+            let on =
+                ViewPredictions { kind, pred, target, samples: 2, views: 3, weight: 1.5, grad: into, grad_scale: None };
             let op = WorstView { on, value: View::whole(ids[3]), accumulate_value: false };
             b.execute(&[op.op()]).unwrap();
             let got = b.read_f32(ids[3]).unwrap()[0];

@@ -20,8 +20,12 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> param: array<f32>;
 @group(0) @binding(4) var<storage, read_write> m: array<f32>;
 @group(0) @binding(5) var<storage, read_write> v: array<f32>;
+// The dynamic loss scale's state (ops/loss_scale.rs) where LOSS_SCALED: the gradients are the
+// scaled loss's, so divided by the scale; a step whose gradients overflowed is skipped.
+@group(0) @binding(6) var<storage, read> scale_state: array<u32>;
 
 override WG: u32 = 256u;
+override LOSS_SCALED: bool = false;
 
 @compute @workgroup_size(WG)
 fn adam(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -31,7 +35,11 @@ fn adam(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let lr = scalars[p.scalars_off];
     let bc1 = scalars[p.scalars_off + 1u];
     let bc2 = scalars[p.scalars_off + 2u];
-    let g = grad[p.grad_off + i];
+    var g = grad[p.grad_off + i];
+    if LOSS_SCALED {
+        if scale_state[2] != 0u { return; }
+        g /= bitcast<f32>(scale_state[0]);
+    }
     let j = p.moment_off + i;
     let mi = p.beta1 * m[j] + (1.0 - p.beta1) * g;
     let vi = p.beta2 * v[j] + (1.0 - p.beta2) * g * g;

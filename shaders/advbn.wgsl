@@ -17,9 +17,9 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-// Features and the shifted output may hold halves (elemI, see the prelude).
+// Features, their gradient and the shifted output may hold halves (elemI, see the prelude).
 @group(0) @binding(1) var<storage, read> f: array<elem1>;
-@group(0) @binding(2) var<storage, read> grad: array<f32>;
+@group(0) @binding(2) var<storage, read> grad: array<elem2>;
 @group(0) @binding(3) var<storage, read_write> mu: array<f32>;
 @group(0) @binding(4) var<storage, read_write> state: array<f32>;
 @group(0) @binding(5) var<storage, read_write> out: array<elem5>;
@@ -59,7 +59,7 @@ fn advbn_ascend(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation
     for (var k = lid.x; k < p.n * p.hw; k += CHANNEL_WG) {
         let e = element(ch, k);
         let fe = f32(f[e]);
-        if shifted(ch, fe) >= p.floor { s += grad[e] * vec2<f32>(m, fe - m); }
+        if shifted(ch, fe) >= p.floor { s += f32(grad[e]) * vec2<f32>(m, fe - m); }
     }
     let total = channel_sum(lid.x, s);
     // Every invocation has read the multipliers before the first one writes them.

@@ -15,9 +15,10 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> x0: array<f32>;
-@group(0) @binding(2) var<storage, read> grad: array<f32>;
-@group(0) @binding(3) var<storage, read_write> x: array<f32>;
+// Images and the gradient may hold halves (elemI, see the prelude).
+@group(0) @binding(1) var<storage, read> x0: array<elem1>;
+@group(0) @binding(2) var<storage, read> grad: array<elem2>;
+@group(0) @binding(3) var<storage, read_write> x: array<elem3>;
 
 override WG: u32 = 256u;
 
@@ -27,7 +28,7 @@ fn attack_start(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
     let i = linear_workgroup(wid, nwg) * WG + lid.x;
     if i >= p.n { return; }
     let u = rng_uniform(rng_key(p.key, 0u, i));
-    x[p.x_off + i] = clamp(x0[p.x0_off + i] + p.epsilon * (2.0 * u - 1.0), 0.0, 1.0);
+    x[p.x_off + i] = elem3(clamp(f32(x0[p.x0_off + i]) + p.epsilon * (2.0 * u - 1.0), 0.0, 1.0));
 }
 
 @compute @workgroup_size(WG)
@@ -35,7 +36,7 @@ fn attack_step(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
                @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = linear_workgroup(wid, nwg) * WG + lid.x;
     if i >= p.n { return; }
-    let clean = x0[p.x0_off + i];
-    let moved = x[p.x_off + i] + p.alpha * sign(grad[p.grad_off + i]);
-    x[p.x_off + i] = clamp(clamp(moved, clean - p.epsilon, clean + p.epsilon), 0.0, 1.0);
+    let clean = f32(x0[p.x0_off + i]);
+    let moved = f32(x[p.x_off + i]) + p.alpha * sign(f32(grad[p.grad_off + i]));
+    x[p.x_off + i] = elem3(clamp(clamp(moved, clean - p.epsilon, clean + p.epsilon), 0.0, 1.0));
 }

@@ -13,7 +13,8 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> grad: array<f32>;
+// The input gradient may hold halves (elem1, see the prelude).
+@group(0) @binding(1) var<storage, read> grad: array<elem1>;
 @group(0) @binding(2) var<storage, read> x: array<f32>;
 @group(0) @binding(3) var<storage, read> c0: array<f32>;
 @group(0) @binding(4) var<storage, read> c1: array<f32>;
@@ -31,7 +32,7 @@ fn augmax_ascend(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocatio
     // <g, x>, <g, c0>, <g, c1>, <g, c2>
     var dots = vec4<f32>(0.0);
     for (var e = lid.x; e < p.len; e += WG) {
-        let gv = grad[base + e];
+        let gv = f32(grad[base + e]);
         dots += gv * vec4<f32>(x[base + e], c0[base + e], c1[base + e], c2[base + e]);
     }
     partial[lid.x] = dots;

@@ -32,9 +32,9 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-// x and out may hold halves (elemI, see the prelude); statistics and parameters are f32.
+// x, dy and out may hold halves (elemI, see the prelude); statistics and parameters are f32.
 @group(0) @binding(1) var<storage, read> x: array<elem1>;
-@group(0) @binding(2) var<storage, read> dy: array<f32>;
+@group(0) @binding(2) var<storage, read> dy: array<elem2>;
 @group(0) @binding(3) var<storage, read_write> params: array<f32>;
 @group(0) @binding(4) var<storage, read_write> stats: array<f32>;
 @group(0) @binding(5) var<storage, read_write> out: array<elem5>;
@@ -125,7 +125,7 @@ fn bn_backward_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invo
         var sx = 0.0;
         for (var k = lid.x; k < group_count(); k += CHANNEL_WG) {
             let e = element(s, ch, k);
-            let d = dy[p.dy_off + e];
+            let d = f32(dy[p.dy_off + e]);
             sum += d;
             sx += d * (f32(x[p.x_off + e]) - m.x) * m.y;
         }
@@ -160,11 +160,11 @@ fn bn_backward_input(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgro
     let m = moments(g, ch);
     let e = at(i);
     let scale = params[p.gamma_off + ch] * m.y;
-    var d = scale * dy[p.dy_off + e];
+    var d = scale * f32(dy[p.dy_off + e]);
     if !uses_running() {
         let count = f32(group_count());
         let xhat = (f32(x[p.x_off + e]) - m.x) * m.y;
-        d = scale * (dy[p.dy_off + e] - stats[2u * groups() + g] / count - xhat * stats[3u * groups() + g] / count);
+        d = scale * (f32(dy[p.dy_off + e]) - stats[2u * groups() + g] / count - xhat * stats[3u * groups() + g] / count);
     }
     if (p.flags & 2u) != 0u { d += f32(out[p.out_off + e]); }
     out[p.out_off + e] = elem5(d);

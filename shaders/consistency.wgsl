@@ -67,7 +67,7 @@ fn consistency_terms(@builtin(global_invocation_id) gid: vec3<u32>) {
         var g = per_view * (divergence_slope(views[k] - mean) - mean_slope);
         if k == 0u { g += p.weight * task_slope(d0) / b; }
         let o = p.grad_off + k * p.samples + i;
-        grad[o] = select(g, grad[o] + g, (p.flags & 2u) != 0u);
+        grad[o] = select(scaled_seed(g), grad[o] + scaled_seed(g), (p.flags & 2u) != 0u);
     }
 }
 
@@ -88,6 +88,6 @@ fn worst_view_terms(@builtin(global_invocation_id) gid: vec3<u32>) {
         var g = 0.0;
         if k == worst { g = p.weight * task_slope(pred[p.pred_off + k * p.samples + i] - y) / f32(p.samples); }
         let o = p.grad_off + k * p.samples + i;
-        grad[o] = select(g, grad[o] + g, (p.flags & 2u) != 0u);
+        grad[o] = select(scaled_seed(g), grad[o] + scaled_seed(g), (p.flags & 2u) != 0u);
     }
 }

@@ -17,7 +17,8 @@ struct Params {
 // Predictions and targets may hold halves (elemI, see the prelude); terms and gradients are f32.
 @group(0) @binding(1) var<storage, read> pred: array<elem1>;
 @group(0) @binding(2) var<storage, read> truth: array<elem2>;
-@group(0) @binding(3) var<storage, read_write> grad: array<f32>;
+// The gradient may hold halves too (elem3).
+@group(0) @binding(3) var<storage, read_write> grad: array<elem3>;
 @group(0) @binding(4) var<storage, read_write> terms: array<f32>;
 
 override WG: u32 = 256u;
@@ -25,7 +26,8 @@ override WG: u32 = 256u;
 fn store_grad(i: u32, g: f32) {
     if (p.flags & 1u) == 0u { return; }
     let o = p.grad_off + i;
-    grad[o] = select(g, grad[o] + g, (p.flags & 2u) != 0u);
+    let seed = scaled_seed(g);
+    grad[o] = elem3(select(seed, f32(grad[o]) + seed, (p.flags & 2u) != 0u));
 }
 
 fn difference(i: u32) -> f32 { return f32(pred[p.pred_off + i]) - f32(truth[p.target_off + i]); }

@@ -159,6 +159,11 @@ impl Forward<'_> {
         (View::at(self.slots, index), self.accumulate_losses)
     }
 
+    /// The loss-scale state a loss multiplies its gradient seed by (half-precision gradients).
+    pub fn grad_scale(&self) -> Option<View> {
+        self.at.built.buffers.loss_scale.map(View::whole)
+    }
+
     /// For a loss before a backward pass: the gradient of its prediction (input 0) to seed, and
     /// whether it adds to a seed another loss wrote first. `None` without a backward pass or when
     /// the prediction takes no gradient.

@@ -292,6 +292,7 @@ impl Graph {
             m: backend.alloc(total, DType::F32, "adam m")?,
             v: backend.alloc(total, DType::F32, "adam v")?,
             scalars: backend.alloc(3, DType::F32, "adam step scalars")?,
+            loss_scale: None,
         };
         backend.write_f32(params.params, 0, &self.params.initial_values(seed))?;
         self.allocate(backend, params)
@@ -311,11 +312,19 @@ impl Graph {
             return Err(crate::Error::invalid("a graph can share only the parameters of a graph with the same ones"));
         }
         let b = other.buffers;
-        self.allocate(backend, SharedParams { params: b.params, grads: b.grads, m: b.m, v: b.v, scalars: b.scalars })
+        let shared = SharedParams {
+            params: b.params,
+            grads: b.grads,
+            m: b.m,
+            v: b.v,
+            scalars: b.scalars,
+            loss_scale: b.loss_scale,
+        };
+        self.allocate(backend, shared)
     }
 
     /// Activations, gradients, extras and loss slots, over the given parameter buffers.
-    fn allocate(mut self, backend: &mut Backend, shared: SharedParams) -> Result<Built> {
+    fn allocate(mut self, backend: &mut Backend, mut shared: SharedParams) -> Result<Built> {
         self.derivative_passes |= backend.prefers_derivative_passes();
         if self.fuse_epilogues {
             self.fuse_activations();
@@ -329,6 +338,12 @@ impl Graph {
         if let Some(limit) = backend.max_binding_bytes() {
             self.check_fits(limit)?;
         }
+        if self.precision == Precision::F16 && shared.loss_scale.is_none() {
+            use crate::ops::loss_scale::State;
+            let state = backend.alloc(State::WORDS, DType::U32, "loss scale")?;
+            backend.write_u32(state, 0, &State::initial().words())?;
+            shared.loss_scale = Some(state);
+        }
         let flows = self.gradient_flags();
         let batch = self.batch;
         let dtypes = self.storage_dtypes();
@@ -340,7 +355,7 @@ impl Graph {
                 values[t.storage] = Some(backend.alloc(len, dtypes[t.storage], "activation")?);
             }
             if flows[i] && grads[t.storage].is_none() {
-                grads[t.storage] = Some(backend.alloc(len, DType::F32, "gradient")?);
+                grads[t.storage] = Some(backend.alloc(len, dtypes[t.storage], "gradient")?);
             }
         }
         let mut extras = Vec::with_capacity(self.nodes.len());
@@ -364,13 +379,14 @@ impl Graph {
                 }
             }
         }
-        let SharedParams { params, grads: param_grads, m, v, scalars } = shared;
+        let SharedParams { params, grads: param_grads, m, v, scalars, loss_scale } = shared;
         let buffers = ParamBuffers {
             params,
             grads: param_grads,
             m,
             v,
             scalars,
+            loss_scale,
             losses: backend.alloc(loss_names.len().max(1), DType::F32, "loss values")?,
             scratch_losses: backend.alloc(loss_names.len().max(1), DType::F32, "scratch loss values")?,
         };
@@ -436,6 +452,7 @@ struct SharedParams {
     m: BufId,
     v: BufId,
     scalars: BufId,
+    loss_scale: Option<BufId>,
 }
 
 /// The flat buffers every parameter lives in, at its [`Param::offset`].
@@ -447,6 +464,9 @@ pub struct ParamBuffers {
     pub v: BufId,
     /// Adam's per-step `[lr, bc1, bc2]`.
     pub scalars: BufId,
+    /// The dynamic loss scale's state where gradients are halves ([`Precision::F16`]; see
+    /// [`crate::ops::loss_scale`]).
+    pub loss_scale: Option<BufId>,
     /// One slot per loss node, in graph order.
     pub losses: BufId,
     /// The same slots for passes whose losses must not count (see [`Built::forward_scratch`]).

@@ -76,21 +76,32 @@ impl Session {
         ops
     }
 
-    /// The Adam update of every parameter from its gradient.
+    /// The Adam update of every parameter from its gradient; with half-precision gradients,
+    /// inside the loss scale's overflow check and update.
     pub fn update_ops(&self) -> Vec<Op> {
+        use crate::ops::loss_scale::{GROWTH_INTERVAL, LossScale};
         let b = self.built.buffers;
-        vec![
-            Adam {
-                config: self.adam,
-                params: View::whole(b.params),
-                grads: View::whole(b.grads),
-                m: View::whole(b.m),
-                v: View::whole(b.v),
-                n: self.built.graph.params.total(),
-                scalars: View::whole(b.scalars),
-            }
-            .op(),
-        ]
+        let n = self.built.graph.params.total();
+        let state = b.loss_scale.map(View::whole);
+        let adam = Adam {
+            config: self.adam,
+            params: View::whole(b.params),
+            grads: View::whole(b.grads),
+            m: View::whole(b.m),
+            v: View::whole(b.v),
+            n,
+            scalars: View::whole(b.scalars),
+            loss_scale: state,
+        }
+        .op();
+        match state {
+            None => vec![adam],
+            Some(state) => vec![
+                LossScale::FindOverflow { grads: View::whole(b.grads), n, state }.op(),
+                adam,
+                LossScale::Update { state, interval: GROWTH_INTERVAL }.op(),
+            ],
+        }
     }
 
     /// Forward, losses, backward and the Adam update.

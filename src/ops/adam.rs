@@ -15,6 +15,7 @@ pub static ADAM: Kernel = Kernel {
         Access::ReadWrite,
         Access::ReadWrite,
         Access::ReadWrite,
+        Access::Read,
     ],
 };
 pub static KERNELS: [&Kernel; 1] = [&ADAM];
@@ -53,6 +54,9 @@ pub struct Adam {
     pub n: usize,
     /// Three floats written by the host each step: see [`AdamConfig::step_scalars`].
     pub scalars: View,
+    /// The loss-scale state where the gradients are a scaled loss's: they are divided by the
+    /// scale, and a step whose gradients overflowed leaves everything as it was.
+    pub loss_scale: Option<View>,
 }
 
 impl Adam {
@@ -76,14 +80,24 @@ struct Params {
 
 impl OpImpl for Adam {
     fn extents(&self) -> Vec<(View, usize)> {
-        vec![(self.params, self.n), (self.grads, self.n), (self.m, self.n), (self.v, self.n), (self.scalars, 3)]
+        let mut e =
+            vec![(self.params, self.n), (self.grads, self.n), (self.m, self.n), (self.v, self.n), (self.scalars, 3)];
+        e.extend(self.loss_scale.map(|s| (s, super::loss_scale::State::WORDS)));
+        e
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
         let c = self.config;
         let s = mem.f32(self.scalars.buf)[self.scalars.offset..][..3].to_vec();
         let (lr, bc1, bc2) = (s[0], s[1], s[2]);
-        let grads = mem.f32(self.grads.buf)[self.grads.offset..][..self.n].to_vec();
+        if let Some(state) = self.loss_scale
+            && super::loss_scale::State::from_words(&mem.u32(state.buf)[state.offset..]).overflowed
+        {
+            return;
+        }
+        let scale = super::loss_scale::seed_factor(mem, self.loss_scale);
+        let grads: Vec<f32> =
+            mem.f32(self.grads.buf)[self.grads.offset..][..self.n].iter().map(|g| g / scale).collect();
         let mut m = mem.f32_mut(self.m.buf);
         let mut v = mem.f32_mut(self.v.buf);
         let mut p = mem.f32_mut(self.params.buf);
@@ -112,6 +126,7 @@ impl OpImpl for Adam {
             eps: self.config.eps,
         };
         let uniform = mem.gpu.uniform(&params, "adam");
+        let (state, overrides) = super::loss_scale::seed_binding(mem, self.loss_scale)?;
         let buffers = [
             &uniform,
             mem.buffer(self.grads.buf),
@@ -119,7 +134,8 @@ impl OpImpl for Adam {
             mem.buffer(self.params.buf),
             mem.buffer(self.m.buf),
             mem.buffer(self.v.buf),
+            state,
         ];
-        Ok(vec![mem.gpu.dispatch(&ADAM, &[], &buffers, linear_groups(self.n)?)?])
+        Ok(vec![mem.gpu.dispatch(&ADAM, &overrides, &buffers, linear_groups(self.n)?)?])
     }
 }

@@ -14,7 +14,7 @@ pub const MAX_VIEWS: usize = 4;
 
 pub static TERMS: Kernel = Kernel {
     name: "consistency",
-    sources: &[shaders::CONSISTENCY],
+    sources: &[shaders::LOSS_SEED_SCALE, shaders::CONSISTENCY],
     entry: "consistency_terms",
     bindings: &[
         Access::Uniform(size_of::<Params>() as u64),
@@ -22,6 +22,7 @@ pub static TERMS: Kernel = Kernel {
         Access::Read,
         Access::ReadWrite,
         Access::ReadWrite,
+        Access::Read,
     ],
 };
 pub static WORST_TERMS: Kernel = Kernel { entry: "worst_view_terms", ..TERMS };
@@ -51,6 +52,8 @@ pub struct ViewPredictions {
     pub views: usize,
     pub weight: f32,
     pub grad: Option<(View, bool)>,
+    /// The loss-scale state the gradient is multiplied by (see [`super::loss_scale`]).
+    pub grad_scale: Option<View>,
 }
 
 #[repr(C)]
@@ -121,6 +124,7 @@ impl ViewPredictions {
         let n = self.views * self.samples;
         let mut e = vec![(self.pred, n), (self.target, self.samples), (values, slots)];
         e.extend(self.grad.map(|(g, _)| (g, n)));
+        e.extend(self.grad_scale.map(|s| (s, super::loss_scale::State::WORDS)));
         e
     }
 
@@ -142,8 +146,10 @@ impl ViewPredictions {
             }
         }
         if let Some((grad, accumulate)) = self.grad {
+            let scale = super::loss_scale::seed_factor(mem, self.grad_scale);
             let mut out = mem.f32_mut(grad.buf);
             for (i, g) in grads.into_iter().enumerate() {
+                let g = g * scale;
                 let o = &mut out[grad.offset + i];
                 *o = if accumulate { *o + g } else { g };
             }
@@ -179,9 +185,10 @@ impl ViewPredictions {
         };
         let terms = mem.gpu.storage((slots * self.samples) as u64 * 4, "view-loss terms")?;
         let uniform = mem.gpu.uniform(&params, kernel.entry);
-        let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms];
+        let (scale, overrides) = super::loss_scale::seed_binding(mem, self.grad_scale)?;
+        let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms, scale];
         let groups = crate::gpu::linear_grid((self.samples as u64).div_ceil(64))?;
-        let mut dispatches = vec![mem.gpu.dispatch(kernel, &[], &buffers, groups)?];
+        let mut dispatches = vec![mem.gpu.dispatch(kernel, &overrides, &buffers, groups)?];
         // Only the offsets of these views matter: the buffers are passed directly.
         let sum = SumAxis {
             x: View::at(values.buf, 0),

@@ -6,9 +6,15 @@ use super::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
-const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS];
-const BINDINGS: &[Access] =
-    &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite];
+const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS_SEED_SCALE, shaders::LOSS];
+const BINDINGS: &[Access] = &[
+    Access::Uniform(size_of::<Params>() as u64),
+    Access::Read,
+    Access::Read,
+    Access::ReadWrite,
+    Access::ReadWrite,
+    Access::Read,
+];
 
 pub static MSE_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "mse_terms", bindings: BINDINGS };
 pub static L1_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "l1_terms", bindings: BINDINGS };
@@ -46,6 +52,8 @@ pub struct Loss {
     pub weight: f32,
     /// Where the gradient goes and whether it adds to what is there.
     pub grad: Option<(View, bool)>,
+    /// The loss-scale state the gradient is multiplied by (see [`super::loss_scale`]).
+    pub grad_scale: Option<View>,
     pub value: View,
     pub accumulate_value: bool,
     /// Also each sample's `weight * mean term` over its `n / samples` elements: (where, samples).
@@ -80,6 +88,7 @@ impl OpImpl for Loss {
         let mut e = vec![(self.pred, self.n), (self.target, self.n), (self.value, 1)];
         e.extend(self.grad.map(|(g, _)| (g, self.n)));
         e.extend(self.per_sample);
+        e.extend(self.grad_scale.map(|s| (s, super::loss_scale::State::WORDS)));
         e
     }
 
@@ -103,9 +112,10 @@ impl OpImpl for Loss {
             }
         }
         if let Some((grad, accumulate)) = self.grad {
+            let scale = super::loss_scale::seed_factor(mem, self.grad_scale);
             let mut out = mem.f32_mut(grad.buf);
             for (i, &d) in diffs.iter().enumerate() {
-                let g = self.weight * self.kind.derivative(d) / self.n as f32;
+                let g = self.weight * self.kind.derivative(d) / self.n as f32 * scale;
                 let o = &mut out[grad.offset + i];
                 *o = if accumulate { *o + g } else { g };
             }
@@ -132,8 +142,9 @@ impl OpImpl for Loss {
         };
         let terms = mem.gpu.storage(self.n as u64 * 4, "loss terms")?;
         let uniform = mem.gpu.uniform(&params, kernel.entry);
-        let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms];
-        let mut dispatches = vec![mem.gpu.dispatch(kernel, &[], &buffers, linear_groups(self.n)?)?];
+        let (scale, overrides) = super::loss_scale::seed_binding(mem, self.grad_scale)?;
+        let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms, scale];
+        let mut dispatches = vec![mem.gpu.dispatch(kernel, &overrides, &buffers, linear_groups(self.n)?)?];
         // Only the offsets of these views matter: the buffers are passed directly.
         let sum = SumAxis {
             x: View::at(self.value.buf, 0),

@@ -20,6 +20,7 @@ pub mod fuse;
 pub mod gather;
 pub mod linear;
 pub mod loss;
+pub mod loss_scale;
 pub mod matmul;
 pub mod maxup;
 pub mod perturb;
@@ -65,6 +66,7 @@ pub enum Op {
     Conv(conv::ConvOp),
     Loss(loss::Loss),
     Adam(adam::Adam),
+    LossScale(loss_scale::LossScale),
     Perturb(perturb::Perturb),
     Schedule(perturb::ScheduleSpecs),
     CompactImages(perturb::CompactImages),
@@ -104,6 +106,7 @@ impl Op {
             Op::Conv(op) => op,
             Op::Loss(op) => op,
             Op::Adam(op) => op,
+            Op::LossScale(op) => op,
             Op::Perturb(op) => op,
             Op::Schedule(op) => op,
             Op::CompactImages(op) => op,
@@ -136,6 +139,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(conv::KERNELS);
     kernels.extend(loss::KERNELS);
     kernels.extend(adam::KERNELS);
+    kernels.extend(loss_scale::KERNELS);
     kernels.extend(perturb::KERNELS);
     kernels.extend(gather::KERNELS);
     kernels.extend(attack::KERNELS);
@@ -167,6 +171,8 @@ pub fn all_shader_files() -> Vec<(&'static str, &'static str)> {
         ("conv_backward_weight.wgsl", shaders::CONV_BACKWARD_WEIGHT),
         ("loss.wgsl", shaders::LOSS),
         ("adam.wgsl", shaders::ADAM),
+        ("lib/loss_scale.wgsl", shaders::LOSS_SEED_SCALE),
+        ("loss_scale.wgsl", shaders::LOSS_SCALE),
         ("lib/rng.wgsl", shaders::RNG),
         ("lib/colour.wgsl", shaders::COLOUR),
         ("lib/perturb.wgsl", shaders::PERTURB),
@@ -219,6 +225,8 @@ pub mod shaders {
     pub const CONV_BACKWARD_WEIGHT: &str = include_str!("../../shaders/conv_backward_weight.wgsl");
     pub const LOSS: &str = include_str!("../../shaders/loss.wgsl");
     pub const ADAM: &str = include_str!("../../shaders/adam.wgsl");
+    pub const LOSS_SEED_SCALE: &str = include_str!("../../shaders/lib/loss_scale.wgsl");
+    pub const LOSS_SCALE: &str = include_str!("../../shaders/loss_scale.wgsl");
     pub const RNG: &str = include_str!("../../shaders/lib/rng.wgsl");
     pub const COLOUR: &str = include_str!("../../shaders/lib/colour.wgsl");
     pub const PERTURB: &str = include_str!("../../shaders/lib/perturb.wgsl");

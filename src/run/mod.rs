@@ -20,6 +20,8 @@ pub const CONFIG: &str = "config.json";
 pub const LOG: &str = "log.csv";
 pub const MODEL: &str = "model.safetensors";
 pub const CHECKPOINT: &str = "checkpoint.safetensors";
+/// The checkpoint metadata key of the loss scale's state (`--precision f16`).
+const LOSS_SCALE_KEY: &str = "loss_scale";
 /// Held by the one process that writes the run; holds its pid.
 pub const LOCK: &str = "lock";
 /// Files a finished or interrupted run leaves (a folder holding any of them holds a run).
@@ -165,9 +167,14 @@ impl RunDir {
         nn::load_safetensors_subset(&self.file(MODEL), params)
     }
 
-    /// Save the session's parameters and Adam moments with the loop's `state` as metadata.
-    pub fn save_checkpoint(&self, session: &Session, state: HashMap<String, String>) -> Result<()> {
+    /// Save the session's parameters and Adam moments with the loop's `state` as metadata
+    /// (and the loss scale's state, under half precision, so that a resumed run scales alike).
+    pub fn save_checkpoint(&self, session: &Session, mut state: HashMap<String, String>) -> Result<()> {
         let b = session.built.buffers;
+        if let Some(scale) = b.loss_scale {
+            let words = session.backend.read_u32(scale)?;
+            state.insert(LOSS_SCALE_KEY.into(), words.iter().map(u32::to_string).collect::<Vec<_>>().join(","));
+        }
         let tensors = [
             ("parameters", session.backend.read_f32(b.params)?),
             ("adam.m", session.backend.read_f32(b.m)?),
@@ -191,7 +198,18 @@ impl RunDir {
             }
             session.backend.write_f32(buf, 0, values)?;
         }
-        meta.ok_or_else(|| bad("no loop state".into()))
+        let meta = meta.ok_or_else(|| bad("no loop state".into()))?;
+        if let (Some(scale), Some(words)) = (b.loss_scale, meta.get(LOSS_SCALE_KEY)) {
+            let words: Vec<u32> = words
+                .split(',')
+                .map(|w| w.parse().map_err(|_| bad(format!("{LOSS_SCALE_KEY} {words:?} is not 4 integers"))))
+                .collect::<Result<_>>()?;
+            if words.len() != crate::ops::loss_scale::State::WORDS {
+                return Err(bad(format!("{LOSS_SCALE_KEY} holds {} words, not 4", words.len())));
+            }
+            session.backend.write_u32(scale, 0, &words)?;
+        }
+        Ok(meta)
     }
 }
 

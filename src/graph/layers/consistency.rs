@@ -41,6 +41,7 @@ impl Layer for ViewLoss {
             views: self.views,
             weight: 1.0,
             grad,
+            grad_scale: cx.grad_scale(),
         };
         vec![match self.combine {
             Combine::Consistency { lambda } => ConsistencyOp { on, lambda, values, accumulate_value }.op(),

@@ -28,6 +28,7 @@ impl Layer for Loss {
                 n: cx.input_len(0),
                 weight: self.weight,
                 grad,
+                grad_scale: cx.grad_scale(),
                 value,
                 accumulate_value,
                 per_sample,
