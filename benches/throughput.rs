@@ -17,13 +17,18 @@ fn main() -> autojoin::Result<()> {
     }
     let batch = std::env::var("AUTOJOIN_BENCH_BATCH").ok().and_then(|b| b.parse().ok()).unwrap_or(32);
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
-    let figures = bench::steps(&gpu, autojoin::nn::Model::Pilotnet, &[Objective::Regression, joint], batch, 3)?;
-    for (name, f) in ["standard step", "autojoin step"].iter().zip(figures) {
+    let precisions = bench::precisions(&gpu);
+    let cases: Vec<_> = precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
+    let figures = bench::steps(&gpu, autojoin::nn::Model::Pilotnet, &cases, batch, 3)?;
+    for ((objective, precision), f) in cases.iter().zip(figures) {
+        let name = if *objective == Objective::Regression { "standard step" } else { "autojoin step" };
         println!(
-            "{name:<14} batch {batch}: {:.1} ms, {:.1} img/s, {:.2} GFLOP/s",
+            "{name:<14} {} batch {batch}: {:.1} ms, {:.1} img/s, {:.2} GFLOP/s, {:.0} MiB",
+            precision.name(),
             f.seconds * 1e3,
             f.img_per_s,
-            f.gflops
+            f.gflops,
+            f.memory_bytes as f64 / (1u64 << 20) as f64
         );
     }
     Ok(())
