@@ -640,8 +640,11 @@ impl autojoin::train::Progress for Bar {
             bar.finish_and_clear();
         }
         let parts: Vec<String> = l.train.iter().map(|(name, v)| format!("{name} {v:.4}")).collect();
+        let scale = l.loss_scale.map_or(String::new(), |(scale, skipped)| {
+            format!(", loss scale {scale} ({skipped} step{} skipped)", if skipped == 1 { "" } else { "s" })
+        });
         eprintln!(
-            "epoch {:>3}: train {:.4} ({}), validation {:.4}{}, c {:.1}, {:.1} s, {:.*} img/s",
+            "epoch {:>3}: train {:.4} ({}), validation {:.4}{}, c {:.1}, {:.1} s, {:.*} img/s{scale}",
             l.epoch,
             l.train_total,
             parts.join(", "),

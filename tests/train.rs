@@ -81,6 +81,35 @@ fn resuming_continues_exactly() {
     resumes_exactly("autojoin", |out, epochs| tiny(method("autojoin"), epochs, out), &[]);
 }
 
+/// At `--precision f16`, with the loss scale's state (steps since its last change) carried in the
+/// checkpoint: the straight run's and the resumed run's states are the same.
+#[test]
+fn half_precision_resumes_exactly_with_its_loss_scale() {
+    let config = |out: &Path, epochs| TrainConfig {
+        precision: autojoin::graph::Precision::F16,
+        ..tiny(method("autojoin"), epochs, out)
+    };
+    let scale_of = |d: &Path| {
+        let bytes = std::fs::read(d.join("checkpoint.safetensors")).unwrap();
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        meta.metadata()
+            .as_ref()
+            .and_then(|m| m.get("loss_scale").cloned())
+            .expect("the checkpoint holds the loss scale")
+    };
+    let (a, b) = (run_dir("f16-scale-straight"), run_dir("f16-scale-resumed"));
+    train::train(&config(&a, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    train::train(&config(&b, 1), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    let after_one = scale_of(&b);
+    train::train(&config(&b, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
+    assert_ne!(after_one, scale_of(&b), "the state moves on with every step");
+    assert_eq!(scale_of(&a), scale_of(&b), "the resumed run continues the straight run's loss scale");
+    for d in [a, b] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+    resumes_exactly("autojoin-f16", config, &[]);
+}
+
 /// AdvBN within phase 2 (its step program compiled afresh, Adam's moments from the checkpoint).
 #[test]
 fn advbn_resumes_exactly() {

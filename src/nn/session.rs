@@ -76,6 +76,14 @@ impl Session {
         ops
     }
 
+    /// The dynamic loss scale's state, where gradients are halves (waits for queued work).
+    pub fn loss_scale(&self) -> Result<Option<crate::ops::loss_scale::State>> {
+        match self.built.buffers.loss_scale {
+            None => Ok(None),
+            Some(id) => Ok(Some(crate::ops::loss_scale::State::from_words(&self.backend.read_u32(id)?))),
+        }
+    }
+
     /// The Adam update of every parameter from its gradient; with half-precision gradients,
     /// inside the loss scale's overflow check and update.
     pub fn update_ops(&self) -> Vec<Op> {

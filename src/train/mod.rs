@@ -412,6 +412,9 @@ pub struct EpochLog {
     pub seconds: f64,
     pub images_per_second: f64,
     pub new_best: bool,
+    /// Under `--precision f16`: the loss scale at the epoch's end and the steps skipped so far
+    /// because their gradients overflowed.
+    pub loss_scale: Option<(f32, u32)>,
 }
 
 impl EpochLog {
@@ -700,6 +703,7 @@ fn run_training(
             seconds,
             images_per_second: (steps * b) as f64 / seconds,
             new_best,
+            loss_scale: session.loss_scale()?.map(|s| (s.scale, s.skipped)),
         };
         if state.log.is_empty() {
             state.log = log.header();
