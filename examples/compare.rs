@@ -23,6 +23,7 @@ fn main() -> autojoin::Result<()> {
             limit: Some(64),
             preset: None,
             loss: None,
+            precision: Default::default(),
             out: std::env::temp_dir().join("autojoin-compare-example"),
         },
     };

@@ -25,6 +25,7 @@ fn shared(epochs: usize, out: &Path) -> Shared {
         limit: Some(16),
         preset: None,
         loss: None,
+        precision: Default::default(),
         out: out.to_path_buf(),
     }
 }

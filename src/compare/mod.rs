@@ -63,6 +63,9 @@ pub struct Shared {
     /// from Shen et al.'s code base, L1 otherwise).
     #[arg(long, value_enum)]
     pub loss: Option<train::RegressionLoss>,
+    /// How every run stores activations (see `train --precision`).
+    #[arg(long, value_enum, default_value = "f32")]
+    pub precision: crate::graph::Precision,
     /// Where each run (`DIR/<name>/`) and the comparison files go.
     #[arg(long, default_value = "runs/compare")]
     pub out: PathBuf,
@@ -175,6 +178,7 @@ impl Shared {
             seed: self.seed.unwrap_or(d.seed),
             model: self.model,
             loss: self.loss,
+            precision: self.precision,
             ..d
         }
     }
