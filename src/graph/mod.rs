@@ -80,6 +80,17 @@ pub enum Precision {
 }
 
 impl Precision {
+    /// Refuse a precision `backend` cannot store.
+    pub fn check(self, backend: &Backend) -> Result<()> {
+        if self == Precision::F16 && !backend.has_f16() {
+            return Err(crate::Error::invalid(format!(
+                "--precision f16 needs half-precision storage in shaders (SHADER_F16), which {} lacks; use --precision f32",
+                backend.name()
+            )));
+        }
+        Ok(())
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Precision::F32 => "f32",
@@ -329,12 +340,7 @@ impl Graph {
         if self.fuse_epilogues {
             self.fuse_activations();
         }
-        if self.precision == Precision::F16 && !backend.has_f16() {
-            return Err(crate::Error::invalid(format!(
-                "--precision f16 needs half-precision storage in shaders (SHADER_F16), which {} lacks; use --precision f32",
-                backend.name()
-            )));
-        }
+        self.precision.check(backend)?;
         if let Some(limit) = backend.max_binding_bytes() {
             self.check_fits(limit)?;
         }

@@ -562,6 +562,7 @@ pub fn train(
         )));
     }
     let backend = device.open()?;
+    config.precision.check(&backend)?;
 
     let created = !run.path.exists();
     run.create()?;
