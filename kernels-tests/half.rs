@@ -266,3 +266,16 @@ fn half_precision_training_backs_off_an_overflowing_scale() {
     }
     assert_eq!(histories[0][..4], histories[1][..4], "the CPU reference skips the steps the GPU does");
 }
+
+/// Dropping a backend forgets its buffers of halves, so that their memory goes with them.
+#[test]
+fn a_dropped_backend_forgets_its_halves() {
+    let device = gpu();
+    let mut backend = Backend::gpu(device.clone()).unwrap();
+    let id = backend.alloc(7, DType::F16, "halves").unwrap();
+    let Backend::Gpu(memory) = &backend else { unreachable!("a GPU backend") };
+    let handle = memory.buffer(id).clone();
+    assert!(device.holds_halves(&handle));
+    drop(backend);
+    assert!(!device.holds_halves(&handle), "the dropped backend's halves are still held");
+}

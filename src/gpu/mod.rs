@@ -305,6 +305,15 @@ impl Gpu {
         self.halves.lock().unwrap().contains(buffer)
     }
 
+    /// Forget buffers of halves their owner is dropping (the set's handles would otherwise
+    /// keep their memory).
+    pub fn forget_halves<'a>(&self, buffers: impl Iterator<Item = &'a wgpu::Buffer>) {
+        let mut halves = self.halves.lock().unwrap();
+        for b in buffers {
+            halves.remove(b);
+        }
+    }
+
     /// A uniform buffer holding one parameter struct.
     pub fn uniform<T: bytemuck::Pod>(&self, params: &T, label: &str) -> wgpu::Buffer {
         self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {

@@ -394,6 +394,13 @@ impl GpuMemory {
     }
 }
 
+impl Drop for GpuMemory {
+    fn drop(&mut self) {
+        let halves = self.bufs.iter().filter(|(_, dtype, _)| *dtype == DType::F16).map(|(b, _, _)| b);
+        self.gpu.forget_halves(halves);
+    }
+}
+
 /// A zero-filled GPU buffer of `len` elements of `dtype`.
 fn alloc_gpu(gpu: &Gpu, len: usize, dtype: DType, label: &str) -> Result<wgpu::Buffer> {
     match dtype {
