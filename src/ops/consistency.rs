@@ -7,7 +7,7 @@ use super::loss::LossKind;
 use super::reduce::SumAxis;
 use super::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use crate::error::{Error, Result};
-use crate::gpu::{Access, Dispatch, Kernel};
+use crate::gpu::{Dispatch, Kernel};
 
 /// Views per image the kernel takes at most.
 pub const MAX_VIEWS: usize = 4;
@@ -16,14 +16,7 @@ pub static TERMS: Kernel = Kernel {
     name: "consistency",
     sources: &[shaders::LOSS_SEED_SCALE, shaders::CONSISTENCY],
     entry: "consistency_terms",
-    bindings: &[
-        Access::Uniform(size_of::<Params>() as u64),
-        Access::Read,
-        Access::Read,
-        Access::ReadWrite,
-        Access::ReadWrite,
-        Access::Read,
-    ],
+    bindings: &super::loss::seeding_bindings(size_of::<Params>() as u64),
 };
 pub static WORST_TERMS: Kernel = Kernel { entry: "worst_view_terms", ..TERMS };
 pub static KERNELS: [&Kernel; 2] = [&TERMS, &WORST_TERMS];

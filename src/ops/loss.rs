@@ -7,14 +7,14 @@ use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS_SEED_SCALE, shaders::LOSS];
-const BINDINGS: &[Access] = &[
-    Access::Uniform(size_of::<Params>() as u64),
-    Access::Read,
-    Access::Read,
-    Access::ReadWrite,
-    Access::ReadWrite,
-    Access::Read,
-];
+const BINDINGS: &[Access] = &seeding_bindings(size_of::<Params>() as u64);
+
+/// The bindings of a kernel that computes a loss's terms and seeds its gradient: parameters of
+/// `params` bytes, predictions, targets, the gradient, the terms, the loss-scale state (binding
+/// 5, as `shaders/lib/loss_scale.wgsl` declares it).
+pub(super) const fn seeding_bindings(params: u64) -> [Access; 6] {
+    [Access::Uniform(params), Access::Read, Access::Read, Access::ReadWrite, Access::ReadWrite, Access::Read]
+}
 
 pub static MSE_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "mse_terms", bindings: BINDINGS };
 pub static L1_TERMS: Kernel = Kernel { name: "loss", sources: SOURCES, entry: "l1_terms", bindings: BINDINGS };
