@@ -406,7 +406,11 @@ impl Graph {
     /// exceeds `limit` bytes per binding: the error names the tensor (the node writing it), its
     /// size, the limit, and the largest batch that fits.
     fn check_fits(&self, limit: u64) -> Result<()> {
-        let per_sample = |t: &TensorInfo| 4 * t.shape.iter().product::<usize>() as u64;
+        let dtypes = self.storage_dtypes();
+        let per_sample = |t: &TensorInfo| {
+            let bytes = if dtypes[t.storage] == DType::F16 { 2 } else { 4 };
+            bytes * t.shape.iter().product::<usize>() as u64
+        };
         let Some((largest, node)) = self
             .tensors
             .iter()
@@ -811,6 +815,11 @@ mod tests {
         assert!(err.contains("wide") && err.contains("[1000]") && err.contains("batch 30"), "{err}");
         assert!(err.contains("largest batch that fits is 25"), "{err}");
         assert!(g.check_fits(120_000).is_ok());
+        // Halves take half the bytes, so twice the batch fits.
+        let g = g.with_precision(Precision::F16);
+        assert!(g.check_fits(60_000).is_ok());
+        let err = g.check_fits(50_000).unwrap_err().to_string();
+        assert!(err.contains("largest batch that fits is 25"), "{err}");
     }
 
     /// A layer that keeps an extra buffer: ReLU that saves its output for the backward pass.
