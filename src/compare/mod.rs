@@ -351,6 +351,10 @@ fn run_rows(
     let request = shared.request()?;
     request.attacks.validate()?;
     crate::fsutil::check_writable_folder(&shared.out)?;
+    if shared.precision == crate::graph::Precision::F16 {
+        // Refused here rather than at the first run's start, before any folder exists.
+        shared.precision.check(&device.open()?)?;
+    }
     std::fs::create_dir_all(&shared.out).map_err(|e| Error::io(&shared.out, e))?;
     let n = rows_to_do.len();
     let mut rows = Vec::with_capacity(n);
