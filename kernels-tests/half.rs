@@ -226,6 +226,61 @@ fn a_scaled_adam_step_is_the_unscaled_one_and_an_overflowed_one_is_skipped() {
     }
 }
 
+/// A skipped step does not count, as with PyTorch's GradScaler (which then does not call the
+/// optimizer): g1, an overflowed step, g2 at host steps 1, 2, 3 leave the parameters where g1, g2
+/// at steps 1, 2 do. Counting the skip would use step 3's bias corrections for g2 (bc1 0.271 for
+/// 0.19, bc2 0.003 for 0.002), moving these parameters up to 4e-4 away; the bias corrections
+/// computed back in f32 cost about 1e-4 of a step (lr 1e-2) at worst.
+#[test]
+fn a_skipped_step_does_not_count_for_the_bias_corrections() {
+    use autojoin::ops::adam::{Adam, AdamConfig};
+    use autojoin::ops::loss_scale::{LossScale, State};
+    let (g1, g2) = ([0.5f32, -2.0, 1e-3, 0.0, 7.0], [-0.25f32, 3.0, 1e-3, 1.0, 6.0]);
+    let overflowed = [1.0, f32::INFINITY, 1.0, 1.0, 1.0];
+    let config = AdamConfig { lr: 1e-2, ..AdamConfig::default() };
+    for mut b in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+        let name = b.name();
+        let mut run = |steps: &[[f32; 5]]| {
+            let n = 5;
+            let alloc = |b: &mut Backend, len, dtype, what| b.alloc(len, dtype, what).unwrap();
+            let [params, grads, m, v] = ["params", "grads", "m", "v"].map(|w| alloc(&mut b, n, DType::F32, w));
+            let scalars = alloc(&mut b, 3, DType::F32, "scalars");
+            let state = alloc(&mut b, State::WORDS, DType::U32, "loss scale");
+            b.write_f32(params, 0, &[1.0, -1.0, 0.5, 2.0, 0.0]).unwrap();
+            b.write_u32(state, 0, &State::initial().words()).unwrap();
+            let view = View::whole;
+            let step = [
+                LossScale::FindOverflow { grads: view(grads), n, state: view(state) }.op(),
+                Adam {
+                    config,
+                    params: view(params),
+                    grads: view(grads),
+                    m: view(m),
+                    v: view(v),
+                    n,
+                    scalars: view(scalars),
+                    loss_scale: Some(view(state)),
+                }
+                .op(),
+                LossScale::Update { state: view(state), interval: 2000 }.op(),
+            ];
+            for (t, g) in steps.iter().enumerate() {
+                let scale = State::from_words(&b.read_u32(state).unwrap()).scale;
+                b.write_f32(grads, 0, &g.map(|x| x * scale)).unwrap();
+                b.write_f32(scalars, 0, &config.step_scalars(t as u64 + 1)).unwrap();
+                b.execute(&step).unwrap();
+            }
+            (b.read_f32(params).unwrap(), State::from_words(&b.read_u32(state).unwrap()).skipped)
+        };
+        let (with_skip, skipped) = run(&[g1, overflowed, g2]);
+        let (without, _) = run(&[g1, g2]);
+        assert_eq!(skipped, 1, "{name}: the middle step overflowed");
+        for (i, (a, b)) in with_skip.iter().zip(&without).enumerate() {
+            assert!((a - b).abs() <= 1e-6, "{name}: parameter {i}: {a} after a skip, {b} without it");
+        }
+    }
+}
+
 /// A half-precision session whose loss scale starts at 2^24: the steering gradient (10/8 per
 /// image, times 2^24) overflows the head's half gradients, so the first steps are skipped
 /// (parameters unchanged) and the scale halves each time until a step goes through; the CPU

@@ -21,10 +21,17 @@ struct Params {
 @group(0) @binding(4) var<storage, read_write> m: array<f32>;
 @group(0) @binding(5) var<storage, read_write> v: array<f32>;
 // The dynamic loss scale's state (ops/loss_scale.rs) where LOSS_SCALED: the gradients are the
-// scaled loss's, so divided by the scale; a step whose gradients overflowed is skipped.
+// scaled loss's, so divided by the scale; a step whose gradients overflowed is skipped, and, as
+// with PyTorch's GradScaler (which does not call the optimizer then), does not count: the host's
+// bias corrections are for its step t, so after s skips they are moved back to step t - s.
 @group(0) @binding(6) var<storage, read> scale_state: array<u32>;
 
 override WG: u32 = 256u;
+
+// 1 - beta^(t - s) from bc = 1 - beta^t (f32: about 1e-4 relative for beta 0.999 at small t).
+fn earlier_bias_correction(bc: f32, beta: f32, s: u32) -> f32 {
+    return 1.0 - (1.0 - bc) * pow(beta, -f32(s));
+}
 override LOSS_SCALED: bool = false;
 
 @compute @workgroup_size(WG)
@@ -33,12 +40,17 @@ fn adam(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec
     let i = linear_workgroup(wid, nwg) * WG + lid.x;
     if i >= p.n { return; }
     let lr = scalars[p.scalars_off];
-    let bc1 = scalars[p.scalars_off + 1u];
-    let bc2 = scalars[p.scalars_off + 2u];
+    var bc1 = scalars[p.scalars_off + 1u];
+    var bc2 = scalars[p.scalars_off + 2u];
     var g = grad[p.grad_off + i];
     if LOSS_SCALED {
         if scale_state[2] != 0u { return; }
         g /= bitcast<f32>(scale_state[0]);
+        let skipped = scale_state[3];
+        if skipped != 0u {
+            bc1 = earlier_bias_correction(bc1, p.beta1, skipped);
+            bc2 = earlier_bias_correction(bc2, p.beta2, skipped);
+        }
     }
     let j = p.moment_off + i;
     let mi = p.beta1 * m[j] + (1.0 - p.beta1) * g;

@@ -55,7 +55,8 @@ pub struct Adam {
     /// Three floats written by the host each step: see [`AdamConfig::step_scalars`].
     pub scalars: View,
     /// The loss-scale state where the gradients are a scaled loss's: they are divided by the
-    /// scale, and a step whose gradients overflowed leaves everything as it was.
+    /// scale, and a step whose gradients overflowed leaves everything as it was and does not
+    /// count for the bias corrections of later steps.
     pub loss_scale: Option<View>,
 }
 
@@ -78,6 +79,12 @@ struct Params {
     eps: f32,
 }
 
+/// `1 - beta^(t - skipped)` from `bc = 1 - beta^t`: skipped steps do not count (as in
+/// `adam.wgsl`, in f32).
+fn earlier_bias_correction(bc: f32, beta: f32, skipped: u32) -> f32 {
+    1.0 - (1.0 - bc) * beta.powf(-(skipped as f32))
+}
+
 impl OpImpl for Adam {
     fn extents(&self) -> Vec<(View, usize)> {
         let mut e =
@@ -89,11 +96,16 @@ impl OpImpl for Adam {
     fn run_cpu(&self, mem: &CpuMemory) {
         let c = self.config;
         let s = mem.f32(self.scalars.buf)[self.scalars.offset..][..3].to_vec();
-        let (lr, bc1, bc2) = (s[0], s[1], s[2]);
-        if let Some(state) = self.loss_scale
-            && super::loss_scale::State::from_words(&mem.u32(state.buf)[state.offset..]).overflowed
-        {
-            return;
+        let (lr, mut bc1, mut bc2) = (s[0], s[1], s[2]);
+        if let Some(state) = self.loss_scale {
+            let state = super::loss_scale::State::from_words(&mem.u32(state.buf)[state.offset..]);
+            if state.overflowed {
+                return;
+            }
+            if state.skipped != 0 {
+                bc1 = earlier_bias_correction(bc1, c.beta1, state.skipped);
+                bc2 = earlier_bias_correction(bc2, c.beta2, state.skipped);
+            }
         }
         let scale = super::loss_scale::seed_factor(mem, self.loss_scale);
         let grads: Vec<f32> =
