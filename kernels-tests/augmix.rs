@@ -52,8 +52,9 @@ fn chain_draws_match_the_cpu_and_have_depths_one_to_three() {
     let mut depths = [0usize; AUGMIX_DEPTH + 1];
     let mut distinct = std::collections::HashSet::new();
     for chain in 0..AUGMIX_IMAGES * AUGMIX_WIDTH {
+        let steps = &drawn[chain * AUGMIX_DEPTH..][..AUGMIX_DEPTH];
         for i in 0..batch {
-            let ops: Vec<Spec> = (0..AUGMIX_DEPTH).map(|t| drawn[chain * AUGMIX_DEPTH + t][i]).collect();
+            let ops: Vec<Spec> = steps.iter().map(|step| step[i]).collect();
             let depth = ops.iter().take_while(|s| **s != Spec::IDENTITY).count();
             assert!(depth >= 1, "chain {chain} of image {i} starts with the identity");
             assert!(ops[depth..].iter().all(|s| *s == Spec::IDENTITY), "chain {chain} of image {i}: {ops:?}");

@@ -20,8 +20,8 @@ fn a_view_past_its_buffer_is_refused_on_both_backends() {
 #[test]
 fn a_buffer_over_the_binding_limit_is_an_error() {
     let gpu = gpu();
-    let too_big = gpu.limits().max_storage_buffer_binding_size as u64 + 4;
-    let err = gpu.storage(too_big, "huge").err().expect("must fail");
+    let too_big = gpu.limits().max_storage_buffer_binding_size + 4;
+    let err = gpu.storage(too_big, "huge").expect_err("must fail");
     assert!(err.to_string().contains("huge"), "{err}");
 }
 

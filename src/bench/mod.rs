@@ -216,10 +216,10 @@ fn time_case(backend: &mut Backend, case: &Case, reps: usize) -> Result<f64> {
 pub fn kernels(gpu: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFigure>> {
     let mut cpu = Backend::cpu();
     let mut gpu = gpu;
-    if let Some(b) = &gpu {
-        if !b.is_gpu() {
-            return Err(Error::invalid("bench kernels needs a GPU backend for the GPU column"));
-        }
+    if let Some(b) = &gpu
+        && !b.is_gpu()
+    {
+        return Err(Error::invalid("bench kernels needs a GPU backend for the GPU column"));
     }
     let mut figures = Vec::new();
     for case in cases() {

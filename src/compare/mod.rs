@@ -161,7 +161,7 @@ impl Progress for train::Quiet {}
 
 /// What a method's folder needs before its evaluation.
 enum Plan {
-    Train(TrainConfig, Start),
+    Train(Box<TrainConfig>, Start),
     Finished,
 }
 
@@ -218,7 +218,7 @@ fn plan(config: &TrainConfig) -> Result<Plan> {
     if !run.file(run::CHECKPOINT).exists() {
         // No epoch finished there: nothing to keep.
         let start = if run.holds_run() { Start::Replace } else { Start::New };
-        return Ok(Plan::Train(config.clone(), start));
+        return Ok(Plan::Train(Box::new(config.clone()), start));
     }
     let saved: TrainConfig = run.read_config()?;
     let (want, have) = (serde_json::to_value(config), serde_json::to_value(&saved));
@@ -240,7 +240,7 @@ fn plan(config: &TrainConfig) -> Result<Plan> {
     if logged_epochs(&run) >= config.total_epochs() && run.file(run::MODEL).exists() {
         return Ok(Plan::Finished);
     }
-    Ok(Plan::Train(saved.with_settings_of(config, &train::RESUMABLE_SETTINGS)?, Start::Resume))
+    Ok(Plan::Train(Box::new(saved.with_settings_of(config, &train::RESUMABLE_SETTINGS)?), Start::Resume))
 }
 
 /// The median of the run's epoch seconds and images/s (epoch 0 left out when there are more).

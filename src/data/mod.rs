@@ -304,7 +304,7 @@ impl Splits {
         use rand::seq::SliceRandom;
         let n = units.len();
         let mut order: Vec<usize> = (0..n).collect();
-        order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5171_75));
+        order.shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x0051_7175));
         let test_len = (n / 5).max((n > 2) as usize);
         let rest = n - test_len;
         let validation_len = (rest / 10).max((rest > 2) as usize);

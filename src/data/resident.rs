@@ -20,9 +20,7 @@ impl Resident {
     pub fn upload(backend: &mut Backend, data: &Dataset, max_chunk_bytes: Option<u64>) -> Result<Resident> {
         let words = image_words(HEIGHT, WIDTH);
         let limit = max_chunk_bytes.unwrap_or(match backend {
-            Backend::Gpu(m) => {
-                (m.gpu.limits().max_storage_buffer_binding_size as u64).min(m.gpu.limits().max_buffer_size)
-            }
+            Backend::Gpu(m) => m.gpu.limits().max_storage_buffer_binding_size.min(m.gpu.limits().max_buffer_size),
             Backend::Cpu(_) => u64::MAX,
         });
         let per_chunk = (limit / (words as u64 * 4)).min(data.len() as u64) as usize;

@@ -259,7 +259,7 @@ impl Gpu {
     }
 
     fn check_size(&self, bytes: u64, what: &str) -> Result<()> {
-        if bytes > self.limits.max_buffer_size || bytes > self.limits.max_storage_buffer_binding_size as u64 {
+        if bytes > self.limits.max_buffer_size || bytes > self.limits.max_storage_buffer_binding_size {
             return Err(Error::invalid(format!(
                 "{what} needs {bytes} bytes; {} allows at most {} per buffer and {} per binding",
                 self.summary.name, self.limits.max_buffer_size, self.limits.max_storage_buffer_binding_size
@@ -326,7 +326,7 @@ impl Gpu {
     /// Queue a host-to-device copy; it lands before the next submitted work runs.
     pub fn write<T: bytemuck::Pod>(&self, buffer: &wgpu::Buffer, offset_bytes: u64, data: &[T]) {
         let bytes: &[u8] = bytemuck::cast_slice(data);
-        if bytes.len() % 4 == 0 {
+        if bytes.len().is_multiple_of(4) {
             self.queue.write_buffer(buffer, offset_bytes, bytes);
         } else {
             let mut padded = bytes.to_vec();

@@ -492,7 +492,7 @@ impl Backend {
     pub fn max_binding_bytes(&self) -> Option<u64> {
         match self {
             Backend::Cpu(_) => None,
-            Backend::Gpu(m) => Some(m.gpu.limits().max_storage_buffer_binding_size as u64),
+            Backend::Gpu(m) => Some(m.gpu.limits().max_storage_buffer_binding_size),
         }
     }
 

@@ -190,10 +190,10 @@ impl Named {
         if let Some(op) = Perturbation::by_name(name) {
             return Ok(Named::Perturbation(op));
         }
-        if let Some(case) = name.strip_prefix("combined_").and_then(|n| n.parse::<usize>().ok()) {
-            if (1..=6).contains(&case) {
-                return Ok(Named::Combined(case));
-            }
+        if let Some(case) = name.strip_prefix("combined_").and_then(|n| n.parse::<usize>().ok())
+            && (1..=6).contains(&case)
+        {
+            return Ok(Named::Combined(case));
         }
         Err(Error::invalid(format!("unknown perturbation {name:?}; valid names: {}", all_names().join(", "))))
     }

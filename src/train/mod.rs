@@ -207,9 +207,11 @@ impl Default for TrainConfig {
     }
 }
 
+type ChangedFromDefault = fn(&TrainConfig) -> bool;
+
 /// Settings only some methods take, by flag, and whether a run changes it from its default; a
 /// recipe names the ones it takes in [`Recipe::settings`].
-const METHOD_SETTINGS: &[(&str, fn(&TrainConfig) -> bool)] = &[
+const METHOD_SETTINGS: &[(&str, ChangedFromDefault)] = &[
     ("--lambda3", |c| c.lambda3 != 0.0),
     ("--augmix-jsd", |c| !c.augmix_jsd),
     ("--rounds", |c| c.rounds != SHEN_ROUNDS),

@@ -215,9 +215,10 @@ pub fn motion_weights(radius: usize, sigma: f64) -> Vec<f32> {
 /// Everything a corruption at a severity needs for images of one size.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Params {
+    /// The quantisation tables (boxed: the other variants are a few words).
     Jpeg {
-        luma: [u32; 64],
-        chroma: [u32; 64],
+        luma: Box<[u32; 64]>,
+        chroma: Box<[u32; 64]>,
     },
     /// Small size, the small column/row of every output column/row, and the BOX taps per small
     /// column/row.
@@ -267,8 +268,8 @@ impl Params {
         let s = severity as usize - 1;
         Ok(match corruption {
             Corruption::Jpeg => Params::Jpeg {
-                luma: quant_table(&LUMA_BASE, JPEG_QUALITY[s]),
-                chroma: quant_table(&CHROMA_BASE, JPEG_QUALITY[s]),
+                luma: Box::new(quant_table(&LUMA_BASE, JPEG_QUALITY[s])),
+                chroma: Box::new(quant_table(&CHROMA_BASE, JPEG_QUALITY[s])),
             },
             Corruption::Pixelate => {
                 let small = |n: usize| ((n as f64 * PIXELATE[s]) as usize).max(1);
