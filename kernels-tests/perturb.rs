@@ -108,6 +108,66 @@ fn every_op_matches_the_cpu_within_one_grey_level() {
     }
 }
 
+/// Like ops share their scratch buffers (a program of AugMix's 19 perturbations held 38
+/// batch-sized temporaries before): two perturbations in one program allocate what one does
+/// (on a device of its own, so no other test's buffers are counted), and each still gives what
+/// the CPU reference gives, the second run right after the first over the same temporaries.
+#[test]
+fn perturbations_in_one_program_share_their_scratch() {
+    let s = seed(4100);
+    let n = 3;
+    let specs: Vec<Vec<Spec>> = (0..2)
+        .map(|k| (0..n).map(|i| Op::ALL[(5 * k + 4 * i) % Op::ALL.len()].spec(0.7).with_noise_key(i as u32)).collect())
+        .collect();
+    let images: Vec<Vec<Vec<u8>>> = (0..2).map(|k| random_images(s + k, n)).collect();
+    let values = n * HEIGHT * WIDTH * 3;
+    let device = std::sync::Arc::new(autojoin::gpu::Gpu::new().unwrap());
+    let mut results = Vec::new();
+    let mut scratch = Vec::new();
+    for ops in [1, 2] {
+        let mut b = Backend::gpu(device.clone()).unwrap();
+        let mut perturbs = Vec::new();
+        let mut outputs = Vec::new();
+        for k in 0..2 {
+            let src = b.alloc(n * image_words(HEIGHT, WIDTH), DType::U32, "source").unwrap();
+            let spec_buf = b.alloc(n * SPEC_WORDS, DType::U32, "specs").unwrap();
+            let bytes = b.alloc(values, DType::U32, "bytes").unwrap();
+            let refs: Vec<&[u8]> = images[k].iter().map(|v| v.as_slice()).collect();
+            b.write_u32(src, 0, &pack_images(&refs)).unwrap();
+            b.write_u32(spec_buf, 0, &Spec::words(&specs[k])).unwrap();
+            b.write_u32(bytes, 0, &vec![u32::MAX; values]).unwrap();
+            let op = Perturb {
+                batch: n,
+                height: HEIGHT,
+                width: WIDTH,
+                specs: View::whole(spec_buf),
+                source: View::whole(src),
+                unpacked_source: false,
+                only: None,
+                network: None,
+                bytes: Some(View::whole(bytes)),
+                clean: None,
+            };
+            perturbs.push(op.op());
+            outputs.push(bytes);
+        }
+        let before = device.storage_bytes();
+        let program = b.compile(&perturbs[..ops]).unwrap();
+        scratch.push(device.storage_bytes() - before);
+        b.run(&program).unwrap();
+        results.push(outputs[..ops].iter().map(|&o| b.read_u32(o).unwrap()).collect::<Vec<_>>());
+    }
+    assert!(scratch[0] >= 2 * values as u64 * 4, "a perturbation's two temporaries: {} bytes", scratch[0]);
+    assert_eq!(scratch[1], scratch[0], "the second perturbation allocates nothing of its own");
+    for k in 0..2 {
+        let (cpu, _, _) = run(&mut Backend::cpu(), &images[k], &specs[k]);
+        let gpu = &results[1][k];
+        let worst = cpu.iter().zip(gpu).map(|(&a, &b)| (a as i64 - b as i64).abs()).max().unwrap();
+        assert!(worst <= 1, "perturbation {k} of the program: {worst} grey levels off ({})", describe_seed(s));
+    }
+    assert_eq!(results[0][0], results[1][0], "the first perturbation alone and in the program");
+}
+
 #[test]
 fn the_schedule_kernel_matches_the_cpu_and_covers_every_op_per_block() {
     let batch = 128;

@@ -221,16 +221,9 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
                 let (data, _) = crate::data::load(&crate::data::Source::parse(&data_name)?, false)?;
                 let figures =
                     epochs(&data, &data_name, Model::Pilotnet, epoch_batch(size), DeviceChoice::Gpu, &methods)?;
-                let base = figures[0].1;
-                let mut json = serde_json::Map::new();
-                let mut lines = Vec::new();
-                for (m, s, ips, _) in &figures {
-                    json.insert(
-                        m.name().into(),
-                        serde_json::json!({"seconds": s, "img_per_s": ips, "over_standard": s / base}),
-                    );
-                    lines.push(format!("{:<9} epoch {s:.2} s, {ips:.0} img/s, {:.2}x Standard", m.name(), s / base));
-                }
+                let base = figures[0].seconds;
+                let json = figures.iter().map(|f| (f.method.name().into(), f.to_json(base))).collect();
+                let lines = figures.iter().map(|f| f.line(base)).collect();
                 Ok((serde_json::Value::Object(json), lines))
             }),
             "attack" => timed(name, format!("batch {size}"), &mut || {

@@ -278,7 +278,7 @@ pub struct StepFigure {
 impl StepFigure {
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::json!({ "img_per_s": self.img_per_s, "gflops": self.gflops, "ms": self.seconds * 1e3,
-            "gpu_memory_mib": self.memory_bytes as f64 / (1u64 << 20) as f64, "dispatches": self.dispatches })
+            "gpu_memory_mib": mib(self.memory_bytes), "dispatches": self.dispatches })
     }
 }
 
@@ -539,9 +539,43 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
     Ok(PerturbFigures { gpu_seconds, cpu_seconds, unseen_gpu_seconds, unseen_cpu_seconds })
 }
 
-/// Wall time (seconds, images/s) of one epoch of each of `methods` on `data` at `batch`,
-/// each a real training run into a temporary folder (validation and checkpointing included),
-/// and the adapter's name. Each run trains the few epochs its recipe's
+pub fn mib(bytes: u64) -> f64 {
+    bytes as f64 / (1u64 << 20) as f64
+}
+
+/// One method's timed epoch.
+#[derive(Clone, Debug)]
+pub struct EpochFigure {
+    pub method: crate::train::Method,
+    pub seconds: f64,
+    pub images_per_second: f64,
+    /// The run's GPU storage (see [`crate::train::TrainOutcome::gpu_storage_bytes`]).
+    pub gpu_mib: Option<f64>,
+    pub adapter: String,
+}
+
+impl EpochFigure {
+    pub fn to_json(&self, standard_seconds: f64) -> serde_json::Value {
+        serde_json::json!({"seconds": self.seconds, "img_per_s": self.images_per_second,
+            "over_standard": self.seconds / standard_seconds, "gpu_memory_mib": self.gpu_mib})
+    }
+
+    /// `name  epoch 9.3 s, 34.4 img/s, 1.00x Standard, 212 MiB`
+    pub fn line(&self, standard_seconds: f64) -> String {
+        let memory = self.gpu_mib.map_or(String::new(), |m| format!(", {m:.0} MiB"));
+        format!(
+            "{:<9} epoch {:.1} s, {:.1} img/s, {:.2}x Standard{memory}",
+            self.method.name(),
+            self.seconds,
+            self.images_per_second,
+            self.seconds / standard_seconds
+        )
+    }
+}
+
+/// Wall time (seconds, images/s) and GPU storage of one epoch of each of `methods` on `data` at
+/// `batch`, each a real training run into a temporary folder (validation and checkpointing
+/// included), and the adapter's name. Each run trains the few epochs its recipe's
 /// [`crate::train::Recipe::benchmark`] asks for and reports the one it names (not the first,
 /// which also pays for the driver compiling every pipeline on first use). A Shen et al. epoch
 /// is one pass over its 10x set (the clean frames and 9 copies); an AdvBN epoch one of phase 2.
@@ -552,7 +586,7 @@ pub fn epochs(
     batch: usize,
     device: crate::device::DeviceChoice,
     methods: &[crate::train::Method],
-) -> Result<Vec<(crate::train::Method, f64, f64, String)>> {
+) -> Result<Vec<EpochFigure>> {
     use crate::train::{self, Quiet, TrainConfig};
     let dir = std::env::temp_dir().join(format!("autojoin-bench-epoch-{}", std::process::id()));
     let mut figures = Vec::new();
@@ -568,7 +602,13 @@ pub fn epochs(
         let timed = method.recipe().benchmark(&mut config);
         let outcome = train::train(&config, Some(data.clone()), device, train::Start::Replace, &mut Quiet)?;
         let e = &outcome.epochs[timed];
-        figures.push((method, e.seconds, e.images_per_second, outcome.adapter));
+        figures.push(EpochFigure {
+            method,
+            seconds: e.seconds,
+            images_per_second: e.images_per_second,
+            gpu_mib: outcome.gpu_storage_bytes.map(mib),
+            adapter: outcome.adapter,
+        });
     }
     let _ = std::fs::remove_dir_all(&dir);
     Ok(figures)

@@ -262,18 +262,18 @@ pub fn epoch_report(
     methods.insert(0, standard);
     let (dataset, _) = crate::data::load(&crate::data::Source::parse(data)?, false)?;
     let figures = epochs(&dataset, data, model, batch, device, &methods)?;
-    let base = figures[0].1;
+    let base = figures[0].seconds;
     if json {
-        let mut j = serde_json::json!({ "adapter": figures[0].3, "data": data, "batch_size": batch });
-        for (m, s, ips, _) in &figures {
-            j[m.name()] = serde_json::json!({"seconds": s, "img_per_s": ips, "over_standard": s / base});
+        let mut j = serde_json::json!({ "adapter": figures[0].adapter, "data": data, "batch_size": batch });
+        for f in &figures {
+            j[f.method.name()] = f.to_json(base);
         }
         return pretty(&j);
     }
-    for (m, s, ips, _) in &figures {
-        put!(out, "{:<9} epoch {s:.1} s, {ips:.1} img/s, {:.2}x Standard", m.name(), s / base);
+    for f in &figures {
+        put!(out, "{}", f.line(base));
     }
-    put!(out, "on {}", figures[0].3);
+    put!(out, "on {} (MiB: the run's GPU storage, resident data included)", figures[0].adapter);
     Ok(out)
 }
 

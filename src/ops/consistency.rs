@@ -176,7 +176,7 @@ impl ViewPredictions {
             weight: self.weight,
             lambda,
         };
-        let terms = mem.gpu.storage((slots * self.samples) as u64 * 4, "view-loss terms")?;
+        let terms = mem.scratch((slots * self.samples) as u64 * 4, "view-loss terms")?;
         let uniform = mem.gpu.uniform(&params, kernel.entry);
         let (scale, overrides) = super::loss_scale::seed_binding(mem, self.grad_scale)?;
         let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms, scale];

@@ -473,7 +473,7 @@ impl ConvOp {
                     return Ok(vec![mem.gpu.dispatch(&BACKWARD_WEIGHT, &overrides(t, false), &buffers, groups)?]);
                 }
                 // Each split writes its own slice; a column sum over the slices finishes the job.
-                let partials = mem.gpu.storage((splits * g.weight_len() * 4) as u64, "conv weight partials")?;
+                let partials = mem.scratch((splits * g.weight_len() * 4) as u64, "conv weight partials")?;
                 let uniform = mem.gpu.uniform(&params, "conv_backward_weight");
                 let buffers = [&uniform, inputs[0], inputs[1], mem.dummy(), &partials, act_y];
                 let mut dispatches =

@@ -134,7 +134,7 @@ impl OpImpl for Corrupt {
         };
         let g = &mem.gpu;
         let uniform = g.uniform(&shape, "corrupt shape");
-        let scratch = g.storage((self.batch * scratch_words * 4) as u64, "corrupt scratch")?;
+        let scratch = mem.scratch((self.batch * scratch_words * 4) as u64, "corrupt scratch")?;
         let out = |v: Option<View>| v.map_or(mem.dummy(), |v| mem.buffer(v.buf));
         let buffers = [
             &uniform,

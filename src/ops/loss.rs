@@ -140,7 +140,7 @@ impl OpImpl for Loss {
             LossKind::Mse => &MSE_TERMS,
             LossKind::L1 => &L1_TERMS,
         };
-        let terms = mem.gpu.storage(self.n as u64 * 4, "loss terms")?;
+        let terms = mem.scratch(self.n as u64 * 4, "loss terms")?;
         let uniform = mem.gpu.uniform(&params, kernel.entry);
         let (scale, overrides) = super::loss_scale::seed_binding(mem, self.grad_scale)?;
         let buffers = [&uniform, mem.buffer(self.pred.buf), mem.buffer(self.target.buf), grad_buf, &terms, scale];

@@ -357,7 +357,11 @@ pub struct GpuMemory {
     bufs: Vec<(wgpu::Buffer, DType, usize)>,
     dummy: wgpu::Buffer,
     dummy_input: wgpu::Buffer,
+    scratch: ScratchPool,
 }
+
+/// Ops' scratch buffers by role and size (see [`GpuMemory::scratch`]).
+type ScratchPool = Arc<std::sync::Mutex<HashMap<(&'static str, u64), wgpu::Buffer>>>;
 
 impl GpuMemory {
     pub fn buffer(&self, id: BufId) -> &wgpu::Buffer {
@@ -370,6 +374,21 @@ impl GpuMemory {
     /// For an unused read-only binding.
     pub fn dummy_input(&self) -> &wgpu::Buffer {
         &self.dummy_input
+    }
+
+    /// A buffer of `bytes` for an op's intermediate results, shared with every other op of any
+    /// program on this memory that asks for the same `role` and size. That is safe because an
+    /// op's scratch holds nothing once its last dispatch has run, and dispatches run one after
+    /// another on one queue; without it a program of many like ops (AugMix: 19 perturbations,
+    /// two batch-sized temporaries each) held one set per op.
+    pub fn scratch(&self, bytes: u64, role: &'static str) -> Result<wgpu::Buffer> {
+        let mut pool = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(buffer) = pool.get(&(role, bytes)) {
+            return Ok(buffer.clone());
+        }
+        let buffer = self.gpu.storage(bytes, role)?;
+        pool.insert((role, bytes), buffer.clone());
+        Ok(buffer)
     }
 
     /// A memory whose buffers named in `extents` are fresh ones as large as those views reach
@@ -388,8 +407,13 @@ impl GpuMemory {
             bytes += buffer.size();
             bufs[id].0 = buffer;
         }
-        let copy =
-            GpuMemory { gpu: self.gpu.clone(), bufs, dummy: self.dummy.clone(), dummy_input: self.dummy_input.clone() };
+        let copy = GpuMemory {
+            gpu: self.gpu.clone(),
+            bufs,
+            dummy: self.dummy.clone(),
+            dummy_input: self.dummy_input.clone(),
+            scratch: self.scratch.clone(),
+        };
         Ok((copy, bytes))
     }
 }
@@ -438,7 +462,7 @@ impl Backend {
     pub fn gpu(gpu: Arc<Gpu>) -> Result<Backend> {
         let dummy = gpu.storage(4, "dummy")?;
         let dummy_input = gpu.storage(4, "dummy input")?;
-        Ok(Backend::Gpu(GpuMemory { gpu, bufs: Vec::new(), dummy, dummy_input }))
+        Ok(Backend::Gpu(GpuMemory { gpu, bufs: Vec::new(), dummy, dummy_input, scratch: ScratchPool::default() }))
     }
 
     pub fn name(&self) -> String {
@@ -450,6 +474,14 @@ impl Backend {
 
     pub fn is_gpu(&self) -> bool {
         matches!(self, Backend::Gpu(_))
+    }
+
+    /// Bytes of storage created on this backend's device so far (GPU only).
+    pub fn gpu_storage_bytes(&self) -> Option<u64> {
+        match self {
+            Backend::Cpu(_) => None,
+            Backend::Gpu(m) => Some(m.gpu.storage_bytes()),
+        }
     }
 
     /// A zero-filled buffer of `len` elements.

@@ -216,8 +216,8 @@ impl OpImpl for Perturb {
         }
         let uniform = mem.gpu.uniform(&shape, "perturb shape");
         let bytes = (self.values() * 4) as u64;
-        let shifted = mem.gpu.storage(bytes, "perturb shifted")?;
-        let horizontal = mem.gpu.storage(bytes, "perturb horizontal blur")?;
+        let shifted = mem.scratch(bytes, "perturb shifted")?;
+        let horizontal = mem.scratch(bytes, "perturb horizontal blur")?;
         let specs = mem.buffer(self.specs.buf);
         let out = |v: Option<View>| v.map_or(mem.dummy(), |v| mem.buffer(v.buf));
         let images = self.only.map_or(mem.dummy_input(), |l| mem.buffer(l.images.buf));

@@ -147,7 +147,7 @@ impl SumAxis {
             return Ok(vec![d]);
         }
         // Stage 1: `splits` partial sums per output; stage 2: sum the partials of each output.
-        let partials = mem.gpu.storage((self.mid * splits * 4) as u64, "sum_axis partials")?;
+        let partials = mem.scratch((self.mid * splits * 4) as u64, "sum_axis partials")?;
         let (final_scale, accumulate) = (params.scale, params.accumulate);
         params.scale = 1.0;
         params.accumulate = 0;

@@ -460,6 +460,9 @@ pub struct TrainOutcome {
     pub run_dir: PathBuf,
     pub epochs: Vec<EpochLog>,
     pub adapter: String,
+    /// GPU storage the run's device holds once its programs are compiled: the resident data,
+    /// the session, the step and validation programs' scratch (None on the CPU reference).
+    pub gpu_storage_bytes: Option<u64>,
 }
 
 /// Where training reports progress: a bar on a terminal, plain lines otherwise.
@@ -616,6 +619,7 @@ fn run_training(
     let input = InputStage::new(&mut session, &data, b)?;
     recipe.compile(config, &mut session, &input)?;
     recipe.compile_validation(&mut session, &input)?;
+    let gpu_storage_bytes = session.backend.gpu_storage_bytes();
 
     let mut state = LoopState {
         epochs_done: 0,
@@ -729,7 +733,7 @@ fn run_training(
         progress.epoch_end(&log);
         logs.push(log);
     }
-    Ok(TrainOutcome { run_dir: run.path.clone(), epochs: logs, adapter })
+    Ok(TrainOutcome { run_dir: run.path.clone(), epochs: logs, adapter, gpu_storage_bytes })
 }
 
 /// What a stopped run leaves, as it is on disk.
