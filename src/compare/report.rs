@@ -72,6 +72,37 @@ pub fn render_markdown(c: &Comparison) -> String {
             s += "\n";
         }
     }
+    s + &by_perturbation(c)
+}
+
+/// MA of each method per Single op and Unseen corruption (mean over the levels) and per
+/// Combined or attack case, the best of each row in bold: where the category means come from.
+fn by_perturbation(c: &Comparison) -> String {
+    let tables: Vec<Vec<(Suite, String, f64)>> = c.rows.iter().map(|r| r.report.by_perturbation()).collect();
+    let Some(first) = tables.first().filter(|t| !t.is_empty()) else {
+        return String::new();
+    };
+    let mut s = String::from(
+        "\n## By perturbation\n\nMA (%) per Single op and Unseen corruption (the mean over its five \
+         levels) and per Combined or attack case; the best of each row in bold.\n\n| suite | case |",
+    );
+    for r in &c.rows {
+        s += &format!(" {} |", r.name);
+    }
+    s += "\n|---|---|";
+    s += &"---|".repeat(c.rows.len());
+    s += "\n";
+    for (suite, name, _) in first {
+        let values: Vec<Option<f64>> =
+            tables.iter().map(|t| t.iter().find(|(s, n, _)| s == suite && n == name).map(|&(_, _, ma)| ma)).collect();
+        let best = values.iter().flatten().copied().fold(f64::NEG_INFINITY, f64::max);
+        s += &format!("| {} | {name} |", suite.name());
+        for v in values {
+            let text = optional(v, 1);
+            s += &if v == Some(best) { format!(" **{text}** |") } else { format!(" {text} |") };
+        }
+        s += "\n";
+    }
     s
 }
 
@@ -146,4 +177,57 @@ pub fn render_chart(c: &Comparison) -> Canvas {
         canvas.text(legend_x + 14, y + 2, &row.name, BLACK, 1);
     }
     canvas
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::compare::Row;
+    use crate::eval::{CaseResult, Report};
+
+    fn row(name: &str, cases: &[(Suite, &str, f64)]) -> Row {
+        let cases =
+            cases.iter().map(|&(suite, name, ma)| CaseResult { suite, name: name.into(), ma, mae: 1.0 }).collect();
+        let report = Report { run: name.into(), method: name.into(), frames: 16, cases, attacked_by: None };
+        Row { name: name.into(), report, epochs: 1, seconds_per_epoch: None, images_per_second: None }
+    }
+
+    /// Levels of a Single op average into one row; attack radii and Combined cases stay apart;
+    /// the best of each row is bold, worked by hand.
+    #[test]
+    fn the_per_perturbation_table_averages_levels_and_marks_the_best() {
+        let a = row(
+            "a",
+            &[
+                (Suite::Clean, "clean", 80.0),
+                (Suite::Single, "blur@1", 60.0),
+                (Suite::Single, "blur@2", 40.0),
+                (Suite::Combined, "combined_1", 30.0),
+                (Suite::Fgsm, "fgsm@0.01", 20.0),
+                (Suite::Fgsm, "fgsm@0.05", 10.0),
+            ],
+        );
+        let b = row(
+            "b",
+            &[
+                (Suite::Clean, "clean", 70.0),
+                (Suite::Single, "blur@1", 70.0),
+                (Suite::Single, "blur@2", 50.0),
+                (Suite::Combined, "combined_1", 25.0),
+                (Suite::Fgsm, "fgsm@0.01", 20.0),
+                (Suite::Fgsm, "fgsm@0.05", 15.0),
+            ],
+        );
+        let table = by_perturbation(&Comparison { rows: vec![a, b], suites: vec![Suite::Clean, Suite::Single] });
+        let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| suite")).collect();
+        assert_eq!(
+            rows,
+            [
+                "| single | blur | 50.0 | **60.0** |",
+                "| combined | combined_1 | **30.0** | 25.0 |",
+                "| fgsm | fgsm@0.01 | **20.0** | **20.0** |",
+                "| fgsm | fgsm@0.05 | 10.0 | **15.0** |",
+            ]
+        );
+    }
 }

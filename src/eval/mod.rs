@@ -168,6 +168,22 @@ impl Report {
         })
     }
 
+    /// MA per Single op and Unseen corruption (the mean over its levels) and per Combined or
+    /// attack case (each ε its own), in suite order: (suite, name, MA).
+    pub fn by_perturbation(&self) -> Vec<(Suite, String, f64)> {
+        let mut groups: Vec<(Suite, &str, Vec<f64>)> = Vec::new();
+        for c in self.cases.iter().filter(|c| c.suite != Suite::Clean) {
+            let levels = matches!(c.suite, Suite::Single | Suite::Unseen | Suite::Rain);
+            let name = if levels { c.name.split('@').next().unwrap_or(&c.name) } else { &c.name };
+            match groups.iter_mut().find(|(s, n, _)| *s == c.suite && *n == name) {
+                Some((_, _, v)) => v.push(c.ma),
+                None => groups.push((c.suite, name, vec![c.ma])),
+            }
+        }
+        groups.sort_by_key(|(s, _, _)| Suite::ALL.iter().position(|a| a == s));
+        groups.into_iter().map(|(s, n, v)| (s, n.to_string(), v.iter().sum::<f64>() / v.len() as f64)).collect()
+    }
+
     pub fn to_json(&self) -> serde_json::Value {
         let cats: serde_json::Map<String, serde_json::Value> = Suite::ALL
             .into_iter()

@@ -48,22 +48,7 @@ pub fn render_chart(r: &Report) -> Canvas {
         }
     }
     // Single ops and Unseen corruptions: one bar each, the mean over their five levels.
-    for suite in [Suite::Single, Suite::Unseen, Suite::Rain] {
-        let mut groups: Vec<(&str, Vec<f64>)> = Vec::new();
-        for c in r.cases.iter().filter(|c| c.suite == suite) {
-            let name = c.name.split('@').next().unwrap_or(&c.name);
-            match groups.iter_mut().find(|(n, _)| *n == name) {
-                Some((_, v)) => v.push(c.ma),
-                None => groups.push((name, vec![c.ma])),
-            }
-        }
-        for (name, v) in groups {
-            rows.push((name.to_string(), v.iter().sum::<f64>() / v.len() as f64, BAR));
-        }
-    }
-    for c in r.cases.iter().filter(|c| matches!(c.suite, Suite::Combined | Suite::Fgsm | Suite::Pgd)) {
-        rows.push((c.name.clone(), c.ma, BAR));
-    }
+    rows.extend(r.by_perturbation().into_iter().map(|(_, name, ma)| (name, ma, BAR)));
     let (label_w, bar_w, row_h, top) = (190, 400, 16, 36);
     let mut canvas = Canvas::new(label_w + bar_w + 70, top + rows.len() * row_h + 24, WHITE);
     canvas.text(8, 8, &format!("MA (%) of {} on {} test frames", r.method, r.frames), BLACK, 2);
