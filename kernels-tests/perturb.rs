@@ -1,7 +1,7 @@
 //! The perturbation engine: GPU against the CPU reference, pixel by pixel, and its properties.
 
 use autojoin::ops::perturb::{Perturb, ScheduleSpecs, image_words, pack_images};
-use autojoin::ops::{Backend, DType, View};
+use autojoin::ops::{Backend, BufId, DType, View};
 use autojoin::perturb::{Draw, Perturbation as Op, SCHEDULE_WORDS, SPEC_WORDS, Schedule, Spec, combined, reference};
 use rand::{Rng, SeedableRng};
 
@@ -20,23 +20,24 @@ fn random_images(seed: u64, n: usize) -> Vec<Vec<u8>> {
 /// Where the network input starts in its buffer (a block of a larger batch, as MaxUp's copies).
 const NETWORK_OFFSET: usize = 5;
 
-/// Run one mixed batch through `Perturb` on a backend; returns (8-bit result, network input,
-/// clean target). The network input's buffer before its view stays untouched.
-fn run(backend: &mut Backend, images: &[Vec<u8>], specs: &[Spec]) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
+/// A `Perturb` of `images` by `specs` on a backend, its 8-bit result poisoned (u32::MAX is no
+/// 8-bit value) in the returned buffer; the network input and clean target as given.
+fn batch_op(
+    backend: &mut Backend,
+    images: &[Vec<u8>],
+    specs: &[Spec],
+    network: Option<View>,
+    clean: Option<View>,
+) -> (Perturb, BufId) {
     let n = images.len();
     let values = n * HEIGHT * WIDTH * 3;
     let src = backend.alloc(n * image_words(HEIGHT, WIDTH), DType::U32, "source").unwrap();
     let spec_buf = backend.alloc(n * SPEC_WORDS, DType::U32, "specs").unwrap();
     let bytes = backend.alloc(values, DType::U32, "bytes").unwrap();
-    let network = backend.alloc(NETWORK_OFFSET + values, DType::F32, "network").unwrap();
-    let clean = backend.alloc(values, DType::F32, "clean").unwrap();
     let refs: Vec<&[u8]> = images.iter().map(|v| v.as_slice()).collect();
     backend.write_u32(src, 0, &pack_images(&refs)).unwrap();
     backend.write_u32(spec_buf, 0, &Spec::words(specs)).unwrap();
-    // Poison the outputs: u32::MAX is no 8-bit value, NaN no pixel.
     backend.write_u32(bytes, 0, &vec![u32::MAX; values]).unwrap();
-    backend.write_f32(network, 0, &vec![f32::NAN; NETWORK_OFFSET + values]).unwrap();
-    backend.write_f32(clean, 0, &vec![f32::NAN; values]).unwrap();
     let op = Perturb {
         batch: n,
         height: HEIGHT,
@@ -45,10 +46,24 @@ fn run(backend: &mut Backend, images: &[Vec<u8>], specs: &[Spec]) -> (Vec<u32>, 
         source: View::whole(src),
         unpacked_source: false,
         only: None,
-        network: Some(View::at(network, NETWORK_OFFSET)),
+        network,
         bytes: Some(View::whole(bytes)),
-        clean: Some(View::whole(clean)),
+        clean,
     };
+    (op, bytes)
+}
+
+/// Run one mixed batch through `Perturb` on a backend; returns (8-bit result, network input,
+/// clean target). The network input's buffer before its view stays untouched.
+fn run(backend: &mut Backend, images: &[Vec<u8>], specs: &[Spec]) -> (Vec<u32>, Vec<f32>, Vec<f32>) {
+    let values = images.len() * HEIGHT * WIDTH * 3;
+    let network = backend.alloc(NETWORK_OFFSET + values, DType::F32, "network").unwrap();
+    let clean = backend.alloc(values, DType::F32, "clean").unwrap();
+    // Poison the float outputs: NaN is no pixel.
+    backend.write_f32(network, 0, &vec![f32::NAN; NETWORK_OFFSET + values]).unwrap();
+    backend.write_f32(clean, 0, &vec![f32::NAN; values]).unwrap();
+    let (op, bytes) =
+        batch_op(backend, images, specs, Some(View::at(network, NETWORK_OFFSET)), Some(View::whole(clean)));
     backend.execute(&[op.op()]).unwrap();
     let mut input = backend.read_f32(network).unwrap();
     assert!(
@@ -126,31 +141,12 @@ fn perturbations_in_one_program_share_their_scratch() {
     let mut scratch = Vec::new();
     for ops in [1, 2] {
         let mut b = Backend::gpu(device.clone()).unwrap();
-        let mut perturbs = Vec::new();
-        let mut outputs = Vec::new();
-        for k in 0..2 {
-            let src = b.alloc(n * image_words(HEIGHT, WIDTH), DType::U32, "source").unwrap();
-            let spec_buf = b.alloc(n * SPEC_WORDS, DType::U32, "specs").unwrap();
-            let bytes = b.alloc(values, DType::U32, "bytes").unwrap();
-            let refs: Vec<&[u8]> = images[k].iter().map(|v| v.as_slice()).collect();
-            b.write_u32(src, 0, &pack_images(&refs)).unwrap();
-            b.write_u32(spec_buf, 0, &Spec::words(&specs[k])).unwrap();
-            b.write_u32(bytes, 0, &vec![u32::MAX; values]).unwrap();
-            let op = Perturb {
-                batch: n,
-                height: HEIGHT,
-                width: WIDTH,
-                specs: View::whole(spec_buf),
-                source: View::whole(src),
-                unpacked_source: false,
-                only: None,
-                network: None,
-                bytes: Some(View::whole(bytes)),
-                clean: None,
-            };
-            perturbs.push(op.op());
-            outputs.push(bytes);
-        }
+        let (perturbs, outputs): (Vec<_>, Vec<_>) = (0..2)
+            .map(|k| {
+                let (op, bytes) = batch_op(&mut b, &images[k], &specs[k], None, None);
+                (op.op(), bytes)
+            })
+            .unzip();
         let before = device.storage_bytes();
         let program = b.compile(&perturbs[..ops]).unwrap();
         scratch.push(device.storage_bytes() - before);
