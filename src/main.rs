@@ -693,8 +693,11 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         config.out.display()
     );
     let outcome = t::train(&config, None, device, start, &mut Bar { bar: None, batch: config.batch_size, loss: None })?;
+    let memory = outcome
+        .gpu_storage_bytes
+        .map_or(String::new(), |b| format!(", {:.0} MiB of GPU storage (data included)", autojoin::bench::mib(b)));
     eprintln!(
-        "trained on {}; best weights in {}",
+        "trained on {}{memory}; best weights in {}",
         outcome.adapter,
         outcome.run_dir.join(autojoin::run::MODEL).display()
     );
