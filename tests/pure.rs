@@ -36,6 +36,37 @@ fn ma_and_mae_of_a_hand_computed_case() {
     assert!((ma - (40.0 + 40.0 + 60.0 + 80.0 + 80.0 + 80.0) / 6.0).abs() < 1e-9, "{ma}");
     assert!((mae - 170.15625 / 5.0).abs() < 1e-9, "{mae}");
     assert_eq!(eval::metrics(&[1.0, 2.0], &[1.0, 2.0]), (100.0, 0.0));
+    let (_, _, within) = eval::scores(&predictions, &labels);
+    assert_eq!(within, [40.0, 40.0, 60.0, 80.0, 80.0, 80.0], "accuracy within each threshold");
+}
+
+/// A report's accuracies within each threshold survive its JSON, a category's are the mean over
+/// its cases, and a report written before they were recorded reads back without them.
+#[test]
+fn accuracies_within_thresholds_round_trip_and_average_by_category() {
+    use eval::{CaseResult, Report, Suite};
+    let case = |name: &str, ma, within| CaseResult { suite: Suite::Single, name: name.into(), ma, mae: 1.0, within };
+    let report = Report {
+        run: "run".into(),
+        method: "autojoin".into(),
+        frames: 4,
+        cases: vec![
+            case("blur@1", 50.0, Some([0.0, 25.0, 50.0, 75.0, 75.0, 75.0])),
+            case("blur@2", 75.0, Some([50.0, 75.0, 75.0, 100.0, 100.0, 50.0])),
+        ],
+        attacked_by: None,
+    };
+    assert_eq!(report.within(Suite::Single), Some([25.0, 50.0, 62.5, 87.5, 87.5, 62.5]));
+    assert_eq!(report.within(Suite::Clean), None, "no clean cases");
+    let back = Report::from_json(&report.to_json()).unwrap();
+    assert_eq!(back.cases[1].within, report.cases[1].within);
+    let mut old = report.to_json();
+    for c in old["cases"].as_array_mut().unwrap() {
+        c.as_object_mut().unwrap().remove("within");
+    }
+    let old = Report::from_json(&old).unwrap();
+    assert_eq!((old.cases[0].within, old.within(Suite::Single)), (None, None));
+    assert!(eval::render_markdown(&report).contains("| single | 25.0 | 50.0 | 62.5 | 87.5 | 87.5 | 62.5 |"));
 }
 
 /// 2 epochs equal 1 epoch, then --resume, then 1 more: parameter for parameter, moment for

@@ -72,7 +72,19 @@ pub fn render_markdown(c: &Comparison) -> String {
             s += "\n";
         }
     }
-    s + &by_perturbation(c)
+    s + &clean_within(c) + &by_perturbation(c)
+}
+
+/// Each method's clean accuracy within each error threshold: which errors a clean deficit is.
+fn clean_within(c: &Comparison) -> String {
+    let rows: Vec<_> = c.rows.iter().filter_map(|r| Some((r.name.clone(), r.report.within(Suite::Clean)?))).collect();
+    if rows.is_empty() {
+        return String::new();
+    }
+    "\n## Clean accuracy by error threshold\n\nAccuracy (%) on the clean test frames within each threshold \
+     (e = 15 |prediction − label|); clean MA is their mean.\n\n"
+        .to_string()
+        + &crate::eval::within_table("method", &rows)
 }
 
 /// MA of each method per Single op and Unseen corruption (mean over the levels) and per
@@ -186,8 +198,10 @@ mod tests {
     use crate::eval::{CaseResult, Report};
 
     fn row(name: &str, cases: &[(Suite, &str, f64)]) -> Row {
-        let cases =
-            cases.iter().map(|&(suite, name, ma)| CaseResult { suite, name: name.into(), ma, mae: 1.0 }).collect();
+        let cases = cases
+            .iter()
+            .map(|&(suite, name, ma)| CaseResult { suite, name: name.into(), ma, mae: 1.0, within: None })
+            .collect();
         let report = Report { run: name.into(), method: name.into(), frames: 16, cases, attacked_by: None };
         Row { name: name.into(), report, epochs: 1, seconds_per_epoch: None, images_per_second: None }
     }

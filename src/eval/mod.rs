@@ -19,7 +19,7 @@ use crate::perturb::{self, Perturbation, Spec};
 use crate::run::RunDir;
 
 pub use attack::{AttackMethod, AttackSettings, AttackedImage, Crafter, EPSILONS, PGD_STEPS, attack_image, attack_ops};
-pub use report::{render_chart, render_markdown, render_table};
+pub use report::{render_chart, render_markdown, render_table, within_table};
 
 /// The program that evaluates network inputs written by the host (attacked images).
 const GIVEN_INPUT: &str = "given input";
@@ -32,15 +32,22 @@ pub const THRESHOLDS: [f32; 6] = [1.5, 3.0, 7.5, 15.0, 30.0, 75.0];
 /// steering ratio of [`data::STEERING_RATIO`]; we follow the paper so MA/MAE compare with it).
 pub const ERROR_SCALE: f64 = 15.0;
 
-/// (MA, MAE): MA = mean over the thresholds of 100 P(e <= tau), MAE = mean e, e = 15 |y' - y|.
-pub fn metrics(predictions: &[f32], labels: &[f32]) -> (f64, f64) {
+/// Accuracy within each of [`THRESHOLDS`], in %: 100 P(e <= tau), e = 15 |y' - y|.
+pub type Within = [f64; THRESHOLDS.len()];
+
+/// (MA, MAE, accuracy within each threshold): MA = the mean of the accuracies, MAE = mean e.
+pub fn scores(predictions: &[f32], labels: &[f32]) -> (f64, f64, Within) {
     let errors: Vec<f64> =
         predictions.iter().zip(labels).map(|(&p, &l)| ERROR_SCALE * (p as f64 - l as f64).abs()).collect();
     let n = errors.len().max(1) as f64;
-    let ma =
-        THRESHOLDS.iter().map(|&t| 100.0 * errors.iter().filter(|&&e| e <= t as f64).count() as f64 / n).sum::<f64>()
-            / THRESHOLDS.len() as f64;
-    (ma, errors.iter().sum::<f64>() / n)
+    let within = THRESHOLDS.map(|t| 100.0 * errors.iter().filter(|&&e| e <= t as f64).count() as f64 / n);
+    (within.iter().sum::<f64>() / within.len() as f64, errors.iter().sum::<f64>() / n, within)
+}
+
+/// (MA, MAE) of [`scores`].
+pub fn metrics(predictions: &[f32], labels: &[f32]) -> (f64, f64) {
+    let (ma, mae, _) = scores(predictions, labels);
+    (ma, mae)
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -146,6 +153,8 @@ pub struct CaseResult {
     pub name: String,
     pub ma: f64,
     pub mae: f64,
+    /// None in reports written before it was recorded.
+    pub within: Option<Within>,
 }
 
 /// All case results plus category means (Single = mean of its 75 cases, Combined of 6).
@@ -160,6 +169,12 @@ pub struct Report {
 }
 
 impl Report {
+    /// Accuracy within each threshold, the mean over `suite`'s cases (None if any lacks it).
+    pub fn within(&self, suite: Suite) -> Option<Within> {
+        let c: Vec<Within> = self.cases.iter().filter(|c| c.suite == suite).map(|c| c.within).collect::<Option<_>>()?;
+        (!c.is_empty()).then(|| std::array::from_fn(|t| c.iter().map(|w| w[t]).sum::<f64>() / c.len() as f64))
+    }
+
     pub fn category(&self, suite: Suite) -> Option<(f64, f64)> {
         let c: Vec<&CaseResult> = self.cases.iter().filter(|c| c.suite == suite).collect();
         (!c.is_empty()).then(|| {
@@ -198,7 +213,7 @@ impl Report {
             "categories": cats,
             "attacked_by": self.attacked_by,
             "cases": self.cases.iter().map(|c| serde_json::json!({
-                "suite": c.suite.name(), "name": c.name, "ma": c.ma, "mae": c.mae
+                "suite": c.suite.name(), "name": c.name, "ma": c.ma, "mae": c.mae, "within": c.within
             })).collect::<Vec<_>>(),
         })
     }
@@ -222,6 +237,7 @@ impl Report {
                     name: text(c, "name").ok_or_else(|| bad("case name"))?,
                     ma: number("ma")?,
                     mae: number("mae")?,
+                    within: serde_json::from_value(c.get("within").cloned().unwrap_or_default()).ok().flatten(),
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -370,8 +386,8 @@ pub fn evaluate(
             }
             predictions.extend_from_slice(&session.read(net.angle)?[..*real]);
         }
-        let (ma, mae) = metrics(&predictions, &test_set.labels);
-        results.push(CaseResult { suite: case.suite, name: case.name.clone(), ma, mae });
+        let (ma, mae, within) = scores(&predictions, &test_set.labels);
+        results.push(CaseResult { suite: case.suite, name: case.name.clone(), ma, mae, within: Some(within) });
     }
     let attacked_by = attacked.then(|| match &request.attacks.from {
         Some(from) => format!("transfer from {}", from.display()),

@@ -28,9 +28,32 @@ pub fn render_markdown(r: &Report) -> String {
             s += &format!("| {} | {ma:.2} | {mae:.2} |\n", suite.name());
         }
     }
+    let within: Vec<_> = Suite::ALL.into_iter().filter_map(|s| Some((s.name().to_string(), r.within(s)?))).collect();
+    if !within.is_empty() {
+        s += "\nAccuracy (%) within each error threshold (e = 15 |prediction − label|); MA is their mean.\n\n";
+        s += &within_table("category", &within);
+    }
     s += "\n## Cases\n\n| suite | case | MA (%) | MAE |\n|---|---|---|---|\n";
     for c in &r.cases {
         s += &format!("| {} | {} | {:.2} | {:.2} |\n", c.suite.name(), c.name, c.ma, c.mae);
+    }
+    s
+}
+
+/// A table of accuracies within each error threshold, one row per (label, accuracies), under a
+/// first column named `first`.
+pub fn within_table(first: &str, rows: &[(String, super::Within)]) -> String {
+    let mut s = format!("| {first} |");
+    for t in super::THRESHOLDS {
+        s += &format!(" e ≤ {t} |");
+    }
+    s += &format!("\n|---|{}\n", "---|".repeat(super::THRESHOLDS.len()));
+    for (label, within) in rows {
+        s += &format!("| {label} |");
+        for w in within {
+            s += &format!(" {w:.1} |");
+        }
+        s += "\n";
     }
     s
 }
