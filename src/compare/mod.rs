@@ -130,7 +130,9 @@ impl Comparison {
                     .filter_map(|&s| {
                         let (ma, mae) = r.report.category(s)?;
                         let gap = self.gap_closed(r, s);
-                        Some((s.name().to_string(), serde_json::json!({"ma": ma, "mae": mae, "gap_closed": gap})))
+                        let within = r.report.within(s);
+                        let figures = serde_json::json!({"ma": ma, "mae": mae, "gap_closed": gap, "within": within});
+                        Some((s.name().to_string(), figures))
                     })
                     .collect();
                 serde_json::json!({
