@@ -147,13 +147,19 @@ pub fn render_csv(c: &Comparison) -> String {
 
 /// MA per category as grouped vertical bars (one group per category, one bar per method), with
 /// each bar's value and a legend.
+/// Grouped bars of MA per category, a legend, and below them MA per perturbation (the rows of
+/// the Markdown's last table) as horizontal bars, one per method.
 pub fn render_chart(c: &Comparison) -> Canvas {
     let methods = c.rows.len().max(1);
     let (bar_w, gap, left, top, plot_h) = (22, 26, 36, 48, 240);
     let group_w = methods * bar_w + gap;
     let legend_w = 16 + c.rows.iter().map(|r| r.name.len()).max().unwrap_or(0) * CHAR_WIDTH;
-    let width = left + c.suites.len().max(1) * group_w + legend_w + 24;
-    let height = top + plot_h + 40;
+    let cases = c.rows.first().map(|r| r.report.by_perturbation()).unwrap_or_default();
+    let (label_w, cases_bar_w, bar_h, case_gap) = (150, 320, 5, 6);
+    let case_h = methods * bar_h + case_gap;
+    let cases_top = top + plot_h + 56;
+    let width = (left + c.suites.len().max(1) * group_w + legend_w + 24).max(label_w + cases_bar_w + 60);
+    let height = if cases.is_empty() { top + plot_h + 40 } else { cases_top + 24 + cases.len() * case_h + 24 };
     let mut canvas = Canvas::new(width, height, WHITE);
     canvas.text(8, 8, "MA (%) by category", BLACK, 2);
     let y_of = |ma: f64| top + plot_h - ((ma / 100.0).clamp(0.0, 1.0) * plot_h as f64).round() as usize;
@@ -188,7 +194,39 @@ pub fn render_chart(c: &Comparison) -> Canvas {
         canvas.fill_rect(legend_x, y, 10, 10, PALETTE[m % PALETTE.len()]);
         canvas.text(legend_x + 14, y + 2, &row.name, BLACK, 1);
     }
+    if !cases.is_empty() {
+        draw_cases(&mut canvas, c, &cases, (label_w, cases_bar_w, bar_h, case_h), cases_top);
+    }
     canvas
+}
+
+/// MA per perturbation: a label and one horizontal bar per method for each case of `cases`.
+fn draw_cases(
+    canvas: &mut Canvas,
+    c: &Comparison,
+    cases: &[(Suite, String, f64)],
+    (label_w, bar_w, bar_h, case_h): (usize, usize, usize, usize),
+    top: usize,
+) {
+    canvas.text(8, top, "MA (%) by perturbation", BLACK, 2);
+    let tables: Vec<_> = c.rows.iter().map(|r| r.report.by_perturbation()).collect();
+    let y0 = top + 24;
+    let axis_y = y0 + cases.len() * case_h;
+    for pct in [0, 25, 50, 75, 100] {
+        let x = label_w + pct * bar_w / 100;
+        canvas.fill_rect(x, y0, 1, cases.len() * case_h, [220, 220, 220]);
+        canvas.text(x.saturating_sub(6), axis_y + 4, &pct.to_string(), BLACK, 1);
+    }
+    for (i, (suite, name, _)) in cases.iter().enumerate() {
+        let y = y0 + i * case_h;
+        let label = if name.starts_with(suite.name()) { name.clone() } else { format!("{} {name}", suite.name()) };
+        canvas.text(8, y + (tables.len() * bar_h).saturating_sub(CHAR_HEIGHT) / 2, &label, BLACK, 1);
+        for (m, table) in tables.iter().enumerate() {
+            let Some(&(_, _, ma)) = table.iter().find(|(s, n, _)| s == suite && n == name) else { continue };
+            let len = ((ma / 100.0).clamp(0.0, 1.0) * bar_w as f64).round() as usize;
+            canvas.fill_rect(label_w, y + m * bar_h, len, bar_h - 1, PALETTE[m % PALETTE.len()]);
+        }
+    }
 }
 
 #[cfg(test)]
