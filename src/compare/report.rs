@@ -145,9 +145,8 @@ pub fn render_csv(c: &Comparison) -> String {
     s
 }
 
-/// MA per category as grouped vertical bars (one group per category, one bar per method), with
-/// each bar's value and a legend.
-/// Grouped bars of MA per category, a legend, and below them MA per perturbation (the rows of
+/// MA per category as grouped vertical bars (one bar per method, with its value), a legend, and
+/// below them MA per perturbation (the rows of
 /// the Markdown's last table) as horizontal bars, one per method.
 pub fn render_chart(c: &Comparison) -> Canvas {
     let methods = c.rows.len().max(1);
