@@ -146,8 +146,8 @@ pub fn render_csv(c: &Comparison) -> String {
 }
 
 /// MA per category as grouped vertical bars (one bar per method, with its value), a legend, and
-/// below them MA per perturbation (the rows of
-/// the Markdown's last table) as horizontal bars, one per method.
+/// below them MA per perturbation (the rows of the Markdown's last table) as horizontal bars,
+/// one per method.
 pub fn render_chart(c: &Comparison) -> Canvas {
     let methods = c.rows.len().max(1);
     let (bar_w, gap, left, top, plot_h) = (22, 26, 36, 48, 240);
