@@ -539,6 +539,7 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
     Ok(PerturbFigures { gpu_seconds, cpu_seconds, unseen_gpu_seconds, unseen_cpu_seconds })
 }
 
+/// Bytes in MiB.
 pub fn mib(bytes: u64) -> f64 {
     bytes as f64 / (1u64 << 20) as f64
 }
