@@ -77,14 +77,19 @@ pub fn render_markdown(c: &Comparison) -> String {
 
 /// Each method's clean accuracy within each error threshold: which errors a clean deficit is.
 fn clean_within(c: &Comparison) -> String {
-    let rows: Vec<_> = c.rows.iter().filter_map(|r| Some((r.name.clone(), r.report.within(Suite::Clean)?))).collect();
-    if rows.is_empty() {
+    let rows: Vec<_> = c.rows.iter().map(|r| (r.name.clone(), r.report.within(Suite::Clean))).collect();
+    if rows.iter().all(|(_, w)| w.is_none()) {
         return String::new();
     }
-    "\n## Clean accuracy by error threshold\n\nAccuracy (%) on the clean test frames within each threshold \
-     (e = 15 |prediction − label|); clean MA is their mean.\n\n"
+    let mut s = "\n## Clean accuracy by error threshold\n\nAccuracy (%) on the clean test frames within each \
+                 threshold (e = 15 |prediction − label|); clean MA is their mean.\n\n"
         .to_string()
-        + &crate::eval::within_table("method", &rows)
+        + &crate::eval::within_table("method", &rows);
+    if rows.iter().any(|(_, w)| w.is_none()) {
+        s += "\n`-`: evaluated by a version that did not record them; remove that run's \
+              `compare-evaluation.json` to evaluate it again.\n";
+    }
+    s
 }
 
 /// MA of each method per Single op and Unseen corruption (mean over the levels) and per
@@ -241,6 +246,19 @@ mod tests {
             .collect();
         let report = Report { run: name.into(), method: name.into(), frames: 16, cases, attacked_by: None };
         Row { name: name.into(), report, epochs: 1, seconds_per_epoch: None, images_per_second: None }
+    }
+
+    /// Clean accuracies by threshold: a method evaluated before they were recorded gets dashes
+    /// and the way to evaluate it again; with none recorded the section is left out.
+    #[test]
+    fn clean_accuracies_by_threshold_mark_what_was_not_recorded() {
+        let mut a = row("a", &[(Suite::Clean, "clean", 80.0)]);
+        a.report.cases[0].within = Some([10.0, 20.0, 80.0, 90.0, 100.0, 100.0]);
+        let b = row("b", &[(Suite::Clean, "clean", 70.0)]);
+        let both = clean_within(&Comparison { rows: vec![a, b.clone()], suites: vec![Suite::Clean] });
+        assert!(both.contains("| a | 10.0 | 20.0 | 80.0 | 90.0 | 100.0 | 100.0 |"), "{both}");
+        assert!(both.contains("| b | - | - | - | - | - | - |") && both.contains("compare-evaluation.json"), "{both}");
+        assert_eq!(clean_within(&Comparison { rows: vec![b], suites: vec![Suite::Clean] }), "");
     }
 
     /// Levels of a Single op average into one row; attack radii and Combined cases stay apart;

@@ -28,7 +28,8 @@ pub fn render_markdown(r: &Report) -> String {
             s += &format!("| {} | {ma:.2} | {mae:.2} |\n", suite.name());
         }
     }
-    let within: Vec<_> = Suite::ALL.into_iter().filter_map(|s| Some((s.name().to_string(), r.within(s)?))).collect();
+    let within: Vec<_> =
+        Suite::ALL.into_iter().filter_map(|s| Some((s.name().to_string(), Some(r.within(s)?)))).collect();
     if !within.is_empty() {
         s += "\nAccuracy (%) within each error threshold (e = 15 |prediction − label|); MA is their mean.\n\n";
         s += &within_table("category", &within);
@@ -40,9 +41,9 @@ pub fn render_markdown(r: &Report) -> String {
     s
 }
 
-/// A table of accuracies within each error threshold, one row per (label, accuracies), under a
-/// first column named `first`.
-pub fn within_table(first: &str, rows: &[(String, super::Within)]) -> String {
+/// A table of accuracies within each error threshold, one row per (label, accuracies; `-` where
+/// not recorded), under a first column named `first`.
+pub fn within_table(first: &str, rows: &[(String, Option<super::Within>)]) -> String {
     let mut s = format!("| {first} |");
     for t in super::THRESHOLDS {
         s += &format!(" e ≤ {t} |");
@@ -50,8 +51,9 @@ pub fn within_table(first: &str, rows: &[(String, super::Within)]) -> String {
     s += &format!("\n|---|{}\n", "---|".repeat(super::THRESHOLDS.len()));
     for (label, within) in rows {
         s += &format!("| {label} |");
-        for w in within {
-            s += &format!(" {w:.1} |");
+        match within {
+            Some(within) => within.iter().for_each(|w| s += &format!(" {w:.1} |")),
+            None => s += &" - |".repeat(super::THRESHOLDS.len()),
         }
         s += "\n";
     }
