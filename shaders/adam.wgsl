@@ -27,12 +27,12 @@ struct Params {
 @group(0) @binding(6) var<storage, read> scale_state: array<u32>;
 
 override WG: u32 = 256u;
+override LOSS_SCALED: bool = false;
 
 // 1 - beta^(t - s) from bc = 1 - beta^t (f32: about 1e-4 relative for beta 0.999 at small t).
 fn earlier_bias_correction(bc: f32, beta: f32, s: u32) -> f32 {
     return 1.0 - (1.0 - bc) * pow(beta, -f32(s));
 }
-override LOSS_SCALED: bool = false;
 
 @compute @workgroup_size(WG)
 fn adam(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
