@@ -600,7 +600,17 @@ fn data(command: DataCommand) -> Result<()> {
             data::preview(&load_source(&data, skip_bad)?, count).save(&out)?;
             eprintln!("wrote {}", out.display());
         }
-        DataCommand::Stats { data, skip_bad } => print!("{}", data::stats_text(&load_source(&data, skip_bad)?)),
+        DataCommand::Stats { data, skip_bad } => {
+            print!("{}", data::stats_text(&load_source(&data, skip_bad)?));
+            if let data::Source::Synthetic { count, seed } = data::Source::parse(&data)? {
+                let best = autojoin::eval::synthetic_best_possible(seed, 0..count);
+                println!(
+                    "best possible: MA {:.1} %, MAE {:.2} (each label depends on a lookahead of 8-14 m the image \
+                     does not show)",
+                    best.ma, best.mae
+                );
+            }
+        }
     }
     Ok(())
 }

@@ -69,8 +69,13 @@ fn a_comparison_writes_every_file_and_a_rerun_reproduces_it_without_work() {
         assert_eq!(row.epochs, 1);
         assert!(row.report.category(autojoin::eval::Suite::Combined).is_some(), "{}", row.name);
     }
+    // Synthetic frames: both were evaluated on the same ones, so they share one best possible.
+    let best = first.rows[0].report.best_possible.expect("synthetic frames know their best possible");
+    assert!(best.ma > 50.0 && best.ma <= 100.0 && best.mae >= 0.0, "{best:?}");
+    assert_eq!(first.rows[1].report.best_possible, Some(best));
     let table = std::fs::read_to_string(out.join("comparison.md")).unwrap();
     assert!(table.contains("| standard |") && table.contains("| fsri |") && table.contains("combined MA"), "{table}");
+    assert!(table.contains(&format!("The best possible on these frames: MA {:.2} %", best.ma)), "{table}");
     assert!(stages.0.iter().any(|s| s == "fsri: training 1 epochs"), "{:?}", stages.0);
     let checkpoint = out.join("fsri").join(autojoin::run::CHECKPOINT);
     let before = modified(&checkpoint);

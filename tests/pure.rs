@@ -40,8 +40,22 @@ fn ma_and_mae_of_a_hand_computed_case() {
     assert_eq!(within, [40.0, 40.0, 60.0, 80.0, 80.0, 80.0], "accuracy within each threshold");
 }
 
-/// A report's accuracies within each threshold survive its JSON, a category's are the mean over
-/// its cases, and a report written before they were recorded reads back without them.
+#[test]
+fn the_best_possible_scores_of_a_hand_computed_case() {
+    // Frame one could be any of 0, 0, 0, 1, 2, 3, 4 (e = 15 per unit). Kept within the six
+    // thresholds: predicting 0 keeps 3 + 3 + 3 + 4 + 5 + 7 = 25, 1 keeps 1 + 1 + 1 + 5 + 6 + 7 = 21,
+    // so MA's choice is 0; MAE's is the median, 1. The truth is 1: MA's choice is 15 off (within 15,
+    // 30 and 75 only: MA 50), the median exact. Frame two is certain: MA 100, MAE 0.
+    let possible = vec![vec![0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0], vec![0.5]];
+    let best = |labels: &[f32]| eval::best_possible(&possible, labels);
+    assert_eq!(best(&[1.0, 0.5]), eval::BestPossible { ma: 75.0, mae: 0.0 });
+    // The truth at 0 instead: MA's choice exact, the median 15 off.
+    assert_eq!(best(&[0.0, 0.5]), eval::BestPossible { ma: 100.0, mae: 7.5 });
+}
+
+/// A report's accuracies within each threshold and its best possible scores survive its JSON, a
+/// category's accuracies are the mean over its cases, and a report written before either was
+/// recorded reads back without them.
 #[test]
 fn accuracies_within_thresholds_round_trip_and_average_by_category() {
     use eval::{CaseResult, Report, Suite};
@@ -55,22 +69,24 @@ fn accuracies_within_thresholds_round_trip_and_average_by_category() {
             case("blur@2", 75.0, Some([50.0, 75.0, 75.0, 100.0, 100.0, 50.0])),
         ],
         attacked_by: None,
+        best_possible: Some(eval::BestPossible { ma: 84.25, mae: 2.75 }),
     };
     assert_eq!(report.within(Suite::Single), Some([25.0, 50.0, 62.5, 87.5, 87.5, 62.5]));
     assert_eq!(report.within(Suite::Clean), None, "no clean cases");
     let back = Report::from_json(&report.to_json()).unwrap();
-    assert_eq!(back.cases[1].within, report.cases[1].within);
+    assert_eq!((back.cases[1].within, back.best_possible), (report.cases[1].within, report.best_possible));
     let mut old = report.to_json();
     for c in old["cases"].as_array_mut().unwrap() {
         c.as_object_mut().unwrap().remove("within");
     }
+    old.as_object_mut().unwrap().remove("best_possible");
     let old = Report::from_json(&old).unwrap();
-    assert_eq!((old.cases[0].within, old.within(Suite::Single)), (None, None));
-    assert!(eval::render_markdown(&report).contains("| single | 25.0 | 50.0 | 62.5 | 87.5 | 87.5 | 62.5 |"));
+    assert_eq!((old.cases[0].within, old.within(Suite::Single), old.best_possible), (None, None, None));
+    let markdown = eval::render_markdown(&report);
+    assert!(markdown.contains("| single | 25.0 | 50.0 | 62.5 | 87.5 | 87.5 | 62.5 |"), "{markdown}");
+    assert!(markdown.contains("best possible on these frames: MA 84.25 %, MAE 2.75"), "{markdown}");
+    assert!(!eval::render_markdown(&old).contains("best possible"));
 }
-
-/// 2 epochs equal 1 epoch, then --resume, then 1 more: parameter for parameter, moment for
-/// moment, and the same log.
 
 #[test]
 fn atomic_writes_replace_whole_files_or_nothing() {

@@ -29,6 +29,11 @@ pub fn render_markdown(c: &Comparison) -> String {
          compiles every pipeline), or the first alone.\n\n",
         frames.join(", ")
     );
+    let mut best_possible: Vec<_> = c.rows.iter().filter_map(|r| r.report.best_possible).collect();
+    best_possible.dedup();
+    if let [b] = best_possible[..] {
+        s += &crate::eval::best_possible_line(&b);
+    }
     s += "| method |";
     for suite in &c.suites {
         s += &format!(" {0} MA | {0} MAE |", suite.name());
@@ -244,7 +249,8 @@ mod tests {
             .iter()
             .map(|&(suite, name, ma)| CaseResult { suite, name: name.into(), ma, mae: 1.0, within: None })
             .collect();
-        let report = Report { run: name.into(), method: name.into(), frames: 16, cases, attacked_by: None };
+        let report =
+            Report { run: name.into(), method: name.into(), frames: 16, cases, attacked_by: None, best_possible: None };
         Row { name: name.into(), report, epochs: 1, seconds_per_epoch: None, images_per_second: None }
     }
 

@@ -19,6 +19,8 @@ pub const SULLYCHEN_SIZE: (usize, usize) = (455, 256);
 
 const WHEELBASE: f32 = 2.7;
 const LANE_WIDTH: f32 = 3.6;
+/// Metres ahead of the point pure pursuit steers to, drawn per frame and not shown in the image.
+const LOOKAHEAD: std::ops::Range<f32> = 8.0..14.0;
 
 #[derive(Clone, Debug)]
 struct Scene {
@@ -78,7 +80,7 @@ impl Scene {
             heading: gauss(rng, 0.025),
             curvature: laplace(rng, 0.006).clamp(-0.06, 0.06),
             rate: gauss(rng, 0.0003),
-            lookahead: rng.random_range(8.0..14.0),
+            lookahead: rng.random_range(LOOKAHEAD),
             camera_height: rng.random_range(1.3..1.6),
             pitch: rng.random_range(0.03..0.09),
             focal: rng.random_range(0.8..0.95),
@@ -113,9 +115,39 @@ impl Scene {
 
     /// Pure-pursuit front-wheel angle in degrees (positive: steer right).
     fn steering_degrees(&self) -> f32 {
-        let l = self.lookahead;
+        self.steering_degrees_at(self.lookahead)
+    }
+
+    fn steering_degrees_at(&self, lookahead: f32) -> f32 {
+        let l = lookahead;
         (2.0 * WHEELBASE * self.path(l) / (l * l)).atan().to_degrees()
     }
+
+    /// The labels at `n` lookaheads spread evenly over [`LOOKAHEAD`], ascending.
+    fn labels_over_lookahead(&self, n: usize) -> Vec<f32> {
+        let step = (LOOKAHEAD.end - LOOKAHEAD.start) / n as f32;
+        let mut labels: Vec<f32> =
+            (0..n).map(|k| self.steering_degrees_at(LOOKAHEAD.start + (k as f32 + 0.5) * step)).collect();
+        labels.sort_by(f32::total_cmp);
+        labels
+    }
+}
+
+fn scene(seed: u64, index: u64) -> Scene {
+    Scene::draw(&mut StdRng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index))
+}
+
+/// The labels frame `index` of the set made from `seed` would carry at `n` lookaheads spread
+/// evenly over the range frames draw theirs from, ascending. The lookahead is the one input of
+/// the label the image does not show, so its image fits each of these equally well: no model
+/// can tell them apart, which bounds the accuracy any model reaches on this set.
+pub fn labels_over_lookahead(seed: u64, index: u64, n: usize) -> Vec<f32> {
+    scene(seed, index).labels_over_lookahead(n)
+}
+
+/// The label of frame `index` of the set made from `seed`, without rendering its image.
+pub fn label(seed: u64, index: u64) -> f32 {
+    scene(seed, index).steering_degrees()
 }
 
 fn hash2(seed: u32, x: i32, y: i32) -> f32 {
@@ -177,8 +209,7 @@ fn shade(scene: &Scene, x: f32, z: f32, footprint: f32) -> [f32; 3] {
 /// Render frame `index` of the set made from `seed` at `width` x `height`: HWC RGB u8 and its
 /// label (front-wheel degrees = steering-wheel degrees / 15.06).
 pub fn render(seed: u64, index: u64, width: usize, height: usize) -> (Vec<u8>, f32) {
-    let mut rng = StdRng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index);
-    let scene = Scene::draw(&mut rng);
+    let scene = scene(seed, index);
     let mut out = Vec::with_capacity(width * height * 3);
     let f = scene.focal * width as f32;
     // The same vertical field of view at every size: 455x256 frames squashed to 200x66 show the
@@ -241,4 +272,39 @@ pub fn render_range(seed: u64, first: usize, count: usize, width: usize, height:
         }
     });
     (images, labels)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn labels_over_the_lookahead_follow_the_path_by_hand() {
+        let mut scene = scene(3, 5);
+        (scene.heading, scene.rate) = (0.0, 0.0);
+        // A constant curvature: pure pursuit steers atan(wheelbase curvature) at any lookahead.
+        (scene.offset, scene.curvature) = (0.0, 0.01);
+        let exact = (2.7f32 * 0.01).atan().to_degrees();
+        assert!((exact - 1.54661).abs() < 1e-4);
+        assert!(scene.labels_over_lookahead(7).iter().all(|&l| (l - exact).abs() < 1e-5));
+        // An offset alone: atan(2 wheelbase offset / L^2), so 3 lookaheads are 9, 11 and 13 m.
+        (scene.offset, scene.curvature) = (0.5, 0.0);
+        let by_hand = [13.0f32, 11.0, 9.0].map(|l| (2.0 * 2.7 * 0.5 / (l * l)).atan().to_degrees());
+        assert!((by_hand[0] - 0.91530).abs() < 1e-4, "{by_hand:?}");
+        let labels = scene.labels_over_lookahead(3);
+        assert!(labels.iter().zip(by_hand).all(|(a, b)| (a - b).abs() < 1e-5), "{labels:?} vs {by_hand:?}");
+    }
+
+    #[test]
+    fn a_frames_label_lies_among_its_labels_over_the_lookahead() {
+        for index in 0..50 {
+            let (_, label) = render(11, index, 8, 4);
+            assert_eq!(label, super::label(11, index));
+            let over = labels_over_lookahead(11, index, 101);
+            assert!(over.windows(2).all(|w| w[0] <= w[1]));
+            let (lo, hi) = (over[0], over[100]);
+            let slack = (hi - lo) / 50.0 + 1e-6;
+            assert!(lo - slack <= label && label <= hi + slack, "frame {index}: {label} outside {lo}..{hi}");
+        }
+    }
 }

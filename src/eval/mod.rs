@@ -19,7 +19,7 @@ use crate::perturb::{self, Perturbation, Spec};
 use crate::run::RunDir;
 
 pub use attack::{AttackMethod, AttackSettings, AttackedImage, Crafter, EPSILONS, PGD_STEPS, attack_image, attack_ops};
-pub use report::{render_chart, render_markdown, render_table, within_table};
+pub use report::{best_possible_line, render_chart, render_markdown, render_table, within_table};
 
 /// The program that evaluates network inputs written by the host (attacked images).
 const GIVEN_INPUT: &str = "given input";
@@ -42,6 +42,43 @@ pub fn scores(predictions: &[f32], labels: &[f32]) -> (f64, f64, Within) {
     let n = errors.len().max(1) as f64;
     let within = THRESHOLDS.map(|t| 100.0 * errors.iter().filter(|&&e| e <= t as f64).count() as f64 / n);
     (within.iter().sum::<f64>() / within.len() as f64, errors.iter().sum::<f64>() / n, within)
+}
+
+/// The best clean scores any model can reach on some test frames, where their source says (the
+/// synthetic set, whose labels depend on a lookahead its images do not show).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BestPossible {
+    pub ma: f64,
+    pub mae: f64,
+}
+
+/// The best MA and MAE any model reaches on frames whose image fits each of `possible[i]` (the
+/// values its label could take, equally likely, ascending) when the truth is `labels[i]`: per
+/// frame, the candidate that keeps the most of them within the thresholds gives the MA, their
+/// median the MAE.
+pub fn best_possible(possible: &[Vec<f32>], labels: &[f32]) -> BestPossible {
+    let (best_for_ma, medians): (Vec<f32>, Vec<f32>) = possible
+        .iter()
+        .map(|values| {
+            let kept = |c: f32| -> usize {
+                let near =
+                    |t: f32| values.iter().filter(|&&v| ERROR_SCALE * ((v - c).abs() as f64) <= t as f64).count();
+                THRESHOLDS.iter().map(|&t| near(t)).sum()
+            };
+            let best = values.iter().copied().max_by_key(|&c| kept(c)).unwrap_or(0.0);
+            (best, values.get(values.len() / 2).copied().unwrap_or(0.0))
+        })
+        .unzip();
+    BestPossible { ma: scores(&best_for_ma, labels).0, mae: scores(&medians, labels).1 }
+}
+
+/// [`best_possible`] on frames `indices` of the synthetic set made from `seed`.
+pub fn synthetic_best_possible(seed: u64, indices: impl Iterator<Item = usize>) -> BestPossible {
+    use crate::data::synthetic;
+    let (possible, labels): (Vec<Vec<f32>>, Vec<f32>) = indices
+        .map(|i| (synthetic::labels_over_lookahead(seed, i as u64, 101), synthetic::label(seed, i as u64)))
+        .unzip();
+    best_possible(&possible, &labels)
 }
 
 /// (MA, MAE) of [`scores`].
@@ -166,6 +203,8 @@ pub struct Report {
     pub cases: Vec<CaseResult>,
     /// Who crafted the attack suites: `white-box`, or the source run (transfer).
     pub attacked_by: Option<String>,
+    /// The best clean scores possible on these frames, where the source says.
+    pub best_possible: Option<BestPossible>,
 }
 
 impl Report {
@@ -212,6 +251,7 @@ impl Report {
             "test_frames": self.frames,
             "categories": cats,
             "attacked_by": self.attacked_by,
+            "best_possible": self.best_possible,
             "cases": self.cases.iter().map(|c| serde_json::json!({
                 "suite": c.suite.name(), "name": c.name, "ma": c.ma, "mae": c.mae, "within": c.within
             })).collect::<Vec<_>>(),
@@ -247,6 +287,7 @@ impl Report {
             frames: v.get("test_frames").and_then(|x| x.as_u64()).ok_or_else(|| bad("frame count"))? as usize,
             cases,
             attacked_by: text(v, "attacked_by"),
+            best_possible: serde_json::from_value(v.get("best_possible").cloned().unwrap_or_default()).ok().flatten(),
         })
     }
 }
@@ -313,6 +354,15 @@ pub fn evaluate(
     let textures = if corrupted { Some(Textures::load(request.frost_textures.as_deref())?) } else { None };
     let config = RunDir::new(run).settings()?;
     let skip_bad = request.skip_bad;
+    // The synthetic set knows how well any model can do on its frames (named by the run or the
+    // request; an embedding program's own frames are not).
+    let synthetic_seed = match (&request.data, &request.source) {
+        (Some(_), _) => None,
+        (None, source) => match Source::parse(source.as_deref().unwrap_or(&config.data))? {
+            Source::Synthetic { seed, .. } => Some(seed),
+            _ => None,
+        },
+    };
     let (data, test) = match (request.data, request.source) {
         (Some(d), _) => {
             let test = config.splits(&d)?.test;
@@ -334,6 +384,7 @@ pub fn evaluate(
     if test.is_empty() {
         return Err(Error::invalid("no test frames to evaluate"));
     }
+    let best_possible = synthetic_seed.map(|seed| synthetic_best_possible(seed, test.iter().copied()));
     let test_set = data.subset(&test);
     let local: Vec<usize> = (0..test_set.len()).collect();
     let batch = config.batch_size.min(test_set.len()).max(1);
@@ -393,7 +444,14 @@ pub fn evaluate(
         Some(from) => format!("transfer from {}", from.display()),
         None => "white-box".to_string(),
     });
-    Ok(Report { run: run.to_path_buf(), method: config.method, frames: test_set.len(), cases: results, attacked_by })
+    Ok(Report {
+        run: run.to_path_buf(),
+        method: config.method,
+        frames: test_set.len(),
+        cases: results,
+        attacked_by,
+        best_possible,
+    })
 }
 
 /// Write `report.md`, `report.json` and `report.png` into the run folder.

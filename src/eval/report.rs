@@ -22,6 +22,9 @@ pub fn render_markdown(r: &Report) -> String {
     if let Some(by) = &r.attacked_by {
         s += &format!("FGSM/PGD images: {by}.\n\n");
     }
+    if let Some(b) = &r.best_possible {
+        s += &best_possible_line(b);
+    }
     s += "| category | MA (%) | MAE |\n|---|---|---|\n";
     for suite in Suite::ALL {
         if let Some((ma, mae)) = r.category(suite) {
@@ -39,6 +42,15 @@ pub fn render_markdown(r: &Report) -> String {
         s += &format!("| {} | {} | {:.2} | {:.2} |\n", c.suite.name(), c.name, c.ma, c.mae);
     }
     s
+}
+
+/// What [`super::BestPossible`] means, as a paragraph.
+pub fn best_possible_line(b: &super::BestPossible) -> String {
+    format!(
+        "The best possible on these frames: MA {:.2} %, MAE {:.2}. Their labels depend on a lookahead the \
+         image does not show (synthetic frames), so no model does better on clean frames.\n\n",
+        b.ma, b.mae
+    )
 }
 
 /// A table of accuracies within each error threshold, one row per (label, accuracies; `-` where
