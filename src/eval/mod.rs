@@ -354,37 +354,36 @@ pub fn evaluate(
     let textures = if corrupted { Some(Textures::load(request.frost_textures.as_deref())?) } else { None };
     let config = RunDir::new(run).settings()?;
     let skip_bad = request.skip_bad;
-    // The synthetic set knows how well any model can do on its frames (named by the run or the
-    // request; an embedding program's own frames are not).
-    let synthetic_seed = match (&request.data, &request.source) {
-        (Some(_), _) => None,
-        (None, source) => match Source::parse(source.as_deref().unwrap_or(&config.data))? {
-            Source::Synthetic { seed, .. } => Some(seed),
-            _ => None,
-        },
-    };
-    let (data, test) = match (request.data, request.source) {
+    // `source`: where the frames came from, when a source named them (an embedding program's own
+    // frames have none).
+    let (data, test, source) = match (request.data, request.source) {
         (Some(d), _) => {
             let test = config.splits(&d)?.test;
-            (d, test)
+            (d, test, None)
         }
         (None, Some(s)) => {
             // Another source: all of it is test data.
-            let (d, _) = data::load(&Source::parse(&s)?, skip_bad)?;
+            let source = Source::parse(&s)?;
+            let (d, _) = data::load(&source, skip_bad)?;
             let all = (0..d.len()).collect();
-            (d, all)
+            (d, all, Some(source))
         }
         (None, None) => {
-            let (d, _) = data::load(&Source::parse(&config.data)?, skip_bad || config.skip_bad)?;
+            let source = Source::parse(&config.data)?;
+            let (d, _) = data::load(&source, skip_bad || config.skip_bad)?;
             let test = config.splits(&d)?.test;
-            (d, test)
+            (d, test, Some(source))
         }
     };
     let test: Vec<usize> = test.into_iter().take(request.limit.unwrap_or(usize::MAX)).collect();
     if test.is_empty() {
         return Err(Error::invalid("no test frames to evaluate"));
     }
-    let best_possible = synthetic_seed.map(|seed| synthetic_best_possible(seed, test.iter().copied()));
+    // The synthetic set knows how well any model can do on its frames.
+    let best_possible = match source {
+        Some(Source::Synthetic { seed, .. }) => Some(synthetic_best_possible(seed, test.iter().copied())),
+        _ => None,
+    };
     let test_set = data.subset(&test);
     let local: Vec<usize> = (0..test_set.len()).collect();
     let batch = config.batch_size.min(test_set.len()).max(1);
