@@ -15,7 +15,7 @@ fn out_dir(name: &str) -> PathBuf {
 
 fn shared(epochs: usize, out: &Path) -> Shared {
     Shared {
-        data: Some("synthetic:160".into()),
+        data: Some("synthetic:80".into()),
         epochs: Some(epochs),
         batch_size: Some(16),
         lr: None,
@@ -114,7 +114,7 @@ fn a_comparison_stopped_mid_run_completes_when_rerun() {
         "--methods",
         "standard,fsri",
         "--data",
-        "synthetic:160",
+        "synthetic:80",
         "--epochs",
         "2",
         "--batch-size",

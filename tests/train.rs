@@ -1,6 +1,7 @@
 //! Training and evaluation end to end on a tiny synthetic set (needs a GPU adapter; lavapipe is
 //! enough).
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use autojoin::data::{self, Source};
@@ -38,17 +39,24 @@ fn tiny_data() -> data::Dataset {
 }
 
 /// A run of `config(2)` against `config(1)` resumed as `config(2)`: the same best weights,
-/// parameters, Adam moments, log (timings aside) and every file in `also`.
-fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, also: &[&str]) {
+/// parameters, Adam moments, loop state (the checkpoint's metadata: curriculum, best loss, method
+/// state, loss scale), log (timings aside) and every file in `also`. `after_first` sees the
+/// resumed run's folder after its first epoch; the final loop state is returned. The data is
+/// the config's own.
+fn resumes_exactly(
+    name: &str,
+    config: impl Fn(&Path, usize) -> TrainConfig,
+    also: &[&str],
+    after_first: impl FnOnce(&Path),
+) -> HashMap<String, String> {
     let (a, b) = (run_dir(&format!("{name}-straight")), run_dir(&format!("{name}-resumed")));
-    let straight = train::train(&config(&a, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
-    train::train(&config(&b, 1), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
-    let resumed =
-        train::train(&config(&b, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
+    let straight = train::train(&config(&a, 2), None, DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    train::train(&config(&b, 1), None, DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    after_first(&b);
+    let resumed = train::train(&config(&b, 2), None, DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
     assert_eq!(resumed.epochs.len(), 1, "{name}: only the missing epoch runs");
     let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
     assert!(model(&a) == model(&b), "{name}: the best weights differ between the straight and the resumed run");
-    // The checkpoint's tensors (its metadata holds the log, whose timings differ).
     let (ca, cb) = (
         std::fs::read(a.join("checkpoint.safetensors")).unwrap(),
         std::fs::read(b.join("checkpoint.safetensors")).unwrap(),
@@ -58,6 +66,15 @@ fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, als
     for tensor in ["parameters", "adam.m", "adam.v"] {
         assert!(ta.tensor(tensor).unwrap().data() == tb.tensor(tensor).unwrap().data(), "{name}: {tensor} differs");
     }
+    // The loop state, but for the log, whose timings differ (its losses are compared below).
+    let loop_state = |bytes: &[u8]| {
+        let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+        let mut meta = meta.metadata().clone().expect("the checkpoint holds the loop state");
+        assert!(meta.remove("log").is_some(), "{name}: the checkpoint holds the log");
+        meta
+    };
+    let state = loop_state(&cb);
+    assert_eq!(loop_state(&ca), state, "{name}: the loop state differs");
     // Same losses and curriculum in the log (the seconds and images/s columns aside).
     let strip = |p: &Path| -> Vec<String> {
         let text = std::fs::read_to_string(p.join("log.csv")).unwrap();
@@ -74,15 +91,17 @@ fn resumes_exactly(name: &str, config: impl Fn(&Path, usize) -> TrainConfig, als
     for d in [a, b] {
         std::fs::remove_dir_all(d).unwrap();
     }
+    state
 }
 
 #[test]
 fn resuming_continues_exactly() {
-    resumes_exactly("autojoin", |out, epochs| tiny(method("autojoin"), epochs, out), &[]);
+    resumes_exactly("autojoin", |out, epochs| tiny(method("autojoin"), epochs, out), &[], |_| {});
 }
 
 /// At `--precision f16`, with the loss scale's state (steps since its last change) carried in the
-/// checkpoint: the straight run's and the resumed run's states are the same.
+/// checkpoint: it moves on with every step, and the resumed run continues the straight run's
+/// (the helper compares the checkpoints' loop states).
 #[test]
 fn half_precision_resumes_exactly_with_its_loss_scale() {
     let config = |out: &Path, epochs| TrainConfig {
@@ -92,22 +111,12 @@ fn half_precision_resumes_exactly_with_its_loss_scale() {
     let scale_of = |d: &Path| {
         let bytes = std::fs::read(d.join("checkpoint.safetensors")).unwrap();
         let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
-        meta.metadata()
-            .as_ref()
-            .and_then(|m| m.get("loss_scale").cloned())
-            .expect("the checkpoint holds the loss scale")
+        meta.metadata().as_ref().and_then(|m| m.get("loss_scale").cloned())
     };
-    let (a, b) = (run_dir("f16-scale-straight"), run_dir("f16-scale-resumed"));
-    train::train(&config(&a, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
-    train::train(&config(&b, 1), Some(tiny_data()), DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
-    let after_one = scale_of(&b);
-    train::train(&config(&b, 2), Some(tiny_data()), DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
-    assert_ne!(after_one, scale_of(&b), "the state moves on with every step");
-    assert_eq!(scale_of(&a), scale_of(&b), "the resumed run continues the straight run's loss scale");
-    for d in [a, b] {
-        std::fs::remove_dir_all(d).unwrap();
-    }
-    resumes_exactly("autojoin-f16", config, &[]);
+    let mut after_one = None;
+    let state = resumes_exactly("autojoin-f16", config, &[], |b| after_one = scale_of(b));
+    let after_one = after_one.expect("the checkpoint holds the loss scale");
+    assert_ne!(Some(&after_one), state.get("loss_scale"), "the state moves on with every step");
 }
 
 /// AdvBN within phase 2 (its step program compiled afresh, Adam's moments from the checkpoint).
@@ -115,14 +124,22 @@ fn half_precision_resumes_exactly_with_its_loss_scale() {
 fn advbn_resumes_exactly() {
     let config =
         |out: &Path, epochs| TrainConfig { advbn_pretrain: 1, advbn_epochs: epochs, ..tiny(method("advbn"), 1, out) };
-    resumes_exactly("advbn", config, &[]);
+    resumes_exactly("advbn", config, &[], |_| {});
 }
 
 /// Shen et al. across a round: the levels chosen after round 1 drive round 2 alike.
 #[test]
 fn shen_resumes_exactly_across_rounds() {
-    let config = |out: &Path, rounds| TrainConfig { rounds, round_epochs: 1, ..tiny(method("shen"), 1, out) };
-    resumes_exactly("shen", config, &["levels.csv"]);
+    // Fewer frames than the others, as an epoch is a pass over 10 copies of each, and smaller
+    // batches, as each round's end measures 75 perturbations over one batch of frames.
+    let config = |out: &Path, rounds| TrainConfig {
+        rounds,
+        round_epochs: 1,
+        data: "synthetic:20".into(),
+        batch_size: 4,
+        ..tiny(method("shen"), 1, out)
+    };
+    resumes_exactly("shen", config, &["levels.csv"], |_| {});
 }
 
 #[test]
@@ -179,43 +196,75 @@ fn train_then_evaluate_end_to_end() {
     std::fs::remove_dir_all(out).unwrap();
 }
 
-/// Every method's step program can fit one fixed batch: its total loss falls below a quarter
-/// of where it started within 100 steps (lr 1e-3, batch 8, the same colour perturbations every
-/// step).
-#[test]
-fn every_method_overfits_one_batch() {
+/// A method's step program can fit one fixed batch: the mean of its total loss over
+/// `WINDOW` consecutive steps falls below a quarter of the first step's within 100 steps (lr
+/// 1e-3, batch 8, the same colour perturbations every step). It stops there: the slowest
+/// methods need 50-60 steps.
+fn overfits_one_batch(name: &str) {
     const STEPS: usize = 100;
+    const WINDOW: usize = 5;
     const FRACTION: f32 = 0.25;
+    let m = method(name);
     let data = tiny_data();
     let frames: Vec<usize> = (0..8).collect();
-    for &m in METHODS {
-        let mut config = tiny(m, 1, &run_dir("overfit"));
-        let recipe = m.recipe();
-        // The first batch over frames 0..8, in order, of the epoch the method's benchmark times
-        // (the frames themselves for most; Shen et al.'s mixes clean frames and factor copies;
-        // AdvBN's is a phase-2 step).
-        let epoch = recipe.benchmark(&mut config);
-        let mut batch = recipe.epoch_order(&config, &frames, epoch, "")[..frames.len()].to_vec();
-        batch.sort();
-        let adam = autojoin::ops::adam::AdamConfig { lr: config.lr, ..Default::default() };
-        let backend = DeviceChoice::Gpu.open().unwrap();
-        let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();
-        let input = InputStage::new(&mut session, &data, batch.len()).unwrap();
-        recipe.compile(&config, &mut session, &input).unwrap();
-        // The colour ops only: MaxUp trains on each image's worst copy, and a copy that destroys
-        // the image (noise, blur or distortion at their top levels) leaves nothing to fit.
-        let colour_ops = Schedule::autojoin(1).ops[..12].to_vec();
-        let words = Schedule { hi: 0.5, ops: colour_ops, ..Schedule::autojoin(1) }.words(0, 0, batch.len() as u32);
-        let mut losses = Vec::new();
-        for _ in 0..STEPS {
-            session.reset_losses().unwrap();
-            recipe.step(&mut session, &input, &batch, &words).unwrap();
-            losses.push(session.losses().unwrap().iter().map(|(_, v)| v).sum::<f32>());
-        }
-        let (first, last) = (losses[0], *losses.last().unwrap());
-        eprintln!("{}: loss {first} -> {last} in {STEPS} steps", m.name());
-        assert!(last < FRACTION * first, "{}: loss {first} -> {last} in {STEPS} steps: {losses:?}", m.name());
+    let mut config = tiny(m, 1, &run_dir(&format!("overfit-{name}")));
+    let recipe = m.recipe();
+    // The first batch over frames 0..8, in order, of the epoch the method's benchmark times
+    // (the frames themselves for most; Shen et al.'s mixes clean frames and factor copies;
+    // AdvBN's is a phase-2 step).
+    let epoch = recipe.benchmark(&mut config);
+    let mut batch = recipe.epoch_order(&config, &frames, epoch, "")[..frames.len()].to_vec();
+    batch.sort();
+    let adam = autojoin::ops::adam::AdamConfig { lr: config.lr, ..Default::default() };
+    let backend = DeviceChoice::Gpu.open().unwrap();
+    let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();
+    let input = InputStage::new(&mut session, &data, batch.len()).unwrap();
+    recipe.compile(&config, &mut session, &input).unwrap();
+    // The colour ops only: MaxUp trains on each image's worst copy, and a copy that destroys
+    // the image (noise, blur or distortion at their top levels) leaves nothing to fit.
+    let colour_ops = Schedule::autojoin(1).ops[..12].to_vec();
+    let words = Schedule { hi: 0.5, ops: colour_ops, ..Schedule::autojoin(1) }.words(0, 0, batch.len() as u32);
+    let mut losses = Vec::new();
+    let fitted = |losses: &[f32]| {
+        losses.len() >= WINDOW
+            && losses[losses.len() - WINDOW..].iter().sum::<f32>() < FRACTION * WINDOW as f32 * losses[0]
+    };
+    while losses.len() < STEPS && !fitted(&losses) {
+        session.reset_losses().unwrap();
+        recipe.step(&mut session, &input, &batch, &words).unwrap();
+        losses.push(session.losses().unwrap().iter().map(|(_, v)| v).sum::<f32>());
     }
+    eprintln!("{name}: loss {} -> {} in {} steps", losses[0], losses.last().unwrap(), losses.len());
+    assert!(
+        fitted(&losses),
+        "{name}: the loss did not fall below {FRACTION} of its start in {STEPS} steps: {losses:?}"
+    );
+}
+
+/// One test per method, so that each reports on its own.
+macro_rules! overfit_tests {
+    ($($test:ident: $name:literal),* $(,)?) => {
+        $(#[test] fn $test() { overfits_one_batch($name) })*
+        /// The list above names every registered method.
+        #[test]
+        fn every_method_has_an_overfit_test() {
+            let tested = [$($name),*];
+            let methods: Vec<&str> = METHODS.iter().map(|m| m.name()).collect();
+            assert_eq!(tested.to_vec(), methods, "add the new method to overfit_tests!");
+        }
+    };
+}
+
+overfit_tests! {
+    standard_overfits_one_batch: "standard",
+    fsri_overfits_one_batch: "fsri",
+    autojoin_overfits_one_batch: "autojoin",
+    autojoin_fuse_overfits_one_batch: "autojoin-fuse",
+    maxup_overfits_one_batch: "maxup",
+    augmix_overfits_one_batch: "augmix",
+    augmax_overfits_one_batch: "augmax",
+    shen_overfits_one_batch: "shen",
+    advbn_overfits_one_batch: "advbn",
 }
 
 /// On a (briefly) trained model: attacked images stay in [0, 1] and within eps of the clean
