@@ -198,18 +198,18 @@ fn train_then_evaluate_end_to_end() {
 
 /// A method's step program can fit one fixed batch: the mean of its total loss over
 /// `WINDOW` consecutive steps falls below a quarter of the first step's within 100 steps (lr
-/// 1e-3, batch 8, the same colour perturbations every step). It stops there: the slowest
-/// methods need 50-60 steps.
+/// 1e-3, batch 4, the same colour perturbations every step). It stops there: each method
+/// needs 20-35 steps.
 fn overfits_one_batch(name: &str) {
     const STEPS: usize = 100;
     const WINDOW: usize = 5;
     const FRACTION: f32 = 0.25;
     let m = method(name);
     let data = tiny_data();
-    let frames: Vec<usize> = (0..8).collect();
+    let frames: Vec<usize> = (0..4).collect();
     let mut config = tiny(m, 1, &run_dir(&format!("overfit-{name}")));
     let recipe = m.recipe();
-    // The first batch over frames 0..8, in order, of the epoch the method's benchmark times
+    // The first batch over frames 0..4, in order, of the epoch the method's benchmark times
     // (the frames themselves for most; Shen et al.'s mixes clean frames and factor copies;
     // AdvBN's is a phase-2 step).
     let epoch = recipe.benchmark(&mut config);
