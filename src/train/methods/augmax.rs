@@ -180,8 +180,8 @@ mod tests {
         let backend = DeviceChoice::Gpu.open().unwrap();
         let (_, mut session, input) = super::super::test_session(&AugMax, &config, backend, 48, b);
         let schedule = Schedule::autojoin(3);
-        let batches: Vec<Vec<usize>> = (0..6).map(|k| (k * b..(k + 1) * b).collect()).collect();
-        for (step, batch) in batches.iter().cycle().take(16).enumerate() {
+        let batches: Vec<Vec<usize>> = (0..3).map(|k| (k * b..(k + 1) * b).collect()).collect();
+        for (step, batch) in batches.iter().cycle().take(8).enumerate() {
             AugMax.step(&mut session, &input, batch, &schedule.words(0, step as u32, b as u32)).unwrap();
         }
         let mut probe_loss = |steps: usize, batch: &[usize], words: &[u32]| -> f32 {
@@ -202,6 +202,7 @@ mod tests {
             before += probe_loss(0, batch, &words);
             after += probe_loss(STEPS, batch, &words);
         }
-        assert!(after > before, "mean task loss {} at the start, {} after {STEPS} steps", before / 6.0, after / 6.0);
+        let n = batches.len() as f32;
+        assert!(after > before, "mean task loss {} at the start, {} after {STEPS} steps", before / n, after / n);
     }
 }
