@@ -207,7 +207,7 @@ fn overfits_one_batch(name: &str) {
     let m = method(name);
     let data = tiny_data();
     let frames: Vec<usize> = (0..4).collect();
-    let mut config = tiny(m, 1, &run_dir(&format!("overfit-{name}")));
+    let mut config = TrainConfig { batch_size: frames.len(), ..tiny(m, 1, &run_dir(&format!("overfit-{name}"))) };
     let recipe = m.recipe();
     // The first batch over frames 0..4, in order, of the epoch the method's benchmark times
     // (the frames themselves for most; Shen et al.'s mixes clean frames and factor copies;
