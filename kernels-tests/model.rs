@@ -1,6 +1,9 @@
 //! Whole networks: CPU and GPU training steps agree; checkpoints round-trip.
 
+use std::sync::Arc;
+
 use autojoin::frame::LEN as IMAGE_LEN;
+use autojoin::gpu::{Gpu, TilingMode};
 use autojoin::graph::Precision;
 use autojoin::nn::resnet::{ResNetNorm, ResNetShape};
 use autojoin::nn::{self, Backbone, Objective, Session};
@@ -27,12 +30,13 @@ const JOINT: Objective = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3
 /// since Adam divides each gradient by its own magnitude and so amplifies rounding in the few
 /// near-zero gradients.
 fn three_steps_agree(backbone: Backbone, objective: Objective, losses: &[&str], tolerances: (f64, f64), test: u64) {
-    three_steps_agree_at(Precision::F32, backbone, objective, losses, (1e-4, tolerances.0, tolerances.1), test);
+    three_steps_agree_at(gpu(), Precision::F32, backbone, objective, losses, (1e-4, tolerances.0, tolerances.1), test);
 }
 
-/// As [`three_steps_agree`] with activations stored at `precision`; `tolerances` are those of
-/// the losses, the parameters and the updates.
+/// As [`three_steps_agree`] on `device` with activations stored at `precision`; `tolerances`
+/// are those of the losses, the parameters and the updates.
 fn three_steps_agree_at(
+    device: Arc<Gpu>,
     precision: Precision,
     backbone: Backbone,
     objective: Objective,
@@ -48,7 +52,7 @@ fn three_steps_agree_at(
         Session::new(backend, net, 11, adam).unwrap()
     };
     let mut cpu = make(Backend::cpu());
-    let mut gpu_session = make(Backend::gpu(gpu()).unwrap());
+    let mut gpu_session = make(Backend::gpu(device).unwrap());
     let initial = cpu.parameters().unwrap();
     assert_eq!(initial, gpu_session.parameters().unwrap(), "same seed, same initial parameters");
     for step in 0..3 {
@@ -164,7 +168,28 @@ fn checkpoints_round_trip_and_name_bad_tensors() {
 #[test]
 fn three_half_precision_steps_agree_on_cpu_and_gpu() {
     let joint = ["reconstruction", "regression"];
-    three_steps_agree_at(Precision::F16, Backbone::PilotNet, JOINT, &joint, (1e-4, 5e-4, 5e-2), 1240);
+    three_steps_agree_at(gpu(), Precision::F16, Backbone::PilotNet, JOINT, &joint, (1e-4, 5e-4, 5e-2), 1240);
+}
+
+/// The layout a discrete GPU runs (`TilingMode::Auto` picks per shape; this forces the other
+/// variant everywhere, where lavapipe would pick registers): every GEMM staged through workgroup
+/// memory and every fused activation's derivative read inside the GEMMs' loads, with no
+/// derivative passes. PilotNet's AutoJoin step at f32 and f16 and the narrow ResNet's, at the
+/// tolerances of the tests above.
+#[test]
+fn three_steps_agree_in_the_discrete_gpu_layout() {
+    let staged = Arc::new(Gpu::new().unwrap());
+    staged.set_tiling_mode(TilingMode::Staged);
+    assert!(!Backend::gpu(staged.clone()).unwrap().prefers_derivative_passes());
+    let joint = ["reconstruction", "regression"];
+    let narrow = Backbone::ResNet(ResNetShape { base: 4, blocks: [1, 1, 1, 1], norm: ResNetNorm::Batch });
+    for (t, precision, backbone, tolerances) in [
+        (1260, Precision::F32, Backbone::PilotNet, (1e-4, 1e-5, 1e-2)),
+        (1261, Precision::F16, Backbone::PilotNet, (1e-4, 5e-4, 5e-2)),
+        (1262, Precision::F32, narrow, (1e-4, 1e-4, 2e-2)),
+    ] {
+        three_steps_agree_at(staged.clone(), precision, backbone, JOINT, &joint, tolerances, t);
+    }
 }
 
 /// After one step at f16 on both backends, every activation stored as halves holds nearly the

@@ -44,7 +44,8 @@ enum Command {
     Bench(BenchCommand),
     /// Train a model (default: AutoJoin on the built-in synthetic set, then evaluate it).
     Train(TrainArgs),
-    /// Evaluate a run's best model: MA and MAE on Clean, Single and Combined.
+    /// Evaluate a run's best model: MA and MAE on each case of the suites (default Clean, Single,
+    /// Combined and Unseen).
     Eval(EvalArgs),
     /// Train several methods alike (into OUT/<method>/), evaluate each on the same test frames,
     /// and write one table of them (comparison.md, .json, .csv, .png). A rerun trains and
@@ -53,6 +54,7 @@ enum Command {
     /// One of the paper's ablation studies: AutoJoin variants trained and evaluated alike, in one
     /// table (default --out runs/ablate-STUDY).
     Ablate {
+        /// The study to run.
         #[arg(long, value_enum)]
         study: autojoin::compare::ablate::Study,
         #[command(flatten)]
@@ -64,16 +66,20 @@ enum Command {
         /// The run whose model crafts the image.
         #[arg(long)]
         run: PathBuf,
+        /// The clean image to attack (PNG, JPEG, ...; resized to 200x66).
         #[arg(long)]
         image: PathBuf,
         /// The image's true steering-wheel angle in degrees (what the attack moves away from).
         #[arg(long, allow_negative_numbers = true)]
         label: f32,
+        /// FGSM (one signed-gradient step of epsilon) or PGD (--pgd-steps projected steps from a
+        /// random start).
         #[arg(long, value_enum)]
         method: autojoin::eval::AttackMethod,
         /// L-infinity radius, pixels in [0, 1].
         #[arg(long, allow_negative_numbers = true)]
         epsilon: f32,
+        /// PGD's steps, each of 2.5 epsilon / steps.
         #[arg(long, default_value_t = autojoin::eval::PGD_STEPS)]
         pgd_steps: usize,
         /// Seed of PGD's random start.
@@ -82,13 +88,16 @@ enum Command {
         /// Output image (.png or .jpg).
         #[arg(long)]
         out: PathBuf,
+        /// Print the predictions as one JSON object instead of text.
         #[arg(long)]
         json: bool,
     },
     /// Steering angles (wheel degrees) of images, from a run's best model.
     Predict {
+        /// The run folder (`train --out`) whose best model predicts.
         #[arg(long)]
         run: PathBuf,
+        /// Print one JSON object instead of text.
         #[arg(long)]
         json: bool,
         #[arg(required = true)]
@@ -102,6 +111,7 @@ enum Command {
     Assets {
         #[arg(value_enum)]
         what: Asset,
+        /// The folder to write.
         #[arg(long, default_value = "assets/frost")]
         out: PathBuf,
     },
@@ -172,6 +182,7 @@ struct TrainArgs {
 /// `autojoin eval` flags.
 #[derive(clap::Args)]
 struct EvalArgs {
+    /// The run folder (`train --out`) whose best model is evaluated.
     #[arg(long)]
     run: PathBuf,
     /// Evaluate on all of this source instead of the run's own test split.
@@ -190,6 +201,7 @@ struct EvalArgs {
     /// Also write the report as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Skip missing or corrupt images and malformed lines (and say which).
     #[arg(long)]
     skip_bad: bool,
     /// Craft the FGSM/PGD images on this run's model (transfer); without it, on the model under
@@ -199,6 +211,7 @@ struct EvalArgs {
     /// FGSM/PGD radii (L-infinity, pixels in [0, 1]).
     #[arg(long, value_delimiter = ',', default_values_t = autojoin::eval::EPSILONS)]
     epsilons: Vec<f32>,
+    /// PGD's steps, each of 2.5 epsilon / steps.
     #[arg(long, default_value_t = autojoin::eval::PGD_STEPS)]
     pgd_steps: usize,
 }
@@ -207,10 +220,13 @@ struct EvalArgs {
 enum DataCommand {
     /// Write a SullyChen-format folder (455x256 JPEG frames and data.txt) of synthetic scenes.
     Synth {
+        /// The folder to write.
         #[arg(long)]
         out: PathBuf,
+        /// Frames to write.
         #[arg(long, default_value_t = 1000)]
         count: usize,
+        /// Seed of the scenes.
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Frames at the network's 200x66 instead of SullyChen's 455x256.
@@ -222,6 +238,7 @@ enum DataCommand {
         /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index.
         #[arg(long, default_value = "synthetic:16")]
         data: String,
+        /// Output PNG.
         #[arg(long)]
         out: PathBuf,
         /// Frames in the grid.
@@ -233,8 +250,10 @@ enum DataCommand {
     },
     /// Count, label statistics and a histogram.
     Stats {
+        /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index.
         #[arg(long, default_value = "synthetic")]
         data: String,
+        /// Skip missing or corrupt images and malformed lines (and say which).
         #[arg(long)]
         skip_bad: bool,
     },
@@ -257,8 +276,10 @@ enum BenchCommand {
     /// Images/s and GFLOP/s of one training step (forward, backward, Adam) of the Standard
     /// graph (encoder + head, L1) and the AutoJoin graph (+ decoder, joint loss).
     Step {
+        /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Images per batch.
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
         /// Timed steps per graph (the median is reported).
@@ -267,6 +288,7 @@ enum BenchCommand {
         /// Also list the GPU time of every dispatch of the AutoJoin step.
         #[arg(long)]
         profile: bool,
+        /// The backbone.
         #[arg(long, value_enum, default_value = "pilotnet")]
         model: autojoin::nn::Model,
         /// Comma-separated activation precisions to time (default: f32, and f16 where the
@@ -277,49 +299,63 @@ enum BenchCommand {
     /// Wall time of one epoch of Standard and of each method (default AutoJoin) on the same data and batch size (the
     /// second of two, once the driver has compiled every pipeline).
     Epoch {
+        /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index.
         #[arg(long, default_value = "synthetic:1500")]
         data: String,
+        /// Images per batch.
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
         /// Methods to time beside Standard.
         #[arg(long, value_delimiter = ',', default_value = "autojoin")]
         methods: Vec<autojoin::train::Method>,
+        /// The backbone.
         #[arg(long, value_enum, default_value = "pilotnet")]
         model: autojoin::nn::Model,
     },
     /// FGSM and PGD crafting time per batch beside one Standard training step of the same batch.
     Attack {
+        /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Images per batch.
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
+        /// Timed batches per attack (the median is reported).
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// PGD's steps, each of 2.5 epsilon / steps.
         #[arg(long, default_value_t = autojoin::eval::PGD_STEPS)]
         pgd_steps: usize,
     },
     /// Frames/s of the synthetic scene generator at 455x256 and 200x66 on all cores.
     Synth {
+        /// Frames to generate at each size.
         #[arg(long, default_value_t = 2000)]
         count: usize,
     },
     /// Perturbed images/s at 66x200 for a mixed batch (every image its own op and intensity),
     /// by the training ops and by the Unseen corruptions.
     Perturb {
+        /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Images per batch.
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
     },
     /// Test images/s of the evaluation: synthetic frames through every case of the suites, on a
     /// PilotNet trained one epoch (the timing starts at the first case).
     Eval {
+        /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Synthetic test frames.
         #[arg(long, default_value_t = 256)]
         frames: usize,
+        /// Images per batch.
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
         /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
@@ -330,6 +366,7 @@ enum BenchCommand {
     /// attacks), each sized to what is left of the budget: a table, or one JSON document with
     /// --json (the table then goes to stderr).
     All {
+        /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
         /// Seconds the whole run may take (about; the kernels and a PilotNet step always run).
@@ -909,4 +946,28 @@ fn gallery_canvas(width: usize, height: usize, title: &str, tiles: &[(String, &[
         canvas.text(x, y + height + 3, name, BLACK, scale);
     }
     canvas
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `--help` explains every flag of every command (a positional argument's name may do).
+    #[test]
+    fn every_flag_says_what_it_does() {
+        fn undocumented(cmd: &clap::Command, path: &str, found: &mut Vec<String>) {
+            for arg in cmd.get_arguments() {
+                let builtin = matches!(arg.get_id().as_str(), "help" | "version");
+                if arg.get_long().is_some() && !builtin && arg.get_help().is_none() {
+                    found.push(format!("{path} --{}", arg.get_long().unwrap_or_default()));
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                undocumented(sub, &format!("{path} {}", sub.get_name()), found);
+            }
+        }
+        let mut found = Vec::new();
+        undocumented(&Cli::command(), "autojoin", &mut found);
+        assert!(found.is_empty(), "flags without help: {found:?}");
+    }
 }

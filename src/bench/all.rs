@@ -274,14 +274,15 @@ fn schedule(
             weights_left -= weight;
             match sizes.iter().copied().find(|&s| cost(s) <= allowance) {
                 Some(size) => run(name, size)?,
-                None if last_pass => skipped.push((
-                    name,
-                    format!(
-                        "its smallest size needs about {:.0} s; {:.0} s of the budget were left for it",
-                        cost(sizes.last().copied().unwrap_or(0)),
-                        allowance
-                    ),
-                )),
+                None if last_pass => {
+                    let needs = cost(sizes.last().copied().unwrap_or(0));
+                    let left = if allowance >= 0.5 {
+                        format!("{allowance:.0} s of the budget were left for it")
+                    } else {
+                        "the budget was spent".to_string()
+                    };
+                    skipped.push((name, format!("its smallest size needs about {needs:.0} s; {left}")))
+                }
                 None => left_out.push((name, weight, sizes, cost)),
             }
         }
@@ -365,5 +366,15 @@ mod tests {
         assert_eq!(skipped.len(), 1);
         assert_eq!(skipped[0].0, "c");
         assert!(skipped[0].1.contains("needs about 200 s; 24 s of the budget"), "{}", skipped[0].1);
+    }
+
+    /// When the runs that always come first overran the budget, what is left out says so rather
+    /// than that a negative number of seconds was left.
+    #[test]
+    fn an_overrun_budget_is_called_spent() {
+        let plans: Vec<Plan> = vec![("a", 1.0, vec![10], Box::new(|s| s as f64))];
+        let skipped = schedule(plans, || -30.0, |_, _| panic!("nothing fits")).unwrap();
+        assert_eq!(skipped.len(), 1);
+        assert!(skipped[0].1.ends_with("needs about 10 s; the budget was spent"), "{}", skipped[0].1);
     }
 }

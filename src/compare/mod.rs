@@ -39,12 +39,16 @@ pub struct Shared {
     /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index (train's default).
     #[arg(long)]
     pub data: Option<String>,
+    /// Epochs every run trains (train's default).
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Images per batch (train's default).
     #[arg(long)]
     pub batch_size: Option<usize>,
+    /// Adam's learning rate (train's default).
     #[arg(long)]
     pub lr: Option<f32>,
+    /// Seed of every run (train's default).
     #[arg(long)]
     pub seed: Option<u64>,
     /// The backbone every run trains.

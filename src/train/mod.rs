@@ -27,18 +27,22 @@ pub struct TrainConfig {
     /// synthetic, synthetic:COUNT, a SullyChen folder or a .csv index.
     #[arg(long, default_value = "synthetic")]
     pub data: String,
+    /// The training method.
     #[arg(long, default_value = "autojoin")]
     pub method: Method,
     /// The backbone: PilotNet or ResNet-50 (torchvision's).
     #[arg(long, value_enum, default_value = "pilotnet")]
     #[serde(default)]
     pub model: crate::nn::Model,
+    /// Epochs to train (Shen et al. counts --rounds of --round-epochs instead, AdvBN
+    /// --advbn-pretrain and --advbn-epochs).
     #[arg(long, default_value_t = 5, allow_negative_numbers = true)]
     pub epochs: usize,
     /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit
     /// a short run (about 10 minutes on lavapipe).
     #[arg(long, default_value_t = 32, allow_negative_numbers = true)]
     pub batch_size: usize,
+    /// Adam's learning rate.
     #[arg(long, default_value_t = 1e-3, allow_negative_numbers = true)]
     pub lr: f32,
     /// Weight of the reconstruction (MSE) loss.
@@ -52,6 +56,8 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     #[serde(default)]
     pub lambda3: f32,
+    /// Seed of the train/validation/test split, the initial weights, the batch order and the
+    /// perturbations.
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     pub seed: u64,
     /// Run folder.
