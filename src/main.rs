@@ -759,7 +759,7 @@ fn train(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
 /// Training bars as `train` shows them, an evaluation bar, and a line per stage.
 struct CompareBar {
     train: Bar,
-    eval: Option<indicatif::ProgressBar>,
+    eval: EvalBar,
 }
 
 impl autojoin::train::Progress for CompareBar {
@@ -776,31 +776,63 @@ impl autojoin::train::Progress for CompareBar {
 
 impl autojoin::compare::Progress for CompareBar {
     fn stage(&mut self, k: usize, n: usize, method: &str, what: &str) {
-        if let Some(bar) = self.eval.take() {
-            bar.finish_and_clear();
-        }
+        self.eval.finish();
         eprintln!("[{}/{n}] {method}: {what}", k + 1);
     }
     fn case(&mut self, k: usize, n: usize, name: &str) {
+        self.eval.case(k, n, name)
+    }
+}
+
+/// An evaluation's progress: a bar (case, ETA) on a terminal; otherwise a line at every tenth
+/// of the cases, so that a log shows a long evaluation moving.
+#[derive(Default)]
+struct EvalBar {
+    bar: Option<indicatif::ProgressBar>,
+    started: Option<std::time::Instant>,
+    next_line: usize,
+}
+
+impl EvalBar {
+    /// Case `k` (from 0) of `n`, named `name`, starts.
+    fn case(&mut self, k: usize, n: usize, name: &str) {
         use std::io::IsTerminal;
-        if self.eval.is_none() && std::io::stderr().is_terminal() {
+        if !std::io::stderr().is_terminal() {
+            if k == 0 {
+                (self.started, self.next_line) = (Some(std::time::Instant::now()), 0);
+            }
+            if k >= self.next_line {
+                let seconds = self.started.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                eprintln!("evaluating: case {}/{n} ({name}), {seconds:.0} s in", k + 1);
+                self.next_line = k + n.div_ceil(10);
+            }
+            return;
+        }
+        let bar = self.bar.get_or_insert_with(|| {
             let bar = indicatif::ProgressBar::new(n as u64);
             bar.set_style(
                 indicatif::ProgressStyle::with_template("evaluating {bar:30} {pos}/{len} cases, eta {eta}: {msg}")
                     .expect("valid template"),
             );
-            self.eval = Some(bar);
-        }
-        if let Some(bar) = &self.eval {
-            bar.set_position(k as u64);
-            bar.set_message(name.to_string());
+            bar
+        });
+        bar.set_length(n as u64);
+        bar.set_position(k as u64);
+        bar.set_message(name.to_string());
+    }
+
+    fn finish(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
         }
     }
 }
 
 fn compare(device: DeviceChoice, config: &autojoin::compare::CompareConfig) -> Result<()> {
-    let mut progress =
-        CompareBar { train: Bar { bar: None, batch: config.shared.batch_size(), loss: None }, eval: None };
+    let mut progress = CompareBar {
+        train: Bar { bar: None, batch: config.shared.batch_size(), loss: None },
+        eval: EvalBar::default(),
+    };
     let comparison = autojoin::compare::run(config, device, &mut progress)?;
     report_comparison(progress, &comparison, &config.shared)
 }
@@ -810,7 +842,8 @@ fn ablate(
     study: autojoin::compare::ablate::Study,
     shared: &autojoin::compare::Shared,
 ) -> Result<()> {
-    let mut progress = CompareBar { train: Bar { bar: None, batch: shared.batch_size(), loss: None }, eval: None };
+    let mut progress =
+        CompareBar { train: Bar { bar: None, batch: shared.batch_size(), loss: None }, eval: EvalBar::default() };
     let comparison = autojoin::compare::ablate::run(study, shared, device, &mut progress)?;
     report_comparison(progress, &comparison, shared)
 }
@@ -821,9 +854,7 @@ fn report_comparison(
     comparison: &autojoin::compare::Comparison,
     shared: &autojoin::compare::Shared,
 ) -> Result<()> {
-    if let Some(bar) = progress.eval.take() {
-        bar.finish_and_clear();
-    }
+    progress.eval.finish();
     print!("{}", autojoin::compare::render_markdown(comparison));
     let files = autojoin::compare::COMPARISON_FILES.map(|f| shared.out.join(f).display().to_string());
     eprintln!("wrote {}", files.join(", "));
@@ -855,8 +886,7 @@ fn eval(device: DeviceChoice, a: EvalArgs) -> Result<()> {
     evaluate_and_report(device, &a.run, request, a.json.as_deref())
 }
 
-/// Evaluate with a progress bar (case name and ETA) on a terminal, write the reports, print the
-/// table.
+/// Evaluate with its progress shown (see [`EvalBar`]), write the reports, print the table.
 fn evaluate_and_report(
     device: DeviceChoice,
     run: &Path,
@@ -864,21 +894,9 @@ fn evaluate_and_report(
     json: Option<&Path>,
 ) -> Result<()> {
     use autojoin::eval;
-    use std::io::IsTerminal;
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("evaluating {bar:30} {pos}/{len} cases, eta {eta}: {msg}")
-            .expect("valid template"),
-    );
-    if !std::io::stderr().is_terminal() {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let report = eval::evaluate(run, request, device, &mut |k, n, name| {
-        bar.set_length(n as u64);
-        bar.set_position(k as u64);
-        bar.set_message(name.to_string());
-    })?;
-    bar.finish_and_clear();
+    let mut bar = EvalBar::default();
+    let report = eval::evaluate(run, request, device, &mut |k, n, name| bar.case(k, n, name))?;
+    bar.finish();
     eval::write_reports(&report)?;
     if let Some(path) = json {
         autojoin::fsutil::write_json(path, &report.to_json())?;

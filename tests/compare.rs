@@ -141,6 +141,8 @@ fn a_comparison_stopped_mid_run_completes_when_rerun() {
     let said = String::from_utf8_lossy(&rerun.stderr).to_string();
     assert!(rerun.status.success(), "{said}");
     assert!(said.contains("standard: resuming to 2 epochs") && said.contains("fsri: training 2 epochs"), "{said}");
+    // Not on a terminal, an evaluation still says where it is.
+    assert!(said.contains("evaluating: case 1/1 (clean), 0 s in"), "{said}");
     let table = std::fs::read_to_string(out.join("comparison.md")).unwrap();
     assert!(table.contains("| standard |") && table.contains("| fsri |"), "{table}");
     std::fs::remove_dir_all(out).unwrap();

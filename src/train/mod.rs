@@ -39,7 +39,7 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 5, allow_negative_numbers = true)]
     pub epochs: usize,
     /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit
-    /// a short run (about 10 minutes on lavapipe).
+    /// a short run (5 epochs in about 20 minutes on lavapipe).
     #[arg(long, default_value_t = 32, allow_negative_numbers = true)]
     pub batch_size: usize,
     /// Adam's learning rate.
