@@ -88,7 +88,7 @@ enum Command {
         /// Output image (.png or .jpg).
         #[arg(long)]
         out: PathBuf,
-        /// Print the predictions as one JSON object instead of text.
+        /// Print the predictions before and after as one JSON object instead of text.
         #[arg(long)]
         json: bool,
     },
