@@ -171,10 +171,9 @@ fn three_half_precision_steps_agree_on_cpu_and_gpu() {
     three_steps_agree_at(gpu(), Precision::F16, Backbone::PilotNet, JOINT, &joint, (1e-4, 5e-4, 5e-2), 1240);
 }
 
-/// The layout a discrete GPU runs (`TilingMode::Auto` picks per shape; this forces the other
-/// variant everywhere, where lavapipe would pick registers): every GEMM staged through workgroup
-/// memory and every fused activation's derivative read inside the GEMMs' loads, with no
-/// derivative passes. PilotNet's AutoJoin step at f32 and f16 and the narrow ResNet's, at the
+/// The layout a discrete GPU runs, where `TilingMode::Auto` picks a tiling per shape (lavapipe
+/// always takes registers): here every GEMM staged through workgroup memory and every fused
+/// activation's derivative read inside the GEMMs' loads, with no derivative passes. PilotNet's AutoJoin step at f32 and f16 and the narrow ResNet's, at the
 /// tolerances of the tests above.
 #[test]
 fn three_steps_agree_in_the_discrete_gpu_layout() {
