@@ -276,12 +276,12 @@ fn schedule(
                 Some(size) => run(name, size)?,
                 None if last_pass => {
                     let needs = cost(sizes.last().copied().unwrap_or(0));
-                    let left = if allowance >= 0.5 {
+                    let had = if allowance >= 0.5 {
                         format!("{allowance:.0} s of the budget were left for it")
                     } else {
                         "the budget was spent".to_string()
                     };
-                    skipped.push((name, format!("its smallest size needs about {needs:.0} s; {left}")))
+                    skipped.push((name, format!("its smallest size needs about {needs:.0} s; {had}")))
                 }
                 None => left_out.push((name, weight, sizes, cost)),
             }
