@@ -11,3 +11,4 @@ mod augment;
 mod backend;
 mod model;
 mod nn;
+mod saliency;

@@ -1,9 +1,10 @@
 //! The perturbation galleries: an image and what every training op (or every Unseen
 //! corruption) makes of it, labelled, four to a row under a title — the paper's sample figure.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::ops::Backend;
 use crate::ops::augment::{perturb, unseen};
+use crate::perturb::choice::Choice;
 use crate::perturb::rng::rng_key;
 use crate::perturb::unseen::{Corruption, frost::Textures};
 use crate::perturb::{Perturbation, Spec};
@@ -14,6 +15,30 @@ pub struct Image<'a> {
     pub width: usize,
     pub height: usize,
     pub pixels: &'a [u8],
+}
+
+/// What one chosen perturbation (not a gallery) makes of the image, its noise or draws keyed
+/// by `seed`; frost's textures from `frost_textures` (ImageNet-C's) or the project's own.
+pub fn perturbed(
+    backend: &mut Backend,
+    image: &Image,
+    choice: &Choice,
+    seed: u32,
+    frost_textures: Option<&std::path::Path>,
+) -> Result<Vec<u8>> {
+    let key = rng_key(seed, 0, 0);
+    let mut result = match *choice {
+        Choice::Training(named, intensity) => {
+            let spec = named.spec(intensity)?.with_noise_key(key);
+            perturb::apply(backend, image.height, image.width, &[image.pixels], &[spec])?
+        }
+        Choice::Unseen(Some(c), severity) => {
+            let textures = Textures::load(frost_textures)?;
+            unseen::apply(backend, image.height, image.width, &[image.pixels], &[(c, severity)], key, &textures)?
+        }
+        Choice::Unseen(None, _) => return Err(Error::invalid("name one corruption with --op, not the Unseen gallery")),
+    };
+    Ok(result.remove(0))
 }
 
 /// The clean image and all 15 training ops at `intensity` (their noise keyed by `seed`).

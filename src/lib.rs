@@ -34,6 +34,7 @@ pub mod ops;
 pub mod perturb;
 pub mod plot;
 pub mod run;
+pub mod tensorboard;
 pub mod testhooks;
 pub mod train;
 

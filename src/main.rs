@@ -57,9 +57,10 @@ enum Command {
     /// Make what the project ships besides code (`frost`: our five frost textures for the
     /// Unseen suite, as committed in assets/frost/).
     Assets(cli::perturb::AssetsArgs),
-    /// Perturb an image with one op (or write the gallery of all 15, or of the eight Unseen
-    /// corruptions).
+    /// Perturb an image with one op (or write the gallery of all 15 or of the 8 Unseen ones).
     Perturb(cli::perturb::PerturbArgs),
+    /// What a run's network looks at (VisualBackProp), over clean and perturbed images.
+    Explain(cli::explain::ExplainArgs),
 }
 
 fn main() -> ExitCode {
@@ -81,6 +82,7 @@ fn main() -> ExitCode {
         Command::Data(command) => cli::data::run(command),
         Command::Assets(args) => cli::perturb::assets(args),
         Command::Perturb(args) => cli::perturb::run(device, args),
+        Command::Explain(args) => cli::explain::run(device, args),
     };
     if let Err(e) = done {
         eprintln!("error: {e}");

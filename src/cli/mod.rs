@@ -4,6 +4,7 @@ pub mod bench;
 pub mod compare;
 pub mod data;
 pub mod eval;
+pub mod explain;
 pub mod export;
 pub mod info;
 pub mod perturb;

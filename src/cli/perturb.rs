@@ -2,13 +2,11 @@
 
 use std::path::{Path, PathBuf};
 
+use autojoin::Result;
 use autojoin::device::DeviceChoice;
 use autojoin::gallery::{self, Image};
-use autojoin::ops::augment::{perturb, unseen};
-use autojoin::perturb::rng::rng_key;
-use autojoin::perturb::unseen::{Corruption, frost};
-use autojoin::perturb::{Named, Perturbation};
-use autojoin::{Error, Result};
+use autojoin::perturb::choice::Choice;
+use autojoin::perturb::unseen::frost;
 
 #[derive(clap::Args)]
 pub struct PerturbArgs {
@@ -69,70 +67,27 @@ pub fn assets(a: AssetsArgs) -> Result<()> {
     Ok(())
 }
 
-/// What `perturb` applies: a training op at an intensity, or a corruption at a severity (the
-/// other knob is refused with the right one named).
-enum Knob {
-    Training(Named, f32),
-    Unseen(Option<Corruption>, u32),
-}
-
-impl PerturbArgs {
-    fn knob(&self) -> Result<Knob> {
-        let corruption = self.op.as_deref().and_then(Corruption::by_name);
-        if corruption.is_some() || self.unseen {
-            if self.intensity.is_some() {
-                let what = corruption.map_or("the Unseen gallery".to_string(), |c| c.name().to_string());
-                return Err(Error::invalid(format!("{what} takes --severity 1..5, not --intensity")));
-            }
-            let severity = self.severity.unwrap_or(3);
-            autojoin::perturb::unseen::check_severity(severity)?;
-            return Ok(Knob::Unseen(corruption, severity));
-        }
-        if self.severity.is_some() {
-            let what = self.op.clone().unwrap_or_else(|| "the gallery of training ops".into());
-            return Err(Error::invalid(format!("{what} takes --intensity (0 ..= 1.5), not --severity")));
-        }
-        let intensity = self.intensity.unwrap_or(0.5);
-        autojoin::perturb::check_intensity(intensity)?;
-        let named = match self.op.as_deref() {
-            Some(op) => Named::parse(op).map_err(|e| {
-                let unseen: Vec<&str> = Corruption::ALL.iter().map(|c| c.name()).collect();
-                Error::invalid(format!("{e}; Unseen corruptions: {}", unseen.join(", ")))
-            })?,
-            None => Named::Perturbation(Perturbation::Noise),
-        };
-        Ok(Knob::Training(named, intensity))
-    }
-}
-
+/// One op's result, or a gallery; the flags checked (the wrong knob for the op refused by
+/// name) before the image is read.
 pub fn run(device: DeviceChoice, a: PerturbArgs) -> Result<()> {
-    let knob = a.knob()?;
+    let choice = Choice::from_flags(a.op.as_deref(), a.intensity, a.severity, a.unseen)?;
     let out: &Path = &a.out;
     autojoin::plot::image_format(out)?;
     autojoin::fsutil::check_not_an_input(out, &[&a.image])?;
     let (width, height, pixels) = autojoin::plot::load_rgb(&a.image)?;
     let image = Image { width, height, pixels: &pixels };
     let mut backend = device.open()?;
-    let key = rng_key(a.seed, 0, 0);
-    match knob {
-        Knob::Training(_, intensity) if a.gallery => {
+    match choice {
+        Choice::Training(_, intensity) if a.gallery => {
             gallery::training_ops(&mut backend, &image, intensity, a.seed)?.save(out)?
         }
-        Knob::Training(named, intensity) => {
-            let spec = named.spec(intensity)?.with_noise_key(key);
-            let result = perturb::apply(&mut backend, height, width, &[&pixels], &[spec])?;
-            autojoin::plot::save_rgb(out, width, height, &result[0])?;
-        }
-        Knob::Unseen(corruption, severity) => {
+        Choice::Unseen(None, severity) => {
             let textures = frost::Textures::load(a.frost_textures.as_deref())?;
-            match corruption {
-                None => gallery::unseen_corruptions(&mut backend, &image, severity, a.seed, &textures)?.save(out)?,
-                Some(c) => {
-                    let result =
-                        unseen::apply(&mut backend, height, width, &[&pixels], &[(c, severity)], key, &textures)?;
-                    autojoin::plot::save_rgb(out, width, height, &result[0])?;
-                }
-            }
+            gallery::unseen_corruptions(&mut backend, &image, severity, a.seed, &textures)?.save(out)?
+        }
+        _ => {
+            let result = gallery::perturbed(&mut backend, &image, &choice, a.seed, a.frost_textures.as_deref())?;
+            autojoin::plot::save_rgb(out, width, height, &result)?;
         }
     }
     eprintln!("wrote {}", out.display());

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use autojoin::Result;
+use autojoin::data;
 use autojoin::device::DeviceChoice;
 use autojoin::eval::{self, AttackMethod};
 
@@ -11,10 +12,33 @@ pub struct PredictArgs {
     /// The run folder (`train --out`) whose best model predicts.
     #[arg(long)]
     run: PathBuf,
-    /// Print one JSON object instead of text.
+    /// Every .jpg, .jpeg and .png image in this folder, in name order.
+    #[arg(long, conflicts_with_all = ["images", "list", "data"])]
+    folder: Option<PathBuf>,
+    /// A file of image paths, one a line (relative to the file's folder).
+    #[arg(long, conflicts_with_all = ["images", "data"])]
+    list: Option<PathBuf>,
+    /// Any data source (see `train --data`): its frames with their labels, so each frame's
+    /// error and the set's MA and MAE are reported too.
+    #[arg(long, conflicts_with = "images")]
+    data: Option<String>,
+    #[command(flatten)]
+    load: autojoin::data::LoadOptions,
+    /// Frames per batch on the GPU.
+    #[arg(long, default_value_t = 128)]
+    batch_size: usize,
+    /// Write the predictions here (.csv: path,angle[,label,error]; .json) instead of to the
+    /// standard output.
     #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replace --out if it exists.
+    #[arg(long, requires = "out")]
+    force: bool,
+    /// Print JSON instead of CSV (without --out).
+    #[arg(long, conflicts_with = "out")]
     json: bool,
-    #[arg(required = true)]
+    /// Images to predict.
+    #[arg(required_unless_present_any = ["folder", "list", "data"])]
     images: Vec<PathBuf>,
 }
 
@@ -51,19 +75,43 @@ pub struct AttackArgs {
 }
 
 pub fn predict(device: DeviceChoice, a: PredictArgs) -> Result<()> {
-    let angles = eval::predict(&a.run, &a.images, device)?;
-    if a.json {
-        let list: Vec<_> = a
-            .images
-            .iter()
-            .zip(&angles)
-            .map(|(i, a)| serde_json::json!({"image": i.display().to_string(), "angle": a}))
-            .collect();
-        println!("{}", serde_json::json!({ "predictions": list }));
-    } else {
-        for (i, a) in a.images.iter().zip(angles) {
-            println!("{}\t{a:.2}", i.display());
-        }
+    let format = match &a.out {
+        Some(out) => Some(eval::PredictionFormat::of(out, a.force)?),
+        None => None,
+    };
+    let started = std::time::Instant::now();
+    let frames = match (&a.folder, &a.list, &a.data) {
+        (Some(folder), _, _) => eval::PredictionInput::Files(data::images::in_folder(folder)?),
+        (_, Some(list), _) => eval::PredictionInput::List(list.clone()),
+        (_, _, Some(source)) => eval::PredictionInput::Source(source.clone()),
+        _ => eval::PredictionInput::Files(a.images.clone()),
+    };
+    if let Some(out) = &a.out {
+        let inputs = frames.paths();
+        autojoin::fsutil::check_not_an_input(out, &inputs.iter().map(|p| p.as_path()).collect::<Vec<_>>())?;
+    }
+    let (set, report) = frames.load(&a.load)?;
+    if let Some(summary) = report.summary() {
+        eprintln!("warning: {summary}");
+    }
+    let loaded = started.elapsed().as_secs_f64();
+    let predictions = eval::predict_frames(&a.run, &set, a.batch_size, device)?;
+    let table = eval::PredictionTable::new(&set, &predictions, frames.has_labels());
+    match (&a.out, format) {
+        (Some(out), Some(format)) => table.write(out, format)?,
+        _ => print!("{}", if a.json { table.json().to_string() + "\n" } else { table.csv() }),
+    }
+    eprintln!(
+        "predicted {} frames in {:.1} s: loading {:.0} frames/s, {:.1} images/s on {} at batch {}",
+        set.len(),
+        started.elapsed().as_secs_f64(),
+        set.len() as f64 / loaded.max(1e-9),
+        predictions.images_per_second(),
+        predictions.adapter,
+        predictions.batch
+    );
+    if let Some((ma, mae)) = table.scores() {
+        eprintln!("against the labels: MA {ma:.2} %, MAE {mae:.2}");
     }
     Ok(())
 }

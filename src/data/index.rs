@@ -38,7 +38,13 @@ pub struct Problem {
 
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}:{}: {}", self.file.display(), self.line, self.what)
+        // Line 0: the entry is the file itself (an image named on the command line).
+        let file = self.file.display().to_string();
+        match self.line {
+            0 if self.what.starts_with(&file) => f.write_str(&self.what),
+            0 => write!(f, "{file}: {}", self.what),
+            line => write!(f, "{file}:{line}: {}", self.what),
+        }
     }
 }
 

@@ -5,6 +5,7 @@
 pub mod authors;
 pub mod csv_index;
 pub mod donkey;
+pub mod images;
 mod index;
 pub mod resident;
 mod split;

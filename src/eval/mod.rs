@@ -4,6 +4,8 @@
 //! by batch, never written to disk.
 
 mod attack;
+mod explain;
+mod predict;
 mod report;
 
 use std::path::{Path, PathBuf};
@@ -20,6 +22,10 @@ use crate::perturb::{self, Perturbation, Spec};
 use crate::run::RunDir;
 
 pub use attack::{AttackMethod, AttackSettings, AttackedImage, Crafter, EPSILONS, PGD_STEPS, attack_image, attack_ops};
+pub use explain::{ExplainRequest, FigureRow, Saliency, figure, overlay, saliency};
+pub use predict::{
+    PredictionFormat, PredictionInput, PredictionRow, PredictionTable, Predictions, predict, predict_frames,
+};
 pub use report::{best_possible_line, render_chart, render_markdown, render_table, within_table};
 
 /// The program that evaluates network inputs written by the host (attacked images).
@@ -234,7 +240,11 @@ impl Report {
 
 /// The network of a run, for inference: encoder and head at `batch`, best weights loaded.
 pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Session> {
-    let net = regression_net(run, batch)?;
+    load_net(run, regression_net(run, batch)?, device)
+}
+
+/// `net` (the run's [`regression_net`]) with the run's best weights, ready to evaluate.
+fn load_net(run: &Path, net: nn::Net, device: DeviceChoice) -> Result<Session> {
     let mut session = Session::new(device.open()?, net, 0, Default::default())?;
     let weights = RunDir::new(run).load_model(&session.built.graph.params)?;
     session.set_parameters(&weights)?;
@@ -401,7 +411,6 @@ pub fn evaluate(
     })
 }
 
-/// Write `report.md`, `report.json` and `report.png` into the run folder.
 /// Write `report.md`, `report.json` and `report.png` into the run folder together: a write
 /// that fails (or a kill) replaces none of them.
 pub fn write_reports(report: &Report) -> Result<()> {
@@ -421,21 +430,4 @@ pub fn write_reports_with(report: &Report, extra: &[(&Path, &[u8])]) -> Result<(
     let mut files: Vec<(&Path, &[u8])> = vec![(&md, markdown.as_bytes()), (&json, text.as_bytes()), (&png, &chart)];
     files.extend_from_slice(extra);
     crate::fsutil::write_all_atomic(&files)
-}
-
-/// Steering angles (wheel degrees) of image files, preprocessed as in training.
-pub fn predict(run: &Path, images: &[PathBuf], device: DeviceChoice) -> Result<Vec<f32>> {
-    if images.is_empty() {
-        return Err(Error::invalid("no images given"));
-    }
-    let mut session = load_model(run, images.len(), device)?;
-    let mut frames = Vec::with_capacity(images.len() * crate::frame::LEN);
-    for path in images {
-        frames.extend(crate::frame::load(path)?);
-    }
-    let batch = crate::frame::to_network(&frames);
-    session.set_images(&batch, None)?;
-    session.set_labels(&vec![0.0; images.len()])?;
-    session.evaluate()?;
-    Ok(session.read(session.net.angle)?.iter().map(|a| a * data::STEERING_RATIO).collect())
 }

@@ -3,6 +3,7 @@
 
 mod checkpoint;
 pub mod resnet;
+pub mod saliency;
 mod session;
 
 pub use checkpoint::{

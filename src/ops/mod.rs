@@ -10,6 +10,7 @@ pub mod augment;
 mod backend;
 mod memory;
 pub mod nn;
+pub mod saliency;
 pub mod shaders;
 
 pub use backend::{Backend, Program, numeric_gradient};
@@ -20,6 +21,7 @@ use crate::gpu::{Dispatch, Kernel};
 use adversarial::{advbn, attack};
 use augment::{augmax, augmix, consistency, fuse, gather, maxup, perturb, unseen};
 use nn::{activation, adam, batchnorm, conv, elementwise, loss, loss_scale, matmul, pool, reduce};
+use saliency::vbp;
 
 /// One unit of work. Every variant is implemented on both backends.
 #[derive(Clone, Debug)]
@@ -50,6 +52,9 @@ pub enum Op {
     BatchNorm(batchnorm::BatchNormOp),
     Pool(pool::PoolOp),
     FeatureShift(advbn::ShiftOp),
+    ChannelMean(vbp::ChannelMean),
+    Spread(vbp::Spread),
+    Normalize(vbp::Normalize),
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -90,6 +95,9 @@ impl Op {
             Op::BatchNorm(op) => op,
             Op::Pool(op) => op,
             Op::FeatureShift(op) => op,
+            Op::ChannelMean(op) => op,
+            Op::Spread(op) => op,
+            Op::Normalize(op) => op,
         }
     }
 }
@@ -117,6 +125,7 @@ pub fn all_kernels() -> Vec<&'static Kernel> {
     kernels.extend(batchnorm::KERNELS);
     kernels.extend(pool::KERNELS);
     kernels.extend(advbn::KERNELS);
+    kernels.extend(vbp::KERNELS);
     kernels
 }
 

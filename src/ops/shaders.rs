@@ -1,5 +1,5 @@
 //! The WGSL sources, embedded at build time, in the role folders of `src/ops/` (`nn/`,
-//! `augment/`, `adversarial/`; shared snippets in `lib/`).
+//! `augment/`, `adversarial/`, `saliency/`; shared snippets in `lib/`).
 
 /// Each constant is the text of its file under `shaders/`; [`FILES`] lists them all.
 macro_rules! shaders {
@@ -64,6 +64,8 @@ shaders! {
     // Attacks and adversarial feature statistics.
     ATTACK = "adversarial/attack.wgsl",
     ADVBN = "adversarial/advbn.wgsl",
+    // What a network looks at.
+    VBP = "saliency/vbp.wgsl",
 }
 
 #[cfg(test)]

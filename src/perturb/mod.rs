@@ -5,6 +5,7 @@
 //! Every perturbation is a [`Spec`], a fully resolved parameter set: that is what lets one
 //! dispatch perturb a batch whose images each have their own op and intensity.
 
+pub mod choice;
 pub mod colour;
 pub mod reference;
 pub mod rng;

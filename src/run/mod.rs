@@ -28,6 +28,8 @@ pub const LOCK: &str = "lock";
 /// The losses (and c) per epoch as a chart, redrawn after every epoch.
 pub const CURVES: &str = "curves.png";
 pub const RUN_FILES: [&str; 5] = [CONFIG, LOG, MODEL, CHECKPOINT, CURVES];
+/// The folder of TensorBoard's event files (one per training process; see `train`).
+pub const BOARD: &str = "tb";
 /// What evaluation adds.
 pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 
@@ -155,7 +157,16 @@ impl RunDir {
                 std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
             }
         }
-        Ok(())
+        self.clear_board()
+    }
+
+    /// Remove the TensorBoard event files.
+    pub fn clear_board(&self) -> Result<()> {
+        let board = self.file(BOARD);
+        match std::fs::remove_dir_all(&board) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(crate::Error::io(&board, e)),
+            _ => Ok(()),
+        }
     }
 
     /// Remove temporary files an interrupted write left (the caller holds the lock, so no other

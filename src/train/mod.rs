@@ -1,6 +1,7 @@
 //! Training: one recipe per method (`methods/`), the curriculum, the loop, and exact resume
 //! through the run folder ([`crate::run`]).
 
+mod board;
 mod config;
 mod curves;
 mod methods;
@@ -264,6 +265,10 @@ fn run_training(
         eprintln!("warning: --force: replacing the run in {}", run.path.display());
         run.clear()?;
     }
+    if start != Start::Resume {
+        // A board without a run is what a start killed before its first checkpoint left.
+        run.clear_board()?;
+    }
     let recipe = config.method.recipe();
     let b = config.batch_size;
     let adapter = backend.name();
@@ -308,6 +313,7 @@ fn run_training(
         frames,
     })?;
 
+    let mut board = board::Board::open(run)?;
     let mut schedule = config.schedule()?;
     let validation = padded_batches(&splits.validation, b);
     let mut logs = Vec::new();
@@ -349,6 +355,7 @@ fn run_training(
             }
         }
         let train_losses = mean_losses(&session, steps)?;
+        let reconstructions = board::reconstructions(&session)?;
         let train_total = total(&train_losses);
         let end = methods::EpochEnd { config, run, session: &mut session, input: &input, train: &splits.train, epoch };
         recipe.epoch_end(end, &mut state.recipe).map_err(|e| stopped(e.to_string(), &state))?;
@@ -397,6 +404,7 @@ fn run_training(
         run.save_checkpoint(&session, &identity, state.to_metadata()).map_err(|e| stopped(e.to_string(), &on_disk))?;
         *saved_any = true;
         write_log(run, &state).map_err(|e| stopped(e.to_string(), &state))?;
+        board.epoch(&log, reconstructions).map_err(|e| stopped(e.to_string(), &state))?;
         progress.epoch_end(&log);
         logs.push(log);
     }

@@ -7,14 +7,17 @@
 //! One area: `cargo test --release --test integration train::` (or `cli::`, `fuzz::`, ...).
 
 mod architecture;
+mod board;
 mod chaos;
 mod cli;
 mod compare;
 mod data;
+mod explain;
 mod export;
 mod files;
 mod fixtures;
 mod fuzz;
+mod predict;
 mod pure;
 mod recordings;
 mod reliability;

@@ -85,6 +85,11 @@ fn resumes_exactly(
     };
     assert_eq!(strip(&a), strip(&b), "{name}");
     assert_eq!(strip(&a).len(), 1 + straight.epochs.len(), "{name}: header and every epoch");
+    // The board: the resumed run adds a file, and every epoch appears once, as in the straight run.
+    let validation = |d: &Path| crate::board::scalars(d, "validation/loss");
+    assert_eq!(validation(&a), validation(&b), "{name}: the board");
+    assert_eq!(validation(&b).len(), straight.epochs.len(), "{name}: the board");
+    assert_eq!(std::fs::read_dir(b.join("tb")).unwrap().count(), 2, "{name}: one event file per process");
     for file in also {
         assert_eq!(std::fs::read(a.join(file)).unwrap(), std::fs::read(b.join(file)).unwrap(), "{name}: {file}");
     }

@@ -1,0 +1,3 @@
+//! What a network looks at (`src/ops/saliency/`).
+
+mod vbp;

@@ -1,0 +1,220 @@
+//! Steering angles of frames from a run's best model: a few images (`predict IMAGE...`), or a
+//! whole folder, list or data source in batches on the GPU with the frames resident there,
+//! timed; with a source's labels, each frame's error and the set's MA and MAE.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::load_model;
+use crate::data::{self, Dataset, padded_batches};
+use crate::device::DeviceChoice;
+use crate::error::{Error, Result};
+use crate::graph::Mode;
+use crate::input::InputStage;
+use crate::nn::EVALUATE;
+
+/// Steering angles (wheel degrees) of image files, preprocessed as in training.
+pub fn predict(run: &Path, images: &[PathBuf], device: DeviceChoice) -> Result<Vec<f32>> {
+    if images.is_empty() {
+        return Err(Error::invalid("no images given"));
+    }
+    let (frames, _) = data::images::load_files(images, false)?;
+    Ok(predict_frames(run, &frames, images.len(), device)?.angles)
+}
+
+/// What [`predict_frames`] found, and how fast.
+#[derive(Clone, Debug)]
+pub struct Predictions {
+    /// Wheel degrees, one per frame, in order.
+    pub angles: Vec<f32>,
+    pub batch: usize,
+    pub adapter: String,
+    /// Seconds from the first batch's start to the last prediction read back (the model's
+    /// loading, the frames' upload and the pipelines' compilation before it).
+    pub seconds: f64,
+}
+
+impl Predictions {
+    pub fn images_per_second(&self) -> f64 {
+        self.angles.len() as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// The run's predictions for every frame of `frames`, `batch` at a time (the last batch padded).
+pub fn predict_frames(run: &Path, frames: &Dataset, batch: usize, device: DeviceChoice) -> Result<Predictions> {
+    if frames.is_empty() || batch == 0 {
+        return Err(Error::invalid("no frames to predict, or a batch of 0"));
+    }
+    let batch = batch.min(frames.len());
+    let mut session = load_model(run, batch, device)?;
+    let adapter = session.backend.name();
+    let input = InputStage::new(&mut session, frames, batch)?;
+    let ops = [input.ops(&session, false), session.forward_ops(Mode::Eval)].concat();
+    session.compile(EVALUATE, &ops)?;
+    let all: Vec<usize> = (0..frames.len()).collect();
+    let start = Instant::now();
+    let mut angles = Vec::with_capacity(frames.len());
+    for (indices, real) in padded_batches(&all, batch) {
+        input.set_batch(&mut session, &indices)?;
+        session.evaluate()?;
+        angles.extend(session.read(session.net.angle)?[..real].iter().map(|a| a * data::STEERING_RATIO));
+    }
+    Ok(Predictions { angles, batch, adapter, seconds: start.elapsed().as_secs_f64() })
+}
+
+/// Where `predict`'s frames come from.
+#[derive(Clone, Debug)]
+pub enum PredictionInput {
+    /// Image files (named one by one, or a folder's).
+    Files(Vec<PathBuf>),
+    /// A list file of image paths, one a line.
+    List(PathBuf),
+    /// A data source (`--data`), with its labels.
+    Source(String),
+}
+
+impl PredictionInput {
+    /// The frames, and what `--skip-bad` skipped.
+    pub fn load(&self, options: &data::LoadOptions) -> Result<(Dataset, data::LoadReport)> {
+        match self {
+            PredictionInput::Files(paths) => data::images::load_files(paths, options.skip_bad),
+            PredictionInput::List(list) => data::images::load_list(list, options.skip_bad),
+            PredictionInput::Source(s) => data::load(&data::Source::parse(s)?, options),
+        }
+    }
+
+    /// The files it reads (a source's path, where it is one).
+    pub fn paths(&self) -> Vec<PathBuf> {
+        match self {
+            PredictionInput::Files(paths) => paths.clone(),
+            PredictionInput::List(list) => vec![list.clone()],
+            PredictionInput::Source(s) => vec![PathBuf::from(s)],
+        }
+    }
+
+    pub fn has_labels(&self) -> bool {
+        matches!(self, PredictionInput::Source(_))
+    }
+}
+
+/// How predictions are written: by the output file's extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PredictionFormat {
+    Csv,
+    Json,
+}
+
+impl PredictionFormat {
+    /// The format `out` names, checked before any work: `.csv` or `.json`, and not a file that
+    /// exists unless `replace`.
+    pub fn of(out: &Path, replace: bool) -> Result<PredictionFormat> {
+        let format = match out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("csv") => PredictionFormat::Csv,
+            Some("json") => PredictionFormat::Json,
+            _ => return Err(Error::invalid(format!("{}: write predictions to a .csv or .json file", out.display()))),
+        };
+        if out.exists() && !replace {
+            return Err(Error::invalid(format!(
+                "{} exists; choose another --out, or --force to replace it",
+                out.display()
+            )));
+        }
+        crate::fsutil::check_writable_folder(
+            out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")),
+        )?;
+        Ok(format)
+    }
+}
+
+/// One frame's prediction: its name, the angle and, where the source has labels, the label
+/// (both wheel degrees) and MA's error e = 15 |prediction - label| in the label unit.
+#[derive(Clone, Debug)]
+pub struct PredictionRow {
+    pub path: String,
+    pub angle: f32,
+    pub label: Option<(f32, f64)>,
+}
+
+/// Every frame's prediction.
+#[derive(Clone, Debug)]
+pub struct PredictionTable {
+    pub rows: Vec<PredictionRow>,
+}
+
+impl PredictionTable {
+    pub fn new(frames: &Dataset, predictions: &Predictions, labelled: bool) -> PredictionTable {
+        let rows = frames
+            .names
+            .iter()
+            .zip(&predictions.angles)
+            .zip(&frames.labels)
+            .map(|((path, &angle), &label)| {
+                let error = crate::metrics::ERROR_SCALE
+                    * ((angle - label * data::STEERING_RATIO) / data::STEERING_RATIO).abs() as f64;
+                PredictionRow {
+                    path: path.clone(),
+                    angle,
+                    label: labelled.then_some((label * data::STEERING_RATIO, error)),
+                }
+            })
+            .collect();
+        PredictionTable { rows }
+    }
+
+    /// MA and MAE against the labels, where there are some.
+    pub fn scores(&self) -> Option<(f64, f64)> {
+        let (predicted, labels): (Vec<f32>, Vec<f32>) = self
+            .rows
+            .iter()
+            .map(|r| r.label.map(|(l, _)| (r.angle / data::STEERING_RATIO, l / data::STEERING_RATIO)))
+            .collect::<Option<Vec<_>>>()?
+            .into_iter()
+            .unzip();
+        Some(crate::metrics::metrics(&predicted, &labels))
+    }
+
+    /// `path,angle` (and `label,error`) with a header; paths quoted where they hold a comma.
+    pub fn csv(&self) -> String {
+        let labelled = self.rows.first().is_some_and(|r| r.label.is_some());
+        let mut out = String::from(if labelled { "path,angle,label,error\n" } else { "path,angle\n" });
+        for r in &self.rows {
+            let path = if r.path.contains(',') || r.path.contains('"') {
+                format!("\"{}\"", r.path.replace('"', "\"\""))
+            } else {
+                r.path.clone()
+            };
+            out += &match r.label {
+                Some((label, error)) => format!("{path},{:.4},{label:.4},{error:.4}\n", r.angle),
+                None => format!("{path},{:.4}\n", r.angle),
+            };
+        }
+        out
+    }
+
+    pub fn json(&self) -> serde_json::Value {
+        let rows: Vec<serde_json::Value> = self
+            .rows
+            .iter()
+            .map(|r| match r.label {
+                Some((label, error)) => {
+                    serde_json::json!({"image": r.path, "angle": r.angle, "label": label, "error": error})
+                }
+                None => serde_json::json!({"image": r.path, "angle": r.angle}),
+            })
+            .collect();
+        let mut doc = serde_json::json!({ "predictions": rows, "unit": "steering-wheel degrees" });
+        if let Some((ma, mae)) = self.scores() {
+            doc["ma"] = ma.into();
+            doc["mae"] = mae.into();
+        }
+        doc
+    }
+
+    /// Write the table to `out` in `format`, atomically.
+    pub fn write(&self, out: &Path, format: PredictionFormat) -> Result<()> {
+        match format {
+            PredictionFormat::Csv => crate::fsutil::write_atomic(out, self.csv().as_bytes()),
+            PredictionFormat::Json => crate::fsutil::write_json(out, &self.json()),
+        }
+    }
+}

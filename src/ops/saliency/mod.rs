@@ -1,0 +1,3 @@
+//! What a network looks at: VisualBackProp's averaging, spreading and scaling of feature maps.
+
+pub mod vbp;
