@@ -4,7 +4,7 @@ use autojoin::gpu::{Access, Kernel};
 use autojoin::ops::nn::elementwise::Elementwise;
 use autojoin::ops::{Backend, DType, View};
 
-use crate::harness::gpu;
+use crate::harness::{gpu, halves_here};
 
 #[test]
 fn a_view_past_its_buffer_is_refused_on_both_backends() {
@@ -60,6 +60,9 @@ fn a_freed_buffer_is_refused() {
 
 #[test]
 fn host_writes_round_to_the_nearest_half_on_both_backends() {
+    if !halves_here("host_writes_round_to_the_nearest_half_on_both_backends") {
+        return;
+    }
     for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
         let id = backend.alloc(6, DType::F16, "halves").unwrap();
         // 1/3 -> 0.333251953125 (nearest of 11 bits); 65504 is the largest half, 70000
@@ -75,6 +78,9 @@ fn host_writes_round_to_the_nearest_half_on_both_backends() {
 /// Dropping a backend forgets its buffers of halves, so that their memory goes with them.
 #[test]
 fn a_dropped_backend_forgets_its_halves() {
+    if !halves_here("a_dropped_backend_forgets_its_halves") {
+        return;
+    }
     let device = gpu();
     let mut backend = Backend::gpu(device.clone()).unwrap();
     let id = backend.alloc(7, DType::F16, "halves").unwrap();

@@ -1,21 +1,74 @@
 //! Shared machinery for kernel-vs-CPU tests (DESIGN §3): seeded random inputs whose seed is
 //! printed on failure, NaN-poisoned GPU outputs, and a relative-L2 tolerance stated per test.
 
-use std::sync::{Arc, OnceLock};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use autojoin::gpu::Gpu;
 use autojoin::ops::{Backend, BufId, DType, Op, View};
 use rand::{Rng, SeedableRng};
 
 /// The one device every test shares (pipelines compile once per process). A missing adapter
-/// fails the test: CI must run these, not skip them.
+/// fails the test: CI must run these, not skip them. Under `AUTOJOIN_VALIDATE=1` wgpu's and the
+/// validation layer's warnings and errors are collected, and the next [`Pair::run`] fails on them.
 pub fn gpu() -> Arc<Gpu> {
     static GPU: OnceLock<Arc<Gpu>> = OnceLock::new();
-    GPU.get_or_init(|| match Gpu::new() {
-        Ok(gpu) => Arc::new(gpu),
-        Err(e) => panic!("kernel tests need a GPU adapter (lavapipe is enough): {e}"),
+    GPU.get_or_init(|| {
+        if autojoin::gpu::adapter::validating() && log::set_logger(&Reports).is_ok() {
+            log::set_max_level(log::LevelFilter::Warn);
+        }
+        match Gpu::new() {
+            Ok(gpu) => Arc::new(gpu),
+            Err(e) => panic!("kernel tests need a GPU adapter (lavapipe is enough): {e}"),
+        }
     })
     .clone()
+}
+
+/// Whether the shared device stores halves (`SHADER_F16`). Where it does not (wgpu's GL
+/// backend), the f16 tests check that the refusal comes up front and names the missing feature,
+/// and say on stderr that they ran without halves (`--show-output` prints it).
+pub fn halves_here(test: &str) -> bool {
+    let device = gpu();
+    if device.has_f16() {
+        return true;
+    }
+    let mut backend = Backend::gpu(device).unwrap();
+    let refused = backend.alloc(1, DType::F16, "probe").expect_err("a device without SHADER_F16 refuses halves");
+    assert!(refused.to_string().contains("SHADER_F16"), "{test}: {refused}");
+    eprintln!("{test}: no f16 on {}: {refused}", backend.name());
+    false
+}
+
+/// What wgpu and the validation layer reported (warnings and errors), not yet failed on.
+static REPORTED: Mutex<Vec<String>> = Mutex::new(Vec::new());
+
+struct Reports;
+
+impl log::Log for Reports {
+    /// But for EGL's report of each display it probes and cannot open, which is how wgpu looks
+    /// for an OpenGL adapter (the command line hides it too).
+    fn enabled(&self, metadata: &log::Metadata) -> bool {
+        let target = metadata.target();
+        metadata.level() <= log::Level::Warn && target.starts_with("wgpu") && !target.starts_with("wgpu_hal::gles::egl")
+    }
+    fn log(&self, record: &log::Record) {
+        if self.enabled(record.metadata()) {
+            let line = format!("{} {}: {}", record.level(), record.target(), record.args());
+            REPORTED.lock().unwrap_or_else(|e| e.into_inner()).push(line);
+        }
+    }
+    fn flush(&self) {}
+}
+
+/// Fail on anything wgpu or the validation layer reported.
+pub fn assert_nothing_reported(what: &str) {
+    let reported = std::mem::take(&mut *REPORTED.lock().unwrap_or_else(|e| e.into_inner()));
+    assert!(
+        reported.is_empty(),
+        "{what}: wgpu reported under {}=1:\n{}",
+        autojoin::gpu::adapter::VALIDATE,
+        reported.join("\n")
+    );
 }
 
 /// The base seed: `AUTOJOIN_TEST_SEED` replays a failure or explores new inputs.
@@ -99,6 +152,7 @@ impl Pair {
     pub fn run(&self, ops: &[Op]) {
         self.cpu.execute(ops).unwrap_or_else(|e| panic!("cpu ({}): {e}", describe_seed(self.seed)));
         self.gpu.execute(ops).unwrap_or_else(|e| panic!("gpu ({}): {e}", describe_seed(self.seed)));
+        assert_nothing_reported(&describe_seed(self.seed));
     }
 
     /// Compare buffer `name` on both backends over `range`: no NaN, and

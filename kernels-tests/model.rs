@@ -12,7 +12,7 @@ use autojoin::ops::nn::loss::LossKind;
 use autojoin::ops::{Backend, DType};
 use rand::{Rng, SeedableRng};
 
-use crate::harness::{assert_close, describe_seed, gpu, seed};
+use crate::harness::{assert_close, describe_seed, gpu, halves_here, seed};
 use autojoin::data::synthetic;
 use autojoin::frame;
 
@@ -169,6 +169,9 @@ fn checkpoints_round_trip_and_name_bad_tensors() {
 /// parameters ≤ 5e-4, updates ≤ 5e-2.
 #[test]
 fn three_half_precision_steps_agree_on_cpu_and_gpu() {
+    if !halves_here("three_half_precision_steps_agree_on_cpu_and_gpu") {
+        return;
+    }
     let joint = ["reconstruction", "regression"];
     three_steps_agree_at(gpu(), Precision::F16, Backbone::PilotNet, JOINT, &joint, (1e-4, 5e-4, 5e-2), 1240);
 }
@@ -189,6 +192,9 @@ fn three_steps_agree_in_the_discrete_gpu_layout() {
         (1261, Precision::F16, Backbone::PilotNet, (1e-4, 5e-4, 5e-2)),
         (1262, Precision::F32, narrow, (1e-4, 1e-4, 2e-2)),
     ] {
+        if precision == Precision::F16 && !halves_here("three_steps_agree_in_the_discrete_gpu_layout") {
+            continue;
+        }
         three_steps_agree_at(staged.clone(), precision, backbone, JOINT, &joint, tolerances, t);
     }
 }
@@ -201,6 +207,9 @@ fn three_steps_agree_in_the_discrete_gpu_layout() {
 /// (measured: PilotNet's fc1 holds 57% equal halves, the narrow ResNet's last block 28%).
 #[test]
 fn half_precision_activations_hold_the_reference_halves() {
+    if !halves_here("half_precision_activations_hold_the_reference_halves") {
+        return;
+    }
     let narrow = Backbone::ResNet(ResNetShape { base: 4, blocks: [1, 1, 1, 1], norm: ResNetNorm::Batch });
     for (t, backbone) in [Backbone::PilotNet, narrow].into_iter().enumerate() {
         let s = seed(1250 + t as u64);
@@ -241,6 +250,9 @@ fn half_precision_activations_hold_the_reference_halves() {
 /// f32's (measured on lavapipe: 0.022% at worst, with the gradients halves and loss-scaled).
 #[test]
 fn twenty_half_precision_steps_follow_the_f32_loss_curve() {
+    if !halves_here("twenty_half_precision_steps_follow_the_f32_loss_curve") {
+        return;
+    }
     const BATCH: usize = 8;
     const STEPS: usize = 20;
     let (frames, labels) = synthetic::render_many(7, BATCH * 4, frame::WIDTH, frame::HEIGHT);

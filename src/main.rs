@@ -66,7 +66,7 @@ enum Command {
 fn main() -> ExitCode {
     let matches = Cli::command().get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
-    autojoin::gpu::set_default_tiling(cli.tiling.map(cli::TilingArg::mode));
+    cli::init(cli.tiling);
     let given = cli::given_settings(&matches);
     let device = cli.device;
     let done = match cli.command {

@@ -4,7 +4,9 @@ use autojoin::ops::nn::reduce::SumAxis;
 use autojoin::ops::nn::tiling::Tiling;
 use autojoin::ops::{Backend, DType, Op, View, numeric_gradient};
 
-use crate::harness::{Init, Pair, REDUCTION_TOLERANCE, REDUCTION_TOLERANCE as TOL, assert_same_halves, seed};
+use crate::harness::{
+    Init, Pair, REDUCTION_TOLERANCE, REDUCTION_TOLERANCE as TOL, assert_same_halves, halves_here, seed,
+};
 
 /// Odd, non-square, asymmetric, strided and degenerate geometries, and two transposed ones
 /// shaped like the decoder's.
@@ -254,6 +256,9 @@ fn conv_forward_matches_hand_computed_cases() {
 /// backends) within 1e-4, as at f32; outputs start NaN on the GPU.
 #[test]
 fn half_convolutions_match_the_half_reference() {
+    if !halves_here("half_convolutions_match_the_half_reference") {
+        return;
+    }
     let geometries = [
         ConvGeom::conv(3, 4, 15, 20, 7, [5, 5], 2, [0; 4]).unwrap(),
         ConvGeom::conv(2, 3, 11, 13, 5, [3, 3], 1, [1, 1, 1, 1]).unwrap(),

@@ -1,7 +1,7 @@
 //! The dynamic loss scale of half-precision training (`ops/nn/loss_scale.rs`): a session whose
 //! scale overflows backs off, on both backends alike.
 
-use crate::harness::gpu;
+use crate::harness::{gpu, halves_here};
 use autojoin::data::synthetic;
 use autojoin::frame;
 use autojoin::graph::Precision;
@@ -16,6 +16,9 @@ use autojoin::ops::nn::loss::LossKind;
 /// reference skips the same steps.
 #[test]
 fn half_precision_training_backs_off_an_overflowing_scale() {
+    if !halves_here("half_precision_training_backs_off_an_overflowing_scale") {
+        return;
+    }
     use autojoin::ops::nn::loss_scale::State;
     let (frames, labels) = synthetic::render_many(9, 8, frame::WIDTH, frame::HEIGHT);
     let images = frame::to_network(&frames);

@@ -4,7 +4,7 @@ use autojoin::ops::nn::matmul::{Layout, Matmul};
 use autojoin::ops::nn::tiling::Tiling;
 use autojoin::ops::{Backend, DType, View, numeric_gradient};
 
-use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, assert_same_halves, gpu, seed};
+use crate::harness::{Init, Pair, REDUCTION_TOLERANCE as TOL, assert_same_halves, gpu, halves_here, seed};
 
 /// (m, n, k): degenerate, odd, not multiples of the 8x8 block or the 8x8 workgroup, and k = 1;
 /// 4 rows or fewer (4-row blocks by default).
@@ -210,6 +210,9 @@ fn auto_tiling_tries_both_variants_once_then_remembers_the_choice() {
 /// 1.25 × 1.0029296875 = 1.253662109375 rounds to 1.25390625 (spacing 2^-10 there).
 #[test]
 fn a_half_matmul_accumulates_in_f32_and_rounds_once_worked_by_hand() {
+    if !halves_here("a_half_matmul_accumulates_in_f32_and_rounds_once_worked_by_hand") {
+        return;
+    }
     for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
         let a = backend.alloc(4, DType::F16, "a").unwrap();
         let b = backend.alloc(4, DType::F16, "b").unwrap();
@@ -228,6 +231,9 @@ fn a_half_matmul_accumulates_in_f32_and_rounds_once_worked_by_hand() {
 /// shapes and both tilings: GPU = CPU within [`HALF_TOLERANCE`]; outputs start NaN on the GPU.
 #[test]
 fn half_matmuls_match_the_half_reference() {
+    if !halves_here("half_matmuls_match_the_half_reference") {
+        return;
+    }
     let shapes = [(13, 17, 19), (67, 33, 129), (3, 37, 11), (130, 7, 3)];
     for (t, &(m, n, k)) in shapes.iter().enumerate() {
         for (variant, tiling) in [None, Some(Tiling::STAGED)].into_iter().enumerate() {

@@ -4,13 +4,16 @@
 use autojoin::ops::saliency::vbp::{ChannelMean, Normalize, Spread, Window};
 use autojoin::ops::{DType, View};
 
-use crate::harness::{ELEMENTWISE_TOLERANCE, HALF_TOLERANCE, Init, Pair, REDUCTION_TOLERANCE, backends, seed};
+use crate::harness::{
+    ELEMENTWISE_TOLERANCE, HALF_TOLERANCE, Init, Pair, REDUCTION_TOLERANCE, backends, halves_here, seed,
+};
 
 /// Feature maps of either element type, offset by 3, averaged into a NaN-poisoned output at
 /// offset 2: the positive parts' mean per position.
 #[test]
 fn channel_means_match_the_cpu() {
-    for (t, dtype) in [DType::F32, DType::F16].into_iter().enumerate() {
+    let halves = halves_here("channel_means_match_the_cpu");
+    for (t, dtype) in [DType::F32, DType::F16].into_iter().enumerate().filter(|&(_, d)| d == DType::F32 || halves) {
         for (batch, channels, plane) in [(1, 1, 1), (3, 7, 13 * 9), (2, 64, 18), (5, 24, 31 * 98)] {
             let (n, m) = (batch * channels * plane, batch * plane);
             let p = Pair::typed(
@@ -72,7 +75,7 @@ fn normalisation_matches_the_cpu() {
     p.assert_close("map", 0..batch * plane + 7, ELEMENTWISE_TOLERANCE, "normalised maps");
     let gpu = p.gpu.read_f32(p.buf("map")).unwrap();
     let first = &gpu[7..7 + plane];
-    assert!(first.iter().any(|&v| v == 0.0) && first.iter().any(|&v| v == 1.0), "the first map spans [0, 1]");
+    assert!(first.contains(&0.0) && first.contains(&1.0), "the first map spans [0, 1]");
     assert!(gpu[7 + plane..7 + 2 * plane].iter().all(|&v| v == 0.0), "a flat map is all 0");
 }
 

@@ -24,7 +24,8 @@ var<private> ph: Phase;
 // (first pixel, pixel count, oy of tap 0 at the first pixel, tap count) along one axis.
 fn phase_axis(r: u32, pad: i32, size: u32, kernel: u32) -> vec4<i32> {
     let s = i32(cv.stride);
-    let first = ((i32(r) - pad) % s + s) % s;
+    // (r - pad) mod s, from non-negative operands only: GLSL leaves % of negatives undefined.
+    let first = (i32(r) + s - pad % s) % s;
     let count = select(0, (i32(size) - first + s - 1) / s, first < i32(size));
     let base = (first + pad - i32(r)) / s;
     let taps = select(0, (i32(kernel) - i32(r) + s - 1) / s, r < kernel);

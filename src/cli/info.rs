@@ -2,7 +2,7 @@
 
 use autojoin::Result;
 use autojoin::device::DeviceChoice;
-use autojoin::gpu::{AdapterSummary, adapter};
+use autojoin::gpu::{AdapterSummary, TilingMode, adapter};
 
 pub fn run(device: DeviceChoice) -> Result<()> {
     let instance = adapter::instance();
@@ -29,8 +29,16 @@ fn print_adapter(index: usize, a: &AdapterSummary) {
     );
     let [x, y, z] = a.max_workgroup_size;
     println!(
-        "  max workgroup size: {x}x{y}x{z} ({} invocations), timestamps: {}",
+        "  max workgroup size: {x}x{y}x{z} ({} invocations), workgroup storage: {} KiB, storage buffers per stage: {}",
         a.max_invocations_per_workgroup,
-        if a.timestamps { "yes" } else { "no" }
+        a.max_workgroup_storage >> 10,
+        a.max_storage_buffers_per_stage
     );
+    let yes = |b: bool| if b { "yes" } else { "no" };
+    let tiling = match autojoin::gpu::default_tiling(a) {
+        TilingMode::Registers => "register-blocked",
+        TilingMode::Staged => "workgroup memory",
+        TilingMode::Auto => "timed per shape",
+    };
+    println!("  timestamps: {}, f16 (--precision f16): {}, GEMM tiling: {tiling}", yes(a.timestamps), yes(a.f16));
 }

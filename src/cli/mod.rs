@@ -32,6 +32,16 @@ impl TilingArg {
     }
 }
 
+/// Before any command: the GEMM layout, and the logger through which wgpu (and, under
+/// `AUTOJOIN_VALIDATE=1`, Khronos' validation layer) reports on stderr; `RUST_LOG` filters it
+/// (default: warnings and errors, but for EGL's report of each display it probes and cannot
+/// open, which is how wgpu looks for an OpenGL adapter).
+pub fn init(tiling: Option<TilingArg>) {
+    autojoin::gpu::set_default_tiling(tiling.map(TilingArg::mode));
+    let filter = env_logger::Env::default().default_filter_or("warn,wgpu_hal::gles::egl=off");
+    env_logger::Builder::from_env(filter).init();
+}
+
 /// The settings of the subcommand given on the command line (not defaults), by field name.
 pub fn given_settings(matches: &clap::ArgMatches) -> Vec<String> {
     let Some((_, sub)) = matches.subcommand() else {

@@ -3,6 +3,7 @@
 //! wgpu's own variables steer it: `WGPU_BACKEND` limits the backends searched (read by
 //! `InstanceDescriptor::new_without_display_handle_from_env`), `WGPU_ADAPTER_NAME` picks an adapter
 //! whose name contains the given text, and `WGPU_POWER_PREF=low` prefers an integrated GPU.
+//! `AUTOJOIN_VALIDATE=1` turns validation on (see [`validating`]).
 
 use crate::error::{Error, Result};
 
@@ -17,7 +18,11 @@ pub struct AdapterSummary {
     pub max_buffer_size: u64,
     pub max_workgroup_size: [u32; 3],
     pub max_invocations_per_workgroup: u32,
+    pub max_storage_buffers_per_stage: u32,
+    pub max_workgroup_storage: u32,
     pub timestamps: bool,
+    /// Half-precision storage in shaders (`SHADER_F16`), which `--precision f16` needs.
+    pub f16: bool,
 }
 
 impl AdapterSummary {
@@ -37,13 +42,30 @@ impl AdapterSummary {
                 limits.max_compute_workgroup_size_z,
             ],
             max_invocations_per_workgroup: limits.max_compute_invocations_per_workgroup,
+            max_storage_buffers_per_stage: limits.max_storage_buffers_per_shader_stage,
+            max_workgroup_storage: limits.max_compute_workgroup_storage_size,
             timestamps: adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY),
+            f16: adapter.features().contains(wgpu::Features::SHADER_F16),
         }
     }
 }
 
+/// The variable that turns validation on (`AUTOJOIN_VALIDATE=1`).
+pub const VALIDATE: &str = "AUTOJOIN_VALIDATE";
+
+/// Whether `AUTOJOIN_VALIDATE=1`: wgpu's validation and debug flags, and so Khronos' validation
+/// layer where it is installed (wgpu turns its synchronisation validation on with it). wgpu and
+/// the layer report through the `log` crate; the command line prints that on stderr.
+pub fn validating() -> bool {
+    std::env::var(VALIDATE).is_ok_and(|v| v == "1")
+}
+
 pub fn instance() -> wgpu::Instance {
-    wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env())
+    let mut descriptor = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+    if validating() {
+        descriptor.flags |= wgpu::InstanceFlags::VALIDATION | wgpu::InstanceFlags::DEBUG;
+    }
+    wgpu::Instance::new(descriptor)
 }
 
 /// Every adapter of every backend allowed by the environment.

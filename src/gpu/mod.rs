@@ -155,6 +155,13 @@ pub fn set_default_tiling(mode: Option<TilingMode>) {
     *DEFAULT_TILING.lock().unwrap() = mode;
 }
 
+/// The GEMM layout a device on this adapter starts with: `--tiling` where given, else
+/// register-blocked on a CPU driver (fastest on lavapipe) and timed per shape on a GPU.
+pub fn default_tiling(adapter: &AdapterSummary) -> TilingMode {
+    let cpu_driver = adapter.device_type == "Cpu";
+    DEFAULT_TILING.lock().unwrap().unwrap_or(if cpu_driver { TilingMode::Registers } else { TilingMode::Auto })
+}
+
 impl Gpu {
     /// Open the adapter [`adapter::choose`] picks.
     pub fn new() -> Result<Gpu> {
@@ -170,7 +177,7 @@ impl Gpu {
         let summary = AdapterSummary::of(&adapter);
         let limits = adapter.limits();
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
-        let f16 = adapter.features().contains(wgpu::Features::SHADER_F16);
+        let f16 = summary.f16;
         let features = adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("autojoin"),
@@ -205,11 +212,7 @@ impl Gpu {
             timestamps,
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
-            tiling: Mutex::new(DEFAULT_TILING.lock().unwrap().unwrap_or(if summary.device_type == "Cpu" {
-                TilingMode::Registers
-            } else {
-                TilingMode::Auto
-            })),
+            tiling: Mutex::new(default_tiling(&summary)),
             summary,
             uncaptured,
             storage_bytes: std::sync::atomic::AtomicU64::new(0),

@@ -12,6 +12,8 @@ mod memory;
 pub mod nn;
 pub mod saliency;
 pub mod shaders;
+#[cfg(test)]
+mod writers;
 
 pub use backend::{Backend, Program, numeric_gradient};
 pub use memory::{BufId, CpuMemory, DType, GpuMemory, HostData, View, round_to_f16};
