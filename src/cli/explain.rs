@@ -7,6 +7,8 @@ use autojoin::device::DeviceChoice;
 use autojoin::eval::ExplainRequest;
 use autojoin::perturb::choice::Choice;
 
+use super::perturb::Knobs;
+
 #[derive(clap::Args)]
 pub struct ExplainArgs {
     /// A run folder (`train --out`) whose best model is explained; repeat it to put several
@@ -20,18 +22,8 @@ pub struct ExplainArgs {
     /// corruption, beside the clean one.
     #[arg(long)]
     op: Option<String>,
-    /// The training op's intensity (0 ..= 1.5; default 0.5).
-    #[arg(long, requires = "op", allow_negative_numbers = true)]
-    intensity: Option<f32>,
-    /// The corruption's severity (1..5; default 3).
-    #[arg(long, requires = "op")]
-    severity: Option<u32>,
-    /// Key of the perturbation's noise or draws.
-    #[arg(long, default_value_t = 0)]
-    seed: u32,
-    /// ImageNet-C's frost textures (frost1.png .. frost6.jpg) instead of the project's own.
-    #[arg(long)]
-    frost_textures: Option<PathBuf>,
+    #[command(flatten)]
+    knobs: Knobs,
     /// Replace figures already in --out.
     #[arg(long)]
     force: bool,
@@ -41,12 +33,15 @@ pub struct ExplainArgs {
 }
 
 pub fn run(device: DeviceChoice, a: ExplainArgs) -> Result<()> {
+    let Knobs { intensity, severity, seed, frost_textures } = a.knobs;
     let perturbation = match &a.op {
-        Some(op) => Some(Choice::from_flags(Some(op), a.intensity, a.severity, false)?),
+        Some(op) => Some(Choice::from_flags(Some(op), intensity, severity, false)?),
+        None if intensity.is_some() || severity.is_some() => {
+            return Err(autojoin::Error::invalid("--intensity and --severity need an --op to perturb with"));
+        }
         None => None,
     };
-    let request =
-        ExplainRequest { runs: a.run, images: a.images, perturbation, seed: a.seed, frost_textures: a.frost_textures };
+    let request = ExplainRequest { runs: a.run, images: a.images, perturbation, seed, frost_textures };
     for out in request.write(&a.out, a.force, device)? {
         eprintln!("wrote {}", out.display());
     }

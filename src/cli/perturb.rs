@@ -25,21 +25,28 @@ pub struct PerturbArgs {
     /// The gallery shows the Unseen corruptions.
     #[arg(long, requires = "gallery")]
     unseen: bool,
-    /// Intensity of a training op, in [0, 1.5] (the training range is [0, 1]; default 0.5).
-    #[arg(long, allow_negative_numbers = true)]
-    intensity: Option<f32>,
-    /// Severity of an Unseen corruption, 1 ..= 5 (default 3).
-    #[arg(long)]
-    severity: Option<u32>,
-    /// Seed of the random draws (noise, fog, frost, snow, motion, rain).
-    #[arg(long, default_value_t = 0)]
-    seed: u32,
-    /// ImageNet-C's frost textures folder instead of the project's own.
-    #[arg(long)]
-    frost_textures: Option<PathBuf>,
+    #[command(flatten)]
+    knobs: Knobs,
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
+}
+
+/// How strongly and with which draws an op perturbs (`perturb`, `explain`).
+#[derive(clap::Args)]
+pub struct Knobs {
+    /// Intensity of a training op, in [0, 1.5] (the training range is [0, 1]; default 0.5).
+    #[arg(long, allow_negative_numbers = true)]
+    pub intensity: Option<f32>,
+    /// Severity of an Unseen corruption, 1 ..= 5 (default 3).
+    #[arg(long)]
+    pub severity: Option<u32>,
+    /// Seed of the random draws (noise, fog, frost, snow, motion, rain).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u32,
+    /// ImageNet-C's frost textures folder instead of the project's own.
+    #[arg(long)]
+    pub frost_textures: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -70,7 +77,8 @@ pub fn assets(a: AssetsArgs) -> Result<()> {
 /// One op's result, or a gallery; the flags checked (the wrong knob for the op refused by
 /// name) before the image is read.
 pub fn run(device: DeviceChoice, a: PerturbArgs) -> Result<()> {
-    let choice = Choice::from_flags(a.op.as_deref(), a.intensity, a.severity, a.unseen)?;
+    let Knobs { intensity, severity, seed, frost_textures } = a.knobs;
+    let choice = Choice::from_flags(a.op.as_deref(), intensity, severity, a.unseen)?;
     let out: &Path = &a.out;
     autojoin::plot::image_format(out)?;
     autojoin::fsutil::check_not_an_input(out, &[&a.image])?;
@@ -79,14 +87,14 @@ pub fn run(device: DeviceChoice, a: PerturbArgs) -> Result<()> {
     let mut backend = device.open()?;
     match choice {
         Choice::Training(_, intensity) if a.gallery => {
-            gallery::training_ops(&mut backend, &image, intensity, a.seed)?.save(out)?
+            gallery::training_ops(&mut backend, &image, intensity, seed)?.save(out)?
         }
         Choice::Unseen(None, severity) => {
-            let textures = frost::Textures::load(a.frost_textures.as_deref())?;
-            gallery::unseen_corruptions(&mut backend, &image, severity, a.seed, &textures)?.save(out)?
+            let textures = frost::Textures::load(frost_textures.as_deref())?;
+            gallery::unseen_corruptions(&mut backend, &image, severity, seed, &textures)?.save(out)?
         }
         _ => {
-            let result = gallery::perturbed(&mut backend, &image, &choice, a.seed, a.frost_textures.as_deref())?;
+            let result = gallery::perturbed(&mut backend, &image, &choice, seed, frost_textures.as_deref())?;
             autojoin::plot::save_rgb(out, width, height, &result)?;
         }
     }

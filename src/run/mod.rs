@@ -35,7 +35,7 @@ pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 
 /// Every key a run's `config.json` may hold: the trainer's settings (a test in `train` checks
 /// that these are `TrainConfig`'s) and the facts `train` adds about the run.
-pub const CONFIG_KEYS: [&str; 33] = [
+pub const CONFIG_KEYS: [&str; 35] = [
     "data",
     "method",
     "model",
@@ -54,6 +54,8 @@ pub const CONFIG_KEYS: [&str; 33] = [
     "ops",
     "intensity_min",
     "intensity_max",
+    "curriculum_min_delta",
+    "curriculum_round",
     "no_fs",
     "no_ri",
     "split",

@@ -69,6 +69,16 @@ pub struct TrainConfig {
     /// Fix the upper intensity bound instead of following the curriculum.
     #[arg(long, allow_negative_numbers = true)]
     pub intensity_max: Option<f32>,
+    /// A new best validation loss (which saves the model and raises c) must beat the best by
+    /// more than this (0: any improvement counts).
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    #[serde(default)]
+    pub curriculum_min_delta: f32,
+    /// Compare validation losses rounded to this many decimals, as the AutoJoin authors' code
+    /// does (3: `round(loss, 3)` before its strict test); default: unrounded.
+    #[arg(long)]
+    #[serde(default)]
+    pub curriculum_round: Option<u32>,
     /// Ablation: ops at random instead of every block of 15 images holding each op once.
     #[arg(long)]
     pub no_fs: bool,
@@ -119,6 +129,9 @@ pub struct TrainConfig {
     #[serde(default)]
     pub precision: crate::graph::Precision,
 }
+
+/// The most decimals `--curriculum-round` keeps (f32 holds about 7 significant digits).
+const MAX_ROUND_DECIMALS: u32 = 6;
 
 /// Shen et al.'s defaults: 50 rounds (the code's value) of 20 epochs.
 pub const SHEN_ROUNDS: usize = 50;
@@ -299,6 +312,11 @@ impl TrainConfig {
         self.method.recipe().epochs(self)
     }
 
+    /// What counts as a new best validation loss.
+    pub fn curriculum_rule(&self) -> super::CurriculumRule {
+        super::CurriculumRule { min_delta: self.curriculum_min_delta, round: self.curriculum_round }
+    }
+
     pub(super) fn schedule(&self) -> Result<Schedule> {
         let mut s = Schedule::autojoin(self.seed as u32);
         if !self.ops.is_empty() {
@@ -355,6 +373,16 @@ impl TrainConfig {
                     self.intensity_min
                 )));
             }
+        }
+        if !(self.curriculum_min_delta >= 0.0 && self.curriculum_min_delta.is_finite()) {
+            let delta = self.curriculum_min_delta;
+            return Err(Error::invalid(format!("--curriculum-min-delta {delta} must be a finite number >= 0")));
+        }
+        if self.curriculum_round.is_some_and(|d| d > MAX_ROUND_DECIMALS) {
+            return Err(Error::invalid(format!(
+                "--curriculum-round {} exceeds {MAX_ROUND_DECIMALS} decimals, more than a loss in f32 holds",
+                self.curriculum_round.unwrap_or_default()
+            )));
         }
         for &(flag, changed) in METHOD_SETTINGS {
             if changed(self) && !self.method.recipe().settings().contains(&flag) {

@@ -83,9 +83,33 @@ struct LoopState {
     recipe: String,
 }
 
-/// The curriculum: after an epoch, a new best validation loss raises c by 0.1 (capped at 1).
-pub fn curriculum(c: f32, best: f32, validation: f32) -> (f32, f32, bool) {
-    if validation < best { ((((c + 0.1) * 10.0).round() / 10.0).min(1.0), validation, true) } else { (c, best, false) }
+/// When a validation loss is a new best, which saves the model and (for methods with the
+/// curriculum) raises c by 0.1, capped at 1.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct CurriculumRule {
+    /// A new best beats the best by more than this (`--curriculum-min-delta`).
+    pub min_delta: f32,
+    /// Losses are compared rounded to this many decimals (`--curriculum-round`).
+    pub round: Option<u32>,
+}
+
+impl CurriculumRule {
+    /// After an epoch: the next c, the best loss (as compared: rounded under `round`), and
+    /// whether `validation` is a new best.
+    pub fn step(self, c: f32, best: f32, validation: f32) -> (f32, f32, bool) {
+        let compared = match self.round {
+            Some(decimals) => {
+                let scale = 10f64.powi(decimals as i32);
+                ((validation as f64 * scale).round() / scale) as f32
+            }
+            None => validation,
+        };
+        if compared < best - self.min_delta {
+            ((((c + 0.1) * 10.0).round() / 10.0).min(1.0), compared, true)
+        } else {
+            (c, best, false)
+        }
+    }
 }
 
 /// Steps between running-loss readbacks (a small sync): for the progress bar, and to stop at the
@@ -369,7 +393,7 @@ fn run_training(
         if !val.is_finite() {
             return Err(stopped(format!("the validation loss became {val}; {}", config.likely_culprit()), &state));
         }
-        let (c_next, best, new_best) = curriculum(state.c, state.best, val);
+        let (c_next, best, new_best) = config.curriculum_rule().step(state.c, state.best, val);
         if new_best {
             let values = session.parameters()?;
             let saved = run.save_model(&session.built.graph.params, &values, &identity, &auxiliary);

@@ -16,13 +16,15 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
-/// A copy of the trained run to break.
+/// A copy of the trained run's files to break (its TensorBoard folder left out).
 fn copy(name: &str) -> PathBuf {
     let d = dir(name);
     std::fs::create_dir_all(&d).unwrap();
     for entry in std::fs::read_dir(trained()).unwrap() {
         let path = entry.unwrap().path();
-        std::fs::copy(&path, d.join(path.file_name().unwrap())).unwrap();
+        if path.is_file() {
+            std::fs::copy(&path, d.join(path.file_name().unwrap())).unwrap();
+        }
     }
     d
 }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use autojoin::run::{RunDir, RunSettings};
-use autojoin::train::{METHODS, Method, TrainConfig, curriculum};
+use autojoin::train::{CurriculumRule, METHODS, Method, TrainConfig};
 use autojoin::{eval, metrics};
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -14,6 +14,7 @@ fn temp_dir(name: &str) -> PathBuf {
 
 #[test]
 fn the_curriculum_rises_only_on_a_new_best_and_caps_at_one() {
+    let curriculum = |c, best, validation| CurriculumRule::default().step(c, best, validation);
     assert_eq!(curriculum(0.0, f32::INFINITY, 3.0), (0.1, 3.0, true));
     assert_eq!(curriculum(0.1, 3.0, 3.5), (0.1, 3.0, false));
     assert_eq!(curriculum(0.1, 3.0, 3.0), (0.1, 3.0, false), "equal is not better");
@@ -24,6 +25,21 @@ fn the_curriculum_rises_only_on_a_new_best_and_caps_at_one() {
         c = curriculum(c, 10.0, 1.0).0;
     }
     assert_eq!(c, 0.7, "0.1 steps do not drift");
+}
+
+/// The authors' rule, worked by hand: 0.12344 rounds to 0.123 and is kept so; 0.12310 rounds
+/// to 0.123 too, not below it, so no new best; 0.12249 rounds to 0.122, a new best. A minimum
+/// delta of 0.01 turns down 0.995 after 1.0 and takes 0.985.
+#[test]
+fn the_authors_rounding_and_a_minimum_delta_hold_back_small_improvements() {
+    let rounded = CurriculumRule { round: Some(3), ..CurriculumRule::default() };
+    assert_eq!(rounded.step(0.0, f32::INFINITY, 0.12344), (0.1, 0.123, true));
+    assert_eq!(rounded.step(0.1, 0.123, 0.12310), (0.1, 0.123, false));
+    assert_eq!(rounded.step(0.1, 0.123, 0.12249), (0.2, 0.122, true));
+    assert_eq!(CurriculumRule::default().step(0.1, 0.123, 0.12299), (0.2, 0.12299, true), "unrounded it counts");
+    let delta = CurriculumRule { min_delta: 0.01, round: None };
+    assert_eq!(delta.step(0.1, 1.0, 0.995), (0.1, 1.0, false));
+    assert_eq!(delta.step(0.1, 1.0, 0.985), (0.2, 0.985, true));
 }
 
 #[test]

@@ -168,7 +168,10 @@ fn a_lost_device_ends_with_a_message_and_the_last_checkpoint_which_resumes() {
     assert!(!r.status.success() && said.contains("device lost") && said.contains("epoch 1"), "{said}");
     assert!(said.contains("checkpoint after epoch 0"), "{said}");
     assert!(!said.contains("panicked"), "{said}");
-    assert_eq!(names_in(&out), ["checkpoint.safetensors", "config.json", "curves.png", "log.csv", "model.safetensors"]);
+    assert_eq!(
+        names_in(&out),
+        ["checkpoint.safetensors", "config.json", "curves.png", "log.csv", "model.safetensors", "tb"]
+    );
     assert!(train(&out, &["--epochs", "2", "--resume"], &[]).status.success());
     std::fs::remove_dir_all(&out).unwrap();
 }
@@ -190,7 +193,7 @@ fn a_crash_during_the_checkpoint_write_resumes_exactly_without_leftovers() {
     assert!(resumed.status.success(), "{}", text(&resumed));
     assert_eq!(
         names_in(&crashed),
-        ["checkpoint.safetensors", "config.json", "curves.png", "log.csv", "model.safetensors"]
+        ["checkpoint.safetensors", "config.json", "curves.png", "log.csv", "model.safetensors", "tb"]
     );
     assert_eq!(
         std::fs::read(straight.join("model.safetensors")).unwrap(),
