@@ -155,6 +155,10 @@ pub fn set_default_tiling(mode: Option<TilingMode>) {
     *DEFAULT_TILING.lock().unwrap() = mode;
 }
 
+/// `AUTOJOIN_LIMITS=downlevel` opens devices with wgpu's downlevel limits instead of the
+/// adapter's own (a test of what the weakest adapters can run).
+pub const LIMITS_VARIABLE: &str = "AUTOJOIN_LIMITS";
+
 /// The GEMM layout a device on this adapter starts with: `--tiling` where given, else
 /// register-blocked on a CPU driver (fastest on lavapipe) and timed per shape on a GPU.
 pub fn default_tiling(adapter: &AdapterSummary) -> TilingMode {
@@ -175,7 +179,11 @@ impl Gpu {
     /// binding at 128 MiB) and timestamp queries where available.
     pub fn open(adapter: wgpu::Adapter) -> Result<Gpu> {
         let summary = AdapterSummary::of(&adapter);
-        let limits = adapter.limits();
+        // AUTOJOIN_LIMITS=downlevel: what the weakest adapters promise, to see what is refused.
+        let limits = match std::env::var(LIMITS_VARIABLE).as_deref() {
+            Ok("downlevel") => wgpu::Limits::downlevel_defaults(),
+            _ => adapter.limits(),
+        };
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
         let f16 = summary.f16;
         let features = adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16);

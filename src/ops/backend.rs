@@ -35,7 +35,9 @@ impl Backend {
         Backend::Cpu(CpuMemory::default())
     }
 
+    /// A backend on `gpu`, refused where the device offers less than a kernel needs.
     pub fn gpu(gpu: Arc<Gpu>) -> Result<Backend> {
+        super::needs::check(&gpu)?;
         let dummy = gpu.storage(4, "dummy")?;
         let dummy_input = gpu.storage(4, "dummy input")?;
         Ok(Backend::Gpu(GpuMemory { gpu, bufs: Vec::new(), dummy, dummy_input, scratch: ScratchPool::default() }))

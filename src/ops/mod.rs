@@ -9,6 +9,7 @@ pub mod adversarial;
 pub mod augment;
 mod backend;
 mod memory;
+pub mod needs;
 pub mod nn;
 pub mod saliency;
 pub mod shaders;

@@ -5,57 +5,12 @@
 //! rules. GLSL takes the f32 variants only: wgpu's GL backend has no `shader-f16`, and
 //! `--precision f16` is refused there before any work.
 
-use std::collections::HashMap;
-
 use naga::back::{glsl, hlsl, msl, spv};
 use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
 use naga::{Module, ShaderStage};
 
 use super::all_kernels;
-use super::nn::activation::Kind;
-use super::nn::tiling::{Tiling, tiling_for};
-
-/// The values the launchers give each `override` (a name not listed keeps its default).
-fn override_values() -> HashMap<&'static str, Vec<f64>> {
-    let codes: Vec<f64> =
-        [None, Some(Kind::Elu), Some(Kind::Relu), Some(Kind::Sigmoid)].map(|k| Kind::code(k) as f64).to_vec();
-    HashMap::from([
-        ("WG", vec![super::LINEAR_WG as f64]),
-        ("X_DERIVATIVE", codes.clone()),
-        ("A_DERIVATIVE", codes),
-        ("LOSS_SCALED", vec![0.0, 1.0]),
-    ])
-}
-
-/// The GEMM tilings: the staged one and the register tilings of small, thin, short and large
-/// matrices (the workgroup shapes `tiling_for` picks).
-fn tilings() -> Vec<Tiling> {
-    let mut all = vec![Tiling::STAGED];
-    for (rows, cols) in [(1, 1), (3, 4000), (36, 27), (200, 66), (4096, 4096)] {
-        let t = tiling_for(rows, cols);
-        if !all.contains(&t) {
-            all.push(t);
-        }
-    }
-    all
-}
-
-/// Every combination of override values for a module: the tilings' sets times the others'.
-fn override_sets(module: &Module) -> Vec<Vec<(String, f64)>> {
-    let names: Vec<&str> = module.overrides.iter().filter_map(|(_, o)| o.name.as_deref()).collect();
-    let values = override_values();
-    let mut sets: Vec<Vec<(String, f64)>> = vec![Vec::new()];
-    if names.contains(&"WG_X") {
-        sets = tilings().iter().map(|t| t.overrides().iter().map(|&(n, v)| (n.to_string(), v)).collect()).collect();
-    }
-    for name in names.iter().filter(|n| values.contains_key(*n)) {
-        sets = sets
-            .iter()
-            .flat_map(|set| values[name].iter().map(move |&v| [set.clone(), vec![(name.to_string(), v)]].concat()))
-            .collect();
-    }
-    sets
-}
+use super::needs::override_sets;
 
 fn validate(module: &Module) -> ModuleInfo {
     Validator::new(ValidationFlags::all(), Capabilities::all()).validate(module).expect("the kernel validates")

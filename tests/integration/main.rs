@@ -17,6 +17,7 @@ mod export;
 mod files;
 mod fixtures;
 mod fuzz;
+mod limits;
 mod predict;
 mod pure;
 mod recordings;
