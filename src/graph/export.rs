@@ -17,7 +17,7 @@ struct Exporter<'a> {
     initializers: Vec<TensorProto>,
 }
 
-/// What a layer's [`Layer::export`] works with: its node's tensors by their ONNX names, its
+/// What a layer's [`Layer::export`](crate::graph::Layer::export) works with: its node's tensors by their ONNX names, its
 /// parameters, and the graph to add ONNX nodes to.
 pub struct ExportNode<'a, 'g> {
     name: String,
