@@ -182,7 +182,12 @@ impl Gpu {
         // AUTOJOIN_LIMITS=downlevel: what the weakest adapters promise, to see what is refused.
         let limits = match std::env::var(LIMITS_VARIABLE).as_deref() {
             Ok("downlevel") => wgpu::Limits::downlevel_defaults(),
-            _ => adapter.limits(),
+            Ok("") | Err(_) => adapter.limits(),
+            Ok(other) => {
+                return Err(Error::invalid(format!(
+                    "{LIMITS_VARIABLE}={other:?}: the one value it takes is `downlevel`"
+                )));
+            }
         };
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
         let f16 = summary.f16;

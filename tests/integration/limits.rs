@@ -51,3 +51,14 @@ fn the_kernels_needs_are_those_of_their_wgsl() {
         ]
     );
 }
+
+/// A value of `AUTOJOIN_LIMITS` it does not know is refused, not ignored.
+#[test]
+fn an_unknown_limits_setting_is_refused_before_any_work() {
+    let out = std::env::temp_dir().join(format!("autojoin-limits-unknown-{}", std::process::id()));
+    let args = ["train", "--data", "synthetic:24", "--batch-size", "4", "--epochs", "1", "--no-eval", "--out"];
+    let run = autojoin(&[&args[..], &[out.to_str().unwrap()]].concat(), &[("AUTOJOIN_LIMITS", "low")]);
+    assert!(!run.status.success());
+    assert!(text(&run).contains("AUTOJOIN_LIMITS=\"low\""), "{}", text(&run));
+    assert!(!out.exists(), "refused before any work");
+}
