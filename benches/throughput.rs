@@ -9,7 +9,7 @@ use autojoin::nn::Objective;
 use autojoin::ops::Backend;
 
 fn main() -> autojoin::Result<()> {
-    let gpu = Arc::new(Gpu::new()?);
+    let gpu = Arc::new(Gpu::new(autojoin::ops::needs::request)?);
     println!("adapter: {} ({})", gpu.summary.name, gpu.summary.backend);
     let mut backend = Backend::gpu(gpu.clone())?;
     for f in bench::kernels(Some(&mut backend), false)? {

@@ -16,7 +16,7 @@ pub fn gpu() -> Arc<Gpu> {
         if autojoin::gpu::adapter::validating() && log::set_logger(&Reports).is_ok() {
             log::set_max_level(log::LevelFilter::Warn);
         }
-        match Gpu::new() {
+        match Gpu::new(autojoin::ops::needs::request) {
             Ok(gpu) => Arc::new(gpu),
             Err(e) => panic!("kernel tests need a GPU adapter (lavapipe is enough): {e}"),
         }

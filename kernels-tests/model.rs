@@ -182,7 +182,7 @@ fn three_half_precision_steps_agree_on_cpu_and_gpu() {
 /// tolerances of the tests above.
 #[test]
 fn three_steps_agree_in_the_discrete_gpu_layout() {
-    let staged = Arc::new(Gpu::new().unwrap());
+    let staged = Arc::new(Gpu::new(autojoin::ops::needs::request).unwrap());
     staged.set_tiling_mode(TilingMode::Staged);
     assert!(!Backend::gpu(staged.clone()).unwrap().prefers_derivative_passes());
     let joint = ["reconstruction", "regression"];

@@ -33,8 +33,8 @@ impl DeviceChoice {
     pub fn open(self) -> Result<Backend> {
         match self {
             DeviceChoice::Cpu => Ok(Backend::cpu()),
-            DeviceChoice::Gpu => Backend::gpu(Arc::new(Gpu::new()?)),
-            DeviceChoice::Auto => match Gpu::new() {
+            DeviceChoice::Gpu => Backend::gpu(Arc::new(Gpu::new(crate::ops::needs::request)?)),
+            DeviceChoice::Auto => match Gpu::new(crate::ops::needs::request) {
                 Ok(gpu) => Backend::gpu(Arc::new(gpu)),
                 Err(Error::NoAdapter(msg)) if !msg.contains("WGPU_ADAPTER_NAME") => {
                     eprintln!("note: {msg}\nnote: falling back to the CPU reference backend");

@@ -136,7 +136,7 @@ fn perturbations_in_one_program_share_their_scratch() {
         .collect();
     let images: Vec<Vec<Vec<u8>>> = (0..2).map(|k| random_images(s + k, n)).collect();
     let values = n * HEIGHT * WIDTH * 3;
-    let device = std::sync::Arc::new(autojoin::gpu::Gpu::new().unwrap());
+    let device = std::sync::Arc::new(autojoin::gpu::Gpu::new(autojoin::ops::needs::request).unwrap());
     let mut results = Vec::new();
     let mut scratch = Vec::new();
     for ops in [1, 2] {

@@ -169,7 +169,7 @@ fn linear_backward_matches_finite_differences() {
 fn auto_tiling_tries_both_variants_once_then_remembers_the_choice() {
     use autojoin::gpu::{Gpu, TilingMode};
     use autojoin::ops::nn::tiling::{self, Chosen};
-    let gpu = std::sync::Arc::new(Gpu::new().unwrap());
+    let gpu = std::sync::Arc::new(Gpu::new(autojoin::ops::needs::request).unwrap());
     gpu.set_tiling_mode(TilingMode::Auto);
     let mut backend = Backend::gpu(gpu).unwrap();
     let (m, n, k) = (37, 29, 23);

@@ -73,7 +73,7 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
         return Err(Error::invalid(format!("--budget-s must be a positive number of seconds, not {budget_s}")));
     }
     let start = Instant::now();
-    let gpu = Arc::new(crate::gpu::Gpu::new()?);
+    let gpu = Arc::new(crate::gpu::Gpu::new(crate::ops::needs::request)?);
     let mut out = AllReport {
         adapter: gpu.summary.name.clone(),
         budget_s,

@@ -90,7 +90,7 @@ pub fn step_report(
     if batch == 0 || reps == 0 {
         return Err(Error::invalid("--batch-size and --reps must be positive"));
     }
-    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new()?);
+    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new(crate::ops::needs::request)?);
     let precisions = if precisions.is_empty() { super::precisions(&gpu) } else { precisions.to_vec() };
     if precisions.contains(&Precision::F16) && !gpu.has_f16() {
         return Err(Error::invalid(format!(
@@ -286,7 +286,7 @@ pub fn attack_report(device: DeviceChoice, json: bool, batch: usize, reps: usize
     if batch == 0 || reps == 0 || steps == 0 {
         return Err(Error::invalid("--batch-size, --reps and --pgd-steps must be positive"));
     }
-    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new()?);
+    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new(crate::ops::needs::request)?);
     let f = attacks(&gpu, batch, reps, steps)?;
     let rate = |s: f64| batch as f64 / s;
     if json {

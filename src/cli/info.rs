@@ -5,7 +5,7 @@ use autojoin::device::DeviceChoice;
 use autojoin::gpu::{AdapterSummary, TilingMode, adapter};
 
 pub fn run(device: DeviceChoice) -> Result<()> {
-    let instance = adapter::instance();
+    let instance = adapter::instance()?;
     let adapters = adapter::enumerate(&instance);
     for (i, a) in adapters.iter().enumerate() {
         print_adapter(i, &AdapterSummary::of(a));

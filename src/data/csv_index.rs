@@ -55,7 +55,7 @@ impl Columns {
     /// The columns of a header line; `None` where the line is not one (a frame); an error where
     /// it names only the format's columns but not as a header can (a column missing or twice).
     fn of_header(line: &str) -> Option<std::result::Result<Columns, String>> {
-        let names: Vec<String> = line.split(',').map(|n| n.trim().trim_matches('"').to_ascii_lowercase()).collect();
+        let names: Vec<String> = line.split(',').map(|n| unquote(n).to_ascii_lowercase()).collect();
         if !names.iter().all(|n| COLUMNS.contains(&n.as_str())) {
             return None;
         }
@@ -86,12 +86,22 @@ impl Columns {
                 (fields[path], fields[angle], split.map(|s| fields[s]))
             }
         };
-        let name = name.trim().trim_matches('"');
+        let name = unquote(name);
         if name.is_empty() {
             return Err("no image path".into());
         }
-        let role = split.map(Role::parse).transpose()?;
-        Ok((dir.join(name), index::number("angle", angle)?, role))
+        let role = split.map(|s| Role::parse(&unquote(s))).transpose()?;
+        Ok((dir.join(&name), index::number("angle", &unquote(angle))?, role))
+    }
+}
+
+/// A field without the spaces around it and, where it is quoted as spreadsheets and pandas
+/// quote (`"0.jpg"`), without its quotes (a doubled quote inside standing for one).
+fn unquote(field: &str) -> String {
+    let field = field.trim();
+    match field.strip_prefix('"').and_then(|f| f.strip_suffix('"')) {
+        Some(inner) => inner.replace("\"\"", "\""),
+        None => field.to_string(),
     }
 }
 

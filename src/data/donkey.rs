@@ -125,9 +125,18 @@ fn v1_records(dir: &Path) -> Vec<PathBuf> {
 fn manifest(path: &Path) -> Result<(Vec<String>, Vec<u64>)> {
     let text = index::read_text(path)?;
     let bad = |what: String| Error::invalid(format!("{}: {what}", path.display()));
-    let line = text.lines().nth(4).ok_or_else(|| bad("expected five lines, the last listing the catalogs".into()))?;
-    let catalogs: serde_json::Value =
-        serde_json::from_str(line).map_err(|e| bad(format!("line 5 is not JSON: {e}")))?;
+    // DonkeyCar writes five JSON lines; a line more or less, or one that is not JSON, is a
+    // manifest of something else or a torn write.
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| serde_json::from_str(l).map_err(|e| bad(format!("line {} is not JSON: {e}", i + 1))))
+        .collect::<Result<_>>()?;
+    if lines.len() != 5 {
+        return Err(bad(format!("{} JSON lines; a v2 manifest has five, the last listing the catalogs", lines.len())));
+    }
+    let catalogs = &lines[4];
     let paths = catalogs["paths"]
         .as_array()
         .and_then(|a| a.iter().map(|p| p.as_str().map(String::from)).collect::<Option<Vec<_>>>())

@@ -91,8 +91,14 @@ pub fn number(name: &str, text: &str) -> std::result::Result<f32, String> {
 }
 
 /// A file's text, with the error naming it.
+/// An index file's text, without the UTF-8 byte order mark spreadsheet programs put first (it
+/// is the encoding's mark, not part of the first field).
 pub fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    Ok(match text.strip_prefix('\u{feff}') {
+        Some(rest) => rest.to_string(),
+        None => text,
+    })
 }
 
 /// Whether `path` can be opened for reading (checked before any work).

@@ -38,8 +38,27 @@ pub fn write_synthetic(format: &dyn Format, spec: &SynthSpec) -> Result<()> {
             found.name()
         )));
     }
+    let existed = spec.dir.exists();
+    let before = entries(&spec.dir);
     std::fs::create_dir_all(&spec.dir).map_err(|e| Error::io(&spec.dir, e))?;
-    format.write_synthetic(spec)
+    let written = format.write_synthetic(spec);
+    if written.is_err() {
+        // A failed write (a full disk) takes away what it wrote: a folder of frames without an
+        // index is no recording, only clutter. What the folder held before stays.
+        if existed {
+            for made in entries(&spec.dir).difference(&before) {
+                let _ = std::fs::remove_dir_all(made).or_else(|_| std::fs::remove_file(made));
+            }
+        } else {
+            let _ = std::fs::remove_dir_all(&spec.dir);
+        }
+    }
+    written
+}
+
+/// The paths of the entries at the top of `dir` (none where it does not exist).
+fn entries(dir: &std::path::Path) -> std::collections::BTreeSet<PathBuf> {
+    std::fs::read_dir(dir).map(|d| d.flatten().map(|e| e.path()).collect()).unwrap_or_default()
 }
 
 /// Render the frames of `spec` at `size`, each from cameras `lateral` metres right of the car's

@@ -55,17 +55,51 @@ pub const VALIDATE: &str = "AUTOJOIN_VALIDATE";
 
 /// Whether `AUTOJOIN_VALIDATE=1`: wgpu's validation and debug flags, and so Khronos' validation
 /// layer where it is installed (wgpu turns its synchronisation validation on with it). wgpu and
-/// the layer report through the `log` crate; the command line prints that on stderr.
+/// the layer report through the `log` crate; the command line prints that on stderr. Unset,
+/// empty or `0` is off; any other value is refused (see [`check_environment`]).
 pub fn validating() -> bool {
     std::env::var(VALIDATE).is_ok_and(|v| v == "1")
 }
 
-pub fn instance() -> wgpu::Instance {
+/// The names `WGPU_BACKEND` takes, comma-separated (wgpu's `Backends::from_comma_list`, which
+/// warns of any other and drops it).
+const BACKEND_NAMES: [&str; 11] =
+    ["vulkan", "vk", "metal", "mtl", "dx12", "d3d12", "gl", "gles", "opengl", "webgpu", "noop"];
+
+/// Refuse the variables that steer adapter choice when they hold a value they do not take:
+/// wgpu itself only warns and goes on without them, so a typo would silently search the wrong
+/// backends (and then report no adapter) or skip validation.
+pub fn check_environment() -> Result<()> {
+    let var = |name: &str| std::env::var(name).ok().filter(|v| !v.trim().is_empty());
+    if let Some(list) = var("WGPU_BACKEND") {
+        let unknown: Vec<&str> =
+            list.split(',').map(str::trim).filter(|b| !BACKEND_NAMES.contains(&b.to_lowercase().as_str())).collect();
+        if !unknown.is_empty() {
+            return Err(Error::invalid(format!(
+                "WGPU_BACKEND={list:?}: {} is not a backend (wgpu takes vulkan, metal, dx12, gl or webgpu, comma-separated)",
+                unknown.join(", ")
+            )));
+        }
+    }
+    if let Some(value) = var(VALIDATE).filter(|v| v != "0" && v != "1") {
+        return Err(Error::invalid(format!("{VALIDATE}={value:?}: it takes 1 (validate) or 0 (do not)")));
+    }
+    if let Some(value) =
+        var("WGPU_POWER_PREF").filter(|v| !["low", "high", "none"].contains(&v.to_lowercase().as_str()))
+    {
+        return Err(Error::invalid(format!("WGPU_POWER_PREF={value:?}: it takes low, high or none")));
+    }
+    Ok(())
+}
+
+/// The wgpu instance, after [`check_environment`].
+pub fn instance() -> Result<wgpu::Instance> {
+    check_environment()?;
     let mut descriptor = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
     if validating() {
         descriptor.flags |= wgpu::InstanceFlags::VALIDATION | wgpu::InstanceFlags::DEBUG;
     }
-    wgpu::Instance::new(descriptor)
+    Ok(wgpu::Instance::new(descriptor))
 }
 
 /// Every adapter of every backend allowed by the environment.

@@ -137,6 +137,19 @@ pub struct Gpu {
 /// The environment variable that tells autojoin how much memory it may use on the adapter.
 pub const MEMORY_VARIABLE: &str = "AUTOJOIN_GPU_MEMORY_MIB";
 
+/// `AUTOJOIN_GPU_MEMORY_MIB` as a number of MiB; unset or empty is `None`, anything else but a
+/// whole number is refused rather than ignored (an ignored budget is no budget).
+fn memory_variable() -> Result<Option<u64>> {
+    match std::env::var(MEMORY_VARIABLE) {
+        Ok(v) if !v.trim().is_empty() => v.trim().parse().map(Some).map_err(|_| {
+            Error::invalid(format!(
+                "{MEMORY_VARIABLE}={v:?}: give the memory autojoin may use as a whole number of MiB"
+            ))
+        }),
+        _ => Ok(None),
+    }
+}
+
 /// How GEMM kernels are laid out where an op does not say: always register-blocked, always
 /// staged through workgroup memory, or per kernel shape by a timed trial (cached on disk).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -155,9 +168,14 @@ pub fn set_default_tiling(mode: Option<TilingMode>) {
     *DEFAULT_TILING.lock().unwrap() = mode;
 }
 
-/// `AUTOJOIN_LIMITS=downlevel` opens devices with wgpu's downlevel limits instead of the
-/// adapter's own (a test of what the weakest adapters can run).
+/// `AUTOJOIN_LIMITS=downlevel` treats every adapter as offering only wgpu's downlevel limits
+/// (what the weakest adapters promise): a test of what they can run.
 pub const LIMITS_VARIABLE: &str = "AUTOJOIN_LIMITS";
+
+/// What a device is opened with: given the adapter's name and the limits it offers, the limits
+/// to ask for, or a refusal naming the limit that falls short. The layers above know what their
+/// kernels need (`ops::needs::request`); this one only opens what they ask for.
+pub type LimitsRequest = fn(adapter: &str, offered: &wgpu::Limits) -> Result<wgpu::Limits>;
 
 /// The GEMM layout a device on this adapter starts with: `--tiling` where given, else
 /// register-blocked on a CPU driver (fastest on lavapipe) and timed per shape on a GPU.
@@ -167,20 +185,20 @@ pub fn default_tiling(adapter: &AdapterSummary) -> TilingMode {
 }
 
 impl Gpu {
-    /// Open the adapter [`adapter::choose`] picks.
-    pub fn new() -> Result<Gpu> {
-        let instance = adapter::instance();
+    /// Open the adapter [`adapter::choose`] picks, with the limits `request` asks for.
+    pub fn new(request: LimitsRequest) -> Result<Gpu> {
+        let instance = adapter::instance()?;
         let adapters = adapter::enumerate(&instance);
         let index = adapter::choose(&adapters)?;
-        Gpu::open(adapters.into_iter().nth(index).expect("chosen index is valid"))
+        Gpu::open(adapters.into_iter().nth(index).expect("chosen index is valid"), request)
     }
 
-    /// Open a device on `adapter` with the adapter's full limits (wgpu's defaults cap a storage
-    /// binding at 128 MiB) and timestamp queries where available.
-    pub fn open(adapter: wgpu::Adapter) -> Result<Gpu> {
+    /// Open a device on `adapter` with the limits `request` asks for of those the adapter
+    /// offers, and timestamp queries and half precision where available.
+    pub fn open(adapter: wgpu::Adapter, request: LimitsRequest) -> Result<Gpu> {
         let summary = AdapterSummary::of(&adapter);
         // AUTOJOIN_LIMITS=downlevel: what the weakest adapters promise, to see what is refused.
-        let limits = match std::env::var(LIMITS_VARIABLE).as_deref() {
+        let offered = match std::env::var(LIMITS_VARIABLE).as_deref() {
             Ok("downlevel") => wgpu::Limits::downlevel_defaults(),
             Ok("") | Err(_) => adapter.limits(),
             Ok(other) => {
@@ -189,6 +207,7 @@ impl Gpu {
                 )));
             }
         };
+        let limits = request(&summary.name, &offered)?;
         let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
         let f16 = summary.f16;
         let features = adapter.features() & (wgpu::Features::TIMESTAMP_QUERY | wgpu::Features::SHADER_F16);
@@ -212,7 +231,7 @@ impl Gpu {
                 lost.lock().unwrap().push(format!("the GPU device was lost ({reason:?}): {message}"));
             }
         });
-        let budget = match std::env::var(MEMORY_VARIABLE).ok().and_then(|v| v.trim().parse::<u64>().ok()) {
+        let budget = match memory_variable()? {
             Some(mib) => Some((mib << 20, MEMORY_VARIABLE)),
             None if summary.device_type == "Cpu" => crate::host::available_memory()
                 .map(|b| (b, "the host memory free (a CPU driver's buffers are host memory)")),
@@ -267,6 +286,7 @@ impl Gpu {
         self.storage_bytes.load(std::sync::atomic::Ordering::Relaxed)
     }
 
+    /// The limits the device was opened with (what was asked for, not all the adapter offers).
     pub fn limits(&self) -> &wgpu::Limits {
         &self.limits
     }

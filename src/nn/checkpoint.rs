@@ -85,7 +85,7 @@ pub fn load_params(path: &Path, params: &ParamSet, extra: &dyn Fn(&str) -> bool)
     let file = safetensors::SafeTensors::deserialize(&data)
         .map_err(|e| Error::invalid(format!("{}: not a safetensors file: {e}", path.display())))?;
     let mut values = vec![0.0f32; params.total()];
-    let (mut missing, mut wrong) = (Vec::new(), Vec::new());
+    let (mut missing, mut wrong, mut unfinite) = (Vec::new(), Vec::new(), Vec::new());
     for (_, p) in params.iter() {
         let Ok(t) = file.tensor(&p.name) else {
             missing.push(p.name.clone());
@@ -96,13 +96,17 @@ pub fn load_params(path: &Path, params: &ParamSet, extra: &dyn Fn(&str) -> bool)
         } else if t.shape() != p.shape.as_slice() {
             wrong.push(format!("{} has shape {:?}, expected {:?}", p.name, t.shape(), p.shape));
         } else {
-            values[p.offset..p.offset + p.len].copy_from_slice(&f32s(t.data()));
+            let read = f32s(t.data());
+            if let Some(bad) = not_finite(&read) {
+                unfinite.push(format!("{} ({bad})", p.name));
+            }
+            values[p.offset..p.offset + p.len].copy_from_slice(&read);
         }
     }
     let mut unexpected: Vec<String> =
         file.names().into_iter().filter(|n| params.by_name(n).is_none() && !extra(n)).map(String::from).collect();
     unexpected.sort();
-    if missing.is_empty() && unexpected.is_empty() && wrong.is_empty() {
+    if missing.is_empty() && unexpected.is_empty() && wrong.is_empty() && unfinite.is_empty() {
         return Ok(values);
     }
     let list = |what: &str, names: &[String]| {
@@ -112,11 +116,19 @@ pub fn load_params(path: &Path, params: &ParamSet, extra: &dyn Fn(&str) -> bool)
         list("missing tensor(s)", &missing),
         list("unexpected tensor(s)", &unexpected),
         list("tensor(s) of the wrong shape or dtype", &wrong),
+        list("tensor(s) holding values that are not finite (a file broken or written by a diverged run)", &unfinite),
     ]
     .into_iter()
     .flatten()
     .collect();
     Err(Error::invalid(format!("{} does not fit this network: {}", path.display(), problems.join("; "))))
+}
+
+/// How many of `values` are NaN or infinite, as a phrase (`"3 of 120 values NaN or
+/// infinite"`); `None` when all are finite. No trained weight or Adam moment is ever either.
+pub fn not_finite(values: &[f32]) -> Option<String> {
+    let bad = values.iter().filter(|v| !v.is_finite()).count();
+    (bad > 0).then(|| format!("{bad} of {} values NaN or infinite", values.len()))
 }
 
 /// [`load_params`] with nothing else allowed in the file.

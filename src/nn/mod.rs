@@ -7,7 +7,7 @@ pub mod saliency;
 mod session;
 
 pub use checkpoint::{
-    load_params, load_safetensors, load_tensors, load_tensors_metadata, save_safetensors, save_tensors,
+    load_params, load_safetensors, load_tensors, load_tensors_metadata, not_finite, save_safetensors, save_tensors,
 };
 pub use session::{EVALUATE, Session, TRAIN, Twin};
 

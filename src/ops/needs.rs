@@ -1,8 +1,10 @@
-//! What the kernels need of a device beyond what every wgpu adapter offers: storage buffers per
-//! shader stage, workgroup storage and invocations per workgroup, each the most any kernel
+//! What the kernels need of a device: storage buffers per shader stage, workgroup storage,
+//! invocations per workgroup and the workgroup's size in x, y and z, each the most any kernel
 //! variant takes (found in the WGSL by naga, with the `override` values the launchers set). A GPU
-//! backend checks them when it opens, so an adapter that offers less is refused before any work,
-//! naming the limit, what is needed, by which kernel, and what is offered.
+//! device is opened asking for those and no more ([`request`]; the sizes of buffers and bindings,
+//! which grow with the batch, as large as the adapter offers), so an adapter that offers less is
+//! refused before any work, naming the limit, what is needed, by which kernel, and what is
+//! offered.
 
 use std::collections::HashMap;
 use std::sync::OnceLock;
@@ -22,6 +24,8 @@ pub struct Need {
     pub limit: &'static str,
     /// What a device offers of it.
     pub offered: fn(&wgpu::Limits) -> u32,
+    /// Set it in a request.
+    pub require: fn(&mut wgpu::Limits, u32),
     pub needed: u32,
     /// The kernel (`name::entry`) that needs that much.
     pub by: String,
@@ -91,11 +95,41 @@ fn dimension(module: &Module, expression: naga::Handle<Expression>, set: &[(Stri
 pub fn needs() -> &'static [Need] {
     static NEEDS: OnceLock<Vec<Need>> = OnceLock::new();
     NEEDS.get_or_init(|| {
-        let need = |limit, offered| Need { limit, offered, needed: 0, by: String::new() };
+        type Offered = fn(&wgpu::Limits) -> u32;
+        type Require = fn(&mut wgpu::Limits, u32);
+        let need =
+            |limit, offered: Offered, require: Require| Need { limit, offered, require, needed: 0, by: String::new() };
         let mut most = [
-            need("max_storage_buffers_per_shader_stage", |l: &wgpu::Limits| l.max_storage_buffers_per_shader_stage),
-            need("max_compute_workgroup_storage_size", |l: &wgpu::Limits| l.max_compute_workgroup_storage_size),
-            need("max_compute_invocations_per_workgroup", |l: &wgpu::Limits| l.max_compute_invocations_per_workgroup),
+            need(
+                "max_storage_buffers_per_shader_stage",
+                |l| l.max_storage_buffers_per_shader_stage,
+                |l, v| l.max_storage_buffers_per_shader_stage = v,
+            ),
+            need(
+                "max_compute_workgroup_storage_size",
+                |l| l.max_compute_workgroup_storage_size,
+                |l, v| l.max_compute_workgroup_storage_size = v,
+            ),
+            need(
+                "max_compute_invocations_per_workgroup",
+                |l| l.max_compute_invocations_per_workgroup,
+                |l, v| l.max_compute_invocations_per_workgroup = v,
+            ),
+            need(
+                "max_compute_workgroup_size_x",
+                |l| l.max_compute_workgroup_size_x,
+                |l, v| l.max_compute_workgroup_size_x = v,
+            ),
+            need(
+                "max_compute_workgroup_size_y",
+                |l| l.max_compute_workgroup_size_y,
+                |l, v| l.max_compute_workgroup_size_y = v,
+            ),
+            need(
+                "max_compute_workgroup_size_z",
+                |l| l.max_compute_workgroup_size_z,
+                |l, v| l.max_compute_workgroup_size_z = v,
+            ),
         ];
         for kernel in all_kernels() {
             let name = format!("{}::{}", kernel.name, kernel.entry);
@@ -111,17 +145,25 @@ pub fn needs() -> &'static [Need] {
                 .map(|(_, v)| layouter[v.ty].size)
                 .sum();
             let entry = module.entry_points.iter().find(|e| e.name == kernel.entry).expect("the entry point exists");
-            let invocations = override_sets(&module)
+            let sizes: Vec<[u32; 3]> = override_sets(&module)
                 .iter()
                 .map(|set| match entry.workgroup_size_overrides {
-                    Some(dims) => (0..3)
-                        .map(|i| dims[i].map_or(entry.workgroup_size[i], |e| dimension(&module, e, set)))
-                        .product(),
-                    None => entry.workgroup_size.iter().product(),
+                    Some(dims) => {
+                        std::array::from_fn(|i| dims[i].map_or(entry.workgroup_size[i], |e| dimension(&module, e, set)))
+                    }
+                    None => entry.workgroup_size,
                 })
-                .max()
-                .unwrap_or(1);
-            for (need, value) in most.iter_mut().zip([storage as u32, shared, invocations]) {
+                .collect();
+            let largest = |f: &dyn Fn(&[u32; 3]) -> u32| sizes.iter().map(f).max().unwrap_or(1);
+            let values = [
+                storage as u32,
+                shared,
+                largest(&|d| d.iter().product()),
+                largest(&|d| d[0]),
+                largest(&|d| d[1]),
+                largest(&|d| d[2]),
+            ];
+            for (need, value) in most.iter_mut().zip(values) {
                 if value > need.needed {
                     need.needed = value;
                     need.by = name.clone();
@@ -132,16 +174,37 @@ pub fn needs() -> &'static [Need] {
     })
 }
 
-/// Refuse a device whose limits are below what a kernel needs.
-pub fn check(gpu: &Gpu) -> Result<()> {
+/// Refuse `limits` (of the adapter `name`) where they are below what a kernel needs.
+fn refuse_short(name: &str, limits: &wgpu::Limits) -> Result<()> {
     for need in needs() {
-        let offered = (need.offered)(gpu.limits());
+        let offered = (need.offered)(limits);
         if offered < need.needed {
             return Err(Error::invalid(format!(
-                "{} offers {offered} for the limit {}, and autojoin's kernel {} needs {}",
-                gpu.summary.name, need.limit, need.by, need.needed
+                "{name} offers {offered} for the limit {}, and autojoin's kernel {} needs {}",
+                need.limit, need.by, need.needed
             )));
         }
     }
     Ok(())
+}
+
+/// The limits to open a device with ([`crate::gpu::LimitsRequest`]): exactly what the kernels
+/// need of the limits they are measured on, buffers and storage bindings as large as the adapter
+/// offers (their sizes grow with the batch; a tensor beyond them is refused naming its layer),
+/// and every other limit at wgpu's downlevel value (what every adapter it supports offers, or the
+/// adapter's own where lower). A short limit refuses.
+pub fn request(name: &str, offered: &wgpu::Limits) -> Result<wgpu::Limits> {
+    refuse_short(name, offered)?;
+    let mut limits = wgpu::Limits::downlevel_defaults().or_worse_values_from(offered);
+    for need in needs() {
+        (need.require)(&mut limits, need.needed);
+    }
+    limits.max_storage_buffer_binding_size = offered.max_storage_buffer_binding_size;
+    limits.max_buffer_size = offered.max_buffer_size;
+    Ok(limits)
+}
+
+/// Refuse a device whose limits are below what a kernel needs (one opened by another request).
+pub fn check(gpu: &Gpu) -> Result<()> {
+    refuse_short(&gpu.summary.name, gpu.limits())
 }

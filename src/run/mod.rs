@@ -33,45 +33,104 @@ pub const BOARD: &str = "tb";
 /// What evaluation adds.
 pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 
-/// Every key a run's `config.json` may hold: the trainer's settings (a test in `train` checks
-/// that these are `TrainConfig`'s) and the facts `train` adds about the run.
-pub const CONFIG_KEYS: [&str; 35] = [
-    "data",
-    "method",
-    "model",
-    "epochs",
-    "batch_size",
-    "lr",
-    "lambda1",
-    "lambda2",
-    "lambda3",
-    "seed",
-    "out",
-    "skip_bad",
-    "angle_scale",
-    "cameras",
-    "side_offset",
-    "ops",
-    "intensity_min",
-    "intensity_max",
-    "curriculum_min_delta",
-    "curriculum_round",
-    "no_fs",
-    "no_ri",
-    "split",
-    "loss",
-    "augmix_jsd",
-    "rounds",
-    "round_epochs",
-    "advbn_pretrain",
-    "advbn_epochs",
-    "init_from",
-    "precision",
-    "backbone",
-    "adapter",
-    "version",
-    "frames",
+/// Every key a run's `config.json` may hold, with the shape of its value: the trainer's
+/// settings (a test in `train` checks that these are `TrainConfig`'s, shapes included) and the
+/// facts `train` adds about the run. Every reader checks every key's shape, not only those it
+/// uses, so a file a resume would refuse is not evaluated either.
+pub const CONFIG_KEYS: [(&str, Shape); 35] = [
+    ("data", Shape::Text),
+    ("method", Shape::Text),
+    ("model", Shape::Text),
+    ("epochs", Shape::Count),
+    ("batch_size", Shape::Count),
+    ("lr", Shape::Number),
+    ("lambda1", Shape::Number),
+    ("lambda2", Shape::Number),
+    ("lambda3", Shape::Number),
+    ("seed", Shape::Count),
+    ("out", Shape::Text),
+    ("skip_bad", Shape::Flag),
+    ("angle_scale", Shape::Number.or_null()),
+    ("cameras", Shape::Text),
+    ("side_offset", Shape::Number),
+    ("ops", Shape::Texts),
+    ("intensity_min", Shape::Number),
+    ("intensity_max", Shape::Number.or_null()),
+    ("curriculum_min_delta", Shape::Number),
+    ("curriculum_round", Shape::Count.or_null()),
+    ("no_fs", Shape::Flag),
+    ("no_ri", Shape::Flag),
+    ("split", Shape::Text),
+    ("loss", Shape::Text.or_null()),
+    ("augmix_jsd", Shape::Flag),
+    ("rounds", Shape::Count),
+    ("round_epochs", Shape::Count),
+    ("advbn_pretrain", Shape::Count),
+    ("advbn_epochs", Shape::Count),
+    ("init_from", Shape::Text.or_null()),
+    ("precision", Shape::Text),
+    ("backbone", Shape::Text),
+    ("adapter", Shape::Text),
+    ("version", Shape::Text),
+    ("frames", Shape::Object),
 ];
+
+/// The JSON shape of a `config.json` value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Shape {
+    Text,
+    Number,
+    /// A whole number >= 0.
+    Count,
+    Flag,
+    /// A list of strings.
+    Texts,
+    Object,
+    /// The shape, or `null` (a setting not given).
+    OrNull(&'static Shape),
+}
+
+impl Shape {
+    const fn or_null(self) -> Shape {
+        match self {
+            Shape::Text => Shape::OrNull(&Shape::Text),
+            Shape::Number => Shape::OrNull(&Shape::Number),
+            Shape::Count => Shape::OrNull(&Shape::Count),
+            _ => panic!("only texts and numbers are nullable"),
+        }
+    }
+
+    /// Whether `value` has this shape.
+    pub fn holds(self, value: &serde_json::Value) -> bool {
+        use serde_json::Value;
+        match (self, value) {
+            (Shape::OrNull(_), Value::Null) => true,
+            (Shape::OrNull(shape), v) => shape.holds(v),
+            (Shape::Text, Value::String(_)) | (Shape::Flag, Value::Bool(_)) | (Shape::Object, Value::Object(_)) => true,
+            (Shape::Number, Value::Number(_)) => true,
+            (Shape::Count, Value::Number(n)) => n.is_u64(),
+            (Shape::Texts, Value::Array(items)) => items.iter().all(Value::is_string),
+            _ => false,
+        }
+    }
+
+    fn describe(self) -> String {
+        match self {
+            Shape::Text => "a string".into(),
+            Shape::Number => "a number".into(),
+            Shape::Count => "a whole number >= 0".into(),
+            Shape::Flag => "true or false".into(),
+            Shape::Texts => "a list of strings".into(),
+            Shape::Object => "an object".into(),
+            Shape::OrNull(shape) => format!("{} or null", shape.describe()),
+        }
+    }
+}
+
+/// The key names of [`CONFIG_KEYS`].
+pub fn config_key_names() -> Vec<&'static str> {
+    CONFIG_KEYS.iter().map(|(k, _)| *k).collect()
+}
 /// The keys of [`CONFIG_KEYS`] that are facts about the run rather than settings.
 pub const RUN_FACTS: [&str; 4] = ["backbone", "adapter", "version", "frames"];
 
@@ -227,15 +286,24 @@ impl RunDir {
         let path = self.file(CONFIG);
         let value: serde_json::Value = fsutil::read_json(&path)?;
         let bad = |what: String| crate::Error::invalid(format!("{}: {what}", path.display()));
-        let keys = value.as_object().ok_or_else(|| bad("not a JSON object of settings".into()))?.keys();
-        let mut unknown: Vec<&str> = keys.map(String::as_str).filter(|k| !CONFIG_KEYS.contains(k)).collect();
+        let object = value.as_object().ok_or_else(|| bad("not a JSON object of settings".into()))?;
+        let mut unknown: Vec<&str> =
+            object.keys().map(String::as_str).filter(|k| !CONFIG_KEYS.iter().any(|(n, _)| n == k)).collect();
         if !unknown.is_empty() {
             unknown.sort();
             return Err(bad(format!(
                 "unknown key(s) {} (a run's config.json holds {})",
                 unknown.join(", "),
-                CONFIG_KEYS.join(", ")
+                config_key_names().join(", ")
             )));
+        }
+        for (key, shape) in CONFIG_KEYS {
+            match object.get(key) {
+                Some(v) if !shape.holds(v) => {
+                    return Err(bad(format!("`{key}` is {v}, expected {}", shape.describe())));
+                }
+                _ => {}
+            }
         }
         serde_path_to_error::deserialize(value).map_err(|e| match e.path().to_string().as_str() {
             "." | "?" => bad(e.inner().to_string()),
@@ -354,6 +422,9 @@ impl RunDir {
             let expected = session.backend.len(buf);
             if values.len() != expected {
                 return Err(bad(format!("{name} has {} values; this network has {expected}", values.len())));
+            }
+            if let Some(what) = nn::not_finite(values) {
+                return Err(bad(format!("{name} holds {what}")));
             }
             session.backend.write_f32(buf, 0, values)?;
         }

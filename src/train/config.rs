@@ -38,10 +38,10 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 1e-3, allow_negative_numbers = true)]
     pub lr: f32,
     /// Weight of the reconstruction (MSE) loss.
-    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = LAMBDA1, allow_negative_numbers = true)]
     pub lambda1: f32,
     /// Weight of the regression (L1) loss.
-    #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = LAMBDA2, allow_negative_numbers = true)]
     pub lambda2: f32,
     /// AutoJoin's feedback loop: weight of L1(head(encoder(reconstruction)), label), the encoder
     /// and head shared with the main pass (0: off).
@@ -170,8 +170,8 @@ impl Preset {
             Preset::Paper => &[
                 ("batch_size", |c| c.batch_size = 128),
                 ("lr", |c| c.lr = 1e-4),
-                ("lambda1", |c| c.lambda1 = 1.0),
-                ("lambda2", |c| c.lambda2 = 10.0),
+                ("lambda1", |c| c.lambda1 = LAMBDA1),
+                ("lambda2", |c| c.lambda2 = LAMBDA2),
                 ("epochs", |c| c.epochs = 500),
             ],
         }
@@ -222,9 +222,15 @@ impl Default for TrainConfig {
 
 type ChangedFromDefault = fn(&TrainConfig) -> bool;
 
+/// The default weights of AutoJoin's reconstruction and regression losses (the paper's, DESIGN §2).
+pub const LAMBDA1: f32 = 1.0;
+pub const LAMBDA2: f32 = 10.0;
+
 /// Settings only some methods take, by flag, and whether a run changes it from its default; a
 /// recipe names the ones it takes in [`Recipe::settings`].
 const METHOD_SETTINGS: &[(&str, ChangedFromDefault)] = &[
+    ("--lambda1", |c| c.lambda1 != LAMBDA1),
+    ("--lambda2", |c| c.lambda2 != LAMBDA2),
     ("--lambda3", |c| c.lambda3 != 0.0),
     ("--augmix-jsd", |c| !c.augmix_jsd),
     ("--rounds", |c| c.rounds != SHEN_ROUNDS),
@@ -431,9 +437,18 @@ mod tests {
         let mut settings: Vec<&str> = value.as_object().unwrap().keys().map(String::as_str).collect();
         settings.extend(crate::run::RUN_FACTS);
         settings.sort();
-        let mut known = crate::run::CONFIG_KEYS.to_vec();
+        let mut known = crate::run::config_key_names();
         known.sort();
         assert_eq!(settings, known);
+        // Each setting's value has the shape the run folder expects (a null where it may be one).
+        for (key, shape) in crate::run::CONFIG_KEYS.iter().filter(|(k, _)| !crate::run::RUN_FACTS.contains(k)) {
+            assert!(shape.holds(&value[key]), "{key}: {} is not {shape:?}", value[key]);
+        }
+        // And a null only where the setting may be absent: every other shape refuses one.
+        let nullable = ["angle_scale", "intensity_max", "curriculum_round", "loss", "init_from"];
+        for (key, shape) in crate::run::CONFIG_KEYS {
+            assert_eq!(shape.holds(&serde_json::Value::Null), nullable.contains(&key), "{key}");
+        }
     }
 
     /// A resume keeps the run's own settings, takes a resumable one only where it is given,

@@ -41,7 +41,13 @@ fn csv_with_and_without_header_paths_relative_to_the_index() {
     jpeg(&d.join("img/b.png"), 300, 100, 2);
     std::fs::write(d.join("with.csv"), "path,angle\nimg/a.png,3.0\nimg/b.png,-6.0\n").unwrap();
     std::fs::write(d.join("without.csv"), "img/a.png,3.0\nimg/b.png,-6.0\n").unwrap();
-    for name in ["with.csv", "without.csv"] {
+    // As a spreadsheet saves it: a byte order mark, capitals, quoted fields, CRLF line ends.
+    std::fs::write(
+        d.join("saved.csv"),
+        "\u{feff}\"Path\",\"Angle\",\"Split\"\r\n\"img/a.png\",\"3.0\",\"train\"\r\n\"img/b.png\",\"-6.0\",\"validation\"\r\n",
+    )
+    .unwrap();
+    for name in ["with.csv", "without.csv", "saved.csv"] {
         let (set, _) = data::load(
             &Source::parse(d.join(name).to_str().unwrap()).unwrap(),
             &autojoin::data::LoadOptions::default(),

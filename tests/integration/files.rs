@@ -143,6 +143,16 @@ fn a_model_file_that_is_not_the_runs_is_refused_naming_each_difference() {
         ],
     );
     refused(
+        "not-finite",
+        "model.safetensors",
+        change(|t, _| {
+            let data = &mut t.get_mut("conv3.bias").unwrap().2;
+            data[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
+        }),
+        &EVAL,
+        &["holding values that are not finite", "conv3.bias (1 of 48 values NaN or infinite)"],
+    );
+    refused(
         "lists-what-it-lacks",
         "model.safetensors",
         change(|t, _| {
@@ -217,6 +227,15 @@ fn a_checkpoint_or_config_that_is_not_the_runs_is_refused_naming_the_key() {
         &["unknown loop state key(s) learning_rate"],
     );
     refused(
+        "checkpoint-not-finite",
+        "checkpoint.safetensors",
+        checkpoint(|t, _| {
+            t.get_mut("adam.v").unwrap().2[..4].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        }),
+        &resume("RUN"),
+        &["adam.v holds 1 of", "NaN or infinite; cannot resume"],
+    );
+    refused(
         "checkpoint-missing",
         "checkpoint.safetensors",
         checkpoint(|t, _| {
@@ -232,13 +251,19 @@ fn a_checkpoint_or_config_that_is_not_the_runs_is_refused_naming_the_key() {
         });
         refused(case, "config.json", change, args, &["config.json: unknown key(s) batchsize, learning_rate"]);
     }
-    refused("config-type", "config.json", json(|v| v["lr"] = "fast".into()), &resume("RUN"), &["`lr`: invalid type"]);
+    refused(
+        "config-type",
+        "config.json",
+        json(|v| v["lr"] = "fast".into()),
+        &resume("RUN"),
+        &["config.json: `lr` is \"fast\", expected a number"],
+    );
     refused(
         "config-type-eval",
         "config.json",
         json(|v| v["batch_size"] = (-4).into()),
         &EVAL,
-        &["config.json: `batch_size`: invalid value"],
+        &["config.json: `batch_size` is -4, expected a whole number >= 0"],
     );
     refused(
         "config-missing",
@@ -249,6 +274,15 @@ fn a_checkpoint_or_config_that_is_not_the_runs_is_refused_naming_the_key() {
         &EVAL,
         &["config.json", "missing field `method`"],
     );
+    // Evaluation checks every key's type, not only those it uses.
+    refused(
+        "config-type-unused",
+        "config.json",
+        json(|v| v["epochs"] = 2.5.into()),
+        &EVAL,
+        &["config.json: `epochs` is 2.5, expected a whole number >= 0"],
+    );
+    refused("config-null", "config.json", json(|v| v["lr"] = serde_json::Value::Null), &EVAL, &["`lr` is null"]);
     refused("config-array", "config.json", json(|v| *v = serde_json::json!([1, 2])), &EVAL, &["not a JSON object"]);
     refused(
         "config-other-model",

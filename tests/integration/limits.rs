@@ -38,7 +38,8 @@ fn each_model_trains_or_is_refused_naming_the_limit_under_downlevel_limits() {
 /// of eight storage buffers (`lib/unseen.wgsl`: specs, source, tables, fog maps, frost texels,
 /// scratch, network, bytes; WebGPU's default is 8, the downlevel limit 4); the staged GEMM tiles hold two 512-float tiles and a step count (4100
 /// bytes), more than reduce's 1024-float partials or AugMax's 256 vec4s (4096 each); the widest
-/// workgroups have 256 invocations (the 1-D kernels' 256, the staged tiling's 16 x 16).
+/// workgroups have 256 invocations (the 1-D kernels' 256, the staged tiling's 16 x 16), which
+/// are also the widest in x (256) and in y (16); no kernel spreads a workgroup over z.
 #[test]
 fn the_kernels_needs_are_those_of_their_wgsl() {
     let found: Vec<(&str, u32)> = needs().iter().map(|n| (n.limit, n.needed)).collect();
@@ -48,8 +49,28 @@ fn the_kernels_needs_are_those_of_their_wgsl() {
             ("max_storage_buffers_per_shader_stage", 8),
             ("max_compute_workgroup_storage_size", 4100),
             ("max_compute_invocations_per_workgroup", 256),
+            ("max_compute_workgroup_size_x", 256),
+            ("max_compute_workgroup_size_y", 16),
+            ("max_compute_workgroup_size_z", 1),
         ]
     );
+}
+
+/// The device is opened asking for what the kernels need and no more (beyond the downlevel
+/// limits every adapter offers), but with bindings and buffers as large as the adapter offers.
+#[test]
+fn the_device_asks_for_what_the_kernels_need() {
+    let Ok(gpu) = autojoin::gpu::Gpu::new(autojoin::ops::needs::request) else {
+        eprintln!("no GPU adapter here: nothing to open");
+        return;
+    };
+    for need in needs() {
+        assert_eq!((need.offered)(gpu.limits()), need.needed, "{}", need.limit);
+    }
+    let downlevel = wgpu::Limits::downlevel_defaults();
+    assert_eq!(gpu.limits().max_bind_groups, downlevel.max_bind_groups);
+    assert_eq!(gpu.limits().max_storage_buffer_binding_size, gpu.summary.max_storage_binding_size);
+    assert_eq!(gpu.limits().max_buffer_size, gpu.summary.max_buffer_size);
 }
 
 /// A value of `AUTOJOIN_LIMITS` it does not know is refused, not ignored.

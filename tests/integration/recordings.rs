@@ -295,14 +295,17 @@ fn an_index_line_that_is_almost_right_is_refused_naming_file_line_and_field() {
     let tub = dir("almost-tub");
     synth("donkey", &tub, 3);
     let catalog = std::fs::read_to_string(tub.join("catalog_0.catalog")).unwrap();
-    let broken: [(&str, String, &str); 3] = [
+    let manifest = std::fs::read_to_string(tub.join("manifest.json")).unwrap();
+    let broken: [(&str, String, &str); 5] = [
         ("catalog_0.catalog", catalog.replacen("{", "[", 1), "catalog_0.catalog:1: not a JSON record"),
         (
             "catalog_0.catalog",
             catalog.replacen("user/angle", "user/angel", 1),
             "catalog_0.catalog:1: no `user/angle` number",
         ),
-        ("manifest.json", "[]\n[]\n{}\n{}\n".into(), "manifest.json: expected five lines"),
+        ("manifest.json", "[]\n[]\n{}\n{}\n".into(), "manifest.json: 4 JSON lines; a v2 manifest has five"),
+        ("manifest.json", format!("{manifest}{{"), "manifest.json: line 6 is not JSON"),
+        ("manifest.json", manifest.replacen("{", "{,", 1), "manifest.json: line 3 is not JSON"),
     ];
     for (file, text, says) in broken {
         let original = std::fs::read(tub.join(file)).unwrap();

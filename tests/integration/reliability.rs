@@ -55,6 +55,8 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         (&["train", "--lr", "inf", "--out", o], "--lr inf"),
         (&["train", "--lambda2=-10", "--out", o], "--lambda2 -10"),
         (&["train", "--lambda1", "nan", "--out", o], "--lambda1 NaN"),
+        (&["train", "--lambda2", "0", "--out", o], "--lambda2 0: nothing would train the steering head"),
+        (&["train", "--method", "standard", "--lambda2", "5", "--out", o], "--lambda2 applies to --method autojoin"),
         (&["train", "--intensity-min", "0.9", "--intensity-max", "0.1", "--out", o], "exceeds --intensity-max"),
         (&["train", "--intensity-max", "2", "--out", o], "--intensity-max 2"),
         (&["train", "--epochs", "0", "--out", o], "--epochs"),
@@ -104,6 +106,28 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         assert!(said.contains(expected), "{args:?}: expected {expected:?} in: {said}");
         assert!(!said.contains("panicked"), "{args:?} panicked: {said}");
         assert!(!out.exists(), "{args:?} left {} behind", out.display());
+    }
+}
+
+/// The variables that steer the device are checked as flags are: wgpu only warns of a value it
+/// does not take and goes on without it.
+#[test]
+fn a_variable_with_a_value_it_does_not_take_is_refused_naming_it() {
+    let out = dir("variables");
+    let o = out.to_str().unwrap();
+    let cases = [
+        ("WGPU_BACKEND", "vulkan,metl", "WGPU_BACKEND=\"vulkan,metl\": metl is not a backend"),
+        ("AUTOJOIN_VALIDATE", "yes", "AUTOJOIN_VALIDATE=\"yes\": it takes 1"),
+        ("WGPU_POWER_PREF", "fast", "WGPU_POWER_PREF=\"fast\": it takes low, high or none"),
+        ("AUTOJOIN_GPU_MEMORY_MIB", "lots", "AUTOJOIN_GPU_MEMORY_MIB=\"lots\": give the memory"),
+        ("AUTOJOIN_LIMITS", "low", "AUTOJOIN_LIMITS=\"low\""),
+    ];
+    for (variable, value, expected) in cases {
+        let r = autojoin(&["train", "--device", "gpu", "--epochs", "1", "--out", o], &[(variable, value)]);
+        let said = text(&r);
+        assert!(!r.status.success() && said.contains(expected), "{variable}={value}: {said}");
+        assert!(!said.contains("panicked") && !said.contains("WARN"), "{variable}={value}: {said}");
+        assert!(!out.exists(), "{variable}={value} left {} behind", out.display());
     }
 }
 
@@ -229,6 +253,17 @@ fn outputs_never_overwrite_inputs_and_are_written_as_their_extension_says() {
         );
         assert_eq!(image::ImageReader::open(&path).unwrap().with_guessed_format().unwrap().format(), Some(format));
     }
+    // A synthetic set whose write fails half-way takes away the frames it wrote, and keeps
+    // what the folder held.
+    let failing = d.join("failing");
+    let args = ["data", "synth", "--out", failing.to_str().unwrap(), "--count", "12"];
+    let r = autojoin(&args, &[("AUTOJOIN_FAIL_WRITE", "5.jpg:1")]);
+    assert!(!r.status.success() && text(&r).contains("5.jpg"), "{}", text(&r));
+    assert!(!failing.exists(), "nothing of the failed set is left");
+    std::fs::create_dir_all(&failing).unwrap();
+    std::fs::write(failing.join("notes.txt"), "mine").unwrap();
+    assert!(!autojoin(&args, &[("AUTOJOIN_FAIL_WRITE", "5.jpg:1")]).status.success());
+    assert_eq!(names_in(&failing), ["notes.txt"]);
     // A data set is an input too: writing another over it is refused.
     let r = autojoin(&["data", "synth", "--out", synth.to_str().unwrap(), "--count", "2"], &[]);
     assert!(!r.status.success() && text(&r).contains("holds a data set"), "{}", text(&r));

@@ -25,6 +25,24 @@ impl Recipe for AutoJoin {
         true
     }
     fn settings(&self) -> &'static [&'static str] {
-        &["--lambda3"]
+        JOINT_SETTINGS
     }
+    fn check(&self, config: &TrainConfig) -> Result<()> {
+        check_weights(config)
+    }
+}
+
+/// The flags of the joint objective's weights.
+pub(super) const JOINT_SETTINGS: &[&str] = &["--lambda1", "--lambda2", "--lambda3"];
+
+/// The regression term is the only one that trains the head: without it the run would end with
+/// a model that cannot steer.
+pub(super) fn check_weights(config: &TrainConfig) -> Result<()> {
+    if config.lambda2 == 0.0 {
+        return Err(crate::Error::invalid(format!(
+            "--lambda2 0: nothing would train the steering head (--method {} needs a regression weight > 0)",
+            config.method.name()
+        )));
+    }
+    Ok(())
 }

@@ -34,6 +34,12 @@ impl Recipe for AutoJoinFuse {
     fn uses_curriculum(&self) -> bool {
         true
     }
+    fn settings(&self) -> &'static [&'static str] {
+        super::autojoin::JOINT_SETTINGS
+    }
+    fn check(&self, config: &TrainConfig) -> Result<()> {
+        super::autojoin::check_weights(config)
+    }
 
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
         let b = input.batch;
