@@ -103,7 +103,43 @@ pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
 /// A JSON file as `T`; errors name the file (and the line and column of a syntax error).
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
+    let bad = |what: String| Error::invalid(format!("{}: {what}", path.display()));
+    // serde_json keeps the last of a key given twice: which one the writer meant is a guess.
+    if let Ok(TopKeys(keys)) = serde_json::from_str::<TopKeys>(&text) {
+        if let Some(twice) = keys.iter().enumerate().find(|(i, k)| keys[..*i].contains(k)).map(|(_, k)| k) {
+            return Err(bad(format!("`{twice}` is given twice")));
+        }
+    }
+    serde_json::from_str(&text).map_err(|e| bad(e.to_string()))
+}
+
+/// The keys of a JSON document's top-level object, in order and with repeats (none for any
+/// other document).
+struct TopKeys(Vec<String>);
+
+impl<'de> serde::Deserialize<'de> for TopKeys {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = TopKeys;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON document")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> std::result::Result<TopKeys, A::Error> {
+                let mut keys = Vec::new();
+                while let Some(key) = map.next_key::<String>()? {
+                    map.next_value::<serde::de::IgnoredAny>()?;
+                    keys.push(key);
+                }
+                Ok(TopKeys(keys))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> std::result::Result<TopKeys, A::Error> {
+                while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {}
+                Ok(TopKeys(Vec::new()))
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 /// Where `path` resolves to, whether or not it exists yet (its folder must, for a new file).

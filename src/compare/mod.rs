@@ -367,6 +367,11 @@ fn run_rows(
         shared.precision.check(&device.open()?)?;
     }
     std::fs::create_dir_all(&shared.out).map_err(|e| Error::io(&shared.out, e))?;
+    // One comparison at a time writes the folder's table, and what a killed one left half-written
+    // goes (each run below has its own lock).
+    let folder = RunDir::new(&shared.out);
+    let _lock = folder.lock()?;
+    folder.remove_stale_temporaries()?;
     let n = rows_to_do.len();
     let mut rows = Vec::with_capacity(n);
     for (k, (name, dir, plan)) in rows_to_do.into_iter().enumerate() {

@@ -283,6 +283,16 @@ fn a_checkpoint_or_config_that_is_not_the_runs_is_refused_naming_the_key() {
         &["config.json: `epochs` is 2.5, expected a whole number >= 0"],
     );
     refused("config-null", "config.json", json(|v| v["lr"] = serde_json::Value::Null), &EVAL, &["`lr` is null"]);
+    refused(
+        "config-twice",
+        "config.json",
+        |path: &Path| {
+            let text = std::fs::read_to_string(path).unwrap();
+            std::fs::write(path, text.trim_end().trim_end_matches('}').to_string() + ",\"lr\":0.5}").unwrap();
+        },
+        &EVAL,
+        &["config.json: `lr` is given twice"],
+    );
     refused("config-array", "config.json", json(|v| *v = serde_json::json!([1, 2])), &EVAL, &["not a JSON object"]);
     refused(
         "config-other-model",
