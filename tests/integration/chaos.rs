@@ -166,7 +166,9 @@ fn runs_killed_at_random_finish_as_the_straight_run() {
         }
         assert_eq!(run_result(&d).1, expected.1, "round {round}: the log");
         clean(&d).unwrap();
-        // Evaluations of the finished run, killed at random: reports whole or absent.
+        // Evaluations of the finished run, killed at random: reports whole or absent after every
+        // kill (a killed one's lock and temporary file stay until the next start clears them),
+        // and no temporary file or lock once one finishes.
         let eval = || -> Vec<String> {
             ["eval", "--run", d.to_str().unwrap(), "--suite", "clean,combined", "--limit", "4"]
                 .map(String::from)
@@ -181,11 +183,11 @@ fn runs_killed_at_random_finish_as_the_straight_run() {
                 serde_json::from_str::<serde_json::Value>(&json).expect("report.json is whole");
                 image::open(d.join("report.png")).expect("report.png is whole");
             }
-            clean(&d).unwrap();
         };
         let (kills, tries) = until_done(&mut rng, &["report.md", "report.json"], Duration::from_secs(6), &eval, &whole);
         (total_kills, attempts) = (total_kills + kills, attempts + tries);
         whole();
+        clean(&d).unwrap();
         std::fs::remove_dir_all(&d).unwrap();
 
         let c = dir(&format!("compare-{round}"));
