@@ -53,20 +53,20 @@ impl Format for Authors {
 
     /// The first 80% of the frames into `train/`, the rest into `test/clean/`, at SullyChen's
     /// 455 x 256 unless told; each index row `NAME.jpg,LABEL`.
-    fn write_synthetic(&self, spec: &SynthSpec) -> Result<()> {
+    fn write_synthetic(&self, spec: &SynthSpec, into: &Path) -> Result<()> {
         let train_count = spec.count * 4 / 5;
         let mut rows = [String::new(), String::new()];
         for part in ["train", "test/clean"] {
-            let dir = spec.dir.join(part);
+            let dir = into.join(part);
             std::fs::create_dir_all(&dir).map_err(|e| crate::Error::io(&dir, e))?;
         }
         write::each_frame(spec, spec.size.unwrap_or(synthetic::SULLYCHEN_SIZE), &[0.0], &mut |k, jpegs, label| {
             let (part, folder) = if k < train_count { (0, "train") } else { (1, "test/clean") };
             rows[part] += &format!("{k}.jpg,{label:.6}\n");
-            crate::fsutil::write_atomic(&spec.dir.join(folder).join(format!("{k}.jpg")), &jpegs[0])
+            crate::fsutil::write_atomic(&into.join(folder).join(format!("{k}.jpg")), &jpegs[0])
         })?;
-        crate::fsutil::write_atomic(&spec.dir.join(TEST), rows[1].as_bytes())?;
-        crate::fsutil::write_atomic(&spec.dir.join(TRAIN), rows[0].as_bytes())
+        crate::fsutil::write_atomic(&into.join(TEST), rows[1].as_bytes())?;
+        crate::fsutil::write_atomic(&into.join(TRAIN), rows[0].as_bytes())
     }
 }
 

@@ -71,8 +71,8 @@ impl Format for Donkey {
     /// A v2 tub as DonkeyCar writes one: `images/N_cam_image_array_.jpg` at 160 x 120 unless
     /// told, catalogs of 1000 records, `manifest.json` last (the angle: the label over the
     /// default scale's 25 degrees, within [-1, 1]).
-    fn write_synthetic(&self, spec: &SynthSpec) -> Result<()> {
-        let images = spec.dir.join(IMAGES);
+    fn write_synthetic(&self, spec: &SynthSpec, into: &Path) -> Result<()> {
+        let images = into.join(IMAGES);
         std::fs::create_dir_all(&images).map_err(|e| Error::io(&images, e))?;
         let mut catalogs: Vec<String> = Vec::new();
         write::each_frame(spec, spec.size.unwrap_or(FRAME_SIZE), &[0.0], &mut |k, jpegs, label| {
@@ -90,7 +90,7 @@ impl Format for Donkey {
         let mut paths = Vec::new();
         for (c, text) in catalogs.iter().enumerate() {
             let name = format!("catalog_{c}.catalog");
-            crate::fsutil::write_atomic(&spec.dir.join(&name), text.as_bytes())?;
+            crate::fsutil::write_atomic(&into.join(&name), text.as_bytes())?;
             paths.push(name);
         }
         let lines = [
@@ -102,7 +102,7 @@ impl Format for Donkey {
                 "deleted_indexes": []}),
         ];
         let manifest: String = lines.iter().map(|l| format!("{l}\n")).collect();
-        crate::fsutil::write_atomic(&spec.dir.join(MANIFEST), manifest.as_bytes())
+        crate::fsutil::write_atomic(&into.join(MANIFEST), manifest.as_bytes())
     }
 }
 

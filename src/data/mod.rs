@@ -55,8 +55,9 @@ pub trait Format: Sync {
     fn list(&self, path: &Path, options: &LoadOptions) -> Result<Listing>;
     /// Its name for `data synth --format`.
     fn key(&self) -> &'static str;
-    /// Write synthetic frames as a recording in this format (see [`write_synthetic`]).
-    fn write_synthetic(&self, _: &SynthSpec) -> Result<()> {
+    /// Write synthetic frames as a recording in this format into the folder `into`, recording
+    /// the paths they will have once it is renamed to `spec.dir` (see [`write_synthetic`]).
+    fn write_synthetic(&self, _: &SynthSpec, _into: &Path) -> Result<()> {
         Err(Error::invalid(format!("data synth does not write a {}", self.name())))
     }
 }

@@ -39,14 +39,14 @@ impl Format for SullyChen {
     }
 
     /// `0.jpg`, `1.jpg`, ... at SullyChen's 455 x 256 unless told, and `data.txt`.
-    fn write_synthetic(&self, spec: &SynthSpec) -> Result<()> {
+    fn write_synthetic(&self, spec: &SynthSpec, into: &Path) -> Result<()> {
         let mut lines = String::new();
         write::each_frame(spec, spec.size.unwrap_or(synthetic::SULLYCHEN_SIZE), &[0.0], &mut |k, jpegs, label| {
             let name = format!("{k}.jpg");
             lines += &format!("{name} {:.6}\n", label * STEERING_RATIO);
-            crate::fsutil::write_atomic(&spec.dir.join(name), &jpegs[0])
+            crate::fsutil::write_atomic(&into.join(name), &jpegs[0])
         })?;
-        crate::fsutil::write_atomic(&spec.dir.join(INDEX), lines.as_bytes())
+        crate::fsutil::write_atomic(&into.join(INDEX), lines.as_bytes())
     }
 }
 

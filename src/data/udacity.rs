@@ -70,10 +70,12 @@ impl Format for Udacity {
     /// rendered 0.6 m left and right of the centre one) at 320 x 160 unless told, and
     /// `driving_log.csv` without a header, with the images' absolute paths and the steering
     /// (the label over 25 degrees, within [-1, 1]).
-    fn write_synthetic(&self, spec: &SynthSpec) -> Result<()> {
-        let images = spec.dir.join(IMAGES);
+    fn write_synthetic(&self, spec: &SynthSpec, into: &Path) -> Result<()> {
+        let images = into.join(IMAGES);
         std::fs::create_dir_all(&images).map_err(|e| crate::Error::io(&images, e))?;
-        let absolute = std::path::absolute(&images).map_err(|e| crate::Error::io(&images, e))?;
+        // The paths the images will have once the staging folder is renamed to `spec.dir`.
+        let recorded = spec.dir.join(IMAGES);
+        let absolute = std::path::absolute(&recorded).map_err(|e| crate::Error::io(&recorded, e))?;
         let mut log = String::new();
         let laterals = [0.0, -SIDE_CAMERA_METRES, SIDE_CAMERA_METRES];
         write::each_frame(spec, spec.size.unwrap_or(FRAME_SIZE), &laterals, &mut |k, jpegs, label| {
@@ -90,7 +92,7 @@ impl Format for Udacity {
             log += &format!("{},{steering},0.5,0,30.19\n", paths.join(","));
             Ok(())
         })?;
-        crate::fsutil::write_atomic(&spec.dir.join(LOG), log.as_bytes())
+        crate::fsutil::write_atomic(&into.join(LOG), log.as_bytes())
     }
 }
 

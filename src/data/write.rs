@@ -1,9 +1,9 @@
 //! Synthetic frames written as a recording in one of the [`Format`]s (`autojoin data synth`):
 //! what the formats' writers share. The frames are the built-in scenes, rendered, encoded as
-//! JPEG and written chunk by chunk (peak memory does not grow with the count), the index last,
-//! so that an interrupted write is never mistaken for a whole recording.
+//! JPEG and written chunk by chunk (peak memory does not grow with the count) into a staging
+//! folder, the index last, and the folder renamed into place when whole.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use super::Format;
 use super::synthetic;
@@ -25,8 +25,11 @@ pub struct SynthSpec {
     pub size: Option<(usize, usize)>,
 }
 
-/// Write the frames of `spec` as a recording in `format`. A folder that holds data already is
-/// refused.
+/// Write the frames of `spec` as a recording in `format`. Only a new or empty folder is taken
+/// (a user's `0.jpg` is never overwritten). Everything is written into a staging folder beside
+/// `spec.dir` and renamed into place whole, so a write that fails or is killed never leaves part
+/// of a recording where it was asked for; a killed one's staging folder is removed by the next
+/// `data synth` of that folder.
 pub fn write_synthetic(format: &dyn Format, spec: &SynthSpec) -> Result<()> {
     if spec.count == 0 || spec.count > MAX_SYNTH_FRAMES {
         return Err(Error::invalid(format!("--count {}: write between 1 and {MAX_SYNTH_FRAMES} frames", spec.count)));
@@ -38,27 +41,110 @@ pub fn write_synthetic(format: &dyn Format, spec: &SynthSpec) -> Result<()> {
             found.name()
         )));
     }
-    let existed = spec.dir.exists();
-    let before = entries(&spec.dir);
-    std::fs::create_dir_all(&spec.dir).map_err(|e| Error::io(&spec.dir, e))?;
-    let written = format.write_synthetic(spec);
-    if written.is_err() {
-        // A failed write (a full disk) takes away what it wrote: a folder of frames without an
-        // index is no recording, only clutter. What the folder held before stays.
-        if existed {
-            for made in entries(&spec.dir).difference(&before) {
-                let _ = std::fs::remove_dir_all(made).or_else(|_| std::fs::remove_file(made));
-            }
-        } else {
-            let _ = std::fs::remove_dir_all(&spec.dir);
-        }
-    }
-    written
+    check_new_or_empty(&spec.dir)?;
+    let staging = Staging::beside(&spec.dir)?;
+    format.write_synthetic(spec, &staging.path)?;
+    staging.rename_to(&spec.dir)
 }
 
-/// The paths of the entries at the top of `dir` (none where it does not exist).
-fn entries(dir: &std::path::Path) -> std::collections::BTreeSet<PathBuf> {
-    std::fs::read_dir(dir).map(|d| d.flatten().map(|e| e.path()).collect()).unwrap_or_default()
+/// Refuse a folder that holds anything, or a path that is no folder, or the working folder
+/// (renaming over it would leave the shell in a removed folder).
+fn check_new_or_empty(dir: &Path) -> Result<()> {
+    if !dir.exists() {
+        return Ok(());
+    }
+    if !dir.is_dir() {
+        return Err(Error::invalid(format!("--out {}: exists and is not a folder", dir.display())));
+    }
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .map_err(|e| Error::io(dir, e))?
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    if !names.is_empty() {
+        names.sort();
+        let shown = names.iter().take(3).map(String::as_str).collect::<Vec<_>>().join(", ");
+        let more = if names.len() > 3 { format!(" and {} more", names.len() - 3) } else { String::new() };
+        return Err(Error::invalid(format!(
+            "--out {}: holds {shown}{more}; data synth writes a recording into a new or empty folder",
+            dir.display()
+        )));
+    }
+    if std::env::current_dir().ok().and_then(|c| c.canonicalize().ok()) == dir.canonicalize().ok() {
+        return Err(Error::invalid(format!("--out {}: is the working folder; name a folder inside it", dir.display())));
+    }
+    Ok(())
+}
+
+/// The folder a recording is written into before it is renamed into place: `.NAME.PID.partial`
+/// beside it (the same file system, so the rename is atomic). Removed when dropped unless renamed,
+/// with any parent folders made for it.
+struct Staging {
+    path: PathBuf,
+    /// The outermost parent folder made for it, to take away again on failure.
+    made: Option<PathBuf>,
+    renamed: bool,
+}
+
+const PARTIAL: &str = ".partial";
+
+impl Staging {
+    fn beside(dir: &Path) -> Result<Staging> {
+        let name = dir
+            .file_name()
+            .ok_or_else(|| Error::invalid(format!("--out {}: name the folder to write", dir.display())))?;
+        let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let mut made = None;
+        let mut ancestor = parent;
+        while !ancestor.exists() {
+            made = Some(ancestor.to_path_buf());
+            ancestor = ancestor.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        }
+        let prefix = format!(".{}.", name.to_string_lossy());
+        let path = parent.join(format!("{prefix}{}{PARTIAL}", std::process::id()));
+        let staging = Staging { path, made, renamed: false };
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+        remove_killed_stagings(parent, &prefix)?;
+        std::fs::create_dir(&staging.path).map_err(|e| Error::io(&staging.path, e))?;
+        Ok(staging)
+    }
+
+    /// Rename the finished recording to `dir` (an empty folder there is replaced, keeping its
+    /// permissions).
+    fn rename_to(mut self, dir: &Path) -> Result<()> {
+        if let Ok(meta) = std::fs::metadata(dir) {
+            std::fs::set_permissions(&self.path, meta.permissions()).map_err(|e| Error::io(&self.path, e))?;
+            // Where a rename does not replace an empty folder (not on Linux), make way for it.
+            if std::fs::rename(&self.path, dir).is_ok() {
+                self.renamed = true;
+                return Ok(());
+            }
+            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        std::fs::rename(&self.path, dir).map_err(|e| Error::io(dir, e))?;
+        self.renamed = true;
+        Ok(())
+    }
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.renamed {
+            let _ = std::fs::remove_dir_all(self.made.as_ref().unwrap_or(&self.path));
+        }
+    }
+}
+
+/// Remove the staging folders `PREFIX.PID.partial` in `parent` whose process no longer runs.
+fn remove_killed_stagings(parent: &Path, prefix: &str) -> Result<()> {
+    for entry in std::fs::read_dir(parent).map_err(|e| Error::io(parent, e))?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let pid = name.strip_prefix(prefix).and_then(|rest| rest.strip_suffix(PARTIAL)).and_then(|p| p.parse().ok());
+        if pid.is_some_and(|pid| !crate::fsutil::process_alive(pid)) {
+            std::fs::remove_dir_all(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
+        }
+    }
+    Ok(())
 }
 
 /// Render the frames of `spec` at `size`, each from cameras `lateral` metres right of the car's

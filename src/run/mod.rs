@@ -259,7 +259,7 @@ impl RunDir {
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                     let owner = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
                     match owner {
-                        Some(pid) if process_alive(pid) => {
+                        Some(pid) if fsutil::process_alive(pid) => {
                             return Err(crate::Error::invalid(format!(
                                 "{} is in use by process {pid} (its lock is {}); wait for it or stop it",
                                 self.path.display(),
@@ -505,22 +505,5 @@ pub struct Lock {
 impl Drop for Lock {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.path);
-    }
-}
-
-/// Whether process `pid` runs (Linux: it has a /proc entry and is no zombie, as a killed
-/// process is until its parent reaps it; elsewhere a lock is never taken as stale).
-fn process_alive(pid: u32) -> bool {
-    let proc = std::path::Path::new("/proc");
-    if !proc.is_dir() {
-        return true;
-    }
-    match std::fs::read_to_string(proc.join(pid.to_string()).join("stat")) {
-        // `pid (name) state ...`: the state follows the last parenthesis.
-        Ok(stat) => stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.trim_start().chars().next())
-            .is_some_and(|s| s != 'Z' && s != 'X'),
-        Err(_) => false,
     }
 }

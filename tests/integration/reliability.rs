@@ -253,20 +253,43 @@ fn outputs_never_overwrite_inputs_and_are_written_as_their_extension_says() {
         );
         assert_eq!(image::ImageReader::open(&path).unwrap().with_guessed_format().unwrap().format(), Some(format));
     }
-    // A synthetic set whose write fails half-way takes away the frames it wrote, and keeps
-    // what the folder held.
-    let failing = d.join("failing");
-    let args = ["data", "synth", "--out", failing.to_str().unwrap(), "--count", "12"];
-    let r = autojoin(&args, &[("AUTOJOIN_FAIL_WRITE", "5.jpg:1")]);
-    assert!(!r.status.success() && text(&r).contains("5.jpg"), "{}", text(&r));
-    assert!(!failing.exists(), "nothing of the failed set is left");
-    std::fs::create_dir_all(&failing).unwrap();
-    std::fs::write(failing.join("notes.txt"), "mine").unwrap();
-    assert!(!autojoin(&args, &[("AUTOJOIN_FAIL_WRITE", "5.jpg:1")]).status.success());
-    assert_eq!(names_in(&failing), ["notes.txt"]);
     // A data set is an input too: writing another over it is refused.
     let r = autojoin(&["data", "synth", "--out", synth.to_str().unwrap(), "--count", "2"], &[]);
     assert!(!r.status.success() && text(&r).contains("holds a data set"), "{}", text(&r));
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_synthetic_set_is_written_whole_or_not_at_all() {
+    let d = dir("synth-whole");
+    std::fs::create_dir_all(&d).unwrap();
+    let out = d.join("set");
+    let args = ["data", "synth", "--out", out.to_str().unwrap(), "--count", "12"];
+    // A write that fails half-way (a full disk) leaves neither frames nor its staging folder.
+    let r = autojoin(&args, &[("AUTOJOIN_FAIL_WRITE", "5.jpg:1")]);
+    assert!(!r.status.success() && text(&r).contains("5.jpg"), "{}", text(&r));
+    assert!(names_in(&d).is_empty(), "{:?}", names_in(&d));
+    // One killed half-way leaves no frame where it was asked to write; its staging folder is
+    // hidden beside, and the next one removes it and writes the whole set.
+    let r = autojoin(&args, &[("AUTOJOIN_CRASH_BEFORE_RENAME", "7.jpg:1")]);
+    assert!(!r.status.success());
+    let left = names_in(&d);
+    assert!(left.len() == 1 && left[0].starts_with(".set.") && left[0].ends_with(".partial"), "{left:?}");
+    let r = autojoin(&args, &[]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(names_in(&d), ["set"]);
+    assert_eq!(names_in(&out).len(), 13, "12 frames and data.txt");
+    // A folder that holds anything is refused, named, and left as it was; an empty one is taken.
+    let mine = d.join("mine");
+    std::fs::create_dir_all(&mine).unwrap();
+    std::fs::write(mine.join("0.jpg"), "my own frame").unwrap();
+    let r = autojoin(&["data", "synth", "--out", mine.to_str().unwrap(), "--count", "3"], &[]);
+    assert!(!r.status.success() && text(&r).contains("holds 0.jpg"), "{}", text(&r));
+    assert_eq!(std::fs::read(mine.join("0.jpg")).unwrap(), b"my own frame");
+    std::fs::remove_file(mine.join("0.jpg")).unwrap();
+    let r = autojoin(&["data", "synth", "--out", mine.to_str().unwrap(), "--count", "3"], &[]);
+    assert!(r.status.success(), "{}", text(&r));
+    assert_eq!(names_in(&mine), ["0.jpg", "1.jpg", "2.jpg", "data.txt"]);
     std::fs::remove_dir_all(&d).unwrap();
 }
 
