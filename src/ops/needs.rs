@@ -95,41 +95,25 @@ fn dimension(module: &Module, expression: naga::Handle<Expression>, set: &[(Stri
 pub fn needs() -> &'static [Need] {
     static NEEDS: OnceLock<Vec<Need>> = OnceLock::new();
     NEEDS.get_or_init(|| {
-        type Offered = fn(&wgpu::Limits) -> u32;
-        type Require = fn(&mut wgpu::Limits, u32);
-        let need =
-            |limit, offered: Offered, require: Require| Need { limit, offered, require, needed: 0, by: String::new() };
+        // One limit's entry: its name, how to read it and how to ask for it.
+        macro_rules! need {
+            ($field:ident) => {
+                Need {
+                    limit: stringify!($field),
+                    offered: |l| l.$field,
+                    require: |l, v| l.$field = v,
+                    needed: 0,
+                    by: String::new(),
+                }
+            };
+        }
         let mut most = [
-            need(
-                "max_storage_buffers_per_shader_stage",
-                |l| l.max_storage_buffers_per_shader_stage,
-                |l, v| l.max_storage_buffers_per_shader_stage = v,
-            ),
-            need(
-                "max_compute_workgroup_storage_size",
-                |l| l.max_compute_workgroup_storage_size,
-                |l, v| l.max_compute_workgroup_storage_size = v,
-            ),
-            need(
-                "max_compute_invocations_per_workgroup",
-                |l| l.max_compute_invocations_per_workgroup,
-                |l, v| l.max_compute_invocations_per_workgroup = v,
-            ),
-            need(
-                "max_compute_workgroup_size_x",
-                |l| l.max_compute_workgroup_size_x,
-                |l, v| l.max_compute_workgroup_size_x = v,
-            ),
-            need(
-                "max_compute_workgroup_size_y",
-                |l| l.max_compute_workgroup_size_y,
-                |l, v| l.max_compute_workgroup_size_y = v,
-            ),
-            need(
-                "max_compute_workgroup_size_z",
-                |l| l.max_compute_workgroup_size_z,
-                |l, v| l.max_compute_workgroup_size_z = v,
-            ),
+            need!(max_storage_buffers_per_shader_stage),
+            need!(max_compute_workgroup_storage_size),
+            need!(max_compute_invocations_per_workgroup),
+            need!(max_compute_workgroup_size_x),
+            need!(max_compute_workgroup_size_y),
+            need!(max_compute_workgroup_size_z),
         ];
         for kernel in all_kernels() {
             let name = format!("{}::{}", kernel.name, kernel.entry);
