@@ -43,7 +43,9 @@ pub fn write_synthetic(format: &dyn Format, spec: &SynthSpec) -> Result<()> {
     }
     check_new_or_empty(&spec.dir)?;
     let staging = Staging::beside(&spec.dir)?;
-    format.write_synthetic(spec, &staging.path)?;
+    format
+        .write_synthetic(spec, &staging.path)
+        .map_err(|e| Error::invalid(format!("writing {}: {e}; nothing of it is kept", spec.dir.display())))?;
     staging.rename_to(&spec.dir)
 }
 

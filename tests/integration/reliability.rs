@@ -267,7 +267,11 @@ fn a_synthetic_set_is_written_whole_or_not_at_all() {
     let args = ["data", "synth", "--out", out.to_str().unwrap(), "--count", "12"];
     // A write that fails half-way (a full disk) leaves neither frames nor its staging folder.
     let r = autojoin(&args, &[("AUTOJOIN_FAIL_WRITE", "5.jpg:1")]);
-    assert!(!r.status.success() && text(&r).contains("5.jpg"), "{}", text(&r));
+    assert!(
+        !r.status.success() && text(&r).contains("5.jpg") && text(&r).contains(&format!("writing {}", out.display())),
+        "{}",
+        text(&r)
+    );
     assert!(names_in(&d).is_empty(), "{:?}", names_in(&d));
     // One killed half-way leaves no frame where it was asked to write; its staging folder is
     // hidden beside, and the next one removes it and writes the whole set.
