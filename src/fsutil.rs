@@ -105,10 +105,10 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let bad = |what: String| Error::invalid(format!("{}: {what}", path.display()));
     // serde_json keeps the last of a key given twice: which one the writer meant is a guess.
-    if let Ok(TopKeys(keys)) = serde_json::from_str::<TopKeys>(&text) {
-        if let Some(twice) = keys.iter().enumerate().find(|(i, k)| keys[..*i].contains(k)).map(|(_, k)| k) {
-            return Err(bad(format!("`{twice}` is given twice")));
-        }
+    if let Ok(TopKeys(keys)) = serde_json::from_str::<TopKeys>(&text)
+        && let Some(twice) = keys.iter().enumerate().find(|(i, k)| keys[..*i].contains(k)).map(|(_, k)| k)
+    {
+        return Err(bad(format!("`{twice}` is given twice")));
     }
     serde_json::from_str(&text).map_err(|e| bad(e.to_string()))
 }
