@@ -8,6 +8,11 @@ use crate::error::{Error, Result};
 /// How the temporary files of [`write_atomic`] end.
 const TEMPORARY: &str = ".tmp";
 
+/// The folder `path` names a file or folder in (`.` for a bare name).
+pub fn folder_of(path: &Path) -> &Path {
+    path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
+}
+
 /// Whether a file name is one of [`write_atomic`]'s temporary files (`.NAME.PID.tmp`).
 pub fn is_temporary(name: &str) -> bool {
     name.starts_with('.') && name.ends_with(TEMPORARY)
@@ -75,7 +80,7 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
 
 /// `data` in a temporary file beside `path`, flushed to disk (removed again if that fails).
 fn stage(path: &Path, data: &[u8]) -> Result<std::path::PathBuf> {
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = folder_of(path);
     let name = path.file_name().ok_or_else(|| Error::invalid(format!("{} is not a file path", path.display())))?;
     let tmp = dir.join(format!(".{}.{}{TEMPORARY}", name.to_string_lossy(), std::process::id()));
     let result = (|| {
@@ -147,7 +152,7 @@ fn resolved(path: &Path) -> Option<std::path::PathBuf> {
     if let Ok(p) = path.canonicalize() {
         return Some(p);
     }
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = folder_of(path);
     Some(dir.canonicalize().ok()?.join(path.file_name()?))
 }
 
@@ -173,10 +178,7 @@ pub fn check_writable_folder(dir: &Path) -> Result<()> {
     }
     let mut ancestor = dir;
     while !ancestor.exists() {
-        ancestor = match ancestor.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
+        ancestor = folder_of(ancestor);
     }
     if !ancestor.is_dir() {
         return Err(Error::invalid(format!("cannot make {}: {} is not a folder", dir.display(), ancestor.display())));
@@ -190,7 +192,7 @@ pub fn check_writable_folder(dir: &Path) -> Result<()> {
 /// Whether process `pid` runs (Linux: it has a /proc entry and is no zombie, as a killed
 /// process is until its parent reaps it; elsewhere a lock is never taken as stale).
 pub fn process_alive(pid: u32) -> bool {
-    let proc = std::path::Path::new("/proc");
+    let proc = Path::new("/proc");
     if !proc.is_dir() {
         return true;
     }

@@ -46,7 +46,7 @@ pub struct EvalArgs {
 
 pub fn run(device: DeviceChoice, a: EvalArgs) -> Result<()> {
     if let Some(path) = &a.json {
-        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let dir = autojoin::fsutil::folder_of(path);
         if !dir.is_dir() {
             return Err(Error::invalid(format!(
                 "--json {}: the folder {} does not exist",

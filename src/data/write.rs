@@ -95,12 +95,12 @@ impl Staging {
         let name = dir
             .file_name()
             .ok_or_else(|| Error::invalid(format!("--out {}: name the folder to write", dir.display())))?;
-        let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let parent = crate::fsutil::folder_of(dir);
         let mut made = None;
         let mut ancestor = parent;
         while !ancestor.exists() {
             made = Some(ancestor.to_path_buf());
-            ancestor = ancestor.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+            ancestor = crate::fsutil::folder_of(ancestor);
         }
         let prefix = format!(".{}.", name.to_string_lossy());
         let path = parent.join(format!("{prefix}{}{PARTIAL}", std::process::id()));
@@ -114,16 +114,18 @@ impl Staging {
     /// Rename the finished recording to `dir` (an empty folder there is replaced, keeping its
     /// permissions).
     fn rename_to(mut self, dir: &Path) -> Result<()> {
-        if let Ok(meta) = std::fs::metadata(dir) {
+        let empty = std::fs::metadata(dir).ok();
+        if let Some(meta) = &empty {
             std::fs::set_permissions(&self.path, meta.permissions()).map_err(|e| Error::io(&self.path, e))?;
-            // Where a rename does not replace an empty folder (not on Linux), make way for it.
-            if std::fs::rename(&self.path, dir).is_ok() {
-                self.renamed = true;
-                return Ok(());
-            }
-            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
         }
-        std::fs::rename(&self.path, dir).map_err(|e| Error::io(dir, e))?;
+        let mut renamed = std::fs::rename(&self.path, dir);
+        if renamed.is_err() && empty.is_some() {
+            // Where a rename does not replace an empty folder (not on Linux), make way for it; a
+            // folder another process filled meanwhile is not empty and stays.
+            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
+            renamed = std::fs::rename(&self.path, dir);
+        }
+        renamed.map_err(|e| Error::io(dir, e))?;
         self.renamed = true;
         Ok(())
     }

@@ -119,9 +119,7 @@ impl PredictionFormat {
                 out.display()
             )));
         }
-        crate::fsutil::check_writable_folder(
-            out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")),
-        )?;
+        crate::fsutil::check_writable_folder(crate::fsutil::folder_of(out))?;
         Ok(format)
     }
 }
