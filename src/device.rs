@@ -1,18 +1,24 @@
-//! `--device cpu|gpu|auto`: which backend code above `ops` runs on.
+//! `--device auto|gpu|cpu|reference`: which backend code above `ops` runs on.
 
 use std::sync::Arc;
 
 use crate::error::{Error, Result};
-use crate::gpu::Gpu;
+use crate::gpu::{Gpu, adapter};
 use crate::ops::Backend;
+use crate::ops::native::Threads;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum DeviceChoice {
-    /// The GPU when an adapter exists, else the CPU reference backend.
+    /// A real GPU where one exists; the native CPU backend where the only adapters are CPU
+    /// drivers (lavapipe, llvmpipe, SwiftShader, WARP) or there is none.
     #[default]
     Auto,
+    /// The best adapter wgpu finds, a CPU driver included.
     Gpu,
+    /// The native CPU backend: every core ([`crate::ops::native`]).
     Cpu,
+    /// The CPU reference loops: one thread, the ground truth of the tests.
+    Reference,
 }
 
 impl std::str::FromStr for DeviceChoice {
@@ -22,26 +28,63 @@ impl std::str::FromStr for DeviceChoice {
             "auto" => Ok(DeviceChoice::Auto),
             "gpu" => Ok(DeviceChoice::Gpu),
             "cpu" => Ok(DeviceChoice::Cpu),
-            other => Err(Error::invalid(format!("unknown device {other:?}: use cpu, gpu or auto"))),
+            "reference" => Ok(DeviceChoice::Reference),
+            other => Err(Error::invalid(format!("unknown device {other:?}: use auto, gpu, cpu or reference"))),
         }
     }
 }
 
 impl DeviceChoice {
-    /// Open the chosen backend. `Auto` falls back to the CPU only when no adapter exists; a GPU
-    /// that exists but fails to open is an error, not a silent fallback.
+    /// Whether this choice runs on a CPU backend without asking wgpu (native or reference).
+    pub fn is_cpu(self) -> bool {
+        matches!(self, DeviceChoice::Cpu | DeviceChoice::Reference)
+    }
+
+    /// Open the chosen backend. `Auto` takes the native CPU backend where wgpu finds no adapter
+    /// or only CPU drivers, saying so and how to force the other; a GPU that exists but fails to
+    /// open is an error, not a silent fallback.
     pub fn open(self) -> Result<Backend> {
         match self {
-            DeviceChoice::Cpu => Ok(Backend::cpu()),
+            DeviceChoice::Cpu => Ok(Backend::native(Threads::new(None)?)),
+            DeviceChoice::Reference => Ok(Backend::cpu()),
             DeviceChoice::Gpu => Backend::gpu(Arc::new(Gpu::new(crate::ops::needs::request)?)),
-            DeviceChoice::Auto => match Gpu::new(crate::ops::needs::request) {
-                Ok(gpu) => Backend::gpu(Arc::new(gpu)),
-                Err(Error::NoAdapter(msg)) if !msg.contains("WGPU_ADAPTER_NAME") => {
-                    eprintln!("note: {msg}\nnote: falling back to the CPU reference backend");
-                    Ok(Backend::cpu())
+            DeviceChoice::Auto => {
+                let threads = crate::ops::native::threads_from_env()?;
+                match auto_adapter()? {
+                    AutoChoice::Gpu(adapter) => Backend::gpu(Arc::new(Gpu::open(adapter, crate::ops::needs::request)?)),
+                    AutoChoice::Cpu(why) => {
+                        let backend = Backend::native(Threads::new(threads)?);
+                        eprintln!("note: {why}: running on the {} (`--device gpu` runs the WGSL kernels on it instead)", backend.name());
+                        Ok(backend)
+                    }
                 }
-                Err(e) => Err(e),
-            },
+            }
         }
     }
+}
+
+enum AutoChoice {
+    Gpu(wgpu::Adapter),
+    /// Why the CPU backend was taken.
+    Cpu(String),
+}
+
+/// The adapter `Auto` opens, or why it runs on the CPU. `WGPU_ADAPTER_NAME` names an adapter
+/// outright, CPU driver or not.
+fn auto_adapter() -> Result<AutoChoice> {
+    let instance = adapter::instance()?;
+    let adapters = adapter::enumerate(&instance);
+    let index = match adapter::choose(&adapters) {
+        Ok(index) => index,
+        Err(Error::NoAdapter(msg)) if !msg.contains("WGPU_ADAPTER_NAME") => {
+            return Ok(AutoChoice::Cpu("no GPU adapter was found".to_string()));
+        }
+        Err(e) => return Err(e),
+    };
+    let info = adapters[index].get_info();
+    let named = std::env::var("WGPU_ADAPTER_NAME").is_ok_and(|v| !v.trim().is_empty());
+    if info.device_type == wgpu::DeviceType::Cpu && !named {
+        return Ok(AutoChoice::Cpu(format!("the only adapters are CPU drivers ({})", info.name)));
+    }
+    Ok(AutoChoice::Gpu(adapters.into_iter().nth(index).expect("chosen index is valid")))
 }

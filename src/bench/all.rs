@@ -121,7 +121,7 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
     let step_batch = [BATCH, 32, 8].into_iter().find(|&b| step_cost(b) <= 0.3 * SAFETY * left).unwrap_or(8);
     let mut per_image = 0.0;
     let step_section = timed("step pilotnet", format!("batch {step_batch}"), &mut || {
-        let f = steps(&gpu, Model::Pilotnet, &step_cases, step_batch, 3)?;
+        let f = steps(&Target::Gpu(gpu.clone()), Model::Pilotnet, &step_cases, step_batch, 3)?;
         per_image = f[0].seconds / step_batch as f64;
         Ok(step_figures(&f, &precisions, best_matmul))
     })?;
@@ -229,7 +229,7 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
                 ))
             }),
             _ => timed(name, format!("batch {size}"), &mut || {
-                let f = steps(&gpu, Model::Resnet50, &step_cases, size, 3)?;
+                let f = steps(&Target::Gpu(gpu.clone()), Model::Resnet50, &step_cases, size, 3)?;
                 Ok(step_figures(&f, &precisions, best_matmul))
             }),
         }

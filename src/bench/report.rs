@@ -84,40 +84,37 @@ pub fn step_report(
     precisions: &[Precision],
 ) -> Result<String> {
     let mut out = String::new();
-    if device == DeviceChoice::Cpu {
-        return Err(Error::invalid("bench step times the GPU step; run it without --device cpu"));
-    }
     if batch == 0 || reps == 0 {
         return Err(Error::invalid("--batch-size and --reps must be positive"));
     }
-    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new(crate::ops::needs::request)?);
-    let precisions = if precisions.is_empty() { super::precisions(&gpu) } else { precisions.to_vec() };
-    if precisions.contains(&Precision::F16) && !gpu.has_f16() {
+    let target = Target::open(device)?;
+    let precisions = if precisions.is_empty() { target.precisions() } else { precisions.to_vec() };
+    if precisions.contains(&Precision::F16) && !target.has_f16() {
         return Err(Error::invalid(format!(
             "--precision f16: {} lacks SHADER_F16 (half-precision storage in shaders)",
-            gpu.summary.name
+            target.name()
         )));
     }
     if !json {
-        eprintln!(
-            "timing one {} training step at batch {batch} on {} ({} reps each)",
-            model.name(),
-            gpu.summary.name,
-            reps
-        );
+        eprintln!("timing one {} training step at batch {batch} on {} ({} reps each)", model.name(), target.name(), reps);
     }
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let cases: Vec<_> = precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
-    let figures = steps(&gpu, model, &cases, batch, reps)?;
+    let figures = steps(&target, model, &cases, batch, reps)?;
     let (standard, autojoin) = (figures[0], figures[1]);
-    // The denominator: the best 512^3 matmul any candidate tiling reaches in this run.
-    let mut matmul_backend = crate::ops::Backend::gpu(gpu.clone())?;
-    let matmul =
-        matmul_tilings(&mut matmul_backend, 512, &candidate_tilings())?.iter().map(|t| t.1).fold(0.0, f64::max);
+    // The denominator: the best 512^3 matmul any candidate tiling reaches in this run (on the
+    // CPU, the one GEMM the backend runs).
+    let matmul = match &target {
+        Target::Gpu(gpu) => {
+            let mut matmul_backend = crate::ops::Backend::gpu(gpu.clone())?;
+            matmul_tilings(&mut matmul_backend, 512, &candidate_tilings())?.iter().map(|t| t.1).fold(0.0, f64::max)
+        }
+        Target::Native(_) => matmul_gflops(&mut target.backend()?, 512)?,
+    };
     let per_image_ratio = autojoin.seconds / standard.seconds;
     if json {
         let report = serde_json::json!({
-            "adapter": gpu.summary.name,
+            "adapter": target.name(),
             "model": model.name(),
             "batch_size": batch,
             "standard": standard.to_json(),
@@ -138,8 +135,8 @@ pub fn step_report(
         "ms/step",
         "img/s",
         "GFLOP/s",
-        "GPU MiB",
-        "dispatches"
+        if matches!(target, Target::Gpu(_)) { "GPU MiB" } else { "buffer MiB" },
+        if matches!(target, Target::Gpu(_)) { "dispatches" } else { "ops" }
     );
     for (precision, f) in precisions.iter().zip(figures.chunks(2)) {
         for (name, f) in [("standard", f[0]), ("autojoin", f[1])] {
@@ -160,10 +157,20 @@ pub fn step_report(
         "best matmul 512^3: {matmul:.2} GFLOP/s (AutoJoin step at f32 {:.2} of it); AutoJoin step / Standard step at f32: {per_image_ratio:.2}x",
         autojoin.gflops / matmul
     );
-    if profile {
-        let rows = step_profile(&gpu, model, joint, batch)?;
+    if let (true, Target::Native(_)) = (profile, &target) {
+        let session = super::warm_session(&target, model, joint, Precision::F32, batch)?;
+        let program = session.program(crate::nn::TRAIN).ok_or_else(|| Error::invalid("no training step"))?;
+        let rows = session.backend.profile_cpu(program)?;
         let total: f64 = rows.iter().map(|(_, s)| s).sum();
-        let unfused = unfused_step_dispatches(&gpu, model, joint, batch)?;
+        put!(out, "\nAutoJoin step, op by op (total {:.1} ms; {} ops):", total * 1e3, rows.len());
+        for (i, (label, s)) in rows.iter().enumerate() {
+            put!(out, "{i:>4} {label:<44} {:>9.2} ms {:>5.1}%", s * 1e3, 100.0 * s / total);
+        }
+    }
+    if let (true, Target::Gpu(gpu)) = (profile, &target) {
+        let rows = step_profile(gpu, model, joint, batch)?;
+        let total: f64 = rows.iter().map(|(_, s)| s).sum();
+        let unfused = unfused_step_dispatches(gpu, model, joint, batch)?;
         put!(
             out,
             "\nAutoJoin step, dispatch by dispatch (total {:.1} ms; {} dispatches, {unfused} with activations unfused):",

@@ -5,6 +5,7 @@ use std::cell::RefCell;
 use std::sync::Arc;
 
 use super::memory::{CpuMemory, GpuMemory, HostData, ScratchPool, alloc_gpu};
+use super::native::Threads;
 use super::{BufId, DType, Op, round_to_f16};
 use crate::error::{Error, Result};
 use crate::gpu::{Dispatch, Gpu};
@@ -22,6 +23,18 @@ pub enum Program {
 }
 
 impl Program {
+    /// Ops (CPU) or dispatches (GPU) in the program.
+    pub fn len(&self) -> usize {
+        match self {
+            Program::Cpu(ops) => ops.len(),
+            Program::Gpu(d) => d.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
     pub fn dispatches(&self) -> Vec<&Dispatch> {
         match self {
             Program::Cpu(_) => Vec::new(),
@@ -31,8 +44,35 @@ impl Program {
 }
 
 impl Backend {
+    /// The CPU reference: the plain loops every other backend is tested against, one thread.
     pub fn cpu() -> Backend {
         Backend::Cpu(CpuMemory::default())
+    }
+
+    /// The native CPU backend: the same buffers, the ops run on `threads` (see [`super::native`]).
+    pub fn native(threads: Arc<Threads>) -> Backend {
+        Backend::Cpu(CpuMemory { bufs: Vec::new(), threads: Some(threads) })
+    }
+
+    /// The native CPU backend's threads.
+    pub fn threads(&self) -> Option<Arc<Threads>> {
+        match self {
+            Backend::Cpu(m) => m.threads.clone(),
+            Backend::Gpu(_) => None,
+        }
+    }
+
+    /// Bytes the CPU backends' buffers hold (0 on a GPU: see [`Backend::gpu_storage_bytes`]).
+    pub fn host_buffer_bytes(&self) -> u64 {
+        match self {
+            Backend::Cpu(m) => m.bufs.iter().map(|b| b.borrow().len() as u64 * 4).sum(),
+            Backend::Gpu(_) => 0,
+        }
+    }
+
+    /// Whether this is the native CPU backend (not the reference, not a GPU).
+    pub fn is_native(&self) -> bool {
+        matches!(self, Backend::Cpu(m) if m.threads.is_some())
     }
 
     /// A backend on `gpu`, refused where the device offers less than a kernel needs.
@@ -45,6 +85,9 @@ impl Backend {
 
     pub fn name(&self) -> String {
         match self {
+            Backend::Cpu(CpuMemory { threads: Some(t), .. }) => {
+                format!("cpu (native, {} thread{})", t.count, if t.count == 1 { "" } else { "s" })
+            }
             Backend::Cpu(_) => "cpu (reference)".to_string(),
             Backend::Gpu(m) => format!("gpu ({}, {})", m.gpu.summary.name, m.gpu.summary.backend),
         }
@@ -120,9 +163,10 @@ impl Backend {
     /// so on register-blocked GEMMs (CPU drivers), where each operand element is loaded once per
     /// use and the derivative with it (lavapipe, PilotNet AutoJoin at batch 128: 5.4 s a step
     /// through the loads, 4.4 s with the passes); not where GEMMs stage tiles (a GPU).
+    /// The native CPU backend takes the passes too: its GEMMs then read plain operands.
     pub fn prefers_derivative_passes(&self) -> bool {
         match self {
-            Backend::Cpu(_) => false,
+            Backend::Cpu(m) => m.threads.is_some(),
             Backend::Gpu(m) => m.gpu.tiling_mode() == crate::gpu::TilingMode::Registers,
         }
     }
@@ -269,9 +313,21 @@ impl Backend {
     pub fn run(&self, program: &Program) -> Result<()> {
         match (self, program) {
             (Backend::Cpu(m), Program::Cpu(ops)) => {
-                for op in ops {
-                    op.imp().run_cpu(m);
-                    m.round_halves(&op.imp().extents());
+                let run_all = || {
+                    for op in ops {
+                        match m.threads {
+                            Some(_) => op.imp().run_native(m),
+                            None => op.imp().run_cpu(m),
+                        }
+                        m.round_halves(&op.imp().extents());
+                    }
+                };
+                match &m.threads {
+                    Some(t) => {
+                        let on_pool = OnePoolThread(run_all);
+                        t.pool.install(move || on_pool.run())
+                    }
+                    None => run_all(),
                 }
                 Ok(())
             }
@@ -281,6 +337,22 @@ impl Backend {
             }
             _ => Err(Error::invalid("program was compiled for another backend")),
         }
+    }
+
+    /// Each op of a CPU program run alone, in order, with its wall time (`bench step
+    /// --profile` on the native backend): where the step's time goes.
+    pub fn profile_cpu(&self, program: &Program) -> Result<Vec<(String, f64)>> {
+        let Program::Cpu(ops) = program else {
+            return Err(Error::invalid("profile_cpu takes a CPU program"));
+        };
+        let mut rows = Vec::new();
+        for op in ops {
+            let single = Program::Cpu(vec![op.clone()]);
+            let start = std::time::Instant::now();
+            self.run(&single)?;
+            rows.push((op.label(), start.elapsed().as_secs_f64()));
+        }
+        Ok(rows)
     }
 
     /// Compile and run in one go (tests, one-off work).
@@ -296,6 +368,21 @@ impl Backend {
             Backend::Cpu(_) => Ok(()),
             Backend::Gpu(m) => m.gpu.wait(),
         }
+    }
+}
+
+/// The native backend's op loop, sent to one of its pool's threads. The loop holds the CPU
+/// memory, whose `RefCell`s are not `Sync`; that is sound here because `install` blocks the
+/// calling thread until the loop returns, so exactly one thread touches the cells at a time
+/// (the pool's hand-over orders the accesses), and the ops' parallel parts share only slices.
+struct OnePoolThread<F>(F);
+// SAFETY: see above.
+unsafe impl<F> Send for OnePoolThread<F> {}
+
+impl<F: FnOnce()> OnePoolThread<F> {
+    /// Taking `self` whole, so a closure that calls this captures the wrapper, not its field.
+    fn run(self) {
+        (self.0)()
     }
 }
 

@@ -77,6 +77,8 @@ pub fn round_to_f16(v: f32) -> f32 {
 #[derive(Default)]
 pub struct CpuMemory {
     pub(super) bufs: Vec<RefCell<HostData>>,
+    /// The native backend's threads; `None` on the reference backend.
+    pub(super) threads: Option<Arc<super::native::Threads>>,
 }
 
 impl CpuMemory {

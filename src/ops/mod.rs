@@ -9,6 +9,7 @@ pub mod adversarial;
 pub mod augment;
 mod backend;
 mod memory;
+pub mod native;
 pub mod needs;
 pub mod nn;
 pub mod saliency;
@@ -66,10 +67,30 @@ pub trait OpImpl {
     /// Every (view, element count) the op reads or writes.
     fn extents(&self) -> Vec<(View, usize)>;
     fn run_cpu(&self, mem: &CpuMemory);
+    /// The native CPU backend's version: parallel and vectorised where the op costs time, the
+    /// reference loops where it does not (see [`native`]).
+    fn run_native(&self, mem: &CpuMemory) {
+        self.run_cpu(mem)
+    }
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>>;
 }
 
 impl Op {
+    /// The op's kind and its first fields, short enough for a profile's row.
+    pub fn label(&self) -> String {
+        let text = format!("{self:?}");
+        let kind = text.split('(').next().unwrap_or_default().to_string();
+        match self {
+            Op::Conv(c) => {
+                let pass = format!("{:?}", c.pass);
+                let pass = pass.split(' ').next().unwrap_or_default();
+                format!("conv {pass} {}x{}x{}x{} -> {}x{}x{}", c.geom.n, c.geom.ci, c.geom.h, c.geom.w, c.geom.co, c.geom.oh, c.geom.ow)
+            }
+            Op::Matmul(m) => format!("matmul {}x{}x{} x{}", m.m, m.n, m.k, m.batches),
+            _ => kind.to_lowercase(),
+        }
+    }
+
     fn imp(&self) -> &dyn OpImpl {
         match self {
             Op::Elementwise(op) => op,

@@ -4,6 +4,7 @@
 
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
+use crate::ops::native::{self, Input};
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATE, shaders::ACTIVATION];
@@ -210,6 +211,37 @@ impl OpImpl for Activation {
                 for (g, y) in out[o..o + n].iter_mut().zip(ys) {
                     *g *= self.kind.derivative_from_output(y);
                 }
+            }
+        }
+    }
+
+    fn run_native(&self, mem: &CpuMemory) {
+        let n = self.n;
+        let kind = self.kind;
+        match self.direction {
+            Direction::Forward { x } => {
+                let x = Input::read(mem, x, n, self.out.buf);
+                let x = &*x;
+                native::for_chunks(&mut mem.f32_mut(self.out.buf)[self.out.offset..][..n], |start, out| {
+                    out.iter_mut().zip(&x[start..]).for_each(|(o, &x)| *o = kind.apply(x));
+                });
+            }
+            Direction::Backward { y, dy, accumulate } => {
+                let (y, dy) = (Input::read(mem, y, n, self.out.buf), Input::read(mem, dy, n, self.out.buf));
+                let (y, dy) = (&*y, &*dy);
+                native::for_chunks(&mut mem.f32_mut(self.out.buf)[self.out.offset..][..n], |start, out| {
+                    for ((o, &y), &dy) in out.iter_mut().zip(&y[start..]).zip(&dy[start..]) {
+                        let g = dy * kind.derivative_from_output(y);
+                        *o = if accumulate { *o + g } else { g };
+                    }
+                });
+            }
+            Direction::Scale { y } => {
+                let y = Input::read(mem, y, n, self.out.buf);
+                let y = &*y;
+                native::for_chunks(&mut mem.f32_mut(self.out.buf)[self.out.offset..][..n], |start, out| {
+                    out.iter_mut().zip(&y[start..]).for_each(|(o, &y)| *o *= kind.derivative_from_output(y));
+                });
             }
         }
     }

@@ -2,6 +2,7 @@
 
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
+use crate::ops::native::{self, Input};
 use crate::ops::{CpuMemory, GpuMemory, OpImpl, View, linear_groups, shaders, u32_of};
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::ELEMENTWISE];
@@ -98,6 +99,37 @@ impl OpImpl for Elementwise {
                 for (out, x) in mem.f32_mut(self.out.buf)[o..o + n].iter_mut().zip(xs) {
                     *out += alpha * x;
                 }
+            }
+        }
+    }
+
+    fn run_native(&self, mem: &CpuMemory) {
+        let (n, out) = (self.n, self.out);
+        let read = |v: View| Input::read(mem, v, n, out.buf);
+        match self.form {
+            Form::Fill { alpha } => native::for_chunks(&mut mem.f32_mut(out.buf)[out.offset..][..n], |_, o| o.fill(alpha)),
+            Form::Scale { x, alpha } => {
+                let x = read(x);
+                let x = &*x;
+                native::for_chunks(&mut mem.f32_mut(out.buf)[out.offset..][..n], |start, o| {
+                    o.iter_mut().zip(&x[start..]).for_each(|(o, &x)| *o = alpha * x);
+                });
+            }
+            Form::Add { x, y, alpha, beta } => {
+                let (x, y) = (read(x), read(y));
+                let (x, y) = (&*x, &*y);
+                native::for_chunks(&mut mem.f32_mut(out.buf)[out.offset..][..n], |start, o| {
+                    for ((o, &x), &y) in o.iter_mut().zip(&x[start..]).zip(&y[start..]) {
+                        *o = alpha * x + beta * y;
+                    }
+                });
+            }
+            Form::Axpy { x, alpha } => {
+                let x = read(x);
+                let x = &*x;
+                native::for_chunks(&mut mem.f32_mut(out.buf)[out.offset..][..n], |start, o| {
+                    o.iter_mut().zip(&x[start..]).for_each(|(o, &x)| *o += alpha * x);
+                });
             }
         }
     }

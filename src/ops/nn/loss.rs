@@ -4,7 +4,9 @@
 use super::reduce::SumAxis;
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
+use crate::ops::native::{self, Input};
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use rayon::prelude::*;
 
 const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS_SEED_SCALE, shaders::LOSS];
 const BINDINGS: &[Access] = &seeding_bindings(size_of::<Params>() as u64);
@@ -120,6 +122,44 @@ impl OpImpl for Loss {
                 *o = if accumulate { *o + g } else { g };
             }
         }
+    }
+
+    /// Terms summed in fixed chunks (f64), the chunks' sums added in order; the gradient
+    /// written chunk by chunk beside them.
+    fn run_native(&self, mem: &CpuMemory) {
+        let n = self.n;
+        let out_buf = self.grad.map_or(self.value.buf, |(g, _)| g.buf);
+        let (pred, target) = (Input::read(mem, self.pred, n, out_buf), Input::read(mem, self.target, n, out_buf));
+        let (pred, target, kind) = (&*pred, &*target, self.kind);
+        let chunk_sum = |range: std::ops::Range<usize>| -> f64 {
+            pred[range.clone()].iter().zip(&target[range]).map(|(p, t)| kind.term(p - t) as f64).sum()
+        };
+        let sums: Vec<f64> =
+            (0..n.div_ceil(native::CHUNK)).into_par_iter().map(|c| chunk_sum(c * native::CHUNK..n.min((c + 1) * native::CHUNK))).collect();
+        let samples = self.per_sample.map(|(_, samples)| {
+            let len = Loss::sample_len(samples, n);
+            (0..samples).into_par_iter().map(|s| chunk_sum(s * len..(s + 1) * len)).collect::<Vec<f64>>()
+        });
+        if let Some((grad, accumulate)) = self.grad {
+            let factor = self.weight / n as f32 * super::loss_scale::seed_factor(mem, self.grad_scale);
+            native::for_chunks(&mut mem.f32_mut(grad.buf)[grad.offset..][..n], |start, out| {
+                for ((o, p), t) in out.iter_mut().zip(&pred[start..]).zip(&target[start..]) {
+                    let g = kind.derivative(p - t) * factor;
+                    *o = if accumulate { *o + g } else { g };
+                }
+            });
+        }
+        if let (Some((view, samples)), Some(sums)) = (self.per_sample, samples) {
+            let len = Loss::sample_len(samples, n);
+            let mut out = mem.f32_mut(view.buf);
+            for (o, sum) in out[view.offset..][..samples].iter_mut().zip(sums) {
+                *o = self.weight * (sum / len as f64) as f32;
+            }
+        }
+        let value = self.weight * (sums.iter().sum::<f64>() / n as f64) as f32;
+        let mut out = mem.f32_mut(self.value.buf);
+        let o = &mut out[self.value.offset];
+        *o = if self.accumulate_value { *o + value } else { value };
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {

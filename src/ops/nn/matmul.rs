@@ -4,7 +4,9 @@ use super::activation::{Derivative, Kind};
 use super::tiling::{Tiling, tiling_for};
 use crate::error::{Error, Result};
 use crate::gpu::{Access, Dispatch, Kernel};
+use crate::ops::native::{self, Input};
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
+use rayon::prelude::*;
 
 pub static MATMUL: Kernel = Kernel {
     name: "matmul",
@@ -106,6 +108,13 @@ impl Matmul {
     }
 }
 
+/// Rows and columns of C per task of the native backend.
+const BLOCK: usize = 128;
+
+fn strides(l: Layout) -> native::Strides {
+    native::Strides { row: l.row, col: l.col }
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
@@ -187,6 +196,51 @@ impl OpImpl for Matmul {
                 let v = if self.accumulate { c[base + j] + v } else { v };
                 c[base + j] = Kind::apply_opt(self.activation, v);
             }
+        }
+    }
+
+    /// Blocks of C of at most [`BLOCK`]² elements per batch, each one serial GEMM, in parallel
+    /// (in order, one after another, where C's batches overlap in memory).
+    fn run_native(&self, mem: &CpuMemory) {
+        let span = |l: Layout, rows, cols| Self::span(l, rows, cols, self.batches);
+        let a = Input::through(mem, self.a, span(self.a_layout, self.m, self.k), self.a_derivative, self.c.buf);
+        let b = Input::read(mem, self.b, span(self.b_layout, self.k, self.n), self.c.buf);
+        let bias = self.bias.map(|v| Input::read(mem, v, self.n, self.c.buf));
+        let c_layout = Layout { row: self.c_row, col: 1, batch: self.c_batch };
+        let mut c = mem.f32_mut(self.c.buf);
+        let c = &mut c[self.c.offset..self.c.offset + span(c_layout, self.m, self.n)];
+        let (row_blocks, col_blocks) = (self.m.div_ceil(BLOCK), self.n.div_ceil(BLOCK));
+        let blocks = self.batches * row_blocks * col_blocks;
+        let shared = native::SharedOut(c.as_mut_ptr());
+        let (a, b, bias) = (&*a, &*b, bias.as_deref());
+        let block = |index: usize| {
+            let batch = index / (row_blocks * col_blocks);
+            let (r0, c0) = ((index / col_blocks) % row_blocks * BLOCK, index % col_blocks * BLOCK);
+            let (rows, cols) = (BLOCK.min(self.m - r0), BLOCK.min(self.n - c0));
+            let (al, bl) = (self.a_layout, self.b_layout);
+            let a = native::Mat { data: &a[batch * al.batch + r0 * al.row..], strides: strides(al) };
+            let b = native::Mat { data: &b[batch * bl.batch + c0 * bl.col..], strides: strides(bl) };
+            let start = batch * self.c_batch + r0 * self.c_row + c0;
+            let shared = shared;
+            // SAFETY: blocks of one batch are disjoint, and batches are disjoint where the
+            // blocks run in parallel (checked below); all lie inside c's span.
+            unsafe {
+                let out = shared.0.add(start);
+                native::gemm_into(rows, cols, self.k, a, b, out, native::Strides::row_major(self.c_row), self.alpha, self.accumulate);
+                for r in 0..rows {
+                    let row = std::slice::from_raw_parts_mut(out.add(r * self.c_row), cols);
+                    for (j, v) in row.iter_mut().enumerate() {
+                        let biased = bias.map_or(*v, |bias| *v + bias[c0 + j]);
+                        *v = Kind::apply_opt(self.activation, biased);
+                    }
+                }
+            }
+        };
+        let batches_disjoint = self.batches <= 1 || self.c_batch >= Self::span(c_layout, self.m, self.n, 1);
+        if batches_disjoint && self.c_row >= self.n {
+            (0..blocks).into_par_iter().for_each(block);
+        } else {
+            (0..blocks).for_each(block);
         }
     }
 

@@ -3,7 +3,9 @@
 use super::activation::Derivative;
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel, linear_grid};
+use crate::ops::native::{self, Input};
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
+use rayon::prelude::*;
 
 const SUM_AXIS_FIELDS: Kernel = Kernel {
     name: "reduce",
@@ -98,6 +100,47 @@ impl OpImpl for SumAxis {
         for (j, sum) in sums.into_iter().enumerate() {
             let v = self.scale * sum as f32;
             let o = &mut out[self.out.offset + j];
+            *o = if self.accumulate { *o + v } else { v };
+        }
+    }
+
+    /// Fixed groups of `outer` rows (or of a row's elements, where there is one row) summed in
+    /// parallel, each in f64, the groups' sums added in order.
+    fn run_native(&self, mem: &CpuMemory) {
+        let len = self.outer * self.mid * self.inner;
+        let x = Input::through(mem, self.x, len, self.derivative, self.out.buf);
+        let x = &*x;
+        let (mid, inner) = (self.mid, self.inner);
+        let sums: Vec<f64> = if self.outer > 1 {
+            let rows = (native::CHUNK / (mid * inner).max(1)).max(1);
+            let groups: Vec<Vec<f64>> = (0..self.outer.div_ceil(rows))
+                .into_par_iter()
+                .map(|group| {
+                    let mut sums = vec![0.0f64; mid];
+                    for o in group * rows..((group + 1) * rows).min(self.outer) {
+                        for (j, sum) in sums.iter_mut().enumerate() {
+                            *sum += x[(o * mid + j) * inner..][..inner].iter().map(|&v| v as f64).sum::<f64>();
+                        }
+                    }
+                    sums
+                })
+                .collect();
+            (0..mid).map(|j| groups.iter().map(|g| g[j]).sum()).collect()
+        } else {
+            (0..mid)
+                .map(|j| {
+                    let row = &x[j * inner..][..inner];
+                    let parts: Vec<f64> = row
+                        .par_chunks(native::CHUNK)
+                        .map(|c| c.iter().map(|&v| v as f64).sum::<f64>())
+                        .collect();
+                    parts.into_iter().sum()
+                })
+                .collect()
+        };
+        let mut out = mem.f32_mut(self.out.buf);
+        for (o, sum) in out[self.out.offset..self.out.offset + mid].iter_mut().zip(sums) {
+            let v = self.scale * sum as f32;
             *o = if self.accumulate { *o + v } else { v };
         }
     }
