@@ -95,10 +95,24 @@ pub enum Init {
     Output,
 }
 
-/// The same named buffers on the CPU reference and the GPU.
+/// The native CPU backend's threads in every test: three, so that work splits unevenly over
+/// them (results must not depend on how it splits).
+pub fn native_threads() -> Arc<autojoin::ops::native::Threads> {
+    static THREADS: OnceLock<Arc<autojoin::ops::native::Threads>> = OnceLock::new();
+    THREADS.get_or_init(|| autojoin::ops::native::Threads::new(Some(3)).expect("three threads")).clone()
+}
+
+/// The native CPU backend.
+pub fn native() -> Backend {
+    Backend::native(native_threads())
+}
+
+/// The same named buffers on the CPU reference, the GPU and the native CPU backend; every op a
+/// test runs goes through all three, and each of the two is compared with the reference.
 pub struct Pair {
     pub cpu: Backend,
     pub gpu: Backend,
+    pub native: Backend,
     names: Vec<&'static str>,
     bufs: Vec<BufId>,
     pub seed: u64,
@@ -115,12 +129,14 @@ impl Pair {
     pub fn typed(seed: u64, specs: &[(&'static str, usize, Init, DType)]) -> Pair {
         let mut cpu = Backend::cpu();
         let mut gpu_backend = Backend::gpu(gpu()).expect("GPU backend");
+        let mut native_backend = native();
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let mut bufs = Vec::new();
         for &(name, len, init, dtype) in specs {
             let c = cpu.alloc(len, dtype, name).unwrap();
             let g = gpu_backend.alloc(len, dtype, name).unwrap();
-            assert_eq!(c, g, "both backends number buffers alike");
+            let n = native_backend.alloc(len, dtype, name).unwrap();
+            assert!(c == g && c == n, "the backends number buffers alike");
             let (host, device) = match init {
                 Init::Random(lo, hi) => {
                     let v: Vec<f32> = (0..len).map(|_| rng.random_range(lo..hi)).collect();
@@ -130,9 +146,10 @@ impl Pair {
             };
             cpu.write_f32(c, 0, &host).unwrap();
             gpu_backend.write_f32(g, 0, &device).unwrap();
+            native_backend.write_f32(n, 0, &device).unwrap();
             bufs.push(c);
         }
-        Pair { cpu, gpu: gpu_backend, names: specs.iter().map(|s| s.0).collect(), bufs, seed }
+        Pair { cpu, gpu: gpu_backend, native: native_backend, names: specs.iter().map(|s| s.0).collect(), bufs, seed }
     }
 
     /// The buffer called `name`.
@@ -149,19 +166,28 @@ impl Pair {
         View::at(self.buf(name), offset)
     }
 
+    /// The three backends, the reference first, for tests that write their own inputs.
+    pub fn all_mut(&mut self) -> [&mut Backend; 3] {
+        [&mut self.cpu, &mut self.gpu, &mut self.native]
+    }
+
     pub fn run(&self, ops: &[Op]) {
         self.cpu.execute(ops).unwrap_or_else(|e| panic!("cpu ({}): {e}", describe_seed(self.seed)));
         self.gpu.execute(ops).unwrap_or_else(|e| panic!("gpu ({}): {e}", describe_seed(self.seed)));
+        self.native.execute(ops).unwrap_or_else(|e| panic!("native ({}): {e}", describe_seed(self.seed)));
         assert_nothing_reported(&describe_seed(self.seed));
     }
 
-    /// Compare buffer `name` on both backends over `range`: no NaN, and
-    /// ‖gpu − cpu‖ / ‖cpu‖ ≤ `tolerance` (absolute when the reference is all zeros).
+    /// Compare buffer `name` on the GPU and on the native backend with the reference over
+    /// `range`: no NaN, and ‖actual − cpu‖ / ‖cpu‖ ≤ `tolerance` (absolute when the reference is
+    /// all zeros).
     pub fn assert_close(&self, name: &str, range: std::ops::Range<usize>, tolerance: f64, what: &str) {
         let cpu = self.cpu.read_f32(self.buf(name)).unwrap();
-        let gpu = self.gpu.read_f32(self.buf(name)).unwrap();
-        let (cpu, gpu) = (&cpu[range.clone()], &gpu[range.clone()]);
-        assert_close(cpu, gpu, tolerance, &format!("{what} ({})", describe_seed(self.seed)));
+        for (backend, under_test) in [("gpu", &self.gpu), ("native", &self.native)] {
+            let actual = under_test.read_f32(self.buf(name)).unwrap();
+            let what = format!("{what} on {backend} ({})", describe_seed(self.seed));
+            assert_close(&cpu[range.clone()], &actual[range.clone()], tolerance, &what);
+        }
     }
 }
 
@@ -191,12 +217,17 @@ pub const HALF_TOLERANCE: f64 = 1e-3;
 /// rare; a reference that did not round would match almost nowhere).
 pub fn assert_same_halves(p: &Pair, name: &str, len: usize, what: &str) {
     p.assert_close(name, 0..len, HALF_TOLERANCE, what);
-    let (c, g) = (p.cpu.read_f32(p.buf(name)).unwrap(), p.gpu.read_f32(p.buf(name)).unwrap());
-    let same = c[..len].iter().zip(&g[..len]).filter(|(a, b)| a.to_bits() == b.to_bits()).count();
-    assert!(same * 100 >= len * 99, "{what}: only {same} of {len} halves equal ({})", describe_seed(p.seed));
+    let c = p.cpu.read_f32(p.buf(name)).unwrap();
+    for (backend, under_test) in [("gpu", &p.gpu), ("native", &p.native)] {
+        let g = under_test.read_f32(p.buf(name)).unwrap();
+        let same = c[..len].iter().zip(&g[..len]).filter(|(a, b)| a.to_bits() == b.to_bits()).count();
+        let seed = describe_seed(p.seed);
+        assert!(same * 100 >= len * 99, "{what} on {backend}: only {same} of {len} halves equal ({seed})");
+    }
 }
 
-/// The CPU reference and the GPU, for tests that run the same ops on each.
-pub fn backends() -> [Backend; 2] {
-    [Backend::cpu(), Backend::gpu(gpu()).unwrap()]
+/// The CPU reference, the GPU and the native CPU backend, for tests that run the same ops on
+/// each.
+pub fn backends() -> [Backend; 3] {
+    [Backend::cpu(), Backend::gpu(gpu()).unwrap(), native()]
 }

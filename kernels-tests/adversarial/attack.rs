@@ -19,8 +19,9 @@ fn attack_start_and_step_match_cpu_exactly() {
         let grad = p.buf("grad");
         let mut g = p.cpu.read_f32(grad).unwrap();
         g.iter_mut().step_by(3).for_each(|v| *v = 0.0);
-        p.cpu.write_f32(grad, 0, &g).unwrap();
-        p.gpu.write_f32(grad, 0, &g).unwrap();
+        for b in p.all_mut() {
+            b.write_f32(grad, 0, &g).unwrap();
+        }
         let (x, x0) = (p.at("x", 3), p.at("x0", 1));
         let epsilon = 0.05;
         p.run(&[Attack { form: Form::Start { key: 9 }, x, x0, n, epsilon }.op()]);

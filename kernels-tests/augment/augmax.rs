@@ -18,7 +18,7 @@ fn augmax_starts_match_the_cpu() {
         &[("state", batch * AUGMAX_STATE, Init::Output), ("weights", batch * MIX_WEIGHTS, Init::Output)],
     );
     let mut sched = Vec::new();
-    for b in [&mut p.cpu, &mut p.gpu] {
+    for b in p.all_mut() {
         let id = b.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
         b.write_u32(id, 0, &words).unwrap();
         sched.push(id);

@@ -37,6 +37,7 @@ fn chain_draws_match_the_cpu_and_have_depths_one_to_three() {
                     results.push(backend.read_u32(specs).unwrap());
                 }
                 assert_eq!(results[0], results[1], "slot {slot}: GPU and CPU draws differ");
+                assert_eq!(results[0], results[2], "slot {slot}: native and reference draws differ");
                 drawn[slot as usize] = bytemuck::cast_slice::<u32, Spec>(&results[0]).to_vec();
             }
         }
@@ -70,12 +71,12 @@ fn mixing_weights_are_beta_and_dirichlet_draws_on_gpu_as_on_cpu() {
     for image in 0..AUGMIX_IMAGES as u32 {
         let mut p = Pair::new(seed(23), &[("weights", batch * MIX_WEIGHTS, Init::Output)]);
         let mut schedule_bufs = Vec::new();
-        for b in [&mut p.cpu, &mut p.gpu] {
+        for b in p.all_mut() {
             let id = b.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
             b.write_u32(id, 0, &words).unwrap();
             schedule_bufs.push(id);
         }
-        assert_eq!(schedule_bufs[0], schedule_bufs[1]);
+        assert!(schedule_bufs.iter().all(|&b| b == schedule_bufs[0]));
         let op = MixWeights { schedule: View::whole(schedule_bufs[0]), weights: p.view("weights"), batch, image };
         p.run(&[op.op()]);
         p.assert_close("weights", 0..batch * MIX_WEIGHTS, ELEMENTWISE_TOLERANCE, "mixing weights");
@@ -122,7 +123,7 @@ fn the_mix_matches_the_cpu_and_is_a_convex_combination() {
         weights.extend([if i == 1 { 0.0 } else { rng.random_range(0.0..1.0) }, e[0] / sum, e[1] / sum, e[2] / sum]);
     }
     let id = p.buf("weights");
-    for b in [&mut p.cpu, &mut p.gpu] {
+    for b in p.all_mut() {
         b.write_f32(id, 0, &weights).unwrap();
     }
     let op = Mix {
@@ -256,4 +257,5 @@ fn a_pass_over_a_compacted_list_touches_only_the_listed_images() {
     }
     let worst = results[0].iter().zip(&results[1]).map(|(&a, &b)| (a as i64 - b as i64).abs()).max().unwrap();
     assert!(worst <= 1, "GPU and CPU listed passes differ by {worst} grey levels ({})", describe_seed(s));
+    assert_eq!(results[0], results[2], "the native backend runs the reference perturbation ({})", describe_seed(s));
 }

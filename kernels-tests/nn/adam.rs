@@ -20,7 +20,7 @@ fn adam_matches_cpu_over_several_steps() {
     );
     // Moments start at zero on both backends, as a fresh optimiser's.
     let (m, v, scalars) = (p.buf("m"), p.buf("v"), p.buf("scalars"));
-    for b in [&mut p.cpu, &mut p.gpu] {
+    for b in p.all_mut() {
         for id in [m, v] {
             b.write_f32(id, 0, &vec![0.0; n + 5]).unwrap();
         }
@@ -37,7 +37,7 @@ fn adam_matches_cpu_over_several_steps() {
         loss_scale: None,
     };
     for t in 1..=3 {
-        for b in [&mut p.cpu, &mut p.gpu] {
+        for b in p.all_mut() {
             b.write_f32(scalars, 0, &config.step_scalars(t)).unwrap();
         }
         p.run(&[adam.clone().op()]);

@@ -51,10 +51,12 @@ fn mean_of_a_known_sequence() {
     let values: Vec<f32> = (1..=n).map(|v| v as f32).collect();
     let mut p = p;
     let x = p.buf("x");
-    p.cpu.write_f32(x, 0, &values).unwrap();
-    p.gpu.write_f32(x, 0, &values).unwrap();
+    for b in p.all_mut() {
+        b.write_f32(x, 0, &values).unwrap();
+    }
     p.run(&[SumAxis::total(p.view("x"), p.view("mean"), n, 1.0 / n as f32)]);
-    let gpu = p.gpu.read_f32(p.buf("mean")).unwrap()[0];
-    assert_eq!(gpu, 2_049.0, "mean");
+    for b in [&p.gpu, &p.native] {
+        assert_eq!(b.read_f32(p.buf("mean")).unwrap()[0], 2_049.0, "mean on {}", b.name());
+    }
     p.assert_close("mean", 0..1, TOL, "mean");
 }

@@ -68,7 +68,7 @@ fn normalisation_matches_the_cpu() {
     let (batch, plane) = (3, 66 * 200);
     let mut p = Pair::new(seed(990), &[("map", batch * plane + 7, Init::Random(-3.0, 5.0))]);
     let (map, flat) = (p.buf("map"), vec![0.25; plane]);
-    for backend in [&mut p.cpu, &mut p.gpu] {
+    for backend in p.all_mut() {
         backend.write_f32(map, 7 + plane, &flat).unwrap();
     }
     p.run(&[Normalize { map: p.at("map", 7), batch, plane }.op()]);

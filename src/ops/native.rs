@@ -117,6 +117,17 @@ impl<'a> Input<'a> {
     }
 }
 
+/// `f` of every item, in order: in parallel on the native backend, one after another on the
+/// reference. For the per-image ops whose reference is a pure function of one image (the
+/// perturbations, the corruptions), so both backends run the same code and agree exactly.
+pub(crate) fn map_items<I: Sync, T: Send>(mem: &CpuMemory, items: &[I], f: impl Fn(&I) -> T + Sync + Send) -> Vec<T> {
+    use rayon::prelude::*;
+    match mem.threads {
+        Some(_) => items.par_iter().map(f).collect(),
+        None => items.iter().map(f).collect(),
+    }
+}
+
 /// Run `f(start, chunk)` over `out` in chunks of [`CHUNK`] elements, in parallel.
 pub(crate) fn for_chunks(out: &mut [f32], f: impl Fn(usize, &mut [f32]) + Sync) {
     use rayon::prelude::*;

@@ -174,14 +174,16 @@ impl OpImpl for Perturb {
             }
             None => (0..self.batch).collect(),
         };
-        for image in images {
-            let spec = &specs[image];
-            let src = if self.unpacked_source {
+        let perturbed = crate::ops::native::map_items(mem, &images, |&image| {
+            let src: Vec<u8> = if self.unpacked_source {
                 words[image * len..(image + 1) * len].iter().map(|&v| v.min(255) as u8).collect()
             } else {
                 unpack_image(&words, image, len)
             };
-            let out = reference::perturb(&src, h, w, spec);
+            let out = reference::perturb(&src, h, w, &specs[image]);
+            (src, out)
+        });
+        for (&image, (src, out)) in images.iter().zip(perturbed) {
             write_image(mem, (self.network, self.bytes), image, h, w, &out);
             write_image(mem, (self.clean, None), image, h, w, &src);
         }

@@ -107,11 +107,14 @@ impl OpImpl for Corrupt {
         let source = mem.u32(self.source.buf)[self.source.offset..].to_vec();
         let fog = mem.f32(self.fog.buf)[self.fog.offset..].to_vec();
         let frost = mem.u32(self.frost.buf)[self.frost.offset..].to_vec();
-        for (image, spec) in specs.iter().enumerate().filter(|(_, s)| s.corruption().is_some()) {
+        let corrupted: Vec<usize> = (0..specs.len()).filter(|&i| specs[i].corruption().is_some()).collect();
+        let outputs = crate::ops::native::map_items(mem, &corrupted, |&image| {
             let src: Vec<u8> =
                 source[image * words..(image + 1) * words].iter().flat_map(|v| v.to_le_bytes()).take(len).collect();
             let inputs = reference::Inputs { fog: &fog[image * h * w..(image + 1) * h * w], frost: &frost };
-            let out = reference::corrupt(&src, h, w, spec, &inputs);
+            reference::corrupt(&src, h, w, &specs[image], &inputs)
+        });
+        for (&image, out) in corrupted.iter().zip(outputs) {
             super::perturb::write_image(mem, (self.network, self.bytes), image, h, w, &out);
         }
     }
