@@ -69,22 +69,29 @@ enum AutoChoice {
     Cpu(String),
 }
 
-/// The adapter `Auto` opens, or why it runs on the CPU. `WGPU_ADAPTER_NAME` names an adapter
-/// outright, CPU driver or not.
+/// The adapter `Auto` opens, or why it runs on the CPU.
 fn auto_adapter() -> Result<AutoChoice> {
     let instance = adapter::instance()?;
     let adapters = adapter::enumerate(&instance);
-    let index = match adapter::choose(&adapters) {
-        Ok(index) => index,
-        Err(Error::NoAdapter(msg)) if !msg.contains("WGPU_ADAPTER_NAME") => {
-            return Ok(AutoChoice::Cpu("no GPU adapter was found".to_string()));
+    match auto_adapter_index(&adapters)? {
+        Some(index) => Ok(AutoChoice::Gpu(adapters.into_iter().nth(index).expect("chosen index is valid"))),
+        None if adapters.is_empty() => Ok(AutoChoice::Cpu("no GPU adapter was found".to_string())),
+        None => {
+            let names: Vec<String> = adapters.iter().map(|a| a.get_info().name).collect();
+            Ok(AutoChoice::Cpu(format!("the only adapters are CPU drivers ({})", names.join(", "))))
         }
+    }
+}
+
+/// Which of `adapters` `--device auto` opens: the one [`adapter::choose`] picks unless it is a
+/// CPU driver (then `None`: the native CPU backend, faster than any CPU driver). A
+/// `WGPU_ADAPTER_NAME` names an adapter outright, CPU driver or not.
+pub fn auto_adapter_index(adapters: &[wgpu::Adapter]) -> Result<Option<usize>> {
+    let index = match adapter::choose(adapters) {
+        Ok(index) => index,
+        Err(Error::NoAdapter(msg)) if !msg.contains("WGPU_ADAPTER_NAME") => return Ok(None),
         Err(e) => return Err(e),
     };
-    let info = adapters[index].get_info();
     let named = std::env::var("WGPU_ADAPTER_NAME").is_ok_and(|v| !v.trim().is_empty());
-    if info.device_type == wgpu::DeviceType::Cpu && !named {
-        return Ok(AutoChoice::Cpu(format!("the only adapters are CPU drivers ({})", info.name)));
-    }
-    Ok(AutoChoice::Gpu(adapters.into_iter().nth(index).expect("chosen index is valid")))
+    Ok((named || adapters[index].get_info().device_type != wgpu::DeviceType::Cpu).then_some(index))
 }

@@ -6,7 +6,6 @@
 //! largest of its sizes whose estimate fits its share of the budget left; one that fits none
 //! gets a second chance at all that the others left unspent, or is left out with the reason.
 
-use std::sync::Arc;
 use std::time::Instant;
 
 use super::*;
@@ -68,14 +67,19 @@ impl AllReport {
 
 /// Run every benchmark within about `budget_s` seconds, calling `progress` with each one's name
 /// before it starts.
-pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
+pub fn all(device: DeviceChoice, budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
     if !budget_s.is_finite() || budget_s <= 0.0 {
         return Err(Error::invalid(format!("--budget-s must be a positive number of seconds, not {budget_s}")));
     }
     let start = Instant::now();
-    let gpu = Arc::new(crate::gpu::Gpu::new(crate::ops::needs::request)?);
+    let target = Target::open(device)?;
+    // The device the train- and eval-level benchmarks open: the one the target is.
+    let device = match target {
+        Target::Gpu(_) => DeviceChoice::Gpu,
+        Target::Native(_) => DeviceChoice::Cpu,
+    };
     let mut out = AllReport {
-        adapter: gpu.summary.name.clone(),
+        adapter: target.name(),
         budget_s,
         seconds: 0.0,
         sections: Vec::new(),
@@ -89,15 +93,26 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
             Ok::<_, Error>(Section { name, size, seconds: t.elapsed().as_secs_f64(), figures, lines })
         };
 
-    let mut backend = Backend::gpu(gpu.clone())?;
+    let mut backend = target.backend()?;
     let mut best_matmul = 0.0f64;
     let kernels_section = timed("kernels", "training sizes, matmul 512^3 under each tiling".into(), &mut || {
-        let figures = kernels(Some(&mut backend), false)?;
-        let tilings = matmul_tilings(&mut backend, 512, &report::candidate_tilings())?;
-        best_matmul = tilings.iter().map(|t| t.1).fold(0.0, f64::max);
+        let (figures, tilings) = match target {
+            Target::Gpu(_) => {
+                let figures = kernels(Some(&mut backend), None, false)?;
+                (figures, matmul_tilings(&mut backend, 512, &report::candidate_tilings())?)
+            }
+            Target::Native(_) => (kernels(None, Some(&mut backend), false)?, Vec::new()),
+        };
+        best_matmul = match target {
+            Target::Gpu(_) => tilings.iter().map(|t| t.1).fold(0.0, f64::max),
+            Target::Native(_) => matmul_gflops(&mut backend, 512)?,
+        };
         let mut lines: Vec<String> = figures
             .iter()
-            .map(|f| format!("{:<28} {:>9.2} {}", f.name, f.rate(f.gpu_seconds).unwrap_or(0.0), f.unit()))
+            .map(|f| {
+                let rate = f.rate(f.gpu_seconds.or(f.native_seconds)).unwrap_or(0.0);
+                format!("{:<28} {rate:>9.2} {}", f.name, f.unit())
+            })
             .collect();
         lines.push(format!("best matmul 512^3: {best_matmul:.2} GFLOP/s"));
         let json = serde_json::json!({ "kernels": figures.iter().map(KernelFigure::to_json).collect::<Vec<_>>(),
@@ -114,14 +129,14 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
         Model::Pilotnet.net(1, joint, crate::ops::nn::loss::LossKind::L1, false)?.graph.step_macs() as f64;
     let left = budget_s - start.elapsed().as_secs_f64();
     // Each precision: a Standard and an AutoJoin session, each warmed by one step and timed by 3.
-    let precisions = super::precisions(&gpu);
+    let precisions = target.precisions();
     let step_cases: Vec<_> = precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
     let steps_per_size = 4.0 * step_cases.len() as f64;
     let step_cost = |b: usize| steps_per_size * 2.0 * pilotnet_macs * b as f64 / (0.5 * best_matmul.max(1e-3) * 1e9);
     let step_batch = [BATCH, 32, 8].into_iter().find(|&b| step_cost(b) <= 0.3 * SAFETY * left).unwrap_or(8);
     let mut per_image = 0.0;
     let step_section = timed("step pilotnet", format!("batch {step_batch}"), &mut || {
-        let f = steps(&Target::Gpu(gpu.clone()), Model::Pilotnet, &step_cases, step_batch, 3)?;
+        let f = steps(&target, Model::Pilotnet, &step_cases, step_batch, 3)?;
         per_image = f[0].seconds / step_batch as f64;
         Ok(step_figures(&f, &precisions, best_matmul))
     })?;
@@ -178,19 +193,15 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
     let mut run = |name: &'static str, size: usize| -> Result<Section> {
         match name {
             "perturb" => timed(name, format!("batch {size}"), &mut || {
-                let f = perturb(Some(&mut backend), size)?;
-                let rate = |s: Option<f64>| s.map(|s| size as f64 / s);
-                let lines = vec![
-                    format!("training ops {:>9.0} img/s", rate(f.gpu_seconds).unwrap_or(0.0)),
-                    format!("unseen mix   {:>9.0} img/s", rate(f.unseen_gpu_seconds).unwrap_or(0.0)),
-                ];
-                Ok((
-                    serde_json::json!({ "img_per_s": rate(f.gpu_seconds), "unseen_img_per_s": rate(f.unseen_gpu_seconds) }),
-                    lines,
-                ))
+                let f = perturb(backend.is_gpu().then_some(&mut backend), size)?;
+                let rate = |s: Option<f64>, native: f64| size as f64 / s.unwrap_or(native);
+                let (training, unseen) =
+                    (rate(f.gpu_seconds, f.native_seconds), rate(f.unseen_gpu_seconds, f.unseen_native_seconds));
+                let lines = vec![format!("training ops {training:>9.0} img/s"), format!("unseen mix   {unseen:>9.0} img/s")];
+                Ok((serde_json::json!({ "img_per_s": training, "unseen_img_per_s": unseen }), lines))
             }),
             "eval" => timed(name, format!("{size} frames"), &mut || {
-                let f = evaluation(DeviceChoice::Gpu, size, BATCH, &suites)?;
+                let f = evaluation(device, size, BATCH, &suites)?;
                 let line = format!(
                     "{} cases x {} frames in {:.1} s: {:.0} test img/s",
                     f.cases,
@@ -206,14 +217,14 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
                 let (data, _) =
                     crate::data::load(&crate::data::Source::parse(&data_name)?, &crate::data::LoadOptions::default())?;
                 let figures =
-                    epochs(&data, &data_name, Model::Pilotnet, epoch_batch(size), DeviceChoice::Gpu, &methods)?;
+                    epochs(&data, &data_name, Model::Pilotnet, epoch_batch(size), device, &methods)?;
                 let base = figures[0].seconds;
                 let json = figures.iter().map(|f| (f.method.name().into(), f.to_json(base))).collect();
                 let lines = figures.iter().map(|f| f.line(base)).collect();
                 Ok((serde_json::Value::Object(json), lines))
             }),
             "attack" => timed(name, format!("batch {size}"), &mut || {
-                let f = attacks(&gpu, size, 3, crate::eval::PGD_STEPS)?;
+                let f = attacks(&target, size, 3, crate::eval::PGD_STEPS)?;
                 let rate = |s: f64| size as f64 / s;
                 let lines = vec![format!(
                     "fgsm {:.0} img/s, pgd-{} {:.0} img/s (a Standard step: {:.1} ms)",
@@ -229,7 +240,7 @@ pub fn all(budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
                 ))
             }),
             _ => timed(name, format!("batch {size}"), &mut || {
-                let f = steps(&Target::Gpu(gpu.clone()), Model::Resnet50, &step_cases, size, 3)?;
+                let f = steps(&target, Model::Resnet50, &step_cases, size, 3)?;
                 Ok(step_figures(&f, &precisions, best_matmul))
             }),
         }

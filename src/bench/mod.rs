@@ -36,6 +36,9 @@ pub struct KernelFigure {
     pub shape: String,
     pub work: Work,
     pub gpu_seconds: Option<f64>,
+    /// The native CPU backend.
+    pub native_seconds: Option<f64>,
+    /// The reference loops.
     pub cpu_seconds: Option<f64>,
 }
 
@@ -64,8 +67,10 @@ impl KernelFigure {
         o.insert("name".into(), self.name.clone().into());
         o.insert("shape".into(), self.shape.clone().into());
         o.insert(key.into(), self.rate(self.gpu_seconds).into());
+        o.insert(format!("native_{key}"), self.rate(self.native_seconds).into());
         o.insert(format!("cpu_{key}"), self.rate(self.cpu_seconds).into());
         o.insert("gpu_ms".into(), self.gpu_seconds.map(|s| s * 1e3).into());
+        o.insert("native_ms".into(), self.native_seconds.map(|s| s * 1e3).into());
         o.insert("cpu_ms".into(), self.cpu_seconds.map(|s| s * 1e3).into());
         serde_json::Value::Object(o)
     }
@@ -203,6 +208,9 @@ fn time_case(backend: &mut Backend, case: &Case, reps: usize) -> Result<f64> {
         }
         Backend::Cpu(_) => {
             let mut samples = Vec::new();
+            if backend.is_native() {
+                backend.run(&program)?; // warm-up: first touches of fresh buffers fault pages in
+            }
             for _ in 0..reps {
                 let start = std::time::Instant::now();
                 backend.run(&program)?;
@@ -213,9 +221,11 @@ fn time_case(backend: &mut Backend, case: &Case, reps: usize) -> Result<f64> {
     }
 }
 
-/// Time every kernel on `gpu` (if any) and on the CPU reference.
-pub fn kernels(gpu: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFigure>> {
+/// Time every kernel on `gpu` (if any), on the native CPU backend (`native`, if given) and on
+/// the CPU reference (`with_cpu`).
+pub fn kernels(gpu: Option<&mut Backend>, native: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFigure>> {
     let mut cpu = Backend::cpu();
+    let mut native = native;
     let mut gpu = gpu;
     if let Some(b) = &gpu
         && !b.is_gpu()
@@ -228,12 +238,17 @@ pub fn kernels(gpu: Option<&mut Backend>, with_cpu: bool) -> Result<Vec<KernelFi
             Some(b) => Some(time_case(b, &case, 7)?),
             None => None,
         };
+        let native_seconds = match native.as_deref_mut() {
+            Some(b) => Some(time_case(b, &case, 7)?),
+            None => None,
+        };
         let cpu_seconds = if with_cpu { Some(time_case(&mut cpu, &case, 1)?) } else { None };
         figures.push(KernelFigure {
             name: case.name.into(),
             shape: case.shape,
             work: case.work,
             gpu_seconds,
+            native_seconds,
             cpu_seconds,
         });
     }
@@ -464,8 +479,8 @@ pub fn steps(
         .collect()
 }
 
-/// GPU times (medians) of crafting one batch with FGSM and with PGD on a PilotNet, measured rep
-/// by rep beside one Standard training step of the same batch.
+/// Times (medians) of crafting one batch with FGSM and with PGD on a PilotNet, measured rep by
+/// rep beside one Standard training step of the same batch.
 #[derive(Clone, Copy, Debug)]
 pub struct AttackFigures {
     pub standard_step: f64,
@@ -473,18 +488,13 @@ pub struct AttackFigures {
     pub pgd: f64,
 }
 
-pub fn attacks(
-    gpu: &std::sync::Arc<crate::gpu::Gpu>,
-    batch: usize,
-    reps: usize,
-    steps: usize,
-) -> Result<AttackFigures> {
+pub fn attacks(target: &Target, batch: usize, reps: usize, steps: usize) -> Result<AttackFigures> {
     use crate::eval::{AttackMethod, attack_ops};
     let standard =
-        warm_session(&Target::Gpu(gpu.clone()), crate::nn::Model::Pilotnet, crate::nn::Objective::Regression, Precision::F32, batch)?;
+        warm_session(target, crate::nn::Model::Pilotnet, crate::nn::Objective::Regression, Precision::F32, batch)?;
     let mut net = crate::nn::pilotnet(batch, crate::nn::Objective::Regression)?;
     net.graph.want_grad(net.tensors.image);
-    let mut source = crate::nn::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
+    let mut source = crate::nn::Session::new(target.backend()?, net, 1, Default::default())?;
     let clean = source.backend.alloc(batch * crate::frame::LEN, DType::F32, "bench clean image")?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
     let images: Vec<f32> = (0..batch * crate::frame::LEN).map(|_| rng.random_range(0.0..1.0)).collect();
@@ -493,18 +503,14 @@ pub fn attacks(
     for (name, method) in [("fgsm", AttackMethod::Fgsm), ("pgd", AttackMethod::Pgd)] {
         source.compile(name, &attack_ops(&source, View::whole(clean), method, 0.05, steps, 1))?;
     }
-    let dispatches = |name: &str| -> Result<Vec<&crate::gpu::Dispatch>> {
-        Ok(source.program(name).ok_or_else(|| Error::invalid("no attack program"))?.dispatches())
-    };
-    let (fgsm, pgd, step) = (dispatches("fgsm")?, dispatches("pgd")?, train_dispatches(&standard)?);
-    for d in [&fgsm, &pgd] {
-        gpu.time(d, 1)?; // warm-up: the driver compiles on first use
+    for name in ["fgsm", "pgd"] {
+        target.time(&source, name)?; // warm-up: the driver compiles on first use
     }
     let mut samples = [Vec::new(), Vec::new(), Vec::new()];
     for _ in 0..reps {
-        samples[0].extend(gpu.time(&step, 1)?);
-        samples[1].extend(gpu.time(&fgsm, 1)?);
-        samples[2].extend(gpu.time(&pgd, 1)?);
+        samples[0].push(target.time(&standard, crate::nn::TRAIN)?);
+        samples[1].push(target.time(&source, "fgsm")?);
+        samples[2].push(target.time(&source, "pgd")?);
     }
     Ok(AttackFigures { standard_step: median(&samples[0]), fgsm: median(&samples[1]), pgd: median(&samples[2]) })
 }
@@ -543,15 +549,17 @@ pub fn step_profile(
 pub struct PerturbFigures {
     /// The training ops (the AutoJoin schedule at c = 1).
     pub gpu_seconds: Option<f64>,
+    pub native_seconds: f64,
     pub cpu_seconds: f64,
     /// The Unseen mix: the eight corruptions at every severity in turn.
     pub unseen_gpu_seconds: Option<f64>,
+    pub unseen_native_seconds: f64,
     pub unseen_cpu_seconds: f64,
 }
 
 /// Time of perturbing a mixed batch of random 66x200 images, by the training ops (the AutoJoin
-/// schedule at c = 1) and by the Unseen mix: the GPU median of 5 after a warm-up, and one run of
-/// the CPU reference.
+/// schedule at c = 1) and by the Unseen mix: the GPU median of 5 after a warm-up, and one run
+/// each on the native CPU backend and the CPU reference.
 pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures> {
     use crate::ops::augment::perturb::{Perturb, image_words};
     use crate::ops::augment::unseen::Corrupt;
@@ -644,9 +652,19 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
     };
     let gpu_seconds = on_gpu(&training)?;
     let unseen_gpu_seconds = on_gpu(&corruptions)?;
+    let native = crate::ops::native::Threads::new(None)?;
+    let native_seconds = time_on(&mut Backend::native(native.clone()), 1, &training)?;
+    let unseen_native_seconds = time_on(&mut Backend::native(native), 1, &corruptions)?;
     let cpu_seconds = time_on(&mut Backend::cpu(), 1, &training)?;
     let unseen_cpu_seconds = time_on(&mut Backend::cpu(), 1, &corruptions)?;
-    Ok(PerturbFigures { gpu_seconds, cpu_seconds, unseen_gpu_seconds, unseen_cpu_seconds })
+    Ok(PerturbFigures {
+        gpu_seconds,
+        native_seconds,
+        cpu_seconds,
+        unseen_gpu_seconds,
+        unseen_native_seconds,
+        unseen_cpu_seconds,
+    })
 }
 
 /// Bytes in MiB.

@@ -20,15 +20,15 @@ fn pretty(value: &serde_json::Value) -> Result<String> {
 pub fn kernels_report(device: DeviceChoice, json: bool, with_cpu: bool, tilings: bool) -> Result<String> {
     let mut out = String::new();
     let mut backend = match device {
-        DeviceChoice::Cpu => None,
+        DeviceChoice::Cpu | DeviceChoice::Reference => None,
         _ => Some(DeviceChoice::Gpu.open()?),
     };
+    let mut native = DeviceChoice::Cpu.open()?;
     let name = backend.as_ref().map_or("none (--device cpu)".to_string(), |b| b.name());
     if !json {
-        eprintln!("benchmarking kernels on {name}");
+        eprintln!("benchmarking kernels on {name} and the {}", native.name());
     }
-    let with_cpu = with_cpu || backend.is_none();
-    let figures = kernels(backend.as_mut(), with_cpu)?;
+    let figures = kernels(backend.as_mut(), Some(&mut native), with_cpu)?;
     let tiling_figures = match (&mut backend, tilings) {
         (Some(b), true) => matmul_tilings(b, 512, &candidate_tilings())?,
         _ => Vec::new(),
@@ -36,6 +36,7 @@ pub fn kernels_report(device: DeviceChoice, json: bool, with_cpu: bool, tilings:
     if json {
         let report = serde_json::json!({
             "adapter": name,
+            "native": native.name(),
             "kernels": figures.iter().map(KernelFigure::to_json).collect::<Vec<_>>(),
             "matmul_tilings": tiling_figures.iter().map(|(t, g)| serde_json::json!({
                 "tiling": t.name(), "wg": [t.wg_x, t.wg_y], "gflops": g
@@ -43,15 +44,16 @@ pub fn kernels_report(device: DeviceChoice, json: bool, with_cpu: bool, tilings:
         });
         return pretty(&report);
     }
-    put!(out, "{:<28} {:<20} {:>12} {:>12} {:>9}", "kernel", "shape", "gpu", "cpu ref", "unit");
+    put!(out, "{:<28} {:<20} {:>12} {:>12} {:>12} {:>9}", "kernel", "shape", "gpu", "native", "cpu ref", "unit");
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     for f in &figures {
         put!(
             out,
-            "{:<28} {:<20} {:>12} {:>12} {:>9}",
+            "{:<28} {:<20} {:>12} {:>12} {:>12} {:>9}",
             f.name,
             f.shape,
             fmt(f.rate(f.gpu_seconds)),
+            fmt(f.rate(f.native_seconds)),
             fmt(f.rate(f.cpu_seconds)),
             f.unit()
         );
@@ -192,8 +194,8 @@ pub fn eval_report(
     batch: usize,
     suites: &[crate::eval::Suite],
 ) -> Result<String> {
-    if device == DeviceChoice::Cpu {
-        return Err(Error::invalid("bench eval times the GPU evaluation; run it without --device cpu"));
+    if device == DeviceChoice::Reference {
+        return Err(Error::invalid("bench eval times --device cpu (native), gpu or auto, not the reference loops"));
     }
     let f = evaluation(device, frames, batch, suites)?;
     if json {
@@ -216,7 +218,7 @@ pub fn eval_report(
 pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<String> {
     let mut out = String::new();
     let mut gpu = match device {
-        DeviceChoice::Cpu => None,
+        DeviceChoice::Cpu | DeviceChoice::Reference => None,
         _ => Some(DeviceChoice::Gpu.open()?),
     };
     let figures = perturb(gpu.as_mut(), batch)?;
@@ -226,6 +228,10 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
             "adapter": gpu.as_ref().map(|b| b.name()),
             "gpu_img_per_s": figures.gpu_seconds.map(|s| batch as f64 / s),
             "gpu_ms": figures.gpu_seconds.map(|s| s * 1e3),
+            "native_img_per_s": batch as f64 / figures.native_seconds,
+            "native_ms": figures.native_seconds * 1e3,
+            "unseen_native_img_per_s": batch as f64 / figures.unseen_native_seconds,
+            "unseen_native_ms": figures.unseen_native_seconds * 1e3,
             "cpu_img_per_s": batch as f64 / figures.cpu_seconds,
             "cpu_ms": figures.cpu_seconds * 1e3,
             "unseen_gpu_img_per_s": figures.unseen_gpu_seconds.map(|s| batch as f64 / s),
@@ -236,9 +242,9 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
         return pretty(&j);
     }
     let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
-    for (mix, gpu_s, cpu_s) in [
-        ("training ops", figures.gpu_seconds, figures.cpu_seconds),
-        ("unseen mix", figures.unseen_gpu_seconds, figures.unseen_cpu_seconds),
+    for (mix, gpu_s, native_s, cpu_s) in [
+        ("training ops", figures.gpu_seconds, figures.native_seconds, figures.cpu_seconds),
+        ("unseen mix", figures.unseen_gpu_seconds, figures.unseen_native_seconds, figures.unseen_cpu_seconds),
     ] {
         if let Some(s) = gpu_s {
             put!(
@@ -248,6 +254,7 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
                 batch as f64 / s
             );
         }
+        put!(out, "{mix}: native cpu {:.1} ms per batch, {:.0} images/s", native_s * 1e3, batch as f64 / native_s);
         put!(out, "{mix}: cpu reference {:.1} ms per batch, {:.0} images/s", cpu_s * 1e3, batch as f64 / cpu_s);
     }
     Ok(out)
@@ -287,24 +294,21 @@ pub fn epoch_report(
 /// `bench attack`: FGSM and PGD crafting beside a Standard training step of the same batch.
 pub fn attack_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, steps: usize) -> Result<String> {
     let mut out = String::new();
-    if device == DeviceChoice::Cpu {
-        return Err(Error::invalid("bench attack times the GPU; run it without --device cpu"));
-    }
     if batch == 0 || reps == 0 || steps == 0 {
         return Err(Error::invalid("--batch-size, --reps and --pgd-steps must be positive"));
     }
-    let gpu = std::sync::Arc::new(crate::gpu::Gpu::new(crate::ops::needs::request)?);
-    let f = attacks(&gpu, batch, reps, steps)?;
+    let target = Target::open(device)?;
+    let f = attacks(&target, batch, reps, steps)?;
     let rate = |s: f64| batch as f64 / s;
     if json {
         return pretty(&serde_json::json!({
-            "adapter": gpu.summary.name, "batch_size": batch, "pgd_steps": steps,
+            "adapter": target.name(), "batch_size": batch, "pgd_steps": steps,
             "standard_step_ms": f.standard_step * 1e3,
             "fgsm": {"ms": f.fgsm * 1e3, "img_per_s": rate(f.fgsm), "over_standard_step": f.fgsm / f.standard_step},
             "pgd": {"ms": f.pgd * 1e3, "img_per_s": rate(f.pgd), "over_standard_step": f.pgd / f.standard_step},
         }));
     }
-    put!(out, "on {} at batch {batch} (median of {reps}):", gpu.summary.name);
+    put!(out, "on {} at batch {batch} (median of {reps}):", target.name());
     put!(out, "standard training step {:>9.1} ms", f.standard_step * 1e3);
     put!(
         out,

@@ -2,7 +2,7 @@
 
 use autojoin::bench;
 use autojoin::device::DeviceChoice;
-use autojoin::{Error, Result};
+use autojoin::Result;
 
 use super::print;
 
@@ -146,10 +146,7 @@ pub fn run(device: DeviceChoice, command: BenchCommand) -> Result<()> {
             Ok(())
         }
         BenchCommand::All { json, budget_s } => {
-            if device == DeviceChoice::Cpu {
-                return Err(Error::invalid("bench all times the GPU; run it without --device cpu"));
-            }
-            let report = bench::all(budget_s, &mut |name| eprintln!("bench all: {name}"))?;
+            let report = bench::all(device, budget_s, &mut |name| eprintln!("bench all: {name}"))?;
             if json {
                 eprint!("{}", report.table());
                 println!("{}", serde_json::to_string_pretty(&report.to_json()).expect("JSON values serialise"));

@@ -10,13 +10,28 @@ pub fn run(device: DeviceChoice) -> Result<()> {
     for (i, a) in adapters.iter().enumerate() {
         print_adapter(i, &AdapterSummary::of(a));
     }
-    if device == DeviceChoice::Cpu {
-        println!("using: the CPU reference backend (--device cpu)");
-        return Ok(());
+    match device {
+        DeviceChoice::Reference => println!("using: the CPU reference loops, one thread (--device reference)"),
+        DeviceChoice::Cpu => println!("using: the native CPU backend, {} (--device cpu)", threads()?),
+        DeviceChoice::Gpu => {
+            let chosen = adapter::choose(&adapters)?;
+            println!("using: adapter {chosen} ({})", adapters[chosen].get_info().name);
+        }
+        DeviceChoice::Auto => match autojoin::device::auto_adapter_index(&adapters)? {
+            Some(chosen) => println!("using: adapter {chosen} ({})", adapters[chosen].get_info().name),
+            None => println!(
+                "using: the native CPU backend, {} (no adapter but CPU drivers; --device gpu runs on them)",
+                threads()?
+            ),
+        },
     }
-    let chosen = adapter::choose(&adapters)?;
-    println!("using: adapter {chosen} ({})", adapters[chosen].get_info().name);
     Ok(())
+}
+
+/// The native backend's thread count as `info` says it.
+fn threads() -> Result<String> {
+    let count = autojoin::ops::native::Threads::new(None)?.count();
+    Ok(format!("{count} thread{}", if count == 1 { "" } else { "s" }))
 }
 
 fn print_adapter(index: usize, a: &AdapterSummary) {

@@ -148,6 +148,6 @@ pub fn choose(adapters: &[wgpu::Adapter]) -> Result<usize> {
 pub fn no_adapter_help() -> String {
     "no Vulkan, Metal or DX12 adapter was found. On Debian/Ubuntu install a software Vulkan \
      driver with `apt-get install mesa-vulkan-drivers libvulkan1` (lavapipe), or run with \
-     `--device cpu` to use the CPU reference backend."
+     `--device cpu` to use the native CPU backend."
         .to_string()
 }

@@ -15,12 +15,41 @@ fn info_with_the_cpu_backend_needs_no_gpu() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stdout).contains("CPU reference backend"));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("native CPU backend"));
+}
+
+/// `--device auto` on a machine whose only adapters are CPU drivers (this one's: lavapipe and
+/// llvmpipe) takes the native CPU backend and says so, with how to force the other; without
+/// any adapter it takes it too.
+#[test]
+fn auto_takes_the_native_backend_where_the_only_adapters_are_cpu_drivers() {
+    let out = autojoin(&["info"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("type: Cpu"), "this machine's adapters are CPU drivers: {stdout}");
+    assert!(stdout.contains("using: the native CPU backend") && stdout.contains("--device gpu"), "{stdout}");
+    let dir = temp_dir("auto-native");
+    let out = autojoin(&["train", "--data", "synthetic:24", "--epochs", "1", "--batch-size", "4", "--no-eval", "--out"]
+        .iter()
+        .copied()
+        .chain([dir.join("run").to_str().unwrap()])
+        .collect::<Vec<_>>());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("only adapters are CPU drivers") && stderr.contains("--device gpu"), "{stderr}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("trained on cpu (native"), "the run says where it ran");
+    let bare = Command::new(env!("CARGO_BIN_EXE_autojoin")).arg("info").env("WGPU_BACKEND", "noop").output().unwrap();
+    assert!(String::from_utf8_lossy(&bare.stdout).contains("using: the native CPU backend"));
+    std::fs::remove_dir_all(dir).unwrap();
 }
 
 #[test]
 fn info_without_an_adapter_fails_and_says_how_to_get_one() {
-    let out = Command::new(env!("CARGO_BIN_EXE_autojoin")).arg("info").env("WGPU_BACKEND", "noop").output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_autojoin"))
+        .args(["--device", "gpu", "info"])
+        .env("WGPU_BACKEND", "noop")
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("mesa-vulkan-drivers") && stderr.contains("--device cpu"), "{stderr}");
@@ -28,7 +57,7 @@ fn info_without_an_adapter_fails_and_says_how_to_get_one() {
 
 #[test]
 fn info_names_the_adapter_it_uses() {
-    let out = autojoin(&["info"]);
+    let out = autojoin(&["--device", "gpu", "info"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("using: adapter"), "{stdout}");
@@ -38,7 +67,7 @@ fn info_names_the_adapter_it_uses() {
 fn an_unknown_device_is_refused() {
     let out = autojoin(&["--device", "tpu", "info"]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("cpu, gpu or auto"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("auto, gpu, cpu or reference"));
 }
 
 fn temp_dir(name: &str) -> std::path::PathBuf {

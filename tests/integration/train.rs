@@ -49,11 +49,22 @@ fn resumes_exactly(
     also: &[&str],
     after_first: impl FnOnce(&Path),
 ) -> HashMap<String, String> {
+    resumes_exactly_on(DeviceChoice::Gpu, name, config, also, after_first)
+}
+
+/// [`resumes_exactly`] on `device`.
+fn resumes_exactly_on(
+    device: DeviceChoice,
+    name: &str,
+    config: impl Fn(&Path, usize) -> TrainConfig,
+    also: &[&str],
+    after_first: impl FnOnce(&Path),
+) -> HashMap<String, String> {
     let (a, b) = (run_dir(&format!("{name}-straight")), run_dir(&format!("{name}-resumed")));
-    let straight = train::train(&config(&a, 2), None, DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
-    train::train(&config(&b, 1), None, DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    let straight = train::train(&config(&a, 2), None, device, Start::New, &mut Quiet).unwrap();
+    train::train(&config(&b, 1), None, device, Start::New, &mut Quiet).unwrap();
     after_first(&b);
-    let resumed = train::train(&config(&b, 2), None, DeviceChoice::Gpu, Start::Resume, &mut Quiet).unwrap();
+    let resumed = train::train(&config(&b, 2), None, device, Start::Resume, &mut Quiet).unwrap();
     assert_eq!(resumed.epochs.len(), 1, "{name}: only the missing epoch runs");
     let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
     assert!(model(&a) == model(&b), "{name}: the best weights differ between the straight and the resumed run");
@@ -102,6 +113,43 @@ fn resumes_exactly(
 #[test]
 fn resuming_continues_exactly() {
     resumes_exactly("autojoin", |out, epochs| tiny(method("autojoin"), epochs, out), &[], |_| {});
+}
+
+#[test]
+fn resuming_on_the_native_cpu_backend_continues_exactly() {
+    let config = |out: &Path, epochs| tiny(method("autojoin"), epochs, out);
+    resumes_exactly_on(DeviceChoice::Cpu, "native-autojoin", config, &[], |_| {});
+}
+
+/// The native backend's results depend on the data, batch and seed, not on its thread count:
+/// the same AutoJoin run with one and with two threads writes the same model file, byte for
+/// byte, and the same checkpoint tensors.
+#[test]
+fn models_trained_with_one_and_two_threads_are_byte_identical() {
+    let runs: Vec<PathBuf> = ["1", "2"].iter().map(|t| run_dir(&format!("threads-{t}"))).collect();
+    for (threads, out) in ["1", "2"].iter().zip(&runs) {
+        let status = std::process::Command::new(env!("CARGO_BIN_EXE_autojoin"))
+            .args(["--device", "cpu", "train", "--data", "synthetic:60", "--epochs", "2", "--batch-size", "8"])
+            .args(["--no-eval", "--out"])
+            .arg(out)
+            .env("AUTOJOIN_THREADS", threads)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&status.stderr);
+        assert!(status.status.success(), "{threads} threads: {stderr}");
+        let plural = if *threads == "1" { "1 thread)" } else { "2 threads)" };
+        assert!(String::from_utf8_lossy(&status.stdout).contains(plural), "the run names its threads");
+    }
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    assert!(model(&runs[0]) == model(&runs[1]), "the models trained with 1 and 2 threads differ");
+    let checkpoints: Vec<Vec<u8>> = runs.iter().map(|d| std::fs::read(d.join("checkpoint.safetensors")).unwrap()).collect();
+    let tensors: Vec<_> = checkpoints.iter().map(|c| safetensors::SafeTensors::deserialize(c).unwrap()).collect();
+    for tensor in ["parameters", "adam.m", "adam.v"] {
+        assert!(tensors[0].tensor(tensor).unwrap().data() == tensors[1].tensor(tensor).unwrap().data(), "{tensor} differs");
+    }
+    for d in runs {
+        std::fs::remove_dir_all(d).unwrap();
+    }
 }
 
 /// At `--precision f16`, with the loss scale's state (steps since its last change) carried in the
