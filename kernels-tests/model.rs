@@ -58,7 +58,12 @@ fn three_steps_agree_at(
     let mut under_test = [make(Backend::gpu(device).unwrap()), make(native())];
     let initial = cpu.parameters().unwrap();
     for sess in &under_test {
-        assert_eq!(initial, sess.parameters().unwrap(), "same seed, same initial parameters on {}", sess.backend.name());
+        assert_eq!(
+            initial,
+            sess.parameters().unwrap(),
+            "same seed, same initial parameters on {}",
+            sess.backend.name()
+        );
     }
     for step in 0..3 {
         let (images, labels) = batch(s + step, 2);
@@ -72,7 +77,11 @@ fn three_steps_agree_at(
         let values = |l: &[(String, f32)]| l.iter().map(|(_, v)| *v).collect::<Vec<f32>>();
         assert_eq!(c.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>(), losses);
         for sess in &under_test {
-            let what = format!("{backbone:?} {precision:?} step {step} losses on {} ({})", sess.backend.name(), describe_seed(s));
+            let what = format!(
+                "{backbone:?} {precision:?} step {step} losses on {} ({})",
+                sess.backend.name(),
+                describe_seed(s)
+            );
             assert_close(&values(&c), &values(&sess.losses().unwrap()), tolerances.0, &what);
         }
     }
@@ -83,7 +92,12 @@ fn three_steps_agree_at(
         let (g, name) = (sess.parameters().unwrap(), sess.backend.name());
         assert_close(&c, &g, tolerances.1, &format!("{backbone:?} {precision:?} parameters after 3 steps on {name}"));
         let dg: Vec<f32> = g.iter().zip(&initial).map(|(a, b)| a - b).collect();
-        assert_close(&dc, &dg, tolerances.2, &format!("{backbone:?} {precision:?} parameter updates after 3 steps on {name}"));
+        assert_close(
+            &dc,
+            &dg,
+            tolerances.2,
+            &format!("{backbone:?} {precision:?} parameter updates after 3 steps on {name}"),
+        );
     }
 }
 

@@ -54,7 +54,10 @@ impl DeviceChoice {
                     AutoChoice::Gpu(adapter) => Backend::gpu(Arc::new(Gpu::open(adapter, crate::ops::needs::request)?)),
                     AutoChoice::Cpu(why) => {
                         let backend = Backend::native(Threads::new(threads)?);
-                        eprintln!("note: {why}: running on the {} (`--device gpu` runs the WGSL kernels on it instead)", backend.name());
+                        eprintln!(
+                            "note: {why}: running on the {} (`--device gpu` runs the WGSL kernels on it instead)",
+                            backend.name()
+                        );
                         Ok(backend)
                     }
                 }

@@ -12,10 +12,7 @@ use autojoin::device::DeviceChoice;
 #[derive(Parser)]
 #[command(name = "autojoin", version, about = "AutoJoin robust steering models on the GPU")]
 struct Cli {
-    /// Where to run: auto (a GPU where one exists, else the native CPU backend: where the only
-    /// adapters are CPU drivers such as lavapipe too), gpu (any adapter, lavapipe included),
-    /// cpu (the native CPU backend on every core; AUTOJOIN_THREADS=N sets the threads) or
-    /// reference (the plain one-thread loops the others are tested against).
+    /// auto (a real GPU, else native CPU), gpu (any adapter, lavapipe too), cpu (native) or reference
     #[arg(long, global = true, default_value = "auto")]
     device: DeviceChoice,
     /// GEMM kernels' layout: register-blocked (fastest on lavapipe), staged through workgroup

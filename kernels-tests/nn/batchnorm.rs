@@ -8,7 +8,7 @@ use autojoin::ops::nn::activation::Kind;
 use autojoin::ops::nn::loss::LossKind;
 use rand::{Rng, SeedableRng};
 
-use crate::harness::{assert_close, describe_seed, gpu, seed};
+use crate::harness::{assert_close, describe_seed, gpu, native, seed};
 
 /// A residual block at odd sizes (input [3, 7, 9], 5 channels, batch 3): conv without bias,
 /// BatchNorm, ReLU, max-pool, a 1x1 conv, BatchNorm, the residual add, global average pooling.
@@ -100,20 +100,24 @@ fn autograd_matches_finite_differences(dubin: bool) {
     check(built.value(x).buf, &input_grad, "input gradient");
 }
 
-/// Tolerance ‖gpu − cpu‖ / ‖cpu‖ ≤ 1e-4 (f32 reductions in a different order).
+/// On the GPU and the native backend: ‖actual − cpu‖ / ‖cpu‖ ≤ 1e-4 (f32 reductions in a
+/// different order).
 #[test]
-fn resnet_layers_agree_on_cpu_and_gpu_in_both_modes() {
+fn resnet_layers_agree_on_every_backend_in_both_modes() {
     let s = seed(6000);
     let mut rng = rand::rngs::StdRng::seed_from_u64(s);
     let images: Vec<f32> = (0..3 * 3 * 7 * 9).map(|_| rng.random_range(-1.0..1.0)).collect();
     let labels: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
     for dubin in [false, true] {
         let cpu = run(&mut Backend::cpu(), dubin, &images, &labels);
-        let gpu_out = run(&mut Backend::gpu(gpu()).unwrap(), dubin, &images, &labels);
-        for ((what, c), (_, g)) in cpu.iter().zip(&gpu_out) {
-            let what = format!("{what}, DuBIN {dubin} ({})", describe_seed(s));
-            assert!(g.iter().all(|v| v.is_finite()), "{what}: a value was not written");
-            assert_close(c, g, 1e-4, &what);
+        for mut backend in [Backend::gpu(gpu()).unwrap(), native()] {
+            let name = backend.name();
+            let actual = run(&mut backend, dubin, &images, &labels);
+            for ((what, c), (_, g)) in cpu.iter().zip(&actual) {
+                let what = format!("{what}, DuBIN {dubin} on {name} ({})", describe_seed(s));
+                assert!(g.iter().all(|v| v.is_finite()), "{what}: a value was not written");
+                assert_close(c, g, 1e-4, &what);
+            }
         }
     }
 }
@@ -126,7 +130,7 @@ fn resnet_layers_agree_on_cpu_and_gpu_in_both_modes() {
 fn instance_statistics_on_a_channel_slice_worked_by_hand() {
     use autojoin::ops::nn::batchnorm::{BatchNorm, BatchNormOp, BnPass, Statistics};
     use autojoin::ops::{DType, View};
-    for mut b in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+    for mut b in [Backend::cpu(), Backend::gpu(gpu()).unwrap(), native()] {
         let x = b.alloc(8, DType::F32, "x").unwrap();
         b.write_f32(x, 0, &[1.0, 3.0, 7.0, 7.0, 0.0, 4.0, 7.0, 7.0]).unwrap();
         let y = b.alloc(8, DType::F32, "y").unwrap();

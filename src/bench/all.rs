@@ -78,13 +78,8 @@ pub fn all(device: DeviceChoice, budget_s: f64, progress: &mut dyn FnMut(&str)) 
         Target::Gpu(_) => DeviceChoice::Gpu,
         Target::Native(_) => DeviceChoice::Cpu,
     };
-    let mut out = AllReport {
-        adapter: target.name(),
-        budget_s,
-        seconds: 0.0,
-        sections: Vec::new(),
-        skipped: Vec::new(),
-    };
+    let mut out =
+        AllReport { adapter: target.name(), budget_s, seconds: 0.0, sections: Vec::new(), skipped: Vec::new() };
     let mut timed =
         |name: &'static str, size: String, run: &mut dyn FnMut() -> Result<(serde_json::Value, Vec<String>)>| {
             progress(name);
@@ -197,7 +192,8 @@ pub fn all(device: DeviceChoice, budget_s: f64, progress: &mut dyn FnMut(&str)) 
                 let rate = |s: Option<f64>, native: f64| size as f64 / s.unwrap_or(native);
                 let (training, unseen) =
                     (rate(f.gpu_seconds, f.native_seconds), rate(f.unseen_gpu_seconds, f.unseen_native_seconds));
-                let lines = vec![format!("training ops {training:>9.0} img/s"), format!("unseen mix   {unseen:>9.0} img/s")];
+                let lines =
+                    vec![format!("training ops {training:>9.0} img/s"), format!("unseen mix   {unseen:>9.0} img/s")];
                 Ok((serde_json::json!({ "img_per_s": training, "unseen_img_per_s": unseen }), lines))
             }),
             "eval" => timed(name, format!("{size} frames"), &mut || {
@@ -216,8 +212,7 @@ pub fn all(device: DeviceChoice, budget_s: f64, progress: &mut dyn FnMut(&str)) 
                 let data_name = format!("synthetic:{size}");
                 let (data, _) =
                     crate::data::load(&crate::data::Source::parse(&data_name)?, &crate::data::LoadOptions::default())?;
-                let figures =
-                    epochs(&data, &data_name, Model::Pilotnet, epoch_batch(size), device, &methods)?;
+                let figures = epochs(&data, &data_name, Model::Pilotnet, epoch_batch(size), device, &methods)?;
                 let base = figures[0].seconds;
                 let json = figures.iter().map(|f| (f.method.name().into(), f.to_json(base))).collect();
                 let lines = figures.iter().map(|f| f.line(base)).collect();

@@ -3,9 +3,14 @@
 
 mod all;
 mod report;
+mod step;
+mod target;
 
 pub use all::{AllReport, Section, all};
 pub use report::{attack_report, epoch_report, eval_report, kernels_report, perturb_report, step_report};
+use step::warm_session;
+pub use step::{StepFigure, step_profile, steps, unfused_step_dispatches};
+pub use target::{Target, precisions};
 
 use rand::{Rng, SeedableRng};
 
@@ -297,188 +302,6 @@ pub fn matmul_gflops(backend: &mut Backend, size: usize) -> Result<f64> {
     Ok(2.0 * (size as f64).powi(3) / median(&samples[1..]) / 1e9)
 }
 
-/// Throughput of one training step.
-#[derive(Clone, Copy, Debug)]
-pub struct StepFigure {
-    pub seconds: f64,
-    pub img_per_s: f64,
-    pub gflops: f64,
-    /// GPU storage the step's session allocated: network, parameters, Adam moments and the
-    /// temporaries its programs hold.
-    pub memory_bytes: u64,
-    /// GPU dispatches the step records (ops on the CPU).
-    pub dispatches: usize,
-}
-
-impl StepFigure {
-    pub fn to_json(&self) -> serde_json::Value {
-        serde_json::json!({ "img_per_s": self.img_per_s, "gflops": self.gflops, "ms": self.seconds * 1e3,
-            "gpu_memory_mib": mib(self.memory_bytes), "dispatches": self.dispatches })
-    }
-}
-
-/// Where a step benchmark runs: a GPU, timed by its timestamps, or the native CPU backend,
-/// timed by the wall clock.
-pub enum Target {
-    Gpu(std::sync::Arc<crate::gpu::Gpu>),
-    Native(std::sync::Arc<crate::ops::native::Threads>),
-}
-
-impl Target {
-    /// The target `device` names (`auto` as `--device auto` chooses; the reference loops are
-    /// not a target: they take minutes a step).
-    pub fn open(device: crate::device::DeviceChoice) -> Result<Target> {
-        use crate::device::DeviceChoice;
-        if device == DeviceChoice::Reference {
-            return Err(Error::invalid("benchmarks time --device cpu (native), gpu or auto, not the reference loops"));
-        }
-        if device == DeviceChoice::Gpu {
-            return Ok(Target::Gpu(std::sync::Arc::new(crate::gpu::Gpu::new(crate::ops::needs::request)?)));
-        }
-        Target::of(&device.open()?)
-    }
-
-    /// The target a backend runs on.
-    pub fn of(backend: &Backend) -> Result<Target> {
-        match backend {
-            Backend::Gpu(mem) => Ok(Target::Gpu(mem.gpu.clone())),
-            Backend::Cpu(_) => match backend.threads() {
-                Some(t) => Ok(Target::Native(t)),
-                None => Err(Error::invalid("benchmarks time the native CPU backend, not the reference loops")),
-            },
-        }
-    }
-
-    pub fn backend(&self) -> Result<Backend> {
-        match self {
-            Target::Gpu(gpu) => Backend::gpu(gpu.clone()),
-            Target::Native(threads) => Ok(Backend::native(threads.clone())),
-        }
-    }
-
-    /// The adapter's name, or the CPU backend's with its thread count.
-    pub fn name(&self) -> String {
-        match self {
-            Target::Gpu(gpu) => gpu.summary.name.clone(),
-            Target::Native(threads) => format!("native CPU backend, {} threads", threads.count()),
-        }
-    }
-
-    pub fn has_f16(&self) -> bool {
-        match self {
-            Target::Gpu(gpu) => gpu.has_f16(),
-            Target::Native(_) => true,
-        }
-    }
-
-    /// The precisions benchmarks time unless told: f32, and f16 where a GPU has SHADER_F16
-    /// (the CPU backends compute halves in f32 and round: no faster).
-    pub fn precisions(&self) -> Vec<Precision> {
-        match self {
-            Target::Gpu(gpu) => precisions(gpu),
-            Target::Native(_) => vec![Precision::F32],
-        }
-    }
-
-    /// Bytes of GPU storage created so far (0 on the CPU).
-    fn storage_bytes(&self) -> u64 {
-        match self {
-            Target::Gpu(gpu) => gpu.storage_bytes(),
-            Target::Native(_) => 0,
-        }
-    }
-
-    /// Seconds of one run of `session`'s program `name`, waited for.
-    fn time(&self, session: &crate::nn::Session, name: &str) -> Result<f64> {
-        let program = session.program(name).ok_or_else(|| Error::invalid(format!("the session has no {name} program")))?;
-        match self {
-            Target::Gpu(gpu) => Ok(gpu.time(&program.dispatches(), 1)?[0]),
-            Target::Native(_) => {
-                let start = std::time::Instant::now();
-                session.backend.run(program)?;
-                Ok(start.elapsed().as_secs_f64())
-            }
-        }
-    }
-}
-
-/// A session of `objective` at `batch` on `target` with a random batch loaded and one step run
-/// (warm-up: the first run includes the driver's shader compilation).
-fn warm_session(
-    target: &Target,
-    model: crate::nn::Model,
-    objective: crate::nn::Objective,
-    precision: Precision,
-    batch: usize,
-) -> Result<crate::nn::Session> {
-    use crate::frame::LEN as IMAGE_LEN;
-    use crate::nn::Session;
-    let mut net = model.net(batch, objective, crate::ops::nn::loss::LossKind::L1, false)?;
-    net.graph = net.graph.with_precision(precision);
-    let mut session = Session::new(target.backend()?, net, 1, Default::default())?;
-    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-    let images: Vec<f32> = (0..batch * IMAGE_LEN).map(|_| rng.random_range(0.0..1.0)).collect();
-    let labels: Vec<f32> = (0..batch).map(|_| rng.random_range(-1.0..1.0)).collect();
-    session.set_images(&images, None)?;
-    session.set_labels(&labels)?;
-    session.train_step()?;
-    session.backend.sync()?;
-    Ok(session)
-}
-
-fn train_dispatches(session: &crate::nn::Session) -> Result<Vec<&crate::gpu::Dispatch>> {
-    Ok(session
-        .program(crate::nn::TRAIN)
-        .ok_or_else(|| Error::invalid("the session has no training step"))?
-        .dispatches())
-}
-
-/// The precisions benchmarks time on `gpu` unless told: f32, and f16 where the adapter has
-/// SHADER_F16.
-pub fn precisions(gpu: &crate::gpu::Gpu) -> Vec<Precision> {
-    if gpu.has_f16() { vec![Precision::F32, Precision::F16] } else { vec![Precision::F32] }
-}
-
-/// Median times of the training steps of each (objective, precision) at `batch` on `target`.
-/// The cases are timed in turn, rep by rep, so that a slow spell of a shared machine hits them
-/// alike.
-pub fn steps(
-    target: &Target,
-    model: crate::nn::Model,
-    cases: &[(crate::nn::Objective, Precision)],
-    batch: usize,
-    reps: usize,
-) -> Result<Vec<StepFigure>> {
-    let mut memory = Vec::new();
-    let mut sessions = Vec::new();
-    for &(objective, precision) in cases {
-        let before = target.storage_bytes();
-        let session = warm_session(target, model, objective, precision, batch)?;
-        memory.push(match target {
-            Target::Gpu(gpu) => gpu.storage_bytes() - before,
-            Target::Native(_) => session.backend.host_buffer_bytes(),
-        });
-        sessions.push(session);
-    }
-    let mut samples = vec![Vec::new(); sessions.len()];
-    for _ in 0..reps {
-        for (session, times) in sessions.iter().zip(&mut samples) {
-            times.push(target.time(session, crate::nn::TRAIN)?);
-        }
-    }
-    sessions
-        .iter()
-        .zip(samples)
-        .zip(memory)
-        .map(|((session, times), memory_bytes)| {
-            let seconds = median(&times);
-            let gflops = session.flops_per_step() / seconds / 1e9;
-            let dispatches = session.program(crate::nn::TRAIN).map_or(0, |p| p.len());
-            Ok(StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops, memory_bytes, dispatches })
-        })
-        .collect()
-}
-
 /// Times (medians) of crafting one batch with FGSM and with PGD on a PilotNet, measured rep by
 /// rep beside one Standard training step of the same batch.
 #[derive(Clone, Copy, Debug)]
@@ -513,37 +336,6 @@ pub fn attacks(target: &Target, batch: usize, reps: usize, steps: usize) -> Resu
         samples[2].push(target.time(&source, "pgd")?);
     }
     Ok(AttackFigures { standard_step: median(&samples[0]), fgsm: median(&samples[1]), pgd: median(&samples[2]) })
-}
-
-/// Dispatches of the training step of `objective` at `batch` with every activation a node of
-/// its own (what `bench step --profile` sets beside the fused step's count).
-pub fn unfused_step_dispatches(
-    gpu: &std::sync::Arc<crate::gpu::Gpu>,
-    model: crate::nn::Model,
-    objective: crate::nn::Objective,
-    batch: usize,
-) -> Result<usize> {
-    let mut net = model.net(batch, objective, crate::ops::nn::loss::LossKind::L1, false)?;
-    net.graph = net.graph.without_fused_epilogues();
-    let session = crate::nn::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
-    Ok(train_dispatches(&session)?.len())
-}
-
-/// Per-dispatch GPU time of the training step of `objective`, in program order (`bench step
-/// --profile`): which kernels the step's time goes to.
-pub fn step_profile(
-    gpu: &std::sync::Arc<crate::gpu::Gpu>,
-    model: crate::nn::Model,
-    objective: crate::nn::Objective,
-    batch: usize,
-) -> Result<Vec<(String, f64)>> {
-    let session = warm_session(&Target::Gpu(gpu.clone()), model, objective, Precision::F32, batch)?;
-    let mut out = Vec::new();
-    for d in train_dispatches(&session)? {
-        gpu.time(&[d], 1)?;
-        out.push((d.label().to_string(), median(&gpu.time(&[d], 3)?)));
-    }
-    Ok(out)
 }
 
 pub struct PerturbFigures {

@@ -98,7 +98,12 @@ pub fn step_report(
         )));
     }
     if !json {
-        eprintln!("timing one {} training step at batch {batch} on {} ({} reps each)", model.name(), target.name(), reps);
+        eprintln!(
+            "timing one {} training step at batch {batch} on {} ({} reps each)",
+            model.name(),
+            target.name(),
+            reps
+        );
     }
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let cases: Vec<_> = precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
@@ -160,7 +165,7 @@ pub fn step_report(
         autojoin.gflops / matmul
     );
     if let (true, Target::Native(_)) = (profile, &target) {
-        let session = super::warm_session(&target, model, joint, Precision::F32, batch)?;
+        let session = warm_session(&target, model, joint, Precision::F32, batch)?;
         let program = session.program(crate::nn::TRAIN).ok_or_else(|| Error::invalid("no training step"))?;
         let rows = session.backend.profile_cpu(program)?;
         let total: f64 = rows.iter().map(|(_, s)| s).sum();

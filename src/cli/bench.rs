@@ -1,8 +1,8 @@
 //! `autojoin bench`: throughput of kernels, steps, epochs, perturbation, evaluation, attacks.
 
+use autojoin::Result;
 use autojoin::bench;
 use autojoin::device::DeviceChoice;
-use autojoin::Result;
 
 use super::print;
 

@@ -84,7 +84,10 @@ impl Op {
             Op::Conv(c) => {
                 let pass = format!("{:?}", c.pass);
                 let pass = pass.split(' ').next().unwrap_or_default();
-                format!("conv {pass} {}x{}x{}x{} -> {}x{}x{}", c.geom.n, c.geom.ci, c.geom.h, c.geom.w, c.geom.co, c.geom.oh, c.geom.ow)
+                format!(
+                    "conv {pass} {}x{}x{}x{} -> {}x{}x{}",
+                    c.geom.n, c.geom.ci, c.geom.h, c.geom.w, c.geom.co, c.geom.oh, c.geom.ow
+                )
             }
             Op::Matmul(m) => format!("matmul {}x{}x{} x{}", m.m, m.n, m.k, m.batches),
             _ => kind.to_lowercase(),

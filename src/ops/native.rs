@@ -11,7 +11,6 @@ use std::cell::Ref;
 use std::ops::Deref;
 use std::sync::Arc;
 
-use super::nn::activation::Derivative;
 use super::{BufId, CpuMemory, View};
 use crate::error::{Error, Result};
 
@@ -92,29 +91,6 @@ impl<'a> Input<'a> {
             Input::Borrowed(mem.f32(view.buf), view.offset, len)
         }
     }
-
-    /// As [`Input::read`], times `derivative` where there is one.
-    pub(crate) fn through(
-        mem: &'a CpuMemory,
-        view: View,
-        len: usize,
-        derivative: Option<Derivative>,
-        out: BufId,
-    ) -> Input<'a> {
-        let Some(d) = derivative else {
-            return Input::read(mem, view, len, out);
-        };
-        let (values, y) = (Input::read(mem, view, len, BufId(usize::MAX)), Input::read(mem, d.y, len, BufId(usize::MAX)));
-        let (values, y) = (&*values, &*y);
-        let mut made = vec![0.0f32; len];
-        for_chunks(&mut made, |start, chunk| {
-            let (v, y) = (&values[start..start + chunk.len()], &y[start..start + chunk.len()]);
-            for ((m, &v), &y) in chunk.iter_mut().zip(v).zip(y) {
-                *m = v * d.kind.derivative_from_output(y);
-            }
-        });
-        Input::Owned(made)
-    }
 }
 
 /// `f` of every item, in order: in parallel on the native backend, one after another on the
@@ -171,6 +147,7 @@ pub(crate) struct Mat<'a> {
 /// # Safety
 /// `c` must be valid for writes of `c_strides.span(m, n)` elements that nothing else reads or
 /// writes during the call.
+#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn gemm_into(
     m: usize,
     n: usize,
@@ -226,7 +203,17 @@ pub(crate) unsafe fn gemm_into(
 }
 
 /// `c = alpha · a · b (+ c)` into a row-major slice (one task's whole output).
-pub(crate) fn gemm_slice(m: usize, n: usize, k: usize, a: Mat<'_>, b: Mat<'_>, c: &mut [f32], alpha: f32, accumulate: bool) {
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_slice(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: Mat<'_>,
+    b: Mat<'_>,
+    c: &mut [f32],
+    alpha: f32,
+    accumulate: bool,
+) {
     assert!(c.len() >= m * n, "GEMM output overrun");
     // SAFETY: c is an exclusive slice of at least m*n elements, row-major with n columns.
     unsafe { gemm_into(m, n, k, a, b, c.as_mut_ptr(), Strides::row_major(n), alpha, accumulate) }
@@ -235,6 +222,14 @@ pub(crate) fn gemm_slice(m: usize, n: usize, k: usize, a: Mat<'_>, b: Mat<'_>, c
 /// A pointer tasks share to write disjoint parts of one output.
 #[derive(Clone, Copy)]
 pub(crate) struct SharedOut(pub *mut f32);
+
+impl SharedOut {
+    /// Element `i` of the output (a method, so a closure that calls it captures the whole
+    /// shareable value, not its raw pointer).
+    pub(crate) fn at(&self, i: usize) -> *mut f32 {
+        self.0.wrapping_add(i)
+    }
+}
 // SAFETY: only used by tasks that write disjoint elements (each caller says why).
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}

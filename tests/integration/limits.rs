@@ -14,7 +14,19 @@ fn each_model_trains_or_is_refused_naming_the_limit_under_downlevel_limits() {
     for (model, data, batch) in [("pilotnet", "synthetic:24", "4"), ("resnet50", "synthetic:12", "2")] {
         let out = std::env::temp_dir().join(format!("autojoin-downlevel-{model}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&out);
-        let args = ["train", "--model", model, "--method", "standard", "--data", data, "--batch-size", batch];
+        let args = [
+            "--device",
+            "gpu",
+            "train",
+            "--model",
+            model,
+            "--method",
+            "standard",
+            "--data",
+            data,
+            "--batch-size",
+            batch,
+        ];
         let run = autojoin(
             &[&args[..], &["--epochs", "1", "--no-eval", "--out", out.to_str().unwrap()]].concat(),
             &[("AUTOJOIN_LIMITS", "downlevel")],
@@ -77,7 +89,19 @@ fn the_device_asks_for_what_the_kernels_need() {
 #[test]
 fn an_unknown_limits_setting_is_refused_before_any_work() {
     let out = std::env::temp_dir().join(format!("autojoin-limits-unknown-{}", std::process::id()));
-    let args = ["train", "--data", "synthetic:24", "--batch-size", "4", "--epochs", "1", "--no-eval", "--out"];
+    let args = [
+        "--device",
+        "gpu",
+        "train",
+        "--data",
+        "synthetic:24",
+        "--batch-size",
+        "4",
+        "--epochs",
+        "1",
+        "--no-eval",
+        "--out",
+    ];
     let run = autojoin(&[&args[..], &[out.to_str().unwrap()]].concat(), &[("AUTOJOIN_LIMITS", "low")]);
     assert!(!run.status.success());
     assert!(text(&run).contains("AUTOJOIN_LIMITS=\"low\""), "{}", text(&run));

@@ -321,8 +321,11 @@ fn a_batch_beyond_the_adapters_memory_is_refused_with_the_largest_that_fits() {
     let budget = [("AUTOJOIN_GPU_MEMORY_MIB", "40")];
     let o = out.to_str().unwrap();
     let args = |batch: &str| {
-        ["train", "--data", "synthetic:60", "--no-eval", "--epochs", "1", "--batch-size", batch, "--out", o]
+        ["--device", "gpu", "train", "--data", "synthetic:60", "--no-eval", "--epochs", "1", "--batch-size", batch]
+            .into_iter()
+            .chain(["--out", o])
             .map(String::from)
+            .collect::<Vec<_>>()
     };
     let run = |batch: &str| autojoin(&args(batch).iter().map(String::as_str).collect::<Vec<_>>(), &budget);
     let r = run("40");

@@ -138,14 +138,18 @@ fn models_trained_with_one_and_two_threads_are_byte_identical() {
         let stderr = String::from_utf8_lossy(&status.stderr);
         assert!(status.status.success(), "{threads} threads: {stderr}");
         let plural = if *threads == "1" { "1 thread)" } else { "2 threads)" };
-        assert!(String::from_utf8_lossy(&status.stdout).contains(plural), "the run names its threads");
+        assert!(stderr.contains(plural), "the run names its threads: {stderr}");
     }
     let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
     assert!(model(&runs[0]) == model(&runs[1]), "the models trained with 1 and 2 threads differ");
-    let checkpoints: Vec<Vec<u8>> = runs.iter().map(|d| std::fs::read(d.join("checkpoint.safetensors")).unwrap()).collect();
+    let checkpoints: Vec<Vec<u8>> =
+        runs.iter().map(|d| std::fs::read(d.join("checkpoint.safetensors")).unwrap()).collect();
     let tensors: Vec<_> = checkpoints.iter().map(|c| safetensors::SafeTensors::deserialize(c).unwrap()).collect();
     for tensor in ["parameters", "adam.m", "adam.v"] {
-        assert!(tensors[0].tensor(tensor).unwrap().data() == tensors[1].tensor(tensor).unwrap().data(), "{tensor} differs");
+        assert!(
+            tensors[0].tensor(tensor).unwrap().data() == tensors[1].tensor(tensor).unwrap().data(),
+            "{tensor} differs"
+        );
     }
     for d in runs {
         std::fs::remove_dir_all(d).unwrap();

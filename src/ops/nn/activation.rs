@@ -121,6 +121,31 @@ impl Derivative {
         values
     }
 
+    /// As [`Input::read`], times the derivative where there is one: how the native backend
+    /// reads an input through a fused activation's derivative (made once, in parallel chunks).
+    pub(crate) fn input<'a>(
+        derivative: Option<Derivative>,
+        mem: &'a CpuMemory,
+        view: View,
+        len: usize,
+        out: crate::ops::BufId,
+    ) -> Input<'a> {
+        let Some(d) = derivative else {
+            return Input::read(mem, view, len, out);
+        };
+        let nothing = crate::ops::BufId(usize::MAX);
+        let (values, y) = (Input::read(mem, view, len, nothing), Input::read(mem, d.y, len, nothing));
+        let (values, y) = (&*values, &*y);
+        let mut made = vec![0.0f32; len];
+        native::for_chunks(&mut made, |start, chunk| {
+            let (v, y) = (&values[start..start + chunk.len()], &y[start..start + chunk.len()]);
+            for ((m, &v), &y) in chunk.iter_mut().zip(v).zip(y) {
+                *m = v * d.kind.derivative_from_output(y);
+            }
+        });
+        Input::Owned(made)
+    }
+
     /// The shader's activation code (an `override`) and the index shift from the input to `y`.
     pub fn gpu_terms(derivative: Option<Derivative>, input: View) -> Result<(u32, i32)> {
         let Some(d) = derivative else {

@@ -85,15 +85,9 @@ fn earlier_bias_correction(bc: f32, beta: f32, skipped: u32) -> f32 {
     1.0 - (1.0 - bc) * beta.powf(-(skipped as f32))
 }
 
-impl OpImpl for Adam {
-    fn extents(&self) -> Vec<(View, usize)> {
-        let mut e =
-            vec![(self.params, self.n), (self.grads, self.n), (self.m, self.n), (self.v, self.n), (self.scalars, 3)];
-        e.extend(self.loss_scale.map(|s| (s, super::loss_scale::State::WORDS)));
-        e
-    }
-
-    fn run_cpu(&self, mem: &CpuMemory) {
+impl Adam {
+    /// The update on the CPU, in parallel chunks or (`parallel` false) in one loop.
+    fn run_on(&self, mem: &CpuMemory, parallel: bool) {
         let c = self.config;
         let s = mem.f32(self.scalars.buf)[self.scalars.offset..][..3].to_vec();
         let (lr, mut bc1, mut bc2) = (s[0], s[1], s[2]);
@@ -108,18 +102,51 @@ impl OpImpl for Adam {
             }
         }
         let scale = super::loss_scale::seed_factor(mem, self.loss_scale);
-        let grads: Vec<f32> =
-            mem.f32(self.grads.buf)[self.grads.offset..][..self.n].iter().map(|g| g / scale).collect();
-        let mut m = mem.f32_mut(self.m.buf);
-        let mut v = mem.f32_mut(self.v.buf);
-        let mut p = mem.f32_mut(self.params.buf);
-        for (i, &g) in grads.iter().enumerate() {
-            let (mi, vi) = (&mut m[self.m.offset + i], &mut v[self.v.offset + i]);
-            *mi = c.beta1 * *mi + (1.0 - c.beta1) * g;
-            *vi = c.beta2 * *vi + (1.0 - c.beta2) * g * g;
-            let denom = vi.sqrt() / bc2.sqrt() + c.eps;
-            p[self.params.offset + i] -= (lr / bc1) * *mi / denom;
+        let grads = mem.f32(self.grads.buf);
+        let grads = &grads[self.grads.offset..][..self.n];
+        let (mut m, mut v, mut p) = (mem.f32_mut(self.m.buf), mem.f32_mut(self.v.buf), mem.f32_mut(self.params.buf));
+        let (m, v, p) = (
+            &mut m[self.m.offset..][..self.n],
+            &mut v[self.v.offset..][..self.n],
+            &mut p[self.params.offset..][..self.n],
+        );
+        let update = |g: &[f32], m: &mut [f32], v: &mut [f32], p: &mut [f32]| {
+            for (((&g, mi), vi), pi) in g.iter().zip(m).zip(v).zip(p) {
+                let g = g / scale;
+                *mi = c.beta1 * *mi + (1.0 - c.beta1) * g;
+                *vi = c.beta2 * *vi + (1.0 - c.beta2) * g * g;
+                let denom = vi.sqrt() / bc2.sqrt() + c.eps;
+                *pi -= (lr / bc1) * *mi / denom;
+            }
+        };
+        if parallel {
+            use rayon::prelude::*;
+            let chunk = crate::ops::native::CHUNK;
+            (grads.par_chunks(chunk), m.par_chunks_mut(chunk), v.par_chunks_mut(chunk), p.par_chunks_mut(chunk))
+                .into_par_iter()
+                .for_each(|(g, m, v, p)| update(g, m, v, p));
+        } else {
+            update(grads, m, v, p);
         }
+    }
+}
+
+impl OpImpl for Adam {
+    fn extents(&self) -> Vec<(View, usize)> {
+        let mut e =
+            vec![(self.params, self.n), (self.grads, self.n), (self.m, self.n), (self.v, self.n), (self.scalars, 3)];
+        e.extend(self.loss_scale.map(|s| (s, super::loss_scale::State::WORDS)));
+        e
+    }
+
+    fn run_cpu(&self, mem: &CpuMemory) {
+        self.run_on(mem, false)
+    }
+
+    /// The same update chunk by chunk in parallel: each element's arithmetic is the
+    /// reference's, so the result is bit-identical.
+    fn run_native(&self, mem: &CpuMemory) {
+        self.run_on(mem, true)
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {

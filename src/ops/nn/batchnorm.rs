@@ -8,7 +8,9 @@
 
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
+use crate::ops::native::{self, Input};
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use rayon::prelude::*;
 
 const BINDINGS: &[Access] = &[
     Access::Uniform(size_of::<Params>() as u64),
@@ -148,10 +150,63 @@ impl BatchNorm {
             self.at((k / self.hw) * self.c * self.hw + g * self.hw + k % self.hw)
         }
     }
+    /// Where each run of `hw` consecutive elements of group g starts in memory, in the order of
+    /// the group's elements ([`BatchNorm::element`] of k is run k / hw, element k % hw).
+    fn runs(&self, g: usize) -> impl Iterator<Item = usize> + '_ {
+        let runs = if self.instance() { 1 } else { self.n };
+        (0..runs).map(move |r| self.element(g, r * self.hw))
+    }
+
     /// The group of logical element `i`.
     fn group(&self, i: usize) -> usize {
         let ch = (i / self.hw) % self.c;
         if self.instance() { (i / (self.c * self.hw)) * self.c + ch } else { ch }
+    }
+}
+
+impl BatchNormOp {
+    /// Group g's batch statistics into `stats`, and into the running ones for a BatchNorm.
+    fn store_statistics(&self, mem: &CpuMemory, g: usize, mean: f64, var: f64) {
+        let (bn, groups, count) = (&self.bn, self.bn.groups(), self.bn.count());
+        {
+            let mut s = mem.f32_mut(bn.stats.buf);
+            s[bn.stats.offset + g] = mean as f32;
+            s[bn.stats.offset + groups + g] = 1.0 / (var as f32 + EPS).sqrt();
+        }
+        if let Statistics::Batch { running_mean, running_var, .. } = bn.statistics {
+            let unbiased = var * count as f64 / (count.max(2) - 1) as f64;
+            let m = MOMENTUM as f64;
+            let mut p = mem.f32_mut(running_mean.buf);
+            let rm = &mut p[running_mean.offset + g];
+            *rm = ((1.0 - m) * *rm as f64 + m * mean) as f32;
+            drop(p);
+            let mut p = mem.f32_mut(running_var.buf);
+            let rv = &mut p[running_var.offset + g];
+            *rv = ((1.0 - m) * *rv as f64 + m * unbiased) as f32;
+        }
+    }
+
+    /// Each group's sums of dy and dy·x̂ into `stats`, and per channel into dgamma and dbeta.
+    fn store_gradient_sums(&self, mem: &CpuMemory, sums: &[(f64, f64)], dgamma: Option<(View, View, bool)>) {
+        let (bn, groups) = (&self.bn, self.bn.groups());
+        let mut channels = vec![(0.0f64, 0.0f64); bn.c];
+        {
+            let mut st = mem.f32_mut(bn.stats.buf);
+            for (g, &(s, sx)) in sums.iter().enumerate() {
+                st[bn.stats.offset + 2 * groups + g] = s as f32;
+                st[bn.stats.offset + 3 * groups + g] = sx as f32;
+                let channel = &mut channels[g % bn.c];
+                (channel.0, channel.1) = (channel.0 + s, channel.1 + sx);
+            }
+        }
+        if let Some((dg, db, acc)) = dgamma {
+            let mut out = mem.f32_mut(dg.buf);
+            for (ch, (s, sx)) in channels.into_iter().enumerate() {
+                let add = |o: &mut f32, v: f64| *o = if acc { *o + v as f32 } else { v as f32 };
+                add(&mut out[dg.offset + ch], sx);
+                add(&mut out[db.offset + ch], s);
+            }
+        }
     }
 }
 
@@ -199,22 +254,7 @@ impl OpImpl for BatchNormOp {
                     let xs: Vec<f64> = (0..count).map(|k| read(x, bn.element(g, k)) as f64).collect();
                     let mean = xs.iter().sum::<f64>() / count as f64;
                     let var = xs.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / count as f64;
-                    {
-                        let mut s = mem.f32_mut(bn.stats.buf);
-                        s[bn.stats.offset + g] = mean as f32;
-                        s[bn.stats.offset + groups + g] = 1.0 / (var as f32 + EPS).sqrt();
-                    }
-                    if let Statistics::Batch { running_mean, running_var, .. } = bn.statistics {
-                        let unbiased = var * count as f64 / (count.max(2) - 1) as f64;
-                        let m = MOMENTUM as f64;
-                        let mut p = mem.f32_mut(running_mean.buf);
-                        let rm = &mut p[running_mean.offset + g];
-                        *rm = ((1.0 - m) * *rm as f64 + m * mean) as f32;
-                        drop(p);
-                        let mut p = mem.f32_mut(running_var.buf);
-                        let rv = &mut p[running_var.offset + g];
-                        *rv = ((1.0 - m) * *rv as f64 + m * unbiased) as f32;
-                    }
+                    self.store_statistics(mem, g, mean, var);
                 }
                 if let Statistics::Batch { count, .. } = bn.statistics {
                     mem.f32_mut(count.buf)[count.offset] += 1.0;
@@ -229,30 +269,20 @@ impl OpImpl for BatchNormOp {
                 }
             }
             BnPass::ReduceGrads { x, dy, running, dgamma } => {
-                let mut sums = vec![(0.0f64, 0.0f64); bn.c];
-                for g in 0..groups {
-                    let (mean, invstd) = moments(mem, bn, g, bn.uses_running(running));
-                    let (mut s, mut sx) = (0.0f64, 0.0f64);
-                    for k in 0..count {
-                        let e = bn.element(g, k);
-                        let d = read(dy, e) as f64;
-                        s += d;
-                        sx += d * ((read(x, e) - mean) * invstd) as f64;
-                    }
-                    let mut st = mem.f32_mut(bn.stats.buf);
-                    st[bn.stats.offset + 2 * groups + g] = s as f32;
-                    st[bn.stats.offset + 3 * groups + g] = sx as f32;
-                    let channel = &mut sums[g % bn.c];
-                    (channel.0, channel.1) = (channel.0 + s, channel.1 + sx);
-                }
-                if let Some((dg, db, acc)) = dgamma {
-                    let mut out = mem.f32_mut(dg.buf);
-                    for (ch, (s, sx)) in sums.into_iter().enumerate() {
-                        let add = |o: &mut f32, v: f64| *o = if acc { *o + v as f32 } else { v as f32 };
-                        add(&mut out[dg.offset + ch], sx);
-                        add(&mut out[db.offset + ch], s);
-                    }
-                }
+                let sums: Vec<(f64, f64)> = (0..groups)
+                    .map(|g| {
+                        let (mean, invstd) = moments(mem, bn, g, bn.uses_running(running));
+                        let (mut s, mut sx) = (0.0f64, 0.0f64);
+                        for k in 0..count {
+                            let e = bn.element(g, k);
+                            let d = read(dy, e) as f64;
+                            s += d;
+                            sx += d * ((read(x, e) - mean) * invstd) as f64;
+                        }
+                        (s, sx)
+                    })
+                    .collect();
+                self.store_gradient_sums(mem, &sums, dgamma);
             }
             BnPass::InputGrad { x, dy, dx, running, accumulate } => {
                 let running = bn.uses_running(running);
@@ -271,6 +301,105 @@ impl OpImpl for BatchNormOp {
                     let o = &mut out[dx.offset + e];
                     *o = if accumulate { *o + d } else { d };
                 }
+            }
+        }
+    }
+
+    /// The reference's arithmetic in the reference's order within each group, the groups in
+    /// parallel: bit-identical to it.
+    fn run_native(&self, mem: &CpuMemory) {
+        let bn = &self.bn;
+        let (groups, count, hw) = (bn.groups(), bn.count(), bn.hw);
+        let reach = bn.at(bn.len() - 1) + 1;
+        let channel_values = |v: View| mem.f32(v.buf)[v.offset..v.offset + bn.c].to_vec();
+        let group_moments = |running: bool| -> Vec<(f32, f32)> {
+            let running = bn.uses_running(running);
+            (0..groups).map(|g| moments(mem, bn, g, running)).collect()
+        };
+        match self.pass {
+            BnPass::Stats { x } => {
+                let xs = Input::read(mem, x, reach, bn.stats.buf);
+                let xs = &*xs;
+                let stats: Vec<(f64, f64)> = (0..groups)
+                    .into_par_iter()
+                    .map(|g| {
+                        let values = || bn.runs(g).flat_map(|r| xs[r..r + hw].iter().map(|&v| v as f64));
+                        let mean = values().sum::<f64>() / count as f64;
+                        (mean, values().map(|v| (v - mean).powi(2)).sum::<f64>() / count as f64)
+                    })
+                    .collect();
+                for (g, (mean, var)) in stats.into_iter().enumerate() {
+                    self.store_statistics(mem, g, mean, var);
+                }
+                if let Statistics::Batch { count, .. } = bn.statistics {
+                    mem.f32_mut(count.buf)[count.offset] += 1.0;
+                }
+            }
+            BnPass::Normalize { x, y, running } => {
+                let (moments, gamma, beta) =
+                    (group_moments(running), channel_values(bn.gamma), channel_values(bn.beta));
+                let xs = Input::read(mem, x, reach, y.buf);
+                let xs = &*xs;
+                let mut out = mem.f32_mut(y.buf);
+                let out = native::SharedOut(out[y.offset..y.offset + reach].as_mut_ptr());
+                (0..groups).into_par_iter().for_each(|g| {
+                    let ((mean, invstd), ch) = (moments[g], g % bn.c);
+                    for r in bn.runs(g) {
+                        for (j, &x) in xs[r..r + hw].iter().enumerate() {
+                            // SAFETY: groups own disjoint elements, all inside y's reach.
+                            unsafe { *out.at(r + j) = (x - mean) * invstd * gamma[ch] + beta[ch] };
+                        }
+                    }
+                });
+            }
+            BnPass::ReduceGrads { x, dy, running, dgamma } => {
+                let moments = group_moments(running);
+                let (xs, dys) = (Input::read(mem, x, reach, bn.stats.buf), Input::read(mem, dy, reach, bn.stats.buf));
+                let (xs, dys) = (&*xs, &*dys);
+                let sums: Vec<(f64, f64)> = (0..groups)
+                    .into_par_iter()
+                    .map(|g| {
+                        let (mean, invstd) = moments[g];
+                        let (mut s, mut sx) = (0.0f64, 0.0f64);
+                        for r in bn.runs(g) {
+                            for j in r..r + hw {
+                                let d = dys[j] as f64;
+                                s += d;
+                                sx += d * ((xs[j] - mean) * invstd) as f64;
+                            }
+                        }
+                        (s, sx)
+                    })
+                    .collect();
+                self.store_gradient_sums(mem, &sums, dgamma);
+            }
+            BnPass::InputGrad { x, dy, dx, running, accumulate } => {
+                let uses_running = bn.uses_running(running);
+                let (moments, gamma) = (group_moments(running), channel_values(bn.gamma));
+                let stats = mem.f32(bn.stats.buf)[bn.stats.offset..bn.stats.offset + 4 * groups].to_vec();
+                let (xs, dys) = (Input::read(mem, x, reach, dx.buf), Input::read(mem, dy, reach, dx.buf));
+                let (xs, dys, stats) = (&*xs, &*dys, &stats);
+                let mut out = mem.f32_mut(dx.buf);
+                let out = native::SharedOut(out[dx.offset..dx.offset + reach].as_mut_ptr());
+                (0..groups).into_par_iter().for_each(|g| {
+                    let ((mean, invstd), ch) = (moments[g], g % bn.c);
+                    let scale = gamma[ch] * invstd;
+                    let n = count as f32;
+                    for r in bn.runs(g) {
+                        for (j, (&x, &dy)) in xs[r..r + hw].iter().zip(&dys[r..r + hw]).enumerate() {
+                            let mut d = scale * dy;
+                            if !uses_running {
+                                let xhat = (x - mean) * invstd;
+                                d = scale * (dy - stats[2 * groups + g] / n - xhat * stats[3 * groups + g] / n);
+                            }
+                            // SAFETY: groups own disjoint elements, all inside dx's reach.
+                            unsafe {
+                                let o = out.at(r + j);
+                                *o = if accumulate { *o + d } else { d };
+                            }
+                        }
+                    }
+                });
             }
         }
     }

@@ -107,7 +107,9 @@ impl OpImpl for Elementwise {
         let (n, out) = (self.n, self.out);
         let read = |v: View| Input::read(mem, v, n, out.buf);
         match self.form {
-            Form::Fill { alpha } => native::for_chunks(&mut mem.f32_mut(out.buf)[out.offset..][..n], |_, o| o.fill(alpha)),
+            Form::Fill { alpha } => {
+                native::for_chunks(&mut mem.f32_mut(out.buf)[out.offset..][..n], |_, o| o.fill(alpha))
+            }
             Form::Scale { x, alpha } => {
                 let x = read(x);
                 let x = &*x;

@@ -134,8 +134,10 @@ impl OpImpl for Loss {
         let chunk_sum = |range: std::ops::Range<usize>| -> f64 {
             pred[range.clone()].iter().zip(&target[range]).map(|(p, t)| kind.term(p - t) as f64).sum()
         };
-        let sums: Vec<f64> =
-            (0..n.div_ceil(native::CHUNK)).into_par_iter().map(|c| chunk_sum(c * native::CHUNK..n.min((c + 1) * native::CHUNK))).collect();
+        let sums: Vec<f64> = (0..n.div_ceil(native::CHUNK))
+            .into_par_iter()
+            .map(|c| chunk_sum(c * native::CHUNK..n.min((c + 1) * native::CHUNK)))
+            .collect();
         let samples = self.per_sample.map(|(_, samples)| {
             let len = Loss::sample_len(samples, n);
             (0..samples).into_par_iter().map(|s| chunk_sum(s * len..(s + 1) * len)).collect::<Vec<f64>>()

@@ -203,7 +203,7 @@ impl OpImpl for Matmul {
     /// (in order, one after another, where C's batches overlap in memory).
     fn run_native(&self, mem: &CpuMemory) {
         let span = |l: Layout, rows, cols| Self::span(l, rows, cols, self.batches);
-        let a = Input::through(mem, self.a, span(self.a_layout, self.m, self.k), self.a_derivative, self.c.buf);
+        let a = Derivative::input(self.a_derivative, mem, self.a, span(self.a_layout, self.m, self.k), self.c.buf);
         let b = Input::read(mem, self.b, span(self.b_layout, self.k, self.n), self.c.buf);
         let bias = self.bias.map(|v| Input::read(mem, v, self.n, self.c.buf));
         let c_layout = Layout { row: self.c_row, col: 1, batch: self.c_batch };
@@ -221,12 +221,21 @@ impl OpImpl for Matmul {
             let a = native::Mat { data: &a[batch * al.batch + r0 * al.row..], strides: strides(al) };
             let b = native::Mat { data: &b[batch * bl.batch + c0 * bl.col..], strides: strides(bl) };
             let start = batch * self.c_batch + r0 * self.c_row + c0;
-            let shared = shared;
             // SAFETY: blocks of one batch are disjoint, and batches are disjoint where the
             // blocks run in parallel (checked below); all lie inside c's span.
             unsafe {
-                let out = shared.0.add(start);
-                native::gemm_into(rows, cols, self.k, a, b, out, native::Strides::row_major(self.c_row), self.alpha, self.accumulate);
+                let out = shared.at(start);
+                native::gemm_into(
+                    rows,
+                    cols,
+                    self.k,
+                    a,
+                    b,
+                    out,
+                    native::Strides::row_major(self.c_row),
+                    self.alpha,
+                    self.accumulate,
+                );
                 for r in 0..rows {
                     let row = std::slice::from_raw_parts_mut(out.add(r * self.c_row), cols);
                     for (j, v) in row.iter_mut().enumerate() {

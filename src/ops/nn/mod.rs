@@ -6,6 +6,7 @@ pub mod adam;
 pub mod batchnorm;
 pub mod conv;
 pub mod elementwise;
+mod im2col;
 pub mod linear;
 pub mod loss;
 pub mod loss_scale;

@@ -3,7 +3,7 @@
 use super::activation::Derivative;
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel, linear_grid};
-use crate::ops::native::{self, Input};
+use crate::ops::native;
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 use rayon::prelude::*;
 
@@ -108,7 +108,7 @@ impl OpImpl for SumAxis {
     /// parallel, each in f64, the groups' sums added in order.
     fn run_native(&self, mem: &CpuMemory) {
         let len = self.outer * self.mid * self.inner;
-        let x = Input::through(mem, self.x, len, self.derivative, self.out.buf);
+        let x = Derivative::input(self.derivative, mem, self.x, len, self.out.buf);
         let x = &*x;
         let (mid, inner) = (self.mid, self.inner);
         let sums: Vec<f64> = if self.outer > 1 {
@@ -130,10 +130,8 @@ impl OpImpl for SumAxis {
             (0..mid)
                 .map(|j| {
                     let row = &x[j * inner..][..inner];
-                    let parts: Vec<f64> = row
-                        .par_chunks(native::CHUNK)
-                        .map(|c| c.iter().map(|&v| v as f64).sum::<f64>())
-                        .collect();
+                    let parts: Vec<f64> =
+                        row.par_chunks(native::CHUNK).map(|c| c.iter().map(|&v| v as f64).sum::<f64>()).collect();
                     parts.into_iter().sum()
                 })
                 .collect()
