@@ -110,12 +110,23 @@ pub struct EventWriter {
 
 impl EventWriter {
     /// A new file in `dir` (made if missing), named as TensorBoard looks for them
-    /// (`events.out.tfevents.SECONDS.HOST`, here `autojoin.PID`), starting with its version.
+    /// (`events.out.tfevents.SECONDS.HOST`, here `autojoin.PID`, and `.K` after it for the K-th
+    /// further file one process starts in the same second: two trainings of one program can),
+    /// starting with its version. TensorBoard reads the files in name order, so the later sorts
+    /// after the earlier.
     pub fn create(dir: &Path) -> Result<EventWriter> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let seconds = now().floor() as u64;
-        let path = dir.join(format!("events.out.tfevents.{seconds}.autojoin.{}", std::process::id()));
-        let file = File::options().create_new(true).append(true).open(&path).map_err(|e| Error::io(&path, e))?;
+        let base = format!("events.out.tfevents.{seconds}.autojoin.{}", std::process::id());
+        let mut again = 0;
+        let (file, path) = loop {
+            let path = dir.join(if again == 0 { base.clone() } else { format!("{base}.{again}") });
+            match File::options().create_new(true).append(true).open(&path) {
+                Ok(file) => break (file, path),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => again += 1,
+                Err(e) => return Err(Error::io(&path, e)),
+            }
+        };
         let mut writer = EventWriter { file, path };
         writer.write(0, What::FileVersion(FILE_VERSION.to_string()))?;
         Ok(writer)
@@ -177,5 +188,22 @@ mod tests {
         assert_eq!(&framed[8..12], &masked_crc(&3u64.to_le_bytes()).to_le_bytes());
         assert_eq!(&framed[12..15], b"abc");
         assert_eq!(&framed[15..], &masked_crc(b"abc").to_le_bytes());
+    }
+
+    /// Two files one process starts in one second (two trainings of one program, as the native
+    /// backend runs a short one in under a second) get two names, the later sorting after.
+    #[test]
+    fn two_writers_in_one_second_write_two_files_in_order() {
+        let dir = std::env::temp_dir().join(format!("autojoin-tb-names-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let writers: Vec<EventWriter> = (0..3).map(|_| EventWriter::create(&dir).unwrap()).collect();
+        let names: Vec<String> =
+            writers.iter().map(|w| w.path().file_name().unwrap().to_string_lossy().into_owned()).collect();
+        let mut sorted = names.clone();
+        sorted.sort();
+        assert_eq!(sorted, names, "created in name order");
+        assert!(names.windows(2).all(|w| w[0] != w[1]), "{names:?}");
+        assert!(names.iter().all(|n| n.starts_with("events.out.tfevents.")), "{names:?}");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -292,7 +292,8 @@ pub fn epoch_report(
     for f in &figures {
         put!(out, "{}", f.line(base));
     }
-    let storage = if figures[0].gpu_mib.is_some() { " (MiB: the run's GPU storage, resident data included)" } else { "" };
+    let storage =
+        if figures[0].gpu_mib.is_some() { " (MiB: the run's GPU storage, resident data included)" } else { "" };
     put!(out, "on {}{storage}", figures[0].adapter);
     Ok(out)
 }

@@ -423,28 +423,13 @@ impl ConvOp {
         let (image_x, image_y) = (g.ci * g.h * g.w, g.co * g.oh * g.ow);
         match self.pass {
             Pass::Forward { x, weight, bias, y } => {
-                let xs = Derivative::input(self.derivative_of(ConvInput::X), mem, x, g.x_len(), y.buf);
-                let w = Input::read(mem, weight, g.weight_len(), y.buf);
-                let bias = bias.map(|b| Input::read(mem, b, g.co, y.buf));
-                let (xs, w, bias) = (&*xs, &*w, bias.as_deref());
-                let mut out = mem.f32_mut(y.buf);
-                let out = &mut out[y.offset..y.offset + g.y_len()];
-                out.par_chunks_mut(image_y.max(1)).enumerate().for_each(|(b, yb)| {
-                    g.forward_image(&xs[b * image_x..][..image_x], w, yb, self.accumulate);
-                    epilogue(yb, bias, g.oh * g.ow, self.activation);
-                });
+                let sides = [(x, ConvInput::X, image_x), (y, ConvInput::Dy, image_y)];
+                self.native_images(mem, sides, weight, bias.map(|b| (b, g.co, g.oh * g.ow)), ConvGeom::forward_image);
             }
             Pass::BackwardInput { dy, weight, bias, dx } => {
-                let dys = Derivative::input(self.derivative_of(ConvInput::Dy), mem, dy, g.y_len(), dx.buf);
-                let w = Input::read(mem, weight, g.weight_len(), dx.buf);
-                let bias = bias.map(|b| Input::read(mem, b, g.ci, dx.buf));
-                let (dys, w, bias) = (&*dys, &*w, bias.as_deref());
-                let mut out = mem.f32_mut(dx.buf);
-                let out = &mut out[dx.offset..dx.offset + g.x_len()];
-                out.par_chunks_mut(image_x.max(1)).enumerate().for_each(|(b, xb)| {
-                    g.input_grad_image(&dys[b * image_y..][..image_y], w, xb, self.accumulate);
-                    epilogue(xb, bias, g.h * g.w, self.activation);
-                });
+                let sides = [(dy, ConvInput::Dy, image_y), (dx, ConvInput::X, image_x)];
+                let bias = bias.map(|b| (b, g.ci, g.h * g.w));
+                self.native_images(mem, sides, weight, bias, ConvGeom::input_grad_image);
             }
             Pass::BackwardWeight { x, dy, dweight } => {
                 let xs = Derivative::input(self.derivative_of(ConvInput::X), mem, x, g.x_len(), dweight.buf);
@@ -472,6 +457,32 @@ impl ConvOp {
                 });
             }
         }
+    }
+
+    /// A pass that maps each image of its input (`sides[0]`: view, side, elements per image) with
+    /// `image` into its own part of its output (`sides[1]`), then adds the bias (view, channels,
+    /// pixels per channel) and applies the activation: the forward pass and the input gradient.
+    fn native_images(
+        &self,
+        mem: &CpuMemory,
+        sides: [(View, ConvInput, usize); 2],
+        weight: View,
+        bias: Option<(View, usize, usize)>,
+        image: fn(&ConvGeom, &[f32], &[f32], &mut [f32], bool),
+    ) {
+        let [(input, side, in_len), (output, _, out_len)] = sides;
+        let g = self.geom;
+        let inputs = Derivative::input(self.derivative_of(side), mem, input, g.n * in_len, output.buf);
+        let w = Input::read(mem, weight, g.weight_len(), output.buf);
+        let bias_values = bias.map(|(b, channels, _)| Input::read(mem, b, channels, output.buf));
+        let (inputs, w, bias_values) = (&*inputs, &*w, bias_values.as_deref());
+        let pixels = bias.map_or(1, |(_, _, pixels)| pixels);
+        let mut out = mem.f32_mut(output.buf);
+        let out = &mut out[output.offset..output.offset + g.n * out_len];
+        out.par_chunks_mut(out_len.max(1)).enumerate().for_each(|(b, part)| {
+            image(&g, &inputs[b * in_len..][..in_len], w, part, self.accumulate);
+            epilogue(part, bias_values, pixels, self.activation);
+        });
     }
 
     fn compile_gpu_pass(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
