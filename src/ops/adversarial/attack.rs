@@ -51,6 +51,42 @@ struct Params {
     _pad: u32,
 }
 
+impl Attack {
+    /// The pass on the CPU, in parallel chunks or (`parallel` false) in one loop.
+    fn run_on(&self, mem: &CpuMemory, parallel: bool) {
+        let n = self.n;
+        let x0 = crate::ops::native::Input::read(mem, self.x0, n, self.x.buf);
+        let grad = match self.form {
+            Form::Step { grad, .. } => Some(crate::ops::native::Input::read(mem, grad, n, self.x.buf)),
+            Form::Start { .. } => None,
+        };
+        let (x0, grad) = (&*x0, grad.as_deref());
+        let (eps, form) = (self.epsilon, self.form);
+        let pass = |start: usize, x: &mut [f32]| {
+            for (j, x) in x.iter_mut().enumerate() {
+                let i = start + j;
+                *x = match form {
+                    Form::Start { key } => {
+                        let u = rng::uniform(rng::rng_key(key, 0, i as u32));
+                        (x0[i] + eps * (2.0 * u - 1.0)).clamp(0.0, 1.0)
+                    }
+                    Form::Step { alpha, .. } => {
+                        let g = grad.map_or(0.0, |g| g[i]);
+                        (*x + alpha * sign(g)).clamp(x0[i] - eps, x0[i] + eps).clamp(0.0, 1.0)
+                    }
+                };
+            }
+        };
+        let mut x = mem.f32_mut(self.x.buf);
+        let x = &mut x[self.x.offset..self.x.offset + n];
+        if parallel {
+            crate::ops::native::for_chunks(x, pass);
+        } else {
+            pass(0, x);
+        }
+    }
+}
+
 impl OpImpl for Attack {
     fn extents(&self) -> Vec<(View, usize)> {
         let mut e = vec![(self.x, self.n), (self.x0, self.n)];
@@ -61,26 +97,12 @@ impl OpImpl for Attack {
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
-        let n = self.n;
-        let x0 = mem.f32(self.x0.buf)[self.x0.offset..self.x0.offset + n].to_vec();
-        let grad = match self.form {
-            Form::Step { grad, .. } => mem.f32(grad.buf)[grad.offset..grad.offset + n].to_vec(),
-            Form::Start { .. } => Vec::new(),
-        };
-        let mut x = mem.f32_mut(self.x.buf);
-        let x = &mut x[self.x.offset..self.x.offset + n];
-        let eps = self.epsilon;
-        for i in 0..n {
-            x[i] = match self.form {
-                Form::Start { key } => {
-                    let u = rng::uniform(rng::rng_key(key, 0, i as u32));
-                    (x0[i] + eps * (2.0 * u - 1.0)).clamp(0.0, 1.0)
-                }
-                Form::Step { alpha, .. } => {
-                    (x[i] + alpha * sign(grad[i])).clamp(x0[i] - eps, x0[i] + eps).clamp(0.0, 1.0)
-                }
-            };
-        }
+        self.run_on(mem, false)
+    }
+
+    /// The reference's arithmetic per element, in parallel chunks: bit-identical.
+    fn run_native(&self, mem: &CpuMemory) {
+        self.run_on(mem, true)
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {

@@ -4,6 +4,7 @@
 
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
+use crate::ops::native::Input;
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 
 const BINDINGS: &[Access] =
@@ -111,10 +112,96 @@ struct Params {
     _pad: u32,
 }
 
-fn write(mem: &CpuMemory, v: View, i: usize, value: f32, accumulate: bool) {
-    let mut out = mem.f32_mut(v.buf);
-    let o = &mut out[v.offset + i];
-    *o = if accumulate { *o + value } else { value };
+impl PoolGeom {
+    /// The largest tap of output (oy, ox)'s window in one plane and its index there (the first
+    /// of equal maxima; padding never wins), or (f32::MIN, 0) for a window wholly outside.
+    fn window_max(&self, plane: &[f32], oy: usize, ox: usize) -> (f32, usize) {
+        let mut best: Option<(f32, usize)> = None;
+        for ky in 0..self.k {
+            for kx in 0..self.k {
+                let (yy, xx) = (
+                    (oy * self.stride + ky) as isize - self.pad as isize,
+                    (ox * self.stride + kx) as isize - self.pad as isize,
+                );
+                if yy < 0 || xx < 0 || yy >= self.h as isize || xx >= self.w as isize {
+                    continue;
+                }
+                let i = yy as usize * self.w + xx as usize;
+                if best.is_none_or(|(b, _)| plane[i] > b) {
+                    best = Some((plane[i], i));
+                }
+            }
+        }
+        best.unwrap_or((f32::MIN, 0))
+    }
+}
+
+/// `out = v` or (`accumulate`) `out += v`.
+fn store(out: &mut f32, v: f32, accumulate: bool) {
+    *out = if accumulate { *out + v } else { v };
+}
+
+impl PoolOp {
+    /// Plane by plane: one after another on the reference, in parallel on the native backend
+    /// (each plane's arithmetic in the same order, so the two agree exactly).
+    fn run_planes(&self, mem: &CpuMemory, parallel: bool) {
+        use rayon::prelude::*;
+        let g = self.geom;
+        let (oh, ow) = g.out();
+        let (hw, ohw) = ((g.h * g.w).max(1), (oh * ow).max(1));
+        // `f` of each plane's index and its part of the output, serially or in parallel.
+        fn planes<O: Send>(parallel: bool, outs: Vec<O>, f: impl Fn(usize, O) + Sync + Send) {
+            if parallel {
+                outs.into_par_iter().enumerate().for_each(|(p, o)| f(p, o))
+            } else {
+                outs.into_iter().enumerate().for_each(|(p, o)| f(p, o))
+            }
+        }
+        match self.pass {
+            PoolPass::MaxForward { x, y, argmax } => {
+                let xs = Input::read(mem, x, g.in_len(), y.buf);
+                let xs = &*xs;
+                let (mut ys, mut am) = (mem.f32_mut(y.buf), mem.u32_mut(argmax.buf));
+                let (ys, am) = (&mut ys[y.offset..][..g.out_len()], &mut am[argmax.offset..][..g.out_len()]);
+                planes(parallel, ys.chunks_mut(ohw).zip(am.chunks_mut(ohw)).collect(), |plane, (yp, ap)| {
+                    let xp = &xs[plane * hw..][..hw];
+                    for (o, (yv, av)) in yp.iter_mut().zip(ap.iter_mut()).enumerate() {
+                        let (v, i) = g.window_max(xp, o / ow, o % ow);
+                        (*yv, *av) = (v, i as u32);
+                    }
+                });
+            }
+            PoolPass::MaxBackward { dy, argmax, dx, accumulate } => {
+                let dys = Input::read(mem, dy, g.out_len(), dx.buf);
+                let am = mem.u32(argmax.buf);
+                let (dys, am) = (&*dys, &am[argmax.offset..][..g.out_len()]);
+                let mut out = mem.f32_mut(dx.buf);
+                planes(parallel, out[dx.offset..][..g.in_len()].chunks_mut(hw).collect(), |plane, dxp| {
+                    let mut grad = vec![0.0f32; hw];
+                    for o in plane * ohw..(plane + 1) * ohw {
+                        grad[am[o] as usize] += dys[o];
+                    }
+                    dxp.iter_mut().zip(grad).for_each(|(d, v)| store(d, v, accumulate));
+                });
+            }
+            PoolPass::AvgForward { x, y } => {
+                let xs = Input::read(mem, x, g.in_len(), y.buf);
+                let xs = &*xs;
+                let mut out = mem.f32_mut(y.buf);
+                planes(parallel, out[y.offset..][..g.planes].iter_mut().collect(), |plane, yv: &mut f32| {
+                    *yv = xs[plane * hw..][..hw].iter().sum::<f32>() / hw as f32;
+                });
+            }
+            PoolPass::AvgBackward { dy, dx, accumulate } => {
+                let dys = Input::read(mem, dy, g.planes, dx.buf);
+                let dys = &*dys;
+                let mut out = mem.f32_mut(dx.buf);
+                planes(parallel, out[dx.offset..][..g.in_len()].chunks_mut(hw).collect(), |plane, dxp| {
+                    dxp.iter_mut().for_each(|d| store(d, dys[plane] / hw as f32, accumulate));
+                });
+            }
+        }
+    }
 }
 
 impl OpImpl for PoolOp {
@@ -129,58 +216,11 @@ impl OpImpl for PoolOp {
     }
 
     fn run_cpu(&self, mem: &CpuMemory) {
-        let g = self.geom;
-        let (oh, ow) = g.out();
-        let hw = g.h * g.w;
-        let read = |v: View, i: usize| mem.f32(v.buf)[v.offset + i];
-        match self.pass {
-            PoolPass::MaxForward { x, y, argmax } => {
-                for o in 0..g.out_len() {
-                    let (plane, oy, ox) = (o / (oh * ow), (o / ow) % oh, o % ow);
-                    let mut best: Option<(f32, usize)> = None;
-                    for ky in 0..g.k {
-                        for kx in 0..g.k {
-                            let (yy, xx) = (
-                                (oy * g.stride + ky) as isize - g.pad as isize,
-                                (ox * g.stride + kx) as isize - g.pad as isize,
-                            );
-                            if yy < 0 || xx < 0 || yy >= g.h as isize || xx >= g.w as isize {
-                                continue;
-                            }
-                            let i = yy as usize * g.w + xx as usize;
-                            let v = read(x, plane * hw + i);
-                            if best.is_none_or(|(b, _)| v > b) {
-                                best = Some((v, i));
-                            }
-                        }
-                    }
-                    let (v, i) = best.unwrap_or((f32::MIN, 0));
-                    write(mem, y, o, v, false);
-                    mem.u32_mut(argmax.buf)[argmax.offset + o] = i as u32;
-                }
-            }
-            PoolPass::MaxBackward { dy, argmax, dx, accumulate } => {
-                let mut grad = vec![0.0f32; g.in_len()];
-                for o in 0..g.out_len() {
-                    let i = mem.u32(argmax.buf)[argmax.offset + o] as usize;
-                    grad[(o / (oh * ow)) * hw + i] += read(dy, o);
-                }
-                for (e, v) in grad.into_iter().enumerate() {
-                    write(mem, dx, e, v, accumulate);
-                }
-            }
-            PoolPass::AvgForward { x, y } => {
-                for plane in 0..g.planes {
-                    let s: f32 = (0..hw).map(|i| read(x, plane * hw + i)).sum();
-                    write(mem, y, plane, s / hw as f32, false);
-                }
-            }
-            PoolPass::AvgBackward { dy, dx, accumulate } => {
-                for e in 0..g.in_len() {
-                    write(mem, dx, e, read(dy, e / hw) / hw as f32, accumulate);
-                }
-            }
-        }
+        self.run_planes(mem, false)
+    }
+
+    fn run_native(&self, mem: &CpuMemory) {
+        self.run_planes(mem, true)
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
