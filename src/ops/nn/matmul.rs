@@ -199,7 +199,7 @@ impl OpImpl for Matmul {
         }
     }
 
-    /// Blocks of C of at most [`BLOCK`]² elements per batch, each one serial GEMM, in parallel
+    /// Blocks of C of at most `BLOCK`² elements per batch, each one serial GEMM, in parallel
     /// (in order, one after another, where C's batches overlap in memory).
     fn run_native(&self, mem: &CpuMemory) {
         let span = |l: Layout, rows, cols| Self::span(l, rows, cols, self.batches);
