@@ -48,7 +48,7 @@ impl Target {
     pub fn name(&self) -> String {
         match self {
             Target::Gpu(gpu) => gpu.summary.name.clone(),
-            Target::Native(threads) => format!("native CPU backend, {} threads", threads.count()),
+            Target::Native(threads) => format!("native CPU backend, {}", threads.describe()),
         }
     }
 

@@ -30,8 +30,7 @@ pub fn run(device: DeviceChoice) -> Result<()> {
 
 /// The native backend's thread count as `info` says it.
 fn threads() -> Result<String> {
-    let count = autojoin::ops::native::Threads::new(None)?.count();
-    Ok(format!("{count} thread{}", if count == 1 { "" } else { "s" }))
+    Ok(autojoin::ops::native::Threads::new(None)?.describe())
 }
 
 fn print_adapter(index: usize, a: &AdapterSummary) {

@@ -86,7 +86,7 @@ impl Backend {
     pub fn name(&self) -> String {
         match self {
             Backend::Cpu(CpuMemory { threads: Some(t), .. }) => {
-                format!("cpu (native, {} thread{})", t.count, if t.count == 1 { "" } else { "s" })
+                format!("cpu (native, {})", t.describe())
             }
             Backend::Cpu(_) => "cpu (reference)".to_string(),
             Backend::Gpu(m) => format!("gpu ({}, {})", m.gpu.summary.name, m.gpu.summary.backend),

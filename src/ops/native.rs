@@ -24,7 +24,6 @@ pub(crate) const CHUNK: usize = 16 * 1024;
 /// The native backend's threads.
 pub struct Threads {
     pub(super) pool: rayon::ThreadPool,
-    pub(super) count: usize,
 }
 
 impl Threads {
@@ -42,11 +41,17 @@ impl Threads {
             .thread_name(|i| format!("autojoin-cpu-{i}"))
             .build()
             .map_err(|e| Error::invalid(format!("could not start {count} CPU threads: {e}")))?;
-        Ok(Arc::new(Threads { pool, count }))
+        Ok(Arc::new(Threads { pool }))
     }
 
     pub fn count(&self) -> usize {
-        self.count
+        self.pool.current_num_threads()
+    }
+
+    /// `1 thread`, `2 threads`: how names and notes say the count.
+    pub fn describe(&self) -> String {
+        let count = self.count();
+        format!("{count} thread{}", if count == 1 { "" } else { "s" })
     }
 }
 
