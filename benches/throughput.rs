@@ -4,7 +4,8 @@
 
 use autojoin::bench::{self, Target};
 use autojoin::device::DeviceChoice;
-use autojoin::nn::Objective;
+use autojoin::models::Objective;
+use autojoin::named::Named;
 
 fn main() -> autojoin::Result<()> {
     let target = Target::open(DeviceChoice::Auto)?;
@@ -19,7 +20,7 @@ fn main() -> autojoin::Result<()> {
     let joint = Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 };
     let precisions = target.precisions();
     let cases: Vec<_> = precisions.iter().flat_map(|&p| [(Objective::Regression, p), (joint, p)]).collect();
-    let figures = bench::steps(&target, autojoin::nn::Model::Pilotnet, &cases, batch, 3)?;
+    let figures = bench::steps(&target, autojoin::models::Model::Pilotnet, &cases, batch, 3)?;
     for ((objective, precision), f) in cases.iter().zip(figures) {
         let name = if *objective == Objective::Regression { "standard step" } else { "autojoin step" };
         println!(

@@ -19,7 +19,7 @@ fn main() -> autojoin::Result<()> {
             batch_size: None,
             lr: None,
             seed: None,
-            model: autojoin::nn::Model::Pilotnet,
+            model: autojoin::models::Model::Pilotnet,
             suites: "clean,single,combined".into(),
             limit: Some(64),
             preset: None,

@@ -1,4 +1,4 @@
-//! Shared machinery for kernel-vs-CPU tests (DESIGN §3): seeded random inputs whose seed is
+//! Shared machinery for kernel-vs-CPU tests (docs/testing.md): seeded random inputs whose seed is
 //! printed on failure, NaN-poisoned GPU outputs, and a relative-L2 tolerance stated per test.
 
 use std::sync::{Arc, Mutex, OnceLock};

@@ -6,8 +6,8 @@ use std::sync::Arc;
 use autojoin::frame::LEN as IMAGE_LEN;
 use autojoin::gpu::{Gpu, TilingMode};
 use autojoin::graph::Precision;
-use autojoin::nn::resnet::{ResNetNorm, ResNetShape};
-use autojoin::nn::{self, Backbone, Objective, Session};
+use autojoin::models::resnet::{ResNetNorm, ResNetShape};
+use autojoin::models::{self, Backbone, Objective, Session};
 use autojoin::ops::nn::adam::AdamConfig;
 use autojoin::ops::nn::loss::LossKind;
 use autojoin::ops::{Backend, DType};
@@ -137,7 +137,7 @@ fn input_gradient_agrees_on_cpu_and_gpu() {
     let (images, labels) = batch(seed(77), 3);
     let mut grads = Vec::new();
     for backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap(), native()] {
-        let mut net = nn::pilotnet(3, Objective::Regression).unwrap();
+        let mut net = models::pilotnet(3, Objective::Regression).unwrap();
         net.graph.want_grad(net.tensors.image);
         let image = net.tensors.image;
         let mut sess = Session::new(backend, net, 5, AdamConfig::default()).unwrap();
@@ -166,24 +166,24 @@ fn checkpoints_round_trip_and_name_bad_tensors() {
     let dir = std::env::temp_dir().join(format!("autojoin-ckpt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("model.safetensors");
-    let net = nn::pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 }).unwrap();
+    let net = models::pilotnet(1, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 }).unwrap();
     let params = net.graph.params.clone();
     let values = params.initial_values(9);
-    nn::save_safetensors(&path, &params, &values, None).unwrap();
-    assert_eq!(nn::load_safetensors(&path, &params).unwrap(), values);
+    models::save_safetensors(&path, &params, &values, None).unwrap();
+    assert_eq!(models::load_safetensors(&path, &params).unwrap(), values);
 
     // A network without the decoder misses tensors the file has: refused, naming one.
-    let small = nn::pilotnet(1, Objective::Regression).unwrap().graph.params;
-    let err = nn::load_safetensors(&path, &small).unwrap_err().to_string();
+    let small = models::pilotnet(1, Objective::Regression).unwrap().graph.params;
+    let err = models::load_safetensors(&path, &small).unwrap_err().to_string();
     assert!(err.contains("unexpected tensor(s): decoder.deconv1.bias, decoder.deconv1.weight,"), "{err}");
     // And the other way round: a file without the decoder lacks tensors the network needs.
     let small_path = dir.join("small.safetensors");
-    nn::save_safetensors(&small_path, &small, &small.initial_values(1), None).unwrap();
-    let err = nn::load_safetensors(&small_path, &params).unwrap_err().to_string();
+    models::save_safetensors(&small_path, &small, &small.initial_values(1), None).unwrap();
+    let err = models::load_safetensors(&small_path, &params).unwrap_err().to_string();
     assert!(err.contains("10 missing tensor(s): decoder.fc.weight, decoder.fc.bias,"), "{err}");
     // Garbage is an error, not a panic.
     std::fs::write(&path, b"not a checkpoint").unwrap();
-    assert!(nn::load_safetensors(&path, &params).is_err());
+    assert!(models::load_safetensors(&path, &params).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

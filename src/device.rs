@@ -29,7 +29,9 @@ impl std::str::FromStr for DeviceChoice {
             "gpu" => Ok(DeviceChoice::Gpu),
             "cpu" => Ok(DeviceChoice::Cpu),
             "reference" => Ok(DeviceChoice::Reference),
-            other => Err(Error::invalid(format!("unknown device {other:?}: use auto, gpu, cpu or reference"))),
+            other => {
+                Err(Error::setting("--device", format!("unknown device {other:?}: use auto, gpu, cpu or reference")))
+            }
         }
     }
 }

@@ -6,7 +6,8 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::nn::Objective;
+use crate::models::Objective;
+use crate::named::Named;
 use crate::onnx::{AttributeProto, ModelProto, OperatorSetIdProto, StringStringEntryProto, TensorProto};
 use crate::run::RunDir;
 
@@ -28,14 +29,9 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     let dir = RunDir::new(run);
     let inputs: Vec<std::path::PathBuf> = crate::run::RUN_FILES.iter().map(|f| dir.file(f)).collect();
     crate::fsutil::check_not_an_input(out, &inputs.iter().map(|p| p.as_path()).collect::<Vec<_>>())?;
-    if out.exists() && !replace {
-        return Err(Error::invalid(format!(
-            "{} exists; choose another --out, or --force to replace it",
-            out.display()
-        )));
-    }
+    crate::fsutil::check_replaceable(out, replace)?;
     if out.extension().is_none_or(|e| e != "onnx") {
-        return Err(Error::invalid(format!("{}: an ONNX model's file name ends in .onnx", out.display())));
+        return Err(Error::setting("--out", format!("{}: an ONNX model's file name ends in .onnx", out.display())));
     }
     let settings = dir.settings()?;
     let net = settings.backbone().net(1, Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
@@ -72,6 +68,7 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
         metadata_props: metadata.into_iter().map(|(key, value)| StringStringEntryProto { key, value }).collect(),
     };
     let bytes = model.to_bytes();
+    crate::fsutil::remove_killed_temporaries(out)?;
     crate::fsutil::write_atomic(out, &bytes)?;
     Ok(Exported { nodes, parameters, bytes: bytes.len() })
 }

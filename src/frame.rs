@@ -1,5 +1,5 @@
 //! The frame every image becomes before it reaches a model: RGB, 66 rows by 200 columns
-//! (DESIGN §4). Data sets store it as HWC u8; networks take it as CHW f32 in [0, 1].
+//! (docs/method.md). Data sets store it as HWC u8; networks take it as CHW f32 in [0, 1].
 
 pub const WIDTH: usize = 200;
 pub const HEIGHT: usize = 66;

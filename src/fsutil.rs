@@ -18,6 +18,28 @@ pub fn is_temporary(name: &str) -> bool {
     name.starts_with('.') && name.ends_with(TEMPORARY)
 }
 
+/// A durable write or state change (a file staged or renamed into place, a folder made, a file
+/// removed, a lock taken or released, a TensorBoard record appended): a named crash point.
+/// Test hooks, as SQLite's crash tests stop at the N-th write: `AUTOJOIN_POINTS=FILE` appends
+/// each point's name to FILE as it is reached; `AUTOJOIN_CRASH_AT=N` ends the process at the
+/// N-th point, as a kill -9 would.
+pub fn point(what: &str) {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static REACHED: AtomicUsize = AtomicUsize::new(0);
+    let n = REACHED.fetch_add(1, Ordering::SeqCst) + 1;
+    if let Ok(list) = std::env::var("AUTOJOIN_POINTS") {
+        let line = format!("{what}\n");
+        let _ = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(list)
+            .and_then(|mut f| f.write_all(line.as_bytes()));
+    }
+    if std::env::var("AUTOJOIN_CRASH_AT").is_ok_and(|at| at.trim() == n.to_string()) {
+        std::process::abort();
+    }
+}
+
 /// Test hook: with `AUTOJOIN_CRASH_BEFORE_RENAME=NAME:K` the process dies (as a kill -9 would)
 /// after writing the temporary file of the K-th write of `NAME`, before renaming it into place.
 fn crash_point(name: &std::ffi::OsStr) {
@@ -75,6 +97,41 @@ pub fn write_all_atomic(files: &[(&Path, &[u8])]) -> Result<()> {
             return Err(Error::io(path, e));
         }
     }
+    let mut folders: Vec<&Path> = files.iter().map(|(path, _)| folder_of(path)).collect();
+    folders.dedup();
+    folders.into_iter().try_for_each(sync_folder)?;
+    for &(path, _) in files {
+        point(&format!("renamed {}", path.file_name().unwrap_or_default().to_string_lossy()));
+    }
+    Ok(())
+}
+
+/// Flush a folder's entries to disk, so that a file renamed into it is there after a power cut
+/// (the file's data was flushed before the rename). POSIX only: elsewhere a rename's entry is
+/// as durable as the file system makes it.
+fn sync_folder(dir: &Path) -> Result<()> {
+    #[cfg(unix)]
+    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(|e| Error::io(dir, e))?;
+    #[cfg(not(unix))]
+    let _ = dir;
+    Ok(())
+}
+
+/// Remove the temporary files of `path` that killed processes left beside it (`.NAME.PID.tmp`
+/// of a PID no longer running): what a command that writes one output file (not a run folder,
+/// whose lock holder clears them) calls before writing it.
+pub fn remove_killed_temporaries(path: &Path) -> Result<()> {
+    let (dir, Some(name)) = (folder_of(path), path.file_name()) else { return Ok(()) };
+    let prefix = format!(".{}.", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        let pid = file.strip_prefix(&prefix).and_then(|rest| rest.strip_suffix(TEMPORARY)).and_then(|p| p.parse().ok());
+        if pid.is_some_and(|pid| !process_alive(pid)) {
+            std::fs::remove_file(entry.path()).map_err(|e| Error::io(entry.path(), e))?;
+            point("removed a temporary file");
+        }
+    }
     Ok(())
 }
 
@@ -90,6 +147,7 @@ fn stage(path: &Path, data: &[u8]) -> Result<std::path::PathBuf> {
         f.write_all(&data[data.len() / 2..])?;
         f.sync_all()?;
         crash_point(name);
+        point(&format!("staged {}", name.to_string_lossy()));
         Ok(())
     })();
     if let Err(e) = result {
@@ -108,7 +166,7 @@ pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
 /// A JSON file as `T`; errors name the file (and the line and column of a syntax error).
 pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let bad = |what: String| Error::invalid(format!("{}: {what}", path.display()));
+    let bad = |what: String| Error::bad_file(path, what);
     // serde_json keeps the last of a key given twice: which one the writer meant is a guess.
     if let Ok(TopKeys(keys)) = serde_json::from_str::<TopKeys>(&text)
         && let Some(twice) = keys.iter().enumerate().find(|(i, k)| keys[..*i].contains(k)).map(|(_, k)| k)
@@ -161,11 +219,20 @@ pub fn check_not_an_input(output: &Path, inputs: &[&Path]) -> Result<()> {
     let out = resolved(output);
     for input in inputs {
         if out.is_some() && resolved(input) == out {
-            return Err(Error::invalid(format!(
-                "{} is an input of this command; choose another output path",
-                output.display()
-            )));
+            return Err(Error::setting(
+                "--out",
+                format!("{} is an input of this command; choose another output path", output.display()),
+            ));
         }
+    }
+    Ok(())
+}
+
+/// Refuse an output file that exists unless `replace` (`--force`) says to replace it.
+pub fn check_replaceable(out: &Path, replace: bool) -> Result<()> {
+    if out.exists() && !replace {
+        let message = format!("{} exists; choose another --out, or --force to replace it", out.display());
+        return Err(Error::setting("--out", message));
     }
     Ok(())
 }
@@ -174,14 +241,17 @@ pub fn check_not_an_input(output: &Path, inputs: &[&Path]) -> Result<()> {
 /// existing ancestor is a folder that takes a new file. Leaves nothing behind.
 pub fn check_writable_folder(dir: &Path) -> Result<()> {
     if dir.exists() && !dir.is_dir() {
-        return Err(Error::invalid(format!("{} exists and is not a folder", dir.display())));
+        return Err(Error::setting("--out", format!("{} exists and is not a folder", dir.display())));
     }
     let mut ancestor = dir;
     while !ancestor.exists() {
         ancestor = folder_of(ancestor);
     }
     if !ancestor.is_dir() {
-        return Err(Error::invalid(format!("cannot make {}: {} is not a folder", dir.display(), ancestor.display())));
+        return Err(Error::setting(
+            "--out",
+            format!("cannot make {}: {} is not a folder", dir.display(), ancestor.display()),
+        ));
     }
     let probe = ancestor.join(format!(".autojoin-probe.{}{TEMPORARY}", std::process::id()));
     std::fs::write(&probe, b"").map_err(|e| Error::io(ancestor, e))?;

@@ -5,8 +5,8 @@
 //! those beneath it (`tests/integration/architecture.rs` checks the order), one training step's data flow,
 //! and where each kind of code goes. In short: [`gpu`] (device, buffers, pipelines, dispatch)
 //! knows nothing of networks; [`ops`] pair WGSL kernels with CPU references and run op lists on
-//! either [`ops::Backend`]; [`graph`] is the layer graph and its autograd; [`nn`] the models and
-//! sessions; [`perturb`] (a leaf), [`data`] and [`input`] (the input stage of every step) feed
+//! either [`ops::Backend`]; [`graph`] is the layer graph and its autograd; [`models`] the models
+//! and sessions; [`perturb`] (a leaf), [`data`] and [`input`] (the input stage of every step) feed
 //! them; [`train`] (one recipe per method) writes a [`run`] folder that [`eval`] reads;
 //! [`compare`] trains and evaluates several methods alike and tables them.
 //!
@@ -28,7 +28,8 @@ pub mod graph;
 pub mod host;
 pub mod input;
 pub mod metrics;
-pub mod nn;
+pub mod models;
+pub mod named;
 pub mod onnx;
 pub mod ops;
 pub mod perturb;

@@ -40,7 +40,7 @@ enum Command {
     /// Train several methods alike (into OUT/<method>/), evaluate each on the same test frames,
     /// and write one table of them (comparison.md, .json, .csv, .png). A rerun trains and
     /// evaluates only what is missing.
-    Compare(autojoin::compare::CompareConfig),
+    Compare(cli::flags::CompareFlags),
     /// One of the paper's ablation studies: AutoJoin variants trained and evaluated alike, in one
     /// table (default --out runs/ablate-STUDY).
     Ablate(cli::compare::AblateArgs),

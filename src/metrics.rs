@@ -1,4 +1,4 @@
-//! The paper's scores (DESIGN §4): the error e = 15 |y' - y|, MA (mean accuracy within six
+//! The paper's scores (docs/method.md): the error e = 15 |y' - y|, MA (mean accuracy within six
 //! error thresholds), MAE, and the best scores any model can reach where the data say so. Below
 //! training (Shen et al.'s rounds pick levels by MA) and evaluation alike.
 

@@ -195,7 +195,7 @@ pub fn encode(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<Ve
         }
         _ => image::ImageEncoder::write_image(image::codecs::png::PngEncoder::new(&mut data), rgb, w, h, colour),
     };
-    encoded.map_err(|e| Error::invalid(format!("{}: cannot encode the image: {e}", path.display())))?;
+    encoded.map_err(|e| Error::bad_file(path, format!("cannot encode the image: {e}")))?;
     Ok(data)
 }
 
@@ -206,7 +206,7 @@ pub fn load_rgb(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?
         .decode()
-        .map_err(|e| Error::invalid(format!("{}: cannot decode image: {e}", path.display())))?
+        .map_err(|e| Error::bad_file(path, format!("cannot decode image: {e}")))?
         .to_rgb8();
     Ok((img.width() as usize, img.height() as usize, img.into_raw()))
 }

@@ -108,6 +108,12 @@ pub struct EventWriter {
     path: PathBuf,
 }
 
+/// Whether a file name is one of the event files [`EventWriter`] writes (another program's in the
+/// same folder are not).
+pub fn is_ours(name: &str) -> bool {
+    name.strip_prefix("events.out.tfevents.").is_some_and(|rest| rest.contains(".autojoin."))
+}
+
 impl EventWriter {
     /// A new file in `dir` (made if missing), named as TensorBoard looks for them
     /// (`events.out.tfevents.SECONDS.HOST`, here `autojoin.PID`, and `.K` after it for the K-th
@@ -122,7 +128,10 @@ impl EventWriter {
         let (file, path) = loop {
             let path = dir.join(if again == 0 { base.clone() } else { format!("{base}.{again}") });
             match File::options().create_new(true).append(true).open(&path) {
-                Ok(file) => break (file, path),
+                Ok(file) => {
+                    crate::fsutil::point("created an event file");
+                    break (file, path);
+                }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => again += 1,
                 Err(e) => return Err(Error::io(&path, e)),
             }
@@ -144,7 +153,9 @@ impl EventWriter {
     fn write(&mut self, step: i64, what: What) -> Result<()> {
         let event = Event { wall_time: now(), step, what: Some(what) };
         let written = self.file.write_all(&record(&event.encode_to_vec())).and_then(|_| self.file.sync_data());
-        written.map_err(|e| Error::io(&self.path, e))
+        written.map_err(|e| Error::io(&self.path, e))?;
+        crate::fsutil::point("appended an event");
+        Ok(())
     }
 }
 

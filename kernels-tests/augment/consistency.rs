@@ -1,6 +1,7 @@
 //! AugMix's consistency loss against its CPU reference, with a hand-worked case and a
 //! finite-difference check of its gradient.
 
+use autojoin::ops::Dest;
 use autojoin::ops::augment::consistency::{Consistency, ViewPredictions};
 use autojoin::ops::nn::loss::LossKind;
 use autojoin::ops::{Backend, DType, View};
@@ -16,7 +17,7 @@ fn consistency(p: &Pair, kind: LossKind, samples: usize, views: usize, accumulat
             samples,
             views,
             weight: 1.5,
-            grad: Some((p.at("grad", 2), accumulate)),
+            grad: Some(Dest { view: p.at("grad", 2), accumulate }),
             grad_scale: None,
         },
         lambda: 12.0,
@@ -72,7 +73,7 @@ fn consistency_values_worked_by_hand() {
                     samples: 1,
                     views: 3,
                     weight: 1.5,
-                    grad: Some((View::at(ids[2], 2), false)),
+                    grad: Some(Dest { view: View::at(ids[2], 2), accumulate: false }),
                     grad_scale: None,
                 },
                 lambda: 12.0,
@@ -114,7 +115,7 @@ fn the_consistency_gradient_matches_finite_differences() {
                 samples,
                 views,
                 weight: 1.5,
-                grad: Some((View::at(grad, 2), false)),
+                grad: Some(Dest { view: View::at(grad, 2), accumulate: false }),
                 grad_scale: None,
             },
             lambda: 12.0,

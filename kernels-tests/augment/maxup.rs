@@ -1,6 +1,7 @@
 //! MaxUp's worst-copy selection and its one-pass worst-copy loss against their CPU references,
 //! each with a case by hand.
 
+use autojoin::ops::Dest;
 use autojoin::ops::augment::consistency::{ViewPredictions, WorstView};
 use autojoin::ops::augment::maxup::SelectWorst;
 use autojoin::ops::nn::loss::LossKind;
@@ -61,7 +62,7 @@ fn a_selection_worked_by_hand() {
 }
 
 fn worst_view(p: &Pair, kind: LossKind, samples: usize, views: usize, accumulate: bool) -> WorstView {
-    let grad = Some((p.at("grad", 2), accumulate));
+    let grad = Some(Dest { view: p.at("grad", 2), accumulate });
     let on = ViewPredictions {
         kind,
         pred: p.at("pred", 1),
@@ -114,7 +115,8 @@ fn a_worst_copy_loss_worked_by_hand() {
             b.write_f32(ids[0], 0, &pred).unwrap();
             b.write_f32(ids[1], 0, &[0.0, 1.0]).unwrap();
             b.write_f32(ids[2], 0, &[f32::NAN; 6]).unwrap();
-            let (pred, target, into) = (View::whole(ids[0]), View::whole(ids[1]), Some((View::whole(ids[2]), false)));
+            let (pred, target, into) =
+                (View::whole(ids[0]), View::whole(ids[1]), Some(Dest { view: View::whole(ids[2]), accumulate: false }));
             let on =
                 ViewPredictions { kind, pred, target, samples: 2, views: 3, weight: 1.5, grad: into, grad_scale: None };
             let op = WorstView { on, value: View::whole(ids[3]), accumulate_value: false };

@@ -26,7 +26,7 @@ fn geometries() -> Vec<(&'static str, ConvGeom)> {
 #[test]
 fn transposed_geometry_matches_pytorch_output_sizes() {
     // ConvTranspose2d 16->8 k3 s2 p(1,0) on 17x49 gives 33x99; 8->3 with output_padding 1 on
-    // 33x99 gives 66x200 (DESIGN §4, decoder).
+    // 33x99 gives 66x200 (docs/method.md, Models: the decoder).
     let g = ConvGeom::transposed(1, 16, 17, 49, 8, [3, 3], 2, [1, 0], [0, 0]).unwrap();
     assert_eq!((g.ci, g.h, g.w, g.co, g.oh, g.ow), (8, 33, 99, 16, 17, 49));
     let g = ConvGeom::transposed(1, 8, 33, 99, 3, [3, 3], 2, [1, 0], [1, 1]).unwrap();

@@ -1,5 +1,6 @@
 //! The losses (MSE, L1) and their gradients against the CPU reference and by hand.
 
+use autojoin::ops::Dest;
 use autojoin::ops::nn::loss::{Loss, LossKind};
 use autojoin::ops::{Backend, DType, View};
 
@@ -29,7 +30,7 @@ fn losses_and_gradients_match_cpu() {
                     target: p.at("target", 1),
                     n,
                     weight: 3.5,
-                    grad: Some((p.view("grad"), accumulate)),
+                    grad: Some(Dest { view: p.view("grad"), accumulate }),
                     grad_scale: None,
                     value: p.at("value", 1),
                     accumulate_value: accumulate,
@@ -64,7 +65,7 @@ fn loss_values_of_a_hand_computed_case() {
                 target: v(1),
                 n: 4,
                 weight: 2.0,
-                grad: Some((v(2), false)),
+                grad: Some(Dest { view: v(2), accumulate: false }),
                 grad_scale: None,
                 value: v(3),
                 accumulate_value: false,

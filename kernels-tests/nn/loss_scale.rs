@@ -5,7 +5,7 @@ use crate::harness::{gpu, halves_here};
 use autojoin::data::synthetic;
 use autojoin::frame;
 use autojoin::graph::Precision;
-use autojoin::nn::{Backbone, Objective, Session};
+use autojoin::models::{Backbone, Objective, Session};
 use autojoin::ops::Backend;
 use autojoin::ops::nn::adam::AdamConfig;
 use autojoin::ops::nn::loss::LossKind;

@@ -1,3 +1,4 @@
+use autojoin::ops::Dest;
 use autojoin::ops::nn::activation::{Derivative, Kind};
 use autojoin::ops::nn::linear::Linear;
 use autojoin::ops::nn::matmul::{Layout, Matmul};
@@ -113,7 +114,12 @@ fn linear_forward_and_backward_match_cpu() {
             layer.forward_with(p.view("x"), p.view("y"), activation),
             layer.backward_input(dy, p.view("dx"), false),
         ];
-        ops.extend(layer.backward_params(p.view("x"), dy, (p.view("dweight"), false), Some((p.view("dbias"), false))));
+        ops.extend(layer.backward_params(
+            p.view("x"),
+            dy,
+            Dest { view: p.view("dweight"), accumulate: false },
+            Some(Dest { view: p.view("dbias"), accumulate: false }),
+        ));
         p.run(&ops);
         let shape = format!("{batch}x{inputs}->{outputs} {activation:?}");
         p.assert_close("y", 0..batch * outputs, TOL, &format!("linear forward {shape}"));
@@ -148,7 +154,12 @@ fn linear_backward_matches_finite_differences() {
     b.write_f32(ids[4], 0, &g).unwrap();
     let layer = Linear { batch, inputs, outputs, weight: v(1), bias: Some(v(2)) };
     let mut ops = vec![layer.backward_input((v(4), None), v(5), false)];
-    ops.extend(layer.backward_params(v(0), (v(4), None), (v(6), false), Some((v(7), false))));
+    ops.extend(layer.backward_params(
+        v(0),
+        (v(4), None),
+        Dest { view: v(6), accumulate: false },
+        Some(Dest { view: v(7), accumulate: false }),
+    ));
     b.execute(&ops).unwrap();
     let loss = |b: &Backend| -> f64 {
         b.execute(&[layer.forward(v(0), v(3))]).unwrap();

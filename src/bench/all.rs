@@ -10,7 +10,8 @@ use std::time::Instant;
 
 use super::*;
 use crate::device::DeviceChoice;
-use crate::nn::{Model, Objective};
+use crate::models::{Model, Objective};
+use crate::named::Named;
 
 /// Batch of the training-step, perturbation and attack benchmarks (the paper's 124, rounded).
 pub const BATCH: usize = 128;
@@ -69,7 +70,10 @@ impl AllReport {
 /// before it starts.
 pub fn all(device: DeviceChoice, budget_s: f64, progress: &mut dyn FnMut(&str)) -> Result<AllReport> {
     if !budget_s.is_finite() || budget_s <= 0.0 {
-        return Err(Error::invalid(format!("--budget-s must be a positive number of seconds, not {budget_s}")));
+        return Err(Error::setting(
+            "--budget-s",
+            format!("--budget-s must be a positive number of seconds, not {budget_s}"),
+        ));
     }
     let start = Instant::now();
     let target = Target::open(device)?;

@@ -177,7 +177,11 @@ fn cases() -> Vec<Case> {
             shape: "100x1152 over 128".into(),
             work: mm(100, 1152, 128),
             buffers: vec![128 * 1152, 128 * 100, 100 * 1152, 100],
-            op: |v| fc1(&[v[0], v[2], v[3]]).backward_params(v[0], (v[1], None), (v[2], false), None).remove(0),
+            op: |v| {
+                fc1(&[v[0], v[2], v[3]])
+                    .backward_params(v[0], (v[1], None), crate::ops::Dest { view: v[2], accumulate: false }, None)
+                    .remove(0)
+            },
         },
         Case {
             name: "linear_forward decoder fc",
@@ -313,11 +317,16 @@ pub struct AttackFigures {
 
 pub fn attacks(target: &Target, batch: usize, reps: usize, steps: usize) -> Result<AttackFigures> {
     use crate::eval::{AttackMethod, attack_ops};
-    let standard =
-        warm_session(target, crate::nn::Model::Pilotnet, crate::nn::Objective::Regression, Precision::F32, batch)?;
-    let mut net = crate::nn::pilotnet(batch, crate::nn::Objective::Regression)?;
+    let standard = warm_session(
+        target,
+        crate::models::Model::Pilotnet,
+        crate::models::Objective::Regression,
+        Precision::F32,
+        batch,
+    )?;
+    let mut net = crate::models::pilotnet(batch, crate::models::Objective::Regression)?;
     net.graph.want_grad(net.tensors.image);
-    let mut source = crate::nn::Session::new(target.backend()?, net, 1, Default::default())?;
+    let mut source = crate::models::Session::new(target.backend()?, net, 1, Default::default())?;
     let clean = source.backend.alloc(batch * crate::frame::LEN, DType::F32, "bench clean image")?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
     let images: Vec<f32> = (0..batch * crate::frame::LEN).map(|_| rng.random_range(0.0..1.0)).collect();
@@ -331,7 +340,7 @@ pub fn attacks(target: &Target, batch: usize, reps: usize, steps: usize) -> Resu
     }
     let mut samples = [Vec::new(), Vec::new(), Vec::new()];
     for _ in 0..reps {
-        samples[0].push(target.time(&standard, crate::nn::TRAIN)?);
+        samples[0].push(target.time(&standard, crate::models::TRAIN)?);
         samples[1].push(target.time(&source, "fgsm")?);
         samples[2].push(target.time(&source, "pgd")?);
     }
@@ -503,7 +512,7 @@ impl EpochFigure {
 pub fn epochs(
     data: &crate::data::Dataset,
     name: &str,
-    model: crate::nn::Model,
+    model: crate::models::Model,
     batch: usize,
     device: crate::device::DeviceChoice,
     methods: &[crate::train::Method],
@@ -583,7 +592,7 @@ pub fn evaluation(
 ) -> Result<EvalFigure> {
     use crate::train::{self, Quiet, TrainConfig};
     if frames == 0 || batch == 0 {
-        return Err(Error::invalid("--frames and --batch-size must be positive"));
+        return Err(Error::setting("--frames", "--frames and --batch-size must be positive"));
     }
     let dir = std::env::temp_dir().join(format!("autojoin-bench-eval-{}", std::process::id()));
     // Enough frames that the training split makes one batch.

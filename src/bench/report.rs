@@ -2,7 +2,8 @@
 
 use super::*;
 use crate::device::DeviceChoice;
-use crate::nn::Objective;
+use crate::models::Objective;
+use crate::named::Named;
 
 /// One line of a report (writing to a String cannot fail).
 macro_rules! put {
@@ -79,7 +80,7 @@ pub(super) fn candidate_tilings() -> Vec<Tiling> {
 pub fn step_report(
     device: DeviceChoice,
     json: bool,
-    model: crate::nn::Model,
+    model: crate::models::Model,
     batch: usize,
     reps: usize,
     profile: bool,
@@ -87,15 +88,15 @@ pub fn step_report(
 ) -> Result<String> {
     let mut out = String::new();
     if batch == 0 || reps == 0 {
-        return Err(Error::invalid("--batch-size and --reps must be positive"));
+        return Err(Error::setting("--batch-size", "--batch-size and --reps must be positive"));
     }
     let target = Target::open(device)?;
     let precisions = if precisions.is_empty() { target.precisions() } else { precisions.to_vec() };
     if precisions.contains(&Precision::F16) && !target.has_f16() {
-        return Err(Error::invalid(format!(
-            "--precision f16: {} lacks SHADER_F16 (half-precision storage in shaders)",
-            target.name()
-        )));
+        return Err(Error::setting(
+            "--precision",
+            format!("--precision f16: {} lacks SHADER_F16 (half-precision storage in shaders)", target.name()),
+        ));
     }
     if !json {
         eprintln!(
@@ -166,7 +167,7 @@ pub fn step_report(
     );
     if let (true, Target::Native(_)) = (profile, &target) {
         let session = warm_session(&target, model, joint, Precision::F32, batch)?;
-        let program = session.program(crate::nn::TRAIN).ok_or_else(|| Error::invalid("no training step"))?;
+        let program = session.program(crate::models::TRAIN).ok_or_else(|| Error::invalid("no training step"))?;
         let rows = session.backend.profile_cpu(program)?;
         let total: f64 = rows.iter().map(|(_, s)| s).sum();
         put!(out, "\nAutoJoin step, op by op (total {:.1} ms; {} ops):", total * 1e3, rows.len());
@@ -269,7 +270,7 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
 pub fn epoch_report(
     device: DeviceChoice,
     json: bool,
-    model: crate::nn::Model,
+    model: crate::models::Model,
     data: &str,
     batch: usize,
     methods: &[crate::train::Method],
@@ -302,7 +303,7 @@ pub fn epoch_report(
 pub fn attack_report(device: DeviceChoice, json: bool, batch: usize, reps: usize, steps: usize) -> Result<String> {
     let mut out = String::new();
     if batch == 0 || reps == 0 || steps == 0 {
-        return Err(Error::invalid("--batch-size, --reps and --pgd-steps must be positive"));
+        return Err(Error::setting("--batch-size", "--batch-size, --reps and --pgd-steps must be positive"));
     }
     let target = Target::open(device)?;
     let f = attacks(&target, batch, reps, steps)?;

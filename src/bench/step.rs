@@ -33,13 +33,13 @@ impl StepFigure {
 /// (warm-up: the first run includes the driver's shader compilation).
 pub(super) fn warm_session(
     target: &Target,
-    model: crate::nn::Model,
-    objective: crate::nn::Objective,
+    model: crate::models::Model,
+    objective: crate::models::Objective,
     precision: Precision,
     batch: usize,
-) -> Result<crate::nn::Session> {
+) -> Result<crate::models::Session> {
     use crate::frame::LEN as IMAGE_LEN;
-    use crate::nn::Session;
+    use crate::models::Session;
     let mut net = model.net(batch, objective, crate::ops::nn::loss::LossKind::L1, false)?;
     net.graph = net.graph.with_precision(precision);
     let mut session = Session::new(target.backend()?, net, 1, Default::default())?;
@@ -53,9 +53,9 @@ pub(super) fn warm_session(
     Ok(session)
 }
 
-fn train_dispatches(session: &crate::nn::Session) -> Result<Vec<&crate::gpu::Dispatch>> {
+fn train_dispatches(session: &crate::models::Session) -> Result<Vec<&crate::gpu::Dispatch>> {
     Ok(session
-        .program(crate::nn::TRAIN)
+        .program(crate::models::TRAIN)
         .ok_or_else(|| Error::invalid("the session has no training step"))?
         .dispatches())
 }
@@ -65,8 +65,8 @@ fn train_dispatches(session: &crate::nn::Session) -> Result<Vec<&crate::gpu::Dis
 /// alike.
 pub fn steps(
     target: &Target,
-    model: crate::nn::Model,
-    cases: &[(crate::nn::Objective, Precision)],
+    model: crate::models::Model,
+    cases: &[(crate::models::Objective, Precision)],
     batch: usize,
     reps: usize,
 ) -> Result<Vec<StepFigure>> {
@@ -84,7 +84,7 @@ pub fn steps(
     let mut samples = vec![Vec::new(); sessions.len()];
     for _ in 0..reps {
         for (session, times) in sessions.iter().zip(&mut samples) {
-            times.push(target.time(session, crate::nn::TRAIN)?);
+            times.push(target.time(session, crate::models::TRAIN)?);
         }
     }
     sessions
@@ -94,7 +94,7 @@ pub fn steps(
         .map(|((session, times), memory_bytes)| {
             let seconds = median(&times);
             let gflops = session.flops_per_step() / seconds / 1e9;
-            let dispatches = session.program(crate::nn::TRAIN).map_or(0, |p| p.len());
+            let dispatches = session.program(crate::models::TRAIN).map_or(0, |p| p.len());
             Ok(StepFigure { seconds, img_per_s: batch as f64 / seconds, gflops, memory_bytes, dispatches })
         })
         .collect()
@@ -104,13 +104,13 @@ pub fn steps(
 /// its own (what `bench step --profile` sets beside the fused step's count).
 pub fn unfused_step_dispatches(
     gpu: &std::sync::Arc<crate::gpu::Gpu>,
-    model: crate::nn::Model,
-    objective: crate::nn::Objective,
+    model: crate::models::Model,
+    objective: crate::models::Objective,
     batch: usize,
 ) -> Result<usize> {
     let mut net = model.net(batch, objective, crate::ops::nn::loss::LossKind::L1, false)?;
     net.graph = net.graph.without_fused_epilogues();
-    let session = crate::nn::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
+    let session = crate::models::Session::new(Backend::gpu(gpu.clone())?, net, 1, Default::default())?;
     Ok(train_dispatches(&session)?.len())
 }
 
@@ -118,8 +118,8 @@ pub fn unfused_step_dispatches(
 /// --profile`): which kernels the step's time goes to.
 pub fn step_profile(
     gpu: &std::sync::Arc<crate::gpu::Gpu>,
-    model: crate::nn::Model,
-    objective: crate::nn::Objective,
+    model: crate::models::Model,
+    objective: crate::models::Objective,
     batch: usize,
 ) -> Result<Vec<(String, f64)>> {
     let session = warm_session(&Target::Gpu(gpu.clone()), model, objective, Precision::F32, batch)?;

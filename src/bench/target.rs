@@ -77,7 +77,7 @@ impl Target {
     }
 
     /// Seconds of one run of `session`'s program `name`, waited for.
-    pub(super) fn time(&self, session: &crate::nn::Session, name: &str) -> Result<f64> {
+    pub(super) fn time(&self, session: &crate::models::Session, name: &str) -> Result<f64> {
         let program =
             session.program(name).ok_or_else(|| Error::invalid(format!("the session has no {name} program")))?;
         match self {

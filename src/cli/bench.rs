@@ -3,6 +3,7 @@
 use autojoin::Result;
 use autojoin::bench;
 use autojoin::device::DeviceChoice;
+use autojoin::named::Named;
 
 use super::print;
 
@@ -36,11 +37,11 @@ pub enum BenchCommand {
         #[arg(long)]
         profile: bool,
         /// The backbone.
-        #[arg(long, value_enum, default_value = "pilotnet")]
-        model: autojoin::nn::Model,
+        #[arg(long, value_parser = super::flags::choice::<autojoin::models::Model>(), default_value = autojoin::models::Model::Pilotnet.name())]
+        model: autojoin::models::Model,
         /// Comma-separated activation precisions to time (default: f32, and f16 where the
         /// adapter has SHADER_F16).
-        #[arg(long, value_enum, value_delimiter = ',')]
+        #[arg(long, value_parser = super::flags::choice::<autojoin::graph::Precision>(), value_delimiter = ',')]
         precision: Vec<autojoin::graph::Precision>,
     },
     /// Wall time of one epoch of Standard and of each method (default AutoJoin) on the same data and batch size (the
@@ -56,11 +57,11 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
         /// Methods to time beside Standard.
-        #[arg(long, value_delimiter = ',', default_value = "autojoin")]
+        #[arg(long, value_parser = super::flags::choice::<autojoin::train::Method>(), value_delimiter = ',', default_value = "autojoin")]
         methods: Vec<autojoin::train::Method>,
         /// The backbone.
-        #[arg(long, value_enum, default_value = "pilotnet")]
-        model: autojoin::nn::Model,
+        #[arg(long, value_parser = super::flags::choice::<autojoin::models::Model>(), default_value = autojoin::models::Model::Pilotnet.name())]
+        model: autojoin::models::Model,
     },
     /// FGSM and PGD crafting time per batch beside one Standard training step of the same batch.
     Attack {

@@ -3,31 +3,32 @@
 use std::path::PathBuf;
 
 use autojoin::Result;
-use autojoin::compare::{self, CompareConfig, Comparison, Shared, ablate::Study};
+use autojoin::compare::{self, Comparison, Shared, ablate::Study};
 use autojoin::device::DeviceChoice;
+use autojoin::named::Named;
 
 use super::progress::CompareBar;
 
 #[derive(clap::Args)]
 pub struct AblateArgs {
     /// The study to run.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = super::flags::choice::<Study>())]
     study: Study,
     #[command(flatten)]
-    shared: Shared,
+    shared: super::flags::SharedFlags,
 }
 
-pub fn compare(device: DeviceChoice, config: &CompareConfig) -> Result<()> {
+pub fn compare(device: DeviceChoice, flags: &super::flags::CompareFlags) -> Result<()> {
+    let config = &flags.config();
     let mut progress = CompareBar::new(config.shared.batch_size());
     let comparison = compare::run(config, device, &mut progress)?;
     report(progress, &comparison, &config.shared)
 }
 
 pub fn ablate(device: DeviceChoice, a: AblateArgs, given: &[String]) -> Result<()> {
-    let mut shared = a.shared;
-    if !given.iter().any(|g| g == "out") {
-        let name = clap::ValueEnum::to_possible_value(&a.study).expect("every study has a name");
-        shared.out = PathBuf::from(format!("runs/ablate-{}", name.get_name()));
+    let mut shared = a.shared.shared();
+    if !given.iter().any(|g| g == "--out") {
+        shared.out = PathBuf::from(format!("runs/ablate-{}", a.study.name()));
     }
     let mut progress = CompareBar::new(shared.batch_size());
     let comparison = compare::ablate::run(a.study, &shared, device, &mut progress)?;

@@ -38,8 +38,11 @@ pub enum DataCommand {
         /// Frames in the grid.
         #[arg(long, default_value_t = 16)]
         count: usize,
+        /// Replace --out if it exists.
+        #[arg(long)]
+        force: bool,
         #[command(flatten)]
-        load: LoadOptions,
+        load: super::flags::LoadFlags,
     },
     /// Count, label statistics and a histogram, with the source's format and unit.
     Stats {
@@ -47,7 +50,7 @@ pub enum DataCommand {
         #[arg(long, default_value = "synthetic")]
         data: String,
         #[command(flatten)]
-        load: LoadOptions,
+        load: super::flags::LoadFlags,
     },
 }
 
@@ -61,14 +64,22 @@ pub fn run(command: DataCommand) -> Result<()> {
             let seconds = start.elapsed().as_secs_f64();
             eprintln!("wrote {count} frames as a {} to {} in {seconds:.1} s", format.name(), out.display());
         }
-        DataCommand::Preview { data, out, count, load } => {
+        DataCommand::Preview { data, out, count, force, load } => {
             autojoin::plot::image_format(&out)?;
-            data::preview(&self::load(&data, &load)?.0, count).save(&out)?;
+            autojoin::fsutil::check_replaceable(&out, force)?;
+            let (set, _) = self::load(&data, &load.options())?;
+            // Even with --force, never over one of the source's own files.
+            let inputs: Vec<&std::path::Path> = std::iter::once(data.as_str())
+                .chain(set.names.iter().map(String::as_str))
+                .map(std::path::Path::new)
+                .collect();
+            autojoin::fsutil::check_not_an_input(&out, &inputs)?;
+            data::preview(&set, count).save(&out)?;
             eprintln!("wrote {}", out.display());
         }
         DataCommand::Stats { data, load } => {
-            let (set, source) = self::load(&data, &load)?;
-            print!("{}", data::stats_text(&set, &source, &load));
+            let (set, source) = self::load(&data, &load.options())?;
+            print!("{}", data::stats_text(&set, &source, &load.options()));
             if let Source::Synthetic { count, seed } = source {
                 let best = autojoin::metrics::synthetic_best_possible(seed, 0..count);
                 println!(

@@ -31,7 +31,7 @@ pub struct EvalArgs {
     #[arg(long)]
     json: Option<PathBuf>,
     #[command(flatten)]
-    load: autojoin::data::LoadOptions,
+    load: super::flags::LoadFlags,
     /// Craft the FGSM/PGD images on this run's model (transfer); without it, on the model under
     /// test (white-box).
     #[arg(long)]
@@ -48,11 +48,10 @@ pub fn run(device: DeviceChoice, a: EvalArgs) -> Result<()> {
     if let Some(path) = &a.json {
         let dir = autojoin::fsutil::folder_of(path);
         if !dir.is_dir() {
-            return Err(Error::invalid(format!(
-                "--json {}: the folder {} does not exist",
-                path.display(),
-                dir.display()
-            )));
+            return Err(Error::setting(
+                "--json",
+                format!("--json {}: the folder {} does not exist", path.display(), dir.display()),
+            ));
         }
     }
     let request = EvalRequest {
@@ -60,7 +59,7 @@ pub fn run(device: DeviceChoice, a: EvalArgs) -> Result<()> {
         source: a.data,
         suites: Suite::parse_list(&a.suite)?,
         limit: a.limit,
-        load: a.load,
+        load: a.load.options(),
         attacks: AttackSettings { from: a.attack_from, epsilons: a.epsilons, pgd_steps: a.pgd_steps },
         frost_textures: a.frost_textures,
     };

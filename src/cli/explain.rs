@@ -37,7 +37,10 @@ pub fn run(device: DeviceChoice, a: ExplainArgs) -> Result<()> {
     let perturbation = match &a.op {
         Some(op) => Some(Choice::from_flags(Some(op), intensity, severity, false)?),
         None if intensity.is_some() || severity.is_some() => {
-            return Err(autojoin::Error::invalid("--intensity and --severity need an --op to perturb with"));
+            return Err(autojoin::Error::setting(
+                "--intensity",
+                "--intensity and --severity need an --op to perturb with",
+            ));
         }
         None => None,
     };

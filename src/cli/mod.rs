@@ -6,6 +6,7 @@ pub mod data;
 pub mod eval;
 pub mod explain;
 pub mod export;
+pub mod flags;
 pub mod info;
 pub mod perturb;
 pub mod predict;
@@ -42,14 +43,14 @@ pub fn init(tiling: Option<TilingArg>) {
     env_logger::Builder::from_env(filter).init();
 }
 
-/// The settings of the subcommand given on the command line (not defaults), by field name.
+/// The settings of the subcommand given on the command line (not defaults), by flag.
 pub fn given_settings(matches: &clap::ArgMatches) -> Vec<String> {
     let Some((_, sub)) = matches.subcommand() else {
         return Vec::new();
     };
     sub.ids()
         .filter(|id| sub.value_source(id.as_str()) == Some(clap::parser::ValueSource::CommandLine))
-        .map(|id| id.as_str().to_string())
+        .map(|id| format!("--{}", id.as_str().replace('_', "-")))
         .collect()
 }
 

@@ -30,6 +30,9 @@ pub struct PerturbArgs {
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    force: bool,
 }
 
 /// How strongly and with which draws an op perturbs (`perturb`, `explain`).
@@ -82,6 +85,7 @@ pub fn run(device: DeviceChoice, a: PerturbArgs) -> Result<()> {
     let out: &Path = &a.out;
     autojoin::plot::image_format(out)?;
     autojoin::fsutil::check_not_an_input(out, &[&a.image])?;
+    autojoin::fsutil::check_replaceable(out, a.force)?;
     let (width, height, pixels) = autojoin::plot::load_rgb(&a.image)?;
     let image = Image { width, height, pixels: &pixels };
     let mut backend = device.open()?;

@@ -6,6 +6,7 @@ use autojoin::Result;
 use autojoin::data;
 use autojoin::device::DeviceChoice;
 use autojoin::eval::{self, AttackMethod};
+use autojoin::named::Named;
 
 #[derive(clap::Args)]
 pub struct PredictArgs {
@@ -23,7 +24,7 @@ pub struct PredictArgs {
     #[arg(long, conflicts_with = "images")]
     data: Option<String>,
     #[command(flatten)]
-    load: autojoin::data::LoadOptions,
+    load: super::flags::LoadFlags,
     /// Frames per batch on the GPU.
     #[arg(long, default_value_t = 128)]
     batch_size: usize,
@@ -55,7 +56,7 @@ pub struct AttackArgs {
     label: f32,
     /// FGSM (one signed-gradient step of epsilon) or PGD (--pgd-steps projected steps from a
     /// random start).
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = super::flags::choice::<AttackMethod>())]
     method: AttackMethod,
     /// L-infinity radius, pixels in [0, 1].
     #[arg(long, allow_negative_numbers = true)]
@@ -90,7 +91,7 @@ pub fn predict(device: DeviceChoice, a: PredictArgs) -> Result<()> {
         let inputs = frames.paths();
         autojoin::fsutil::check_not_an_input(out, &inputs.iter().map(|p| p.as_path()).collect::<Vec<_>>())?;
     }
-    let (set, report) = frames.load(&a.load)?;
+    let (set, report) = frames.load(&a.load.options())?;
     if let Some(summary) = report.summary() {
         eprintln!("warning: {summary}");
     }

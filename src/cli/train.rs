@@ -10,7 +10,7 @@ use super::progress::TrainBar;
 #[derive(clap::Args, Clone)]
 pub struct TrainArgs {
     #[command(flatten)]
-    config: TrainConfig,
+    config: super::flags::TrainFlags,
     /// Continue the run in --out from its checkpoint, with its own settings (--epochs may extend
     /// it; any other setting given must match the run's).
     #[arg(long)]
@@ -20,7 +20,7 @@ pub struct TrainArgs {
     force: bool,
     /// Start from a named set of settings (flags given explicitly still win): `paper` is the
     /// paper's long run (batch 128, lr 1e-4, lambda 1 and 10, 500 epochs).
-    #[arg(long, value_enum, conflicts_with = "resume")]
+    #[arg(long, value_parser = super::flags::choice::<train::Preset>(), conflicts_with = "resume")]
     preset: Option<train::Preset>,
     /// Skip the evaluation after training.
     #[arg(long)]
@@ -32,7 +32,7 @@ pub struct TrainArgs {
 
 pub fn run(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
     if a.eval_limit == 0 && !a.no_eval {
-        return Err(Error::invalid("--eval-limit must be positive (or pass --no-eval)"));
+        return Err(Error::setting("--eval-limit", "--eval-limit must be positive (or pass --no-eval)"));
     }
     let start = match (a.resume, a.force) {
         (true, _) => Start::Resume,
@@ -40,19 +40,23 @@ pub fn run(device: DeviceChoice, a: TrainArgs, given: &[String]) -> Result<()> {
         _ => Start::New,
     };
     let given: Vec<&str> = given.iter().map(String::as_str).collect();
+    let requested = a.config.config();
     let config = match (a.resume, a.preset) {
-        (true, _) => TrainConfig::for_resume(&a.config, &given)?,
-        (false, Some(preset)) => preset.apply(&a.config, &given),
-        (false, None) => a.config,
+        (true, _) => TrainConfig::for_resume(&requested, &given)?,
+        (false, Some(preset)) => preset.apply(&requested, &given),
+        (false, None) => requested,
     };
     config.validate()?;
     let longer = TrainConfig { epochs: config.epochs + 1, ..config.clone() };
-    if given.contains(&"epochs") && longer.total_epochs() == config.total_epochs() {
-        return Err(Error::invalid(format!(
-            "--epochs does not set how long --method {} trains; its own {} do",
-            config.method.name(),
-            config.method.recipe().settings().join(", ")
-        )));
+    if given.contains(&"--epochs") && longer.total_epochs() == config.total_epochs() {
+        return Err(Error::setting(
+            "--epochs",
+            format!(
+                "--epochs does not set how long --method {} trains; its own {} do",
+                config.method.name(),
+                TrainConfig::method_flags(config.method).join(", ")
+            ),
+        ));
     }
     eprintln!(
         "training {} on {} for {} epochs, batch {}, into {}",

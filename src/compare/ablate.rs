@@ -7,7 +7,7 @@ use crate::error::Result;
 use crate::train::{Method, TrainConfig};
 
 /// An ablation study.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Study {
     /// Subsets of the 15 training ops (without RGB, without HSV, RGB only, ...) against all.
     Ops,
@@ -20,6 +20,14 @@ pub enum Study {
     /// The feedback loop's (lambda1, lambda2, lambda3) triples against AutoJoin.
     Feedback,
 }
+
+crate::named::impl_named!(Study {
+    Ops = "ops": "subsets of the 15 training ops (without RGB, without HSV, RGB only, ...) against all",
+    Intensity = "intensity": "wider intensity ranges: c_max 1.1 .. 1.4 and c_min 0.1 .. 0.4 against [0, c)",
+    Fsri = "fsri": "with and without the full set of ops per block (FS) and random intensities (RI)",
+    Dae = "dae": "with and without the decoder (AutoJoin against Standard (FSRI))",
+    Feedback = "feedback": "the feedback loop's (lambda1, lambda2, lambda3) triples against AutoJoin",
+});
 
 const RGB: [&str; 6] = ["r_darker", "r_lighter", "g_darker", "g_lighter", "b_darker", "b_lighter"];
 const HSV: [&str; 6] = ["h_darker", "h_lighter", "s_darker", "s_lighter", "v_darker", "v_lighter"];
@@ -79,7 +87,7 @@ pub fn variants(study: Study, shared: &Shared) -> Result<Vec<Variant>> {
         Study::Feedback => {
             for (l1, l2, l3) in [(10.0, 1.0, 1.0), (1.0, 10.0, 1.0), (1.0, 1.0, 10.0)] {
                 out.push(variant(shared, "autojoin", &format!("feedback {l1} {l2} {l3}"), |c| {
-                    (c.lambda1, c.lambda2, c.lambda3) = (l1, l2, l3);
+                    c.joint = crate::train::JointSettings { lambda1: l1, lambda2: l2, lambda3: l3 };
                 })?);
             }
         }

@@ -20,62 +20,75 @@ use crate::train::{self, Method, Start, TrainConfig};
 pub use report::{render_chart, render_csv, render_markdown};
 
 /// What to compare: methods (or run folders) and the settings they share.
-#[derive(Clone, Debug, clap::Args)]
+#[derive(Clone, Debug)]
 pub struct CompareConfig {
     /// Methods to train and compare, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "standard,fsri,autojoin")]
     pub methods: Vec<Method>,
     /// Compare these run folders (each finished by `autojoin train`) instead of training.
-    #[arg(long, value_delimiter = ',')]
     pub runs: Vec<PathBuf>,
-    #[command(flatten)]
     pub shared: Shared,
 }
 
 /// The settings every run of a comparison (or ablation) shares. Training settings left out take
 /// `autojoin train`'s defaults (or the preset's).
-#[derive(Clone, Debug, clap::Args)]
+#[derive(Clone, Debug)]
 pub struct Shared {
     /// The data source every run trains on (train's default): see `train --data`.
-    #[arg(long)]
     pub data: Option<String>,
     /// How the source's files are read.
-    #[command(flatten)]
     pub load: crate::data::LoadOptions,
     /// Epochs every run trains (train's default).
-    #[arg(long)]
     pub epochs: Option<usize>,
     /// Images per batch (train's default).
-    #[arg(long)]
     pub batch_size: Option<usize>,
     /// Adam's learning rate (train's default).
-    #[arg(long)]
     pub lr: Option<f32>,
     /// Seed of every run (train's default).
-    #[arg(long)]
     pub seed: Option<u64>,
     /// The backbone every run trains.
-    #[arg(long, value_enum, default_value = "pilotnet")]
-    pub model: crate::nn::Model,
+    pub model: crate::models::Model,
     /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
-    #[arg(long, default_value = Suite::DEFAULT)]
     pub suites: String,
     /// At most this many test frames per evaluation (default: the whole test split).
-    #[arg(long)]
     pub limit: Option<usize>,
     /// Start every run from a named set of settings (those given here still win).
-    #[arg(long, value_enum)]
     pub preset: Option<train::Preset>,
     /// One regression loss for every run (default: each method's own, MSE for the baselines
     /// from Shen et al.'s code base, L1 otherwise).
-    #[arg(long, value_enum)]
     pub loss: Option<train::RegressionLoss>,
     /// How every run stores activations (see `train --precision`).
-    #[arg(long, value_enum, default_value = "f32")]
     pub precision: crate::graph::Precision,
     /// Where each run (`DIR/<name>/`) and the comparison files go.
-    #[arg(long, default_value = "runs/compare")]
     pub out: PathBuf,
+}
+
+impl Default for CompareConfig {
+    /// Standard, FSRI and AutoJoin, trained alike.
+    fn default() -> Self {
+        let methods = ["standard", "fsri", "autojoin"].map(|m| Method::parse(m).expect("registered"));
+        CompareConfig { methods: methods.to_vec(), runs: Vec::new(), shared: Shared::default() }
+    }
+}
+
+impl Default for Shared {
+    /// `train`'s settings, the default suites over the whole test split, into `runs/compare`.
+    fn default() -> Self {
+        Shared {
+            data: None,
+            load: crate::data::LoadOptions::default(),
+            epochs: None,
+            batch_size: None,
+            lr: None,
+            seed: None,
+            model: crate::models::Model::Pilotnet,
+            suites: Suite::DEFAULT.to_string(),
+            limit: None,
+            preset: None,
+            loss: None,
+            precision: crate::graph::Precision::F32,
+            out: PathBuf::from("runs/compare"),
+        }
+    }
 }
 
 /// One row to train: its name in the table, and its settings (`out` its folder).
@@ -210,10 +223,41 @@ impl Shared {
 
     fn request(&self) -> Result<EvalRequest> {
         if self.limit == Some(0) {
-            return Err(Error::invalid("--limit must be positive"));
+            return Err(Error::setting("--limit", "--limit must be positive"));
         }
         Ok(EvalRequest { suites: Suite::parse_list(&self.suites)?, limit: self.limit, ..Default::default() })
     }
+}
+
+/// Refuse a comparison folder that holds anything but a comparison's own: its files, its rows'
+/// folders, other runs (a run folder is its `config.json`'s), and its lock and temporary files.
+/// Nothing of anyone else's is written over or deleted.
+fn check_comparison_folder(out: &std::path::Path, rows: &[&PathBuf]) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
+    let mut foreign: Vec<String> = entries
+        .flatten()
+        .filter(|entry| {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let ours =
+                COMPARISON_FILES.contains(&name.as_str()) || name == run::LOCK || crate::fsutil::is_temporary(&name);
+            let row = rows.iter().any(|dir| dir.as_path() == entry.path());
+            let a_run = entry.path().join(run::CONFIG).is_file();
+            !(ours || row || a_run)
+        })
+        .map(|entry| entry.file_name().to_string_lossy().into_owned())
+        .collect();
+    if foreign.is_empty() {
+        return Ok(());
+    }
+    foreign.sort();
+    let message = format!(
+        "{} holds {}, which is not a comparison's (its tables, its runs' folders); choose another --out",
+        out.display(),
+        run::listing(&foreign)
+    );
+    Err(Error::run_folder(out, message))
 }
 
 /// Epochs `log.csv` records (0 without one).
@@ -226,26 +270,25 @@ fn plan(config: &TrainConfig) -> Result<Plan> {
     config.validate()?;
     let run = RunDir::new(&config.out);
     if !run.file(run::CHECKPOINT).exists() {
-        // No epoch finished there: nothing to keep.
-        let start = if run.holds_run() { Start::Replace } else { Start::New };
+        // No epoch finished there: nothing to keep (and a folder of someone's files is refused).
+        let start = if run.state()? == run::FolderState::Free { Start::New } else { Start::Replace };
         return Ok(Plan::Train(Box::new(config.clone()), start));
     }
     let saved: TrainConfig = run.read_config()?;
-    let (want, have) = (serde_json::to_value(config), serde_json::to_value(&saved));
-    let (want, have) =
-        (want.map_err(|e| Error::invalid(e.to_string()))?, have.map_err(|e| Error::invalid(e.to_string()))?);
-    let fields = want.as_object().map(|o| o.keys().cloned().collect::<Vec<_>>()).unwrap_or_default();
-    let differ: Vec<String> = fields
-        .iter()
-        .filter(|k| !train::RESUMABLE_SETTINGS.contains(&k.as_str()) && want.get(*k) != have.get(*k))
-        .map(|k| format!("--{} {} (the comparison asks {})", k.replace('_', "-"), have[k], want[k]))
+    let differ: Vec<String> = saved
+        .fixed_differences(config)?
+        .into_iter()
+        .map(|(flag, have, want)| format!("{flag} {have} (the comparison asks {want})"))
         .collect();
     if !differ.is_empty() {
-        return Err(Error::invalid(format!(
-            "{} holds a run trained with {}; give compare another --out, or remove that folder",
-            config.out.display(),
-            differ.join(", ")
-        )));
+        return Err(Error::run_folder(
+            &config.out,
+            format!(
+                "{} holds a run trained with {}; give compare another --out, or remove that folder",
+                config.out.display(),
+                differ.join(", ")
+            ),
+        ));
     }
     if logged_epochs(&run) >= config.total_epochs() && run.file(run::MODEL).exists() {
         return Ok(Plan::Finished);
@@ -297,13 +340,21 @@ fn evaluation(
         && v.get("request") == Some(&key)
         && let Some(report) = v.get("report").and_then(|r| Report::from_json(r).ok())
     {
+        // What a killed writer of the folder left (its lock, a temporary file) goes; a live
+        // writer's folder is refused, as `eval` refuses it.
+        let lock = dir.lock()?;
+        dir.remove_stale_temporaries()?;
+        drop(lock);
         return Ok((report, true));
     }
     let report = eval::evaluate(run, request.clone(), device, &mut |k, n, name| progress.case(k, n, name))?;
     let text = serde_json::to_string_pretty(&serde_json::json!({ "request": key, "report": report.to_json() }))
         .expect("reports serialise");
     eval::write_reports_with(&report, &[(&kept, text.as_bytes())])?;
-    Ok((report, false))
+    // The table is made from the report as it is kept (JSON text, parsed back), so a rerun that
+    // reads it gives the same figures to the last digit.
+    let kept_json: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::invalid(e.to_string()))?;
+    Ok((Report::from_json(&kept_json["report"])?, false))
 }
 
 /// Train (or resume) every method's run, evaluate each, and write the comparison files into
@@ -315,7 +366,7 @@ pub fn run(config: &CompareConfig, device: DeviceChoice, progress: &mut dyn Prog
         for dir in &config.runs {
             let run = RunDir::new(dir);
             if !run.file(run::MODEL).exists() {
-                return Err(Error::invalid(format!("--runs: {} holds no trained model", dir.display())));
+                return Err(Error::setting("--runs", format!("--runs: {} holds no trained model", dir.display())));
             }
             let method = run.settings()?.method;
             let name = if rows.iter().any(|(n, _, _)| *n == method) { dir.display().to_string() } else { method };
@@ -324,12 +375,12 @@ pub fn run(config: &CompareConfig, device: DeviceChoice, progress: &mut dyn Prog
         return run_rows(&config.shared, rows, device, progress);
     }
     if config.methods.is_empty() {
-        return Err(Error::invalid("--methods names no method"));
+        return Err(Error::setting("--methods", "--methods names no method"));
     }
     let mut variants = Vec::new();
     for (i, &m) in config.methods.iter().enumerate() {
         if config.methods[..i].contains(&m) {
-            return Err(Error::invalid(format!("--methods names {} twice", m.name())));
+            return Err(Error::setting("--methods", format!("--methods names {} twice", m.name())));
         }
         variants.push(Variant { name: m.name().to_string(), config: config.shared.train_config(m, m.name()) });
     }
@@ -362,6 +413,8 @@ fn run_rows(
     let request = shared.request()?;
     request.attacks.validate()?;
     crate::fsutil::check_writable_folder(&shared.out)?;
+    let dirs: Vec<&PathBuf> = rows_to_do.iter().map(|(_, dir, _)| dir).collect();
+    check_comparison_folder(&shared.out, &dirs)?;
     if shared.precision == crate::graph::Precision::F16 {
         // Refused here rather than at the first run's start, before any folder exists.
         shared.precision.check(&device.open()?)?;

@@ -124,7 +124,7 @@ fn v1_records(dir: &Path) -> Vec<PathBuf> {
 /// The catalogs a v2 manifest lists and the record indexes it marks deleted.
 fn manifest(path: &Path) -> Result<(Vec<String>, Vec<u64>)> {
     let text = index::read_text(path)?;
-    let bad = |what: String| Error::invalid(format!("{}: {what}", path.display()));
+    let bad = |what: String| Error::data(path, None, format!("{}: {what}", path.display()));
     // DonkeyCar writes five JSON lines; a line more or less, or one that is not JSON, is a
     // manifest of something else or a torn write.
     let lines: Vec<serde_json::Value> = text

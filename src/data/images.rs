@@ -25,7 +25,7 @@ pub fn in_folder(dir: &Path) -> Result<Vec<PathBuf>> {
         .collect();
     images.sort();
     if images.is_empty() {
-        return Err(Error::invalid(format!("{} holds no .jpg, .jpeg or .png image", dir.display())));
+        return Err(Error::data(dir, None, format!("{} holds no .jpg, .jpeg or .png image", dir.display())));
     }
     Ok(images)
 }

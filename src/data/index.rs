@@ -116,7 +116,11 @@ pub fn load(listing: Listing, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
             report.skipped.push(problem);
             Ok(())
         } else {
-            Err(Error::invalid(format!("{problem} (use --skip-bad to skip bad entries)")))
+            Err(Error::data(
+                &problem.file,
+                (problem.line > 0).then_some(problem.line),
+                format!("{problem} (use --skip-bad to skip bad entries)"),
+            ))
         }
     };
     for problem in listing.problems {

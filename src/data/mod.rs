@@ -66,7 +66,7 @@ pub trait Format: Sync {
 pub fn format_named(key: &str) -> Result<&'static dyn Format> {
     FORMATS.iter().copied().find(|f| f.key() == key).ok_or_else(|| {
         let keys: Vec<&str> = FORMATS.iter().map(|f| f.key()).collect();
-        Error::invalid(format!("unknown format {key:?}; one of {}", keys.join(", ")))
+        Error::setting("--format", format!("unknown format {key:?}; one of {}", keys.join(", ")))
     })
 }
 
@@ -74,27 +74,21 @@ pub fn format_named(key: &str) -> Result<&'static dyn Format> {
 pub static FORMATS: &[&dyn Format] =
     &[&sullychen::SullyChen, &csv_index::CsvIndex, &authors::Authors, &udacity::Udacity, &donkey::Donkey];
 
-/// How a source's files are read (the flags every command that loads data takes).
-#[derive(Clone, Debug, PartialEq, clap::Args, Serialize, Deserialize)]
+/// How a source's files are read (what every command that loads data takes).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LoadOptions {
     /// Skip missing or corrupt images and malformed lines (and say which).
-    #[arg(long)]
     #[serde(default)]
     pub skip_bad: bool,
-    /// The steering-wheel degrees a recorded steering of 1.0 stands for, in Udacity simulator
-    /// logs and DonkeyCar tubs (which record steering in [-1, 1]); default 376.5, the
-    /// simulator car's 25 degrees of road wheel times the steering ratio 15.06.
-    #[arg(long, allow_negative_numbers = true)]
+    /// The steering-wheel degrees a recorded steering of 1.0 stands for in sources that record
+    /// steering in [-1, 1] (`None`: the format's own, 376.5 for Udacity logs and DonkeyCar tubs).
     #[serde(default)]
     pub angle_scale: Option<f32>,
-    /// Udacity simulator logs: train on the center camera only, or on all three (the side
-    /// images' steering moved by --side-offset; they only ever train).
-    #[arg(long, value_enum, default_value = "center")]
+    /// Udacity simulator logs: the center camera only, or all three.
     #[serde(default)]
     pub cameras: Cameras,
-    /// With --cameras all: the steering added to the left camera's images and taken from the
+    /// With all cameras: the steering added to the left camera's images and taken from the
     /// right camera's, in the log's [-1, 1] unit.
-    #[arg(long, default_value_t = DEFAULT_SIDE_OFFSET, allow_negative_numbers = true)]
     #[serde(default = "default_side_offset")]
     pub side_offset: f32,
 }
@@ -120,13 +114,18 @@ impl LoadOptions {
 }
 
 /// `--cameras`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Cameras {
     #[default]
     Center,
     All,
 }
+
+crate::named::impl_named!(Cameras {
+    Center = "center": "the center camera only",
+    All = "all": "all three cameras (the side images' steering moved by --side-offset)",
+});
 
 /// Which recorded row (a moment of the drive, every camera's image of it) an image belongs to,
 /// and whether it is a side camera's.
@@ -174,33 +173,37 @@ impl Source {
             return Ok(Source::Synthetic { count: DEFAULT_SYNTHETIC, seed: 0 });
         }
         if let Some(rest) = s.strip_prefix("synthetic:") {
-            let count = rest
-                .parse()
-                .ok()
-                .filter(|&c| c > 0)
-                .ok_or_else(|| Error::invalid(format!("{s:?}: expected synthetic:COUNT with a positive COUNT")))?;
+            let count = rest.parse().ok().filter(|&c| c > 0).ok_or_else(|| {
+                Error::setting("--data", format!("{s:?}: expected synthetic:COUNT with a positive COUNT"))
+            })?;
             return Ok(Source::Synthetic { count, seed: 0 });
         }
         let path = PathBuf::from(s);
         let found: Vec<&'static dyn Format> = FORMATS.iter().copied().filter(|f| f.detects(&path)).collect();
         match found[..] {
             [format] => Ok(Source::Files { format, path }),
-            [] => Err(Error::invalid(format!(
-                "{s:?} is not a data source: use synthetic, synthetic:COUNT, a folder holding {} (SullyChen), {} and \
+            [] => Err(Error::setting(
+                "--data",
+                format!(
+                    "{s:?} is not a data source: use synthetic, synthetic:COUNT, a folder holding {} (SullyChen), {} and \
                  {} (the AutoJoin authors' layout), {} (a Udacity simulator log) or {} (a DonkeyCar tub), or a .csv \
                  index",
-                sullychen::INDEX,
-                authors::TRAIN,
-                authors::TEST,
-                udacity::LOG,
-                donkey::MANIFEST
-            ))),
+                    sullychen::INDEX,
+                    authors::TRAIN,
+                    authors::TEST,
+                    udacity::LOG,
+                    donkey::MANIFEST
+                ),
+            )),
             _ => {
                 let names: Vec<&str> = found.iter().map(|f| f.name()).collect();
-                Err(Error::invalid(format!(
-                    "{s:?} holds data in more than one format ({}); name the index file itself, or move one away",
-                    names.join(", ")
-                )))
+                Err(Error::setting(
+                    "--data",
+                    format!(
+                        "{s:?} holds data in more than one format ({}); name the index file itself, or move one away",
+                        names.join(", ")
+                    ),
+                ))
             }
         }
     }
@@ -220,22 +223,32 @@ impl Source {
         };
         let what = || format.map_or("the synthetic set".to_string(), |f| format!("a {}", f.name()));
         if options.angle_scale.is_some() && format.and_then(|f| f.default_angle_scale()).is_none() {
-            return Err(Error::invalid(format!(
-                "--angle-scale applies to sources that record steering in [-1, 1] (Udacity logs, DonkeyCar tubs), not \
+            return Err(Error::setting(
+                "--angle-scale",
+                format!(
+                    "--angle-scale applies to sources that record steering in [-1, 1] (Udacity logs, DonkeyCar tubs), not \
                  to {}",
-                what()
-            )));
+                    what()
+                ),
+            ));
         }
         if let Some(scale) = options.angle_scale.filter(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(Error::invalid(format!(
-                "--angle-scale {scale}: give the positive wheel degrees 1.0 stands for"
-            )));
+            return Err(Error::setting(
+                "--angle-scale",
+                format!("--angle-scale {scale}: give the positive wheel degrees 1.0 stands for"),
+            ));
         }
         if options.cameras == Cameras::All && !format.is_some_and(|f| f.takes_cameras()) {
-            return Err(Error::invalid(format!("--cameras all applies to Udacity simulator logs, not to {}", what())));
+            return Err(Error::setting(
+                "--cameras",
+                format!("--cameras all applies to Udacity simulator logs, not to {}", what()),
+            ));
         }
         if !options.side_offset.is_finite() || options.side_offset.abs() > 1.0 {
-            return Err(Error::invalid(format!("--side-offset {}: a steering in [-1, 1]", options.side_offset)));
+            return Err(Error::setting(
+                "--side-offset",
+                format!("--side-offset {}: a steering in [-1, 1]", options.side_offset),
+            ));
         }
         Ok(())
     }
@@ -315,12 +328,15 @@ impl LoadReport {
 pub fn check_fits_in_memory(frames: usize, what: &str) -> Result<()> {
     let needed = (frames as u64).saturating_mul(IMAGE_BYTES as u64);
     match crate::host::available_memory() {
-        Some(free) if needed > free => Err(Error::invalid(format!(
-            "{what} needs {:.1} GB for its frames; this machine has {:.1} GB free, enough for about {} frames",
-            needed as f64 / 1e9,
-            free as f64 / 1e9,
-            free / IMAGE_BYTES as u64
-        ))),
+        Some(free) if needed > free => Err(Error::out_of_memory(
+            format!(
+                "{what} needs {:.1} GB for its frames; this machine has {:.1} GB free, enough for about {} frames",
+                needed as f64 / 1e9,
+                free as f64 / 1e9,
+                free / IMAGE_BYTES as u64
+            ),
+            None,
+        )),
         _ => Ok(()),
     }
 }
@@ -338,7 +354,11 @@ pub fn load(source: &Source, options: &LoadOptions) -> Result<(Dataset, LoadRepo
         Source::Files { format, path } => index::load(format.list(path, options)?, options.skip_bad)?,
     };
     if data.is_empty() {
-        return Err(Error::invalid(format!("{} holds no usable frames", source.describe())));
+        let path = match source {
+            Source::Files { path, .. } => path.clone(),
+            Source::Synthetic { .. } => PathBuf::from(source.describe()),
+        };
+        return Err(Error::data(path, None, format!("{} holds no usable frames", source.describe())));
     }
     Ok((data, report))
 }

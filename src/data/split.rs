@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 
 /// How frames are split (`--split`). A recorded drive has near-identical neighbouring frames, so
 /// a random split leaks the training set into the test set; contiguous blocks do not.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SplitMode {
     /// The source's own split where it has one; else blocks for a SullyChen folder or CSV index,
@@ -22,6 +22,13 @@ pub enum SplitMode {
     /// source names validation frames too. What `auto` uses when a source gives one.
     Given,
 }
+
+crate::named::impl_named!(SplitMode {
+    Auto = "auto": "the source's own split where it has one; else blocks for a folder or CSV index, random for the synthetic set",
+    Blocks = "blocks": "contiguous blocks of frames, whole blocks to each split",
+    Random = "random": "frames at random (how runs split before --split existed)",
+    Given = "given": "the source's own (the authors' label files, or a CSV index's split column)",
+});
 
 /// Frames per block of a block split (5 s of SullyChen's 20 fps); fewer on a small source, so
 /// that it has at least 20 blocks.
@@ -41,7 +48,7 @@ impl SplitMode {
 }
 
 /// Indices of the train, validation and test splits, deterministic from `seed`: the test split
-/// is 20% of the source, the validation split 10% of the rest (DESIGN §4).
+/// is 20% of the source, the validation split 10% of the rest (docs/method.md).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Splits {
     pub train: Vec<usize>,
@@ -93,12 +100,15 @@ impl Splits {
         }
         let Some(roles) = &frames.roles else {
             if mode == SplitMode::Given {
-                return Err(Error::invalid(format!(
-                    "--split given: {data} has no split of its own (a folder with {} and {}, or a CSV \
+                return Err(Error::setting(
+                    "--split",
+                    format!(
+                        "--split given: {data} has no split of its own (a folder with {} and {}, or a CSV \
                      index with a split column)",
-                    authors::TRAIN,
-                    authors::TEST
-                )));
+                        authors::TRAIN,
+                        authors::TEST
+                    ),
+                ));
             }
             return Ok(Splits::with_mode(frames.len(), seed, mode, data));
         };
@@ -119,11 +129,15 @@ impl Splits {
             train.retain(|i| validation.binary_search(i).is_err());
         }
         if train.is_empty() || test.is_empty() {
-            return Err(Error::invalid(format!(
-                "{data}: its own split gives {} training and {} test frames; both need some",
-                train.len(),
-                test.len()
-            )));
+            return Err(Error::data(
+                data,
+                None,
+                format!(
+                    "{data}: its own split gives {} training and {} test frames; both need some",
+                    train.len(),
+                    test.len()
+                ),
+            ));
         }
         Ok(Splits { train, validation, test })
     }

@@ -32,14 +32,16 @@ pub struct SynthSpec {
 /// `data synth` of that folder.
 pub fn write_synthetic(format: &dyn Format, spec: &SynthSpec) -> Result<()> {
     if spec.count == 0 || spec.count > MAX_SYNTH_FRAMES {
-        return Err(Error::invalid(format!("--count {}: write between 1 and {MAX_SYNTH_FRAMES} frames", spec.count)));
+        return Err(Error::setting(
+            "--count",
+            format!("--count {}: write between 1 and {MAX_SYNTH_FRAMES} frames", spec.count),
+        ));
     }
     if let Some(found) = super::FORMATS.iter().find(|f| f.detects(&spec.dir)) {
-        return Err(Error::invalid(format!(
-            "{} holds a data set already (a {}); write to a new folder",
-            spec.dir.display(),
-            found.name()
-        )));
+        return Err(Error::setting(
+            "--out",
+            format!("{} holds a data set already (a {}); write to a new folder", spec.dir.display(), found.name()),
+        ));
     }
     check_new_or_empty(&spec.dir)?;
     let staging = Staging::beside(&spec.dir)?;
@@ -56,7 +58,7 @@ fn check_new_or_empty(dir: &Path) -> Result<()> {
         return Ok(());
     }
     if !dir.is_dir() {
-        return Err(Error::invalid(format!("--out {}: exists and is not a folder", dir.display())));
+        return Err(Error::setting("--out", format!("--out {}: exists and is not a folder", dir.display())));
     }
     let mut names: Vec<String> = std::fs::read_dir(dir)
         .map_err(|e| Error::io(dir, e))?
@@ -67,13 +69,19 @@ fn check_new_or_empty(dir: &Path) -> Result<()> {
         names.sort();
         let shown = names.iter().take(3).map(String::as_str).collect::<Vec<_>>().join(", ");
         let more = if names.len() > 3 { format!(" and {} more", names.len() - 3) } else { String::new() };
-        return Err(Error::invalid(format!(
-            "--out {}: holds {shown}{more}; data synth writes a recording into a new or empty folder",
-            dir.display()
-        )));
+        return Err(Error::setting(
+            "--out",
+            format!(
+                "--out {}: holds {shown}{more}; data synth writes a recording into a new or empty folder",
+                dir.display()
+            ),
+        ));
     }
     if std::env::current_dir().ok().and_then(|c| c.canonicalize().ok()) == dir.canonicalize().ok() {
-        return Err(Error::invalid(format!("--out {}: is the working folder; name a folder inside it", dir.display())));
+        return Err(Error::setting(
+            "--out",
+            format!("--out {}: is the working folder; name a folder inside it", dir.display()),
+        ));
     }
     Ok(())
 }
@@ -94,7 +102,7 @@ impl Staging {
     fn beside(dir: &Path) -> Result<Staging> {
         let name = dir
             .file_name()
-            .ok_or_else(|| Error::invalid(format!("--out {}: name the folder to write", dir.display())))?;
+            .ok_or_else(|| Error::setting("--out", format!("--out {}: name the folder to write", dir.display())))?;
         let parent = crate::fsutil::folder_of(dir);
         let mut made = None;
         let mut ancestor = parent;
@@ -108,6 +116,7 @@ impl Staging {
         std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         remove_killed_stagings(parent, &prefix)?;
         std::fs::create_dir(&staging.path).map_err(|e| Error::io(&staging.path, e))?;
+        crate::fsutil::point("made the staging folder");
         Ok(staging)
     }
 
@@ -127,6 +136,7 @@ impl Staging {
         }
         renamed.map_err(|e| Error::io(dir, e))?;
         self.renamed = true;
+        crate::fsutil::point("renamed the recording");
         Ok(())
     }
 }

@@ -13,7 +13,7 @@ use crate::error::{Error, Result};
 use crate::frame;
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{self, Session};
+use crate::models::{self, Session};
 use crate::ops::adversarial::attack::{Attack, Form};
 use crate::ops::nn::elementwise::Elementwise;
 use crate::ops::{BufId, DType, Op, View};
@@ -26,20 +26,16 @@ pub const PGD_STEPS: usize = 10;
 /// PGD's step size as a multiple of eps / steps.
 const PGD_STEP_SCALE: f32 = 2.5;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum AttackMethod {
     Fgsm,
     Pgd,
 }
 
-impl AttackMethod {
-    pub fn name(self) -> &'static str {
-        match self {
-            AttackMethod::Fgsm => "fgsm",
-            AttackMethod::Pgd => "pgd",
-        }
-    }
-}
+crate::named::impl_named!(AttackMethod {
+    Fgsm = "fgsm": "one signed-gradient step of size epsilon",
+    Pgd = "pgd": "projected gradient descent: signed steps within the epsilon ball",
+});
 
 /// How the attack suites are crafted.
 #[derive(Clone, Debug, PartialEq)]
@@ -59,10 +55,13 @@ impl Default for AttackSettings {
 impl AttackSettings {
     pub fn validate(&self) -> Result<()> {
         if let Some(e) = self.epsilons.iter().find(|e| !(0.0..=1.0).contains(*e)) {
-            return Err(Error::invalid(format!("--epsilons: {e} is outside [0, 1]")));
+            return Err(Error::setting("--epsilons", format!("--epsilons: {e} is outside [0, 1]")));
         }
         if self.epsilons.is_empty() || self.pgd_steps == 0 {
-            return Err(Error::invalid("--epsilons needs at least one value and --pgd-steps must be positive"));
+            return Err(Error::setting(
+                "--epsilons",
+                "--epsilons needs at least one value and --pgd-steps must be positive",
+            ));
         }
         if let Some(from) = &self.from {
             let model = RunDir::new(from).file(crate::run::MODEL);
@@ -118,7 +117,7 @@ impl Crafter {
         let mut session = Session::new(device.open()?, net, 0, Default::default())?;
         let weights = RunDir::new(run).load_model(&session.built.graph.params)?;
         session.set_parameters(&weights)?;
-        session.drop_program(nn::TRAIN);
+        session.drop_program(models::TRAIN);
         let input = InputStage::new(&mut session, data, batch)?;
         let clean = session.backend.alloc(batch * frame::LEN, DType::F32, "attack clean image")?;
         Ok(Crafter { session, input, clean })
@@ -195,7 +194,7 @@ pub fn attack_image(
 ) -> Result<AttackedImage> {
     AttackSettings { from: None, epsilons: vec![epsilon], pgd_steps: steps }.validate()?;
     if !label_degrees.is_finite() {
-        return Err(Error::invalid(format!("--label {label_degrees} is not a finite angle")));
+        return Err(Error::setting("--label", format!("--label {label_degrees} is not a finite angle")));
     }
     let frame = frame::load(path)?;
     let label = label_degrees / crate::data::STEERING_RATIO;

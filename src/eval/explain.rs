@@ -114,8 +114,7 @@ impl ExplainRequest {
         }
         let mut outputs: Vec<PathBuf> = Vec::new();
         for image in &self.images {
-            let stem =
-                image.file_stem().ok_or_else(|| Error::invalid(format!("{}: not an image file", image.display())))?;
+            let stem = image.file_stem().ok_or_else(|| Error::bad_file(image, "not an image file"))?;
             let out = dir.join(stem).with_extension("png");
             if outputs.contains(&out) {
                 return Err(Error::invalid(format!(
@@ -123,12 +122,7 @@ impl ExplainRequest {
                     out.display()
                 )));
             }
-            if out.exists() && !replace {
-                return Err(Error::invalid(format!(
-                    "{} exists; choose another --out, or --force to replace it",
-                    out.display()
-                )));
-            }
+            crate::fsutil::check_replaceable(&out, replace)?;
             crate::fsutil::check_not_an_input(&out, &self.images.iter().map(PathBuf::as_path).collect::<Vec<_>>())?;
             outputs.push(out);
         }

@@ -1,4 +1,4 @@
-//! Evaluation (DESIGN §4): MA and MAE on the test split, clean and under the Single (15 ops x 5
+//! Evaluation (docs/method.md): MA and MAE on the test split, clean and under the Single (15 ops x 5
 //! levels), Combined (6), Unseen (7 corruptions x 5 severities; rain as an extra 5) and attack
 //! suites, with every perturbed test image made on the fly on the GPU from the clean one, batch
 //! by batch, never written to disk.
@@ -16,7 +16,8 @@ use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::{InputStage, UnseenStage};
 use crate::metrics::{BestPossible, Within, scores, synthetic_best_possible};
-use crate::nn::{self, EVALUATE, Objective, Session, TRAIN};
+use crate::models::{self, EVALUATE, Objective, Session, TRAIN};
+use crate::named::Named;
 use crate::perturb::unseen::{self, Corruption, frost::Textures};
 use crate::perturb::{self, Perturbation, Spec};
 use crate::run::RunDir;
@@ -56,7 +57,7 @@ impl Suite {
             .map(|p| {
                 Suite::ALL.into_iter().find(|suite| suite.name() == p.trim()).ok_or_else(|| {
                     let names: Vec<&str> = Suite::ALL.iter().map(|s| s.name()).collect();
-                    Error::invalid(format!("unknown suite {:?}: use {}", p.trim(), names.join(", ")))
+                    Error::setting("--suite", format!("unknown suite {:?}: use {}", p.trim(), names.join(", ")))
                 })
             })
             .collect()
@@ -244,7 +245,7 @@ pub fn load_model(run: &Path, batch: usize, device: DeviceChoice) -> Result<Sess
 }
 
 /// `net` (the run's [`regression_net`]) with the run's best weights, ready to evaluate.
-fn load_net(run: &Path, net: nn::Net, device: DeviceChoice) -> Result<Session> {
+fn load_net(run: &Path, net: models::Net, device: DeviceChoice) -> Result<Session> {
     let mut session = Session::new(device.open()?, net, 0, Default::default())?;
     let weights = RunDir::new(run).load_model(&session.built.graph.params)?;
     session.set_parameters(&weights)?;
@@ -253,7 +254,7 @@ fn load_net(run: &Path, net: nn::Net, device: DeviceChoice) -> Result<Session> {
 }
 
 /// The network of a run's model (encoder and head) at `batch`, untrained.
-pub fn regression_net(run: &Path, batch: usize) -> Result<nn::Net> {
+pub fn regression_net(run: &Path, batch: usize) -> Result<models::Net> {
     let settings = RunDir::new(run).settings()?;
     settings.backbone().net(batch, Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)
 }
@@ -307,7 +308,8 @@ pub fn evaluate(
     drop(RunDir::new(run).lock()?);
     let config = RunDir::new(run).settings()?;
     if request.source.is_some() && request.load.cameras == data::Cameras::All {
-        return Err(Error::invalid(
+        return Err(Error::setting(
+            "--cameras",
             "--cameras all is for training (side cameras' labels are moved by an offset); evaluation uses the center camera",
         ));
     }

@@ -11,7 +11,7 @@ use crate::device::DeviceChoice;
 use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::EVALUATE;
+use crate::models::EVALUATE;
 
 /// Steering angles (wheel degrees) of image files, preprocessed as in training.
 pub fn predict(run: &Path, images: &[PathBuf], device: DeviceChoice) -> Result<Vec<f32>> {
@@ -111,14 +111,14 @@ impl PredictionFormat {
         let format = match out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
             Some("csv") => PredictionFormat::Csv,
             Some("json") => PredictionFormat::Json,
-            _ => return Err(Error::invalid(format!("{}: write predictions to a .csv or .json file", out.display()))),
+            _ => {
+                return Err(Error::setting(
+                    "--out",
+                    format!("{}: write predictions to a .csv or .json file", out.display()),
+                ));
+            }
         };
-        if out.exists() && !replace {
-            return Err(Error::invalid(format!(
-                "{} exists; choose another --out, or --force to replace it",
-                out.display()
-            )));
-        }
+        crate::fsutil::check_replaceable(out, replace)?;
         crate::fsutil::check_writable_folder(crate::fsutil::folder_of(out))?;
         Ok(format)
     }
@@ -210,6 +210,7 @@ impl PredictionTable {
 
     /// Write the table to `out` in `format`, atomically.
     pub fn write(&self, out: &Path, format: PredictionFormat) -> Result<()> {
+        crate::fsutil::remove_killed_temporaries(out)?;
         match format {
             PredictionFormat::Csv => crate::fsutil::write_atomic(out, self.csv().as_bytes()),
             PredictionFormat::Json => crate::fsutil::write_json(out, &self.json()),

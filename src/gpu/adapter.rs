@@ -75,19 +75,25 @@ pub fn check_environment() -> Result<()> {
         let unknown: Vec<&str> =
             list.split(',').map(str::trim).filter(|b| !BACKEND_NAMES.contains(&b.to_lowercase().as_str())).collect();
         if !unknown.is_empty() {
-            return Err(Error::invalid(format!(
-                "WGPU_BACKEND={list:?}: {} is not a backend (wgpu takes vulkan, metal, dx12, gl or webgpu, comma-separated)",
-                unknown.join(", ")
-            )));
+            return Err(Error::setting(
+                "WGPU_BACKEND",
+                format!(
+                    "WGPU_BACKEND={list:?}: {} is not a backend (wgpu takes vulkan, metal, dx12, gl or webgpu, comma-separated)",
+                    unknown.join(", ")
+                ),
+            ));
         }
     }
     if let Some(value) = var(VALIDATE).filter(|v| v != "0" && v != "1") {
-        return Err(Error::invalid(format!("{VALIDATE}={value:?}: it takes 1 (validate) or 0 (do not)")));
+        return Err(Error::setting(VALIDATE, format!("{VALIDATE}={value:?}: it takes 1 (validate) or 0 (do not)")));
     }
     if let Some(value) =
         var("WGPU_POWER_PREF").filter(|v| !["low", "high", "none"].contains(&v.to_lowercase().as_str()))
     {
-        return Err(Error::invalid(format!("WGPU_POWER_PREF={value:?}: it takes low, high or none")));
+        return Err(Error::setting(
+            "WGPU_POWER_PREF",
+            format!("WGPU_POWER_PREF={value:?}: it takes low, high or none"),
+        ));
     }
     Ok(())
 }

@@ -122,6 +122,8 @@ pub struct Gpu {
     modules: Mutex<HashMap<ModuleKey, wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<PipelineKey, (Arc<wgpu::ComputePipeline>, wgpu::BindGroupLayout)>>,
     uncaptured: Arc<Mutex<Vec<String>>>,
+    /// Why the device was lost, once it was.
+    lost: Arc<Mutex<Option<String>>>,
     /// Bytes of every storage buffer created so far (buffers are kept for a session's life, so
     /// the difference across building one is its footprint).
     storage_bytes: std::sync::atomic::AtomicU64,
@@ -142,9 +144,10 @@ pub const MEMORY_VARIABLE: &str = "AUTOJOIN_GPU_MEMORY_MIB";
 fn memory_variable() -> Result<Option<u64>> {
     match std::env::var(MEMORY_VARIABLE) {
         Ok(v) if !v.trim().is_empty() => v.trim().parse().map(Some).map_err(|_| {
-            Error::invalid(format!(
-                "{MEMORY_VARIABLE}={v:?}: give the memory autojoin may use as a whole number of MiB"
-            ))
+            Error::setting(
+                MEMORY_VARIABLE,
+                format!("{MEMORY_VARIABLE}={v:?}: give the memory autojoin may use as a whole number of MiB"),
+            )
         }),
         _ => Ok(None),
     }
@@ -202,9 +205,10 @@ impl Gpu {
             Ok("downlevel") => wgpu::Limits::downlevel_defaults(),
             Ok("") | Err(_) => adapter.limits(),
             Ok(other) => {
-                return Err(Error::invalid(format!(
-                    "{LIMITS_VARIABLE}={other:?}: the one value it takes is `downlevel`"
-                )));
+                return Err(Error::setting(
+                    LIMITS_VARIABLE,
+                    format!("{LIMITS_VARIABLE}={other:?}: the one value it takes is `downlevel`"),
+                ));
             }
         };
         let limits = request(&summary.name, &offered)?;
@@ -225,10 +229,11 @@ impl Gpu {
             sink.lock().unwrap().push(e.to_string());
         }));
         // A lost device (driver reset, GPU removed) surfaces at the next check as an error.
-        let lost = uncaptured.clone();
+        let lost = Arc::new(Mutex::new(None));
+        let lost_sink = lost.clone();
         device.set_device_lost_callback(move |reason, message| {
             if reason != wgpu::DeviceLostReason::Destroyed {
-                lost.lock().unwrap().push(format!("the GPU device was lost ({reason:?}): {message}"));
+                *lost_sink.lock().unwrap() = Some(format!("the GPU device was lost ({reason:?}): {message}"));
             }
         });
         let budget = match memory_variable()? {
@@ -247,6 +252,7 @@ impl Gpu {
             tiling: Mutex::new(default_tiling(&summary)),
             summary,
             uncaptured,
+            lost,
             storage_bytes: std::sync::atomic::AtomicU64::new(0),
             f16,
             halves: Mutex::new(std::collections::HashSet::new()),
@@ -293,6 +299,9 @@ impl Gpu {
 
     /// Turn the first error wgpu reported outside an error scope into a Rust error.
     pub fn check(&self) -> Result<()> {
+        if let Some(why) = self.lost.lock().unwrap().clone() {
+            return Err(Error::DeviceLost(why));
+        }
         let mut errors = self.uncaptured.lock().unwrap();
         if errors.is_empty() {
             return Ok(());
@@ -310,22 +319,26 @@ impl Gpu {
         let oom = pollster::block_on(oom.pop());
         match (validation, oom) {
             (Some(e), _) => Err(Error::Gpu(format!("{what}: {e}"))),
-            (None, Some(e)) => Err(Error::Gpu(format!(
-                "{what}: {e} ({:.0} MiB of storage allocated before it): use a smaller --batch-size, or set \
+            (None, Some(e)) => Err(Error::out_of_memory(
+                format!(
+                    "{what}: {e} ({:.0} MiB of storage allocated before it): use a smaller --batch-size, or set \
                  {MEMORY_VARIABLE} to the adapter's memory so that autojoin refuses too large a network before \
                  allocating it",
-                self.storage_bytes() as f64 / (1u64 << 20) as f64
-            ))),
+                    self.storage_bytes() as f64 / (1u64 << 20) as f64
+                ),
+                None,
+            )),
             (None, None) => Ok(value),
         }
     }
 
     fn check_size(&self, bytes: u64, what: &str) -> Result<()> {
         if bytes > self.limits.max_buffer_size || bytes > self.limits.max_storage_buffer_binding_size {
-            return Err(Error::invalid(format!(
+            let message = format!(
                 "{what} needs {bytes} bytes; {} allows at most {} per buffer and {} per binding",
                 self.summary.name, self.limits.max_buffer_size, self.limits.max_storage_buffer_binding_size
-            )));
+            );
+            return Err(Error::out_of_memory(message, None));
         }
         Ok(())
     }

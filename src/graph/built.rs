@@ -5,7 +5,7 @@ use std::collections::HashSet;
 
 use super::{Backward, Context, Forward, Graph, Mode, Node, ParamId, TensorId};
 use crate::ops::nn::elementwise::Elementwise;
-use crate::ops::{BufId, Op, View};
+use crate::ops::{BufId, Dest, Op, View};
 
 /// A part of a network: the nodes its `to` tensors need, looking no further up than its `from`
 /// tensors, which it takes as given (a head trained on the features of a frozen encoder).
@@ -22,6 +22,14 @@ pub enum LossSlots {
     Write,
     Add,
     Scratch,
+}
+
+/// The parameters a network is built over.
+pub(super) enum Parameters {
+    /// Another network's buffers (a twin over the same weights).
+    Shared(SharedParams),
+    /// New buffers, initialised from `seed`.
+    Fresh { seed: u64 },
 }
 
 /// The buffers two builds of one network share (see [`Graph::build_sharing`]).
@@ -203,12 +211,16 @@ impl Built {
             if !written.contains(&dy.buf) {
                 continue; // nothing flows back through this node
             }
-            let dxs: Vec<Option<(View, bool)>> = node
+            let dxs: Vec<Option<Dest>> = node
                 .inputs
                 .iter()
                 .map(|&t| {
                     let stopped = stop.contains(&t) && !self.graph.tensors[t.0].wants_grad;
-                    if stopped { None } else { self.grad(t).map(|g| (g, !written.insert(g.buf))) }
+                    if stopped {
+                        None
+                    } else {
+                        self.grad(t).map(|g| Dest { view: g, accumulate: !written.insert(g.buf) })
+                    }
                 })
                 .collect();
             let mut cx = Backward { at: self.context(index), mode, params_written: &mut params_written, params };

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use super::{Built, Node, ParamId};
 use crate::ops::nn::activation::Kind;
-use crate::ops::{BufId, DType, Op, View};
+use crate::ops::{BufId, DType, Dest, Op, View};
 
 /// How layers behave: training (batch statistics) or evaluation (running statistics). Whether
 /// gradients are seeded is a separate choice (an attack wants gradients of a model in evaluation).
@@ -64,7 +64,7 @@ pub trait Layer: std::fmt::Debug + Send + Sync {
     /// Ops that, from the output gradient `dy`, write the gradient of every parameter (through
     /// [`Backward::param_grad`]) and of every input given in `dxs` (one entry per input: where
     /// it goes and whether it adds to what is there, or `None` when that input takes none).
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op>;
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op>;
 
     /// The trained parameters (Adam updates them; the graph zeroes any no gradient reaches).
     fn params(&self) -> Vec<ParamId>;
@@ -161,9 +161,9 @@ pub struct Forward<'a> {
 impl Forward<'_> {
     /// For a loss: where its value goes (its first slot, when it has several terms) and whether
     /// it adds to the slot.
-    pub fn loss_slot(&self) -> (View, bool) {
+    pub fn loss_slot(&self) -> Dest {
         let index = self.at.built.loss_index(self.at.node.output).expect("every loss node has a slot");
-        (View::at(self.slots, index), self.accumulate_losses)
+        Dest { view: View::at(self.slots, index), accumulate: self.accumulate_losses }
     }
 
     /// The loss-scale state a loss multiplies its gradient seed by (half-precision gradients).
@@ -174,12 +174,12 @@ impl Forward<'_> {
     /// For a loss before a backward pass: the gradient of its prediction (input 0) to seed, and
     /// whether it adds to a seed another loss wrote first. `None` without a backward pass or when
     /// the prediction takes no gradient.
-    pub fn seed_grad(&mut self) -> Option<(View, bool)> {
+    pub fn seed_grad(&mut self) -> Option<Dest> {
         if !self.grads {
             return None;
         }
         let g = self.at.built.grad(self.at.node.inputs[0])?;
-        Some((g, !self.seeded.insert(g.buf)))
+        Some(Dest { view: g, accumulate: !self.seeded.insert(g.buf) })
     }
 }
 
@@ -201,9 +201,9 @@ impl Backward<'_> {
 
     /// Where the gradient of `id` goes, and whether it adds to an earlier contribution (a
     /// parameter shared by several nodes).
-    pub fn param_grad(&mut self, id: ParamId) -> (View, bool) {
+    pub fn param_grad(&mut self, id: ParamId) -> Dest {
         let view = View::at(self.at.built.buffers.grads, self.at.built.graph.params.get(id).offset);
-        (view, !self.params_written.insert(id))
+        Dest { view, accumulate: !self.params_written.insert(id) }
     }
 }
 

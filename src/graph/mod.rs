@@ -24,8 +24,8 @@ use std::sync::Arc;
 pub use layer::{Backward, Context, Extra, Forward, Layer, Macs, Mode};
 pub use layers::{Bias, Route};
 
-use built::SharedParams;
 pub use built::{Built, LossSlots, ParamBuffers, Part};
+use built::{Parameters, SharedParams};
 pub use export::ExportNode;
 pub use params::{Init, Param, ParamId, ParamSet};
 
@@ -74,7 +74,7 @@ pub struct Graph {
 
 /// How activations are stored: gradients, parameters, Adam's moments and all arithmetic are
 /// f32 either way.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     #[default]
@@ -84,23 +84,24 @@ pub enum Precision {
     F16,
 }
 
+crate::named::impl_named!(Precision {
+    F32 = "f32": "every tensor in f32",
+    F16 = "f16": "activations in half precision (predictions, labels and losses stay f32)",
+});
+
 impl Precision {
     /// Refuse a precision `backend` cannot store.
     pub fn check(self, backend: &Backend) -> Result<()> {
         if self == Precision::F16 && !backend.has_f16() {
-            return Err(crate::Error::invalid(format!(
-                "--precision f16 needs half-precision storage in shaders (SHADER_F16), which {} lacks; use --precision f32",
-                backend.name()
-            )));
+            return Err(crate::Error::setting(
+                "--precision",
+                format!(
+                    "--precision f16 needs half-precision storage in shaders (SHADER_F16), which {} lacks; use --precision f32",
+                    backend.name()
+                ),
+            ));
         }
         Ok(())
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Precision::F32 => "f32",
-            Precision::F16 => "f16",
-        }
     }
 }
 
@@ -301,7 +302,7 @@ impl Graph {
     /// Allocate every buffer of the graph on `backend` and initialise the parameters from `seed`
     /// (each parameter by its own initialiser).
     pub fn build(self, backend: &mut Backend, seed: u64) -> Result<Built> {
-        self.allocate(backend, Err(seed))
+        self.allocate(backend, Parameters::Fresh { seed })
     }
 
     /// The parameters, their gradients and Adam's moments, initialised from `seed`.
@@ -341,12 +342,12 @@ impl Graph {
             scalars: b.scalars,
             loss_scale: b.loss_scale,
         };
-        self.allocate(backend, Ok(shared))
+        self.allocate(backend, Parameters::Shared(shared))
     }
 
-    /// Activations, gradients, extras and loss slots, over the given parameter buffers (or,
-    /// given a seed, new ones), once the network is known to fit the backend.
-    fn allocate(mut self, backend: &mut Backend, shared: std::result::Result<SharedParams, u64>) -> Result<Built> {
+    /// Activations, gradients, extras and loss slots, over the given parameter buffers or new
+    /// ones, once the network is known to fit the backend.
+    fn allocate(mut self, backend: &mut Backend, parameters: Parameters) -> Result<Built> {
         self.derivative_passes |= backend.prefers_derivative_passes();
         if self.fuse_epilogues {
             self.fuse_activations();
@@ -356,11 +357,11 @@ impl Graph {
             self.check_fits(limit)?;
         }
         if let Some((budget, from)) = backend.memory_budget() {
-            self.check_memory(budget, &from, shared.is_err())?;
+            self.check_memory(budget, &from, matches!(parameters, Parameters::Fresh { .. }))?;
         }
-        let mut shared = match shared {
-            Ok(shared) => shared,
-            Err(seed) => self.allocate_params(backend, seed)?,
+        let mut shared = match parameters {
+            Parameters::Shared(shared) => shared,
+            Parameters::Fresh { seed } => self.allocate_params(backend, seed)?,
         };
         if self.precision == Precision::F16 && shared.loss_scale.is_none() {
             use crate::ops::nn::loss_scale::State;
@@ -457,7 +458,7 @@ impl Graph {
         } else {
             format!("the largest batch that fits is {fits} (--batch-size)")
         };
-        Err(crate::Error::invalid(format!(
+        let message = format!(
             "the network needs {:.0} MiB at batch {} ({:.1} MiB a sample, {:.0} MiB besides); {from} allows {:.0} MiB; \
              {advice}",
             mib(need),
@@ -465,7 +466,8 @@ impl Graph {
             mib(per_sample),
             mib(fixed),
             mib(budget)
-        )))
+        );
+        Err(crate::Error::out_of_memory(message, Some(fits as usize)))
     }
 
     /// Refuse, before anything is allocated, a network whose largest tensor at this batch
@@ -493,14 +495,15 @@ impl Graph {
         let name = node.map_or("a tensor", |n| n.name.as_str());
         let fits = limit / per_sample(largest).max(1);
         let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-        Err(crate::Error::invalid(format!(
+        let message = format!(
             "{name}'s output {:?} needs {:.1} MiB at batch {}; the adapter allows {:.1} MiB per storage binding; \
              the largest batch that fits is {fits}",
             largest.shape,
             mib(bytes),
             self.batch,
             mib(limit)
-        )))
+        );
+        Err(crate::Error::out_of_memory(message, Some(fits as usize)))
     }
 }
 

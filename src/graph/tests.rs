@@ -5,7 +5,7 @@ use super::*;
 use crate::ops::nn::activation::Kind;
 use crate::ops::nn::elementwise::Elementwise;
 use crate::ops::nn::loss::LossKind;
-use crate::ops::{BufId, Op, View};
+use crate::ops::{BufId, Dest, Op, View};
 
 /// A small graph with every layer kind, layers with and without bias, a fan-out (z feeds
 /// two branches), a residual add, and two losses: the autograd's parameter and input
@@ -150,11 +150,13 @@ impl Layer for SavedRelu {
             Elementwise::scale(cx.output(), cx.extra(0), n, 1.0),
         ]
     }
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op> {
         let n = cx.output_len();
         let saved = cx.extra(0);
         dxs[0]
-            .map(|(dx, acc)| crate::ops::nn::activation::Activation::backward(Kind::Relu, saved, dy, dx, n, acc))
+            .map(|Dest { view: dx, accumulate: acc }| {
+                crate::ops::nn::activation::Activation::backward(Kind::Relu, saved, dy, dx, n, acc)
+            })
             .into_iter()
             .collect()
     }

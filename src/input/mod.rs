@@ -7,7 +7,7 @@
 use crate::data::Dataset;
 use crate::data::resident::Resident;
 use crate::error::Result;
-use crate::nn::Session;
+use crate::models::Session;
 use crate::ops::augment::perturb::{Perturb, ScheduleSpecs};
 use crate::ops::augment::unseen::Corrupt;
 use crate::ops::{BufId, DType, Op, View};

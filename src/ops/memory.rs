@@ -20,6 +20,14 @@ pub struct View {
     pub offset: usize,
 }
 
+/// Where an op puts a result: `view`, overwritten, or (`accumulate`) added to what is there (a
+/// tensor read by several layers sums their gradients; losses may share a slot).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Dest {
+    pub view: View,
+    pub accumulate: bool,
+}
+
 impl View {
     pub fn whole(buf: BufId) -> View {
         View { buf, offset: 0 }

@@ -18,47 +18,59 @@ pub mod shaders;
 mod writers;
 
 pub use backend::{Backend, Program, numeric_gradient};
-pub use memory::{BufId, CpuMemory, DType, GpuMemory, HostData, View, round_to_f16};
+pub use memory::{BufId, CpuMemory, DType, Dest, GpuMemory, HostData, View, round_to_f16};
 
 use crate::error::{Error, Result};
 use crate::gpu::{Dispatch, Kernel};
-use adversarial::{advbn, attack};
-use augment::{augmax, augmix, consistency, fuse, gather, maxup, perturb, unseen};
-use nn::{activation, adam, batchnorm, conv, elementwise, loss, loss_scale, matmul, pool, reduce};
-use saliency::vbp;
 
-/// One unit of work. Every variant is implemented on both backends.
-#[derive(Clone, Debug)]
-pub enum Op {
-    Elementwise(elementwise::Elementwise),
-    Activation(activation::Activation),
-    Matmul(matmul::Matmul),
-    SumAxis(reduce::SumAxis),
-    Conv(conv::ConvOp),
-    Loss(loss::Loss),
-    Adam(adam::Adam),
-    LossScale(loss_scale::LossScale),
-    Perturb(perturb::Perturb),
-    Schedule(perturb::ScheduleSpecs),
-    CompactImages(perturb::CompactImages),
-    Gather(gather::Gather),
-    Attack(attack::Attack),
-    SelectWorst(maxup::SelectWorst),
-    MixWeights(augmix::MixWeights),
-    Mix(augmix::Mix),
-    Consistency(consistency::Consistency),
-    WorstView(consistency::WorstView),
-    AugMaxStart(augmax::AugMaxStart),
-    AugMaxAscend(augmax::AugMaxAscend),
-    FusePlan(fuse::FusePlan),
-    FuseImages(fuse::FuseImages),
-    Corrupt(unseen::Corrupt),
-    BatchNorm(batchnorm::BatchNormOp),
-    Pool(pool::PoolOp),
-    FeatureShift(advbn::ShiftOp),
-    ChannelMean(vbp::ChannelMean),
-    Spread(vbp::Spread),
-    Normalize(vbp::Normalize),
+/// Every op, registered once: its role folder's module, then each variant it provides and the
+/// op type behind it. The list makes the [`Op`] enum, its dispatch to [`OpImpl`], and
+/// [`all_kernels`] from each module's `KERNELS`.
+macro_rules! ops {
+    ($($role:ident::$module:ident { $($variant:ident($op:ident)),+ }),* $(,)?) => {
+        /// One unit of work. Every variant is implemented on both backends.
+        #[derive(Clone, Debug)]
+        pub enum Op {
+            $($($variant($role::$module::$op)),+),*
+        }
+
+        impl Op {
+            fn imp(&self) -> &dyn OpImpl {
+                match self {
+                    $($(Op::$variant(op) => op),+),*
+                }
+            }
+        }
+
+        /// Every kernel the crate launches, for validation and for warming the pipeline cache.
+        pub fn all_kernels() -> Vec<&'static Kernel> {
+            [$(&$role::$module::KERNELS[..]),*].concat()
+        }
+    };
+}
+
+ops! {
+    nn::elementwise { Elementwise(Elementwise) },
+    nn::activation { Activation(Activation) },
+    nn::matmul { Matmul(Matmul) },
+    nn::reduce { SumAxis(SumAxis) },
+    nn::conv { Conv(ConvOp) },
+    nn::loss { Loss(Loss) },
+    nn::adam { Adam(Adam) },
+    nn::loss_scale { LossScale(LossScale) },
+    augment::perturb { Perturb(Perturb), Schedule(ScheduleSpecs), CompactImages(CompactImages) },
+    augment::gather { Gather(Gather) },
+    adversarial::attack { Attack(Attack) },
+    augment::maxup { SelectWorst(SelectWorst) },
+    augment::augmix { MixWeights(MixWeights), Mix(Mix) },
+    augment::consistency { Consistency(Consistency), WorstView(WorstView) },
+    augment::augmax { AugMaxStart(AugMaxStart), AugMaxAscend(AugMaxAscend) },
+    augment::fuse { FusePlan(FusePlan), FuseImages(FuseImages) },
+    augment::unseen { Corrupt(Corrupt) },
+    nn::batchnorm { BatchNorm(BatchNormOp) },
+    nn::pool { Pool(PoolOp) },
+    adversarial::advbn { FeatureShift(ShiftOp) },
+    saliency::vbp { ChannelMean(ChannelMean), Spread(Spread), Normalize(Normalize) },
 }
 
 /// What each op family provides: the extents it touches (validated before running), its CPU
@@ -93,67 +105,6 @@ impl Op {
             _ => kind.to_lowercase(),
         }
     }
-
-    fn imp(&self) -> &dyn OpImpl {
-        match self {
-            Op::Elementwise(op) => op,
-            Op::Activation(op) => op,
-            Op::Matmul(op) => op,
-            Op::SumAxis(op) => op,
-            Op::Conv(op) => op,
-            Op::Loss(op) => op,
-            Op::Adam(op) => op,
-            Op::LossScale(op) => op,
-            Op::Perturb(op) => op,
-            Op::Schedule(op) => op,
-            Op::CompactImages(op) => op,
-            Op::Gather(op) => op,
-            Op::Attack(op) => op,
-            Op::SelectWorst(op) => op,
-            Op::MixWeights(op) => op,
-            Op::Mix(op) => op,
-            Op::Consistency(op) => op,
-            Op::WorstView(op) => op,
-            Op::AugMaxStart(op) => op,
-            Op::AugMaxAscend(op) => op,
-            Op::FusePlan(op) => op,
-            Op::FuseImages(op) => op,
-            Op::Corrupt(op) => op,
-            Op::BatchNorm(op) => op,
-            Op::Pool(op) => op,
-            Op::FeatureShift(op) => op,
-            Op::ChannelMean(op) => op,
-            Op::Spread(op) => op,
-            Op::Normalize(op) => op,
-        }
-    }
-}
-
-/// Every kernel the crate launches, for validation and for warming the pipeline cache.
-pub fn all_kernels() -> Vec<&'static Kernel> {
-    let mut kernels = Vec::new();
-    kernels.extend(elementwise::KERNELS);
-    kernels.extend(activation::KERNELS);
-    kernels.extend(matmul::KERNELS);
-    kernels.extend(reduce::KERNELS);
-    kernels.extend(conv::KERNELS);
-    kernels.extend(loss::KERNELS);
-    kernels.extend(adam::KERNELS);
-    kernels.extend(loss_scale::KERNELS);
-    kernels.extend(perturb::KERNELS);
-    kernels.extend(gather::KERNELS);
-    kernels.extend(attack::KERNELS);
-    kernels.extend(maxup::KERNELS);
-    kernels.extend(augmix::KERNELS);
-    kernels.extend(consistency::KERNELS);
-    kernels.extend(augmax::KERNELS);
-    kernels.extend(fuse::KERNELS);
-    kernels.extend(unseen::KERNELS);
-    kernels.extend(batchnorm::KERNELS);
-    kernels.extend(pool::KERNELS);
-    kernels.extend(advbn::KERNELS);
-    kernels.extend(vbp::KERNELS);
-    kernels
 }
 
 /// Elements per invocation group for 1-D kernels.

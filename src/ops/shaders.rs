@@ -1,17 +1,25 @@
 //! The WGSL sources, embedded at build time, in the role folders of `src/ops/` (`nn/`,
-//! `augment/`, `adversarial/`, `saliency/`; shared snippets in `lib/`).
+//! `augment/`, `adversarial/`, `saliency/`): each op's module embeds its own files with
+//! `wgsl!`; the snippets several kernels share (`lib/`) are the constants here. A test checks
+//! that every file under `shaders/` is part of some kernel, so none escapes validation.
 
-/// Each constant is the text of its file under `shaders/`; [`FILES`] lists them all.
-macro_rules! shaders {
+/// The text of a file under `shaders/`, embedded at build time.
+macro_rules! wgsl {
+    ($path:literal) => {
+        include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders/", $path))
+    };
+}
+pub(crate) use wgsl;
+
+/// Each constant is the text of its snippet under `shaders/lib/`.
+macro_rules! snippets {
     ($($name:ident = $path:literal,)*) => {
-        $(pub const $name: &str = include_str!(concat!("../../shaders/", $path));)*
-        /// Every WGSL file, by path under `shaders/`, and its text (for the naga tests).
-        pub const FILES: &[(&str, &str)] = &[$(($path, $name)),*];
+        $(pub const $name: &str = wgsl!($path);)*
     };
 }
 
-shaders! {
-    // Snippets, prepended to the kernels that include them.
+// Snippets, prepended to the kernels that include them.
+snippets! {
     INDEX = "lib/index.wgsl",
     ACTIVATE = "lib/activate.wgsl",
     GEMM = "lib/gemm.wgsl",
@@ -25,47 +33,6 @@ shaders! {
     AUGMAX = "lib/augmax.wgsl",
     CHANNELS = "lib/channels.wgsl",
     UNSEEN = "lib/unseen.wgsl",
-    // The network's arithmetic.
-    ELEMENTWISE = "nn/elementwise.wgsl",
-    ACTIVATION = "nn/activation.wgsl",
-    MATMUL = "nn/matmul.wgsl",
-    REDUCE = "nn/reduce.wgsl",
-    CONV_FORWARD = "nn/conv_forward.wgsl",
-    CONV_BACKWARD_INPUT = "nn/conv_backward_input.wgsl",
-    CONV_BACKWARD_WEIGHT = "nn/conv_backward_weight.wgsl",
-    LOSS = "nn/loss.wgsl",
-    ADAM = "nn/adam.wgsl",
-    LOSS_SCALE = "nn/loss_scale.wgsl",
-    BATCHNORM = "nn/batchnorm.wgsl",
-    POOL = "nn/pool.wgsl",
-    // The input stage: gathering, perturbing, corrupting, mixing images.
-    PERTURB_COMPACT = "augment/perturb_compact.wgsl",
-    PERTURB_COLOUR = "augment/perturb_colour.wgsl",
-    PERTURB_BLUR = "augment/perturb_blur.wgsl",
-    PERTURB_FINISH = "augment/perturb_finish.wgsl",
-    PERTURB_SCHEDULE = "augment/perturb_schedule.wgsl",
-    GATHER = "augment/gather.wgsl",
-    MAXUP = "augment/maxup.wgsl",
-    AUGMIX_WEIGHTS = "augment/augmix_weights.wgsl",
-    AUGMIX_MIX = "augment/augmix_mix.wgsl",
-    CONSISTENCY = "augment/consistency.wgsl",
-    AUGMAX_START = "augment/augmax_start.wgsl",
-    AUGMAX_ASCEND = "augment/augmax_ascend.wgsl",
-    FUSE_PLAN = "augment/fuse_plan.wgsl",
-    FUSE_IMAGES = "augment/fuse_images.wgsl",
-    UNSEEN_JPEG = "augment/unseen_jpeg.wgsl",
-    UNSEEN_PIXELATE = "augment/unseen_pixelate.wgsl",
-    UNSEEN_FOG = "augment/unseen_fog.wgsl",
-    UNSEEN_FROST = "augment/unseen_frost.wgsl",
-    UNSEEN_SNOW = "augment/unseen_snow.wgsl",
-    UNSEEN_MOTION = "augment/unseen_motion.wgsl",
-    UNSEEN_ZOOM = "augment/unseen_zoom.wgsl",
-    UNSEEN_RAIN = "augment/unseen_rain.wgsl",
-    // Attacks and adversarial feature statistics.
-    ATTACK = "adversarial/attack.wgsl",
-    ADVBN = "adversarial/advbn.wgsl",
-    // What a network looks at.
-    VBP = "saliency/vbp.wgsl",
 }
 
 #[cfg(test)]
@@ -164,14 +131,14 @@ mod tests {
                 module.types.iter().find(|(_, t)| t.name.as_deref() == Some(wanted)).expect("struct declared");
             layouter[handle].size
         };
-        let schedule = [RNG, PERTURB, SCHEDULE, PERTURB_SCHEDULE].concat();
+        let schedule = [RNG, PERTURB, SCHEDULE, wgsl!("augment/perturb_schedule.wgsl")].concat();
         assert_eq!(struct_size(&schedule, "Spec") as usize, std::mem::size_of::<crate::perturb::Spec>());
         assert_eq!(struct_size(&schedule, "Schedule") as usize, 4 * crate::perturb::SCHEDULE_WORDS);
     }
 
-    /// Each file in `shaders/` is registered, so none escapes validation, and each is used.
+    /// Each file in `shaders/` is part of some kernel, so none escapes validation.
     #[test]
-    fn every_shader_file_is_registered_and_used() {
+    fn every_shader_file_is_used_by_a_kernel() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
         let mut on_disk = Vec::new();
         let mut stack = vec![root.clone()];
@@ -185,13 +152,11 @@ mod tests {
                 }
             }
         }
-        on_disk.sort();
-        let mut registered: Vec<String> = FILES.iter().map(|(p, _)| p.to_string()).collect();
-        registered.sort();
-        assert_eq!(on_disk, registered);
+        assert!(on_disk.len() >= 50, "only {} WGSL files found under {}", on_disk.len(), root.display());
         let kernels = all_kernels();
-        for &(path, source) in FILES {
-            assert!(kernels.iter().any(|k| k.sources.contains(&source)), "{path} is used by no kernel");
+        for path in on_disk {
+            let source = std::fs::read_to_string(root.join(&path)).unwrap();
+            assert!(kernels.iter().any(|k| k.sources.contains(&source.as_str())), "{path} is used by no kernel");
         }
     }
 }

@@ -1,4 +1,4 @@
-//! The perturbation catalogue (DESIGN §4): the 15 training ops with stable names, the mapping
+//! The perturbation catalogue (docs/method.md): the 15 training ops with stable names, the mapping
 //! from intensity to parameters, the five Single-test levels per op, the six Combined cases,
 //! the AutoJoin schedule, and the CPU reference of the GPU perturbation passes.
 //!
@@ -114,7 +114,7 @@ impl Perturbation {
         Perturbation::ALL.into_iter().find(|o| o.name() == name)
     }
 
-    /// The parameters at intensity `c` (DESIGN §4). Darker moves a channel towards 0 (10 for
+    /// The parameters at intensity `c` (docs/method.md). Darker moves a channel towards 0 (10 for
     /// V: no black images), lighter towards 255 (179 for H); noise sigma = 20 + 180c; blur
     /// k = floor(7 + 100c) made odd; distortion d = floor(1 + 499c).
     pub fn spec(self, c: f32) -> Spec {
@@ -147,7 +147,7 @@ impl Perturbation {
     }
 }
 
-/// The six fixed Combined cases (DESIGN §4, from the authors' code): signed shifts of
+/// The six fixed Combined cases (docs/method.md, Perturbations, from the authors' code): signed shifts of
 /// (B, G, R, H, S, V), blur k, noise sigma, distortion d.
 pub const COMBINED: [([f32; 6], u32, f32, f32); 6] = [
     ([0.1156, 0.3475, -0.0944, 0.2432, -0.2079, 0.1453], 3, 6.0, 9.0),

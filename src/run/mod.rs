@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 use crate::error::Result;
 use crate::fsutil;
 use crate::graph::ParamSet;
-use crate::nn::{self, Session};
+use crate::models::{self, Session};
+use crate::named::Named;
 
 pub const CONFIG: &str = "config.json";
 pub const LOG: &str = "log.csv";
@@ -34,9 +35,10 @@ pub const BOARD: &str = "tb";
 pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 
 /// Every key a run's `config.json` may hold, with the shape of its value: the trainer's
-/// settings (a test in `train` checks that these are `TrainConfig`'s, shapes included) and the
-/// facts `train` adds about the run. Every reader checks every key's shape, not only those it
-/// uses, so a file a resume would refuse is not evaluated either.
+/// settings (a test in `train` checks that these are `TrainConfig`'s, shapes included; a
+/// method's own settings as `section.key`) and the facts `train` adds about the run. Every
+/// reader checks every key's shape, not only those it uses, so a file a resume would refuse is
+/// not evaluated either.
 pub const CONFIG_KEYS: [(&str, Shape); 35] = [
     ("data", Shape::Text),
     ("method", Shape::Text),
@@ -44,9 +46,6 @@ pub const CONFIG_KEYS: [(&str, Shape); 35] = [
     ("epochs", Shape::Count),
     ("batch_size", Shape::Count),
     ("lr", Shape::Number),
-    ("lambda1", Shape::Number),
-    ("lambda2", Shape::Number),
-    ("lambda3", Shape::Number),
     ("seed", Shape::Count),
     ("out", Shape::Text),
     ("skip_bad", Shape::Flag),
@@ -62,13 +61,16 @@ pub const CONFIG_KEYS: [(&str, Shape); 35] = [
     ("no_ri", Shape::Flag),
     ("split", Shape::Text),
     ("loss", Shape::Text.or_null()),
-    ("augmix_jsd", Shape::Flag),
-    ("rounds", Shape::Count),
-    ("round_epochs", Shape::Count),
-    ("advbn_pretrain", Shape::Count),
-    ("advbn_epochs", Shape::Count),
-    ("init_from", Shape::Text.or_null()),
     ("precision", Shape::Text),
+    ("joint.lambda1", Shape::Number),
+    ("joint.lambda2", Shape::Number),
+    ("joint.lambda3", Shape::Number),
+    ("augmix.jsd", Shape::Flag),
+    ("shen.rounds", Shape::Count),
+    ("shen.round_epochs", Shape::Count),
+    ("advbn.pretrain", Shape::Count),
+    ("advbn.epochs", Shape::Count),
+    ("advbn.init_from", Shape::Text.or_null()),
     ("backbone", Shape::Text),
     ("adapter", Shape::Text),
     ("version", Shape::Text),
@@ -127,6 +129,67 @@ impl Shape {
     }
 }
 
+/// Where runs written before method settings had sections (December 2026) kept them, and
+/// where they are now: such a `config.json` is read as if it held them there.
+const MOVED_KEYS: [(&str, &str); 9] = [
+    ("lambda1", "joint.lambda1"),
+    ("lambda2", "joint.lambda2"),
+    ("lambda3", "joint.lambda3"),
+    ("augmix_jsd", "augmix.jsd"),
+    ("rounds", "shen.rounds"),
+    ("round_epochs", "shen.round_epochs"),
+    ("advbn_pretrain", "advbn.pretrain"),
+    ("advbn_epochs", "advbn.epochs"),
+    ("init_from", "advbn.init_from"),
+];
+
+/// The keys of a `config.json` object as [`CONFIG_KEYS`] names them (a section's fields as
+/// `section.key`), with their values.
+fn config_keys_of(object: &serde_json::Map<String, serde_json::Value>) -> Vec<(String, &serde_json::Value)> {
+    let is_section =
+        |key: &str| CONFIG_KEYS.iter().any(|(k, _)| k.strip_prefix(key).is_some_and(|r| r.starts_with('.')));
+    let mut keys = Vec::new();
+    for (key, value) in object {
+        match value.as_object() {
+            Some(fields) if is_section(key) => keys.extend(fields.iter().map(|(f, v)| (format!("{key}.{f}"), v))),
+            _ => keys.push((key.clone(), value)),
+        }
+    }
+    keys
+}
+
+/// What a folder holds, for a command that writes a run into it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum FolderState {
+    /// No folder, an empty one, or one holding only what a start killed before it wrote the
+    /// run's settings left (the lock, temporary files): a run may start there.
+    Free,
+    /// A run (its `config.json`), and whether an epoch finished (its checkpoint).
+    Run { checkpoint: bool },
+    /// Anything else, by the names it holds: no command writes a run there or deletes them.
+    Foreign(Vec<String>),
+}
+
+impl FolderState {
+    /// The refusal of a folder that holds `names` and no run.
+    pub fn refusal(path: &std::path::Path, names: &[String]) -> crate::Error {
+        let message = format!(
+            "{} holds {} and no run (a run folder has its config.json); a run goes into a new or empty folder, or \
+             one that holds a run: choose another --out",
+            path.display(),
+            listing(names)
+        );
+        crate::Error::run_folder(path, message)
+    }
+}
+
+/// A few of `names`, and how many more.
+pub fn listing(names: &[String]) -> String {
+    let shown = names.iter().take(3).cloned().collect::<Vec<_>>().join(", ");
+    let more = if names.len() > 3 { format!(" and {} more", names.len() - 3) } else { String::new() };
+    format!("{shown}{more}")
+}
+
 /// The key names of [`CONFIG_KEYS`].
 pub fn config_key_names() -> Vec<&'static str> {
     CONFIG_KEYS.iter().map(|(k, _)| *k).collect()
@@ -142,7 +205,7 @@ pub struct RunSettings {
     pub method: String,
     /// The backbone (PilotNet for runs from before `--model`).
     #[serde(default)]
-    pub model: nn::Model,
+    pub model: models::Model,
     pub batch_size: usize,
     pub seed: u64,
     /// How its source's files were read.
@@ -154,7 +217,7 @@ pub struct RunSettings {
     /// The layers of the model (see [`RunSettings::backbone`]); absent from runs made before
     /// autojoin recorded it (December 2026).
     #[serde(default, rename = "backbone")]
-    pub recorded_backbone: Option<nn::Backbone>,
+    pub recorded_backbone: Option<models::Backbone>,
 }
 
 pub(crate) fn random_split() -> crate::data::SplitMode {
@@ -171,8 +234,8 @@ impl RunSettings {
     /// or for a run from before it did, what those versions trained: the model's own layers,
     /// but for AdvBN's PilotNet (BatchNorm after each convolution) and AugMax's ResNet-50
     /// (DuBIN).
-    pub fn backbone(&self) -> nn::Backbone {
-        use nn::{Backbone, Model, resnet};
+    pub fn backbone(&self) -> models::Backbone {
+        use models::{Backbone, Model, resnet};
         self.recorded_backbone.unwrap_or(match (self.method.as_str(), self.model) {
             ("advbn", Model::Pilotnet) => Backbone::PilotNetBn,
             ("augmax", Model::Resnet50) => Backbone::ResNet(resnet::RESNET50_DUBIN),
@@ -202,32 +265,65 @@ impl RunDir {
     }
 
     pub fn create(&self) -> Result<()> {
-        std::fs::create_dir_all(&self.path).map_err(|e| crate::Error::io(&self.path, e))
+        if !self.path.exists() {
+            std::fs::create_dir_all(&self.path).map_err(|e| crate::Error::io(&self.path, e))?;
+            fsutil::point("made folder");
+        }
+        Ok(())
     }
 
-    /// Whether the folder holds (part of) a run.
-    pub fn holds_run(&self) -> bool {
-        RUN_FILES.iter().any(|f| self.file(f).exists())
+    /// What the folder holds, as a command that would write a run there sees it. A run is
+    /// recognised by its `config.json`, never by other file names alone.
+    pub fn state(&self) -> Result<FolderState> {
+        if !self.path.exists() {
+            return Ok(FolderState::Free);
+        }
+        if !self.path.is_dir() {
+            return Ok(FolderState::Foreign(vec![format!("{} is a file", self.path.display())]));
+        }
+        if self.file(CONFIG).exists() {
+            return Ok(FolderState::Run { checkpoint: self.file(CHECKPOINT).exists() });
+        }
+        let entries = std::fs::read_dir(&self.path).map_err(|e| crate::Error::io(&self.path, e))?;
+        let mut names: Vec<String> = entries
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n != LOCK && !fsutil::is_temporary(n))
+            .collect();
+        names.sort();
+        Ok(if names.is_empty() { FolderState::Free } else { FolderState::Foreign(names) })
     }
 
-    /// Remove a run's files (and its reports), for `--force`.
+    /// Remove a run's own files (and its reports), for `--force`: the files by their names,
+    /// TensorBoard's by theirs, never a folder that holds anything else.
     pub fn clear(&self) -> Result<()> {
         for f in RUN_FILES.iter().chain(&REPORT_FILES) {
             let path = self.file(f);
             if path.exists() {
                 std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
+                fsutil::point(&format!("removed {f}"));
             }
         }
         self.clear_board()
     }
 
-    /// Remove the TensorBoard event files.
+    /// Remove the run's TensorBoard event files, and `tb/` itself once nothing else is in it.
     pub fn clear_board(&self) -> Result<()> {
         let board = self.file(BOARD);
-        match std::fs::remove_dir_all(&board) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(crate::Error::io(&board, e)),
-            _ => Ok(()),
+        let entries = match std::fs::read_dir(&board) {
+            Ok(entries) => entries,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+            Err(e) => return Err(crate::Error::io(&board, e)),
+        };
+        for entry in entries.flatten() {
+            if crate::tensorboard::is_ours(&entry.file_name().to_string_lossy()) {
+                std::fs::remove_file(entry.path()).map_err(|e| crate::Error::io(entry.path(), e))?;
+                fsutil::point("removed an event file");
+            }
         }
+        // A folder that still holds someone's files stays.
+        let _ = std::fs::remove_dir(&board);
+        Ok(())
     }
 
     /// Remove temporary files an interrupted write left (the caller holds the lock, so no other
@@ -239,6 +335,7 @@ impl RunDir {
             let name = entry.file_name().to_string_lossy().into_owned();
             if fsutil::is_temporary(&name) {
                 std::fs::remove_file(entry.path()).map_err(|e| crate::Error::io(entry.path(), e))?;
+                fsutil::point("removed a temporary file");
                 removed += 1;
             }
         }
@@ -254,26 +351,33 @@ impl RunDir {
                 Ok(mut f) => {
                     use std::io::Write;
                     writeln!(f, "{}", std::process::id()).map_err(|e| crate::Error::io(&path, e))?;
+                    fsutil::point("locked");
                     return Ok(Lock { path });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
                     let owner = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
                     match owner {
                         Some(pid) if fsutil::process_alive(pid) => {
-                            return Err(crate::Error::invalid(format!(
-                                "{} is in use by process {pid} (its lock is {}); wait for it or stop it",
-                                self.path.display(),
-                                path.display()
-                            )));
+                            return Err(crate::Error::run_folder(
+                                &self.path,
+                                format!(
+                                    "{} is in use by process {pid} (its lock is {}); wait for it or stop it",
+                                    self.path.display(),
+                                    path.display()
+                                ),
+                            ));
                         }
                         // Stale (its owner is gone) or torn: take it over.
-                        _ => std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?,
+                        _ => {
+                            std::fs::remove_file(&path).map_err(|e| crate::Error::io(&path, e))?;
+                            fsutil::point("removed a stale lock");
+                        }
                     }
                 }
                 Err(e) => return Err(crate::Error::io(&path, e)),
             }
         }
-        Err(crate::Error::invalid(format!("{}: another process keeps taking the lock", path.display())))
+        Err(crate::Error::run_folder(&self.path, format!("{}: another process keeps taking the lock", path.display())))
     }
 
     pub fn write_config(&self, config: &impl Serialize) -> Result<()> {
@@ -284,11 +388,21 @@ impl RunDir {
     /// a value of the wrong type or a missing setting is refused, naming the key.
     pub fn read_config<T: serde::de::DeserializeOwned>(&self) -> Result<T> {
         let path = self.file(CONFIG);
-        let value: serde_json::Value = fsutil::read_json(&path)?;
-        let bad = |what: String| crate::Error::invalid(format!("{}: {what}", path.display()));
-        let object = value.as_object().ok_or_else(|| bad("not a JSON object of settings".into()))?;
+        let mut value: serde_json::Value = fsutil::read_json(&path)?;
+        let bad = |what: String| crate::Error::bad_file(&path, what);
+        let object = value.as_object_mut().ok_or_else(|| bad("not a JSON object of settings".into()))?;
+        for (old, new) in MOVED_KEYS {
+            let (section, key) = new.split_once('.').expect("a moved key goes into a section");
+            if let Some(v) = object.remove(old) {
+                let fields = object.entry(section).or_insert_with(|| serde_json::json!({}));
+                if let Some(fields) = fields.as_object_mut() {
+                    fields.entry(key).or_insert(v);
+                }
+            }
+        }
+        let keys = config_keys_of(object);
         let mut unknown: Vec<&str> =
-            object.keys().map(String::as_str).filter(|k| !CONFIG_KEYS.iter().any(|(n, _)| n == k)).collect();
+            keys.iter().map(|(k, _)| k.as_str()).filter(|k| !CONFIG_KEYS.iter().any(|(n, _)| n == k)).collect();
         if !unknown.is_empty() {
             unknown.sort();
             return Err(bad(format!(
@@ -298,8 +412,8 @@ impl RunDir {
             )));
         }
         for (key, shape) in CONFIG_KEYS {
-            match object.get(key) {
-                Some(v) if !shape.holds(v) => {
+            match keys.iter().find(|(k, _)| k == key) {
+                Some((_, v)) if !shape.holds(v) => {
                     return Err(bad(format!("`{key}` is {v}, expected {}", shape.describe())));
                 }
                 _ => {}
@@ -333,7 +447,7 @@ impl RunDir {
         meta.insert(AUXILIARY_KEY.into(), auxiliary.join(","));
         // One key holding them all, ordered: the file's bytes do not depend on a hash order.
         let text = serde_json::to_string(&meta).expect("strings serialise");
-        nn::save_safetensors(&self.file(MODEL), params, values, Some(HashMap::from([(MODEL_KEY.into(), text)])))
+        models::save_safetensors(&self.file(MODEL), params, values, Some(HashMap::from([(MODEL_KEY.into(), text)])))
     }
 
     /// The best weights for the network evaluation builds, with `params`. The file must be
@@ -343,30 +457,27 @@ impl RunDir {
     /// (`*_adv.*`).
     pub fn load_model(&self, params: &ParamSet) -> Result<Vec<f32>> {
         let path = self.file(MODEL);
-        let (names, meta) = nn::load_tensors_metadata(&path)?;
+        let (names, meta) = models::load_tensors_metadata(&path)?;
         let meta: HashMap<String, String> = match meta.as_ref().and_then(|m| m.get(MODEL_KEY)) {
             Some(text) => serde_json::from_str(text).map_err(|e| {
-                crate::Error::invalid(format!(
-                    "{}: its `{MODEL_KEY}` metadata is not a JSON object of strings: {e}",
-                    path.display()
-                ))
+                crate::Error::bad_file(
+                    &path,
+                    format!("its `{MODEL_KEY}` metadata is not a JSON object of strings: {e}"),
+                )
             })?,
             None => HashMap::new(),
         };
         self.settings()?.identity().check(&path, &self.file(CONFIG), &meta)?;
         let Some(auxiliary) = meta.get(AUXILIARY_KEY) else {
-            return nn::load_params(&path, params, &|n| n.starts_with("decoder.") || n.contains("_adv."));
+            return models::load_params(&path, params, &|n| n.starts_with("decoder.") || n.contains("_adv."));
         };
         let auxiliary: Vec<&str> = auxiliary.split(',').filter(|n| !n.is_empty()).collect();
         let lacking: Vec<&str> = auxiliary.iter().copied().filter(|n| !names.iter().any(|m| m == n)).collect();
         if !lacking.is_empty() {
-            return Err(crate::Error::invalid(format!(
-                "{}: lists {} as saved beside the network but lacks it",
-                path.display(),
-                lacking.join(", ")
-            )));
+            let what = format!("lists {} as saved beside the network but lacks it", lacking.join(", "));
+            return Err(crate::Error::bad_file(&path, what));
         }
-        nn::load_params(&path, params, &|n| auxiliary.contains(&n))
+        models::load_params(&path, params, &|n| auxiliary.contains(&n))
     }
 
     /// Save the session's parameters and Adam moments with the run's identity and the loop's
@@ -390,7 +501,7 @@ impl RunDir {
             ("adam.v", session.backend.read_f32(b.v)?),
         ];
         let flat: Vec<(&str, Vec<usize>, &[f32])> = tensors.iter().map(|(n, v)| (*n, vec![v.len()], &v[..])).collect();
-        nn::save_tensors(&self.file(CHECKPOINT), &flat, Some(state))
+        models::save_tensors(&self.file(CHECKPOINT), &flat, Some(state))
     }
 
     /// Restore parameters and Adam moments into `session`; returns the loop state (the
@@ -398,8 +509,8 @@ impl RunDir {
     /// those three tensors and nothing else.
     pub fn load_checkpoint(&self, session: &mut Session) -> Result<HashMap<String, String>> {
         let path = self.file(CHECKPOINT);
-        let (tensors, meta) = nn::load_tensors(&path)?;
-        let bad = |what: String| crate::Error::invalid(format!("{}: {what}; cannot resume", path.display()));
+        let (tensors, meta) = models::load_tensors(&path)?;
+        let bad = |what: String| crate::Error::bad_file(&path, format!("{what}; cannot resume"));
         let mut unexpected: Vec<&String> =
             tensors.keys().filter(|n| !CHECKPOINT_TENSORS.contains(&n.as_str())).collect();
         if !unexpected.is_empty() {
@@ -423,7 +534,7 @@ impl RunDir {
             if values.len() != expected {
                 return Err(bad(format!("{name} has {} values; this network has {expected}", values.len())));
             }
-            if let Some(what) = nn::not_finite(values) {
+            if let Some(what) = models::not_finite(values) {
                 return Err(bad(format!("{name} holds {what}")));
             }
             session.backend.write_f32(buf, 0, values)?;
@@ -456,8 +567,8 @@ const IDENTITY_KEYS: [&str; 3] = ["method", "model", "backbone"];
 #[derive(Clone, Debug, PartialEq)]
 pub struct Identity {
     pub method: String,
-    pub model: nn::Model,
-    pub backbone: nn::Backbone,
+    pub model: models::Model,
+    pub backbone: models::Backbone,
 }
 
 impl Identity {
@@ -484,13 +595,14 @@ impl Identity {
         let theirs: Vec<&str> = IDENTITY_KEYS.iter().map(|k| meta.get(*k).map_or("?", String::as_str)).collect();
         if IDENTITY_KEYS.iter().zip(&theirs).any(|(k, t)| mine[*k] != *t) {
             let ours: Vec<&str> = IDENTITY_KEYS.iter().map(|k| mine[*k].as_str()).collect();
-            return Err(crate::Error::invalid(format!(
+            let message = format!(
                 "{} holds a {}, but {} describes a {}: the files are of different runs",
                 file.display(),
                 Identity::describe(theirs[0], theirs[1], theirs[2]),
                 config.display(),
                 Identity::describe(ours[0], ours[1], ours[2])
-            )));
+            );
+            return Err(crate::Error::BadFile { path: file.to_path_buf(), message });
         }
         Ok(())
     }
@@ -504,6 +616,8 @@ pub struct Lock {
 
 impl Drop for Lock {
     fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
+        if std::fs::remove_file(&self.path).is_ok() {
+            fsutil::point("unlocked");
+        }
     }
 }

@@ -5,7 +5,7 @@
 use super::EpochLog;
 use crate::error::Result;
 use crate::frame::{HEIGHT, LEN, WIDTH};
-use crate::nn::Session;
+use crate::models::Session;
 use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
 use crate::run::RunDir;
 use crate::tensorboard::{EventWriter, Value, image, scalar};

@@ -5,179 +5,148 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use super::methods::{METHODS, Method};
+use super::methods::{AdvBnSettings, AugMixSettings, JointSettings, METHODS, Method, ShenSettings};
 use crate::error::{Error, Result};
 use crate::ops::nn::loss::LossKind;
 use crate::perturb::{INTENSITY_RANGE, Perturbation, Schedule};
 use crate::run::RunDir;
 
-/// Every setting of a run: the `autojoin train` flags (defaults here, once) and `config.json`.
-#[derive(Clone, Debug, PartialEq, clap::Args, Serialize, Deserialize)]
+/// Every setting of a run: what `config.json` holds (the CLI's flags set it; an embedding
+/// program builds it), with each method's own settings in its section. Defaults are
+/// [`TrainConfig::default`]'s, written once.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
-    /// synthetic, synthetic:COUNT, or a recording: a SullyChen folder, a .csv index, the
-    /// AutoJoin authors' folder, a Udacity simulator log (driving_log.csv or its folder) or a
-    /// DonkeyCar tub (docs/data.md).
-    #[arg(long, default_value = "synthetic")]
+    /// The data source: synthetic, synthetic:COUNT, or a recording (docs/data.md).
     pub data: String,
-    /// The training method.
-    #[arg(long, default_value = "autojoin")]
     pub method: Method,
-    /// The backbone: PilotNet or ResNet-50 (torchvision's).
-    #[arg(long, value_enum, default_value = "pilotnet")]
     #[serde(default)]
-    pub model: crate::nn::Model,
-    /// Epochs to train (Shen et al. counts --rounds of --round-epochs instead, AdvBN
-    /// --advbn-pretrain and --advbn-epochs).
-    #[arg(long, default_value_t = 5, allow_negative_numbers = true)]
+    pub model: crate::models::Model,
+    /// Epochs to train (Shen et al. counts rounds of round epochs instead, AdvBN its phases).
     pub epochs: usize,
-    /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit
-    /// a short run (5 epochs in about 20 minutes on lavapipe).
-    #[arg(long, default_value_t = 32, allow_negative_numbers = true)]
     pub batch_size: usize,
     /// Adam's learning rate.
-    #[arg(long, default_value_t = 1e-3, allow_negative_numbers = true)]
     pub lr: f32,
-    /// Weight of the reconstruction (MSE) loss.
-    #[arg(long, default_value_t = LAMBDA1, allow_negative_numbers = true)]
-    pub lambda1: f32,
-    /// Weight of the regression (L1) loss.
-    #[arg(long, default_value_t = LAMBDA2, allow_negative_numbers = true)]
-    pub lambda2: f32,
-    /// AutoJoin's feedback loop: weight of L1(head(encoder(reconstruction)), label), the encoder
-    /// and head shared with the main pass (0: off).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
-    #[serde(default)]
-    pub lambda3: f32,
-    /// Seed of the train/validation/test split, the initial weights, the batch order and the
-    /// perturbations.
-    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    /// Seed of the split, the initial weights, the batch order and the perturbations.
     pub seed: u64,
-    /// Run folder.
-    #[arg(long, default_value = "runs/latest")]
+    /// The run folder.
     pub out: PathBuf,
-    /// How the source's files are read (`--skip-bad`, and for recordings in [-1, 1]
-    /// `--angle-scale`, `--cameras`, `--side-offset`).
-    #[command(flatten)]
+    /// How the source's files are read.
     #[serde(flatten)]
     pub load: crate::data::LoadOptions,
-    /// Comma-separated op names the schedule draws from (default: all 15).
-    #[arg(long, value_delimiter = ',')]
+    /// Op names the schedule draws from (empty: all 15).
     pub ops: Vec<String>,
-    /// Intensities are uniform in [intensity-min, c), c the curriculum level.
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    /// Intensities are uniform in [intensity_min, c), c the curriculum level.
     pub intensity_min: f32,
-    /// Fix the upper intensity bound instead of following the curriculum.
-    #[arg(long, allow_negative_numbers = true)]
+    /// A fixed upper intensity bound instead of the curriculum's.
     pub intensity_max: Option<f32>,
-    /// A new best validation loss (which saves the model and raises c) must beat the best by
-    /// more than this (0: any improvement counts).
-    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    /// A new best validation loss must beat the best by more than this.
     #[serde(default)]
     pub curriculum_min_delta: f32,
-    /// Compare validation losses rounded to this many decimals, as the AutoJoin authors' code
-    /// does (3: `round(loss, 3)` before its strict test); default: unrounded.
-    #[arg(long)]
+    /// Validation losses compared rounded to this many decimals (the authors' code: 3).
     #[serde(default)]
     pub curriculum_round: Option<u32>,
     /// Ablation: ops at random instead of every block of 15 images holding each op once.
-    #[arg(long)]
     pub no_fs: bool,
     /// Ablation: intensities from the five Single levels instead of uniform.
-    #[arg(long)]
     pub no_ri: bool,
-    /// How frames are split into train, validation and test: contiguous blocks (a recorded
-    /// drive's neighbouring frames are near-identical), random, the source's own, or auto (the
-    /// source's own where it has one, else blocks for a folder or CSV index and random for the
-    /// synthetic set).
-    #[arg(long, value_enum, default_value = "auto")]
+    /// How frames are split (random for runs from before `--split`).
     #[serde(default = "crate::run::random_split")]
     pub split: crate::data::SplitMode,
-    /// The regression loss (default: the method's own, L1 for AutoJoin, Standard and FSRI,
-    /// MSE for the baselines from Shen et al.'s code base: AugMix, MaxUp, AugMax).
-    #[arg(long)]
+    /// The regression loss (`None`: the method's own).
     pub loss: Option<RegressionLoss>,
-    /// AugMix only: `off` trains on one AugMix image with the task loss alone (the variant
-    /// Shen et al. ran) instead of the clean image and two mixes with the consistency term.
-    #[arg(long, default_value = "on", value_parser = clap::builder::BoolishValueParser::new(), action = clap::ArgAction::Set)]
-    #[serde(default = "on")]
-    pub augmix_jsd: bool,
-    /// Shen et al. only: rounds of training, each ending in a choice of every factor's hardest
-    /// level (the run trains rounds x round-epochs epochs).
-    #[arg(long, default_value_t = SHEN_ROUNDS)]
-    #[serde(default = "shen_rounds")]
-    pub rounds: usize,
-    /// Shen et al. only: epochs per round (each a pass over the clean set and its 9 copies).
-    #[arg(long, default_value_t = SHEN_ROUND_EPOCHS)]
-    #[serde(default = "shen_round_epochs")]
-    pub round_epochs: usize,
-    /// AdvBN only: epochs of phase 1 (Standard with BatchNorm) before the adversarial phase.
-    #[arg(long, default_value_t = ADVBN_PRETRAIN)]
-    #[serde(default = "advbn_pretrain")]
-    pub advbn_pretrain: usize,
-    /// AdvBN only: epochs of phase 2 (frozen features, adversarial feature statistics).
-    #[arg(long, default_value_t = ADVBN_EPOCHS)]
-    #[serde(default = "advbn_epochs")]
-    pub advbn_epochs: usize,
-    /// AdvBN only: skip phase 1 and start phase 2 from this run's best weights (a Standard run
-    /// of the same backbone; BatchNorms it lacks start as the identity).
-    #[arg(long)]
-    #[serde(default)]
-    pub init_from: Option<PathBuf>,
-    /// How activations are stored: f16 halves their memory (arithmetic, gradients, weights and
-    /// Adam's state stay f32); needs an adapter with SHADER_F16. Evaluation runs f32.
-    #[arg(long, value_enum, default_value = "f32")]
+    /// How activations are stored.
     #[serde(default)]
     pub precision: crate::graph::Precision,
+    /// AutoJoin's and AutoJoin-Fuse's loss weights.
+    #[serde(default)]
+    pub joint: JointSettings,
+    #[serde(default)]
+    pub augmix: AugMixSettings,
+    #[serde(default)]
+    pub shen: ShenSettings,
+    #[serde(default)]
+    pub advbn: AdvBnSettings,
 }
+
+impl Default for TrainConfig {
+    /// The defaults suit a short run (the paper's long one is [`Preset::Paper`]).
+    fn default() -> Self {
+        TrainConfig {
+            data: "synthetic".into(),
+            method: Method::parse("autojoin").expect("autojoin is registered"),
+            model: crate::models::Model::Pilotnet,
+            epochs: 5,
+            batch_size: 32,
+            lr: 1e-3,
+            seed: 0,
+            out: PathBuf::from("runs/latest"),
+            load: crate::data::LoadOptions::default(),
+            ops: Vec::new(),
+            intensity_min: 0.0,
+            intensity_max: None,
+            curriculum_min_delta: 0.0,
+            curriculum_round: None,
+            no_fs: false,
+            no_ri: false,
+            split: crate::data::SplitMode::Auto,
+            loss: None,
+            precision: crate::graph::Precision::F32,
+            joint: JointSettings::default(),
+            augmix: AugMixSettings::default(),
+            shen: ShenSettings::default(),
+            advbn: AdvBnSettings::default(),
+        }
+    }
+}
+
+/// A method's own settings: a section of `config.json` named `NAME`, each field set by a flag.
+pub trait Section: Default + Serialize {
+    const NAME: &'static str;
+    /// Each setting's flag and its field in the section.
+    const FLAGS: &'static [(&'static str, &'static str)];
+}
+
+/// Every section: its name and its (flag, field) pairs.
+const SECTIONS: [(&str, &[(&str, &str)]); 4] = [
+    (JointSettings::NAME, JointSettings::FLAGS),
+    (AugMixSettings::NAME, AugMixSettings::FLAGS),
+    (ShenSettings::NAME, ShenSettings::FLAGS),
+    (AdvBnSettings::NAME, AdvBnSettings::FLAGS),
+];
 
 /// The most decimals `--curriculum-round` keeps (f32 holds about 7 significant digits).
 const MAX_ROUND_DECIMALS: u32 = 6;
 
-/// Shen et al.'s defaults: 50 rounds (the code's value) of 20 epochs.
-pub const SHEN_ROUNDS: usize = 50;
-pub const SHEN_ROUND_EPOCHS: usize = 20;
-/// AdvBN's defaults: 20 epochs of each phase (phase 2 is the authors' 20-epoch fine-tuning).
-pub const ADVBN_PRETRAIN: usize = 20;
-pub const ADVBN_EPOCHS: usize = 20;
-fn advbn_pretrain() -> usize {
-    ADVBN_PRETRAIN
-}
-fn advbn_epochs() -> usize {
-    ADVBN_EPOCHS
-}
-fn shen_rounds() -> usize {
-    SHEN_ROUNDS
-}
-fn shen_round_epochs() -> usize {
-    SHEN_ROUND_EPOCHS
-}
-
 /// A named set of training settings (`--preset`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Preset {
     /// The paper's long runs: batch 128, Adam 1e-4, lambda1 1 and lambda2 10, 500 epochs, the
     /// curriculum (the short-run defaults stay the default).
     Paper,
 }
 
+crate::named::impl_named!(Preset {
+    Paper = "paper": "the paper's long runs: batch 128, Adam 1e-4, lambda1 1 and lambda2 10, 500 epochs, the curriculum",
+});
+
 /// Sets one setting of a preset.
 type Setter = fn(&mut TrainConfig);
 
 impl Preset {
-    /// The preset's settings: each field's name (as `given` names them) and what sets it.
+    /// The preset's settings: each one's flag and what sets it.
     fn settings(self) -> &'static [(&'static str, Setter)] {
         match self {
             Preset::Paper => &[
-                ("batch_size", |c| c.batch_size = 128),
-                ("lr", |c| c.lr = 1e-4),
-                ("lambda1", |c| c.lambda1 = LAMBDA1),
-                ("lambda2", |c| c.lambda2 = LAMBDA2),
-                ("epochs", |c| c.epochs = 500),
+                ("--batch-size", |c| c.batch_size = 128),
+                ("--lr", |c| c.lr = 1e-4),
+                ("--lambda1", |c| c.joint.lambda1 = JointSettings::default().lambda1),
+                ("--lambda2", |c| c.joint.lambda2 = JointSettings::default().lambda2),
+                ("--epochs", |c| c.epochs = 500),
             ],
         }
     }
 
-    /// `config` with the preset's settings, except those named in `given` (set explicitly).
+    /// `config` with the preset's settings, except those whose flags are in `given`.
     pub fn apply(self, config: &TrainConfig, given: &[&str]) -> TrainConfig {
         let mut out = config.clone();
         for (name, set) in self.settings() {
@@ -189,18 +158,18 @@ impl Preset {
     }
 }
 
-/// What a run from before a switch existed had: the switch on.
-fn on() -> bool {
-    true
-}
-
 /// `--loss`: the regression loss between predicted and true angle.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RegressionLoss {
     Mse,
     L1,
 }
+
+crate::named::impl_named!(RegressionLoss {
+    Mse = "mse": "mean squared error",
+    L1 = "l1": "mean absolute error",
+});
 
 impl RegressionLoss {
     pub fn kind(self) -> LossKind {
@@ -211,37 +180,53 @@ impl RegressionLoss {
     }
 }
 
-impl Default for TrainConfig {
-    /// The flags' defaults.
-    fn default() -> Self {
-        use clap::{Args, FromArgMatches};
-        let command = TrainConfig::augment_args(clap::Command::new("train"));
-        TrainConfig::from_arg_matches(&command.get_matches_from(["train"])).expect("the defaults parse")
+/// Settings `--resume` may change, by flag (every other one is the run's own).
+pub const RESUMABLE_SETTINGS: [&str; 4] = ["--epochs", "--rounds", "--advbn-epochs", "--out"];
+
+/// Where `config.json` holds the setting of `flag`: a section and field, or a top-level key
+/// (the flag's name with underscores).
+fn path_of(flag: &str) -> Vec<String> {
+    for (section, fields) in SECTIONS {
+        if let Some((_, field)) = fields.iter().find(|(f, _)| *f == flag) {
+            return vec![section.to_string(), field.to_string()];
+        }
     }
+    vec![flag.trim_start_matches("--").replace('-', "_")]
 }
 
-type ChangedFromDefault = fn(&TrainConfig) -> bool;
+/// The flag of the setting at `path` in `config.json` (see [`path_of`]).
+fn flag_of(path: &[&str]) -> String {
+    if let [section, field] = path
+        && let Some((_, fields)) = SECTIONS.iter().find(|(s, _)| s == section)
+        && let Some((flag, _)) = fields.iter().find(|(_, f)| f == field)
+    {
+        return flag.to_string();
+    }
+    format!("--{}", path.join("-").replace('_', "-"))
+}
 
-/// The default weights of AutoJoin's reconstruction and regression losses (the paper's, DESIGN §2).
-pub const LAMBDA1: f32 = 1.0;
-pub const LAMBDA2: f32 = 10.0;
+/// The value at `path` of a JSON object (`None` where there is none).
+fn value_at<'a>(value: &'a serde_json::Value, path: &[String]) -> Option<&'a serde_json::Value> {
+    path.iter().try_fold(value, |v, key| v.get(key))
+}
 
-/// Settings only some methods take, by flag, and whether a run changes it from its default; a
-/// recipe names the ones it takes in [`Recipe::settings`].
-const METHOD_SETTINGS: &[(&str, ChangedFromDefault)] = &[
-    ("--lambda1", |c| c.lambda1 != LAMBDA1),
-    ("--lambda2", |c| c.lambda2 != LAMBDA2),
-    ("--lambda3", |c| c.lambda3 != 0.0),
-    ("--augmix-jsd", |c| !c.augmix_jsd),
-    ("--rounds", |c| c.rounds != SHEN_ROUNDS),
-    ("--round-epochs", |c| c.round_epochs != SHEN_ROUND_EPOCHS),
-    ("--advbn-pretrain", |c| c.advbn_pretrain != ADVBN_PRETRAIN),
-    ("--advbn-epochs", |c| c.advbn_epochs != ADVBN_EPOCHS),
-    ("--init-from", |c| c.init_from.is_some()),
-];
+/// Every setting's path in a JSON object of settings, sections' fields one level down.
+fn leaf_paths(value: &serde_json::Value) -> Vec<Vec<String>> {
+    let mut paths = Vec::new();
+    for (key, v) in value.as_object().into_iter().flatten() {
+        match v.as_object() {
+            Some(fields) if SECTIONS.iter().any(|(s, _)| s == key) => {
+                paths.extend(fields.keys().map(|f| vec![key.clone(), f.clone()]));
+            }
+            _ => paths.push(vec![key.clone()]),
+        }
+    }
+    paths
+}
 
-/// Settings `--resume` may change (every other one is the run's own).
-pub const RESUMABLE_SETTINGS: [&str; 4] = ["epochs", "rounds", "advbn_epochs", "out"];
+fn to_json(config: &TrainConfig) -> Result<serde_json::Value> {
+    serde_json::to_value(config).map_err(|e| Error::invalid(e.to_string()))
+}
 
 /// A setting as a user would type it (f32 settings without f64 noise).
 fn setting_text(v: &serde_json::Value) -> String {
@@ -266,56 +251,89 @@ pub enum Start {
 }
 
 impl TrainConfig {
-    /// The run in `requested.out` to continue: its saved settings, with `requested.epochs`. The
-    /// caller names the settings it set explicitly in `given` (by field name); any that differs
-    /// from the run's own is refused, each one named.
+    /// The run in `requested.out` to continue: its saved settings, with the resumable ones
+    /// asked for. The caller names the settings it set explicitly in `given` (by flag); any
+    /// other that differs from the run's own is refused, each one named. Where the folder
+    /// holds no run's settings yet (a requeued run that never got as far), `requested` is the
+    /// run to start.
     pub fn for_resume(requested: &TrainConfig, given: &[&str]) -> Result<TrainConfig> {
         let run = RunDir::new(&requested.out);
-        if !run.file(crate::run::CHECKPOINT).exists() {
-            return Err(Error::invalid(format!(
-                "{} holds no checkpoint to resume; train without --resume to start a run there",
-                requested.out.display()
-            )));
+        if !run.file(crate::run::CONFIG).exists() {
+            return Ok(requested.clone());
         }
         let saved: TrainConfig = run.read_config()?;
-        let invalid = |e: serde_json::Error| Error::invalid(e.to_string());
-        let (want, have) =
-            (serde_json::to_value(requested).map_err(invalid)?, serde_json::to_value(&saved).map_err(invalid)?);
-        let conflicts: Vec<String> = given
-            .iter()
-            .filter(|k| !RESUMABLE_SETTINGS.contains(k) && want.get(**k) != have.get(**k))
-            .map(|k| {
-                let flag = k.replace('_', "-");
-                format!("--{flag} {} (the run has {})", setting_text(&want[*k]), setting_text(&have[*k]))
-            })
+        let conflicts: Vec<String> = requested
+            .fixed_differences(&saved)?
+            .into_iter()
+            .filter(|(flag, _, _)| given.contains(&flag.as_str()))
+            .map(|(flag, want, have)| format!("{flag} {want} (the run has {have})"))
             .collect();
         if !conflicts.is_empty() {
-            return Err(Error::invalid(format!(
-                "--resume continues {} with its own settings; these differ: {}. Drop them, or start a new run \
+            return Err(Error::setting(
+                "--resume",
+                format!(
+                    "--resume continues {} with its own settings; these differ: {}. Drop them, or start a new run \
                  elsewhere (or replace this one with --force)",
-                requested.out.display(),
-                conflicts.join(", ")
-            )));
+                    requested.out.display(),
+                    conflicts.join(", ")
+                ),
+            ));
         }
-        let keys: Vec<&str> = RESUMABLE_SETTINGS.iter().copied().filter(|k| given.contains(k) || *k == "out").collect();
-        saved.with_settings_of(requested, &keys)
+        let flags: Vec<&str> =
+            RESUMABLE_SETTINGS.iter().copied().filter(|f| given.contains(f) || *f == "--out").collect();
+        saved.with_settings_of(requested, &flags)
     }
 
-    /// This run's settings with `keys` (field names) taken from `other`: a resumed run with the
+    /// This run's settings with those of `flags` taken from `other`: a resumed run with the
     /// resumable settings asked for.
-    pub fn with_settings_of(&self, other: &TrainConfig, keys: &[&str]) -> Result<TrainConfig> {
-        let invalid = |e: serde_json::Error| Error::invalid(e.to_string());
-        let (want, mut have) =
-            (serde_json::to_value(other).map_err(invalid)?, serde_json::to_value(self).map_err(invalid)?);
-        for key in keys {
-            have[*key] = want[*key].clone();
+    pub fn with_settings_of(&self, other: &TrainConfig, flags: &[&str]) -> Result<TrainConfig> {
+        let (want, mut have) = (to_json(other)?, to_json(self)?);
+        for flag in flags {
+            let path = path_of(flag);
+            let value = value_at(&want, &path).cloned().unwrap_or_default();
+            let (last, parents) = path.split_last().expect("a path has a key");
+            let slot = parents.iter().fold(&mut have, |v, key| &mut v[key.as_str()]);
+            slot[last.as_str()] = value;
         }
-        serde_json::from_value(have).map_err(invalid)
+        serde_json::from_value(have).map_err(|e| Error::invalid(e.to_string()))
+    }
+
+    /// Every setting whose value differs between this config and `other`: its flag, this
+    /// value and the other's, as a user would type them.
+    pub fn differences(&self, other: &TrainConfig) -> Result<Vec<(String, String, String)>> {
+        let (mine, theirs) = (to_json(self)?, to_json(other)?);
+        Ok(leaf_paths(&mine)
+            .into_iter()
+            .filter(|path| value_at(&mine, path) != value_at(&theirs, path))
+            .map(|path| {
+                let text = |v: &serde_json::Value| value_at(v, &path).map_or("none".into(), setting_text);
+                let keys: Vec<&str> = path.iter().map(String::as_str).collect();
+                (flag_of(&keys), text(&mine), text(&theirs))
+            })
+            .collect())
+    }
+
+    /// [`TrainConfig::differences`] in the settings a resume keeps (all but
+    /// [`RESUMABLE_SETTINGS`]): what would change a run into another.
+    pub fn fixed_differences(&self, other: &TrainConfig) -> Result<Vec<(String, String, String)>> {
+        let mut differ = self.differences(other)?;
+        differ.retain(|(flag, _, _)| !RESUMABLE_SETTINGS.contains(&flag.as_str()));
+        Ok(differ)
+    }
+
+    /// The flags of the method settings `method` takes (its sections').
+    pub fn method_flags(method: Method) -> Vec<&'static str> {
+        let taken = method.recipe().facts().sections;
+        SECTIONS
+            .iter()
+            .filter(|(s, _)| taken.contains(s))
+            .flat_map(|(_, fields)| fields.iter().map(|(f, _)| *f))
+            .collect()
     }
 
     /// Epochs the run trains in all (`--epochs`; Shen et al.: rounds x round epochs).
     pub fn total_epochs(&self) -> usize {
-        self.method.recipe().epochs(self)
+        self.method.recipe().epochs(self).total
     }
 
     /// What counts as a new best validation loss.
@@ -332,7 +350,7 @@ impl TrainConfig {
                 .map(|n| {
                     Perturbation::by_name(n).ok_or_else(|| {
                         let names: Vec<String> = Perturbation::ALL.iter().map(|o| o.name()).collect();
-                        Error::invalid(format!("--ops: unknown op {n:?}; valid: {}", names.join(", ")))
+                        Error::setting("--ops", format!("--ops: unknown op {n:?}; valid: {}", names.join(", ")))
                     })
                 })
                 .collect::<Result<_>>()?;
@@ -347,58 +365,77 @@ impl TrainConfig {
     /// same errors): ranges, the data source (readable, and within memory), the output folder.
     pub fn validate(&self) -> Result<()> {
         if self.epochs == 0 || self.batch_size == 0 {
-            return Err(Error::invalid("--epochs and --batch-size must be positive"));
+            let flag = if self.epochs == 0 { "--epochs" } else { "--batch-size" };
+            return Err(Error::setting(flag, "--epochs and --batch-size must be positive"));
         }
-        if self.rounds == 0 || self.round_epochs == 0 {
-            return Err(Error::invalid("--rounds and --round-epochs must be positive"));
+        if self.shen.rounds == 0 || self.shen.round_epochs == 0 {
+            let flag = if self.shen.rounds == 0 { "--rounds" } else { "--round-epochs" };
+            return Err(Error::setting(flag, "--rounds and --round-epochs must be positive"));
         }
-        if self.advbn_pretrain == 0 || self.advbn_epochs == 0 {
-            return Err(Error::invalid(
+        if self.advbn.pretrain == 0 || self.advbn.epochs == 0 {
+            let flag = if self.advbn.pretrain == 0 { "--advbn-pretrain" } else { "--advbn-epochs" };
+            return Err(Error::setting(
+                flag,
                 "--advbn-pretrain and --advbn-epochs must be positive (phase 2 fine-tunes phase 1's model)",
             ));
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
-            return Err(Error::invalid(format!("--lr {} must be a positive, finite number", self.lr)));
+            return Err(Error::setting("--lr", format!("--lr {} must be a positive, finite number", self.lr)));
         }
-        for (flag, v) in [("--lambda1", self.lambda1), ("--lambda2", self.lambda2), ("--lambda3", self.lambda3)] {
+        let JointSettings { lambda1, lambda2, lambda3 } = self.joint;
+        for (flag, v) in [("--lambda1", lambda1), ("--lambda2", lambda2), ("--lambda3", lambda3)] {
             if !(v >= 0.0 && v.is_finite()) {
-                return Err(Error::invalid(format!("{flag} {v} must be a finite number >= 0")));
+                return Err(Error::setting(flag, format!("{flag} {v} must be a finite number >= 0")));
             }
         }
         let (lo, hi) = (INTENSITY_RANGE.start(), INTENSITY_RANGE.end());
         if !(0.0..=1.0).contains(&self.intensity_min) {
-            return Err(Error::invalid(format!("--intensity-min {} must lie in [0, 1]", self.intensity_min)));
+            return Err(Error::setting(
+                "--intensity-min",
+                format!("--intensity-min {} must lie in [0, 1]", self.intensity_min),
+            ));
         }
         if let Some(max) = self.intensity_max {
             if !INTENSITY_RANGE.contains(&max) {
-                return Err(Error::invalid(format!("--intensity-max {max} must lie in [{lo}, {hi}]")));
+                return Err(Error::setting(
+                    "--intensity-max",
+                    format!("--intensity-max {max} must lie in [{lo}, {hi}]"),
+                ));
             }
             if max < self.intensity_min {
-                return Err(Error::invalid(format!(
-                    "--intensity-min {} exceeds --intensity-max {max}",
-                    self.intensity_min
-                )));
+                return Err(Error::setting(
+                    "--intensity-min",
+                    format!("--intensity-min {} exceeds --intensity-max {max}", self.intensity_min),
+                ));
             }
         }
         if !(self.curriculum_min_delta >= 0.0 && self.curriculum_min_delta.is_finite()) {
             let delta = self.curriculum_min_delta;
-            return Err(Error::invalid(format!("--curriculum-min-delta {delta} must be a finite number >= 0")));
+            return Err(Error::setting(
+                "--curriculum-min-delta",
+                format!("--curriculum-min-delta {delta} must be a finite number >= 0"),
+            ));
         }
         if self.curriculum_round.is_some_and(|d| d > MAX_ROUND_DECIMALS) {
-            return Err(Error::invalid(format!(
-                "--curriculum-round {} exceeds {MAX_ROUND_DECIMALS} decimals, more than a loss in f32 holds",
-                self.curriculum_round.unwrap_or_default()
-            )));
+            return Err(Error::setting(
+                "--curriculum-round",
+                format!(
+                    "--curriculum-round {} exceeds {MAX_ROUND_DECIMALS} decimals, more than a loss in f32 holds",
+                    self.curriculum_round.unwrap_or_default()
+                ),
+            ));
         }
-        for &(flag, changed) in METHOD_SETTINGS {
-            if changed(self) && !self.method.recipe().settings().contains(&flag) {
-                let takers: Vec<&str> =
-                    METHODS.iter().filter(|m| m.recipe().settings().contains(&flag)).map(|m| m.name()).collect();
-                return Err(Error::invalid(format!(
-                    "{flag} applies to --method {}, not {}",
-                    takers.join(" or "),
-                    self.method.name()
-                )));
+        // Another method's settings, changed from their defaults, would be silently unused.
+        let taken = self.method.recipe().facts().sections;
+        let changed = self.differences(&TrainConfig::default())?;
+        for (section, fields) in SECTIONS.iter().filter(|(s, _)| !taken.contains(s)) {
+            if let Some((flag, _)) = fields.iter().find(|(f, _)| changed.iter().any(|(c, _, _)| c == f)) {
+                let takers = METHODS.iter().filter(|m| m.recipe().facts().sections.contains(section));
+                let takers: Vec<&str> = takers.map(|m| m.name()).collect();
+                return Err(Error::setting(
+                    *flag,
+                    format!("{flag} applies to --method {}, not {}", takers.join(" or "), self.method.name()),
+                ));
             }
         }
         self.schedule()?;
@@ -409,16 +446,14 @@ impl TrainConfig {
 
     /// The regression loss this run trains with: `--loss`, or the method's default.
     pub fn loss_kind(&self) -> LossKind {
-        self.loss.map_or(self.method.recipe().default_loss(), RegressionLoss::kind)
+        self.loss.map_or(self.method.recipe().facts().default_loss, RegressionLoss::kind)
     }
 
     /// The setting most likely behind a loss that became non-finite.
     pub(super) fn likely_culprit(&self) -> String {
-        if self.lambda1 > 100.0 || self.lambda2 > 100.0 || self.lambda3 > 100.0 {
-            format!(
-                "--lambda1 {} / --lambda2 {} / --lambda3 {} are large; try smaller weights",
-                self.lambda1, self.lambda2, self.lambda3
-            )
+        let JointSettings { lambda1, lambda2, lambda3 } = self.joint;
+        if lambda1 > 100.0 || lambda2 > 100.0 || lambda3 > 100.0 {
+            format!("--lambda1 {lambda1} / --lambda2 {lambda2} / --lambda3 {lambda3} are large; try smaller weights")
         } else {
             format!("try a lower --lr (it is {:e})", self.lr)
         }
@@ -434,18 +469,22 @@ mod tests {
     #[test]
     fn the_run_folder_knows_every_setting() {
         let value = serde_json::to_value(TrainConfig::default()).unwrap();
-        let mut settings: Vec<&str> = value.as_object().unwrap().keys().map(String::as_str).collect();
-        settings.extend(crate::run::RUN_FACTS);
+        let paths = leaf_paths(&value);
+        let mut settings: Vec<String> = paths.iter().map(|p| p.join(".")).collect();
+        settings.extend(crate::run::RUN_FACTS.map(String::from));
         settings.sort();
         let mut known = crate::run::config_key_names();
         known.sort();
         assert_eq!(settings, known);
         // Each setting's value has the shape the run folder expects (a null where it may be one).
-        for (key, shape) in crate::run::CONFIG_KEYS.iter().filter(|(k, _)| !crate::run::RUN_FACTS.contains(k)) {
-            assert!(shape.holds(&value[key]), "{key}: {} is not {shape:?}", value[key]);
+        for path in &paths {
+            let key = path.join(".");
+            let (_, shape) = crate::run::CONFIG_KEYS.iter().find(|(k, _)| *k == key).unwrap();
+            let v = value_at(&value, path).unwrap();
+            assert!(shape.holds(v), "{key}: {v} is not {shape:?}");
         }
         // And a null only where the setting may be absent: every other shape refuses one.
-        let nullable = ["angle_scale", "intensity_max", "curriculum_round", "loss", "init_from"];
+        let nullable = ["angle_scale", "intensity_max", "curriculum_round", "loss", "advbn.init_from"];
         for (key, shape) in crate::run::CONFIG_KEYS {
             assert_eq!(shape.holds(&serde_json::Value::Null), nullable.contains(&key), "{key}");
         }
@@ -458,15 +497,67 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("autojoin-for-resume-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let saved = TrainConfig { epochs: 7, advbn_epochs: 3, lr: 0.01, out: dir.clone(), ..TrainConfig::default() };
+        let advbn = AdvBnSettings { epochs: 3, ..AdvBnSettings::default() };
+        let saved = TrainConfig { epochs: 7, advbn, lr: 0.01, out: dir.clone(), ..TrainConfig::default() };
         std::fs::write(dir.join(crate::run::CONFIG), serde_json::to_string(&saved).unwrap()).unwrap();
         std::fs::write(dir.join(crate::run::CHECKPOINT), b"").unwrap();
         let requested = TrainConfig { epochs: 9, out: dir.clone(), ..TrainConfig::default() };
-        assert_eq!(TrainConfig::for_resume(&requested, &["out"]).unwrap(), saved);
-        let more = TrainConfig::for_resume(&requested, &["out", "epochs"]).unwrap();
-        assert_eq!(more, TrainConfig { epochs: 9, ..saved.clone() });
-        let err = TrainConfig::for_resume(&requested, &["lr"]).unwrap_err().to_string();
-        assert!(err.contains("--lr 0.001 (the run has 0.01)"), "{err}");
+        assert_eq!(TrainConfig::for_resume(&requested, &["--out"]).unwrap(), saved);
+        let more = TrainConfig::for_resume(&requested, &["--out", "--epochs", "--advbn-epochs"]).unwrap();
+        let advbn = AdvBnSettings { epochs: 20, ..saved.advbn.clone() };
+        assert_eq!(more, TrainConfig { epochs: 9, advbn, ..saved.clone() }, "a section's resumable setting too");
+        let err = TrainConfig::for_resume(&requested, &["--lr", "--lambda1"]).unwrap_err().to_string();
+        assert!(err.contains("these differ: --lr 0.001 (the run has 0.01)."), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// Every setting's flag leads to its place in `config.json` and back, sections included;
+    /// a config differing from the defaults lists exactly its settings, by flag.
+    #[test]
+    fn flags_and_config_keys_are_one_spelling() {
+        let value = serde_json::to_value(TrainConfig::default()).unwrap();
+        for path in leaf_paths(&value) {
+            let keys: Vec<&str> = path.iter().map(String::as_str).collect();
+            assert_eq!(path_of(&flag_of(&keys)), path);
+        }
+        assert_eq!(path_of("--round-epochs"), ["shen", "round_epochs"]);
+        assert_eq!(flag_of(&["advbn", "init_from"]), "--init-from");
+        assert_eq!(flag_of(&["batch_size"]), "--batch-size");
+        let changed = TrainConfig {
+            lr: 0.5,
+            shen: ShenSettings { rounds: 2, ..ShenSettings::default() },
+            ..TrainConfig::default()
+        };
+        let diff = changed.differences(&TrainConfig::default()).unwrap();
+        let want = [("--lr", "0.5", "0.001"), ("--rounds", "2", "50")];
+        assert_eq!(diff, want.map(|(f, a, b)| (f.to_string(), a.to_string(), b.to_string())));
+    }
+
+    /// A `config.json` from before the sections (flat `rounds`, `lambda1`, ...) reads with them
+    /// in their sections; one with a key no section has is refused, naming it.
+    #[test]
+    fn a_config_from_before_the_sections_reads() {
+        let dir = std::env::temp_dir().join(format!("autojoin-flat-config-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut flat = serde_json::to_value(TrainConfig::default()).unwrap();
+        let fields = flat.as_object_mut().unwrap();
+        for section in ["joint", "augmix", "shen", "advbn"] {
+            fields.remove(section);
+        }
+        fields.insert("rounds".into(), 7.into());
+        fields.insert("lambda1".into(), 2.5.into());
+        fields.insert("init_from".into(), serde_json::Value::Null);
+        let file = dir.join(crate::run::CONFIG);
+        std::fs::write(&file, flat.to_string()).unwrap();
+        let read: TrainConfig = RunDir::new(&dir).read_config().unwrap();
+        let shen = ShenSettings { rounds: 7, ..ShenSettings::default() };
+        let joint = JointSettings { lambda1: 2.5, ..JointSettings::default() };
+        assert_eq!(read, TrainConfig { shen, joint, ..TrainConfig::default() });
+        flat["shen"] = serde_json::json!({"rounds": 3, "levels": 2});
+        std::fs::write(&file, flat.to_string()).unwrap();
+        let err = RunDir::new(&dir).read_config::<TrainConfig>().unwrap_err().to_string();
+        assert!(err.contains("unknown key(s) shen.levels"), "{err}");
         std::fs::remove_dir_all(dir).unwrap();
     }
 }

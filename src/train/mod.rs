@@ -16,14 +16,14 @@ use crate::data::{self, Dataset, Source, Splits, padded_batches};
 use crate::device::DeviceChoice;
 use crate::error::{Error, Result};
 use crate::input::InputStage;
-use crate::nn::Session;
+use crate::models::Session;
 use crate::ops::nn::adam::AdamConfig;
-use crate::run::RunDir;
-pub use config::{
-    ADVBN_EPOCHS, ADVBN_PRETRAIN, Preset, RESUMABLE_SETTINGS, RegressionLoss, SHEN_ROUND_EPOCHS, SHEN_ROUNDS, Start,
-    TrainConfig,
+use crate::run::{FolderState, RunDir};
+pub use config::{Preset, RESUMABLE_SETTINGS, RegressionLoss, Section, Start, TrainConfig};
+pub use methods::{
+    AdvBnSettings, AugMixSettings, EpochEnd, Epochs, Facts, Images, JointSettings, METHODS, Method, MethodState,
+    NoState, Plan, Plans, Recipe, ShenSettings, Step, run_step,
 };
-pub use methods::{METHODS, Method, Recipe};
 
 /// Everything `config.json` holds: the settings, then facts about the run.
 #[derive(Serialize)]
@@ -31,10 +31,10 @@ struct ConfigFile<'a> {
     #[serde(flatten)]
     settings: &'a TrainConfig,
     /// The model's layers, for every reader of the run (evaluation builds them).
-    backbone: crate::nn::Backbone,
+    backbone: crate::models::Backbone,
     adapter: &'a str,
     version: &'static str,
-    frames: HashMap<&'static str, usize>,
+    frames: std::collections::BTreeMap<&'static str, usize>,
 }
 
 /// One row of `log.csv`: the mean of each of the recipe's losses over the epoch's steps.
@@ -154,19 +154,13 @@ impl LoopState {
 
     fn from_metadata(meta: &HashMap<String, String>, run: &RunDir) -> Result<LoopState> {
         let bad = |k: &str| {
-            Error::invalid(format!(
-                "{}: no valid {k} in the loop state; cannot resume",
-                run.file(crate::run::CHECKPOINT).display()
-            ))
+            Error::bad_file(run.file(crate::run::CHECKPOINT), format!("no valid {k} in the loop state; cannot resume"))
         };
         let mut unknown: Vec<&str> = meta.keys().map(String::as_str).filter(|k| !LoopState::KEYS.contains(k)).collect();
         if !unknown.is_empty() {
             unknown.sort();
-            return Err(Error::invalid(format!(
-                "{}: unknown loop state key(s) {}; cannot resume",
-                run.file(crate::run::CHECKPOINT).display(),
-                unknown.join(", ")
-            )));
+            let what = format!("unknown loop state key(s) {}; cannot resume", unknown.join(", "));
+            return Err(Error::bad_file(run.file(crate::run::CHECKPOINT), what));
         }
         let num = |k: &str| -> Result<u64> { meta.get(k).and_then(|v| v.parse().ok()).ok_or_else(|| bad(k)) };
         Ok(LoopState {
@@ -203,18 +197,7 @@ pub fn train(
 ) -> Result<TrainOutcome> {
     config.validate()?;
     let run = RunDir::new(&config.out);
-    match start {
-        Start::New if run.holds_run() => {
-            return Err(Error::invalid(format!(
-                "{} holds a run already; --resume continues it, --force replaces it",
-                config.out.display()
-            )));
-        }
-        Start::Resume if !run.file(crate::run::CHECKPOINT).exists() => {
-            return Err(Error::invalid(format!("{} holds no checkpoint to resume", config.out.display())));
-        }
-        _ => {}
-    }
+    let start = effective_start(config, &run, start)?;
     let data = match data {
         Some(d) => d,
         None => {
@@ -226,16 +209,17 @@ pub fn train(
         }
     };
     if let Some(i) = data.labels.iter().position(|l| !l.is_finite()) {
-        return Err(Error::invalid(format!("frame {} ({}) has the label {}", i, data.names[i], data.labels[i])));
+        let message = format!("frame {} ({}) has the label {}", i, data.names[i], data.labels[i]);
+        return Err(Error::data(&data.names[i], None, message));
     }
     let splits = Splits::of(&data, config.seed, config.split, &config.data)?;
     let b = config.batch_size;
     let steps = splits.train.len() / b;
     if steps == 0 {
-        return Err(Error::invalid(format!(
-            "{} training frames make no batch of {b}; lower --batch-size or use more data",
-            splits.train.len()
-        )));
+        return Err(Error::setting(
+            "--batch-size",
+            format!("{} training frames make no batch of {b}; lower --batch-size or use more data", splits.train.len()),
+        ));
     }
     let backend = device.open()?;
     config.precision.check(&backend)?;
@@ -264,10 +248,64 @@ pub fn train(
     result
 }
 
+/// How a run starts in `run`'s folder, from what was asked and what the folder holds: a new run
+/// only where none is (and nothing else: a folder of someone's files is refused, and nothing in
+/// it deleted); a resume where no epoch finished starts the run from its beginning (a run killed
+/// in its first epoch), and one where no run is starts it (a requeue loop always passes
+/// `--resume`); each says so. A resume keeps the run's own settings.
+fn effective_start(config: &TrainConfig, run: &RunDir, asked: Start) -> Result<Start> {
+    let out = config.out.display();
+    Ok(match (asked, run.state()?) {
+        (_, FolderState::Foreign(names)) => return Err(FolderState::refusal(&config.out, &names)),
+        (Start::New, FolderState::Run { checkpoint }) => {
+            let resume = if checkpoint { "" } else { " (from its beginning: none of its epochs finished)" };
+            let message = format!("{out} holds a run already; --resume continues it{resume}, --force replaces it");
+            return Err(Error::run_folder(&config.out, message));
+        }
+        (Start::New, FolderState::Free) => Start::New,
+        (Start::Resume, FolderState::Free) => {
+            eprintln!("note: {out} holds no run yet; --resume starts it there");
+            Start::New
+        }
+        (Start::Resume, FolderState::Run { checkpoint }) => {
+            check_resumed_settings(config, run)?;
+            if checkpoint {
+                Start::Resume
+            } else {
+                eprintln!(
+                    "note: the run in {out} stopped before its first checkpoint; --resume starts it again from its beginning"
+                );
+                Start::Replace
+            }
+        }
+        (Start::Replace, FolderState::Run { .. }) => {
+            eprintln!("warning: --force: replacing the run in {out}");
+            Start::Replace
+        }
+        (Start::Replace, FolderState::Free) => Start::New,
+    })
+}
+
+/// A resume continues the run's own settings (see `TrainConfig::for_resume`): any other that
+/// `config` changes is refused, each one named.
+fn check_resumed_settings(config: &TrainConfig, run: &RunDir) -> Result<()> {
+    let saved: TrainConfig = run.read_config()?;
+    let differ: Vec<String> = config
+        .fixed_differences(&saved)?
+        .into_iter()
+        .map(|(flag, want, have)| format!("{flag} {want} (the run has {have})"))
+        .collect();
+    if differ.is_empty() {
+        return Ok(());
+    }
+    let message = format!("a resume of {} would change {}", config.out.display(), differ.join(", "));
+    Err(Error::setting("--resume", message))
+}
+
 /// The session's tensors beyond the network evaluation builds on `backbone` (a decoder, AdvBN's
 /// twins): the model file lists them, so that evaluation can tell them from stray ones.
-fn auxiliary_tensors(session: &Session, backbone: crate::nn::Backbone) -> Result<Vec<String>> {
-    let inference = backbone.net(1, crate::nn::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
+fn auxiliary_tensors(session: &Session, backbone: crate::models::Backbone) -> Result<Vec<String>> {
+    let inference = backbone.net(1, crate::models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
     let names = &inference.graph.params;
     let params = session.built.graph.params.iter();
     Ok(params.filter(|(_, p)| names.by_name(&p.name).is_none()).map(|(_, p)| p.name.clone()).collect())
@@ -285,15 +323,14 @@ fn run_training(
     saved_any: &mut bool,
 ) -> Result<TrainOutcome> {
     run.remove_stale_temporaries()?;
-    if start == Start::Replace && run.holds_run() {
-        eprintln!("warning: --force: replacing the run in {}", run.path.display());
+    if start == Start::Replace {
         run.clear()?;
     }
     if start != Start::Resume {
         // A board without a run is what a start killed before its first checkpoint left.
         run.clear_board()?;
     }
-    let recipe = config.method.recipe();
+    let (recipe, plans) = (config.method.recipe(), config.method.plans());
     let b = config.batch_size;
     let adapter = backend.name();
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
@@ -314,17 +351,18 @@ fn run_training(
         c: 0.0,
         best: f32::INFINITY,
         log: String::new(),
-        recipe: String::new(),
+        recipe: plans.new_state(),
     };
     if start == Start::Resume {
         state = LoopState::from_metadata(&run.load_checkpoint(&mut session)?, run)?;
+        plans.check_state(&state.recipe).map_err(|e| Error::bad_file(run.file(crate::run::CHECKPOINT), e))?;
         session.step = state.adam_step;
         // A log that lags its checkpoint (a crash or a failed write between the two) catches up.
         write_log(run, &state)?;
     } else {
         recipe.start(config, &mut session)?;
     }
-    let frames = HashMap::from([
+    let frames = std::collections::BTreeMap::from([
         ("train", splits.train.len()),
         ("validation", splits.validation.len()),
         ("test", splits.test.len()),
@@ -342,16 +380,20 @@ fn run_training(
     let validation = padded_batches(&splits.validation, b);
     let mut logs = Vec::new();
     for epoch in state.epochs_done..config.total_epochs() {
-        let stopped = |what: String, state: &LoopState| {
-            Error::invalid(format!("training stopped in epoch {epoch}: {what}. {}", kept_on_disk(run, state)))
+        let stopped_at = |step: Option<usize>, cause: Error, state: &LoopState| Error::Stopped {
+            epoch,
+            step,
+            kept: kept_on_disk(run, state),
+            cause: Box::new(cause),
         };
-        if epoch > 0 && epoch == recipe.selection_starts(config) {
+        let stopped = |cause: Error, state: &LoopState| stopped_at(None, cause, state);
+        if epoch > 0 && epoch == recipe.epochs(config).selection_starts {
             // The method's own phase starts: its best model is chosen among its epochs.
             state.best = f32::INFINITY;
         }
         let start = Instant::now();
-        let order = recipe.epoch_order(config, &splits.train, epoch, &state.recipe);
-        let steps = order.len() / b;
+        let plan = plans.plan(config, &splits.train, epoch, &state.recipe)?;
+        let steps = plan.steps.len();
         progress.epoch_start(epoch, steps);
         schedule.hi = config.intensity_max.unwrap_or(state.c).max(schedule.lo);
         session.reset_losses()?;
@@ -359,18 +401,18 @@ fn run_training(
         for step in 0..steps {
             let words = schedule.words(epoch as u32, step as u32, b as u32);
             let stepped = crate::testhooks::step_fault(epoch, step)
-                .and_then(|_| recipe.step(&mut session, &input, &order[step * b..(step + 1) * b], &words));
-            stepped.map_err(|e| stopped(format!("step {step}: {e}"), &state))?;
+                .and_then(|_| methods::run_step(&mut session, &input, &plan.steps[step], &words));
+            stepped.map_err(|e| stopped_at(Some(step), e, &state))?;
             // The running losses, every few steps and at the end: for the progress bar, and to
             // stop at the first non-finite one.
             if (step + 1) % LOSS_EVERY == 0 || step + 1 == steps {
-                let losses = mean_losses(&session, step + 1).map_err(|e| stopped(e.to_string(), &state))?;
+                let losses = mean_losses(&session, step + 1).map_err(|e| stopped(e, &state))?;
                 if let Some((name, v)) = losses.iter().find(|(_, v)| !v.is_finite()) {
                     let what = format!(
                         "the {name} loss became {v} between steps {checked} and {step} of {steps}; {}",
                         config.likely_culprit()
                     );
-                    return Err(stopped(what, &state));
+                    return Err(stopped(Error::Diverged(what), &state));
                 }
                 checked = step + 1;
                 progress.step(step + 1, schedule.hi, Some(total(&losses)));
@@ -382,7 +424,7 @@ fn run_training(
         let reconstructions = board::reconstructions(&session)?;
         let train_total = total(&train_losses);
         let end = methods::EpochEnd { config, run, session: &mut session, input: &input, train: &splits.train, epoch };
-        recipe.epoch_end(end, &mut state.recipe).map_err(|e| stopped(e.to_string(), &state))?;
+        plans.epoch_end(end, &mut state.recipe).map_err(|e| stopped(e, &state))?;
         // Validation: the losses on clean validation frames.
         session.reset_losses()?;
         for (indices, _) in &validation {
@@ -391,13 +433,14 @@ fn run_training(
         }
         let val = total(&mean_losses(&session, validation.len())?);
         if !val.is_finite() {
-            return Err(stopped(format!("the validation loss became {val}; {}", config.likely_culprit()), &state));
+            let what = format!("the validation loss became {val}; {}", config.likely_culprit());
+            return Err(stopped(Error::Diverged(what), &state));
         }
         let (c_next, best, new_best) = config.curriculum_rule().step(state.c, state.best, val);
         if new_best {
             let values = session.parameters()?;
             let saved = run.save_model(&session.built.graph.params, &values, &identity, &auxiliary);
-            saved.map_err(|e| stopped(e.to_string(), &state))?;
+            saved.map_err(|e| stopped(e, &state))?;
         }
         let seconds = start.elapsed().as_secs_f64();
         let log = EpochLog {
@@ -417,7 +460,7 @@ fn run_training(
             state.log = log.header();
         }
         state.log += &log.csv();
-        if recipe.uses_curriculum() {
+        if recipe.facts().curriculum {
             state.c = c_next;
         }
         state.best = best;
@@ -425,10 +468,10 @@ fn run_training(
         state.adam_step = session.step;
         // The checkpoint first, then the log row that refers to it: after a crash between the
         // two the log lags the checkpoint (which holds the log too) and never leads it.
-        run.save_checkpoint(&session, &identity, state.to_metadata()).map_err(|e| stopped(e.to_string(), &on_disk))?;
+        run.save_checkpoint(&session, &identity, state.to_metadata()).map_err(|e| stopped(e, &on_disk))?;
         *saved_any = true;
-        write_log(run, &state).map_err(|e| stopped(e.to_string(), &state))?;
-        board.epoch(&log, reconstructions).map_err(|e| stopped(e.to_string(), &state))?;
+        write_log(run, &state).map_err(|e| stopped(e, &state))?;
+        board.epoch(&log, reconstructions).map_err(|e| stopped(e, &state))?;
         progress.epoch_end(&log);
         logs.push(log);
     }
@@ -458,11 +501,12 @@ fn kept_on_disk(run: &RunDir, state: &LoopState) -> String {
     }
 }
 
-/// The training indices in epoch `epoch`'s order (deterministic from the seed).
-pub(crate) fn shuffled(indices: &[usize], seed: u64, epoch: usize) -> Vec<usize> {
+/// `items` (training frames, or a method's images of them) in epoch `epoch`'s order,
+/// deterministic from the seed (the permutation depends on the count alone, not on the items).
+pub(crate) fn shuffled<T: Clone>(items: &[T], seed: u64, epoch: usize) -> Vec<T> {
     use rand::SeedableRng;
     use rand::seq::SliceRandom;
-    let mut order = indices.to_vec();
+    let mut order = items.to_vec();
     order
         .shuffle(&mut rand::rngs::StdRng::seed_from_u64(seed ^ (epoch as u64 + 1).wrapping_mul(0x2545_F491_4F6C_DD1D)));
     order

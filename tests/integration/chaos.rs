@@ -1,6 +1,7 @@
 //! The chaos test: `train` and `compare` killed at random — SIGKILL or SIGINT after a random
-//! delay, or inside a file write (between a temporary file and its rename, the crash hook) —
-//! and started again (`--resume`, `--force` where no epoch finished, `compare` as it is) until
+//! delay, inside a file write (between a temporary file and its rename, the crash hook), or at
+//! a step of the first epoch (before any checkpoint) — and started again as a requeue loop
+//! would (`train --resume` always, `compare` as it is) until
 //! they finish; `eval` killed the same way. Then each run must be the straight run's: the same
 //! model bit for bit, a log with one row per epoch, no temporary file, no lock; an evaluation's
 //! reports are whole or absent. Seeded: `AUTOJOIN_CHAOS_SEED` (default 7) and
@@ -37,12 +38,15 @@ fn spawn(args: &[String], env: Option<(&str, String)>) -> Child {
 enum Kill {
     Signal(i32, Duration),
     InsideWrite(&'static str, u32),
+    /// At this step of epoch 0 (`AUTOJOIN_KILL_AT`).
+    InFirstEpoch(u32),
 }
 
 impl Kill {
     fn draw(rng: &mut rand::rngs::StdRng, files: &[&'static str], longest: Duration) -> Kill {
-        match rng.random_range(0..3) {
+        match rng.random_range(0..4) {
             0 => Kill::InsideWrite(files[rng.random_range(0..files.len())], rng.random_range(1..4)),
+            3 => Kill::InFirstEpoch(rng.random_range(0..3)),
             k => {
                 let signal = if k == 1 { 9 } else { 2 };
                 Kill::Signal(signal, Duration::from_millis(rng.random_range(300..longest.as_millis() as u64)))
@@ -68,6 +72,7 @@ fn until_done(
         let kill = (attempts <= 4).then(|| Kill::draw(rng, files, longest));
         let hook = match &kill {
             Some(Kill::InsideWrite(name, k)) => Some(("AUTOJOIN_CRASH_BEFORE_RENAME", format!("{name}:{k}"))),
+            Some(Kill::InFirstEpoch(step)) => Some(("AUTOJOIN_KILL_AT", format!("0:{step}"))),
             _ => None,
         };
         let mut child = spawn(&args_for(), hook);
@@ -129,8 +134,8 @@ fn runs_killed_at_random_finish_as_the_straight_run() {
                 .map(String::from)
                 .to_vec();
         args.push(out.display().to_string());
-        // As a user would: continue a run with a checkpoint, start again one without.
-        args.push(if out.join("checkpoint.safetensors").exists() { "--resume" } else { "--force" }.into());
+        // As a requeue loop would: `--resume` whatever the folder holds.
+        args.push("--resume".into());
         args
     };
     let reference = dir("train-straight");

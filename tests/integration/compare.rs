@@ -21,7 +21,7 @@ fn shared(epochs: usize, out: &Path) -> Shared {
         batch_size: Some(16),
         lr: None,
         seed: None,
-        model: autojoin::nn::Model::Pilotnet,
+        model: autojoin::models::Model::Pilotnet,
         suites: "clean,combined".into(),
         limit: Some(16),
         preset: None,
@@ -171,7 +171,7 @@ fn ablation_studies_list_their_variants() {
     let rgb_only = ops.iter().find(|v| v.name == "RGB only").unwrap();
     assert_eq!(rgb_only.config.ops.len(), 6);
     let feedback = ablate::variants(Study::Feedback, &s).unwrap();
-    assert_eq!((feedback[3].config.lambda1, feedback[3].config.lambda3), (1.0, 10.0));
+    assert_eq!((feedback[3].config.joint.lambda1, feedback[3].config.joint.lambda3), (1.0, 10.0));
     assert_eq!(ablate::variants(Study::Dae, &s).unwrap()[1].config.method.name(), "fsri");
 }
 
@@ -185,7 +185,7 @@ fn every_method_trains_the_same_number_of_epochs() {
         assert_eq!(config.total_epochs(), 6, "{}", m.name());
     }
     let advbn = s.train_config(Method::parse("advbn").unwrap(), "advbn");
-    assert_eq!((advbn.advbn_pretrain, advbn.advbn_epochs), (3, 3));
+    assert_eq!((advbn.advbn.pretrain, advbn.advbn.epochs), (3, 3));
     let shen = shared(40, &out_dir("epochs")).train_config(Method::parse("shen").unwrap(), "shen");
-    assert_eq!((shen.rounds, shen.round_epochs), (2, 20));
+    assert_eq!((shen.shen.rounds, shen.shen.round_epochs), (2, 20));
 }

@@ -57,7 +57,7 @@ fn exports_as_predict(run: &Path, name: &str, n: usize, tolerance: f32) {
         proto.metadata_props.iter().map(|p| (p.key.as_str(), p.value.as_str())).collect();
     let settings = autojoin::run::RunDir::new(run).settings().unwrap();
     assert_eq!(metadata.get("method"), Some(&settings.method.as_str()), "{metadata:?}");
-    assert_eq!(metadata.get("model"), Some(&settings.model.name()));
+    assert_eq!(metadata.get("model"), Some(&autojoin::named::Named::name(settings.model)));
 
     let expected = autojoin::eval::predict(run, &paths, DeviceChoice::Gpu).unwrap();
     let model = tract_onnx::onnx()

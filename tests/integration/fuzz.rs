@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use autojoin::nn::{self, Objective};
+use autojoin::models::{self, Objective};
 use autojoin::run::RunDir;
 use autojoin::train::TrainConfig;
 use proptest::prelude::*;
@@ -145,9 +145,9 @@ fn config_files_never_panic_and_errors_name_the_file() {
 fn safetensors_loaders_never_panic_and_errors_name_the_file() {
     let dir = temp("safetensors");
     let path = dir.join("model.safetensors");
-    let params = nn::pilotnet(1, Objective::Regression).unwrap().graph.params;
+    let params = models::pilotnet(1, Objective::Regression).unwrap().graph.params;
     let values = params.initial_values(1);
-    nn::save_safetensors(&path, &params, &values, None).unwrap();
+    models::save_safetensors(&path, &params, &values, None).unwrap();
     let good = std::fs::read(&path).unwrap();
     let mut runner = runner(300);
     let ran = std::cell::Cell::new(0);
@@ -169,10 +169,10 @@ fn safetensors_loaders_never_panic_and_errors_name_the_file() {
                     bytes.truncate(bytes.len() / 2);
                 }
                 std::fs::write(&path, &bytes).unwrap();
-                if let Err(e) = nn::load_tensors(&path) {
+                if let Err(e) = models::load_tensors(&path) {
                     prop_assert!(e.to_string().contains("model.safetensors"), "{e}");
                 }
-                match nn::load_safetensors(&path, &params) {
+                match models::load_safetensors(&path, &params) {
                     Ok(v) => prop_assert_eq!(v.len(), values.len()),
                     Err(e) => prop_assert!(e.to_string().contains("model.safetensors"), "{e}"),
                 }

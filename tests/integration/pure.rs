@@ -129,7 +129,7 @@ fn the_run_config_round_trips_and_names_bad_files() {
         method: Method::parse("fsri").unwrap(),
         ops: vec!["blur".into(), "noise".into()],
         intensity_max: Some(0.7),
-        lambda1: 2.5,
+        joint: autojoin::train::JointSettings { lambda1: 2.5, ..Default::default() },
         no_ri: true,
         ..TrainConfig::default()
     };
@@ -141,7 +141,7 @@ fn the_run_config_round_trips_and_names_bad_files() {
         RunSettings {
             data: config.data.clone(),
             method: "fsri".into(),
-            model: autojoin::nn::Model::Pilotnet,
+            model: autojoin::models::Model::Pilotnet,
             batch_size: 32,
             seed: 0,
             load: autojoin::data::LoadOptions::default(),
@@ -160,7 +160,7 @@ fn the_run_config_round_trips_and_names_bad_files() {
 /// AugMax's ResNet-50 with DuBIN. Every recordable backbone round-trips by name.
 #[test]
 fn a_runs_backbone_is_recorded_or_follows_from_its_method() {
-    use autojoin::nn::{Backbone, Model, resnet};
+    use autojoin::models::{Backbone, Model, resnet};
     let legacy = |method: &str, model: Model| {
         let json = serde_json::json!({"data": "synthetic", "method": method, "model": model,
             "batch_size": 8, "seed": 0, "skip_bad": false});
@@ -213,24 +213,25 @@ fn loss_defaults_per_method_and_older_configs_still_read() {
     let mut old = serde_json::to_value(TrainConfig::default()).unwrap();
     let fields = old.as_object_mut().unwrap();
     fields.remove("loss");
-    fields.remove("augmix_jsd");
-    fields.remove("lambda3");
     fields.remove("split");
-    for newer in ["model", "rounds", "round_epochs"] {
-        fields.remove(newer);
-    }
+    fields.remove("model");
+    // The oldest runs' sections: AugMix's switch and Shen's rounds absent, no lambda3.
+    fields.remove("augmix");
+    fields.remove("shen");
+    fields.insert("joint".into(), serde_json::json!({"lambda1": 1.0, "lambda2": 10.0}));
     let read: TrainConfig = serde_json::from_value(old).unwrap();
     let random = autojoin::data::SplitMode::Random;
     assert_eq!(read, TrainConfig { split: random, ..TrainConfig::default() }, "older runs were split at random");
-    let off = TrainConfig { augmix_jsd: false, ..with("standard", None) };
+    let off = TrainConfig { augmix: autojoin::train::AugMixSettings { jsd: false }, ..with("standard", None) };
     let err = off.validate().unwrap_err().to_string();
     assert!(err.contains("--augmix-jsd") && err.contains("standard"), "{err}");
     // Shen et al.'s rounds: its own flags, positive; a run trains rounds x round epochs.
-    let rounds = TrainConfig { rounds: 3, ..with("autojoin", None) };
+    let shen = |rounds, round_epochs| autojoin::train::ShenSettings { rounds, round_epochs };
+    let rounds = TrainConfig { shen: shen(3, 20), ..with("autojoin", None) };
     assert!(rounds.validate().unwrap_err().to_string().contains("--rounds applies to --method shen"));
-    let none = TrainConfig { rounds: 0, ..with("shen", None) };
+    let none = TrainConfig { shen: shen(0, 20), ..with("shen", None) };
     assert!(none.validate().unwrap_err().to_string().contains("--rounds and --round-epochs must be positive"));
-    assert_eq!(TrainConfig { rounds: 3, round_epochs: 2, ..with("shen", None) }.total_epochs(), 6);
+    assert_eq!(TrainConfig { shen: shen(3, 2), ..with("shen", None) }.total_epochs(), 6);
     assert_eq!(with("autojoin", None).total_epochs(), TrainConfig::default().epochs);
 }
 
@@ -239,8 +240,9 @@ fn loss_defaults_per_method_and_older_configs_still_read() {
 fn the_paper_preset_leaves_given_settings_alone() {
     use autojoin::train::Preset;
     let base = TrainConfig { lr: 3e-4, ..TrainConfig::default() };
-    let paper = Preset::Paper.apply(&base, &["lr"]);
-    assert_eq!((paper.batch_size, paper.lr, paper.lambda1, paper.lambda2, paper.epochs), (128, 3e-4, 1.0, 10.0, 500));
+    let paper = Preset::Paper.apply(&base, &["--lr"]);
+    let joint = paper.joint;
+    assert_eq!((paper.batch_size, paper.lr, joint.lambda1, joint.lambda2, paper.epochs), (128, 3e-4, 1.0, 10.0, 500));
     assert_eq!(Preset::Paper.apply(&base, &[]).lr, 1e-4);
     assert_eq!(
         TrainConfig { batch_size: 128, lr: 1e-4, epochs: 500, ..TrainConfig::default() },

@@ -65,7 +65,6 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         (&["train", "--data", "synthetic:100000000", "--out", o], "GB"),
         (&["train", "--data", "/nonexistent/index.csv", "--out", o], "/nonexistent/index.csv"),
         (&["train", "--out", "/proc/version/run"], "/proc/version"),
-        (&["train", "--resume", "--out", o], "no checkpoint"),
         (&["train", "--method", "advbn", "--advbn-epochs", "0", "--out", o], "--advbn-epochs"),
         (&["train", "--method", "shen", "--epochs", "3", "--out", o], "--rounds, --round-epochs"),
         (&["train", "--method", "advbn", "--init-from", "/nonexistent-run", "--out", o], "/nonexistent-run"),

@@ -8,9 +8,9 @@ use autojoin::data::{self, Source};
 use autojoin::device::DeviceChoice;
 use autojoin::eval::{self, AttackMethod, AttackSettings, Crafter, EvalRequest, Suite};
 use autojoin::input::InputStage;
-use autojoin::nn::Session;
+use autojoin::models::Session;
 use autojoin::perturb::Schedule;
-use autojoin::train::{self, METHODS, Method, Quiet, Start, TrainConfig};
+use autojoin::train::{self, AdvBnSettings, METHODS, Method, Quiet, ShenSettings, Start, TrainConfig};
 
 fn run_dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("autojoin-train-{name}-{}", std::process::id()));
@@ -121,6 +121,30 @@ fn resuming_on_the_native_cpu_backend_continues_exactly() {
     resumes_exactly_on(DeviceChoice::Cpu, "native-autojoin", config, &[], |_| {});
 }
 
+/// A program that resumes a run through the library with other settings than the run's is
+/// refused, by kind and naming each one, before any work; a longer run of the same settings
+/// goes on.
+#[test]
+fn a_resume_through_the_library_keeps_the_runs_settings() {
+    let out = run_dir("library-resume");
+    let config = tiny(method("standard"), 1, &out);
+    train::train(&config, None, DeviceChoice::Cpu, Start::New, &mut Quiet).unwrap();
+    let other = TrainConfig { epochs: 2, lr: 0.01, batch_size: 4, ..config.clone() };
+    let err = train::train(&other, None, DeviceChoice::Cpu, Start::Resume, &mut Quiet).err().unwrap();
+    let text = err.to_string();
+    assert!(matches!(&err, autojoin::Error::Setting { name, .. } if name == "--resume"), "{err:?}");
+    assert!(
+        text.contains("--batch-size 4 (the run has 8)") && text.contains("--lr 0.01 (the run has 0.001)"),
+        "{text}"
+    );
+    let again = train::train(&config, None, DeviceChoice::Cpu, Start::New, &mut Quiet).err().unwrap();
+    assert!(matches!(again, autojoin::Error::RunFolder { .. }), "{again:?}");
+    let longer = TrainConfig { epochs: 2, ..config };
+    let outcome = train::train(&longer, None, DeviceChoice::Cpu, Start::Resume, &mut Quiet).unwrap();
+    assert_eq!(outcome.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(), [1]);
+    std::fs::remove_dir_all(out).unwrap();
+}
+
 /// The native backend's results depend on the data, batch and seed, not on its thread count:
 /// the same AutoJoin run with one and with two threads writes the same model file, byte for
 /// byte, and the same checkpoint tensors.
@@ -179,8 +203,10 @@ fn half_precision_resumes_exactly_with_its_loss_scale() {
 /// AdvBN within phase 2 (its step program compiled afresh, Adam's moments from the checkpoint).
 #[test]
 fn advbn_resumes_exactly() {
-    let config =
-        |out: &Path, epochs| TrainConfig { advbn_pretrain: 1, advbn_epochs: epochs, ..tiny(method("advbn"), 1, out) };
+    let config = |out: &Path, epochs| TrainConfig {
+        advbn: AdvBnSettings { pretrain: 1, epochs, init_from: None },
+        ..tiny(method("advbn"), 1, out)
+    };
     resumes_exactly("advbn", config, &[], |_| {});
 }
 
@@ -190,8 +216,7 @@ fn shen_resumes_exactly_across_rounds() {
     // Fewer frames than the others, as an epoch is a pass over 10 copies of each, and smaller
     // batches, as each round's end measures 75 perturbations over one batch of frames.
     let config = |out: &Path, rounds| TrainConfig {
-        rounds,
-        round_epochs: 1,
+        shen: ShenSettings { rounds, round_epochs: 1 },
         data: "synthetic:12".into(),
         batch_size: 2,
         ..tiny(method("shen"), 1, out)
@@ -225,7 +250,11 @@ fn train_then_evaluate_end_to_end() {
     let saved: TrainConfig = autojoin::run::RunDir::new(&out).read_config().unwrap();
     assert_eq!(saved, config, "config.json holds every setting");
     let settings = autojoin::run::RunDir::new(&out).settings().unwrap();
-    assert_eq!(settings.recorded_backbone, Some(autojoin::nn::Backbone::PilotNet), "config.json records the backbone");
+    assert_eq!(
+        settings.recorded_backbone,
+        Some(autojoin::models::Backbone::PilotNet),
+        "config.json records the backbone"
+    );
     let attacks = AttackSettings { epsilons: vec![0.0, 0.05], pgd_steps: 3, ..AttackSettings::default() };
     let request = EvalRequest {
         data: Some(tiny_data()),
@@ -267,12 +296,13 @@ fn overfits_one_batch(name: &str) {
     let frames: Vec<usize> = (0..4).collect();
     let mut config = TrainConfig { batch_size: frames.len(), ..tiny(m, 1, &run_dir(&format!("overfit-{name}"))) };
     let recipe = m.recipe();
-    // The first batch over frames 0..4, in order, of the epoch the method's benchmark times
+    // The first step of the plan of the epoch the method's benchmark times over frames 0..4
     // (the frames themselves for most; Shen et al.'s mixes clean frames and factor copies;
     // AdvBN's is a phase-2 step).
     let epoch = recipe.benchmark(&mut config);
-    let mut batch = recipe.epoch_order(&config, &frames, epoch, "")[..frames.len()].to_vec();
-    batch.sort();
+    let plans = m.plans();
+    let step = plans.plan(&config, &frames, epoch, &plans.new_state()).unwrap().steps.remove(0);
+    let batch = &step.frames;
     let adam = autojoin::ops::nn::adam::AdamConfig { lr: config.lr, ..Default::default() };
     let backend = DeviceChoice::Gpu.open().unwrap();
     let mut session = Session::new(backend, recipe.network(&config, batch.len()).unwrap(), 3, adam).unwrap();
@@ -289,7 +319,7 @@ fn overfits_one_batch(name: &str) {
     };
     while losses.len() < STEPS && !fitted(&losses) {
         session.reset_losses().unwrap();
-        recipe.step(&mut session, &input, &batch, &words).unwrap();
+        autojoin::train::run_step(&mut session, &input, &step, &words).unwrap();
         losses.push(session.losses().unwrap().iter().map(|(_, v)| v).sum::<f32>());
     }
     eprintln!("{name}: loss {} -> {} in {} steps", losses[0], losses.last().unwrap(), losses.len());

@@ -2,7 +2,7 @@
 
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::nn::activation::{Activation as ActivationOp, Kind};
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Debug)]
 struct Activation(Kind);
@@ -11,9 +11,12 @@ impl Layer for Activation {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
         vec![ActivationOp::forward(self.0, cx.input(0), cx.output(), cx.output_len())]
     }
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op> {
         let n = cx.output_len();
-        dxs[0].map(|(dx, acc)| ActivationOp::backward(self.0, cx.output(), dy, dx, n, acc)).into_iter().collect()
+        dxs[0]
+            .map(|Dest { view: dx, accumulate: acc }| ActivationOp::backward(self.0, cx.output(), dy, dx, n, acc))
+            .into_iter()
+            .collect()
     }
     fn params(&self) -> Vec<ParamId> {
         Vec::new()

@@ -3,7 +3,7 @@
 use crate::error::{Error, Result};
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::nn::elementwise::Elementwise;
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Debug)]
 struct Add;
@@ -12,11 +12,15 @@ impl Layer for Add {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
         vec![Elementwise::add(cx.input(0), cx.input(1), cx.output(), cx.output_len(), 1.0, 1.0)]
     }
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op> {
         let n = cx.output_len();
         dxs.iter()
             .flatten()
-            .map(|&(dx, acc)| if acc { Elementwise::axpy(dy, dx, n, 1.0) } else { Elementwise::scale(dy, dx, n, 1.0) })
+            .map(
+                |&Dest { view: dx, accumulate: acc }| {
+                    if acc { Elementwise::axpy(dy, dx, n, 1.0) } else { Elementwise::scale(dy, dx, n, 1.0) }
+                },
+            )
             .collect()
     }
     fn params(&self) -> Vec<ParamId> {

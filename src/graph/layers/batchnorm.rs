@@ -15,7 +15,7 @@ use std::ops::Range;
 use crate::error::Result;
 use crate::graph::{Backward, Context, DType, Extra, Forward, Graph, Init, Layer, Macs, Mode, ParamId, TensorId};
 use crate::ops::nn::batchnorm::{BatchNorm as Bn, BatchNormOp, BnPass, Statistics};
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 /// One normalisation over a block of samples and channels.
 #[derive(Debug)]
@@ -90,7 +90,7 @@ impl Layer for Norm {
         }
         ops
     }
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op> {
         let running = cx.mode == Mode::Eval;
         let mut ops = Vec::new();
         for k in self.live(cx.mode) {
@@ -98,12 +98,12 @@ impl Layer for Norm {
             let (x, dy) = (shifted(cx.input(0), at), shifted(dy, at));
             let part = &self.parts[k];
             let dgamma = cx.wants_param_grads().then(|| {
-                let (g, acc) = cx.param_grad(part.gamma);
-                let (b, _) = cx.param_grad(part.beta);
+                let Dest { view: g, accumulate: acc } = cx.param_grad(part.gamma);
+                let Dest { view: b, .. } = cx.param_grad(part.beta);
                 (g, b, acc)
             });
             ops.push(BatchNormOp::op(bn, BnPass::ReduceGrads { x, dy, running, dgamma }));
-            if let Some((dx, accumulate)) = dxs[0] {
+            if let Some(Dest { view: dx, accumulate }) = dxs[0] {
                 let dx = shifted(dx, at);
                 ops.push(BatchNormOp::op(bn, BnPass::InputGrad { x, dy, dx, running, accumulate }));
             }

@@ -10,7 +10,7 @@ use crate::graph::layer::LossNode;
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::augment::consistency::{Consistency as ConsistencyOp, MAX_VIEWS, ViewPredictions, WorstView};
 use crate::ops::nn::loss::LossKind;
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 /// The names of the consistency loss's two terms, in slot order.
 pub const TERMS: &[&str] = &["regression", "consistency"];
@@ -31,7 +31,7 @@ struct ViewLoss {
 
 impl Layer for ViewLoss {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
-        let (values, accumulate_value) = cx.loss_slot();
+        let Dest { view: values, accumulate: accumulate_value } = cx.loss_slot();
         let grad = cx.seed_grad();
         let on = ViewPredictions {
             kind: self.kind,
@@ -48,7 +48,7 @@ impl Layer for ViewLoss {
             Combine::Worst => WorstView { on, value: values, accumulate_value }.op(),
         }]
     }
-    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<Dest>]) -> Vec<Op> {
         Vec::new() // the forward pass seeded the prediction's gradient
     }
     fn params(&self) -> Vec<ParamId> {

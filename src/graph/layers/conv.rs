@@ -11,7 +11,7 @@ use crate::error::Result;
 use crate::graph::{Backward, ExportNode, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::nn::activation::{Activation, Kind};
 use crate::ops::nn::conv::{ConvGeom, ConvInput, ConvOp, Pass};
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Clone, Debug)]
 struct Conv {
@@ -50,7 +50,7 @@ impl Layer for Conv {
         let pass = self.apply(cx.input(0), cx.param(self.weight), self.bias.map(|b| cx.param(b)), cx.output());
         vec![ConvOp::activated(self.geom, pass, self.activation)]
     }
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op> {
         let g = self.geom;
         let mut ops = Vec::new();
         // dy is the geometry's x-side for a transposed convolution, its y-side otherwise; with a
@@ -65,7 +65,7 @@ impl Layer for Conv {
         let side = if self.transposed { ConvInput::X } else { ConvInput::Dy };
         let through = derivative.map(|d| (side, d));
         if cx.wants_param_grads() {
-            let (dweight, acc) = cx.param_grad(self.weight);
+            let Dest { view: dweight, accumulate: acc } = cx.param_grad(self.weight);
             // The weight gradient pairs the geometry's x with its y's gradient, whichever side is ours.
             let (x, gy) = if self.transposed { (dy, cx.input(0)) } else { (cx.input(0), dy) };
             ops.push(ConvOp::through(g, Pass::BackwardWeight { x, dy: gy, dweight }, acc, through));
@@ -74,7 +74,7 @@ impl Layer for Conv {
                 ops.push(channel_bias_grad(dy, cx.param_grad(b), [g.n, channels, pixels], derivative));
             }
         }
-        if let Some((dx, acc)) = dxs[0] {
+        if let Some(Dest { view: dx, accumulate: acc }) = dxs[0] {
             ops.push(ConvOp::through(g, self.reverse(dy, cx.param(self.weight), dx), acc, through));
         }
         ops

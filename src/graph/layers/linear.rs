@@ -6,7 +6,7 @@ use super::{Bias, output_derivative};
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::nn::activation::Kind;
 use crate::ops::nn::linear::Linear as LinearOp;
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Clone, Debug)]
 struct Linear {
@@ -34,7 +34,7 @@ impl Layer for Linear {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
         vec![self.op(cx).forward_with(cx.input(0), cx.output(), self.activation)]
     }
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op> {
         let layer = self.op(cx);
         let mut ops = Vec::new();
         // With a fused activation every op reads dy through the activation's derivative.
@@ -44,7 +44,7 @@ impl Layer for Linear {
             let dbias = self.bias.map(|b| cx.param_grad(b));
             ops.extend(layer.backward_params(cx.input(0), (dy, through), dweight, dbias));
         }
-        ops.extend(dxs[0].map(|(dx, acc)| layer.backward_input((dy, through), dx, acc)));
+        ops.extend(dxs[0].map(|Dest { view: dx, accumulate: acc }| layer.backward_input((dy, through), dx, acc)));
         ops
     }
     fn params(&self) -> Vec<ParamId> {

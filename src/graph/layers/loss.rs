@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use crate::graph::layer::LossNode;
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::nn::loss::{Loss as LossOp, LossKind};
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Debug)]
 struct Loss {
@@ -17,7 +17,7 @@ struct Loss {
 
 impl Layer for Loss {
     fn forward(&self, cx: &mut Forward<'_>) -> Vec<Op> {
-        let (value, accumulate_value) = cx.loss_slot();
+        let Dest { view: value, accumulate: accumulate_value } = cx.loss_slot();
         let grad = cx.seed_grad();
         let per_sample = self.per_sample.then(|| (cx.output(), cx.batch()));
         vec![
@@ -36,7 +36,7 @@ impl Layer for Loss {
             .op(),
         ]
     }
-    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<Dest>]) -> Vec<Op> {
         Vec::new() // the forward pass seeded the prediction's gradient
     }
     fn params(&self) -> Vec<ParamId> {

@@ -21,7 +21,7 @@ use super::{Context, Graph, Init, ParamId, TensorId};
 use crate::error::{Error, Result};
 use crate::ops::nn::activation::{Derivative, Kind};
 use crate::ops::nn::reduce::SumAxis;
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 /// Whether a layer with weights also has a bias.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,7 +60,7 @@ impl Graph {
 /// through `derivative` if given.
 fn channel_bias_grad(
     dy: View,
-    (dbias, accumulate): (View, bool),
+    Dest { view: dbias, accumulate }: Dest,
     [n, channels, pixels]: [usize; 3],
     derivative: Option<Derivative>,
 ) -> Op {

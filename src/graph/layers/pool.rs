@@ -4,7 +4,7 @@
 use crate::error::{Error, Result};
 use crate::graph::{Backward, DType, Extra, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::nn::pool::{PoolGeom, PoolOp, PoolPass};
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Debug)]
 struct Pool {
@@ -39,10 +39,10 @@ impl Layer for Pool {
         };
         vec![PoolOp::op(self.geom(cx.batch()), pass)]
     }
-    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, cx: &mut Backward<'_>, dy: View, dxs: &[Option<Dest>]) -> Vec<Op> {
         let geom = self.geom(cx.batch());
         dxs[0]
-            .map(|(dx, accumulate)| {
+            .map(|Dest { view: dx, accumulate }| {
                 let pass = if self.k == 0 {
                     PoolPass::AvgBackward { dy, dx, accumulate }
                 } else {

@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use crate::error::{Error, Result};
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Debug)]
 struct Reshape;
@@ -14,7 +14,7 @@ impl Layer for Reshape {
     fn forward(&self, _: &mut Forward<'_>) -> Vec<Op> {
         Vec::new()
     }
-    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<(View, bool)>]) -> Vec<Op> {
+    fn backward(&self, _: &mut Backward<'_>, _: View, _: &[Option<Dest>]) -> Vec<Op> {
         Vec::new() // the input's gradient is the output's, in the same buffer
     }
     fn params(&self) -> Vec<ParamId> {

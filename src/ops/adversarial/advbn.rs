@@ -14,7 +14,7 @@ macro_rules! advbn_kernel {
     ($name:ident, $entry:literal) => {
         pub static $name: Kernel = Kernel {
             name: "advbn",
-            sources: &[shaders::INDEX, shaders::CHANNELS, shaders::ADVBN],
+            sources: &[shaders::INDEX, shaders::CHANNELS, shaders::wgsl!("adversarial/advbn.wgsl")],
             entry: $entry,
             bindings: BINDINGS,
         };

@@ -6,7 +6,7 @@ use crate::gpu::{Access, Dispatch, Kernel};
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, sign, u32_of};
 use crate::perturb::rng;
 
-const SOURCES: &[&str] = &[shaders::INDEX, shaders::RNG, shaders::ATTACK];
+const SOURCES: &[&str] = &[shaders::INDEX, shaders::RNG, shaders::wgsl!("adversarial/attack.wgsl")];
 const BINDINGS: &[Access] =
     &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite];
 

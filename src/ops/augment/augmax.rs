@@ -15,13 +15,13 @@ const R: Access = Access::Read;
 const RW: Access = Access::ReadWrite;
 pub static START: Kernel = Kernel {
     name: "augmax_start",
-    sources: &[shaders::RNG, shaders::SCHEDULE, shaders::AUGMAX, shaders::AUGMAX_START],
+    sources: &[shaders::RNG, shaders::SCHEDULE, shaders::AUGMAX, shaders::wgsl!("augment/augmax_start.wgsl")],
     entry: "augmax_start",
     bindings: &[Access::Uniform(16), R, RW, RW],
 };
 pub static ASCEND: Kernel = Kernel {
     name: "augmax_ascend",
-    sources: &[shaders::AUGMAX, shaders::AUGMAX_ASCEND],
+    sources: &[shaders::AUGMAX, shaders::wgsl!("augment/augmax_ascend.wgsl")],
     entry: "augmax_ascend",
     bindings: &[Access::Uniform(16), R, R, R, R, R, RW, RW],
 };

@@ -14,13 +14,13 @@ const R: Access = Access::Read;
 const RW: Access = Access::ReadWrite;
 pub static WEIGHTS: Kernel = Kernel {
     name: "augmix_weights",
-    sources: &[shaders::RNG, shaders::SCHEDULE, shaders::AUGMIX_WEIGHTS],
+    sources: &[shaders::RNG, shaders::SCHEDULE, shaders::wgsl!("augment/augmix_weights.wgsl")],
     entry: "augmix_weights",
     bindings: &[Access::Uniform(16), R, RW],
 };
 pub static MIX: Kernel = Kernel {
     name: "augmix_mix",
-    sources: &[shaders::INDEX, shaders::AUGMIX_MIX],
+    sources: &[shaders::INDEX, shaders::wgsl!("augment/augmix_mix.wgsl")],
     entry: "augmix_mix",
     bindings: &[Access::Uniform(16), R, R, R, R, R, RW],
 };

@@ -7,14 +7,14 @@ use crate::error::{Error, Result};
 use crate::gpu::{Dispatch, Kernel};
 use crate::ops::nn::loss::LossKind;
 use crate::ops::nn::reduce::SumAxis;
-use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, shaders, u32_of};
+use crate::ops::{CpuMemory, Dest, GpuMemory, Op, OpImpl, View, shaders, u32_of};
 
 /// Views per image the kernel takes at most.
 pub const MAX_VIEWS: usize = 4;
 
 pub static TERMS: Kernel = Kernel {
     name: "consistency",
-    sources: &[shaders::LOSS_SEED_SCALE, shaders::CONSISTENCY],
+    sources: &[shaders::LOSS_SEED_SCALE, shaders::wgsl!("augment/consistency.wgsl")],
     entry: "consistency_terms",
     bindings: &crate::ops::nn::loss::seeding_bindings(size_of::<Params>() as u64),
 };
@@ -44,7 +44,7 @@ pub struct ViewPredictions {
     pub samples: usize,
     pub views: usize,
     pub weight: f32,
-    pub grad: Option<(View, bool)>,
+    pub grad: Option<Dest>,
     /// The loss-scale state the gradient is multiplied by (see [`crate::ops::nn::loss_scale`]).
     pub grad_scale: Option<View>,
 }
@@ -103,7 +103,12 @@ impl OpImpl for Consistency {
             }
             grads[i] += on.weight * slope / b as f32;
         }
-        on.store(mem, (self.values, self.accumulate_value), &[task / b as f64, cons / b as f64], grads);
+        on.store(
+            mem,
+            Dest { view: self.values, accumulate: self.accumulate_value },
+            &[task / b as f64, cons / b as f64],
+            grads,
+        );
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
@@ -116,7 +121,7 @@ impl ViewPredictions {
     fn extents(&self, values: View, slots: usize) -> Vec<(View, usize)> {
         let n = self.views * self.samples;
         let mut e = vec![(self.pred, n), (self.target, self.samples), (values, slots)];
-        e.extend(self.grad.map(|(g, _)| (g, n)));
+        e.extend(self.grad.map(|Dest { view: g, .. }| (g, n)));
         e.extend(self.grad_scale.map(|s| (s, crate::ops::nn::loss_scale::State::WORDS)));
         e
     }
@@ -130,7 +135,13 @@ impl ViewPredictions {
 
     /// The CPU reference's results: `values[slot]` written or (accumulate) added, and the
     /// gradient where one is wanted.
-    fn store(&self, mem: &CpuMemory, (values, accumulate_value): (View, bool), means: &[f64], grads: Vec<f32>) {
+    fn store(
+        &self,
+        mem: &CpuMemory,
+        Dest { view: values, accumulate: accumulate_value }: Dest,
+        means: &[f64],
+        grads: Vec<f32>,
+    ) {
         {
             let mut out = mem.f32_mut(values.buf);
             for (slot, &mean) in means.iter().enumerate() {
@@ -138,7 +149,7 @@ impl ViewPredictions {
                 *o = if accumulate_value { *o + mean as f32 } else { mean as f32 };
             }
         }
-        if let Some((grad, accumulate)) = self.grad {
+        if let Some(Dest { view: grad, accumulate }) = self.grad {
             let scale = crate::ops::nn::loss_scale::seed_factor(mem, self.grad_scale);
             let mut out = mem.f32_mut(grad.buf);
             for (i, g) in grads.into_iter().enumerate() {
@@ -163,7 +174,7 @@ impl ViewPredictions {
             return Err(Error::invalid(format!("a loss over views takes 1 to {MAX_VIEWS}, not {}", self.views)));
         }
         let (grad_off, flags, grad_buf) = match self.grad {
-            Some((g, acc)) => (g.offset, 1 | (acc as u32) << 1, mem.buffer(g.buf)),
+            Some(Dest { view: g, accumulate: acc }) => (g.offset, 1 | (acc as u32) << 1, mem.buffer(g.buf)),
             None => (0, 0, mem.dummy()),
         };
         let params = Params {
@@ -231,7 +242,7 @@ impl OpImpl for WorstView {
             sum += (on.weight * on.kind.term(d(worst))) as f64;
             grads[worst * b + i] = on.weight * on.kind.derivative(d(worst)) / b as f32;
         }
-        on.store(mem, (self.value, self.accumulate_value), &[sum / b as f64], grads);
+        on.store(mem, Dest { view: self.value, accumulate: self.accumulate_value }, &[sum / b as f64], grads);
     }
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {

@@ -10,13 +10,13 @@ const R: Access = Access::Read;
 const RW: Access = Access::ReadWrite;
 pub static PLAN: Kernel = Kernel {
     name: "fuse_plan",
-    sources: &[shaders::RNG, shaders::SCHEDULE, shaders::FUSE_PLAN],
+    sources: &[shaders::RNG, shaders::SCHEDULE, shaders::wgsl!("augment/fuse_plan.wgsl")],
     entry: "fuse_plan",
     bindings: &[Access::Uniform(16), R, RW, RW],
 };
 pub static IMAGES: Kernel = Kernel {
     name: "fuse_images",
-    sources: &[shaders::INDEX, shaders::FUSE_IMAGES],
+    sources: &[shaders::INDEX, shaders::wgsl!("augment/fuse_images.wgsl")],
     entry: "fuse_images",
     bindings: &[Access::Uniform(16), R, R, RW],
 };

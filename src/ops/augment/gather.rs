@@ -6,7 +6,7 @@ use crate::ops::{BufId, CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, s
 
 pub static GATHER: Kernel = Kernel {
     name: "gather",
-    sources: &[shaders::INDEX, shaders::GATHER],
+    sources: &[shaders::INDEX, shaders::wgsl!("augment/gather.wgsl")],
     entry: "gather",
     bindings: &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite],
 };

@@ -8,7 +8,7 @@ use crate::perturb::{MAXUP_COPIES, SPEC_WORDS};
 const R: Access = Access::Read;
 pub static SELECT_WORST: Kernel = Kernel {
     name: "maxup",
-    sources: &[shaders::PERTURB, shaders::MAXUP],
+    sources: &[shaders::PERTURB, shaders::wgsl!("augment/maxup.wgsl")],
     entry: "select_worst",
     bindings: &[Access::Uniform(size_of::<Params>() as u64), R, R, R, R, R, Access::ReadWrite],
 };

@@ -15,31 +15,31 @@ const R: Access = Access::Read;
 
 pub static COLOUR: Kernel = Kernel {
     name: "perturb_colour",
-    sources: &[shaders::PERTURB, shaders::TILE, shaders::COLOUR, shaders::PERTURB_COLOUR],
+    sources: &[shaders::PERTURB, shaders::TILE, shaders::COLOUR, shaders::wgsl!("augment/perturb_colour.wgsl")],
     entry: "perturb_colour",
     bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW, R],
 };
 pub static BLUR: Kernel = Kernel {
     name: "perturb_blur",
-    sources: &[shaders::PERTURB, shaders::TILE, shaders::PERTURB_BLUR],
+    sources: &[shaders::PERTURB, shaders::TILE, shaders::wgsl!("augment/perturb_blur.wgsl")],
     entry: "perturb_blur",
     bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, R],
 };
 pub static FINISH: Kernel = Kernel {
     name: "perturb_finish",
-    sources: &[shaders::RNG, shaders::PERTURB, shaders::TILE, shaders::PERTURB_FINISH],
+    sources: &[shaders::RNG, shaders::PERTURB, shaders::TILE, shaders::wgsl!("augment/perturb_finish.wgsl")],
     entry: "perturb_finish",
     bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW, R],
 };
 pub static COMPACT: Kernel = Kernel {
     name: "perturb_compact",
-    sources: &[shaders::PERTURB, shaders::PERTURB_COMPACT],
+    sources: &[shaders::PERTURB, shaders::wgsl!("augment/perturb_compact.wgsl")],
     entry: "perturb_compact",
     bindings: &[Access::Uniform(16), R, RW, RW],
 };
 pub static SCHEDULE: Kernel = Kernel {
     name: "perturb_schedule",
-    sources: &[shaders::RNG, shaders::PERTURB, shaders::SCHEDULE, shaders::PERTURB_SCHEDULE],
+    sources: &[shaders::RNG, shaders::PERTURB, shaders::SCHEDULE, shaders::wgsl!("augment/perturb_schedule.wgsl")],
     entry: "perturb_schedule",
     bindings: &[Access::Uniform(16), R, RW],
 };

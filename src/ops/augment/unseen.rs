@@ -33,16 +33,16 @@ macro_rules! unseen_kernel {
         };
     };
 }
-unseen_kernel!(JPEG_BLOCKS, shaders::UNSEEN_JPEG, "jpeg_blocks");
-unseen_kernel!(JPEG_COLOUR, shaders::UNSEEN_JPEG, "jpeg_colour");
-unseen_kernel!(PIXELATE, shaders::UNSEEN_PIXELATE, "pixelate");
-unseen_kernel!(FOG, shaders::UNSEEN_FOG, "fog");
-unseen_kernel!(FROST, shaders::UNSEEN_FROST, "frost");
-unseen_kernel!(SNOW_LAYER, shaders::UNSEEN_SNOW, "snow_layer");
-unseen_kernel!(SNOW, shaders::UNSEEN_SNOW, "snow");
-unseen_kernel!(MOTION_BLUR, shaders::UNSEEN_MOTION, "motion_blur");
-unseen_kernel!(ZOOM_BLUR, shaders::UNSEEN_ZOOM, "zoom_blur");
-unseen_kernel!(RAIN, shaders::UNSEEN_RAIN, "rain");
+unseen_kernel!(JPEG_BLOCKS, shaders::wgsl!("augment/unseen_jpeg.wgsl"), "jpeg_blocks");
+unseen_kernel!(JPEG_COLOUR, shaders::wgsl!("augment/unseen_jpeg.wgsl"), "jpeg_colour");
+unseen_kernel!(PIXELATE, shaders::wgsl!("augment/unseen_pixelate.wgsl"), "pixelate");
+unseen_kernel!(FOG, shaders::wgsl!("augment/unseen_fog.wgsl"), "fog");
+unseen_kernel!(FROST, shaders::wgsl!("augment/unseen_frost.wgsl"), "frost");
+unseen_kernel!(SNOW_LAYER, shaders::wgsl!("augment/unseen_snow.wgsl"), "snow_layer");
+unseen_kernel!(SNOW, shaders::wgsl!("augment/unseen_snow.wgsl"), "snow");
+unseen_kernel!(MOTION_BLUR, shaders::wgsl!("augment/unseen_motion.wgsl"), "motion_blur");
+unseen_kernel!(ZOOM_BLUR, shaders::wgsl!("augment/unseen_zoom.wgsl"), "zoom_blur");
+unseen_kernel!(RAIN, shaders::wgsl!("augment/unseen_rain.wgsl"), "rain");
 pub static KERNELS: [&Kernel; 10] =
     [&JPEG_BLOCKS, &JPEG_COLOUR, &PIXELATE, &FOG, &FROST, &SNOW_LAYER, &SNOW, &MOTION_BLUR, &ZOOM_BLUR, &RAIN];
 

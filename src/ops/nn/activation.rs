@@ -7,7 +7,7 @@ use crate::gpu::{Access, Dispatch, Kernel};
 use crate::ops::native::{self, Input};
 use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 
-const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATE, shaders::ACTIVATION];
+const SOURCES: &[&str] = &[shaders::INDEX, shaders::ACTIVATE, shaders::wgsl!("nn/activation.wgsl")];
 const BINDINGS: &[Access] =
     &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite];
 

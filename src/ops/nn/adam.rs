@@ -6,7 +6,7 @@ use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders,
 
 pub static ADAM: Kernel = Kernel {
     name: "adam",
-    sources: &[shaders::INDEX, shaders::ADAM],
+    sources: &[shaders::INDEX, shaders::wgsl!("nn/adam.wgsl")],
     entry: "adam",
     bindings: &[
         Access::Uniform(size_of::<Params>() as u64),
@@ -30,7 +30,7 @@ pub struct AdamConfig {
 }
 
 impl Default for AdamConfig {
-    /// DESIGN §4: lr 1e-4, betas (0.9, 0.999), eps 1e-8.
+    /// docs/method.md (Training): lr 1e-4, betas (0.9, 0.999), eps 1e-8.
     fn default() -> Self {
         AdamConfig { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
     }

@@ -26,7 +26,7 @@ macro_rules! bn_kernel {
     ($name:ident, $entry:literal) => {
         pub static $name: Kernel = Kernel {
             name: "batchnorm",
-            sources: &[shaders::INDEX, shaders::CHANNELS, shaders::BATCHNORM],
+            sources: &[shaders::INDEX, shaders::CHANNELS, shaders::wgsl!("nn/batchnorm.wgsl")],
             entry: $entry,
             bindings: BINDINGS,
         };

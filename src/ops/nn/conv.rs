@@ -27,19 +27,19 @@ const BINDINGS: &[Access] = &[
 
 pub static FORWARD: Kernel = Kernel {
     name: "conv_forward",
-    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::CONV_FORWARD],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::wgsl!("nn/conv_forward.wgsl")],
     entry: "conv_forward",
     bindings: BINDINGS,
 };
 pub static BACKWARD_INPUT: Kernel = Kernel {
     name: "conv_backward_input",
-    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::CONV_BACKWARD_INPUT],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::wgsl!("nn/conv_backward_input.wgsl")],
     entry: "conv_backward_input",
     bindings: BINDINGS,
 };
 pub static BACKWARD_WEIGHT: Kernel = Kernel {
     name: "conv_backward_weight",
-    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::CONV_BACKWARD_WEIGHT],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::CONV, shaders::wgsl!("nn/conv_backward_weight.wgsl")],
     entry: "conv_backward_weight",
     bindings: BINDINGS,
 };

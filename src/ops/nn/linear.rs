@@ -5,7 +5,7 @@
 use super::activation::{Derivative, Kind};
 use super::matmul::{Layout, Matmul};
 use super::reduce::SumAxis;
-use crate::ops::{Op, View};
+use crate::ops::{Dest, Op, View};
 
 #[derive(Clone, Copy, Debug)]
 pub struct Linear {
@@ -45,16 +45,16 @@ impl Linear {
         &self,
         x: View,
         (dy, through): (View, Option<Derivative>),
-        dweight: (View, bool),
-        dbias: Option<(View, bool)>,
+        dweight: Dest,
+        dbias: Option<Dest>,
     ) -> Vec<Op> {
         let dw = Matmul {
             a_layout: Layout::transposed(self.outputs),
-            accumulate: dweight.1,
+            accumulate: dweight.accumulate,
             a_derivative: through,
-            ..Matmul::new(dy, x, dweight.0, self.outputs, self.inputs, self.batch)
+            ..Matmul::new(dy, x, dweight.view, self.outputs, self.inputs, self.batch)
         };
-        let db = dbias.map(|(db, accumulate)| {
+        let db = dbias.map(|Dest { view: db, accumulate }| {
             Op::SumAxis(SumAxis {
                 x: dy,
                 out: db,

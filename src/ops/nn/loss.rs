@@ -5,10 +5,10 @@ use super::reduce::SumAxis;
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 use crate::ops::native::{self, Input};
-use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
+use crate::ops::{CpuMemory, Dest, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 use rayon::prelude::*;
 
-const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS_SEED_SCALE, shaders::LOSS];
+const SOURCES: &[&str] = &[shaders::INDEX, shaders::LOSS_SEED_SCALE, shaders::wgsl!("nn/loss.wgsl")];
 const BINDINGS: &[Access] = &seeding_bindings(size_of::<Params>() as u64);
 
 /// The bindings of a kernel that computes a loss's terms and seeds its gradient: parameters of
@@ -53,7 +53,7 @@ pub struct Loss {
     pub n: usize,
     pub weight: f32,
     /// Where the gradient goes and whether it adds to what is there.
-    pub grad: Option<(View, bool)>,
+    pub grad: Option<Dest>,
     /// The loss-scale state the gradient is multiplied by (see [`super::loss_scale`]).
     pub grad_scale: Option<View>,
     pub value: View,
@@ -88,7 +88,7 @@ struct Params {
 impl OpImpl for Loss {
     fn extents(&self) -> Vec<(View, usize)> {
         let mut e = vec![(self.pred, self.n), (self.target, self.n), (self.value, 1)];
-        e.extend(self.grad.map(|(g, _)| (g, self.n)));
+        e.extend(self.grad.map(|Dest { view: g, .. }| (g, self.n)));
         e.extend(self.per_sample);
         e.extend(self.grad_scale.map(|s| (s, super::loss_scale::State::WORDS)));
         e
@@ -113,7 +113,7 @@ impl OpImpl for Loss {
                 out[view.offset + s] = self.weight * (sum / len as f64) as f32;
             }
         }
-        if let Some((grad, accumulate)) = self.grad {
+        if let Some(Dest { view: grad, accumulate }) = self.grad {
             let scale = super::loss_scale::seed_factor(mem, self.grad_scale);
             let mut out = mem.f32_mut(grad.buf);
             for (i, &d) in diffs.iter().enumerate() {
@@ -128,7 +128,7 @@ impl OpImpl for Loss {
     /// written chunk by chunk beside them.
     fn run_native(&self, mem: &CpuMemory) {
         let n = self.n;
-        let out_buf = self.grad.map_or(self.value.buf, |(g, _)| g.buf);
+        let out_buf = self.grad.map_or(self.value.buf, |Dest { view: g, .. }| g.buf);
         let (pred, target) = (Input::read(mem, self.pred, n, out_buf), Input::read(mem, self.target, n, out_buf));
         let (pred, target, kind) = (&*pred, &*target, self.kind);
         let chunk_sum = |range: std::ops::Range<usize>| -> f64 {
@@ -142,7 +142,7 @@ impl OpImpl for Loss {
             let len = Loss::sample_len(samples, n);
             (0..samples).into_par_iter().map(|s| chunk_sum(s * len..(s + 1) * len)).collect::<Vec<f64>>()
         });
-        if let Some((grad, accumulate)) = self.grad {
+        if let Some(Dest { view: grad, accumulate }) = self.grad {
             let factor = self.weight / n as f32 * super::loss_scale::seed_factor(mem, self.grad_scale);
             native::for_chunks(&mut mem.f32_mut(grad.buf)[grad.offset..][..n], |start, out| {
                 for ((o, p), t) in out.iter_mut().zip(&pred[start..]).zip(&target[start..]) {
@@ -166,7 +166,7 @@ impl OpImpl for Loss {
 
     fn compile_gpu(&self, mem: &GpuMemory) -> Result<Vec<Dispatch>> {
         let (grad_off, flags, grad_buf) = match self.grad {
-            Some((g, acc)) => (g.offset, 1 | (acc as u32) << 1, mem.buffer(g.buf)),
+            Some(Dest { view: g, accumulate: acc }) => (g.offset, 1 | (acc as u32) << 1, mem.buffer(g.buf)),
             None => (0, 0, mem.dummy()),
         };
         let params = Params {

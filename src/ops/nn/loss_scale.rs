@@ -11,7 +11,7 @@ use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders,
 const BINDINGS: &[Access] = &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::ReadWrite];
 pub static FIND_OVERFLOW: Kernel = Kernel {
     name: "loss_scale",
-    sources: &[shaders::INDEX, shaders::LOSS_SCALE],
+    sources: &[shaders::INDEX, shaders::wgsl!("nn/loss_scale.wgsl")],
     entry: "find_overflow",
     bindings: BINDINGS,
 };

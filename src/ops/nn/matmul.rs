@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 pub static MATMUL: Kernel = Kernel {
     name: "matmul",
-    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::MATMUL],
+    sources: &[shaders::GEMM, shaders::ACTIVATE, shaders::wgsl!("nn/matmul.wgsl")],
     entry: "matmul",
     bindings: &[
         Access::Uniform(size_of::<Params>() as u64),

@@ -12,8 +12,12 @@ const BINDINGS: &[Access] =
 
 macro_rules! pool_kernel {
     ($name:ident, $entry:literal) => {
-        pub static $name: Kernel =
-            Kernel { name: "pool", sources: &[shaders::INDEX, shaders::POOL], entry: $entry, bindings: BINDINGS };
+        pub static $name: Kernel = Kernel {
+            name: "pool",
+            sources: &[shaders::INDEX, shaders::wgsl!("nn/pool.wgsl")],
+            entry: $entry,
+            bindings: BINDINGS,
+        };
     };
 }
 pool_kernel!(MAX_FORWARD, "maxpool_forward");

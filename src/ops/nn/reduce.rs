@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 const SUM_AXIS_FIELDS: Kernel = Kernel {
     name: "reduce",
-    sources: &[shaders::INDEX, shaders::ACTIVATE, shaders::REDUCE],
+    sources: &[shaders::INDEX, shaders::ACTIVATE, shaders::wgsl!("nn/reduce.wgsl")],
     entry: "sum_axis",
     bindings: &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::ReadWrite, Access::Read],
 };

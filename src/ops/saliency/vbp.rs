@@ -8,8 +8,12 @@ use crate::ops::{CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders,
 
 const BINDINGS: &[Access] =
     &[Access::Uniform(size_of::<Params>() as u64), Access::Read, Access::Read, Access::ReadWrite];
-const CHANNEL_MEAN_FIELDS: Kernel =
-    Kernel { name: "vbp", sources: &[shaders::INDEX, shaders::VBP], entry: "channel_mean", bindings: BINDINGS };
+const CHANNEL_MEAN_FIELDS: Kernel = Kernel {
+    name: "vbp",
+    sources: &[shaders::INDEX, shaders::wgsl!("saliency/vbp.wgsl")],
+    entry: "channel_mean",
+    bindings: BINDINGS,
+};
 pub static CHANNEL_MEAN: Kernel = CHANNEL_MEAN_FIELDS;
 pub static SPREAD: Kernel = Kernel { entry: "spread", ..CHANNEL_MEAN_FIELDS };
 pub static NORMALIZE: Kernel = Kernel { entry: "normalize", ..CHANNEL_MEAN_FIELDS };

@@ -83,9 +83,12 @@ impl Textures {
                     .map(|ext| dir.join(format!("frost{n}.{ext}")))
                     .find(|p| p.is_file())
                     .ok_or_else(|| {
-                    Error::invalid(format!("--frost-textures {}: no frost{n}.png or frost{n}.jpg there", dir.display()))
+                    Error::setting(
+                        "--frost-textures",
+                        format!("--frost-textures {}: no frost{n}.png or frost{n}.jpg there", dir.display()),
+                    )
                 })?;
-                let img = image::open(&path).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+                let img = image::open(&path).map_err(|e| Error::bad_file(&path, e))?;
                 Ok(img.to_rgb8())
             })
             .collect::<Result<Vec<_>>>()?;
@@ -279,7 +282,7 @@ pub fn write_all(dir: &Path) -> Result<Vec<std::path::PathBuf>> {
             let mut png = Vec::new();
             generate(i)
                 .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-                .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+                .map_err(|e| Error::bad_file(&path, e))?;
             crate::fsutil::write_atomic(&path, &png)?;
             Ok(path)
         })

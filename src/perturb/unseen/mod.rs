@@ -1,4 +1,4 @@
-//! The Unseen suite (DESIGN §4, `shared/unseen-spec.md`): seven ImageNet-C corruptions as the
+//! The Unseen suite (docs/method.md, Perturbations; every parameter in docs/perturbations.md): seven ImageNet-C corruptions as the
 //! `imagecorruptions` package computes them at the image's size, plus rain, each at severities
 //! 1..=5. No method trains on them.
 //!

@@ -1,5 +1,5 @@
 //! CPU reference of the Unseen kernels (`shaders/unseen_*.wgsl`): whole-image loops over HWC
-//! u8 images, written from `shared/unseen-spec.md`, with the kernels' f32 arithmetic and the
+//! u8 images, written from the parameters in docs/perturbations.md (Unseen corruptions), with the kernels' f32 arithmetic and the
 //! package's flooring.
 
 use super::{Corruption, Params, STREAM_SNOW, UnseenSpec, ZoomAxis};

@@ -16,19 +16,47 @@
 //! model is the best of phase 2 by the clean path's validation loss, and evaluation uses the
 //! clean BatchNorms.
 
-use super::{EpochEnd, Recipe};
+use serde::{Deserialize, Serialize};
+
+use super::{EpochEnd, Epochs, Facts, Images, NoState, Plan, Plans, Recipe};
+use crate::named::Named;
 use crate::error::{Error, Result};
 use crate::frame;
 use crate::graph::{Graph, LossSlots, Mode, Part, TensorId};
 use crate::input::InputStage;
-use crate::nn::{Backbone, Model, Net, NetTensors, Session, TRAIN};
+use crate::models::{Backbone, Model, Net, NetTensors, Session, TRAIN};
 use crate::ops::adversarial::advbn::{FeatureShift, STATE_PER_CHANNEL, ShiftPass};
 use crate::ops::nn::elementwise::Elementwise;
 use crate::ops::nn::loss::LossKind;
 use crate::ops::{DType, View};
-use crate::train::TrainConfig;
+use crate::train::{Section, TrainConfig};
 
 pub struct AdvBn;
+
+/// AdvBN's own settings: the `advbn` section of `config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdvBnSettings {
+    /// Epochs of phase 1 (Standard with BatchNorm).
+    pub pretrain: usize,
+    /// Epochs of phase 2 (the adversarial feature statistics).
+    pub epochs: usize,
+    /// Phase 2 starts from this run's best weights instead of phase 1.
+    pub init_from: Option<std::path::PathBuf>,
+}
+
+impl Default for AdvBnSettings {
+    /// 20 epochs of each phase (phase 2 is the authors' 20-epoch fine-tuning).
+    fn default() -> Self {
+        AdvBnSettings { pretrain: 20, epochs: 20, init_from: None }
+    }
+}
+
+impl Section for AdvBnSettings {
+    const NAME: &'static str = "advbn";
+    const FLAGS: &'static [(&'static str, &'static str)] =
+        &[("--advbn-pretrain", "pretrain"), ("--advbn-epochs", "epochs"), ("--init-from", "init_from")];
+}
 
 /// Sign-ascent steps on the multipliers, their size, and the range they are clipped to.
 pub const STEPS: usize = 6;
@@ -39,8 +67,6 @@ pub const HIGH: f32 = 2.1;
 pub const ADVERSARIAL: &str = "_adv";
 /// The phase-2 step program.
 const ADVERSARIAL_STEP: &str = "advbn step";
-/// Marks a phase-2 step's codes (the frame index in the low bits).
-const PHASE2: usize = 1 << 48;
 const MEANS: &str = "advbn channel means";
 const MULTIPLIERS: &str = "advbn multipliers";
 
@@ -103,7 +129,7 @@ fn clean_part(session: &Session) -> Part {
 
 /// Epochs of phase 1: none when the run starts from another's weights.
 fn pretrain(config: &TrainConfig) -> usize {
-    if config.init_from.is_some() { 0 } else { config.advbn_pretrain }
+    if config.advbn.init_from.is_some() { 0 } else { config.advbn.pretrain }
 }
 
 fn in_phase2(config: &TrainConfig, epoch: usize) -> bool {
@@ -116,7 +142,7 @@ fn in_phase2(config: &TrainConfig, epoch: usize) -> bool {
 /// Returns what it took and what it left, in a sentence for the user.
 fn load_from(run: &std::path::Path, session: &mut Session) -> Result<String> {
     let path = crate::run::RunDir::new(run).file(crate::run::MODEL);
-    let (tensors, _) = crate::nn::load_tensors(&path)?;
+    let (tensors, _) = crate::models::load_tensors(&path)?;
     let mut values = session.parameters()?;
     let (mut took, mut kept) = (0, Vec::new());
     for (_, p) in session.built.graph.params.iter() {
@@ -126,7 +152,7 @@ fn load_from(run: &std::path::Path, session: &mut Session) -> Result<String> {
                 took += 1;
             }
             Some(t) => {
-                return Err(Error::invalid(format!(
+                return Err(Error::setting("--init-from", format!(
                     "--init-from: {}: tensor {} has {} values; this network's has {} ({:?})",
                     path.display(),
                     p.name,
@@ -137,7 +163,7 @@ fn load_from(run: &std::path::Path, session: &mut Session) -> Result<String> {
             }
             None if matches!(p.init, crate::graph::Init::Constant(_)) => kept.push(p.name.clone()),
             None => {
-                return Err(Error::invalid(format!("--init-from: {}: tensor {} is missing", path.display(), p.name)));
+                return Err(Error::setting("--init-from", format!("--init-from: {}: tensor {} is missing", path.display(), p.name)));
             }
         }
     }
@@ -233,11 +259,15 @@ fn copy_clean_norms(session: &mut Session) -> Result<()> {
 }
 
 impl Recipe for AdvBn {
-    fn name(&self) -> &'static str {
-        "advbn"
-    }
-    fn about(&self) -> &'static str {
-        "AdvBN: Standard with BatchNorm, then a frozen encoder and adversarial feature statistics at the cut (6 sign-ascent steps)"
+    fn facts(&self) -> &'static Facts {
+        &Facts {
+            name: "advbn",
+            about: "AdvBN: Standard with BatchNorm, then a frozen encoder and adversarial feature statistics at the cut (6 sign-ascent steps)",
+            perturbs: false,
+            curriculum: false,
+            default_loss: LossKind::L1,
+            sections: &[AdvBnSettings::NAME],
+        }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         Ok(dual(config.model, batch, config.loss_kind())?.net)
@@ -245,41 +275,30 @@ impl Recipe for AdvBn {
     fn backbone(&self, model: Model) -> Backbone {
         backbone(model)
     }
-    fn perturbs(&self) -> bool {
-        false
-    }
-    fn uses_curriculum(&self) -> bool {
-        false
-    }
-    fn settings(&self) -> &'static [&'static str] {
-        &["--advbn-pretrain", "--advbn-epochs", "--init-from"]
-    }
-    fn epochs(&self, config: &TrainConfig) -> usize {
-        pretrain(config) + config.advbn_epochs
-    }
-    fn selection_starts(&self, config: &TrainConfig) -> usize {
-        pretrain(config)
+    /// The run's model is chosen among phase 2's epochs.
+    fn epochs(&self, config: &TrainConfig) -> Epochs {
+        Epochs { total: pretrain(config) + config.advbn.epochs, selection_starts: pretrain(config) }
     }
 
     fn check(&self, config: &TrainConfig) -> Result<()> {
-        let Some(from) = &config.init_from else {
+        let Some(from) = &config.advbn.init_from else {
             return Ok(());
         };
-        if config.advbn_pretrain != crate::train::ADVBN_PRETRAIN {
-            return Err(Error::invalid("--init-from takes the place of phase 1; drop --advbn-pretrain"));
+        if config.advbn.pretrain != AdvBnSettings::default().pretrain {
+            return Err(Error::setting("--init-from", "--init-from takes the place of phase 1; drop --advbn-pretrain"));
         }
         let same = |a: &std::path::Path, b: &std::path::Path| {
             a == b || a.canonicalize().ok().is_some_and(|a| Some(a) == b.canonicalize().ok())
         };
         if same(from, &config.out) {
-            return Err(Error::invalid(format!(
+            return Err(Error::setting("--init-from", format!(
                 "--init-from {} is this run's own folder (--out); start the new run elsewhere",
                 from.display()
             )));
         }
         let run = crate::run::RunDir::new(from);
         if !run.file(crate::run::MODEL).exists() {
-            return Err(Error::invalid(format!(
+            return Err(Error::setting("--init-from", format!(
                 "--init-from {}: no {} there (a finished run's folder)",
                 from.display(),
                 crate::run::MODEL
@@ -287,7 +306,7 @@ impl Recipe for AdvBn {
         }
         let theirs = run.settings()?.model;
         if theirs != config.model {
-            return Err(Error::invalid(format!(
+            return Err(Error::setting("--init-from", format!(
                 "--init-from {} is a {} run; this one trains {} (--model)",
                 from.display(),
                 theirs.name(),
@@ -298,7 +317,7 @@ impl Recipe for AdvBn {
     }
 
     fn start(&self, config: &TrainConfig, session: &mut Session) -> Result<()> {
-        if let Some(from) = &config.init_from {
+        if let Some(from) = &config.advbn.init_from {
             eprintln!("{}", load_from(from, session)?);
             copy_clean_norms(session)?;
         }
@@ -306,12 +325,13 @@ impl Recipe for AdvBn {
     }
     /// Half the epochs to each phase (at least one each).
     fn fit_epochs(&self, config: &mut TrainConfig, epochs: usize) {
-        config.advbn_pretrain = (epochs / 2).max(1);
-        config.advbn_epochs = epochs.saturating_sub(config.advbn_pretrain).max(1);
+        let advbn = &mut config.advbn;
+        advbn.pretrain = (epochs / 2).max(1);
+        advbn.epochs = epochs.saturating_sub(advbn.pretrain).max(1);
     }
     fn benchmark(&self, config: &mut TrainConfig) -> usize {
         // One epoch of Standard-BN, then two of phase 2; the second is timed.
-        (config.advbn_pretrain, config.advbn_epochs) = (1, 2);
+        (config.advbn.pretrain, config.advbn.epochs) = (1, 2);
         2
     }
 
@@ -329,21 +349,20 @@ impl Recipe for AdvBn {
     fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
         let clean = clean_part(session);
         let ops = [input.ops(session, false), session.built.forward_part(&clean, Mode::Eval, false, LossSlots::Add)];
-        session.compile(crate::nn::EVALUATE, &ops.concat())
+        session.compile(crate::models::EVALUATE, &ops.concat())
+    }
+}
+
+impl Plans for AdvBn {
+    type State = NoState;
+
+    /// The shuffled frames, as steps of phase 1's program or phase 2's.
+    fn plan(&self, config: &TrainConfig, train: &[usize], epoch: usize, _: &NoState) -> Plan {
+        let program = if in_phase2(config, epoch) { ADVERSARIAL_STEP } else { TRAIN };
+        Plan::of_frames(&crate::train::shuffled(train, config.seed, epoch), config.batch_size, program, Images::Clean)
     }
 
-    fn epoch_order(&self, config: &TrainConfig, train: &[usize], epoch: usize, _: &str) -> Vec<usize> {
-        let flag = if in_phase2(config, epoch) { PHASE2 } else { 0 };
-        crate::train::shuffled(train, config.seed, epoch).into_iter().map(|f| f | flag).collect()
-    }
-
-    fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], _: &[u32]) -> Result<()> {
-        let frames: Vec<usize> = batch.iter().map(|&c| c & !PHASE2).collect();
-        input.set_batch(session, &frames)?;
-        session.train_step_of(if batch[0] & PHASE2 != 0 { ADVERSARIAL_STEP } else { TRAIN })
-    }
-
-    fn epoch_end(&self, end: EpochEnd<'_>, _: &mut String) -> Result<()> {
+    fn epoch_end(&self, end: EpochEnd<'_>, _: &mut NoState) -> Result<()> {
         if end.epoch + 1 == pretrain(end.config) {
             copy_clean_norms(end.session)?;
             end.session.reset_optimizer()?;
@@ -357,6 +376,7 @@ mod tests {
     use super::*;
     use crate::device::DeviceChoice;
     use crate::ops::Backend;
+    use crate::train::methods::{Step, run_step};
 
     fn config() -> TrainConfig {
         TrainConfig { method: crate::train::Method::parse("advbn").unwrap(), ..TrainConfig::default() }
@@ -428,7 +448,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("autojoin-advbn-init-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let batch = 2;
-        let standard = Model::Pilotnet.net(batch, crate::nn::Objective::Regression, LossKind::L1, false).unwrap();
+        let standard = Model::Pilotnet.net(batch, crate::models::Objective::Regression, LossKind::L1, false).unwrap();
         let mut plain = Session::new(Backend::cpu(), standard, 9, Default::default()).unwrap();
         let run = crate::run::RunDir::new(&dir);
         let identity =
@@ -450,7 +470,7 @@ mod tests {
         let conv1 = plain.built.graph.params.by_name("conv1.weight").unwrap().clone();
         let values = plain.parameters().unwrap();
         let only = [("conv1.weight", conv1.shape.clone(), &values[conv1.offset..conv1.offset + conv1.len])];
-        crate::nn::save_tensors(&run.file(crate::run::MODEL), &only, None).unwrap();
+        crate::models::save_tensors(&run.file(crate::run::MODEL), &only, None).unwrap();
         let err = load_from(&dir, &mut advbn).unwrap_err().to_string();
         assert!(err.contains("conv1.bias is missing"), "{err}");
         std::fs::remove_dir_all(dir).unwrap();
@@ -485,8 +505,9 @@ mod tests {
         let batch = 6;
         let (mut session, input) = gpu_session(batch);
         let frames: Vec<usize> = (0..batch).collect();
+        let phase = |program| Step { frames: frames.clone(), images: Images::Clean, program };
         for _ in 0..3 {
-            AdvBn.step(&mut session, &input, &frames, &[]).unwrap();
+            run_step(&mut session, &input, &phase(TRAIN), &[]).unwrap();
         }
         copy_clean_norms(&mut session).unwrap();
         session.reset_optimizer().unwrap();
@@ -500,8 +521,7 @@ mod tests {
             assert_eq!(value(&before, &format!("bn5_adv.{field}")), value(&before, &format!("bn5.{field}")));
         }
         assert_ne!(value(&before, "bn5.running_mean"), vec![0.0; 64], "phase 1 moved the statistics");
-        let codes: Vec<usize> = frames.iter().map(|f| f | PHASE2).collect();
-        AdvBn.step(&mut session, &input, &codes, &[]).unwrap();
+        run_step(&mut session, &input, &phase(ADVERSARIAL_STEP), &[]).unwrap();
         let after = session.parameters().unwrap();
         let below_cut = ["conv1", "bn1", "conv2", "bn2", "conv3", "bn3", "conv4", "bn4"];
         let moved = |p: &crate::graph::Param| before[p.offset..p.offset + p.len] != after[p.offset..p.offset + p.len];

@@ -13,13 +13,13 @@
 //! AugMax trains it as it is (the paper's "AugMax without DuBIN" ablation), which keeps every
 //! method on the same PilotNet network and checkpoint layout.
 
-use super::Recipe;
+use super::{Facts, NoState, Plans, Recipe};
 use super::chains::{chain_ops, clean_ops, compile_clean_validation, view_of};
 use crate::error::{Error, Result};
 use crate::frame;
 use crate::graph::{Mode, Route};
 use crate::input::InputStage;
-use crate::nn::{Backbone, Model, Net, Objective, Session, TRAIN};
+use crate::models::{Backbone, Model, Net, Objective, Session, TRAIN};
 use crate::ops::augment::augmax::{AUGMAX_STATE, AugMaxAscend, AugMaxStart};
 use crate::ops::augment::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::nn::elementwise::Elementwise;
@@ -102,11 +102,15 @@ fn worst_mix_ops(
 }
 
 impl Recipe for AugMax {
-    fn name(&self) -> &'static str {
-        "augmax"
-    }
-    fn about(&self) -> &'static str {
-        "AugMax: the worst mix of random op chains (5 sign-ascent steps), an AugMix image and the clean one, task loss + 10 x consistency (MSE by default)"
+    fn facts(&self) -> &'static Facts {
+        &Facts {
+            name: "augmax",
+            about: "AugMax: the worst mix of random op chains (5 sign-ascent steps), an AugMix image and the clean one, task loss + 10 x consistency (MSE by default)",
+            perturbs: true,
+            curriculum: false,
+            default_loss: LossKind::Mse,
+            sections: &[],
+        }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         let objective = Objective::Consistency { lambda: LAMBDA, views: VIEWS };
@@ -114,15 +118,6 @@ impl Recipe for AugMax {
     }
     fn backbone(&self, model: Model) -> Backbone {
         backbone(model, Route::MAIN)
-    }
-    fn perturbs(&self) -> bool {
-        true
-    }
-    fn uses_curriculum(&self) -> bool {
-        false
-    }
-    fn default_loss(&self) -> LossKind {
-        LossKind::Mse
     }
 
     fn compile(&self, config: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
@@ -136,6 +131,10 @@ impl Recipe for AugMax {
     fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
         compile_clean_validation(session, input)
     }
+}
+
+impl Plans for AugMax {
+    type State = NoState;
 }
 
 #[cfg(test)]
@@ -182,7 +181,7 @@ mod tests {
         let schedule = Schedule::autojoin(3);
         let batches: Vec<Vec<usize>> = (0..3).map(|k| (k * b..(k + 1) * b).collect()).collect();
         for (step, batch) in batches.iter().cycle().take(8).enumerate() {
-            AugMax.step(&mut session, &input, batch, &schedule.words(0, step as u32, b as u32)).unwrap();
+            super::super::schedule_step(&mut session, &input, batch, &schedule.words(0, step as u32, b as u32)).unwrap();
         }
         let mut probe_loss = |steps: usize, batch: &[usize], words: &[u32]| -> f32 {
             let (mut ops, mix) = worst_mix_ops(&config, &mut session, &input, steps).unwrap();

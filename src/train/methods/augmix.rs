@@ -5,12 +5,15 @@
 //! and mixed on the GPU in the step program. `--augmix-jsd off`: one AugMix image per clean one,
 //! task loss only (Shen et al.'s variant).
 
-use super::Recipe;
+use serde::{Deserialize, Serialize};
+
+use super::{Facts, NoState, Plans, Recipe};
+use crate::train::Section;
 use super::chains::{chain_ops, clean_ops, compile_clean_validation, view_of, views};
 use crate::error::Result;
 use crate::frame;
 use crate::input::InputStage;
-use crate::nn::{Net, Objective, Session, TRAIN};
+use crate::models::{Net, Objective, Session, TRAIN};
 use crate::ops::augment::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::nn::loss::LossKind;
 use crate::ops::{DType, View};
@@ -18,6 +21,25 @@ use crate::perturb::AUGMIX_IMAGES;
 use crate::train::TrainConfig;
 
 pub struct AugMix;
+
+/// AugMix's own setting: the `augmix` section of `config.json`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AugMixSettings {
+    /// The clean image and two mixes with the consistency term (off: one mix, the task loss).
+    pub jsd: bool,
+}
+
+impl Default for AugMixSettings {
+    fn default() -> Self {
+        AugMixSettings { jsd: true }
+    }
+}
+
+impl Section for AugMixSettings {
+    const NAME: &'static str = "augmix";
+    const FLAGS: &'static [(&'static str, &'static str)] = &[("--augmix-jsd", "jsd")];
+}
 
 /// AugMix's consistency weight.
 pub const LAMBDA: f32 = 12.0;
@@ -27,31 +49,23 @@ const VIEWS: usize = 1 + AUGMIX_IMAGES;
 const WEIGHTS: &str = "augmix weights";
 
 impl Recipe for AugMix {
-    fn name(&self) -> &'static str {
-        "augmix"
-    }
-    fn about(&self) -> &'static str {
-        "AugMix: the clean image and two mixes of random op chains, task loss + 12 x consistency (MSE by default)"
+    fn facts(&self) -> &'static Facts {
+        &Facts {
+            name: "augmix",
+            about: "AugMix: the clean image and two mixes of random op chains, task loss + 12 x consistency (MSE by default)",
+            perturbs: true,
+            curriculum: false,
+            default_loss: LossKind::Mse,
+            sections: &[AugMixSettings::NAME],
+        }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        if config.augmix_jsd {
+        if config.augmix.jsd {
             let objective = Objective::Consistency { lambda: LAMBDA, views: VIEWS };
             config.model.net(VIEWS * batch, objective, config.loss_kind(), false)
         } else {
             config.model.net(batch, Objective::Regression, config.loss_kind(), false)
         }
-    }
-    fn perturbs(&self) -> bool {
-        true
-    }
-    fn uses_curriculum(&self) -> bool {
-        false
-    }
-    fn default_loss(&self) -> LossKind {
-        LossKind::Mse
-    }
-    fn settings(&self) -> &'static [&'static str] {
-        &["--augmix-jsd"]
     }
 
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
@@ -74,6 +88,10 @@ impl Recipe for AugMix {
     }
 }
 
+impl Plans for AugMix {
+    type State = NoState;
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,7 +112,7 @@ mod tests {
         let words = schedule.words(epoch, step, b as u32);
         let batch = [3, 5];
         session.reset_losses().unwrap();
-        AugMix.step(&mut session, &input, &batch, &words).unwrap();
+        super::super::schedule_step(&mut session, &input, &batch, &words).unwrap();
         let image = session.read(session.net.image).unwrap();
         let view = |v: usize, i: usize| &image[(v * b + i) * frame::LEN..][..frame::LEN];
         for (i, &index) in batch.iter().enumerate() {

@@ -4,12 +4,13 @@
 //! keeps its own label and its own clean image as the decoder's target. On the GPU inside the
 //! step program; the plan is drawn from the step's schedule words.
 
-use super::Recipe;
+use super::{Facts, NoState, Plans, Recipe};
 use super::autojoin::AutoJoin;
+use crate::ops::nn::loss::LossKind;
 use crate::error::Result;
 use crate::frame;
 use crate::input::InputStage;
-use crate::nn::{Net, Session, TRAIN};
+use crate::models::{Net, Session, TRAIN};
 use crate::ops::augment::fuse::{FuseImages, FusePlan};
 use crate::ops::augment::perturb::Perturb;
 use crate::ops::{DType, View};
@@ -19,23 +20,18 @@ use crate::train::TrainConfig;
 pub struct AutoJoinFuse;
 
 impl Recipe for AutoJoinFuse {
-    fn name(&self) -> &'static str {
-        "autojoin-fuse"
-    }
-    fn about(&self) -> &'static str {
-        "AutoJoin with a tenth of each batch fused: each the average of itself and two other perturbed images"
+    fn facts(&self) -> &'static Facts {
+        &Facts {
+            name: "autojoin-fuse",
+            about: "AutoJoin with a tenth of each batch fused: each the average of itself and two other perturbed images",
+            perturbs: true,
+            curriculum: true,
+            default_loss: LossKind::L1,
+            sections: &[<super::JointSettings as crate::train::Section>::NAME],
+        }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         AutoJoin.network(config, batch)
-    }
-    fn perturbs(&self) -> bool {
-        true
-    }
-    fn uses_curriculum(&self) -> bool {
-        true
-    }
-    fn settings(&self) -> &'static [&'static str] {
-        super::autojoin::JOINT_SETTINGS
     }
     fn check(&self, config: &TrainConfig) -> Result<()> {
         super::autojoin::check_weights(config)
@@ -63,4 +59,8 @@ impl Recipe for AutoJoinFuse {
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
     }
+}
+
+impl Plans for AutoJoinFuse {
+    type State = NoState;
 }

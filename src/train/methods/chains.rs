@@ -8,7 +8,7 @@ use crate::error::Result;
 use crate::frame;
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{EVALUATE, Session};
+use crate::models::{EVALUATE, Session};
 use crate::ops::augment::augmix::{MIX_WEIGHTS, Mix};
 use crate::ops::augment::perturb::{CompactImages, ImageList, Perturb};
 use crate::ops::{DType, Op, View};

@@ -1,26 +1,29 @@
 //! Standard (FSRI): the AutoJoin perturbation schedule and curriculum without the decoder.
 
-use super::Recipe;
+use super::{Facts, NoState, Plans, Recipe};
+use crate::ops::nn::loss::LossKind;
 use crate::error::Result;
-use crate::nn::{Net, Objective};
+use crate::models::{Net, Objective};
 use crate::train::TrainConfig;
 
 pub struct Fsri;
 
 impl Recipe for Fsri {
-    fn name(&self) -> &'static str {
-        "fsri"
-    }
-    fn about(&self) -> &'static str {
-        "the AutoJoin schedule and curriculum, no decoder, L1 loss by default"
+    fn facts(&self) -> &'static Facts {
+        &Facts {
+            name: "fsri",
+            about: "the AutoJoin schedule and curriculum, no decoder, L1 loss by default",
+            perturbs: true,
+            curriculum: true,
+            default_loss: LossKind::L1,
+            sections: &[],
+        }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         config.model.net(batch, Objective::Regression, config.loss_kind(), false)
     }
-    fn perturbs(&self) -> bool {
-        true
-    }
-    fn uses_curriculum(&self) -> bool {
-        true
-    }
+}
+
+impl Plans for Fsri {
+    type State = NoState;
 }

@@ -9,12 +9,12 @@
 //! flows through the worst copy only, the others shaping the batch statistics), as the original
 //! trains. One program either way.
 
-use super::Recipe;
+use super::{Facts, NoState, Plans, Recipe};
 use super::chains::{compile_clean_validation, view_of, views};
 use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{Net, Objective, Session, TRAIN};
+use crate::models::{Net, Objective, Session, TRAIN};
 use crate::ops::nn::elementwise::Elementwise;
 use crate::ops::nn::loss::LossKind;
 use crate::ops::augment::maxup::SelectWorst;
@@ -35,11 +35,15 @@ const LOSSES: &str = "maxup per-copy losses";
 const CHOSEN: &str = "maxup chosen specs";
 
 impl Recipe for MaxUp {
-    fn name(&self) -> &'static str {
-        "maxup"
-    }
-    fn about(&self) -> &'static str {
-        "the worst of 4 Single-case copies of each image (MSE by default)"
+    fn facts(&self) -> &'static Facts {
+        &Facts {
+            name: "maxup",
+            about: "the worst of 4 Single-case copies of each image (MSE by default)",
+            perturbs: true,
+            curriculum: false,
+            default_loss: LossKind::Mse,
+            sections: &[],
+        }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         let scored = config.model.net(batch, Objective::Regression, config.loss_kind(), true)?;
@@ -47,15 +51,6 @@ impl Recipe for MaxUp {
             return Ok(scored);
         }
         config.model.net(COPIES * batch, Objective::WorstOf { views: COPIES }, config.loss_kind(), false)
-    }
-    fn perturbs(&self) -> bool {
-        true
-    }
-    fn uses_curriculum(&self) -> bool {
-        false
-    }
-    fn default_loss(&self) -> LossKind {
-        LossKind::Mse
     }
 
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
@@ -86,6 +81,10 @@ impl Recipe for MaxUp {
     fn compile_validation(&self, session: &mut Session, input: &InputStage) -> Result<()> {
         compile_clean_validation(session, input)
     }
+}
+
+impl Plans for MaxUp {
+    type State = NoState;
 }
 
 /// Draw copy `k`'s specs for the batch (an op onto `ops`); returns where they go.
@@ -122,7 +121,7 @@ mod tests {
         let (_, mut session, input) = super::super::test_session(&MaxUp, &config, Backend::cpu(), 6, b);
         let words = Schedule::autojoin(4).words(0, 0, b as u32);
         session.reset_losses().unwrap();
-        MaxUp.step(&mut session, &input, &[0, 1, 2], &words).unwrap();
+        super::super::schedule_step(&mut session, &input, &[0, 1, 2], &words).unwrap();
         let losses = session.scratch(LOSSES, COPIES * b, DType::F32).unwrap();
         let losses = session.backend.read_f32(losses).unwrap();
         let mut specs_of = |name: &str| {
@@ -149,7 +148,7 @@ mod tests {
     fn batch_statistics_choose_the_one_pass_step() {
         let pilotnet = MaxUp.network(&TrainConfig::default(), 3).unwrap();
         assert_eq!(pilotnet.graph.batch, 3);
-        let config = TrainConfig { model: crate::nn::Model::Resnet50, ..TrainConfig::default() };
+        let config = TrainConfig { model: crate::models::Model::Resnet50, ..TrainConfig::default() };
         let resnet = MaxUp.network(&config, 3).unwrap();
         assert!(resnet.graph.has_batch_statistics());
         assert_eq!(resnet.graph.batch, COPIES * 3);
@@ -162,7 +161,7 @@ mod tests {
     #[test]
     fn one_pass_over_every_copy_reports_each_images_worst() {
         use crate::frame;
-        use crate::nn::Backbone;
+        use crate::models::Backbone;
         use crate::perturb::reference;
         let b = 2;
         let net = Backbone::PilotNetBn.net(COPIES * b, Objective::WorstOf { views: COPIES }, LossKind::Mse, false).unwrap();
@@ -176,7 +175,7 @@ mod tests {
         let words = schedule.words(epoch, step, b as u32);
         let batch = [4, 1];
         session.reset_losses().unwrap();
-        MaxUp.step(&mut session, &input, &batch, &words).unwrap();
+        super::super::schedule_step(&mut session, &input, &batch, &words).unwrap();
         let image = session.read(session.net.image).unwrap();
         let angle = session.read(session.net.angle).unwrap();
         let mut maxima = 0.0;

@@ -1,36 +1,53 @@
-//! Training methods as recipes: each is one file saying what its network is (parts and
-//! losses), what its step feeds forward and whether the curriculum drives it. Registering one
-//! is its line in `methods!` below.
+//! Training methods as recipes: each is one file saying what it is (its [`Facts`]), what its
+//! network and compiled programs are ([`Recipe`]), and how each epoch goes ([`Plans`]: a plan
+//! of steps as values, and a typed state between epochs that the checkpoint keeps). The loop
+//! runs the plans. Registering one is its line in `methods!` below.
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use super::TrainConfig;
 use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::InputStage;
-use crate::nn::{EVALUATE, Net, Session, TRAIN};
+use crate::models::{EVALUATE, Net, Session, TRAIN};
 use crate::ops::nn::loss::LossKind;
+use crate::perturb::Spec;
 
-/// What a training method is.
-pub trait Recipe: Sync {
+/// A method's fixed facts, as data.
+#[derive(Clone, Copy, Debug)]
+pub struct Facts {
     /// The name `--method` takes and `config.json` records.
-    fn name(&self) -> &'static str;
+    pub name: &'static str,
     /// One line for `--help`.
-    fn about(&self) -> &'static str;
+    pub about: &'static str,
+    /// Whether its steps read the schedule's words (the images perturbed by the schedule, or by
+    /// draws from it on the device); otherwise they are clean or the method's own specs.
+    pub perturbs: bool,
+    /// Whether a new best validation loss raises the intensity bound c.
+    pub curriculum: bool,
+    /// The regression loss without `--loss`.
+    pub default_loss: LossKind,
+    /// The `config.json` sections of method settings it takes (each a [`Section`](crate::train::Section)'s name);
+    /// another method's settings changed from their defaults are refused.
+    pub sections: &'static [&'static str],
+}
+
+/// How a run of the method is laid out in epochs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Epochs {
+    /// Epochs a run trains.
+    pub total: usize,
+    /// The first epoch whose weights may become the run's model (the best validation loss is
+    /// forgotten there: a method whose own phase follows a pretraining one).
+    pub selection_starts: usize,
+}
+
+/// What a training method is: its facts, its network and compiled programs, its epochs.
+pub trait Recipe: Sync {
+    fn facts(&self) -> &'static Facts;
     /// The network this method trains at `batch`, with its losses.
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net>;
-    /// Whether training images are perturbed by the schedule (otherwise they are clean).
-    fn perturbs(&self) -> bool;
-    /// Whether a new best validation loss raises the intensity bound c.
-    fn uses_curriculum(&self) -> bool;
-    /// The regression loss without `--loss`.
-    fn default_loss(&self) -> LossKind {
-        LossKind::L1
-    }
-    /// The method-specific flags it takes (of `train::METHOD_SETTINGS`); others are refused.
-    fn settings(&self) -> &'static [&'static str] {
-        &[]
-    }
 
     /// Settings checked before any work starts, beyond those every method shares.
     fn check(&self, _: &TrainConfig) -> Result<()> {
@@ -46,7 +63,7 @@ pub trait Recipe: Sync {
     /// Compile the session's [`TRAIN`] program for a run of `config`: the input stage, then
     /// forward, backward and Adam.
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
-        let mut ops = input.ops(session, self.perturbs());
+        let mut ops = input.ops(session, self.facts().perturbs);
         ops.extend(session.step_ops());
         session.compile(TRAIN, &ops)
     }
@@ -59,14 +76,13 @@ pub trait Recipe: Sync {
     }
 
     /// The backbone's layers this method trains on `model` (what evaluation builds).
-    fn backbone(&self, model: crate::nn::Model) -> crate::nn::Backbone {
+    fn backbone(&self, model: crate::models::Model) -> crate::models::Backbone {
         model.backbone()
     }
 
-    /// The first epoch whose weights may become the run's model (the best validation loss is
-    /// forgotten there: a method whose own phase follows a pretraining one).
-    fn selection_starts(&self, _: &TrainConfig) -> usize {
-        0
+    /// The epochs a run of `config` trains.
+    fn epochs(&self, config: &TrainConfig) -> Epochs {
+        Epochs { total: config.epochs, selection_starts: 0 }
     }
 
     /// Set `config` up for a benchmark of one representative epoch, and say which (0-based)
@@ -82,36 +98,99 @@ pub trait Recipe: Sync {
     fn fit_epochs(&self, config: &mut TrainConfig, epochs: usize) {
         config.epochs = epochs;
     }
+}
 
-    /// Epochs a run of `config` trains.
-    fn epochs(&self, config: &TrainConfig) -> usize {
-        config.epochs
-    }
-
-    /// What epoch `epoch`'s steps take, in order, `batch` at a time: data-set indices (the
-    /// training frames shuffled), or codes the method's own `step` reads. `state` is the
-    /// method's state (see [`Recipe::epoch_end`]).
-    fn epoch_order(&self, config: &TrainConfig, train: &[usize], epoch: usize, _state: &str) -> Vec<usize> {
-        super::shuffled(train, config.seed, epoch)
-    }
-
-    /// After an epoch's steps, before its validation: the method's own bookkeeping, over a
-    /// state the checkpoint keeps (empty at the start of a run).
-    fn epoch_end(&self, _: EpochEnd<'_>, _state: &mut String) -> Result<()> {
+/// What a method keeps between epochs: saved in the checkpoint as JSON, read back strictly at
+/// resume (a state that does not parse or [`check`](MethodState::check) is refused, never
+/// replaced by the start's).
+pub trait MethodState: Serialize + DeserializeOwned + Default {
+    /// Whether the values make sense (a parsed state can still be out of range).
+    fn check(&self) -> std::result::Result<(), String> {
         Ok(())
-    }
-
-    /// One training step on the data-set indices `batch`, with the step's schedule words.
-    fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], schedule: &[u32]) -> Result<()> {
-        input.set_batch(session, batch)?;
-        if self.perturbs() {
-            input.set_schedule(session, schedule)?;
-        }
-        session.train_step()
     }
 }
 
-/// What [`Recipe::epoch_end`] may use.
+/// The state of a method that keeps none.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NoState {}
+impl MethodState for NoState {}
+
+/// How each epoch of a method goes: a plan of steps from its state, then its own bookkeeping.
+pub trait Plans: Recipe {
+    type State: MethodState;
+
+    /// Epoch `epoch`'s steps: by default the training frames shuffled, `batch` at a time (a
+    /// last partial batch dropped), each a step of [`TRAIN`] with the schedule's images where
+    /// the method perturbs and clean ones otherwise.
+    fn plan(&self, config: &TrainConfig, train: &[usize], epoch: usize, _state: &Self::State) -> Plan {
+        let images = if self.facts().perturbs { Images::Schedule } else { Images::Clean };
+        Plan::of_frames(&super::shuffled(train, config.seed, epoch), config.batch_size, TRAIN, images)
+    }
+
+    /// After an epoch's steps, before its validation: the method's own bookkeeping.
+    fn epoch_end(&self, _: EpochEnd<'_>, _state: &mut Self::State) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// How a step's images are made from its frames.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Images {
+    /// The clean frames.
+    Clean,
+    /// The schedule's words for the step (the curriculum's c): the program perturbs by them or
+    /// draws from them.
+    Schedule,
+    /// Each frame perturbed by its own spec.
+    Fixed(Vec<Spec>),
+}
+
+/// One training step: which frames, how their images are made, which compiled program runs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    pub frames: Vec<usize>,
+    pub images: Images,
+    pub program: &'static str,
+}
+
+/// An epoch's steps, in order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Plan {
+    pub steps: Vec<Step>,
+}
+
+impl Plan {
+    /// `frames` in order, `batch` at a time (a last partial batch dropped), every step of
+    /// `program` with `images`.
+    pub fn of_frames(frames: &[usize], batch: usize, program: &'static str, images: Images) -> Plan {
+        let steps = frames.chunks_exact(batch).map(|f| Step { frames: f.to_vec(), images: images.clone(), program });
+        Plan { steps: steps.collect() }
+    }
+
+    /// `images` (a frame and its spec each) in order, `batch` at a time (a last partial batch
+    /// dropped), every step of `program`.
+    pub fn of_specs(images: &[(usize, Spec)], batch: usize, program: &'static str) -> Plan {
+        let steps = images.chunks_exact(batch).map(|chunk| {
+            let (frames, specs) = chunk.iter().copied().unzip();
+            Step { frames, images: Images::Fixed(specs), program }
+        });
+        Plan { steps: steps.collect() }
+    }
+}
+
+/// Run `step` on the session, with the step's schedule `words` where its images take them.
+pub fn run_step(session: &mut Session, input: &InputStage, step: &Step, words: &[u32]) -> Result<()> {
+    input.set_batch(session, &step.frames)?;
+    match &step.images {
+        Images::Clean => {}
+        Images::Schedule => input.set_schedule(session, words)?,
+        Images::Fixed(specs) => input.set_fixed_specs(session, specs)?,
+    }
+    session.train_step_of(step.program)
+}
+
+/// What [`Plans::epoch_end`] may use.
 pub struct EpochEnd<'a> {
     pub config: &'a TrainConfig,
     pub run: &'a crate::run::RunDir,
@@ -122,17 +201,66 @@ pub struct EpochEnd<'a> {
     pub epoch: usize,
 }
 
+/// A method's [`Plans`] with its state as the checkpoint keeps it (JSON text), for the loop.
+pub trait StatefulPlans: Sync {
+    /// A new run's state.
+    fn new_state(&self) -> String;
+    /// Refuse a state that does not parse or check, naming what is wrong.
+    fn check_state(&self, text: &str) -> Result<()>;
+    fn plan(&self, config: &TrainConfig, train: &[usize], epoch: usize, state: &str) -> Result<Plan>;
+    fn epoch_end(&self, end: EpochEnd<'_>, state: &mut String) -> Result<()>;
+}
+
+impl<P: Plans> StatefulPlans for P {
+    fn new_state(&self) -> String {
+        serde_json::to_string(&P::State::default()).expect("a method's state serialises")
+    }
+    fn check_state(&self, text: &str) -> Result<()> {
+        read_state::<P>(self, text).map(|_| ())
+    }
+    fn plan(&self, config: &TrainConfig, train: &[usize], epoch: usize, state: &str) -> Result<Plan> {
+        Ok(Plans::plan(self, config, train, epoch, &read_state::<P>(self, state)?))
+    }
+    fn epoch_end(&self, end: EpochEnd<'_>, state: &mut String) -> Result<()> {
+        let mut typed = read_state::<P>(self, state)?;
+        Plans::epoch_end(self, end, &mut typed)?;
+        *state = serde_json::to_string(&typed).expect("a method's state serialises");
+        Ok(())
+    }
+}
+
+/// The state in `text`; an empty text (a checkpoint written before its method kept state) is
+/// the start's.
+fn read_state<P: Plans>(method: &P, text: &str) -> Result<P::State> {
+    if text.is_empty() {
+        return Ok(P::State::default());
+    }
+    let name = method.facts().name;
+    let bad = |what: String| Error::invalid(format!("the checkpoint's {name} state {text:?}: {what}"));
+    let state: P::State = serde_json::from_str(text).map_err(|e| bad(e.to_string()))?;
+    state.check().map_err(bad)?;
+    Ok(state)
+}
+
 /// A registered training method.
 #[derive(Clone, Copy)]
-pub struct Method(&'static dyn Recipe);
+pub struct Method {
+    recipe: &'static dyn Recipe,
+    plans: &'static dyn StatefulPlans,
+}
 
 mod chains;
+
+pub use advbn::AdvBnSettings;
+pub use augmix::AugMixSettings;
+pub use autojoin::JointSettings;
+pub use shen::ShenSettings;
 
 macro_rules! methods {
     ($($module:ident :: $recipe:ident),* $(,)?) => {
         $(mod $module;)*
         /// Every training method, in the order `--help` lists them.
-        pub static METHODS: &[Method] = &[$(Method(&$module::$recipe)),*];
+        pub static METHODS: &[Method] = &[$(Method { recipe: &$module::$recipe, plans: &$module::$recipe }),*];
     };
 }
 
@@ -167,18 +295,28 @@ fn test_session(
     (data, session, input)
 }
 
+/// One step of [`TRAIN`] on `frames` with the schedule's `words` (what the recipes' unit tests
+/// run).
+#[cfg(test)]
+fn schedule_step(session: &mut Session, input: &InputStage, frames: &[usize], words: &[u32]) -> Result<()> {
+    run_step(session, input, &Step { frames: frames.to_vec(), images: Images::Schedule, program: TRAIN }, words)
+}
+
 impl Method {
     pub fn parse(name: &str) -> Result<Method> {
         METHODS.iter().copied().find(|m| m.name() == name).ok_or_else(|| {
             let names: Vec<&str> = METHODS.iter().map(|m| m.name()).collect();
-            Error::invalid(format!("unknown method {name:?}; use one of {}", names.join(", ")))
+            Error::setting("--method", format!("unknown method {name:?}; use one of {}", names.join(", ")))
         })
     }
     pub fn name(self) -> &'static str {
-        self.0.name()
+        self.recipe.facts().name
     }
     pub fn recipe(self) -> &'static dyn Recipe {
-        self.0
+        self.recipe
+    }
+    pub fn plans(self) -> &'static dyn StatefulPlans {
+        self.plans
     }
 }
 
@@ -188,18 +326,27 @@ impl PartialEq for Method {
     }
 }
 
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 impl std::fmt::Debug for Method {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
     }
 }
 
-impl clap::ValueEnum for Method {
-    fn value_variants<'a>() -> &'a [Method] {
+impl crate::named::Named for Method {
+    fn all() -> &'static [Method] {
         METHODS
     }
-    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
-        Some(clap::builder::PossibleValue::new(self.name()).help(self.0.about()))
+    fn name(self) -> &'static str {
+        self.recipe.facts().name
+    }
+    fn about(self) -> &'static str {
+        self.recipe.facts().about
     }
 }
 

@@ -10,22 +10,42 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{EpochEnd, Recipe};
-use crate::error::{Error, Result};
+use super::{EpochEnd, Epochs, Facts, MethodState, Plan, Plans, Recipe};
+use crate::error::Result;
 use crate::input::InputStage;
-use crate::nn::{Net, Objective, Session};
+use crate::models::{Net, Objective, Session, TRAIN};
 use crate::ops::nn::loss::LossKind;
 use crate::perturb::{COLOUR_LEVELS, Perturbation, Spec, rng};
-use crate::train::TrainConfig;
+use crate::train::{Section, TrainConfig};
 
 pub struct Shen;
+
+/// Shen et al.'s own settings: the `shen` section of `config.json`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ShenSettings {
+    /// Rounds of training, each ending in a choice of every factor's hardest level.
+    pub rounds: usize,
+    /// Epochs per round.
+    pub round_epochs: usize,
+}
+
+impl Default for ShenSettings {
+    /// 50 rounds (the code's value) of 20 epochs.
+    fn default() -> Self {
+        ShenSettings { rounds: 50, round_epochs: 20 }
+    }
+}
+
+impl Section for ShenSettings {
+    const NAME: &'static str = "shen";
+    const FLAGS: &'static [(&'static str, &'static str)] = &[("--rounds", "rounds"), ("--round-epochs", "round_epochs")];
+}
 
 /// Factors: the six colour channels, then blur, noise, distortion.
 pub const FACTORS: usize = 9;
 /// The share of the training frames each round's choice of levels is measured on.
 const PROBE_SHARE: f64 = 0.003;
-/// A step's code: frame * CODE + copy * 16 + level (copy 0 the clean frame, copy f + 1 factor f).
-const CODE: usize = 256;
 const STREAM_SHEN: u32 = 0x7368_656e;
 
 /// Levels factor `factor` takes.
@@ -58,33 +78,38 @@ pub fn hardest(ma_by_level: &[f64]) -> u32 {
     best as u32 + 1
 }
 
-/// The levels now and after every round so far (the checkpoint's method state, as JSON).
+/// The levels now and after every round so far: the method's state between epochs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct Levels {
+#[serde(deny_unknown_fields)]
+pub struct Levels {
     current: [u32; FACTORS],
     rounds: Vec<[u32; FACTORS]>,
 }
 
-impl Levels {
-    fn of(state: &str) -> Result<Levels> {
-        if state.is_empty() {
-            return Ok(Levels { current: [1; FACTORS], rounds: Vec::new() });
-        }
-        serde_json::from_str(state).map_err(|e| Error::invalid(format!("the checkpoint's Shen et al. levels: {e}")))
+impl Default for Levels {
+    /// Every factor starts at level 1.
+    fn default() -> Self {
+        Levels { current: [1; FACTORS], rounds: Vec::new() }
     }
 }
 
-/// A step's image: its frame and perturbation (noise keyed by frame, factor and level alone, so
-/// a copy is the same image in every round).
-fn decode(code: usize) -> (usize, Spec) {
-    let (frame, copy, level) = (code / CODE, (code % CODE) / 16, (code % 16) as u32);
-    if copy == 0 {
-        return (frame, Spec::IDENTITY);
+impl MethodState for Levels {
+    fn check(&self) -> std::result::Result<(), String> {
+        for levels in std::iter::once(&self.current).chain(&self.rounds) {
+            if let Some(factor) = (0..FACTORS).find(|&k| !(1..=level_count(k)).contains(&levels[k])) {
+                return Err(format!("factor {factor} at level {}, outside 1..={}", levels[factor], level_count(factor)));
+            }
+        }
+        Ok(())
     }
-    let factor = copy - 1;
+}
+
+/// Factor `factor`'s copy of `frame` at `level` (1-based): its noise keyed by frame, factor and
+/// level alone, so a copy is the same image in every round.
+fn copy_of(frame: usize, factor: usize, level: u32) -> Spec {
     let index = (frame as u32).wrapping_mul(16).wrapping_add(factor as u32).wrapping_mul(16).wrapping_add(level);
     let key = rng::rng_key(0, STREAM_SHEN, index);
-    (frame, factor_spec(factor, level).with_noise_key(key))
+    factor_spec(factor, level).with_noise_key(key)
 }
 
 /// MA of the network on `frames` (in batches of the input stage's) with every image perturbed
@@ -105,69 +130,58 @@ fn ma_under(session: &mut Session, input: &InputStage, frames: &[usize], spec: S
 }
 
 impl Recipe for Shen {
-    fn name(&self) -> &'static str {
-        "shen"
-    }
-    fn about(&self) -> &'static str {
-        "Shen et al.: rounds over the clean set and 9 factor copies at their hardest levels, MSE by default"
+    fn facts(&self) -> &'static Facts {
+        &Facts {
+            name: "shen",
+            about: "Shen et al.: rounds over the clean set and 9 factor copies at their hardest levels, MSE by default",
+            perturbs: false,
+            curriculum: false,
+            default_loss: LossKind::Mse,
+            sections: &[ShenSettings::NAME],
+        }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         config.model.net(batch, Objective::Regression, config.loss_kind(), false)
     }
-    /// The copies come from host-written specs, not the schedule.
-    fn perturbs(&self) -> bool {
-        false
-    }
-    fn uses_curriculum(&self) -> bool {
-        false
-    }
-    fn default_loss(&self) -> LossKind {
-        LossKind::Mse
-    }
-    fn settings(&self) -> &'static [&'static str] {
-        &["--rounds", "--round-epochs"]
-    }
-    fn epochs(&self, config: &TrainConfig) -> usize {
-        config.rounds * config.round_epochs
+    fn epochs(&self, config: &TrainConfig) -> Epochs {
+        Epochs { total: config.shen.rounds * config.shen.round_epochs, selection_starts: 0 }
     }
     /// Whole rounds of `--round-epochs`, or one round of them all when fewer.
     fn fit_epochs(&self, config: &mut TrainConfig, epochs: usize) {
-        if epochs >= config.round_epochs {
-            config.rounds = epochs / config.round_epochs;
+        let shen = &mut config.shen;
+        if epochs >= shen.round_epochs {
+            shen.rounds = epochs / shen.round_epochs;
         } else {
-            (config.rounds, config.round_epochs) = (1, epochs.max(1));
+            (shen.rounds, shen.round_epochs) = (1, epochs.max(1));
         }
     }
     fn benchmark(&self, config: &mut TrainConfig) -> usize {
         // One round of three epochs: the second is a pass over the 10x set without the round's
         // choice of levels.
-        (config.rounds, config.round_epochs) = (1, 3);
+        config.shen = ShenSettings { rounds: 1, round_epochs: 3 };
         1
     }
+}
 
-    fn epoch_order(&self, config: &TrainConfig, train: &[usize], epoch: usize, state: &str) -> Vec<usize> {
-        let levels = Levels::of(state).map(|l| l.current).unwrap_or([1; FACTORS]);
-        let codes: Vec<usize> = train
+impl Plans for Shen {
+    type State = Levels;
+
+    /// Each training frame clean and once per factor at its current level, shuffled.
+    fn plan(&self, config: &TrainConfig, train: &[usize], epoch: usize, levels: &Levels) -> Plan {
+        let images: Vec<(usize, Spec)> = train
             .iter()
             .flat_map(|&f| {
-                std::iter::once(f * CODE).chain((0..FACTORS).map(move |k| f * CODE + (k + 1) * 16 + levels[k] as usize))
+                let copies = (0..FACTORS).map(move |k| (f, copy_of(f, k, levels.current[k])));
+                std::iter::once((f, Spec::IDENTITY)).chain(copies)
             })
             .collect();
-        crate::train::shuffled(&codes, config.seed, epoch)
+        Plan::of_specs(&crate::train::shuffled(&images, config.seed, epoch), config.batch_size, TRAIN)
     }
 
-    fn step(&self, session: &mut Session, input: &InputStage, batch: &[usize], _: &[u32]) -> Result<()> {
-        let (frames, specs): (Vec<usize>, Vec<Spec>) = batch.iter().map(|&c| decode(c)).unzip();
-        input.set_batch(session, &frames)?;
-        input.set_fixed_specs(session, &specs)?;
-        session.train_step()
-    }
-
-    fn epoch_end(&self, end: EpochEnd<'_>, state: &mut String) -> Result<()> {
+    fn epoch_end(&self, end: EpochEnd<'_>, levels: &mut Levels) -> Result<()> {
         let EpochEnd { config, run, session, input, train, epoch } = end;
         let identity = vec![Spec::IDENTITY; input.batch];
-        if (epoch + 1) % config.round_epochs.max(1) == 0 {
-            let mut levels = Levels::of(state)?;
+        if (epoch + 1) % config.shen.round_epochs.max(1) == 0 {
             let count = ((train.len() as f64 * PROBE_SHARE).ceil() as usize).max(input.batch).min(train.len());
             let probe: Vec<usize> = crate::train::shuffled(train, config.seed ^ 0x5e4e, 0)[..count].to_vec();
             for factor in 0..FACTORS {
@@ -183,7 +197,6 @@ impl Recipe for Shen {
                 csv += &format!("{},{}\n", i + 1, row.join(","));
             }
             crate::fsutil::write_atomic(&run.file(LEVELS), csv.as_bytes())?;
-            *state = serde_json::to_string(&levels).map_err(|e| Error::invalid(e.to_string()))?;
             // The next round starts from these weights with a fresh Adam.
             session.reset_optimizer()?;
         }
@@ -219,29 +232,41 @@ mod tests {
         assert_eq!(hardest(&[10.0]), 1);
     }
 
-    /// An epoch holds each training frame once clean and once per factor at its level.
+    /// An epoch holds each training frame once clean and once per factor at its level, in
+    /// steps of the batch.
     #[test]
     fn an_epoch_holds_each_frame_clean_and_once_per_factor() {
-        let config = TrainConfig::default();
+        let config = TrainConfig { batch_size: 5, ..TrainConfig::default() };
         let levels = Levels { current: [3, 1, 10, 2, 2, 2, 5, 4, 1], rounds: vec![] };
-        let state = serde_json::to_string(&levels).unwrap();
         let train = [4usize, 9, 17];
-        let order = Shen.epoch_order(&config, &train, 2, &state);
-        assert_eq!(order.len(), 30);
-        let mut seen: Vec<(usize, usize, u32)> =
-            order.iter().map(|&c| (c / CODE, (c % CODE) / 16, (c % 16) as u32)).collect();
-        seen.sort();
+        let plan = Plans::plan(&Shen, &config, &train, 2, &levels);
+        assert_eq!(plan.steps.len(), 6);
+        let mut seen = Vec::new();
+        for step in &plan.steps {
+            let crate::train::methods::Images::Fixed(specs) = &step.images else { panic!("Shen's steps have specs") };
+            assert_eq!((step.frames.len(), specs.len(), step.program), (5, 5, TRAIN));
+            seen.extend(step.frames.iter().zip(specs).map(|(&f, s)| (f, s.with_noise_key(0))));
+        }
+        let key = |(f, s): &(usize, Spec)| format!("{f} {s:?}");
+        seen.sort_by_key(key);
         let mut want = Vec::new();
         for &f in &train {
-            want.push((f, 0, 0));
-            for k in 0..FACTORS {
-                want.push((f, k + 1, levels.current[k]));
-            }
+            want.push((f, Spec::IDENTITY));
+            want.extend((0..FACTORS).map(|k| (f, factor_spec(k, levels.current[k]))));
         }
-        want.sort();
+        want.sort_by_key(key);
         assert_eq!(seen, want);
-        let (frame, spec) = decode(17 * CODE + 3 * 16 + 10);
-        assert_eq!(frame, 17);
-        assert_eq!(spec.with_noise_key(0), Perturbation::Lighter(2).spec(1.0));
+        assert_eq!(copy_of(17, 2, 10).with_noise_key(0), Perturbation::Lighter(2).spec(1.0));
+        assert_ne!(copy_of(17, 7, 3).noise_key, copy_of(9, 7, 3).noise_key, "each copy its own noise");
+    }
+
+    /// A state out of range is refused, naming the factor; the start's state checks.
+    #[test]
+    fn levels_out_of_range_are_refused() {
+        assert_eq!(Levels::default().check(), Ok(()));
+        let bad = Levels { current: [1, 1, 1, 1, 1, 1, 6, 1, 1], rounds: vec![] };
+        assert_eq!(bad.check().unwrap_err(), "factor 6 at level 6, outside 1..=5");
+        let zero = Levels { current: [1; FACTORS], rounds: vec![[0; FACTORS]] };
+        assert!(zero.check().is_err());
     }
 }

@@ -50,13 +50,13 @@ pub type Metadata = HashMap<String, String>;
 /// Every f32 tensor of a safetensors file, flat, by name, and its metadata. Errors name the file.
 pub fn load_tensors(path: &Path) -> Result<(Tensors, Option<Metadata>)> {
     let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let bad = |e: String| Error::invalid(format!("{}: not a safetensors file: {e}", path.display()));
+    let bad = |e: String| Error::bad_file(path, format!("not a safetensors file: {e}"));
     let (_, meta) = safetensors::SafeTensors::read_metadata(&data).map_err(|e| bad(e.to_string()))?;
     let file = safetensors::SafeTensors::deserialize(&data).map_err(|e| bad(e.to_string()))?;
     let mut tensors = HashMap::new();
     for (name, t) in file.tensors() {
         if t.dtype() != Dtype::F32 {
-            return Err(Error::invalid(format!("{}: tensor {name} is {:?}, expected F32", path.display(), t.dtype())));
+            return Err(Error::bad_file(path, format!("tensor {name} is {:?}, expected F32", t.dtype())));
         }
         tensors.insert(name, f32s(t.data()));
     }
@@ -68,7 +68,7 @@ pub fn load_tensors(path: &Path) -> Result<(Tensors, Option<Metadata>)> {
 pub fn load_tensors_metadata(path: &Path) -> Result<(Vec<String>, Option<Metadata>)> {
     let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&data)
-        .map_err(|e| Error::invalid(format!("{}: not a safetensors file: {e}", path.display())))?;
+        .map_err(|e| Error::bad_file(path, format!("not a safetensors file: {e}")))?;
     Ok((meta.tensors().into_keys().collect(), meta.metadata().clone()))
 }
 
@@ -83,7 +83,7 @@ fn f32s(bytes: &[u8]) -> Vec<f32> {
 pub fn load_params(path: &Path, params: &ParamSet, extra: &dyn Fn(&str) -> bool) -> Result<Vec<f32>> {
     let data = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let file = safetensors::SafeTensors::deserialize(&data)
-        .map_err(|e| Error::invalid(format!("{}: not a safetensors file: {e}", path.display())))?;
+        .map_err(|e| Error::bad_file(path, format!("not a safetensors file: {e}")))?;
     let mut values = vec![0.0f32; params.total()];
     let (mut missing, mut wrong, mut unfinite) = (Vec::new(), Vec::new(), Vec::new());
     for (_, p) in params.iter() {
@@ -121,7 +121,8 @@ pub fn load_params(path: &Path, params: &ParamSet, extra: &dyn Fn(&str) -> bool)
     .into_iter()
     .flatten()
     .collect();
-    Err(Error::invalid(format!("{} does not fit this network: {}", path.display(), problems.join("; "))))
+    let message = format!("{} does not fit this network: {}", path.display(), problems.join("; "));
+    Err(Error::BadFile { path: path.to_path_buf(), message })
 }
 
 /// How many of `values` are NaN or infinite, as a phrase (`"3 of 120 values NaN or

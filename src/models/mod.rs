@@ -21,15 +21,20 @@ use crate::ops::nn::loss::LossKind;
 pub const LATENT: usize = 50;
 
 /// `--model`: the backbone (encoder and head; the decoder is the same for both).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Model {
-    /// Nvidia's PilotNet (DESIGN §4).
+    /// Nvidia's PilotNet (docs/method.md, Models).
     #[default]
     Pilotnet,
     /// torchvision's ResNet-50.
     Resnet50,
 }
+
+crate::named::impl_named!(Model {
+    Pilotnet = "pilotnet": "Nvidia's PilotNet (docs/method.md, Models)",
+    Resnet50 = "resnet50": "torchvision's ResNet-50",
+});
 
 /// A backbone's layers: PilotNet (plain, or with BatchNorm after each convolution as AdvBN
 /// trains it), or a ResNet of some shape (ResNet-50, or a narrow one in tests that follows the
@@ -78,13 +83,6 @@ impl Model {
         match self {
             Model::Pilotnet => Backbone::PilotNet,
             Model::Resnet50 => Backbone::ResNet(resnet::RESNET50),
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Model::Pilotnet => "pilotnet",
-            Model::Resnet50 => "resnet50",
         }
     }
 
@@ -222,7 +220,7 @@ impl Backbone {
         (self == Backbone::PilotNetBn).then_some(suffix)
     }
 
-    /// The encoder to z (PilotNet, DESIGN §4: five convs and two linear layers, ELU after
+    /// The encoder to z (PilotNet, docs/method.md, Models: five convs and two linear layers, ELU after
     /// every layer).
     fn encoder(self, g: &mut Graph, x: TensorId) -> Result<TensorId> {
         let f = self.features(g, x)?;
@@ -295,7 +293,7 @@ mod tests {
     use super::*;
     use crate::graph::Init;
 
-    /// Every intermediate shape of DESIGN §4, and PyTorch's parameter names and layouts.
+    /// Every intermediate shape of docs/method.md (Models), and PyTorch's parameter names and layouts.
     #[test]
     fn pilotnet_shapes_and_parameter_names() {
         let net = pilotnet(4, Objective::Joint { lambda1: 1.0, lambda2: 10.0, lambda3: 0.0 }).unwrap();

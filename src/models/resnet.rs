@@ -133,7 +133,7 @@ pub fn head(g: &mut Graph, z: TensorId) -> TensorId {
 
 #[cfg(test)]
 mod tests {
-    use crate::nn::{Model, Objective};
+    use crate::models::{Model, Objective};
 
     /// The spatial sizes of the issue and torchvision's parameter count: 23,508,032 trained
     /// values in the encoder (conv and BN weights and biases, no fc), 2049 in fc; every BN has

@@ -1,0 +1,287 @@
+//! The flags that set the library's settings: `train`'s (a [`TrainConfig`]), the data loading
+//! every command that reads a source takes (a [`LoadOptions`]), and `compare`'s and `ablate`'s
+//! shared ones. Help lives here; defaults are the library's own values, read from its
+//! `Default`s, never written twice.
+
+use std::path::PathBuf;
+
+use autojoin::compare::{CompareConfig, Shared};
+use autojoin::data::{Cameras, LoadOptions, SplitMode};
+use autojoin::graph::Precision;
+use autojoin::models::Model;
+use autojoin::named::Named;
+use autojoin::train::{
+    AdvBnSettings, AugMixSettings, JointSettings, Method, Preset, RegressionLoss, ShenSettings, TrainConfig,
+};
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+
+/// A value parser for a library [`Named`] type: its names, each with its line of help.
+pub fn choice<T: Named + Send + Sync>() -> impl TypedValueParser<Value = T> {
+    let values = T::all().iter().map(|v| PossibleValue::new(v.name()).help(v.about()));
+    PossibleValuesParser::new(values).map(|name: String| {
+        T::all().iter().copied().find(|v| v.name() == name).expect("clap accepts listed names only")
+    })
+}
+
+fn train() -> TrainConfig {
+    TrainConfig::default()
+}
+
+fn load() -> LoadOptions {
+    LoadOptions::default()
+}
+
+/// How a source's files are read.
+#[derive(clap::Args, Clone, Debug)]
+pub struct LoadFlags {
+    /// Skip missing or corrupt images and malformed lines (and say which).
+    #[arg(long)]
+    skip_bad: bool,
+    /// The steering-wheel degrees a recorded steering of 1.0 stands for, in Udacity simulator
+    /// logs and DonkeyCar tubs (which record steering in [-1, 1]); default 376.5, the
+    /// simulator car's 25 degrees of road wheel times the steering ratio 15.06.
+    #[arg(long, allow_negative_numbers = true)]
+    angle_scale: Option<f32>,
+    /// Udacity simulator logs: train on the center camera only, or on all three (the side
+    /// images' steering moved by --side-offset; they only ever train).
+    #[arg(long, value_parser = choice::<Cameras>(), default_value = load().cameras.name())]
+    cameras: Cameras,
+    /// With --cameras all: the steering added to the left camera's images and taken from the
+    /// right camera's, in the log's [-1, 1] unit.
+    #[arg(long, default_value_t = load().side_offset, allow_negative_numbers = true)]
+    side_offset: f32,
+}
+
+impl LoadFlags {
+    pub fn options(&self) -> LoadOptions {
+        LoadOptions {
+            skip_bad: self.skip_bad,
+            angle_scale: self.angle_scale,
+            cameras: self.cameras,
+            side_offset: self.side_offset,
+        }
+    }
+}
+
+/// Every setting of a training run.
+#[derive(clap::Args, Clone, Debug)]
+pub struct TrainFlags {
+    /// synthetic, synthetic:COUNT, or a recording: a SullyChen folder, a .csv index, the
+    /// AutoJoin authors' folder, a Udacity simulator log (driving_log.csv or its folder) or a
+    /// DonkeyCar tub (docs/data.md).
+    #[arg(long, default_value_t = train().data)]
+    data: String,
+    /// The training method.
+    #[arg(long, value_parser = choice::<Method>(), default_value = train().method.name())]
+    method: Method,
+    /// The backbone: PilotNet or ResNet-50 (torchvision's).
+    #[arg(long, value_parser = choice::<Model>(), default_value = train().model.name())]
+    model: Model,
+    /// Epochs to train (Shen et al. counts --rounds of --round-epochs instead, AdvBN
+    /// --advbn-pretrain and --advbn-epochs).
+    #[arg(long, default_value_t = train().epochs, allow_negative_numbers = true)]
+    epochs: usize,
+    /// The paper uses 124 (128 here) with --lr 1e-4 over hundreds of epochs; the defaults suit
+    /// a short run (5 epochs in under a minute on the native CPU backend).
+    #[arg(long, default_value_t = train().batch_size, allow_negative_numbers = true)]
+    batch_size: usize,
+    /// Adam's learning rate.
+    #[arg(long, default_value_t = train().lr, allow_negative_numbers = true)]
+    lr: f32,
+    /// Weight of the reconstruction (MSE) loss.
+    #[arg(long, default_value_t = train().joint.lambda1, allow_negative_numbers = true)]
+    lambda1: f32,
+    /// Weight of the regression (L1) loss.
+    #[arg(long, default_value_t = train().joint.lambda2, allow_negative_numbers = true)]
+    lambda2: f32,
+    /// AutoJoin's feedback loop: weight of L1(head(encoder(reconstruction)), label), the encoder
+    /// and head shared with the main pass (0: off).
+    #[arg(long, default_value_t = train().joint.lambda3, allow_negative_numbers = true)]
+    lambda3: f32,
+    /// Seed of the train/validation/test split, the initial weights, the batch order and the
+    /// perturbations.
+    #[arg(long, default_value_t = train().seed, allow_negative_numbers = true)]
+    seed: u64,
+    /// Run folder.
+    #[arg(long, default_value_os_t = train().out)]
+    out: PathBuf,
+    /// How the source's files are read (`--skip-bad`, and for recordings in [-1, 1]
+    /// `--angle-scale`, `--cameras`, `--side-offset`).
+    #[command(flatten)]
+    load: LoadFlags,
+    /// Comma-separated op names the schedule draws from (default: all 15).
+    #[arg(long, value_delimiter = ',')]
+    ops: Vec<String>,
+    /// Intensities are uniform in [intensity-min, c), c the curriculum level.
+    #[arg(long, default_value_t = train().intensity_min, allow_negative_numbers = true)]
+    intensity_min: f32,
+    /// Fix the upper intensity bound instead of following the curriculum.
+    #[arg(long, allow_negative_numbers = true)]
+    intensity_max: Option<f32>,
+    /// A new best validation loss (which saves the model and raises c) must beat the best by
+    /// more than this (0: any improvement counts).
+    #[arg(long, default_value_t = train().curriculum_min_delta, allow_negative_numbers = true)]
+    curriculum_min_delta: f32,
+    /// Compare validation losses rounded to this many decimals, as the AutoJoin authors' code
+    /// does (3: `round(loss, 3)` before its strict test); default: unrounded.
+    #[arg(long)]
+    curriculum_round: Option<u32>,
+    /// Ablation: ops at random instead of every block of 15 images holding each op once.
+    #[arg(long)]
+    no_fs: bool,
+    /// Ablation: intensities from the five Single levels instead of uniform.
+    #[arg(long)]
+    no_ri: bool,
+    /// How frames are split into train, validation and test: contiguous blocks (a recorded
+    /// drive's neighbouring frames are near-identical), random, the source's own, or auto (the
+    /// source's own where it has one, else blocks for a folder or CSV index and random for the
+    /// synthetic set).
+    #[arg(long, value_parser = choice::<SplitMode>(), default_value = train().split.name())]
+    split: SplitMode,
+    /// The regression loss (default: the method's own, L1 for AutoJoin, Standard and FSRI,
+    /// MSE for the baselines from Shen et al.'s code base: AugMix, MaxUp, AugMax).
+    #[arg(long, value_parser = choice::<RegressionLoss>())]
+    loss: Option<RegressionLoss>,
+    /// AugMix only: `off` trains on one AugMix image with the task loss alone (the variant
+    /// Shen et al. ran) instead of the clean image and two mixes with the consistency term.
+    #[arg(long, default_value = if train().augmix.jsd { "on" } else { "off" },
+          value_parser = clap::builder::BoolishValueParser::new(), action = clap::ArgAction::Set)]
+    augmix_jsd: bool,
+    /// Shen et al. only: rounds of training, each ending in a choice of every factor's hardest
+    /// level (the run trains rounds x round-epochs epochs).
+    #[arg(long, default_value_t = train().shen.rounds)]
+    rounds: usize,
+    /// Shen et al. only: epochs per round (each a pass over the clean set and its 9 copies).
+    #[arg(long, default_value_t = train().shen.round_epochs)]
+    round_epochs: usize,
+    /// AdvBN only: epochs of phase 1 (Standard with BatchNorm) before the adversarial phase.
+    #[arg(long, default_value_t = train().advbn.pretrain)]
+    advbn_pretrain: usize,
+    /// AdvBN only: epochs of phase 2 (frozen features, adversarial feature statistics).
+    #[arg(long, default_value_t = train().advbn.epochs)]
+    advbn_epochs: usize,
+    /// AdvBN only: skip phase 1 and start phase 2 from this run's best weights (a Standard run
+    /// of the same backbone; BatchNorms it lacks start as the identity).
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// How activations are stored: f16 halves their memory (arithmetic, gradients, weights and
+    /// Adam's state stay f32); needs an adapter with SHADER_F16. Evaluation runs f32.
+    #[arg(long, value_parser = choice::<Precision>(), default_value = train().precision.name())]
+    precision: Precision,
+}
+
+impl TrainFlags {
+    pub fn config(&self) -> TrainConfig {
+        let f = self.clone();
+        TrainConfig {
+            data: f.data,
+            method: f.method,
+            model: f.model,
+            epochs: f.epochs,
+            batch_size: f.batch_size,
+            lr: f.lr,
+            seed: f.seed,
+            out: f.out,
+            load: f.load.options(),
+            ops: f.ops,
+            intensity_min: f.intensity_min,
+            intensity_max: f.intensity_max,
+            curriculum_min_delta: f.curriculum_min_delta,
+            curriculum_round: f.curriculum_round,
+            no_fs: f.no_fs,
+            no_ri: f.no_ri,
+            split: f.split,
+            loss: f.loss,
+            precision: f.precision,
+            joint: JointSettings { lambda1: f.lambda1, lambda2: f.lambda2, lambda3: f.lambda3 },
+            augmix: AugMixSettings { jsd: f.augmix_jsd },
+            shen: ShenSettings { rounds: f.rounds, round_epochs: f.round_epochs },
+            advbn: AdvBnSettings { pretrain: f.advbn_pretrain, epochs: f.advbn_epochs, init_from: f.init_from },
+        }
+    }
+}
+
+/// The settings every run of a comparison (or ablation) shares.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SharedFlags {
+    /// The data source every run trains on (train's default): see `train --data`.
+    #[arg(long)]
+    data: Option<String>,
+    /// How the source's files are read.
+    #[command(flatten)]
+    load: LoadFlags,
+    /// Epochs every run trains (train's default).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Images per batch (train's default).
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Adam's learning rate (train's default).
+    #[arg(long)]
+    lr: Option<f32>,
+    /// Seed of every run (train's default).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// The backbone every run trains.
+    #[arg(long, value_parser = choice::<Model>(), default_value = Shared::default().model.name())]
+    model: Model,
+    /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
+    #[arg(long, default_value_t = Shared::default().suites)]
+    suites: String,
+    /// At most this many test frames per evaluation (default: the whole test split).
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Start every run from a named set of settings (those given here still win).
+    #[arg(long, value_parser = choice::<Preset>())]
+    preset: Option<Preset>,
+    /// One regression loss for every run (default: each method's own, MSE for the baselines
+    /// from Shen et al.'s code base, L1 otherwise).
+    #[arg(long, value_parser = choice::<RegressionLoss>())]
+    loss: Option<RegressionLoss>,
+    /// How every run stores activations (see `train --precision`).
+    #[arg(long, value_parser = choice::<Precision>(), default_value = Shared::default().precision.name())]
+    precision: Precision,
+    /// Where each run (`DIR/<name>/`) and the comparison files go.
+    #[arg(long, default_value_os_t = Shared::default().out)]
+    out: PathBuf,
+}
+
+impl SharedFlags {
+    pub fn shared(&self) -> Shared {
+        let f = self.clone();
+        Shared {
+            data: f.data,
+            load: f.load.options(),
+            epochs: f.epochs,
+            batch_size: f.batch_size,
+            lr: f.lr,
+            seed: f.seed,
+            model: f.model,
+            suites: f.suites,
+            limit: f.limit,
+            preset: f.preset,
+            loss: f.loss,
+            precision: f.precision,
+            out: f.out,
+        }
+    }
+}
+
+/// What `compare` compares.
+#[derive(clap::Args, Clone, Debug)]
+pub struct CompareFlags {
+    /// Methods to train and compare, comma-separated.
+    #[arg(long, value_delimiter = ',', value_parser = choice::<Method>(), default_values_t = CompareConfig::default().methods)]
+    methods: Vec<Method>,
+    /// Compare these run folders (each finished by `autojoin train`) instead of training.
+    #[arg(long, value_delimiter = ',')]
+    runs: Vec<PathBuf>,
+    #[command(flatten)]
+    shared: SharedFlags,
+}
+
+impl CompareFlags {
+    pub fn config(&self) -> CompareConfig {
+        CompareConfig { methods: self.methods.clone(), runs: self.runs.clone(), shared: self.shared.shared() }
+    }
+}
