@@ -54,8 +54,14 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
             .iter()
             .filter_map(|k| config.get(*k).map(|v| (k.to_string(), v.as_str().map_or(v.to_string(), String::from))))
             .collect();
-    metadata
-        .push(("input".into(), format!("{INPUT}: N x 3 x 66 x 200 RGB in [0, 1] (frames resized to 200 x 66 whole)")));
+    let cut = match settings.load.crop {
+        Some(crop) => {
+            metadata.push(("crop".into(), crop.to_string()));
+            format!("cut by {crop} pixels (top, bottom[, left, right]) of the recorded frame, then resized to 200 x 66")
+        }
+        None => "resized to 200 x 66 whole".to_string(),
+    };
+    metadata.push(("input".into(), format!("{INPUT}: N x 3 x 66 x 200 RGB in [0, 1] (frames {cut})")));
     metadata.push(("output".into(), format!("{OUTPUT}: N x 1, steering-wheel degrees (the label x 15.06)")));
     let (nodes, parameters) = (graph.node.len(), net.graph.params.total());
     let model = ModelProto {

@@ -27,7 +27,8 @@ pub enum DataCommand {
         #[arg(long)]
         network_size: bool,
     },
-    /// Write a grid of frames labelled with their angles.
+    /// Write a grid of frames labelled with their angles (with --crop, each recorded frame with
+    /// the rectangle the crop keeps, beside the cut frame the network sees).
     Preview {
         /// Any data source (see `train --data`).
         #[arg(long, default_value = "synthetic:16")]
@@ -51,6 +52,13 @@ pub enum DataCommand {
         data: String,
         #[command(flatten)]
         load: super::flags::LoadFlags,
+        /// Also the histogram of one epoch drawn by `train --balance BINS`, beside the
+        /// recorded one.
+        #[arg(long)]
+        balance: Option<usize>,
+        /// With --balance: as `train --balance-repeat`.
+        #[arg(long, default_value_t = autojoin::train::DEFAULT_BALANCE_REPEAT)]
+        balance_repeat: f32,
     },
 }
 
@@ -67,19 +75,30 @@ pub fn run(command: DataCommand) -> Result<()> {
         DataCommand::Preview { data, out, count, force, load } => {
             autojoin::plot::image_format(&out)?;
             autojoin::fsutil::check_replaceable(&out, force)?;
-            let (set, _) = self::load(&data, &load.options())?;
+            let options = load.options();
+            let whole = LoadOptions { crop: None, ..options.clone() };
+            let (set, _) = self::load(&data, &whole)?;
+            let cut = match options.crop {
+                Some(crop) => Some((self::load(&data, &options)?.0, crop)),
+                None => None,
+            };
             // Even with --force, never over one of the source's own files.
             let inputs: Vec<&std::path::Path> = std::iter::once(data.as_str())
                 .chain(set.names.iter().map(String::as_str))
                 .map(std::path::Path::new)
                 .collect();
             autojoin::fsutil::check_not_an_input(&out, &inputs)?;
-            data::preview(&set, count).save(&out)?;
+            data::preview(&set, count, cut.as_ref().map(|(frames, crop)| (frames, *crop))).save(&out)?;
             eprintln!("wrote {}", out.display());
         }
-        DataCommand::Stats { data, load } => {
+        DataCommand::Stats { data, load, balance, balance_repeat } => {
+            let check = autojoin::train::TrainConfig { balance, balance_repeat, ..Default::default() };
+            check.validate_sampling()?;
             let (set, source) = self::load(&data, &load.options())?;
             print!("{}", data::stats_text(&set, &source, &load.options()));
+            if let Some(bins) = balance {
+                print!("{}", data::balance::histograms_text(&set.labels, bins, balance_repeat));
+            }
             if let Source::Synthetic { count, seed } = source {
                 let best = autojoin::metrics::synthetic_best_possible(seed, 0..count);
                 println!(

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use autojoin::compare::{CompareConfig, Shared};
 use autojoin::data::{Cameras, LoadOptions, SplitMode};
+use autojoin::frame::Crop;
 use autojoin::graph::Precision;
 use autojoin::models::Model;
 use autojoin::named::Named;
@@ -50,6 +51,11 @@ pub struct LoadFlags {
     /// right camera's, in the log's [-1, 1] unit.
     #[arg(long, default_value_t = load().side_offset, allow_negative_numbers = true)]
     side_offset: f32,
+    /// Pixels cut from the recorded frame before its resize to 200 x 66: TOP,BOTTOM (the sky,
+    /// the car's hood) or TOP,BOTTOM,LEFT,RIGHT. Kept in the run: evaluation, predict and
+    /// export feed its model frames cut the same way.
+    #[arg(long, value_parser = |s: &str| Crop::parse(s))]
+    crop: Option<Crop>,
 }
 
 impl LoadFlags {
@@ -59,6 +65,7 @@ impl LoadFlags {
             angle_scale: self.angle_scale,
             cameras: self.cameras,
             side_offset: self.side_offset,
+            crop: self.crop,
         }
     }
 }
@@ -109,6 +116,17 @@ pub struct TrainFlags {
     /// `--angle-scale`, `--cameras`, `--side-offset`).
     #[command(flatten)]
     load: LoadFlags,
+    /// Mirror this share of each step's frames left-right, their angles negated (0: none; 0.5
+    /// doubles the set's variety at no cost). On the GPU, in the input stage.
+    #[arg(long, default_value_t = train().flip)]
+    flip: f32,
+    /// Draw each epoch's frames evenly over this many equal-width angle bins (a recording is
+    /// mostly straight driving); see --balance-repeat. `data stats --balance` shows the effect.
+    #[arg(long)]
+    balance: Option<usize>,
+    /// With --balance: the most times a rare bin's frame is drawn in one epoch.
+    #[arg(long, default_value_t = train().balance_repeat)]
+    balance_repeat: f32,
     /// Comma-separated op names the schedule draws from (default: all 15).
     #[arg(long, value_delimiter = ',')]
     ops: Vec<String>,
@@ -183,6 +201,9 @@ impl TrainFlags {
             seed: f.seed,
             out: f.out,
             load: f.load.options(),
+            flip: f.flip,
+            balance: f.balance,
+            balance_repeat: f.balance_repeat,
             ops: f.ops,
             intensity_min: f.intensity_min,
             intensity_max: f.intensity_max,

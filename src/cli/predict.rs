@@ -91,7 +91,7 @@ pub fn predict(device: DeviceChoice, a: PredictArgs) -> Result<()> {
         let inputs = frames.paths();
         autojoin::fsutil::check_not_an_input(out, &inputs.iter().map(|p| p.as_path()).collect::<Vec<_>>())?;
     }
-    let (set, report) = frames.load(&a.load.options())?;
+    let (set, report) = frames.load(&a.run, &a.load.options())?;
     if let Some(summary) = report.summary() {
         eprintln!("warning: {summary}");
     }

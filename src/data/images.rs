@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use super::index::{self, Entry, Listing};
-use super::{Dataset, LoadReport};
+use super::{Dataset, LoadOptions, LoadReport};
 use crate::error::{Error, Result};
 
 /// The file endings taken as images in a folder.
@@ -30,16 +30,17 @@ pub fn in_folder(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(images)
 }
 
-/// Load `paths`' frames, each entry named by the image itself.
-pub fn load_files(paths: &[PathBuf], skip_bad: bool) -> Result<(Dataset, LoadReport)> {
+/// Load `paths`' frames (skipping bad ones and cutting each as `options` say), each entry named
+/// by the image itself.
+pub fn load_files(paths: &[PathBuf], options: &LoadOptions) -> Result<(Dataset, LoadReport)> {
     let entries =
         paths.iter().map(|p| Entry { file: p.clone(), line: 0, image: p.clone(), label: 0.0, role: None, view: None });
-    index::load(Listing { entries: entries.collect(), problems: Vec::new() }, skip_bad)
+    index::load(Listing { entries: entries.collect(), problems: Vec::new() }, options.skip_bad, options.crop)
 }
 
 /// Load the frames a list file names, one path a line (relative to the list's folder; blank
-/// lines aside), each entry named by its line.
-pub fn load_list(list: &Path, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
+/// lines aside), each entry named by its line; `options` as for [`load_files`].
+pub fn load_list(list: &Path, options: &LoadOptions) -> Result<(Dataset, LoadReport)> {
     let text = index::read_text(list)?;
     let dir = list.parent().unwrap_or(Path::new("."));
     let mut listing = Listing::default();
@@ -57,5 +58,5 @@ pub fn load_list(list: &Path, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
             listing.entries.push(entry);
         }
     }
-    index::load(listing, skip_bad)
+    index::load(listing, options.skip_bad, options.crop)
 }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use super::{CameraView, Dataset, LoadReport};
 use crate::error::{Error, Result};
-use crate::frame::LEN;
+use crate::frame::{Crop, LEN};
 
 /// Which split a source puts a frame in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -108,8 +108,8 @@ pub fn readable(path: &Path) -> Result<()> {
 
 /// The frames of a listing. Its problems, and entries whose image does not decode, stop
 /// loading with an error naming file and line, unless `skip_bad`, when they are skipped and
-/// reported.
-pub fn load(listing: Listing, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
+/// reported. Each image is cut by `crop` before its resize.
+pub fn load(listing: Listing, skip_bad: bool, crop: Option<Crop>) -> Result<(Dataset, LoadReport)> {
     let mut report = LoadReport::default();
     let fail = |report: &mut LoadReport, problem: Problem| -> Result<()> {
         if skip_bad {
@@ -127,7 +127,7 @@ pub fn load(listing: Listing, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
         fail(&mut report, problem)?;
     }
     let entries = listing.entries;
-    let (mut images, errors) = decode_all(&entries);
+    let (mut images, errors) = decode_all(&entries, crop);
     let mut data = Dataset::default();
     let (mut roles, mut views) = (Vec::new(), Vec::new());
     // Keep the frames that decoded, moving each down into place (the buffer is never copied).
@@ -161,7 +161,7 @@ pub fn load(listing: Listing, skip_bad: bool) -> Result<(Dataset, LoadReport)> {
 /// Decode every entry's image on all cores straight into one frame buffer (so loading needs
 /// little more than the frames' own size), with a progress bar on a terminal. Returns the
 /// buffer and, per entry, what went wrong if it did.
-fn decode_all(entries: &[Entry]) -> (Vec<u8>, Vec<Option<String>>) {
+fn decode_all(entries: &[Entry], crop: Option<Crop>) -> (Vec<u8>, Vec<Option<String>>) {
     let bar = indicatif::ProgressBar::new(entries.len() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("decoding {pos}/{len} frames {bar:40} eta {eta}")
@@ -186,7 +186,7 @@ fn decode_all(entries: &[Entry]) -> (Vec<u8>, Vec<Option<String>>) {
                         .zip(slots.chunks_exact_mut(LEN))
                         .map(|(e, slot)| {
                             bar.inc(1);
-                            crate::frame::load(&e.image)
+                            crate::frame::load(&e.image, crop)
                                 .map(|pixels| slot.copy_from_slice(&pixels))
                                 .err()
                                 .map(|err| err.to_string())

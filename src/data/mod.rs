@@ -3,6 +3,7 @@
 //! unit (steering-wheel degrees / 15.06); splits; statistics; and residency on the GPU.
 
 pub mod authors;
+pub mod balance;
 pub mod csv_index;
 pub mod donkey;
 pub mod images;
@@ -91,6 +92,9 @@ pub struct LoadOptions {
     /// right camera's, in the log's [-1, 1] unit.
     #[serde(default = "default_side_offset")]
     pub side_offset: f32,
+    /// Pixels cut from each edge of a recorded frame before the resize (none: the whole frame).
+    #[serde(default)]
+    pub crop: Option<crate::frame::Crop>,
 }
 
 /// `--side-offset`'s default: the value most Udacity simulator projects use (5 degrees of road
@@ -103,7 +107,13 @@ fn default_side_offset() -> f32 {
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        LoadOptions { skip_bad: false, angle_scale: None, cameras: Cameras::Center, side_offset: DEFAULT_SIDE_OFFSET }
+        LoadOptions {
+            skip_bad: false,
+            angle_scale: None,
+            cameras: Cameras::Center,
+            side_offset: DEFAULT_SIDE_OFFSET,
+            crop: None,
+        }
     }
 }
 
@@ -347,11 +357,18 @@ pub fn load(source: &Source, options: &LoadOptions) -> Result<(Dataset, LoadRepo
     source.check(options)?;
     let (data, report) = match source {
         Source::Synthetic { count, seed } => {
-            let (images, labels) = synthetic::render_many(*seed, *count, WIDTH, HEIGHT);
+            let (mut images, labels) = synthetic::render_many(*seed, *count, WIDTH, HEIGHT);
+            if let Some(crop) = options.crop {
+                // The built-in scenes' recorded frame is the network's own size.
+                for frame in images.chunks_exact_mut(IMAGE_BYTES) {
+                    let fitted = crate::frame::fit(WIDTH, HEIGHT, frame.to_vec(), Some(crop));
+                    frame.copy_from_slice(&fitted.map_err(|e| Error::setting("--crop", e))?);
+                }
+            }
             let names = (0..*count).map(|i| format!("synthetic #{i}")).collect();
             (Dataset { images, labels, names, roles: None, views: None }, LoadReport::default())
         }
-        Source::Files { format, path } => index::load(format.list(path, options)?, options.skip_bad)?,
+        Source::Files { format, path } => index::load(format.list(path, options)?, options.skip_bad, options.crop)?,
     };
     if data.is_empty() {
         let path = match source {
@@ -393,20 +410,40 @@ pub fn stats_text(data: &Dataset, source: &Source, options: &LoadOptions) -> Str
     s
 }
 
-/// A grid of frames labelled with their angles (`autojoin data preview`).
-pub fn preview(data: &Dataset, count: usize) -> crate::plot::Canvas {
+/// A grid of frames labelled with their angles (`autojoin data preview`). With `cut` (the same
+/// frames loaded cut by a crop, `data` then holding them whole), each whole frame has the
+/// rectangle the crop keeps drawn on it, and the cut frame the network sees beside it.
+pub fn preview(data: &Dataset, count: usize, cut: Option<(&Dataset, crate::frame::Crop)>) -> crate::plot::Canvas {
     use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
     let count = count.min(data.len()).max(1);
-    let cols = 4;
+    let (cols, per_frame) = if cut.is_some() { (2, 2) } else { (4, 1) };
     let rows = count.div_ceil(cols);
     let (gap, label) = (6, CHAR_HEIGHT + 6);
-    let mut canvas = Canvas::new(cols * (WIDTH + gap) + gap, rows * (HEIGHT + label + gap) + gap, WHITE);
+    let cell = per_frame * (WIDTH + gap);
+    let mut canvas = Canvas::new(cols * cell + gap, rows * (HEIGHT + label + gap) + gap, WHITE);
     let step = (data.len() / count).max(1);
     for k in 0..count.min(data.len()) {
         let i = k * step;
-        let (x, y) = (gap + (k % cols) * (WIDTH + gap), gap + (k / cols) * (HEIGHT + label + gap));
+        let (x, y) = (gap + (k % cols) * cell, gap + (k / cols) * (HEIGHT + label + gap));
         canvas.blit(x, y, WIDTH, HEIGHT, data.image(i));
-        let text = format!("{:+.2} deg ({:+.0} wheel)", data.labels[i], data.labels[i] * STEERING_RATIO);
+        let mut text = format!("{:+.2} deg ({:+.0} wheel)", data.labels[i], data.labels[i] * STEERING_RATIO);
+        if let Some((frames, crop)) = cut {
+            let (w, h) =
+                image::image_dimensions(&data.names[i]).map_or((WIDTH, HEIGHT), |(w, h)| (w as usize, h as usize));
+            if let Ok((kx, ky, kw, kh)) = crop.kept(w, h) {
+                // The kept rectangle, scaled from the recorded frame to the shown one.
+                let sx = |v: usize| (v * WIDTH / w).min(WIDTH - 1);
+                let sy = |v: usize| (v * HEIGHT / h).min(HEIGHT - 1);
+                let (x0, y0, x1, y1) = (sx(kx), sy(ky), sx(kx + kw - 1), sy(ky + kh - 1));
+                let red = [230, 30, 30];
+                canvas.fill_rect(x + x0, y + y0, x1 - x0 + 1, 1, red);
+                canvas.fill_rect(x + x0, y + y1, x1 - x0 + 1, 1, red);
+                canvas.fill_rect(x + x0, y + y0, 1, y1 - y0 + 1, red);
+                canvas.fill_rect(x + x1, y + y0, 1, y1 - y0 + 1, red);
+            }
+            canvas.blit(x + WIDTH + gap, y, WIDTH, HEIGHT, frames.image(i));
+            text += &format!("   whole {w} x {h} | cut {crop}");
+        }
         canvas.text(x, y + HEIGHT + 3, &text, BLACK, 1);
     }
     canvas

@@ -38,7 +38,17 @@ impl Resident {
         Ok(Resident { chunks, image_words: words, len: data.len() })
     }
 
-    pub fn gather(&self, indices: View, out: View, batch: usize) -> Gather {
-        Gather { chunks: self.chunks.clone(), image_words: self.image_words, indices, out, batch }
+    /// Gather `batch` frames by `indices` into `out`, each mirrored where `mirrored` says.
+    pub fn gather(&self, indices: View, mirrored: View, out: View, batch: usize) -> Gather {
+        Gather {
+            chunks: self.chunks.clone(),
+            image_words: self.image_words,
+            image_bytes: crate::frame::LEN,
+            width: WIDTH,
+            indices,
+            mirrored,
+            out,
+            batch,
+        }
     }
 }

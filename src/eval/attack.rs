@@ -196,7 +196,8 @@ pub fn attack_image(
     if !label_degrees.is_finite() {
         return Err(Error::setting("--label", format!("--label {label_degrees} is not a finite angle")));
     }
-    let frame = frame::load(path)?;
+    // Cut as the run's own frames were.
+    let frame = frame::load(path, RunDir::new(run).settings()?.load.crop)?;
     let label = label_degrees / crate::data::STEERING_RATIO;
     let data = Dataset {
         images: frame.clone(),

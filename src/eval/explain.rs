@@ -142,12 +142,36 @@ impl ExplainRequest {
         Ok(outputs)
     }
 
+    /// The crop every run's frames were cut by (each run's model is fed them so); runs cut
+    /// differently are refused, since their rows would show different frames.
+    fn crop(&self) -> Result<Option<frame::Crop>> {
+        let mut crops = Vec::new();
+        for run in &self.runs {
+            crops.push((run, RunDir::new(run).settings()?.load.crop));
+        }
+        if let Some((first, crop)) = crops.first().copied()
+            && let Some((other, theirs)) = crops.iter().find(|(_, c)| *c != crop)
+        {
+            let text = |c: &Option<frame::Crop>| c.map_or("no crop".to_string(), |c| format!("--crop {c}"));
+            let message = format!(
+                "{} was trained with {} and {} with {}: explain runs whose frames are cut alike",
+                first.display(),
+                text(&crop),
+                other.display(),
+                text(theirs)
+            );
+            return Err(Error::setting("--run", message));
+        }
+        Ok(crops.first().and_then(|(_, c)| *c))
+    }
+
     /// One figure per image: a row per run, the clean frame and its map, then (with a
     /// perturbation) the perturbed frame and its map.
     pub fn figures(&self, device: DeviceChoice) -> Result<Vec<Canvas>> {
+        let crop = self.crop()?;
         let mut clean = Vec::new();
         for image in &self.images {
-            clean.push(frame::load(image)?);
+            clean.push(frame::load(image, crop)?);
         }
         let perturbed = match &self.perturbation {
             Some(choice) => {

@@ -323,13 +323,14 @@ pub fn evaluate(
         (None, Some(s)) => {
             // Another source: all of it is test data.
             let source = Source::parse(&s)?;
-            let (d, _) = data::load(&source, &request.load)?;
+            let (d, _) = data::load(&source, &config.feeding(&request.load)?)?;
             let all = (0..d.len()).collect();
             (d, all, Some(source))
         }
         (None, None) => {
             let source = Source::parse(&config.data)?;
             let skip_bad = request.load.skip_bad || config.load.skip_bad;
+            config.feeding(&request.load)?;
             let (d, _) = data::load(&source, &data::LoadOptions { skip_bad, ..config.load.clone() })?;
             let test = config.splits(&d)?.test;
             (d, test, Some(source))

@@ -13,12 +13,14 @@ use crate::graph::Mode;
 use crate::input::InputStage;
 use crate::models::EVALUATE;
 
-/// Steering angles (wheel degrees) of image files, preprocessed as in training.
+/// Steering angles (wheel degrees) of image files, preprocessed as in training (cut by the
+/// run's crop).
 pub fn predict(run: &Path, images: &[PathBuf], device: DeviceChoice) -> Result<Vec<f32>> {
     if images.is_empty() {
         return Err(Error::invalid("no images given"));
     }
-    let (frames, _) = data::images::load_files(images, false)?;
+    let options = crate::run::RunDir::new(run).settings()?.feeding(&data::LoadOptions::default())?;
+    let (frames, _) = data::images::load_files(images, &options)?;
     Ok(predict_frames(run, &frames, images.len(), device)?.angles)
 }
 
@@ -74,11 +76,13 @@ pub enum PredictionInput {
 }
 
 impl PredictionInput {
-    /// The frames, and what `--skip-bad` skipped.
-    pub fn load(&self, options: &data::LoadOptions) -> Result<(Dataset, data::LoadReport)> {
+    /// The frames, read by `options` and cut as `run`'s own were, and what `--skip-bad`
+    /// skipped.
+    pub fn load(&self, run: &Path, options: &data::LoadOptions) -> Result<(Dataset, data::LoadReport)> {
+        let options = &crate::run::RunDir::new(run).settings()?.feeding(options)?;
         match self {
-            PredictionInput::Files(paths) => data::images::load_files(paths, options.skip_bad),
-            PredictionInput::List(list) => data::images::load_list(list, options.skip_bad),
+            PredictionInput::Files(paths) => data::images::load_files(paths, options),
+            PredictionInput::List(list) => data::images::load_list(list, options),
             PredictionInput::Source(s) => data::load(&data::Source::parse(s)?, options),
         }
     }

@@ -1,5 +1,5 @@
 //! The input stage of every step (training, evaluation, benchmarks), on the GPU: gather the
-//! batch from the resident data set by index, draw each image's perturbation (the AutoJoin
+//! batch from the resident data set by index (each frame mirrored where the step says), draw each image's perturbation (the AutoJoin
 //! schedule) or use fixed specs, perturb, and write the network input, the clean reconstruction
 //! target and the labels. Per step the host writes only the batch indices, their labels and the
 //! schedule words.
@@ -19,6 +19,8 @@ pub struct InputStage {
     pub labels: Vec<f32>,
     pub batch: usize,
     indices: BufId,
+    /// Per batch position, 1 where the frame is mirrored left-right (`--flip`).
+    mirrored: BufId,
     packed: BufId,
     /// Specs drawn on the GPU by the schedule (training).
     drawn: BufId,
@@ -43,6 +45,7 @@ impl InputStage {
         let words = resident.image_words;
         let stage = InputStage {
             indices: backend.alloc(batch, DType::U32, "batch indices")?,
+            mirrored: backend.alloc(batch, DType::U32, "mirrored frames")?,
             packed: backend.alloc(batch * words, DType::U32, "batch images")?,
             drawn: backend.alloc(batch * SPEC_WORDS, DType::U32, "scheduled specs")?,
             fixed: backend.alloc(batch * SPEC_WORDS, DType::U32, "fixed specs")?,
@@ -67,7 +70,8 @@ impl InputStage {
 
     /// The batch's frames from the resident set, by the indices [`InputStage::set_batch`] wrote.
     pub fn gather_op(&self) -> Op {
-        self.resident.gather(View::whole(self.indices), View::whole(self.packed), self.batch).op()
+        let (indices, mirrored) = (View::whole(self.indices), View::whole(self.mirrored));
+        self.resident.gather(indices, mirrored, View::whole(self.packed), self.batch).op()
     }
 
     /// The gathered batch (packed u8 images).
@@ -122,9 +126,19 @@ impl InputStage {
     /// Point the next run at these data-set indices (exactly one batch) and write their labels
     /// (repeated for every copy of the batch the network sees).
     pub fn set_batch(&self, session: &mut Session, indices: &[usize]) -> Result<()> {
+        self.set_frames(session, indices, &[])
+    }
+
+    /// [`InputStage::set_batch`], with the frame at each position where `mirrored` is true
+    /// mirrored left-right and its angle negated (a mirror image of the road steers the other
+    /// way); an empty `mirrored` mirrors none.
+    pub fn set_frames(&self, session: &mut Session, indices: &[usize], mirrored: &[bool]) -> Result<()> {
+        let flags: Vec<u32> = (0..indices.len()).map(|b| u32::from(mirrored.get(b) == Some(&true))).collect();
         let idx: Vec<u32> = indices.iter().map(|&i| i as u32).collect();
-        let labels: Vec<f32> = indices.iter().map(|&i| self.labels[i]).collect();
+        let labels: Vec<f32> =
+            indices.iter().zip(&flags).map(|(&i, &m)| if m == 1 { -self.labels[i] } else { self.labels[i] }).collect();
         session.backend.write_u32(self.indices, 0, &idx)?;
+        session.backend.write_u32(self.mirrored, 0, &flags)?;
         session.set_labels(&labels.repeat(session.batch() / self.batch))
     }
 
@@ -135,6 +149,18 @@ impl InputStage {
     pub fn set_fixed_specs(&self, session: &mut Session, specs: &[Spec]) -> Result<()> {
         session.backend.write_u32(self.fixed, 0, &Spec::words(specs))
     }
+}
+
+/// Which positions of training step `step`'s batch of `batch` frames are mirrored (`--flip
+/// share`): a counter RNG keyed by (seed, epoch, step, position), so a resumed run mirrors what
+/// a straight run would. A share of 0 mirrors none (an empty list).
+pub fn mirrored(share: f32, seed: u64, epoch: usize, step: usize, batch: usize) -> Vec<bool> {
+    use crate::perturb::rng::{STREAM_FLIP, pcg_hash, rng_key, uniform};
+    if share <= 0.0 {
+        return Vec::new();
+    }
+    let key = (seed as u32) ^ pcg_hash((seed >> 32) as u32 ^ pcg_hash(epoch as u32));
+    (0..batch).map(|b| uniform(rng_key(key, STREAM_FLIP, (step * batch + b) as u32)) < share).collect()
 }
 
 /// What the Unseen corruptions read on the backend: their tables for the frame size and the
@@ -192,5 +218,22 @@ impl UnseenStage {
             session.backend.write_f32(self.fog, 0, &fog_maps(&specs, h, w))?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mirrored;
+
+    #[test]
+    fn flips_follow_the_share_and_the_seed() {
+        assert!(mirrored(0.0, 1, 0, 0, 64).is_empty());
+        assert!(mirrored(1.0, 1, 0, 0, 64).iter().all(|&m| m));
+        let half: Vec<bool> = (0..100).flat_map(|step| mirrored(0.5, 1, 3, step, 100)).collect();
+        let share = half.iter().filter(|&&m| m).count() as f64 / half.len() as f64;
+        assert!((share - 0.5).abs() < 0.02, "a share of 0.5 mirrored {share}");
+        assert_eq!(mirrored(0.5, 1, 3, 7, 32), mirrored(0.5, 1, 3, 7, 32));
+        assert_ne!(mirrored(0.5, 1, 3, 7, 32), mirrored(0.5, 1, 4, 7, 32), "epochs differ");
+        assert_ne!(mirrored(0.5, 1, 3, 7, 32), mirrored(0.5, 2, 3, 7, 32), "seeds differ");
     }
 }

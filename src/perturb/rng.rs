@@ -28,6 +28,7 @@ pub const STREAM_NOISE: u32 = 0x6e6f_6973;
 pub const STREAM_MAXUP: u32 = 0x6d61_7875;
 pub const STREAM_AUGMIX: u32 = 0x6175_6778;
 pub const STREAM_FUSE: u32 = 0x6675_7365;
+pub const STREAM_FLIP: u32 = 0x666c_6970;
 
 #[cfg(test)]
 mod tests {

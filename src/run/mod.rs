@@ -39,7 +39,7 @@ pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 /// method's own settings as `section.key`) and the facts `train` adds about the run. Every
 /// reader checks every key's shape, not only those it uses, so a file a resume would refuse is
 /// not evaluated either.
-pub const CONFIG_KEYS: [(&str, Shape); 35] = [
+pub const CONFIG_KEYS: [(&str, Shape); 39] = [
     ("data", Shape::Text),
     ("method", Shape::Text),
     ("model", Shape::Text),
@@ -52,6 +52,10 @@ pub const CONFIG_KEYS: [(&str, Shape); 35] = [
     ("angle_scale", Shape::Number.or_null()),
     ("cameras", Shape::Text),
     ("side_offset", Shape::Number),
+    ("crop", Shape::Text.or_null()),
+    ("flip", Shape::Number),
+    ("balance", Shape::Count.or_null()),
+    ("balance_repeat", Shape::Number),
     ("ops", Shape::Texts),
     ("intensity_min", Shape::Number),
     ("intensity_max", Shape::Number.or_null()),
@@ -225,6 +229,24 @@ pub(crate) fn random_split() -> crate::data::SplitMode {
 }
 
 impl RunSettings {
+    /// How frames are read for this run's model: `given`, cut as the run's own frames were (a
+    /// model is always fed the frames it was trained on); a `--crop` that differs is refused.
+    pub fn feeding(&self, given: &crate::data::LoadOptions) -> Result<crate::data::LoadOptions> {
+        let trained = match self.load.crop {
+            Some(c) => format!("frames cut by --crop {c}"),
+            None => "whole frames (no --crop)".to_string(),
+        };
+        match given.crop {
+            Some(asked) if Some(asked) != self.load.crop => Err(crate::Error::setting(
+                "--crop",
+                format!(
+                    "--crop {asked}: this run's model was trained on {trained} and is always fed them so; drop --crop"
+                ),
+            )),
+            _ => Ok(crate::data::LoadOptions { crop: self.load.crop, ..given.clone() }),
+        }
+    }
+
     /// The model these settings describe.
     pub fn identity(&self) -> Identity {
         Identity { method: self.method.clone(), model: self.model, backbone: self.backbone() }

@@ -33,6 +33,15 @@ pub struct TrainConfig {
     /// How the source's files are read.
     #[serde(flatten)]
     pub load: crate::data::LoadOptions,
+    /// The share of each step's frames mirrored left-right, their angles negated (0: none).
+    #[serde(default)]
+    pub flip: f32,
+    /// Each epoch's frames drawn evenly over this many angle bins (none: as recorded).
+    #[serde(default)]
+    pub balance: Option<usize>,
+    /// With `balance`: the most times a rare bin's frame is drawn in one epoch.
+    #[serde(default = "default_balance_repeat")]
+    pub balance_repeat: f32,
     /// Op names the schedule draws from (empty: all 15).
     pub ops: Vec<String>,
     /// Intensities are uniform in [intensity_min, c), c the curriculum level.
@@ -81,6 +90,9 @@ impl Default for TrainConfig {
             seed: 0,
             out: PathBuf::from("runs/latest"),
             load: crate::data::LoadOptions::default(),
+            flip: 0.0,
+            balance: None,
+            balance_repeat: DEFAULT_BALANCE_REPEAT,
             ops: Vec::new(),
             intensity_min: 0.0,
             intensity_max: None,
@@ -97,6 +109,13 @@ impl Default for TrainConfig {
             advbn: AdvBnSettings::default(),
         }
     }
+}
+
+/// `--balance-repeat`'s default: a rare bin's frames may come up to four times an epoch.
+pub const DEFAULT_BALANCE_REPEAT: f32 = 4.0;
+
+fn default_balance_repeat() -> f32 {
+    DEFAULT_BALANCE_REPEAT
 }
 
 /// A method's own settings: a section of `config.json` named `NAME`, each field set by a flag.
@@ -361,6 +380,29 @@ impl TrainConfig {
         Ok(s)
     }
 
+    /// The settings of which frames each step sees (`--flip`, `--balance`,
+    /// `--balance-repeat`), checked.
+    pub fn validate_sampling(&self) -> Result<()> {
+        if !(0.0..=1.0).contains(&self.flip) {
+            return Err(Error::setting(
+                "--flip",
+                format!("--flip {}: the share of frames mirrored, in [0, 1]", self.flip),
+            ));
+        }
+        let max_bins = crate::data::balance::MAX_BINS;
+        if let Some(bins) = self.balance.filter(|b| !(2..=max_bins).contains(b)) {
+            return Err(Error::setting("--balance", format!("--balance {bins}: give 2 to {max_bins} angle bins")));
+        }
+        if !(self.balance_repeat >= 1.0 && self.balance_repeat.is_finite()) {
+            let repeat = self.balance_repeat;
+            return Err(Error::setting(
+                "--balance-repeat",
+                format!("--balance-repeat {repeat}: the most draws of one frame an epoch, a finite number >= 1"),
+            ));
+        }
+        Ok(())
+    }
+
     /// Every setting checked before any work starts (the CLI and an embedding program get the
     /// same errors): ranges, the data source (readable, and within memory), the output folder.
     pub fn validate(&self) -> Result<()> {
@@ -409,6 +451,7 @@ impl TrainConfig {
                 ));
             }
         }
+        self.validate_sampling()?;
         if !(self.curriculum_min_delta >= 0.0 && self.curriculum_min_delta.is_finite()) {
             let delta = self.curriculum_min_delta;
             return Err(Error::setting(
@@ -484,7 +527,8 @@ mod tests {
             assert!(shape.holds(v), "{key}: {v} is not {shape:?}");
         }
         // And a null only where the setting may be absent: every other shape refuses one.
-        let nullable = ["angle_scale", "intensity_max", "curriculum_round", "loss", "advbn.init_from"];
+        let nullable =
+            ["angle_scale", "crop", "balance", "intensity_max", "curriculum_round", "loss", "advbn.init_from"];
         for (key, shape) in crate::run::CONFIG_KEYS {
             assert_eq!(shape.holds(&serde_json::Value::Null), nullable.contains(&key), "{key}");
         }

@@ -19,7 +19,7 @@ use crate::input::InputStage;
 use crate::models::Session;
 use crate::ops::nn::adam::AdamConfig;
 use crate::run::{FolderState, RunDir};
-pub use config::{Preset, RESUMABLE_SETTINGS, RegressionLoss, Section, Start, TrainConfig};
+pub use config::{DEFAULT_BALANCE_REPEAT, Preset, RESUMABLE_SETTINGS, RegressionLoss, Section, Start, TrainConfig};
 pub use methods::{
     AdvBnSettings, AugMixSettings, EpochEnd, Epochs, Facts, Images, JointSettings, METHODS, Method, MethodState,
     NoState, Plan, Plans, Recipe, ShenSettings, Step, run_step,
@@ -392,7 +392,13 @@ fn run_training(
             state.best = f32::INFINITY;
         }
         let start = Instant::now();
-        let plan = plans.plan(config, &splits.train, epoch, &state.recipe)?;
+        let frames = match config.balance {
+            Some(bins) => {
+                data::balance::balanced(&splits.train, &input.labels, bins, config.balance_repeat, config.seed, epoch)
+            }
+            None => splits.train.clone(),
+        };
+        let plan = plans.plan(config, &frames, epoch, &state.recipe)?;
         let steps = plan.steps.len();
         progress.epoch_start(epoch, steps);
         schedule.hi = config.intensity_max.unwrap_or(state.c).max(schedule.lo);
@@ -400,8 +406,9 @@ fn run_training(
         let mut checked = 0;
         for step in 0..steps {
             let words = schedule.words(epoch as u32, step as u32, b as u32);
+            let mirrored = crate::input::mirrored(config.flip, config.seed, epoch, step, plan.steps[step].frames.len());
             let stepped = crate::testhooks::step_fault(epoch, step)
-                .and_then(|_| methods::run_step(&mut session, &input, &plan.steps[step], &words));
+                .and_then(|_| methods::run_step(&mut session, &input, &plan.steps[step], &words, &mirrored));
             stepped.map_err(|e| stopped_at(Some(step), e, &state))?;
             // The running losses, every few steps and at the end: for the progress bar, and to
             // stop at the first non-finite one.

@@ -12,7 +12,8 @@ use crate::fixtures::{autojoin, autojoin_pilotnet, resnet50, text};
 /// Three different 200 x 66 frames (an odd count; PilotNet's batch of 8 pads them).
 fn frames() -> Vec<Vec<u8>> {
     let sample =
-        autojoin::frame::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/sample-frame.jpg"))).unwrap();
+        autojoin::frame::load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/sample-frame.jpg")), None)
+            .unwrap();
     let mirrored: Vec<u8> =
         sample.chunks(WIDTH * 3).flat_map(|row| row.chunks(3).rev().flatten().copied().collect::<Vec<_>>()).collect();
     let darker: Vec<u8> = sample.iter().map(|&v| v / 2).collect();

@@ -8,6 +8,7 @@
 
 mod architecture;
 mod board;
+mod carsteps;
 mod chaos;
 mod cli;
 mod compare;

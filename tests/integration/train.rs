@@ -115,6 +115,21 @@ fn resuming_continues_exactly() {
     resumes_exactly("autojoin", |out, epochs| tiny(method("autojoin"), epochs, out), &[], |_| {});
 }
 
+/// `--balance` and `--flip` keep no state: a resumed run draws and mirrors what a straight
+/// one does (and they change what is trained: the model differs from one without them).
+#[test]
+fn a_balanced_flipped_run_resumes_exactly() {
+    let config =
+        |out: &Path, epochs| TrainConfig { flip: 0.5, balance: Some(4), ..tiny(method("standard"), epochs, out) };
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    let mut first = None;
+    resumes_exactly("balanced-flipped", config, &[], |b| first = Some(model(b)));
+    let plain = run_dir("balanced-flipped-plain");
+    train::train(&tiny(method("standard"), 1, &plain), None, DeviceChoice::Gpu, Start::New, &mut Quiet).unwrap();
+    assert!(first != Some(model(&plain)), "--balance and --flip did nothing");
+    std::fs::remove_dir_all(plain).unwrap();
+}
+
 #[test]
 fn resuming_on_the_native_cpu_backend_continues_exactly() {
     let config = |out: &Path, epochs| tiny(method("autojoin"), epochs, out);
@@ -319,7 +334,7 @@ fn overfits_one_batch(name: &str) {
     };
     while losses.len() < STEPS && !fitted(&losses) {
         session.reset_losses().unwrap();
-        autojoin::train::run_step(&mut session, &input, &step, &words).unwrap();
+        autojoin::train::run_step(&mut session, &input, &step, &words, &[]).unwrap();
         losses.push(session.losses().unwrap().iter().map(|(_, v)| v).sum::<f32>());
     }
     eprintln!("{name}: loss {} -> {} in {} steps", losses[0], losses.last().unwrap(), losses.len());

@@ -507,7 +507,7 @@ mod tests {
         let frames: Vec<usize> = (0..batch).collect();
         let phase = |program| Step { frames: frames.clone(), images: Images::Clean, program };
         for _ in 0..3 {
-            run_step(&mut session, &input, &phase(TRAIN), &[]).unwrap();
+            run_step(&mut session, &input, &phase(TRAIN), &[], &[]).unwrap();
         }
         copy_clean_norms(&mut session).unwrap();
         session.reset_optimizer().unwrap();
@@ -521,7 +521,7 @@ mod tests {
             assert_eq!(value(&before, &format!("bn5_adv.{field}")), value(&before, &format!("bn5.{field}")));
         }
         assert_ne!(value(&before, "bn5.running_mean"), vec![0.0; 64], "phase 1 moved the statistics");
-        run_step(&mut session, &input, &phase(ADVERSARIAL_STEP), &[]).unwrap();
+        run_step(&mut session, &input, &phase(ADVERSARIAL_STEP), &[], &[]).unwrap();
         let after = session.parameters().unwrap();
         let below_cut = ["conv1", "bn1", "conv2", "bn2", "conv3", "bn3", "conv4", "bn4"];
         let moved = |p: &crate::graph::Param| before[p.offset..p.offset + p.len] != after[p.offset..p.offset + p.len];

@@ -179,9 +179,16 @@ impl Plan {
     }
 }
 
-/// Run `step` on the session, with the step's schedule `words` where its images take them.
-pub fn run_step(session: &mut Session, input: &InputStage, step: &Step, words: &[u32]) -> Result<()> {
-    input.set_batch(session, &step.frames)?;
+/// Run `step` on the session, with the step's schedule `words` where its images take them and
+/// its frames mirrored where `mirrored` says (empty: none).
+pub fn run_step(
+    session: &mut Session,
+    input: &InputStage,
+    step: &Step,
+    words: &[u32],
+    mirrored: &[bool],
+) -> Result<()> {
+    input.set_frames(session, &step.frames, mirrored)?;
     match &step.images {
         Images::Clean => {}
         Images::Schedule => input.set_schedule(session, words)?,
@@ -299,7 +306,7 @@ fn test_session(
 /// run).
 #[cfg(test)]
 fn schedule_step(session: &mut Session, input: &InputStage, frames: &[usize], words: &[u32]) -> Result<()> {
-    run_step(session, input, &Step { frames: frames.to_vec(), images: Images::Schedule, program: TRAIN }, words)
+    run_step(session, input, &Step { frames: frames.to_vec(), images: Images::Schedule, program: TRAIN }, words, &[])
 }
 
 impl Method {
