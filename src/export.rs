@@ -1,12 +1,12 @@
 //! A run's model leaving autojoin, for deployment: ONNX (`autojoin export`). The network is
 //! evaluation builds (encoder and head, BatchNorm with its running statistics), from the run's
 //! best weights, checked whole; its input `image` is N x 3 x 66 x 200 RGB in [0, 1] with a
-//! dynamic batch axis, its output `steering_wheel_degrees` N x 1, the unit `predict` reports.
+//! dynamic batch axis, its output `steering_wheel_degrees` N x 1, the unit `predict` reports,
+//! and for a model with a throttle output `throttle` N x 1 beside it.
 
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::models::Objective;
 use crate::named::Named;
 use crate::onnx::{AttributeProto, ModelProto, OperatorSetIdProto, StringStringEntryProto, TensorProto};
 use crate::run::RunDir;
@@ -14,11 +14,14 @@ use crate::run::RunDir;
 /// The exported model's input and output names.
 pub const INPUT: &str = "image";
 pub const OUTPUT: &str = "steering_wheel_degrees";
+pub const THROTTLE_OUTPUT: &str = "throttle";
 
 /// What an export wrote.
 #[derive(Clone, Debug)]
 pub struct Exported {
     pub nodes: usize,
+    /// Whether the model has the throttle output beside steering.
+    pub throttle: bool,
     pub parameters: usize,
     pub bytes: usize,
 }
@@ -34,9 +37,11 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
         return Err(Error::setting("--out", format!("{}: an ONNX model's file name ends in .onnx", out.display())));
     }
     let settings = dir.settings()?;
-    let net = settings.backbone().net(1, Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
+    let net = settings.inference_net(1)?;
     let weights = dir.load_model(&net.graph.params)?;
-    let mut graph = net.graph.export(&weights, (net.tensors.image, INPUT), (net.tensors.angle, "angle"))?;
+    let mut outputs = vec![(net.tensors.angle, "angle")];
+    outputs.extend(net.tensors.throttle.map(|t| (t, THROTTLE_OUTPUT)));
+    let mut graph = net.graph.export(&weights, (net.tensors.image, INPUT), &outputs)?;
     // The label unit to steering-wheel degrees, as `predict` reports them.
     let ratio = "steering_ratio";
     graph.initializer.push(TensorProto::floats(ratio, &[], &[crate::data::STEERING_RATIO]));
@@ -47,7 +52,7 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
         op_type: "Mul".into(),
         attribute: Vec::<AttributeProto>::new(),
     });
-    graph.output = vec![crate::onnx::ValueInfoProto::batched_floats(OUTPUT, "batch", &[1])];
+    graph.output[0] = crate::onnx::ValueInfoProto::batched_floats(OUTPUT, "batch", &[1]);
     let config: serde_json::Value = dir.read_config()?;
     let mut metadata: Vec<(String, String)> =
         ["method", "model", "backbone", "data", "epochs", "batch_size", "lr", "seed", "version"]
@@ -63,6 +68,9 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     };
     metadata.push(("input".into(), format!("{INPUT}: N x 3 x 66 x 200 RGB in [0, 1] (frames {cut})")));
     metadata.push(("output".into(), format!("{OUTPUT}: N x 1, steering-wheel degrees (the label x 15.06)")));
+    if net.tensors.throttle.is_some() {
+        metadata.push(("throttle".into(), format!("{THROTTLE_OUTPUT}: N x 1, the throttle in the recording's unit")));
+    }
     let (nodes, parameters) = (graph.node.len(), net.graph.params.total());
     let model = ModelProto {
         ir_version: crate::onnx::IR_VERSION,
@@ -76,5 +84,5 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     let bytes = model.to_bytes();
     crate::fsutil::remove_killed_temporaries(out)?;
     crate::fsutil::write_atomic(out, &bytes)?;
-    Ok(Exported { nodes, parameters, bytes: bytes.len() })
+    Ok(Exported { nodes, throttle: net.tensors.throttle.is_some(), parameters, bytes: bytes.len() })
 }

@@ -59,6 +59,13 @@ pub fn synthetic_best_possible(seed: u64, indices: impl Iterator<Item = usize>) 
     best_possible(&possible, &labels)
 }
 
+/// The mean absolute error of a second output (the throttle), in its own unit: no scale, no
+/// thresholds (the paper's MA is steering's).
+pub fn mean_absolute_error(predictions: &[f32], targets: &[f32]) -> f64 {
+    let n = predictions.len().max(1) as f64;
+    predictions.iter().zip(targets).map(|(&p, &t)| (p as f64 - t as f64).abs()).sum::<f64>() / n
+}
+
 /// (MA, MAE) of [`scores`].
 pub fn metrics(predictions: &[f32], labels: &[f32]) -> (f64, f64) {
     let (ma, mae, _) = scores(predictions, labels);

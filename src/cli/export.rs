@@ -29,5 +29,8 @@ pub fn run(a: ExportArgs) -> Result<()> {
         autojoin::export::INPUT,
         autojoin::export::OUTPUT
     );
+    if done.throttle {
+        eprintln!("and output `{}`: the throttle, in the recording's unit", autojoin::export::THROTTLE_OUTPUT);
+    }
     Ok(())
 }

@@ -9,7 +9,7 @@ use autojoin::compare::{CompareConfig, Shared};
 use autojoin::data::{Cameras, LoadOptions, SplitMode};
 use autojoin::frame::Crop;
 use autojoin::graph::Precision;
-use autojoin::models::Model;
+use autojoin::models::{Model, Output};
 use autojoin::named::Named;
 use autojoin::train::{
     AdvBnSettings, AugMixSettings, JointSettings, Method, Preset, RegressionLoss, ShenSettings, TrainConfig,
@@ -116,6 +116,14 @@ pub struct TrainFlags {
     /// `--angle-scale`, `--cameras`, `--side-offset`).
     #[command(flatten)]
     load: LoadFlags,
+    /// What the model predicts: steering, or steering,throttle (a second head on the encoder,
+    /// trained on the throttle the recording holds: Udacity logs, DonkeyCar tubs, a CSV
+    /// index's throttle column, the synthetic scenes).
+    #[arg(long, value_delimiter = ',', value_parser = choice::<Output>(), default_value = "steering")]
+    outputs: Vec<Output>,
+    /// With --outputs steering,throttle: the weight of the throttle's L1 loss.
+    #[arg(long, default_value_t = train().lambda_throttle, allow_negative_numbers = true)]
+    lambda_throttle: f32,
     /// Mirror this share of each step's frames left-right, their angles negated (0: none; 0.5
     /// doubles the set's variety at no cost). On the GPU, in the input stage.
     #[arg(long, default_value_t = train().flip)]
@@ -201,6 +209,8 @@ impl TrainFlags {
             seed: f.seed,
             out: f.out,
             load: f.load.options(),
+            outputs: f.outputs,
+            lambda_throttle: f.lambda_throttle,
             flip: f.flip,
             balance: f.balance,
             balance_repeat: f.balance_repeat,

@@ -247,7 +247,14 @@ mod tests {
     fn row(name: &str, cases: &[(Suite, &str, f64)]) -> Row {
         let cases = cases
             .iter()
-            .map(|&(suite, name, ma)| CaseResult { suite, name: name.into(), ma, mae: 1.0, within: None })
+            .map(|&(suite, name, ma)| CaseResult {
+                suite,
+                name: name.into(),
+                ma,
+                mae: 1.0,
+                within: None,
+                throttle_mae: None,
+            })
             .collect();
         let report =
             Report { run: name.into(), method: name.into(), frames: 16, cases, attacked_by: None, best_possible: None };

@@ -92,6 +92,7 @@ pub fn parse(text: &str, file: &Path, dir: &Path, role: Role) -> Listing {
                         label: index::number("label", label)?,
                         role: Some(role),
                         view: None,
+                        throttle: None,
                     }))
                 },
             )

@@ -1,7 +1,8 @@
 //! A CSV index: `path,angle` per frame (the angle in steering-wheel degrees, paths relative to
 //! the index), with an optional header. A first line is the header only when its fields are
-//! the format's column names: `path` and `angle`, and `split` (each frame's split: train, val
-//! or test), in any order, each once. Every other line is a frame.
+//! the format's column names: `path` and `angle`, and optionally `split` (each frame's split:
+//! train, val or test) and `throttle` (the throttle recorded with it), in any order, each once.
+//! Every other line is a frame.
 
 use std::path::Path;
 
@@ -10,7 +11,7 @@ use super::{Format, LoadOptions, STEERING_RATIO};
 use crate::error::Result;
 
 /// The column names a header may hold.
-pub const COLUMNS: [&str; 3] = ["path", "angle", "split"];
+pub const COLUMNS: [&str; 4] = ["path", "angle", "split", "throttle"];
 
 pub struct CsvIndex;
 
@@ -48,7 +49,7 @@ impl Format for CsvIndex {
 #[derive(Clone, Copy, Debug)]
 enum Columns {
     PathThenAngle,
-    Named { path: usize, angle: usize, split: Option<usize>, count: usize },
+    Named { path: usize, angle: usize, split: Option<usize>, throttle: Option<usize>, count: usize },
 }
 
 impl Columns {
@@ -65,25 +66,25 @@ impl Columns {
             // `path,angle`: the path is still all before the last comma.
             (Some(0), Some(1), None) if names.len() == 2 => Ok(Columns::PathThenAngle),
             (Some(path), Some(angle), None) => {
-                Ok(Columns::Named { path, angle, split: at("split"), count: names.len() })
+                Ok(Columns::Named { path, angle, split: at("split"), throttle: at("throttle"), count: names.len() })
             }
             (_, _, Some(c)) => Err(format!("the header names `{c}` twice")),
             _ => Err("a header names both `path` and `angle`".into()),
         })
     }
 
-    fn parse(self, line: &str, dir: &Path) -> std::result::Result<(std::path::PathBuf, f32, Option<Role>), String> {
-        let (name, angle, split) = match self {
+    fn parse(self, line: &str, file: &Path, number: usize, dir: &Path) -> std::result::Result<Entry, String> {
+        let (name, angle, split, throttle) = match self {
             Columns::PathThenAngle => {
                 let (path, angle) = line.rsplit_once(',').ok_or("expected `path,angle`")?;
-                (path, angle, None)
+                (path, angle, None, None)
             }
-            Columns::Named { path, angle, split, count } => {
+            Columns::Named { path, angle, split, throttle, count } => {
                 let fields: Vec<&str> = line.split(',').collect();
                 if fields.len() != count {
                     return Err(format!("{} fields, the header has {count}", fields.len()));
                 }
-                (fields[path], fields[angle], split.map(|s| fields[s]))
+                (fields[path], fields[angle], split.map(|s| fields[s]), throttle.map(|t| fields[t]))
             }
         };
         let name = unquote(name);
@@ -91,7 +92,16 @@ impl Columns {
             return Err("no image path".into());
         }
         let role = split.map(|s| Role::parse(&unquote(s))).transpose()?;
-        Ok((dir.join(&name), index::number("angle", &unquote(angle))?, role))
+        let throttle = throttle.map(|t| index::number("throttle", &unquote(t))).transpose()?;
+        Ok(Entry {
+            file: file.to_path_buf(),
+            line: number,
+            image: dir.join(&name),
+            label: index::number("angle", &unquote(angle))? / STEERING_RATIO,
+            role,
+            view: None,
+            throttle,
+        })
     }
 }
 
@@ -124,20 +134,7 @@ pub fn parse(text: &str, file: &Path, dir: &Path) -> Listing {
             }
         }
         let line = line.trim();
-        let parsed = if line.is_empty() {
-            Ok(None)
-        } else {
-            columns.parse(line, dir).map(|(image, angle, role)| {
-                Some(Entry {
-                    file: file.to_path_buf(),
-                    line: i + 1,
-                    image,
-                    label: angle / STEERING_RATIO,
-                    role,
-                    view: None,
-                })
-            })
-        };
+        let parsed = if line.is_empty() { Ok(None) } else { columns.parse(line, file, i + 1, dir).map(Some) };
         listing.push(file, i + 1, parsed);
     }
     listing

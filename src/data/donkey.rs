@@ -10,13 +10,15 @@
 use std::path::{Path, PathBuf};
 
 use super::index::{self, Entry, Listing};
-use super::{Format, LoadOptions, STEERING_RATIO, SynthSpec, udacity, write};
+use super::{Format, LoadOptions, STEERING_RATIO, SynthSpec, synthetic, udacity, write};
 use crate::error::{Error, Result};
 
 pub const MANIFEST: &str = "manifest.json";
 pub const IMAGES: &str = "images";
 pub const IMAGE_KEY: &str = "cam/image_array";
 pub const ANGLE_KEY: &str = "user/angle";
+/// The record's throttle, in [-1, 1].
+pub const THROTTLE_KEY: &str = "user/throttle";
 /// A DonkeyCar camera's frames.
 pub const FRAME_SIZE: (usize, usize) = (160, 120);
 /// Records per catalog file, as DonkeyCar writes them.
@@ -80,7 +82,7 @@ impl Format for Donkey {
             crate::fsutil::write_atomic(&images.join(&name), &jpegs[0])?;
             let angle = (label / udacity::MAX_STEER_DEGREES).clamp(-1.0, 1.0);
             let record = serde_json::json!({"_index": k, "_session_id": "synthetic", "_timestamp_ms": k * 50,
-                IMAGE_KEY: name, ANGLE_KEY: angle, "user/mode": "user", "user/throttle": 0.3});
+                IMAGE_KEY: name, ANGLE_KEY: angle, "user/mode": "user", THROTTLE_KEY: synthetic::throttle(label)});
             if k % CATALOG_RECORDS == 0 {
                 catalogs.push(String::new());
             }
@@ -94,7 +96,7 @@ impl Format for Donkey {
             paths.push(name);
         }
         let lines = [
-            serde_json::json!([IMAGE_KEY, ANGLE_KEY, "user/throttle", "user/mode"]),
+            serde_json::json!([IMAGE_KEY, ANGLE_KEY, THROTTLE_KEY, "user/mode"]),
             serde_json::json!(["image_array", "float", "float", "str"]),
             serde_json::json!({}),
             serde_json::json!({"created_at": 0.0, "sessions": {"all_full_ids": ["synthetic"], "last_id": 0}}),
@@ -188,6 +190,15 @@ fn record(
     if !angle.is_finite() || angle.abs() > 1.0 {
         return Err(format!("{ANGLE_KEY} {angle} is outside [-1, 1]"));
     }
+    // The throttle where the tub records one (every DonkeyCar does; a tub without is a frame
+    // without).
+    let throttle = match &r[THROTTLE_KEY] {
+        serde_json::Value::Null => None,
+        v => match v.as_f64().map(|t| t as f32) {
+            Some(t) if t.is_finite() && t.abs() <= 1.0 => Some(t),
+            _ => return Err(format!("{THROTTLE_KEY} {v} is not a number in [-1, 1]")),
+        },
+    };
     Ok(Entry {
         file: file.to_path_buf(),
         line,
@@ -195,5 +206,6 @@ fn record(
         label: angle * scale,
         role: None,
         view: None,
+        throttle,
     })
 }

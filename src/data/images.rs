@@ -33,8 +33,15 @@ pub fn in_folder(dir: &Path) -> Result<Vec<PathBuf>> {
 /// Load `paths`' frames (skipping bad ones and cutting each as `options` say), each entry named
 /// by the image itself.
 pub fn load_files(paths: &[PathBuf], options: &LoadOptions) -> Result<(Dataset, LoadReport)> {
-    let entries =
-        paths.iter().map(|p| Entry { file: p.clone(), line: 0, image: p.clone(), label: 0.0, role: None, view: None });
+    let entries = paths.iter().map(|p| Entry {
+        file: p.clone(),
+        line: 0,
+        image: p.clone(),
+        label: 0.0,
+        role: None,
+        view: None,
+        throttle: None,
+    });
     index::load(Listing { entries: entries.collect(), problems: Vec::new() }, options.skip_bad, options.crop)
 }
 
@@ -54,6 +61,7 @@ pub fn load_list(list: &Path, options: &LoadOptions) -> Result<(Dataset, LoadRep
                 label: 0.0,
                 role: None,
                 view: None,
+                throttle: None,
             };
             listing.entries.push(entry);
         }

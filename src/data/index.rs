@@ -60,6 +60,8 @@ pub struct Entry {
     pub role: Option<Role>,
     /// The recorded row (a frame of every camera) and whether this image is a side camera's.
     pub view: Option<CameraView>,
+    /// The throttle recorded with the frame, where the format records one.
+    pub throttle: Option<f32>,
 }
 
 /// What a format's index files list: the entries, and every line that is not one.
@@ -129,7 +131,7 @@ pub fn load(listing: Listing, skip_bad: bool, crop: Option<Crop>) -> Result<(Dat
     let entries = listing.entries;
     let (mut images, errors) = decode_all(&entries, crop);
     let mut data = Dataset::default();
-    let (mut roles, mut views) = (Vec::new(), Vec::new());
+    let (mut roles, mut views, mut throttles) = (Vec::new(), Vec::new(), Vec::new());
     // Keep the frames that decoded, moving each down into place (the buffer is never copied).
     let mut kept = 0;
     for (i, (entry, error)) in entries.iter().zip(errors).enumerate() {
@@ -141,6 +143,7 @@ pub fn load(listing: Listing, skip_bad: bool, crop: Option<Crop>) -> Result<(Dat
                 data.names.push(entry.image.display().to_string());
                 roles.push(entry.role);
                 views.push(entry.view);
+                throttles.push(entry.throttle);
             }
             Some(what) => {
                 fail(&mut report, Problem { file: entry.file.clone(), line: entry.line, what })?;
@@ -152,6 +155,8 @@ pub fn load(listing: Listing, skip_bad: bool, crop: Option<Crop>) -> Result<(Dat
     if roles.iter().any(Option::is_some) {
         data.roles = Some(roles.into_iter().map(|r| r.unwrap_or(Role::Train)).collect());
     }
+    // A throttle only where every frame has one (a format records it for all or none).
+    data.throttle = throttles.into_iter().collect();
     if views.iter().any(Option::is_some) {
         data.views = Some(views.into_iter().enumerate().map(|(i, v)| v.unwrap_or(CameraView::center(i))).collect());
     }

@@ -290,6 +290,9 @@ pub struct Dataset {
     pub roles: Option<Vec<Role>>,
     /// Each frame's recorded row and camera, where the source has several cameras in use.
     pub views: Option<Vec<CameraView>>,
+    /// Each frame's recorded throttle, where the source records one (Udacity logs, DonkeyCar
+    /// tubs, a CSV index's `throttle` column, the synthetic scenes).
+    pub throttle: Option<Vec<f32>>,
 }
 
 impl Dataset {
@@ -313,6 +316,7 @@ impl Dataset {
         }
         d.roles = self.roles.as_ref().map(|r| indices.iter().map(|&i| r[i]).collect());
         d.views = self.views.as_ref().map(|v| indices.iter().map(|&i| v[i]).collect());
+        d.throttle = self.throttle.as_ref().map(|t| indices.iter().map(|&i| t[i]).collect());
         d
     }
 }
@@ -366,7 +370,8 @@ pub fn load(source: &Source, options: &LoadOptions) -> Result<(Dataset, LoadRepo
                 }
             }
             let names = (0..*count).map(|i| format!("synthetic #{i}")).collect();
-            (Dataset { images, labels, names, roles: None, views: None }, LoadReport::default())
+            let throttle = Some(labels.iter().map(|&l| synthetic::throttle(l)).collect());
+            (Dataset { images, labels, names, roles: None, views: None, throttle }, LoadReport::default())
         }
         Source::Files { format, path } => index::load(format.list(path, options)?, options.skip_bad, options.crop)?,
     };
@@ -395,6 +400,11 @@ pub fn stats_text(data: &Dataset, source: &Source, options: &LoadOptions) -> Str
         source.describe(),
         source.unit(options)
     );
+    if let Some(t) = &data.throttle {
+        let mean = t.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+        let (lo, hi) = t.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        s += &format!("throttle (as recorded): mean {mean:.3}, min {lo:.3}, max {hi:.3}\n");
+    }
     let bins = 15;
     let width = ((max - min) / bins as f32).max(1e-6);
     let mut counts = vec![0usize; bins];

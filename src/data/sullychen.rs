@@ -68,6 +68,7 @@ pub fn parse(text: &str, file: &Path, dir: &Path) -> Listing {
                         label: angle / STEERING_RATIO,
                         role: None,
                         view: None,
+                        throttle: None,
                     }))
                 },
             )

@@ -146,6 +146,12 @@ pub fn labels_over_lookahead(seed: u64, index: u64, n: usize) -> Vec<f32> {
 }
 
 /// The label of frame `index` of the set made from `seed`, without rendering its image.
+/// A plausible throttle for a frame that steers `label` (road-wheel degrees), in [0, 1]: a
+/// driver eases off in bends, from 0.6 on the straight to 0.2 at 8 degrees and beyond.
+pub fn throttle(label: f32) -> f32 {
+    (0.6 - 0.05 * label.abs()).max(0.2)
+}
+
 pub fn label(seed: u64, index: u64) -> f32 {
     scene(seed, index).steering_degrees()
 }

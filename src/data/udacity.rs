@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 
 use super::index::{self, Entry, Listing};
-use super::{CameraView, Cameras, Format, LoadOptions, STEERING_RATIO, SynthSpec, write};
+use super::{CameraView, Cameras, Format, LoadOptions, STEERING_RATIO, SynthSpec, synthetic, write};
 use crate::error::Result;
 
 pub const LOG: &str = "driving_log.csv";
@@ -89,7 +89,9 @@ impl Format for Udacity {
                 paths.push(absolute.join(name).display().to_string());
             }
             let steering = (label / MAX_STEER_DEGREES).clamp(-1.0, 1.0);
-            log += &format!("{},{steering},0.5,0,30.19\n", paths.join(","));
+            // The throttle a driver would give (the speed follows it), no brake.
+            let throttle = synthetic::throttle(label);
+            log += &format!("{},{steering},{throttle},0,{:.2}\n", paths.join(","), 50.0 * throttle);
             Ok(())
         })?;
         crate::fsutil::write_atomic(&into.join(LOG), log.as_bytes())
@@ -141,6 +143,10 @@ pub fn parse(text: &str, file: &Path, dir: &Path, options: &LoadOptions, exists:
             if steering.abs() > 1.0 {
                 return Err(format!("steering {steering} is outside [-1, 1], the simulator's range"));
             }
+            let throttle = index::number("throttle", fields[4])?;
+            if throttle.abs() > 1.0 {
+                return Err(format!("throttle {throttle} is outside [-1, 1], the simulator's range"));
+            }
             let mut views = vec![(fields[0], steering, false)];
             if all {
                 views.push((fields[1], steering + options.side_offset, true));
@@ -162,6 +168,7 @@ pub fn parse(text: &str, file: &Path, dir: &Path, options: &LoadOptions, exists:
                         label: steer * scale,
                         role: None,
                         view: all.then_some(CameraView { row: i, side }),
+                        throttle: Some(throttle),
                     })
                 })
                 .collect::<std::result::Result<Vec<Entry>, String>>()

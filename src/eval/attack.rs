@@ -205,6 +205,7 @@ pub fn attack_image(
         names: vec![path.display().to_string()],
         roles: None,
         views: None,
+        throttle: None,
     };
     let mut crafter = Crafter::new(run, &data, 1, device)?;
     let adversarial = crafter.craft(&[0], method, epsilon, steps, seed)?;

@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::{InputStage, UnseenStage};
 use crate::metrics::{BestPossible, Within, scores, synthetic_best_possible};
-use crate::models::{self, EVALUATE, Objective, Session, TRAIN};
+use crate::models::{self, EVALUATE, Session, TRAIN};
 use crate::named::Named;
 use crate::perturb::unseen::{self, Corruption, frost::Textures};
 use crate::perturb::{self, Perturbation, Spec};
@@ -139,6 +139,9 @@ pub struct CaseResult {
     pub mae: f64,
     /// None in reports written before it was recorded.
     pub within: Option<Within>,
+    /// The throttle's mean absolute error, where the model predicts one and the frames record
+    /// it (the recording's unit).
+    pub throttle_mae: Option<f64>,
 }
 
 /// All case results plus category means (Single = mean of its 75 cases, Combined of 6).
@@ -169,6 +172,13 @@ impl Report {
         })
     }
 
+    /// The throttle's MAE, the mean over `suite`'s cases (None where a case has none).
+    pub fn throttle_mae(&self, suite: Suite) -> Option<f64> {
+        let c: Vec<f64> =
+            self.cases.iter().filter(|c| c.suite == suite).map(|c| c.throttle_mae).collect::<Option<_>>()?;
+        (!c.is_empty()).then(|| c.iter().sum::<f64>() / c.len() as f64)
+    }
+
     /// MA per Single op and Unseen corruption (the mean over its levels) and per Combined or
     /// attack case (each ε its own), in suite order: (suite, name, MA).
     pub fn by_perturbation(&self) -> Vec<(Suite, String, f64)> {
@@ -189,7 +199,13 @@ impl Report {
         let cats: serde_json::Map<String, serde_json::Value> = Suite::ALL
             .into_iter()
             .filter_map(|s| {
-                self.category(s).map(|(ma, mae)| (s.name().to_string(), serde_json::json!({"ma": ma, "mae": mae})))
+                self.category(s).map(|(ma, mae)| {
+                    let mut category = serde_json::json!({"ma": ma, "mae": mae});
+                    if let Some(t) = self.throttle_mae(s) {
+                        category["throttle_mae"] = t.into();
+                    }
+                    (s.name().to_string(), category)
+                })
             })
             .collect();
         serde_json::json!({
@@ -199,9 +215,15 @@ impl Report {
             "categories": cats,
             "attacked_by": self.attacked_by,
             "best_possible": self.best_possible,
-            "cases": self.cases.iter().map(|c| serde_json::json!({
-                "suite": c.suite.name(), "name": c.name, "ma": c.ma, "mae": c.mae, "within": c.within
-            })).collect::<Vec<_>>(),
+            "cases": self.cases.iter().map(|c| {
+                let mut case = serde_json::json!({
+                    "suite": c.suite.name(), "name": c.name, "ma": c.ma, "mae": c.mae, "within": c.within
+                });
+                if let Some(t) = c.throttle_mae {
+                    case["throttle_mae"] = t.into();
+                }
+                case
+            }).collect::<Vec<_>>(),
         })
     }
 }
@@ -225,6 +247,7 @@ impl Report {
                     ma: number("ma")?,
                     mae: number("mae")?,
                     within: serde_json::from_value(c.get("within").cloned().unwrap_or_default()).ok().flatten(),
+                    throttle_mae: c.get("throttle_mae").and_then(|x| x.as_f64()),
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -255,8 +278,7 @@ fn load_net(run: &Path, net: models::Net, device: DeviceChoice) -> Result<Sessio
 
 /// The network of a run's model (encoder and head) at `batch`, untrained.
 pub fn regression_net(run: &Path, batch: usize) -> Result<models::Net> {
-    let settings = RunDir::new(run).settings()?;
-    settings.backbone().net(batch, Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)
+    RunDir::new(run).settings()?.inference_net(batch)
 }
 
 /// What to evaluate a run on.
@@ -372,6 +394,7 @@ pub fn evaluate(
     for (k, case) in all_cases.iter().enumerate() {
         progress(k, all_cases.len(), &case.name);
         let mut predictions = Vec::with_capacity(test_set.len());
+        let mut throttles = Vec::new();
         for (bi, (indices, real)) in batches.iter().enumerate() {
             // Each test image its own random stream, the same for every model evaluated.
             let key = |i: usize| perturb::rng::rng_key(k as u32, bi as u32, i as u32);
@@ -396,9 +419,17 @@ pub fn evaluate(
                 (CaseInput::Attack { .. }, None) => unreachable!("a crafter is made when a case attacks"),
             }
             predictions.extend_from_slice(&session.read(net.angle)?[..*real]);
+            if let Some(t) = net.throttle {
+                throttles.extend_from_slice(&session.read(t)?[..*real]);
+            }
         }
         let (ma, mae, within) = scores(&predictions, &test_set.labels);
-        results.push(CaseResult { suite: case.suite, name: case.name.clone(), ma, mae, within: Some(within) });
+        let throttle_mae = match &test_set.throttle {
+            Some(recorded) if !throttles.is_empty() => Some(crate::metrics::mean_absolute_error(&throttles, recorded)),
+            _ => None,
+        };
+        let (suite, name) = (case.suite, case.name.clone());
+        results.push(CaseResult { suite, name, ma, mae, within: Some(within), throttle_mae });
     }
     let attacked_by = attacked.then(|| match &request.attacks.from {
         Some(from) => format!("transfer from {}", from.display()),

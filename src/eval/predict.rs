@@ -29,6 +29,8 @@ pub fn predict(run: &Path, images: &[PathBuf], device: DeviceChoice) -> Result<V
 pub struct Predictions {
     /// Wheel degrees, one per frame, in order.
     pub angles: Vec<f32>,
+    /// The throttle, one per frame, where the model predicts one.
+    pub throttle: Option<Vec<f32>>,
     pub batch: usize,
     pub adapter: String,
     /// Seconds from the first batch's start to the last prediction read back (the model's
@@ -56,12 +58,16 @@ pub fn predict_frames(run: &Path, frames: &Dataset, batch: usize, device: Device
     let all: Vec<usize> = (0..frames.len()).collect();
     let start = Instant::now();
     let mut angles = Vec::with_capacity(frames.len());
+    let mut throttle = session.net.throttle.map(|_| Vec::with_capacity(frames.len()));
     for (indices, real) in padded_batches(&all, batch) {
         input.set_batch(&mut session, &indices)?;
         session.evaluate()?;
         angles.extend(session.read(session.net.angle)?[..real].iter().map(|a| a * data::STEERING_RATIO));
+        if let (Some(t), Some(out)) = (session.net.throttle, throttle.as_mut()) {
+            out.extend_from_slice(&session.read(t)?[..real]);
+        }
     }
-    Ok(Predictions { angles, batch, adapter, seconds: start.elapsed().as_secs_f64() })
+    Ok(Predictions { angles, throttle, batch, adapter, seconds: start.elapsed().as_secs_f64() })
 }
 
 /// Where `predict`'s frames come from.
@@ -134,6 +140,8 @@ impl PredictionFormat {
 pub struct PredictionRow {
     pub path: String,
     pub angle: f32,
+    /// Where the model predicts one.
+    pub throttle: Option<f32>,
     pub label: Option<(f32, f64)>,
 }
 
@@ -150,12 +158,14 @@ impl PredictionTable {
             .iter()
             .zip(&predictions.angles)
             .zip(&frames.labels)
-            .map(|((path, &angle), &label)| {
+            .enumerate()
+            .map(|(i, ((path, &angle), &label))| {
                 let error = crate::metrics::ERROR_SCALE
                     * ((angle - label * data::STEERING_RATIO) / data::STEERING_RATIO).abs() as f64;
                 PredictionRow {
                     path: path.clone(),
                     angle,
+                    throttle: predictions.throttle.as_ref().map(|t| t[i]),
                     label: labelled.then_some((label * data::STEERING_RATIO, error)),
                 }
             })
@@ -175,19 +185,26 @@ impl PredictionTable {
         Some(crate::metrics::metrics(&predicted, &labels))
     }
 
-    /// `path,angle` (and `label,error`) with a header; paths quoted where they hold a comma.
+    /// `path,angle` (then `throttle` where the model predicts one, and `label,error` where the
+    /// frames have labels) with a header; paths quoted where they hold a comma.
     pub fn csv(&self) -> String {
         let labelled = self.rows.first().is_some_and(|r| r.label.is_some());
-        let mut out = String::from(if labelled { "path,angle,label,error\n" } else { "path,angle\n" });
+        let throttle = self.rows.first().is_some_and(|r| r.throttle.is_some());
+        let mut out = format!(
+            "path,angle{}{}\n",
+            if throttle { ",throttle" } else { "" },
+            if labelled { ",label,error" } else { "" }
+        );
         for r in &self.rows {
             let path = if r.path.contains(',') || r.path.contains('"') {
                 format!("\"{}\"", r.path.replace('"', "\"\""))
             } else {
                 r.path.clone()
             };
+            let throttle = r.throttle.map_or(String::new(), |t| format!(",{t:.4}"));
             out += &match r.label {
-                Some((label, error)) => format!("{path},{:.4},{label:.4},{error:.4}\n", r.angle),
-                None => format!("{path},{:.4}\n", r.angle),
+                Some((label, error)) => format!("{path},{:.4}{throttle},{label:.4},{error:.4}\n", r.angle),
+                None => format!("{path},{:.4}{throttle}\n", r.angle),
             };
         }
         out
@@ -197,11 +214,16 @@ impl PredictionTable {
         let rows: Vec<serde_json::Value> = self
             .rows
             .iter()
-            .map(|r| match r.label {
-                Some((label, error)) => {
-                    serde_json::json!({"image": r.path, "angle": r.angle, "label": label, "error": error})
+            .map(|r| {
+                let mut row = serde_json::json!({"image": r.path, "angle": r.angle});
+                if let Some(t) = r.throttle {
+                    row["throttle"] = t.into();
                 }
-                None => serde_json::json!({"image": r.path, "angle": r.angle}),
+                if let Some((label, error)) = r.label {
+                    row["label"] = label.into();
+                    row["error"] = error.into();
+                }
+                row
             })
             .collect();
         let mut doc = serde_json::json!({ "predictions": rows, "unit": "steering-wheel degrees" });

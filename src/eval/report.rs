@@ -9,10 +9,13 @@ pub fn render_table(r: &Report) -> String {
     if let Some(by) = &r.attacked_by {
         s += &format!("attacks: {by}\n");
     }
-    s += &format!("{:<12} {:>8} {:>8}\n", "category", "MA %", "MAE");
+    let throttle = r.cases.iter().any(|c| c.throttle_mae.is_some());
+    let column = if throttle { format!(" {:>13}", "throttle MAE") } else { String::new() };
+    s += &format!("{:<12} {:>8} {:>8}{column}\n", "category", "MA %", "MAE");
     for suite in Suite::ALL {
         if let Some((ma, mae)) = r.category(suite) {
-            s += &format!("{:<12} {:>8.2} {:>8.2}\n", suite.name(), ma, mae);
+            let t = r.throttle_mae(suite).map_or(String::new(), |t| format!(" {t:>13.3}"));
+            s += &format!("{:<12} {:>8.2} {:>8.2}{t}\n", suite.name(), ma, mae);
         }
     }
     s
@@ -26,10 +29,16 @@ pub fn render_markdown(r: &Report) -> String {
     if let Some(b) = &r.best_possible {
         s += &best_possible_line(b);
     }
-    s += "| category | MA (%) | MAE |\n|---|---|---|\n";
+    let throttle = r.cases.iter().any(|c| c.throttle_mae.is_some());
+    s += if throttle {
+        "| category | MA (%) | MAE | throttle MAE |\n|---|---|---|---|\n"
+    } else {
+        "| category | MA (%) | MAE |\n|---|---|---|\n"
+    };
     for suite in Suite::ALL {
         if let Some((ma, mae)) = r.category(suite) {
-            s += &format!("| {} | {ma:.2} | {mae:.2} |\n", suite.name());
+            let t = r.throttle_mae(suite).map_or(String::new(), |t| format!(" {t:.3} |"));
+            s += &format!("| {} | {ma:.2} | {mae:.2} |{t}\n", suite.name());
         }
     }
     let within: Vec<_> =
@@ -38,9 +47,14 @@ pub fn render_markdown(r: &Report) -> String {
         s += "\nAccuracy (%) within each error threshold (e = 15 |prediction − label|); MA is their mean.\n\n";
         s += &within_table("category", &within);
     }
-    s += "\n## Cases\n\n| suite | case | MA (%) | MAE |\n|---|---|---|---|\n";
+    s += if throttle {
+        "\n## Cases\n\n| suite | case | MA (%) | MAE | throttle MAE |\n|---|---|---|---|---|\n"
+    } else {
+        "\n## Cases\n\n| suite | case | MA (%) | MAE |\n|---|---|---|---|\n"
+    };
     for c in &r.cases {
-        s += &format!("| {} | {} | {:.2} | {:.2} |\n", c.suite.name(), c.name, c.ma, c.mae);
+        let t = c.throttle_mae.map_or(String::new(), |t| format!(" {t:.3} |"));
+        s += &format!("| {} | {} | {:.2} | {:.2} |{t}\n", c.suite.name(), c.name, c.ma, c.mae);
     }
     s
 }

@@ -82,24 +82,24 @@ impl ExportNode<'_, '_> {
 }
 
 impl Graph {
-    /// The nodes that compute `output` from `input`, with the parameters `values` (laid out as
-    /// [`super::ParamSet`] does), as an ONNX graph whose input and output are named as given.
-    /// A layer kind that has no ONNX form (a loss, a layer that only trains) is refused by name.
+    /// The nodes that compute `outputs` from `input`, with the parameters `values` (laid out
+    /// as [`super::ParamSet`] does), as an ONNX graph whose input and outputs are named as
+    /// given. A layer kind that has no ONNX form (a loss, a layer that only trains) is refused
+    /// by name.
     pub fn export(
         &self,
         values: &[f32],
         (input, input_name): (TensorId, &str),
-        (output, output_name): (TensorId, &str),
+        outputs: &[(TensorId, &str)],
     ) -> Result<GraphProto> {
-        let needed = self.nodes_for(output, input);
+        let needed = self.nodes_for(outputs, input);
         let mut names: HashMap<usize, String> = HashMap::from([(input.0, input_name.to_string())]);
         let mut ex = Exporter { graph: self, values, nodes: Vec::new(), initializers: Vec::new() };
         for &index in &needed {
             let node = &self.nodes[index];
-            let name = if node.output == output {
-                output_name.to_string()
-            } else {
-                format!("{}:{}", node.name, node.output.0)
+            let name = match outputs.iter().find(|(t, _)| *t == node.output) {
+                Some((_, output_name)) => output_name.to_string(),
+                None => format!("{}:{}", node.name, node.output.0),
             };
             let inputs = node
                 .inputs
@@ -130,14 +130,19 @@ impl Graph {
             name: "autojoin".into(),
             initializer: ex.initializers,
             input: vec![ValueInfoProto::batched_floats(input_name, "batch", &sample(input))],
-            output: vec![ValueInfoProto::batched_floats(output_name, "batch", &sample(output))],
+            output: outputs
+                .iter()
+                .map(|&(t, name)| ValueInfoProto::batched_floats(name, "batch", &sample(t)))
+                .collect(),
         })
     }
 
-    /// The nodes (in graph order) `output` needs, looking no further up than `input`.
-    fn nodes_for(&self, output: TensorId, input: TensorId) -> Vec<usize> {
+    /// The nodes (in graph order) `outputs` need, looking no further up than `input`.
+    fn nodes_for(&self, outputs: &[(TensorId, &str)], input: TensorId) -> Vec<usize> {
         let mut needed = vec![false; self.tensors.len()];
-        needed[output.0] = true;
+        for (output, _) in outputs {
+            needed[output.0] = true;
+        }
         let mut nodes = Vec::new();
         for (index, node) in self.nodes.iter().enumerate().rev() {
             if needed[node.output.0] && node.output != input {

@@ -17,6 +17,8 @@ use crate::perturb::{Draw, SCHEDULE_WORDS, SPEC_WORDS, Spec};
 pub struct InputStage {
     pub resident: Resident,
     pub labels: Vec<f32>,
+    /// Each frame's throttle, where the data records one.
+    pub throttle: Option<Vec<f32>>,
     pub batch: usize,
     indices: BufId,
     /// Per batch position, 1 where the frame is mirrored left-right (`--flip`).
@@ -52,6 +54,7 @@ impl InputStage {
             schedule: backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule")?,
             resident,
             labels: data.labels.clone(),
+            throttle: data.throttle.clone(),
             batch,
         };
         stage.set_fixed_specs(session, &vec![Spec::IDENTITY; batch])?;
@@ -139,7 +142,18 @@ impl InputStage {
             indices.iter().zip(&flags).map(|(&i, &m)| if m == 1 { -self.labels[i] } else { self.labels[i] }).collect();
         session.backend.write_u32(self.indices, 0, &idx)?;
         session.backend.write_u32(self.mirrored, 0, &flags)?;
-        session.set_labels(&labels.repeat(session.batch() / self.batch))
+        let copies = session.batch() / self.batch;
+        // A mirror image steers the other way at the same throttle. Frames without a recorded
+        // throttle (images to predict) give the throttle loss a target of 0, which no training
+        // sees: `train` refuses such data for a throttle output before any work.
+        if session.net.throttle_label.is_some() {
+            let throttle: Vec<f32> = match &self.throttle {
+                Some(recorded) => indices.iter().map(|&i| recorded[i]).collect(),
+                None => vec![0.0; indices.len()],
+            };
+            session.set_throttle(&throttle.repeat(copies))?;
+        }
+        session.set_labels(&labels.repeat(copies))
     }
 
     pub fn set_schedule(&self, session: &mut Session, words: &[u32]) -> Result<()> {

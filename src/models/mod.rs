@@ -36,6 +36,24 @@ crate::named::impl_named!(Model {
     Resnet50 = "resnet50": "torchvision's ResNet-50",
 });
 
+/// `--outputs`: what a model predicts. Steering always; throttle beside it where asked.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Output {
+    Steering,
+    Throttle,
+}
+
+crate::named::impl_named!(Output {
+    Steering = "steering": "the steering angle (always first)",
+    Throttle = "throttle": "the throttle recorded with each frame, from a head of its own",
+});
+
+/// A model's outputs as runs from before `--outputs` have them: steering alone.
+pub fn steering_only() -> Vec<Output> {
+    vec![Output::Steering]
+}
+
 /// A backbone's layers: PilotNet (plain, or with BatchNorm after each convolution as AdvBN
 /// trains it), or a ResNet of some shape (ResNet-50, or a narrow one in tests that follows the
 /// same code path).
@@ -130,6 +148,30 @@ pub struct NetTensors {
     pub reconstruction: Option<TensorId>,
     pub regression_loss: TensorId,
     pub reconstruction_loss: Option<TensorId>,
+    /// The second output, where the network has one ([`Net::with_throttle`]), and its target.
+    pub throttle: Option<TensorId>,
+    pub throttle_label: Option<TensorId>,
+}
+
+/// The throttle head's parameters are named `throttle.fc1.*` and `throttle.fc2.*`.
+pub const THROTTLE_HEAD: &str = "throttle";
+
+impl Net {
+    /// This network with a second output, the throttle: a head of its own on z (fc 10, ELU,
+    /// fc 1), beside the steering head, and `weight` x L1(throttle, recorded throttle) beside
+    /// the network's other losses (its target is a second label, `throttle_label`). Steering's
+    /// layers, losses and parameters stay what they were.
+    pub fn with_throttle(mut self, weight: f32) -> Result<Net> {
+        let g = &mut self.graph;
+        let target = g.input("throttle_label", &[1]);
+        let h = g.linear(&format!("{THROTTLE_HEAD}.fc1"), self.tensors.z, 10, Bias::Yes);
+        let h = g.activation(Kind::Elu, h);
+        let throttle = g.linear(&format!("{THROTTLE_HEAD}.fc2"), h, 1, Bias::Yes);
+        g.loss("throttle", LossKind::L1, weight, throttle, target)?;
+        self.tensors.throttle = Some(throttle);
+        self.tensors.throttle_label = Some(target);
+        Ok(self)
+    }
 }
 
 /// PilotNet's convolutions: (name, out channels, kernel, stride). The first four are the
@@ -284,7 +326,18 @@ fn build_net(backbone: Backbone, batch: usize, objective: Objective, loss: LossK
         }
         Objective::WorstOf { views } => (None, None, None, g.worst_view_loss("regression", loss, views, angle, label)?),
     };
-    let tensors = NetTensors { image, label, clean, z, angle, reconstruction, regression_loss, reconstruction_loss };
+    let tensors = NetTensors {
+        image,
+        label,
+        clean,
+        z,
+        angle,
+        reconstruction,
+        regression_loss,
+        reconstruction_loss,
+        throttle: None,
+        throttle_label: None,
+    };
     Ok(Net { graph: g, tensors })
 }
 

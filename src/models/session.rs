@@ -195,6 +195,14 @@ impl Session {
         self.write(self.net.label, labels)
     }
 
+    /// Write the throttle targets of the next step, where the network has a throttle output.
+    pub fn set_throttle(&mut self, throttle: &[f32]) -> Result<()> {
+        match self.net.throttle_label {
+            Some(t) => self.write(t, throttle),
+            None => Ok(()),
+        }
+    }
+
     fn write(&mut self, t: TensorId, data: &[f32]) -> Result<()> {
         let expected = self.built.len(t);
         if data.len() != expected {

@@ -39,7 +39,7 @@ pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 /// method's own settings as `section.key`) and the facts `train` adds about the run. Every
 /// reader checks every key's shape, not only those it uses, so a file a resume would refuse is
 /// not evaluated either.
-pub const CONFIG_KEYS: [(&str, Shape); 39] = [
+pub const CONFIG_KEYS: [(&str, Shape); 41] = [
     ("data", Shape::Text),
     ("method", Shape::Text),
     ("model", Shape::Text),
@@ -53,6 +53,8 @@ pub const CONFIG_KEYS: [(&str, Shape); 39] = [
     ("cameras", Shape::Text),
     ("side_offset", Shape::Number),
     ("crop", Shape::Text.or_null()),
+    ("outputs", Shape::Texts),
+    ("lambda_throttle", Shape::Number),
     ("flip", Shape::Number),
     ("balance", Shape::Count.or_null()),
     ("balance_repeat", Shape::Number),
@@ -218,6 +220,9 @@ pub struct RunSettings {
     /// How its frames were split (random for runs from before `--split`).
     #[serde(default = "random_split")]
     pub split: crate::data::SplitMode,
+    /// What its model predicts (steering alone for runs from before `--outputs`).
+    #[serde(default = "models::steering_only")]
+    pub outputs: Vec<models::Output>,
     /// The layers of the model (see [`RunSettings::backbone`]); absent from runs made before
     /// autojoin recorded it (December 2026).
     #[serde(default, rename = "backbone")]
@@ -245,6 +250,20 @@ impl RunSettings {
             )),
             _ => Ok(crate::data::LoadOptions { crop: self.load.crop, ..given.clone() }),
         }
+    }
+
+    /// Whether its model predicts throttle beside steering.
+    pub fn throttle(&self) -> bool {
+        self.outputs.contains(&models::Output::Throttle)
+    }
+
+    /// The network that evaluates this run's model at `batch`: its backbone's, with the
+    /// throttle head where the model has one.
+    pub fn inference_net(&self, batch: usize) -> Result<models::Net> {
+        let net =
+            self.backbone().net(batch, models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
+        // The throttle loss's weight matters to training only.
+        if self.throttle() { net.with_throttle(1.0) } else { Ok(net) }
     }
 
     /// The model these settings describe.

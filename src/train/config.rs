@@ -33,6 +33,12 @@ pub struct TrainConfig {
     /// How the source's files are read.
     #[serde(flatten)]
     pub load: crate::data::LoadOptions,
+    /// What the model predicts: steering, or steering and throttle.
+    #[serde(default = "crate::models::steering_only")]
+    pub outputs: Vec<crate::models::Output>,
+    /// With a throttle output: the weight of its L1 loss.
+    #[serde(default = "default_lambda_throttle")]
+    pub lambda_throttle: f32,
     /// The share of each step's frames mirrored left-right, their angles negated (0: none).
     #[serde(default)]
     pub flip: f32,
@@ -90,6 +96,8 @@ impl Default for TrainConfig {
             seed: 0,
             out: PathBuf::from("runs/latest"),
             load: crate::data::LoadOptions::default(),
+            outputs: crate::models::steering_only(),
+            lambda_throttle: DEFAULT_LAMBDA_THROTTLE,
             flip: 0.0,
             balance: None,
             balance_repeat: DEFAULT_BALANCE_REPEAT,
@@ -109,6 +117,14 @@ impl Default for TrainConfig {
             advbn: AdvBnSettings::default(),
         }
     }
+}
+
+/// `--lambda-throttle`'s default: the throttle head learns at Adam's own pace whatever its
+/// loss's scale; this weighs what the shared encoder takes from it.
+pub const DEFAULT_LAMBDA_THROTTLE: f32 = 1.0;
+
+fn default_lambda_throttle() -> f32 {
+    DEFAULT_LAMBDA_THROTTLE
 }
 
 /// `--balance-repeat`'s default: a rare bin's frames may come up to four times an epoch.
@@ -403,6 +419,42 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// Whether the model predicts throttle beside steering.
+    pub fn throttle(&self) -> bool {
+        self.outputs.contains(&crate::models::Output::Throttle)
+    }
+
+    /// `--outputs` and `--lambda-throttle`, checked.
+    fn validate_outputs(&self) -> Result<()> {
+        use crate::models::Output;
+        if self.outputs != [Output::Steering] && self.outputs != [Output::Steering, Output::Throttle] {
+            let given: Vec<&str> = self.outputs.iter().map(|o| crate::named::Named::name(*o)).collect();
+            return Err(Error::setting(
+                "--outputs",
+                format!("--outputs {}: give steering, or steering,throttle", given.join(",")),
+            ));
+        }
+        let facts = self.method.recipe().facts();
+        if self.throttle() && !facts.throttle {
+            return Err(Error::setting(
+                "--outputs",
+                format!(
+                    "--outputs steering,throttle: --method {} trains steering only (its twin networks do not carry a \
+                     throttle head yet)",
+                    facts.name
+                ),
+            ));
+        }
+        if self.throttle() && !(self.lambda_throttle > 0.0 && self.lambda_throttle.is_finite()) {
+            let l = self.lambda_throttle;
+            return Err(Error::setting(
+                "--lambda-throttle",
+                format!("--lambda-throttle {l} must be a positive, finite number"),
+            ));
+        }
+        Ok(())
+    }
+
     /// Every setting checked before any work starts (the CLI and an embedding program get the
     /// same errors): ranges, the data source (readable, and within memory), the output folder.
     pub fn validate(&self) -> Result<()> {
@@ -452,6 +504,7 @@ impl TrainConfig {
             }
         }
         self.validate_sampling()?;
+        self.validate_outputs()?;
         if !(self.curriculum_min_delta >= 0.0 && self.curriculum_min_delta.is_finite()) {
             let delta = self.curriculum_min_delta;
             return Err(Error::setting(

@@ -19,7 +19,10 @@ use crate::input::InputStage;
 use crate::models::Session;
 use crate::ops::nn::adam::AdamConfig;
 use crate::run::{FolderState, RunDir};
-pub use config::{DEFAULT_BALANCE_REPEAT, Preset, RESUMABLE_SETTINGS, RegressionLoss, Section, Start, TrainConfig};
+pub use config::{
+    DEFAULT_BALANCE_REPEAT, DEFAULT_LAMBDA_THROTTLE, Preset, RESUMABLE_SETTINGS, RegressionLoss, Section, Start,
+    TrainConfig,
+};
 pub use methods::{
     AdvBnSettings, AugMixSettings, EpochEnd, Epochs, Facts, Images, JointSettings, METHODS, Method, MethodState,
     NoState, Plan, Plans, Recipe, ShenSettings, Step, run_step,
@@ -212,6 +215,16 @@ pub fn train(
         let message = format!("frame {} ({}) has the label {}", i, data.names[i], data.labels[i]);
         return Err(Error::data(&data.names[i], None, message));
     }
+    if config.throttle() && data.throttle.is_none() {
+        return Err(Error::setting(
+            "--outputs",
+            format!(
+                "--outputs steering,throttle: {} records no throttle (Udacity logs, DonkeyCar tubs, a CSV index with a \
+                 throttle column and the synthetic scenes do)",
+                config.data
+            ),
+        ));
+    }
     let splits = Splits::of(&data, config.seed, config.split, &config.data)?;
     let b = config.batch_size;
     let steps = splits.train.len() / b;
@@ -304,8 +317,12 @@ fn check_resumed_settings(config: &TrainConfig, run: &RunDir) -> Result<()> {
 
 /// The session's tensors beyond the network evaluation builds on `backbone` (a decoder, AdvBN's
 /// twins): the model file lists them, so that evaluation can tell them from stray ones.
-fn auxiliary_tensors(session: &Session, backbone: crate::models::Backbone) -> Result<Vec<String>> {
-    let inference = backbone.net(1, crate::models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
+fn auxiliary_tensors(session: &Session, backbone: crate::models::Backbone, throttle: bool) -> Result<Vec<String>> {
+    let mut inference =
+        backbone.net(1, crate::models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
+    if throttle {
+        inference = inference.with_throttle(1.0)?;
+    }
     let names = &inference.graph.params;
     let params = session.built.graph.params.iter();
     Ok(params.filter(|(_, p)| names.by_name(&p.name).is_none()).map(|(_, p)| p.name.clone()).collect())
@@ -335,6 +352,9 @@ fn run_training(
     let adapter = backend.name();
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
     let mut net = recipe.network(config, b)?;
+    if config.throttle() {
+        net = net.with_throttle(config.lambda_throttle)?;
+    }
     net.graph = net.graph.with_precision(config.precision);
     let mut session = Session::new(backend, net, config.seed, adam)?;
     let input = InputStage::new(&mut session, &data, b)?;
@@ -343,7 +363,7 @@ fn run_training(
     let gpu_storage_bytes = session.backend.gpu_storage_bytes();
     let backbone = recipe.backbone(config.model);
     let identity = crate::run::Identity { method: config.method.name().into(), model: config.model, backbone };
-    let auxiliary = auxiliary_tensors(&session, backbone)?;
+    let auxiliary = auxiliary_tensors(&session, backbone, config.throttle())?;
 
     let mut state = LoopState {
         epochs_done: 0,

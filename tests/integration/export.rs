@@ -25,7 +25,8 @@ fn frames(dir: &Path, n: usize) -> (Vec<std::path::PathBuf>, Vec<f32>) {
 }
 
 /// `export` of `run`, loaded by tract with the batch left open, run on `n` frames: within
-/// `tolerance` wheel degrees of `predict` on the same frames.
+/// `tolerance` wheel degrees of `predict` on the same frames (and, for a model with a throttle
+/// output, its second output within `tolerance` of predict's throttle).
 fn exports_as_predict(run: &Path, name: &str, n: usize, tolerance: f32) {
     let dir = std::env::temp_dir().join(format!("autojoin-export-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -60,6 +61,11 @@ fn exports_as_predict(run: &Path, name: &str, n: usize, tolerance: f32) {
     assert_eq!(metadata.get("model"), Some(&autojoin::named::Named::name(settings.model)));
 
     let expected = autojoin::eval::predict(run, &paths, DeviceChoice::Gpu).unwrap();
+    let loaded = autojoin::eval::PredictionInput::Files(paths.clone());
+    let (set, _) = loaded.load(run, &autojoin::data::LoadOptions::default()).unwrap();
+    let expected_throttle = autojoin::eval::predict_frames(run, &set, n, DeviceChoice::Gpu).unwrap().throttle;
+    let outputs: Vec<&str> = graph.output.iter().map(|o| o.name.as_str()).collect();
+    assert_eq!(outputs.len(), if expected_throttle.is_some() { 2 } else { 1 }, "{outputs:?}");
     let model = tract_onnx::onnx()
         .model_for_path(&out)
         .unwrap()
@@ -76,6 +82,14 @@ fn exports_as_predict(run: &Path, name: &str, n: usize, tolerance: f32) {
     for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
         assert!((g - e).abs() <= tolerance, "{name} frame {i}: tract {g}, predict {e} (wheel degrees)");
     }
+    if let Some(throttle) = expected_throttle {
+        assert_eq!(outputs[1], "throttle");
+        let got: Vec<f32> = result[1].to_plain_array_view::<f32>().unwrap().iter().copied().collect();
+        assert_eq!(got.len(), n);
+        for (i, (g, e)) in got.iter().zip(&throttle).enumerate() {
+            assert!((g - e).abs() <= tolerance, "{name} frame {i}: tract's throttle {g}, predict's {e}");
+        }
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -90,4 +104,17 @@ fn a_pilotnet_export_runs_in_tract_as_predict() {
 #[test]
 fn a_resnet50_export_runs_in_tract_as_predict() {
     exports_as_predict(resnet50(), "resnet50", 3, 1e-4);
+}
+
+/// A model with a throttle output exports both, named, and tract's throttle is predict's.
+#[test]
+fn a_throttle_export_has_two_named_outputs() {
+    let run = std::env::temp_dir().join(format!("autojoin-export-throttle-run-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    let args = ["train", "--data", "synthetic:40", "--batch-size", "4", "--epochs", "1", "--no-eval"];
+    let trained =
+        autojoin(&[&args[..], &["--outputs", "steering,throttle", "--out", run.to_str().unwrap()]].concat(), &[]);
+    assert!(trained.status.success(), "{}", text(&trained));
+    exports_as_predict(&run, "throttle", 4, 1e-4);
+    std::fs::remove_dir_all(&run).unwrap();
 }

@@ -25,4 +25,5 @@ mod predict;
 mod pure;
 mod recordings;
 mod reliability;
+mod throttle;
 mod train;

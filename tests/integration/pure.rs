@@ -75,7 +75,14 @@ fn the_best_possible_scores_of_a_hand_computed_case() {
 #[test]
 fn accuracies_within_thresholds_round_trip_and_average_by_category() {
     use eval::{CaseResult, Report, Suite};
-    let case = |name: &str, ma, within| CaseResult { suite: Suite::Single, name: name.into(), ma, mae: 1.0, within };
+    let case = |name: &str, ma, within| CaseResult {
+        suite: Suite::Single,
+        name: name.into(),
+        ma,
+        mae: 1.0,
+        within,
+        throttle_mae: None,
+    };
     let report = Report {
         run: "run".into(),
         method: "autojoin".into(),
@@ -146,6 +153,7 @@ fn the_run_config_round_trips_and_names_bad_files() {
             seed: 0,
             load: autojoin::data::LoadOptions::default(),
             split: autojoin::data::SplitMode::Auto,
+            outputs: autojoin::models::steering_only(),
             recorded_backbone: None,
         }
     );

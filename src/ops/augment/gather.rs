@@ -5,17 +5,14 @@ use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
 use crate::ops::{BufId, CpuMemory, GpuMemory, Op, OpImpl, View, linear_groups, shaders, u32_of};
 
+const R: Access = Access::Read;
+
 pub static GATHER: Kernel = Kernel {
     name: "gather",
     sources: &[shaders::INDEX, shaders::wgsl!("augment/gather.wgsl")],
     entry: "gather",
-    bindings: &[
-        Access::Uniform(size_of::<Params>() as u64),
-        Access::Read,
-        Access::Read,
-        Access::Read,
-        Access::ReadWrite,
-    ],
+    // The indices, the mirror flags and the chunk, then the batch.
+    bindings: &[Access::Uniform(size_of::<Params>() as u64), R, R, R, Access::ReadWrite],
 };
 pub static KERNELS: [&Kernel; 1] = [&GATHER];
 

@@ -118,6 +118,8 @@ pub fn dual(model: Model, batch: usize, loss: LossKind) -> Result<Dual> {
         reconstruction: None,
         regression_loss,
         reconstruction_loss: None,
+        throttle: None,
+        throttle_label: None,
     };
     Ok(Dual { net: Net { graph: g, tensors }, features, shifted, adversarial_loss, floor: backbone.feature_floor() })
 }
@@ -267,6 +269,7 @@ impl Recipe for AdvBn {
             curriculum: false,
             default_loss: LossKind::L1,
             sections: &[AdvBnSettings::NAME],
+            throttle: false,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {

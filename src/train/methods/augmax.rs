@@ -110,6 +110,7 @@ impl Recipe for AugMax {
             curriculum: false,
             default_loss: LossKind::Mse,
             sections: &[],
+            throttle: false,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {

@@ -57,6 +57,7 @@ impl Recipe for AugMix {
             curriculum: false,
             default_loss: LossKind::Mse,
             sections: &[AugMixSettings::NAME],
+            throttle: true,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {

@@ -21,6 +21,7 @@ impl Recipe for AutoJoin {
             curriculum: true,
             default_loss: LossKind::L1,
             sections: &[JointSettings::NAME],
+            throttle: true,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {

@@ -28,6 +28,7 @@ impl Recipe for AutoJoinFuse {
             curriculum: true,
             default_loss: LossKind::L1,
             sections: &[<super::JointSettings as crate::train::Section>::NAME],
+            throttle: true,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {

@@ -43,6 +43,7 @@ impl Recipe for MaxUp {
             curriculum: false,
             default_loss: LossKind::Mse,
             sections: &[],
+            throttle: true,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {

@@ -31,6 +31,9 @@ pub struct Facts {
     /// The `config.json` sections of method settings it takes (each a [`Section`](crate::train::Section)'s name);
     /// another method's settings changed from their defaults are refused.
     pub sections: &'static [&'static str],
+    /// Whether it trains a throttle output (`--outputs steering,throttle`) beside steering:
+    /// every method whose steps run the network's own losses.
+    pub throttle: bool,
 }
 
 /// How a run of the method is laid out in epochs.

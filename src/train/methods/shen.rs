@@ -138,6 +138,7 @@ impl Recipe for Shen {
             curriculum: false,
             default_loss: LossKind::Mse,
             sections: &[ShenSettings::NAME],
+            throttle: true,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {

@@ -17,6 +17,7 @@ impl Recipe for Standard {
             curriculum: false,
             default_loss: LossKind::L1,
             sections: &[],
+            throttle: true,
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
