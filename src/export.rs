@@ -2,7 +2,8 @@
 //! evaluation builds (encoder and head, BatchNorm with its running statistics), from the run's
 //! best weights, checked whole; its input `image` is N x 3 x 66 x 200 RGB in [0, 1] with a
 //! dynamic batch axis, its output `steering_wheel_degrees` N x 1, the unit `predict` reports,
-//! and for a model with a throttle output `throttle` N x 1 beside it.
+//! and for a model with a throttle output `throttle` N x 1 beside it (and, where its throttle
+//! head takes the speed, a second input `speed` N x 1).
 
 use std::path::Path;
 
@@ -15,6 +16,7 @@ use crate::run::RunDir;
 pub const INPUT: &str = "image";
 pub const OUTPUT: &str = "steering_wheel_degrees";
 pub const THROTTLE_OUTPUT: &str = "throttle";
+pub const SPEED_INPUT: &str = "speed";
 
 /// What an export wrote.
 #[derive(Clone, Debug)]
@@ -22,6 +24,8 @@ pub struct Exported {
     pub nodes: usize,
     /// Whether the model has the throttle output beside steering.
     pub throttle: bool,
+    /// Whether it takes the speed as a second input.
+    pub speed: bool,
     pub parameters: usize,
     pub bytes: usize,
 }
@@ -41,7 +45,9 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     let weights = dir.load_model(&net.graph.params)?;
     let mut outputs = vec![(net.tensors.angle, "angle")];
     outputs.extend(net.tensors.throttle.map(|t| (t, THROTTLE_OUTPUT)));
-    let mut graph = net.graph.export(&weights, (net.tensors.image, INPUT), &outputs)?;
+    let mut inputs = vec![(net.tensors.image, INPUT)];
+    inputs.extend(net.tensors.speed.map(|t| (t, SPEED_INPUT)));
+    let mut graph = net.graph.export(&weights, &inputs, &outputs)?;
     // The label unit to steering-wheel degrees, as `predict` reports them.
     let ratio = "steering_ratio";
     graph.initializer.push(TensorProto::floats(ratio, &[], &[crate::data::STEERING_RATIO]));
@@ -71,6 +77,10 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     if net.tensors.throttle.is_some() {
         metadata.push(("throttle".into(), format!("{THROTTLE_OUTPUT}: N x 1, the throttle in the recording's unit")));
     }
+    if net.tensors.speed.is_some() {
+        let scale = crate::models::SPEED_SCALE;
+        metadata.push(("speed".into(), format!("{SPEED_INPUT}: N x 1, the recorded speed (mph) divided by {scale}")));
+    }
     let (nodes, parameters) = (graph.node.len(), net.graph.params.total());
     let model = ModelProto {
         ir_version: crate::onnx::IR_VERSION,
@@ -84,5 +94,6 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     let bytes = model.to_bytes();
     crate::fsutil::remove_killed_temporaries(out)?;
     crate::fsutil::write_atomic(out, &bytes)?;
-    Ok(Exported { nodes, throttle: net.tensors.throttle.is_some(), parameters, bytes: bytes.len() })
+    let (throttle, speed) = (net.tensors.throttle.is_some(), net.tensors.speed.is_some());
+    Ok(Exported { nodes, throttle, speed, parameters, bytes: bytes.len() })
 }

@@ -32,5 +32,12 @@ pub fn run(a: ExportArgs) -> Result<()> {
     if done.throttle {
         eprintln!("and output `{}`: the throttle, in the recording's unit", autojoin::export::THROTTLE_OUTPUT);
     }
+    if done.speed {
+        eprintln!(
+            "and input `{}` N x 1: the recorded speed (mph) over {}",
+            autojoin::export::SPEED_INPUT,
+            autojoin::models::SPEED_SCALE
+        );
+    }
     Ok(())
 }

@@ -124,6 +124,10 @@ pub struct TrainFlags {
     /// With --outputs steering,throttle: the weight of the throttle's L1 loss.
     #[arg(long, default_value_t = train().lambda_throttle, allow_negative_numbers = true)]
     lambda_throttle: f32,
+    /// With --outputs steering,throttle: feed the recorded speed (a Udacity log's, over its top
+    /// speed of 30 mph) to the throttle head beside the encoder's features.
+    #[arg(long)]
+    speed_input: bool,
     /// Mirror this share of each step's frames left-right, their angles negated (0: none; 0.5
     /// doubles the set's variety at no cost). On the GPU, in the input stage.
     #[arg(long, default_value_t = train().flip)]
@@ -211,6 +215,7 @@ impl TrainFlags {
             load: f.load.options(),
             outputs: f.outputs,
             lambda_throttle: f.lambda_throttle,
+            speed_input: f.speed_input,
             flip: f.flip,
             balance: f.balance,
             balance_repeat: f.balance_repeat,

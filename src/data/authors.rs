@@ -93,6 +93,7 @@ pub fn parse(text: &str, file: &Path, dir: &Path, role: Role) -> Listing {
                         role: Some(role),
                         view: None,
                         throttle: None,
+                        speed: None,
                     }))
                 },
             )

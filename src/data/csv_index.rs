@@ -101,6 +101,7 @@ impl Columns {
             role,
             view: None,
             throttle,
+            speed: None,
         })
     }
 }

@@ -207,5 +207,6 @@ fn record(
         role: None,
         view: None,
         throttle,
+        speed: None,
     })
 }

@@ -41,6 +41,7 @@ pub fn load_files(paths: &[PathBuf], options: &LoadOptions) -> Result<(Dataset, 
         role: None,
         view: None,
         throttle: None,
+        speed: None,
     });
     index::load(Listing { entries: entries.collect(), problems: Vec::new() }, options.skip_bad, options.crop)
 }
@@ -62,6 +63,7 @@ pub fn load_list(list: &Path, options: &LoadOptions) -> Result<(Dataset, LoadRep
                 role: None,
                 view: None,
                 throttle: None,
+                speed: None,
             };
             listing.entries.push(entry);
         }

@@ -62,6 +62,8 @@ pub struct Entry {
     pub view: Option<CameraView>,
     /// The throttle recorded with the frame, where the format records one.
     pub throttle: Option<f32>,
+    /// The car's speed when the frame was recorded, where the format records it.
+    pub speed: Option<f32>,
 }
 
 /// What a format's index files list: the entries, and every line that is not one.
@@ -131,7 +133,7 @@ pub fn load(listing: Listing, skip_bad: bool, crop: Option<Crop>) -> Result<(Dat
     let entries = listing.entries;
     let (mut images, errors) = decode_all(&entries, crop);
     let mut data = Dataset::default();
-    let (mut roles, mut views, mut throttles) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut roles, mut views, mut throttles, mut speeds) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     // Keep the frames that decoded, moving each down into place (the buffer is never copied).
     let mut kept = 0;
     for (i, (entry, error)) in entries.iter().zip(errors).enumerate() {
@@ -144,6 +146,7 @@ pub fn load(listing: Listing, skip_bad: bool, crop: Option<Crop>) -> Result<(Dat
                 roles.push(entry.role);
                 views.push(entry.view);
                 throttles.push(entry.throttle);
+                speeds.push(entry.speed);
             }
             Some(what) => {
                 fail(&mut report, Problem { file: entry.file.clone(), line: entry.line, what })?;
@@ -157,6 +160,7 @@ pub fn load(listing: Listing, skip_bad: bool, crop: Option<Crop>) -> Result<(Dat
     }
     // A throttle only where every frame has one (a format records it for all or none).
     data.throttle = throttles.into_iter().collect();
+    data.speed = speeds.into_iter().collect();
     if views.iter().any(Option::is_some) {
         data.views = Some(views.into_iter().enumerate().map(|(i, v)| v.unwrap_or(CameraView::center(i))).collect());
     }

@@ -293,6 +293,8 @@ pub struct Dataset {
     /// Each frame's recorded throttle, where the source records one (Udacity logs, DonkeyCar
     /// tubs, a CSV index's `throttle` column, the synthetic scenes).
     pub throttle: Option<Vec<f32>>,
+    /// Each frame's recorded speed, where the source records one (Udacity logs, in mph).
+    pub speed: Option<Vec<f32>>,
 }
 
 impl Dataset {
@@ -317,6 +319,7 @@ impl Dataset {
         d.roles = self.roles.as_ref().map(|r| indices.iter().map(|&i| r[i]).collect());
         d.views = self.views.as_ref().map(|v| indices.iter().map(|&i| v[i]).collect());
         d.throttle = self.throttle.as_ref().map(|t| indices.iter().map(|&i| t[i]).collect());
+        d.speed = self.speed.as_ref().map(|s| indices.iter().map(|&i| s[i]).collect());
         d
     }
 }
@@ -371,7 +374,8 @@ pub fn load(source: &Source, options: &LoadOptions) -> Result<(Dataset, LoadRepo
             }
             let names = (0..*count).map(|i| format!("synthetic #{i}")).collect();
             let throttle = Some(labels.iter().map(|&l| synthetic::throttle(l)).collect());
-            (Dataset { images, labels, names, roles: None, views: None, throttle }, LoadReport::default())
+            let data = Dataset { images, labels, names, roles: None, views: None, throttle, speed: None };
+            (data, LoadReport::default())
         }
         Source::Files { format, path } => index::load(format.list(path, options)?, options.skip_bad, options.crop)?,
     };

@@ -69,6 +69,7 @@ pub fn parse(text: &str, file: &Path, dir: &Path) -> Listing {
                         role: None,
                         view: None,
                         throttle: None,
+                        speed: None,
                     }))
                 },
             )

@@ -147,6 +147,10 @@ pub fn parse(text: &str, file: &Path, dir: &Path, options: &LoadOptions, exists:
             if throttle.abs() > 1.0 {
                 return Err(format!("throttle {throttle} is outside [-1, 1], the simulator's range"));
             }
+            let speed = index::number("speed", fields[6])?;
+            if speed < 0.0 {
+                return Err(format!("speed {speed} is negative"));
+            }
             let mut views = vec![(fields[0], steering, false)];
             if all {
                 views.push((fields[1], steering + options.side_offset, true));
@@ -169,6 +173,7 @@ pub fn parse(text: &str, file: &Path, dir: &Path, options: &LoadOptions, exists:
                         role: None,
                         view: all.then_some(CameraView { row: i, side }),
                         throttle: Some(throttle),
+                        speed: Some(speed),
                     })
                 })
                 .collect::<std::result::Result<Vec<Entry>, String>>()

@@ -206,6 +206,7 @@ pub fn attack_image(
         roles: None,
         views: None,
         throttle: None,
+        speed: None,
     };
     let mut crafter = Crafter::new(run, &data, 1, device)?;
     let adversarial = crafter.craft(&[0], method, epsilon, steps, seed)?;

@@ -82,18 +82,18 @@ impl ExportNode<'_, '_> {
 }
 
 impl Graph {
-    /// The nodes that compute `outputs` from `input`, with the parameters `values` (laid out
-    /// as [`super::ParamSet`] does), as an ONNX graph whose input and outputs are named as
+    /// The nodes that compute `outputs` from `inputs`, with the parameters `values` (laid out
+    /// as [`super::ParamSet`] does), as an ONNX graph whose inputs and outputs are named as
     /// given. A layer kind that has no ONNX form (a loss, a layer that only trains) is refused
     /// by name.
     pub fn export(
         &self,
         values: &[f32],
-        (input, input_name): (TensorId, &str),
+        inputs: &[(TensorId, &str)],
         outputs: &[(TensorId, &str)],
     ) -> Result<GraphProto> {
-        let needed = self.nodes_for(outputs, input);
-        let mut names: HashMap<usize, String> = HashMap::from([(input.0, input_name.to_string())]);
+        let needed = self.nodes_for(outputs, inputs);
+        let mut names: HashMap<usize, String> = inputs.iter().map(|(t, name)| (t.0, name.to_string())).collect();
         let mut ex = Exporter { graph: self, values, nodes: Vec::new(), initializers: Vec::new() };
         for &index in &needed {
             let node = &self.nodes[index];
@@ -129,7 +129,7 @@ impl Graph {
             node: ex.nodes,
             name: "autojoin".into(),
             initializer: ex.initializers,
-            input: vec![ValueInfoProto::batched_floats(input_name, "batch", &sample(input))],
+            input: inputs.iter().map(|&(t, name)| ValueInfoProto::batched_floats(name, "batch", &sample(t))).collect(),
             output: outputs
                 .iter()
                 .map(|&(t, name)| ValueInfoProto::batched_floats(name, "batch", &sample(t)))
@@ -137,15 +137,15 @@ impl Graph {
         })
     }
 
-    /// The nodes (in graph order) `outputs` need, looking no further up than `input`.
-    fn nodes_for(&self, outputs: &[(TensorId, &str)], input: TensorId) -> Vec<usize> {
+    /// The nodes (in graph order) `outputs` need, looking no further up than `inputs`.
+    fn nodes_for(&self, outputs: &[(TensorId, &str)], inputs: &[(TensorId, &str)]) -> Vec<usize> {
         let mut needed = vec![false; self.tensors.len()];
         for (output, _) in outputs {
             needed[output.0] = true;
         }
         let mut nodes = Vec::new();
         for (index, node) in self.nodes.iter().enumerate().rev() {
-            if needed[node.output.0] && node.output != input {
+            if needed[node.output.0] && inputs.iter().all(|(t, _)| node.output != *t) {
                 nodes.push(index);
                 for t in &node.inputs {
                     needed[t.0] = true;

@@ -19,6 +19,8 @@ pub struct InputStage {
     pub labels: Vec<f32>,
     /// Each frame's throttle, where the data records one.
     pub throttle: Option<Vec<f32>>,
+    /// Each frame's speed over [`crate::models::SPEED_SCALE`], where the network takes it.
+    speed: Option<Vec<f32>>,
     pub batch: usize,
     indices: BufId,
     /// Per batch position, 1 where the frame is mirrored left-right (`--flip`).
@@ -42,6 +44,18 @@ impl InputStage {
                 session.batch()
             )));
         }
+        // A network that takes the speed is fed the recorded one; frames without are refused.
+        let speed = match (session.net.speed, &data.speed) {
+            (None, _) => None,
+            (Some(_), Some(s)) => Some(s.iter().map(|v| v / crate::models::SPEED_SCALE).collect()),
+            (Some(_), None) => {
+                return Err(crate::Error::setting(
+                    "--data",
+                    "the model takes the car's speed as an input (train --speed-input), and these frames record \
+                     none (a Udacity log's speed column does)",
+                ));
+            }
+        };
         let backend = &mut session.backend;
         let resident = Resident::upload(backend, data, None)?;
         let words = resident.image_words;
@@ -55,6 +69,7 @@ impl InputStage {
             resident,
             labels: data.labels.clone(),
             throttle: data.throttle.clone(),
+            speed,
             batch,
         };
         stage.set_fixed_specs(session, &vec![Spec::IDENTITY; batch])?;
@@ -152,6 +167,10 @@ impl InputStage {
                 None => vec![0.0; indices.len()],
             };
             session.set_throttle(&throttle.repeat(copies))?;
+        }
+        if let Some(speed) = &self.speed {
+            let speeds: Vec<f32> = indices.iter().map(|&i| speed[i]).collect();
+            session.set_speed(&speeds.repeat(copies))?;
         }
         session.set_labels(&labels.repeat(copies))
     }

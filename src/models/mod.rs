@@ -151,7 +151,13 @@ pub struct NetTensors {
     /// The second output, where the network has one ([`Net::with_throttle`]), and its target.
     pub throttle: Option<TensorId>,
     pub throttle_label: Option<TensorId>,
+    /// The recorded speed over [`SPEED_SCALE`], where the throttle head takes it as an input.
+    pub speed: Option<TensorId>,
 }
+
+/// The speed the throttle head's input divides a recorded speed by: the Udacity simulator's
+/// top speed, 30 mph, so that its input lies in [0, 1].
+pub const SPEED_SCALE: f32 = 30.0;
 
 /// The throttle head's parameters are named `throttle.fc1.*` and `throttle.fc2.*`.
 pub const THROTTLE_HEAD: &str = "throttle";
@@ -159,12 +165,20 @@ pub const THROTTLE_HEAD: &str = "throttle";
 impl Net {
     /// This network with a second output, the throttle: a head of its own on z (fc 10, ELU,
     /// fc 1), beside the steering head, and `weight` x L1(throttle, recorded throttle) beside
-    /// the network's other losses (its target is a second label, `throttle_label`). Steering's
-    /// layers, losses and parameters stay what they were.
-    pub fn with_throttle(mut self, weight: f32) -> Result<Net> {
+    /// the network's other losses (its target is a second label, `throttle_label`). With
+    /// `speed`, the head's input is z and the recorded speed (an input `speed`, over
+    /// [`SPEED_SCALE`]) side by side: fc1 of the pair is fc1 of z plus `throttle.speed` (no bias)
+    /// of the speed. Steering's layers, losses and parameters stay what they were.
+    pub fn with_throttle(mut self, weight: f32, speed: bool) -> Result<Net> {
         let g = &mut self.graph;
         let target = g.input("throttle_label", &[1]);
-        let h = g.linear(&format!("{THROTTLE_HEAD}.fc1"), self.tensors.z, 10, Bias::Yes);
+        let mut h = g.linear(&format!("{THROTTLE_HEAD}.fc1"), self.tensors.z, 10, Bias::Yes);
+        if speed {
+            let s = g.input("speed", &[1]);
+            let from_speed = g.linear(&format!("{THROTTLE_HEAD}.speed"), s, 10, Bias::No);
+            h = g.add("throttle.fc1+speed", h, from_speed)?;
+            self.tensors.speed = Some(s);
+        }
         let h = g.activation(Kind::Elu, h);
         let throttle = g.linear(&format!("{THROTTLE_HEAD}.fc2"), h, 1, Bias::Yes);
         g.loss("throttle", LossKind::L1, weight, throttle, target)?;
@@ -337,6 +351,7 @@ fn build_net(backbone: Backbone, batch: usize, objective: Objective, loss: LossK
         reconstruction_loss,
         throttle: None,
         throttle_label: None,
+        speed: None,
     };
     Ok(Net { graph: g, tensors })
 }

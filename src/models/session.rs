@@ -195,6 +195,15 @@ impl Session {
         self.write(self.net.label, labels)
     }
 
+    /// Write the speeds (over [`super::SPEED_SCALE`]) of the next step, where the network takes
+    /// them.
+    pub fn set_speed(&mut self, speed: &[f32]) -> Result<()> {
+        match self.net.speed {
+            Some(t) => self.write(t, speed),
+            None => Ok(()),
+        }
+    }
+
     /// Write the throttle targets of the next step, where the network has a throttle output.
     pub fn set_throttle(&mut self, throttle: &[f32]) -> Result<()> {
         match self.net.throttle_label {

@@ -39,7 +39,7 @@ pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 /// method's own settings as `section.key`) and the facts `train` adds about the run. Every
 /// reader checks every key's shape, not only those it uses, so a file a resume would refuse is
 /// not evaluated either.
-pub const CONFIG_KEYS: [(&str, Shape); 41] = [
+pub const CONFIG_KEYS: [(&str, Shape); 42] = [
     ("data", Shape::Text),
     ("method", Shape::Text),
     ("model", Shape::Text),
@@ -55,6 +55,7 @@ pub const CONFIG_KEYS: [(&str, Shape); 41] = [
     ("crop", Shape::Text.or_null()),
     ("outputs", Shape::Texts),
     ("lambda_throttle", Shape::Number),
+    ("speed_input", Shape::Flag),
     ("flip", Shape::Number),
     ("balance", Shape::Count.or_null()),
     ("balance_repeat", Shape::Number),
@@ -223,6 +224,9 @@ pub struct RunSettings {
     /// What its model predicts (steering alone for runs from before `--outputs`).
     #[serde(default = "models::steering_only")]
     pub outputs: Vec<models::Output>,
+    /// Whether its throttle head takes the recorded speed as an input.
+    #[serde(default)]
+    pub speed_input: bool,
     /// The layers of the model (see [`RunSettings::backbone`]); absent from runs made before
     /// autojoin recorded it (December 2026).
     #[serde(default, rename = "backbone")]
@@ -263,7 +267,7 @@ impl RunSettings {
         let net =
             self.backbone().net(batch, models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
         // The throttle loss's weight matters to training only.
-        if self.throttle() { net.with_throttle(1.0) } else { Ok(net) }
+        if self.throttle() { net.with_throttle(1.0, self.speed_input) } else { Ok(net) }
     }
 
     /// The model these settings describe.

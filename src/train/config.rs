@@ -39,6 +39,9 @@ pub struct TrainConfig {
     /// With a throttle output: the weight of its L1 loss.
     #[serde(default = "default_lambda_throttle")]
     pub lambda_throttle: f32,
+    /// With a throttle output: the throttle head takes the recorded speed as an input too.
+    #[serde(default)]
+    pub speed_input: bool,
     /// The share of each step's frames mirrored left-right, their angles negated (0: none).
     #[serde(default)]
     pub flip: f32,
@@ -98,6 +101,7 @@ impl Default for TrainConfig {
             load: crate::data::LoadOptions::default(),
             outputs: crate::models::steering_only(),
             lambda_throttle: DEFAULT_LAMBDA_THROTTLE,
+            speed_input: false,
             flip: 0.0,
             balance: None,
             balance_repeat: DEFAULT_BALANCE_REPEAT,
@@ -435,6 +439,12 @@ impl TrainConfig {
             ));
         }
         let facts = self.method.recipe().facts();
+        if self.speed_input && !self.throttle() {
+            return Err(Error::setting(
+                "--speed-input",
+                "--speed-input feeds the speed to the throttle head: give --outputs steering,throttle too",
+            ));
+        }
         if self.throttle() && !facts.throttle {
             return Err(Error::setting(
                 "--outputs",

@@ -215,6 +215,10 @@ pub fn train(
         let message = format!("frame {} ({}) has the label {}", i, data.names[i], data.labels[i]);
         return Err(Error::data(&data.names[i], None, message));
     }
+    if config.speed_input && data.speed.is_none() {
+        let message = format!("--speed-input: {} records no speed (a Udacity log's speed column does)", config.data);
+        return Err(Error::setting("--speed-input", message));
+    }
     if config.throttle() && data.throttle.is_none() {
         return Err(Error::setting(
             "--outputs",
@@ -317,11 +321,15 @@ fn check_resumed_settings(config: &TrainConfig, run: &RunDir) -> Result<()> {
 
 /// The session's tensors beyond the network evaluation builds on `backbone` (a decoder, AdvBN's
 /// twins): the model file lists them, so that evaluation can tell them from stray ones.
-fn auxiliary_tensors(session: &Session, backbone: crate::models::Backbone, throttle: bool) -> Result<Vec<String>> {
+fn auxiliary_tensors(
+    session: &Session,
+    backbone: crate::models::Backbone,
+    config: &TrainConfig,
+) -> Result<Vec<String>> {
     let mut inference =
         backbone.net(1, crate::models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
-    if throttle {
-        inference = inference.with_throttle(1.0)?;
+    if config.throttle() {
+        inference = inference.with_throttle(1.0, config.speed_input)?;
     }
     let names = &inference.graph.params;
     let params = session.built.graph.params.iter();
@@ -353,7 +361,7 @@ fn run_training(
     let adam = AdamConfig { lr: config.lr, ..AdamConfig::default() };
     let mut net = recipe.network(config, b)?;
     if config.throttle() {
-        net = net.with_throttle(config.lambda_throttle)?;
+        net = net.with_throttle(config.lambda_throttle, config.speed_input)?;
     }
     net.graph = net.graph.with_precision(config.precision);
     let mut session = Session::new(backend, net, config.seed, adam)?;
@@ -363,7 +371,7 @@ fn run_training(
     let gpu_storage_bytes = session.backend.gpu_storage_bytes();
     let backbone = recipe.backbone(config.model);
     let identity = crate::run::Identity { method: config.method.name().into(), model: config.model, backbone };
-    let auxiliary = auxiliary_tensors(&session, backbone, config.throttle())?;
+    let auxiliary = auxiliary_tensors(&session, backbone, config)?;
 
     let mut state = LoopState {
         epochs_done: 0,

@@ -118,3 +118,60 @@ fn a_throttle_export_has_two_named_outputs() {
     exports_as_predict(&run, "throttle", 4, 1e-4);
     std::fs::remove_dir_all(&run).unwrap();
 }
+
+/// A throttle head that takes the speed exports it as a second input, `speed` (the recorded
+/// speed over 30 mph): tract, fed the frames and their speeds, gives predict's throttle.
+#[test]
+fn a_speed_input_exports_as_a_second_input() {
+    let dir = std::env::temp_dir().join(format!("autojoin-export-speed-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (log, run, out) = (dir.join("log"), dir.join("run"), dir.join("model.onnx"));
+    let spec = autojoin::data::SynthSpec { dir: log.clone(), count: 24, seed: 3, size: Some((200, 66)) };
+    autojoin::data::write_synthetic(autojoin::data::format_named("udacity").unwrap(), &spec).unwrap();
+    let args = ["train", "--data", log.to_str().unwrap(), "--batch-size", "4", "--epochs", "1", "--no-eval"];
+    let extra = ["--outputs", "steering,throttle", "--speed-input", "--out", run.to_str().unwrap()];
+    let trained = autojoin(&[&args[..], &extra].concat(), &[]);
+    assert!(trained.status.success(), "{}", text(&trained));
+    let exported = autojoin(&["export", "--run", run.to_str().unwrap(), "--out", out.to_str().unwrap()], &[]);
+    assert!(exported.status.success() && text(&exported).contains("input `speed`"), "{}", text(&exported));
+
+    let source = autojoin::data::Source::parse(log.to_str().unwrap()).unwrap();
+    let (set, _) = autojoin::data::load(&source, &autojoin::data::LoadOptions::default()).unwrap();
+    let n = 5;
+    let frames = set.subset(&(0..n).collect::<Vec<_>>());
+    let expected = autojoin::eval::predict_frames(&run, &frames, n, DeviceChoice::Gpu).unwrap();
+    let model = tract_onnx::onnx()
+        .model_for_path(&out)
+        .unwrap()
+        .with_input_fact(0, f32::fact([n, 3, 66, 200]).into())
+        .unwrap()
+        .with_input_fact(1, f32::fact([n, 1]).into())
+        .unwrap()
+        .into_optimized()
+        .unwrap()
+        .into_runnable()
+        .unwrap();
+    let image =
+        tract_ndarray::Array4::from_shape_vec((n, 3, 66, 200), autojoin::frame::to_network(&frames.images)).unwrap();
+    let speeds: Vec<f32> = frames.speed.as_ref().unwrap().iter().map(|s| s / autojoin::models::SPEED_SCALE).collect();
+    let speed = tract_ndarray::Array2::from_shape_vec((n, 1), speeds).unwrap();
+    let result = model.run(tvec!(Tensor::from(image).into(), Tensor::from(speed).into())).unwrap();
+    let throttle: Vec<f32> = result[1].to_plain_array_view::<f32>().unwrap().iter().copied().collect();
+    let angles: Vec<f32> = result[0].to_plain_array_view::<f32>().unwrap().iter().copied().collect();
+    for i in 0..n {
+        assert!((angles[i] - expected.angles[i]).abs() <= 1e-4, "frame {i}: {} vs {}", angles[i], expected.angles[i]);
+        let want = expected.throttle.as_ref().unwrap()[i];
+        assert!((throttle[i] - want).abs() <= 1e-4, "frame {i}: tract's throttle {}, predict's {want}", throttle[i]);
+    }
+    // The speed moves the throttle: the same frames at another speed predict another.
+    let mut faster = frames.clone();
+    faster.speed = Some(vec![29.0; n]);
+    let moved = autojoin::eval::predict_frames(&run, &faster, n, DeviceChoice::Gpu).unwrap();
+    assert_ne!(moved.throttle, expected.throttle);
+    // Image files record no speed: refused, naming why.
+    let png = dir.join("frame.png");
+    autojoin::plot::save_rgb(&png, 200, 66, frames.image(0)).unwrap();
+    let err = autojoin::eval::predict(&run, &[png], DeviceChoice::Gpu).unwrap_err().to_string();
+    assert!(err.contains("speed"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -154,6 +154,7 @@ fn the_run_config_round_trips_and_names_bad_files() {
             load: autojoin::data::LoadOptions::default(),
             split: autojoin::data::SplitMode::Auto,
             outputs: autojoin::models::steering_only(),
+            speed_input: false,
             recorded_backbone: None,
         }
     );

@@ -126,6 +126,8 @@ fn every_method_trains_throttle_or_refuses_it() {
         (vec!["--data", sully.to_str().unwrap(), "--outputs", "steering,throttle"], "records no throttle"),
         (vec!["--outputs", "throttle"], "--outputs throttle: give steering, or steering,throttle"),
         (vec!["--outputs", "steering,throttle", "--lambda-throttle", "0"], "--lambda-throttle 0"),
+        (vec!["--speed-input"], "give --outputs steering,throttle too"),
+        (vec!["--outputs", "steering,throttle", "--speed-input"], "--speed-input: synthetic records no speed"),
     ] {
         let out = d.join("refused");
         let refused = autojoin(&[&["train", "--out", out.to_str().unwrap()][..], &args].concat(), &[]);

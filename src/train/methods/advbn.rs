@@ -120,6 +120,7 @@ pub fn dual(model: Model, batch: usize, loss: LossKind) -> Result<Dual> {
         reconstruction_loss: None,
         throttle: None,
         throttle_label: None,
+        speed: None,
     };
     Ok(Dual { net: Net { graph: g, tensors }, features, shifted, adversarial_loss, floor: backbone.feature_floor() })
 }
