@@ -59,6 +59,10 @@ pub enum DataCommand {
         /// With --balance: as `train --balance-repeat`.
         #[arg(long, default_value_t = autojoin::train::DEFAULT_BALANCE_REPEAT)]
         balance_repeat: f32,
+        /// Also the histogram `train --flip P` makes (each bin's expected count), with or
+        /// without --balance.
+        #[arg(long, default_value_t = 0.0)]
+        flip: f32,
     },
 }
 
@@ -91,13 +95,14 @@ pub fn run(command: DataCommand) -> Result<()> {
             data::preview(&set, count, cut.as_ref().map(|(frames, crop)| (frames, *crop))).save(&out)?;
             eprintln!("wrote {}", out.display());
         }
-        DataCommand::Stats { data, load, balance, balance_repeat } => {
-            let check = autojoin::train::TrainConfig { balance, balance_repeat, ..Default::default() };
+        DataCommand::Stats { data, load, balance, balance_repeat, flip } => {
+            let check = autojoin::train::TrainConfig { balance, balance_repeat, flip, ..Default::default() };
             check.validate_sampling()?;
             let (set, source) = self::load(&data, &load.options())?;
             print!("{}", data::stats_text(&set, &source, &load.options()));
-            if let Some(bins) = balance {
-                print!("{}", data::balance::histograms_text(&set.labels, bins, balance_repeat));
+            if balance.is_some() || flip > 0.0 {
+                let balance = balance.map(|bins| (bins, balance_repeat));
+                print!("{}", data::balance::histograms_text(&set.labels, balance, flip));
             }
             if let Source::Synthetic { count, seed } = source {
                 let best = autojoin::metrics::synthetic_best_possible(seed, 0..count);

@@ -69,19 +69,42 @@ pub fn balanced(train: &[usize], labels: &[f32], bins: usize, repeat: f32, seed:
     out
 }
 
-/// What `--balance bins` (with `--balance-repeat repeat`) makes of `labels` in one epoch: each
-/// bin's frames before and after, side by side with bars (`autojoin data stats --balance`).
-pub fn histograms_text(labels: &[f32], bins: usize, repeat: f32) -> String {
+/// The bins `data stats` shows the recorded labels in when no `--balance` gives others.
+pub const STATS_BINS: usize = 15;
+
+/// What `--balance bins --balance-repeat repeat` (where given) and `--flip flip` make of
+/// `labels` in one epoch: each bin's frames before and after, side by side with bars
+/// (`autojoin data stats --balance ... --flip ...`). A flip mirrors a frame's angle with
+/// probability `flip`, so the after column counts each drawn frame's expected share in each bin.
+pub fn histograms_text(labels: &[f32], balance: Option<(usize, f32)>, flip: f32) -> String {
     let all: Vec<usize> = (0..labels.len()).collect();
-    let epoch = balanced(&all, labels, bins, repeat, 0, 0);
-    let grid = Bins::over(labels.iter().copied(), bins);
+    let (bins, epoch) = match balance {
+        Some((bins, repeat)) => (bins, balanced(&all, labels, bins, repeat, 0, 0)),
+        None => (STATS_BINS, all),
+    };
+    // With flips, the bins cover the mirrored angles too.
+    let mirrored = labels.iter().map(|&l| -l).filter(|_| flip > 0.0);
+    let grid = Bins::over(labels.iter().copied().chain(mirrored), bins);
     let before = grid.histogram(labels.iter().copied());
-    let after = grid.histogram(epoch.iter().map(|&i| labels[i]));
+    let mut expected = vec![0.0f64; bins];
+    for &i in &epoch {
+        expected[grid.of(labels[i])] += 1.0 - flip as f64;
+        expected[grid.of(-labels[i])] += flip as f64;
+    }
+    let after: Vec<usize> = expected.iter().map(|c| c.round() as usize).collect();
     let peak = before.iter().chain(&after).copied().max().unwrap_or(1).max(1);
     let bar = |c: usize| format!("{:<25}", "#".repeat((c * 25).div_ceil(peak)));
+    let mut settings = Vec::new();
+    if let Some((bins, repeat)) = balance {
+        settings.push(format!("--balance {bins} --balance-repeat {repeat}"));
+    }
+    if flip > 0.0 {
+        settings.push(format!("--flip {flip} (after: each bin's expected count)"));
+    }
     let mut s = format!(
-        "--balance {bins} --balance-repeat {repeat}: an epoch of {} frames drawn from {} (all frames here; training \
-         draws from its split)\n{:>9}    {:>9} {:>7} {:<25} {:>7}\n",
+        "{}: an epoch of {} frames drawn from {} (all frames here; training draws from its split)\n{:>9}    {:>9} \
+         {:>7} {:<25} {:>7}\n",
+        settings.join(", "),
         epoch.len(),
         labels.len(),
         "angle",
@@ -148,11 +171,21 @@ mod tests {
 
     #[test]
     fn the_stats_text_shows_both_histograms() {
-        let text = histograms_text(&recording(), 3, 5.0);
+        let counts = |text: &str| -> Vec<(String, String)> {
+            let rows: Vec<Vec<&str>> = text.lines().skip(2).map(|l| l.split_whitespace().collect()).collect();
+            rows.iter().map(|r| (r[3].to_string(), r.iter().rev().nth(1).unwrap().to_string())).collect()
+        };
+        let pairs = |p: &[(&str, &str)]| -> Vec<(String, String)> {
+            p.iter().map(|(a, b)| (a.to_string(), b.to_string())).collect()
+        };
+        let text = histograms_text(&recording(), Some((3, 5.0)), 0.0);
         assert!(text.contains("an epoch of 84 frames drawn from 100"), "{text}");
-        let rows: Vec<Vec<&str>> = text.lines().skip(2).map(|l| l.split_whitespace().collect()).collect();
-        let counts: Vec<(&str, &str)> = rows.iter().map(|r| (r[3], *r.iter().rev().nth(1).unwrap())).collect();
-        assert_eq!(counts, vec![("6", "30"), ("90", "34"), ("4", "20")], "{text}");
+        assert_eq!(counts(&text), pairs(&[("6", "30"), ("90", "34"), ("4", "20")]), "{text}");
+        // Half the frames mirrored: the sides' 6 and 4 become 5 and 5 in expectation.
+        let text = histograms_text(&recording(), None, 0.5);
+        assert!(text.contains("--flip 0.5"), "{text}");
+        let flipped = counts(&text);
+        assert_eq!((&flipped[0], &flipped[14]), (&pairs(&[("6", "5")])[0], &pairs(&[("4", "5")])[0]), "{text}");
     }
 
     #[test]

@@ -409,7 +409,7 @@ pub fn stats_text(data: &Dataset, source: &Source, options: &LoadOptions) -> Str
         let (lo, hi) = t.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
         s += &format!("throttle (as recorded): mean {mean:.3}, min {lo:.3}, max {hi:.3}\n");
     }
-    let bins = 15;
+    let bins = balance::STATS_BINS;
     let width = ((max - min) / bins as f32).max(1e-6);
     let mut counts = vec![0usize; bins];
     for &v in l {
