@@ -409,17 +409,13 @@ pub fn stats_text(data: &Dataset, source: &Source, options: &LoadOptions) -> Str
         let (lo, hi) = t.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
         s += &format!("throttle (as recorded): mean {mean:.3}, min {lo:.3}, max {hi:.3}\n");
     }
-    let bins = balance::STATS_BINS;
-    let width = ((max - min) / bins as f32).max(1e-6);
-    let mut counts = vec![0usize; bins];
-    for &v in l {
-        counts[(((v - min) / width) as usize).min(bins - 1)] += 1;
-    }
+    let grid = balance::Bins::over(l.iter().copied(), balance::STATS_BINS);
+    let counts = grid.histogram(l.iter().copied());
     let peak = *counts.iter().max().unwrap_or(&1);
     for (i, &c) in counts.iter().enumerate() {
-        let lo = min + i as f32 * width;
+        let lo = grid.min + i as f32 * grid.width;
         let bar = "#".repeat((c * 50).div_ceil(peak.max(1)));
-        s += &format!("{:>9.2} .. {:>9.2} {:>7} {bar}\n", lo, lo + width, c);
+        s += &format!("{:>9.2} .. {:>9.2} {:>7} {bar}\n", lo, lo + grid.width, c);
     }
     s
 }

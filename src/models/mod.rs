@@ -297,6 +297,14 @@ impl Backbone {
         build_net(self, batch, objective, loss, per_sample)
     }
 
+    /// The network that evaluates a model of this backbone at `batch` (encoder and head), with
+    /// the throttle head where `throttle` (taking the speed where `speed`). The throttle loss's
+    /// weight matters to training only.
+    pub fn inference_net(self, batch: usize, throttle: bool, speed: bool) -> Result<Net> {
+        let net = self.net(batch, Objective::Regression, LossKind::L1, false)?;
+        if throttle { net.with_throttle(1.0, speed) } else { Ok(net) }
+    }
+
     /// The least value of the activation at the cut (ELU: -1, ReLU: 0).
     pub fn feature_floor(self) -> f32 {
         match self {

@@ -264,10 +264,7 @@ impl RunSettings {
     /// The network that evaluates this run's model at `batch`: its backbone's, with the
     /// throttle head where the model has one.
     pub fn inference_net(&self, batch: usize) -> Result<models::Net> {
-        let net =
-            self.backbone().net(batch, models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
-        // The throttle loss's weight matters to training only.
-        if self.throttle() { net.with_throttle(1.0, self.speed_input) } else { Ok(net) }
+        self.backbone().inference_net(batch, self.throttle(), self.speed_input)
     }
 
     /// The model these settings describe.

@@ -326,11 +326,7 @@ fn auxiliary_tensors(
     backbone: crate::models::Backbone,
     config: &TrainConfig,
 ) -> Result<Vec<String>> {
-    let mut inference =
-        backbone.net(1, crate::models::Objective::Regression, crate::ops::nn::loss::LossKind::L1, false)?;
-    if config.throttle() {
-        inference = inference.with_throttle(1.0, config.speed_input)?;
-    }
+    let inference = backbone.inference_net(1, config.throttle(), config.speed_input)?;
     let names = &inference.graph.params;
     let params = session.built.graph.params.iter();
     Ok(params.filter(|(_, p)| names.by_name(&p.name).is_none()).map(|(_, p)| p.name.clone()).collect())
@@ -421,10 +417,15 @@ fn run_training(
         }
         let start = Instant::now();
         let frames = match config.balance {
-            Some(bins) => {
-                data::balance::balanced(&splits.train, &input.labels, bins, config.balance_repeat, config.seed, epoch)
-            }
-            None => splits.train.clone(),
+            Some(bins) => std::borrow::Cow::Owned(data::balance::balanced(
+                &splits.train,
+                &input.labels,
+                bins,
+                config.balance_repeat,
+                config.seed,
+                epoch,
+            )),
+            None => std::borrow::Cow::Borrowed(&splits.train[..]),
         };
         let plan = plans.plan(config, &frames, epoch, &state.recipe)?;
         let steps = plan.steps.len();

@@ -25,9 +25,7 @@ fn dir(name: &str) -> PathBuf {
 fn a_crop_is_cut_before_the_resize_and_kept_by_every_command_that_feeds_the_run() {
     let d = dir("crop");
     let log = d.join("log");
-    let made =
-        autojoin(&["data", "synth", "--format", "udacity", "--count", "24", "--out", log.to_str().unwrap()], &[]);
-    assert!(made.status.success(), "{}", text(&made));
+    crate::fixtures::synth("udacity", 24, &log);
     let crop = Crop::parse("60,25").unwrap();
     let source = Source::parse(log.to_str().unwrap()).unwrap();
     let (cut, _) = data::load(&source, &LoadOptions { crop: Some(crop), ..LoadOptions::default() }).unwrap();

@@ -17,6 +17,13 @@ pub fn text(out: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
 }
 
+/// `autojoin data synth --format FORMAT --count COUNT --out OUT`, which must succeed.
+pub fn synth(format: &str, count: usize, out: &Path) {
+    let count = count.to_string();
+    let made = autojoin(&["data", "synth", "--format", format, "--count", &count, "--out", out.to_str().unwrap()], &[]);
+    assert!(made.status.success(), "{}", text(&made));
+}
+
 fn trained(name: &str, args: &[&str]) -> PathBuf {
     let d = std::env::temp_dir().join(format!("autojoin-fixture-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);

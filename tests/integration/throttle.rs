@@ -64,9 +64,7 @@ fn recordings_give_their_throttle() {
 fn a_tub_trains_steering_and_throttle_end_to_end() {
     let d = dir("tub");
     let tub = d.join("tub");
-    let made =
-        autojoin(&["data", "synth", "--format", "donkey", "--count", "120", "--out", tub.to_str().unwrap()], &[]);
-    assert!(made.status.success(), "{}", text(&made));
+    crate::fixtures::synth("donkey", 120, &tub);
     let run = d.join("run");
     let r = run.to_str().unwrap();
     let args = ["train", "--method", "standard", "--data", tub.to_str().unwrap(), "--epochs", "4", "--batch-size", "8"];
@@ -120,8 +118,7 @@ fn every_method_trains_throttle_or_refuses_it() {
         }
     }
     let sully = d.join("sully");
-    let made = autojoin(&["data", "synth", "--count", "8", "--out", sully.to_str().unwrap()], &[]);
-    assert!(made.status.success(), "{}", text(&made));
+    crate::fixtures::synth("sullychen", 8, &sully);
     for (args, said) in [
         (vec!["--data", sully.to_str().unwrap(), "--outputs", "steering,throttle"], "records no throttle"),
         (vec!["--outputs", "throttle"], "--outputs throttle: give steering, or steering,throttle"),

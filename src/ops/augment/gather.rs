@@ -57,22 +57,21 @@ struct Params {
     _pad: [u32; 2],
 }
 
-/// Image `words` (packed bytes) mirrored left-right: pixel (y, x) from pixel (y, width - 1 - x).
-fn mirror(words: &[u32], width: usize, image_bytes: usize) -> Vec<u32> {
+/// Image `words` (packed bytes) mirrored left-right into `dst`: pixel (y, x) from pixel
+/// (y, width - 1 - x).
+fn mirror_into(words: &[u32], width: usize, image_bytes: usize, dst: &mut [u32]) {
     let byte = |s: usize| (words[s / 4] >> ((s % 4) * 8)) & 0xff;
-    (0..words.len())
-        .map(|w| {
-            (0..4).fold(0, |word, k| {
-                let t = w * 4 + k;
-                if t >= image_bytes {
-                    return word;
-                }
-                let (pixel, channel) = (t / 3, t % 3);
-                let (y, x) = (pixel / width, pixel % width);
-                word | byte((y * width + width - 1 - x) * 3 + channel) << (k * 8)
-            })
-        })
-        .collect()
+    for (w, out) in dst.iter_mut().enumerate() {
+        *out = (0..4).fold(0, |word, k| {
+            let t = w * 4 + k;
+            if t >= image_bytes {
+                return word;
+            }
+            let (pixel, channel) = (t / 3, t % 3);
+            let (y, x) = (pixel / width, pixel % width);
+            word | byte((y * width + width - 1 - x) * 3 + channel) << (k * 8)
+        });
+    }
 }
 
 impl OpImpl for Gather {
@@ -97,7 +96,7 @@ impl OpImpl for Gather {
                 if mirrored[b] == 0 {
                     dst.copy_from_slice(image);
                 } else {
-                    dst.copy_from_slice(&mirror(image, self.width, self.image_bytes));
+                    mirror_into(image, self.width, self.image_bytes, dst);
                 }
             }
         }
