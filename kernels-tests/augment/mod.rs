@@ -5,6 +5,7 @@ mod augmix;
 mod consistency;
 mod fuse;
 mod gather;
+mod light;
 mod maxup;
 mod perturb;
 mod unseen;

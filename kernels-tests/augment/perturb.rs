@@ -164,40 +164,49 @@ fn perturbations_in_one_program_share_their_scratch() {
     assert_eq!(results[0][0], results[1][0], "the first perturbation alone and in the program");
 }
 
+/// The schedule kernel against the CPU for the paper's 15 ops and for all 19 (`--ops
+/// paper,lighting`, past the 16 counter indices a block of 15 takes): the same specs; every
+/// aligned block of n images holds each of the n ops once; intensities uniform in [0, c).
 #[test]
 fn the_schedule_kernel_matches_the_cpu_and_covers_every_op_per_block() {
     let batch = 128;
-    let mut schedule = Schedule::autojoin(99);
-    schedule.hi = 0.7;
-    for (epoch, step) in [(0, 0), (3, 5)] {
-        let mut results = Vec::new();
-        for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
-            let sched = backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
-            let specs = backend.alloc(batch * SPEC_WORDS, DType::U32, "specs").unwrap();
-            backend.write_u32(sched, 0, &schedule.words(epoch, step, batch as u32)).unwrap();
-            let op =
-                ScheduleSpecs { schedule: View::whole(sched), specs: View::whole(specs), batch, draw: Draw::Schedule };
-            backend.execute(&[op.op()]).unwrap();
-            results.push(backend.read_u32(specs).unwrap());
+    for ops in [Op::PAPER.to_vec(), Op::ALL.to_vec()] {
+        let n = ops.len();
+        let mut schedule = Schedule::autojoin(99);
+        schedule.ops = ops;
+        schedule.hi = 0.7;
+        for (epoch, step) in [(0, 0), (3, 5)] {
+            let mut results = Vec::new();
+            for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
+                let sched = backend.alloc(SCHEDULE_WORDS, DType::U32, "schedule").unwrap();
+                let specs = backend.alloc(batch * SPEC_WORDS, DType::U32, "specs").unwrap();
+                backend.write_u32(sched, 0, &schedule.words(epoch, step, batch as u32)).unwrap();
+                let op = ScheduleSpecs {
+                    schedule: View::whole(sched),
+                    specs: View::whole(specs),
+                    batch,
+                    draw: Draw::Schedule,
+                };
+                backend.execute(&[op.op()]).unwrap();
+                results.push(backend.read_u32(specs).unwrap());
+            }
+            assert_eq!(results[0], results[1], "{n} ops: GPU and CPU schedules differ at epoch {epoch} step {step}");
         }
-        assert_eq!(results[0], results[1], "GPU and CPU schedules differ at epoch {epoch} step {step}");
-    }
-    // Every aligned block of 15 images in the epoch's stream holds all 15 ops; intensities lie
-    // in [0, c).
-    let mut stream = Vec::new();
-    for step in 0..4 {
-        for i in 0..batch as u32 {
-            stream.push(schedule.draw(1, step, batch as u32, i, None));
+        let mut stream = Vec::new();
+        for step in 0..4 {
+            for i in 0..batch as u32 {
+                stream.push(schedule.draw(1, step, batch as u32, i, None));
+            }
         }
+        for block in stream.chunks_exact(n) {
+            let mut got: Vec<u32> = block.iter().map(|(op, _, _)| op.index()).collect();
+            got.sort();
+            assert_eq!(got, (0..n as u32).collect::<Vec<_>>());
+        }
+        assert!(stream.iter().all(|&(_, c, _)| (0.0..0.7).contains(&c)));
+        let mean = stream.iter().map(|&(_, c, _)| c).sum::<f32>() / stream.len() as f32;
+        assert!((mean - 0.35).abs() < 0.03, "intensities should be uniform on [0, 0.7): mean {mean}");
     }
-    for block in stream.chunks_exact(15) {
-        let mut ops: Vec<u32> = block.iter().map(|(op, _, _)| op.index()).collect();
-        ops.sort();
-        assert_eq!(ops, (0..15).collect::<Vec<_>>());
-    }
-    assert!(stream.iter().all(|&(_, c, _)| (0.0..0.7).contains(&c)));
-    let mean = stream.iter().map(|&(_, c, _)| c).sum::<f32>() / stream.len() as f32;
-    assert!((mean - 0.35).abs() < 0.03, "intensities should be uniform on [0, 0.7): mean {mean}");
 }
 
 /// A structured test image: gradients and stripes, so that blur and distortion change it.

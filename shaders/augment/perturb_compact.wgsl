@@ -16,7 +16,7 @@ struct Params {
 
 fn is_identity(sp: Spec) -> bool {
     let amounts = sp.amount_r + sp.amount_g + sp.amount_b + sp.amount_h + sp.amount_s + sp.amount_v;
-    return amounts == 0.0 && sp.blur_k <= 1u && sp.noise_sigma <= 0.0 && sp.distort <= 0.0;
+    return amounts == 0.0 && sp.blur_k <= 1u && sp.noise_sigma <= 0.0 && sp.distort <= 0.0 && sp.light == 0u;
 }
 
 @compute @workgroup_size(1)

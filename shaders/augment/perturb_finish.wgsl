@@ -1,4 +1,5 @@
-// Pass 3 of 3: Gaussian noise, then radial distortion, then the outputs.
+// Pass 3 of 3: Gaussian noise, then radial distortion, then the lighting change (lib/light.wgsl),
+// then the outputs.
 // The blurred image is rounded to 8 bits (the original blurs u8 images); noise adds
 // sigma * N(0, 1) per pixel and channel, keyed by the pixel so that the distortion can sample
 // noisy pixels anywhere, and clamps (the original's u8 cast wraps around; we do not copy that).
@@ -58,6 +59,10 @@ fn perturb_finish(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocati
             let bottom = mix(noisy(image, ix, iy + 1, c, sp), noisy(image, ix + 1, iy + 1, c, sp), fx);
             rgb[c] = clamp(round(mix(top, bottom, fy)), 0.0, 255.0);
         }
+    }
+    if sp.light != 0u {
+        let relit = light_pixel(rgb, sp.light, sp.light_level, sp.noise_key, x, y, shape.width, shape.height);
+        rgb = clamp(round(relit), vec3<f32>(0.0), vec3<f32>(255.0));
     }
     if (shape.flags & 1u) != 0u {
         let base = shape.network_off + image * 3u * pixel_count(shape) + pixel;

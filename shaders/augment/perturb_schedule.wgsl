@@ -1,6 +1,6 @@
 // The AutoJoin training schedule, on the GPU so that a step uploads only a few scalars: image
-// g of the epoch's stream (g = step * batch + i) gets op M[g mod 15], where M is a permutation
-// of the ops drawn afresh for every block of 15 images, at an intensity uniform in [lo, hi)
+// g of the epoch's stream (g = step * batch + i) gets op M[g mod n], where M is a permutation
+// of the n enabled ops drawn afresh for every block of n images, at an intensity uniform in [lo, hi)
 // (hi = c, the curriculum level). Each op's intensity becomes a Spec as `perturb::Perturbation::spec`
 // does on the CPU. Ops are numbered as `perturb::Perturbation::ALL`.
 // What this pass draws (`perturb::Draw::words`): kind 0 the schedule's op and intensity, 1 MaxUp
@@ -20,13 +20,15 @@ const MAXUP_TRIES: u32 = 16u;
 
 fn enabled_op(i: u32) -> u32 { return sc.enabled[i]; }
 
-// Position g mod n of a Fisher-Yates shuffle of 0..n-1 keyed by the block of g.
+// Position g mod n of a Fisher-Yates shuffle of 0..n-1 keyed by the block of g (16 counter
+// indices per block for up to 16 ops, as runs of the paper's 15 always drew; 32 beyond).
 fn shuffled(g: u32, n: u32) -> u32 {
-    var perm: array<u32, 15>;
+    var perm: array<u32, 20>;
     for (var i = 0u; i < n; i++) { perm[i] = i; }
     let block = g / n;
+    let stride = select(16u, 32u, n > 16u);
     for (var i = n - 1u; i > 0u; i--) {
-        let r = rng_key(sc.seed, STREAM_PERMUTATION ^ sc.epoch, block * 16u + i);
+        let r = rng_key(sc.seed, STREAM_PERMUTATION ^ sc.epoch, block * stride + i);
         let j = r % (i + 1u);
         let t = perm[i];
         perm[i] = perm[j];
@@ -37,16 +39,17 @@ fn shuffled(g: u32, n: u32) -> u32 {
 
 // Intensities of the five Single-test levels per family, chosen half a step inside the floor()
 // of the intensity mapping so that rounding cannot move them (see perturb::LEVELS).
-const LEVELS: array<array<f32, 5>, 4> = array<array<f32, 5>, 4>(
+const LEVELS: array<array<f32, 5>, 5> = array<array<f32, 5>, 5>(
     array<f32, 5>(0.02, 0.2, 0.5, 0.65, 1.0),                                        // colour ratios
     array<f32, 5>(0.005, 0.105, 0.305, 0.605, 1.005),                               // blur k 7 .. 107
     array<f32, 5>(0.0, 30.0 / 180.0, 80.0 / 180.0, 130.0 / 180.0, 1.0),             // noise sigma 20 .. 200
     array<f32, 5>(0.5 / 499.0, 9.5 / 499.0, 49.5 / 499.0, 199.5 / 499.0, 499.5 / 499.0), // distortion d 1 .. 500
+    array<f32, 5>(0.2, 0.4, 0.6, 0.8, 1.0),                                          // lighting severities 1 .. 5
 );
 
 // The intensity giving Single-test level `level` of op `op` (see perturb::Op::levels).
 fn level_intensity(op: u32, level: u32) -> f32 {
-    let family = select(select(select(0u, 3u, op == 14u), 1u, op == 13u), 2u, op == 12u);
+    let family = select(select(select(select(0u, 4u, op >= 15u), 3u, op == 14u), 1u, op == 13u), 2u, op == 12u);
     return LEVELS[family][level];
 }
 
@@ -62,10 +65,11 @@ fn channel_spec(sp: ptr<function, Spec>, channel: u32, amount: f32, goal: f32) {
 }
 
 fn identity_spec(noise_key: u32) -> Spec {
-    return Spec(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1u, 0.0, 0.0, noise_key);
+    return Spec(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1u, 0.0, 0.0, noise_key, 0u, 0.0);
 }
 
-// Ops 0..11 are (R, G, B, H, S, V) x (darker, lighter); 12 noise, 13 blur, 14 distortion.
+// Ops 0..11 are (R, G, B, H, S, V) x (darker, lighter); 12 noise, 13 blur, 14 distortion;
+// 15..18 shadow, glare, night, over-exposure (light kinds 1..4).
 fn op_spec(op: u32, c: f32, noise_key: u32) -> Spec {
     var sp = identity_spec(noise_key);
     if op < 12u {
@@ -80,8 +84,11 @@ fn op_spec(op: u32, c: f32, noise_key: u32) -> Spec {
     } else if op == 13u {
         let k = u32(floor(7.0 + 100.0 * c));
         sp.blur_k = k | 1u;
-    } else {
+    } else if op == 14u {
         sp.distort = floor(1.0 + 499.0 * c);
+    } else {
+        sp.light = op - 14u;
+        sp.light_level = c;
     }
     return sp;
 }

@@ -3,7 +3,7 @@
 // A Spec is fully resolved: every op of the catalogue (and every Combined case) is some Spec,
 // so one dispatch serves a batch whose images each have their own op and intensity.
 // Channel c (R, G, B, H, S, V) becomes round((1 - amount_c) * v + amount_c * target_c); blur_k = 1
-// means no blur, noise_sigma = 0 no noise, distort = 0 no distortion. Images are HWC RGB u8,
+// means no blur, noise_sigma = 0 no noise, distort = 0 no distortion, light = 0 no lighting. Images are HWC RGB u8,
 // packed four bytes to a u32, each image starting on a word.
 struct Spec {
     amount_r: f32, amount_g: f32, amount_b: f32,
@@ -13,7 +13,9 @@ struct Spec {
     blur_k: u32,
     noise_sigma: f32,
     distort: f32,
-    noise_key: u32,
+    noise_key: u32,     // this image's noise stream, and its lighting's draws
+    light: u32,         // a lighting change applied last (LIGHT_* in lib/light.wgsl; 0: none)
+    light_level: f32,   // its intensity
 }
 
 struct Shape {

@@ -6,12 +6,12 @@ struct Schedule {
     epoch: u32,
     step: u32,
     batch: u32,
-    ops: u32,          // how many ops are enabled (at most 15), listed in `enabled`
+    ops: u32,          // how many ops are enabled (at most 20), listed in `enabled`
     mode: u32,         // bit 0: pick ops at random instead of the fixed 15-cycle (--no-fs);
                        // bit 1: draw intensities from the five Single levels (--no-ri)
     lo: f32,
     hi: f32,
-    enabled: array<u32, 16>,
+    enabled: array<u32, 20>,
 }
 
 const STREAM_PERMUTATION: u32 = 0x7065726du;

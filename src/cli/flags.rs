@@ -139,7 +139,9 @@ pub struct TrainFlags {
     /// With --balance: the most times a rare bin's frame is drawn in one epoch.
     #[arg(long, default_value_t = train().balance_repeat)]
     balance_repeat: f32,
-    /// Comma-separated op names the schedule draws from (default: all 15).
+    /// Comma-separated op names the schedule draws from (default: the paper's 15): r_darker ...
+    /// distort, the lighting changes shadow, glare, night, overexposure, or the groups `paper`
+    /// (the 15) and `lighting` (the four): `--ops paper,lighting` trains on all 19.
     #[arg(long, value_delimiter = ',')]
     ops: Vec<String>,
     /// Intensities are uniform in [intensity-min, c), c the curriculum level.

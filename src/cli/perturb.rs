@@ -14,17 +14,22 @@ pub struct PerturbArgs {
     #[arg(long)]
     image: PathBuf,
     /// A training op (r_darker ... v_lighter, noise, blur, distort), combined_1 ...
-    /// combined_6, or an Unseen corruption (jpeg, pixelate, fog, frost, snow, motion_blur,
+    /// combined_6, a lighting change (shadow, glare, night, overexposure: --severity or
+    /// --intensity), or an Unseen corruption (jpeg, pixelate, fog, frost, snow, motion_blur,
     /// zoom_blur, rain).
     #[arg(long, required_unless_present = "gallery")]
     op: Option<String>,
-    /// Write one labelled grid of the clean image and all 15 ops (with --unseen: the eight
-    /// Unseen corruptions at --severity).
+    /// Write one labelled grid of the clean image and the paper's 15 ops (with --unseen: the
+    /// eight Unseen corruptions at --severity; with --lighting: each lighting change at every
+    /// severity).
     #[arg(long, conflicts_with = "op")]
     gallery: bool,
     /// The gallery shows the Unseen corruptions.
     #[arg(long, requires = "gallery")]
     unseen: bool,
+    /// The gallery shows the four lighting changes, a row each, at severities 1 to 5.
+    #[arg(long, requires = "gallery", conflicts_with_all = ["unseen", "intensity", "severity"])]
+    lighting: bool,
     #[command(flatten)]
     knobs: Knobs,
     /// Output PNG.
@@ -90,6 +95,7 @@ pub fn run(device: DeviceChoice, a: PerturbArgs) -> Result<()> {
     let image = Image { width, height, pixels: &pixels };
     let mut backend = device.open()?;
     match choice {
+        _ if a.lighting => gallery::lighting(&mut backend, &image, seed)?.save(out)?,
         Choice::Training(_, intensity) if a.gallery => {
             gallery::training_ops(&mut backend, &image, intensity, seed)?.save(out)?
         }

@@ -1,6 +1,6 @@
 //! Evaluation (docs/method.md): MA and MAE on the test split, clean and under the Single (15 ops x 5
-//! levels), Combined (6), Unseen (7 corruptions x 5 severities; rain as an extra 5) and attack
-//! suites, with every perturbed test image made on the fly on the GPU from the clean one, batch
+//! levels), Combined (6), Unseen (7 corruptions x 5 severities; rain as an extra 5), Lighting (4
+//! lighting changes x 5 severities) and attack suites, with every perturbed test image made on the fly on the GPU from the clean one, batch
 //! by batch, never written to disk.
 
 mod attack;
@@ -41,16 +41,25 @@ pub enum Suite {
     Combined,
     Unseen,
     Rain,
+    Lighting,
     Fgsm,
     Pgd,
 }
 
 impl Suite {
     /// Every suite, in report order.
-    pub const ALL: [Suite; 7] =
-        [Suite::Clean, Suite::Single, Suite::Combined, Suite::Unseen, Suite::Rain, Suite::Fgsm, Suite::Pgd];
+    pub const ALL: [Suite; 8] = [
+        Suite::Clean,
+        Suite::Single,
+        Suite::Combined,
+        Suite::Unseen,
+        Suite::Rain,
+        Suite::Lighting,
+        Suite::Fgsm,
+        Suite::Pgd,
+    ];
     /// What `eval` runs unless told otherwise.
-    pub const DEFAULT: &str = "clean,single,combined,unseen";
+    pub const DEFAULT: &str = "clean,single,combined,unseen,lighting";
 
     pub fn parse_list(s: &str) -> Result<Vec<Suite>> {
         s.split(',')
@@ -69,6 +78,7 @@ impl Suite {
             Suite::Combined => "combined",
             Suite::Unseen => "unseen",
             Suite::Rain => "rain",
+            Suite::Lighting => "lighting",
             Suite::Fgsm => "fgsm",
             Suite::Pgd => "pgd",
         }
@@ -91,14 +101,20 @@ pub struct Case {
     pub input: CaseInput,
 }
 
+/// The `lighting` suite's ops: shadow, glare, night, overexposure.
+fn lighting_ops() -> Vec<Perturbation> {
+    perturb::light::Lighting::ALL.map(Perturbation::Light).to_vec()
+}
+
 pub fn cases(suites: &[Suite], attacks: &AttackSettings) -> Vec<Case> {
     let mut out = Vec::new();
     let perturbed = |suite, name: String, spec| Case { suite, name, input: CaseInput::Perturb(spec) };
     for &suite in suites {
         match suite {
             Suite::Clean => out.push(perturbed(suite, "clean".into(), Spec::IDENTITY)),
-            Suite::Single => {
-                for op in Perturbation::ALL {
+            Suite::Single | Suite::Lighting => {
+                let ops = if suite == Suite::Single { Perturbation::PAPER.to_vec() } else { lighting_ops() };
+                for op in ops {
                     for (level, c) in op.levels().into_iter().enumerate() {
                         out.push(perturbed(suite, format!("{}@{}", op.name(), level + 1), op.spec(c)));
                     }
@@ -179,12 +195,12 @@ impl Report {
         (!c.is_empty()).then(|| c.iter().sum::<f64>() / c.len() as f64)
     }
 
-    /// MA per Single op and Unseen corruption (the mean over its levels) and per Combined or
+    /// MA per Single op, Unseen corruption and lighting change (the mean over its levels) and per Combined or
     /// attack case (each ε its own), in suite order: (suite, name, MA).
     pub fn by_perturbation(&self) -> Vec<(Suite, String, f64)> {
         let mut groups: Vec<(Suite, &str, Vec<f64>)> = Vec::new();
         for c in self.cases.iter().filter(|c| c.suite != Suite::Clean) {
-            let levels = matches!(c.suite, Suite::Single | Suite::Unseen | Suite::Rain);
+            let levels = matches!(c.suite, Suite::Single | Suite::Unseen | Suite::Rain | Suite::Lighting);
             let name = if levels { c.name.split('@').next().unwrap_or(&c.name) } else { &c.name };
             match groups.iter_mut().find(|(s, n, _)| *s == c.suite && *n == name) {
                 Some((_, _, v)) => v.push(c.ma),

@@ -33,6 +33,7 @@ snippets! {
     AUGMAX = "lib/augmax.wgsl",
     CHANNELS = "lib/channels.wgsl",
     UNSEEN = "lib/unseen.wgsl",
+    LIGHT = "lib/light.wgsl",
 }
 
 #[cfg(test)]

@@ -1,6 +1,8 @@
 //! What `--op`, `--intensity` and `--severity` ask for: a training op (or Combined case) at an
-//! intensity, or an Unseen corruption at a severity, each flag checked against the other.
+//! intensity, or an Unseen corruption at a severity, each flag checked against the other; a
+//! lighting change takes either (severity s is the `lighting` suite's intensity s / 5).
 
+use super::light::LEVELS;
 use super::unseen::{self, Corruption};
 use super::{Named, Perturbation};
 use crate::error::{Error, Result};
@@ -32,6 +34,15 @@ impl Choice {
             let severity = severity.unwrap_or(3);
             unseen::check_severity(severity)?;
             return Ok(Choice::Unseen(corruption, severity));
+        }
+        if let Some(severity) = severity
+            && let Some(light @ Perturbation::Light(_)) = op.and_then(Perturbation::by_name)
+        {
+            if intensity.is_some() {
+                return Err(Error::invalid(format!("{} takes --severity or --intensity, not both", light.name())));
+            }
+            unseen::check_severity(severity)?;
+            return Ok(Choice::Training(Named::Perturbation(light), LEVELS[severity as usize - 1]));
         }
         if severity.is_some() {
             let what = op.map_or("the gallery of training ops".to_string(), str::to_string);

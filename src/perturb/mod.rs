@@ -7,17 +7,20 @@
 
 pub mod choice;
 pub mod colour;
+pub mod light;
 pub mod reference;
 pub mod rng;
 pub mod unseen;
 
 use crate::error::{Error, Result};
+use light::Lighting;
 
 /// Words of one [`Spec`] in a specs buffer.
 pub const SPEC_WORDS: usize = std::mem::size_of::<Spec>() / 4;
-/// Words of the schedule buffer ([`Schedule::words`]): 8 settings, then up to 16 op indices.
+/// Words of the schedule buffer ([`Schedule::words`]): 8 settings, then up to 20 op indices.
 pub const SCHEDULE_WORDS: usize = 8 + MAX_SCHEDULE_OPS;
-const MAX_SCHEDULE_OPS: usize = 16;
+/// Ops a schedule draws from at most (all 19 fit).
+pub const MAX_SCHEDULE_OPS: usize = 20;
 
 /// Per-image parameters, laid out as `Spec` in `shaders/lib/perturb.wgsl`. Channel c (R, G, B,
 /// H, S, V) becomes `round((1 - amount[c]) * v + amount[c] * target[c])`.
@@ -32,13 +35,24 @@ pub struct Spec {
     pub noise_sigma: f32,
     /// k1 = k2 of the radial distortion; 0 means none.
     pub distort: f32,
-    /// Key of this image's noise stream.
+    /// Key of this image's noise stream (and of its lighting's draws).
     pub noise_key: u32,
+    /// A lighting change ([`Lighting::kind`]; 0 for none), applied last, at intensity `light_level`.
+    pub light: u32,
+    pub light_level: f32,
 }
 
 impl Spec {
-    pub const IDENTITY: Spec =
-        Spec { amount: [0.0; 6], target: [0.0; 6], blur_k: 1, noise_sigma: 0.0, distort: 0.0, noise_key: 0 };
+    pub const IDENTITY: Spec = Spec {
+        amount: [0.0; 6],
+        target: [0.0; 6],
+        blur_k: 1,
+        noise_sigma: 0.0,
+        distort: 0.0,
+        noise_key: 0,
+        light: 0,
+        light_level: 0.0,
+    };
 
     /// Whether applying it changes nothing (whatever its noise key).
     pub fn is_identity(&self) -> bool {
@@ -49,13 +63,14 @@ impl Spec {
         Spec { noise_key, ..self }
     }
 
-    /// As 16 words, the layout of the specs buffer.
+    /// As [`SPEC_WORDS`] words each, the layout of the specs buffer.
     pub fn words(specs: &[Spec]) -> Vec<u32> {
         bytemuck::cast_slice(specs).to_vec()
     }
 }
 
-/// The 15 training ops, numbered as the GPU schedule numbers them.
+/// The training ops: the paper's 15 and the four lighting changes, numbered as the GPU schedule
+/// numbers them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Perturbation {
     /// Channel 0..6 (R, G, B, H, S, V) towards its lower bound.
@@ -65,6 +80,8 @@ pub enum Perturbation {
     Noise,
     Blur,
     Distort,
+    /// Not the paper's: only with `--ops` (docs/perturbations.md, Lighting).
+    Light(Lighting),
 }
 
 const CHANNELS: [&str; 6] = ["r", "g", "b", "h", "s", "v"];
@@ -77,8 +94,9 @@ pub const NOISE_LEVELS: [f32; 5] = [0.0, 30.0 / 180.0, 80.0 / 180.0, 130.0 / 180
 pub const DISTORT_LEVELS: [f32; 5] = [0.5 / 499.0, 9.5 / 499.0, 49.5 / 499.0, 199.5 / 499.0, 499.5 / 499.0];
 
 impl Perturbation {
-    /// In schedule order: r_darker, r_lighter, g_darker, ..., v_lighter, noise, blur, distort.
-    pub const ALL: [Perturbation; 15] = [
+    /// The paper's 15, in schedule order: r_darker, r_lighter, g_darker, ..., v_lighter, noise,
+    /// blur, distort. What training draws from and the Single suite tests unless told otherwise.
+    pub const PAPER: [Perturbation; 15] = [
         Perturbation::Darker(0),
         Perturbation::Lighter(0),
         Perturbation::Darker(1),
@@ -95,6 +113,20 @@ impl Perturbation {
         Perturbation::Blur,
         Perturbation::Distort,
     ];
+    /// Every op: the paper's 15, then shadow, glare, night, overexposure.
+    pub const ALL: [Perturbation; 19] = {
+        let mut all = [Perturbation::Noise; 19];
+        let mut i = 0;
+        while i < 15 {
+            all[i] = Perturbation::PAPER[i];
+            i += 1;
+        }
+        while i < 19 {
+            all[i] = Perturbation::Light(Lighting::ALL[i - 15]);
+            i += 1;
+        }
+        all
+    };
 
     pub fn index(self) -> u32 {
         Self::ALL.iter().position(|&o| o == self).expect("every op is in ALL") as u32
@@ -107,6 +139,7 @@ impl Perturbation {
             Perturbation::Noise => "noise".into(),
             Perturbation::Blur => "blur".into(),
             Perturbation::Distort => "distort".into(),
+            Perturbation::Light(l) => l.name().into(),
         }
     }
 
@@ -114,9 +147,32 @@ impl Perturbation {
         Perturbation::ALL.into_iter().find(|o| o.name() == name)
     }
 
+    /// The ops `names` lists, each an op's name or a group (`paper`: the 15, `lighting`: the
+    /// four), in order; a name listed twice (or in a group listed too) is refused.
+    pub fn parse_set(names: &[String]) -> std::result::Result<Vec<Perturbation>, String> {
+        let mut ops: Vec<Perturbation> = Vec::new();
+        for name in names.iter().map(|n| n.trim()) {
+            let group: Vec<Perturbation> = match name {
+                "paper" => Perturbation::PAPER.to_vec(),
+                "lighting" => Lighting::ALL.map(Perturbation::Light).to_vec(),
+                _ => vec![Perturbation::by_name(name).ok_or_else(|| {
+                    let names: Vec<String> = Perturbation::ALL.iter().map(|o| o.name()).collect();
+                    format!("unknown op {name:?}; valid: {}, or the groups paper, lighting", names.join(", "))
+                })?],
+            };
+            for op in group {
+                if ops.contains(&op) {
+                    return Err(format!("{} is named twice", op.name()));
+                }
+                ops.push(op);
+            }
+        }
+        Ok(ops)
+    }
+
     /// The parameters at intensity `c` (docs/method.md). Darker moves a channel towards 0 (10 for
     /// V: no black images), lighter towards 255 (179 for H); noise sigma = 20 + 180c; blur
-    /// k = floor(7 + 100c) made odd; distortion d = floor(1 + 499c).
+    /// k = floor(7 + 100c) made odd; distortion d = floor(1 + 499c); a lighting change at c.
     pub fn spec(self, c: f32) -> Spec {
         let mut s = Spec::IDENTITY;
         match self {
@@ -131,18 +187,24 @@ impl Perturbation {
             Perturbation::Noise => s.noise_sigma = 20.0 + 180.0 * c,
             Perturbation::Blur => s.blur_k = (7.0 + 100.0 * c).floor() as u32 | 1,
             Perturbation::Distort => s.distort = (1.0 + 499.0 * c).floor(),
+            Perturbation::Light(l) => {
+                s.light = l.kind();
+                s.light_level = c;
+            }
         }
         s
     }
 
     /// The five Single-test intensities: colour ratios {0.02, 0.2, 0.5, 0.65, 1}, blur
-    /// k {7, 17, 37, 67, 107}, noise sigma {20, 50, 100, 150, 200}, distortion d {1, 10, 50, 200, 500}.
+    /// k {7, 17, 37, 67, 107}, noise sigma {20, 50, 100, 150, 200}, distortion d {1, 10, 50, 200, 500};
+    /// lighting at the `lighting` suite's severities.
     pub fn levels(self) -> [f32; 5] {
         match self {
             Perturbation::Darker(_) | Perturbation::Lighter(_) => COLOUR_LEVELS,
             Perturbation::Noise => NOISE_LEVELS,
             Perturbation::Blur => BLUR_LEVELS,
             Perturbation::Distort => DISTORT_LEVELS,
+            Perturbation::Light(_) => light::LEVELS,
         }
     }
 }
@@ -229,7 +291,7 @@ pub fn check_intensity(c: f32) -> Result<()> {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Schedule {
     pub seed: u32,
-    /// Ops to draw from (all 15 by default; `--ops` narrows it).
+    /// Ops to draw from (the paper's 15 by default; `--ops` names others).
     pub ops: Vec<Perturbation>,
     /// Intensities uniform in [lo, hi); hi is the curriculum level c.
     pub lo: f32,
@@ -356,7 +418,7 @@ impl Schedule {
     pub fn autojoin(seed: u32) -> Schedule {
         Schedule {
             seed,
-            ops: Perturbation::ALL.to_vec(),
+            ops: Perturbation::PAPER.to_vec(),
             lo: 0.0,
             hi: 0.0,
             random_ops: false,
@@ -364,7 +426,7 @@ impl Schedule {
         }
     }
 
-    /// The 24 words of the GPU schedule buffer for one step.
+    /// The [`SCHEDULE_WORDS`] words of the GPU schedule buffer for one step.
     pub fn words(&self, epoch: u32, step: u32, batch: u32) -> Vec<u32> {
         let mut w = vec![
             self.seed,
@@ -461,8 +523,10 @@ impl Schedule {
     fn shuffled(&self, epoch: u32, g: u32, n: u32) -> u32 {
         let mut perm: Vec<u32> = (0..n).collect();
         let block = g / n;
+        // Counter indices per block: 16 for the paper's 15 (as runs always drew), 32 beyond.
+        let stride = if n > 16 { 32 } else { 16 };
         for i in (1..n).rev() {
-            let r = rng::rng_key(self.seed, rng::STREAM_PERMUTATION ^ epoch, block * 16 + i);
+            let r = rng::rng_key(self.seed, rng::STREAM_PERMUTATION ^ epoch, block * stride + i);
             perm.swap(i as usize, (r % (i + 1)) as usize);
         }
         perm[(g % n) as usize]
@@ -480,5 +544,39 @@ impl Schedule {
                 op.spec(c).with_noise_key(key)
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_op_is_numbered_after_the_papers_15() {
+        assert_eq!(&Perturbation::ALL[..15], &Perturbation::PAPER);
+        let names: Vec<String> = Perturbation::ALL[15..].iter().map(|o| o.name()).collect();
+        assert_eq!(names, ["shadow", "glare", "night", "overexposure"]);
+        for (i, op) in Perturbation::ALL.into_iter().enumerate() {
+            assert_eq!(op.index() as usize, i);
+            assert_eq!(Perturbation::by_name(&op.name()), Some(op));
+        }
+        assert_eq!(Schedule::autojoin(1).ops, Perturbation::PAPER);
+    }
+
+    #[test]
+    fn op_sets_take_names_and_groups_once_each() {
+        let set = |names: &[&str]| Perturbation::parse_set(&names.iter().map(|n| n.to_string()).collect::<Vec<_>>());
+        assert_eq!(set(&["paper", "lighting"]).unwrap(), Perturbation::ALL);
+        assert_eq!(set(&["night", "blur"]).unwrap(), [Perturbation::Light(Lighting::Night), Perturbation::Blur]);
+        assert!(set(&["lighting", "glare"]).unwrap_err().contains("glare is named twice"));
+        let unknown = set(&["sunshine"]).unwrap_err();
+        assert!(unknown.contains("\"sunshine\"") && unknown.contains("overexposure") && unknown.contains("paper"));
+        // Every op's spec round-trips through a schedule's words.
+        let mut s = Schedule::autojoin(3);
+        s.ops = set(&["paper", "lighting"]).unwrap();
+        let words: [u32; SCHEDULE_WORDS] = s.words(2, 1, 8).try_into().unwrap();
+        assert_eq!(Schedule::from_words(&words).0, s);
+        assert_eq!(Perturbation::Light(Lighting::Glare).spec(0.6).light, Lighting::Glare.kind());
+        assert!(!Perturbation::Light(Lighting::Shadow).spec(0.0).is_identity(), "a lighting spec is listed");
     }
 }

@@ -2,6 +2,7 @@
 //! image, in the same order and with the same rounding.
 
 use super::colour::{hsv_to_rgb, rgb_to_hsv};
+use super::light::{Light, Lighting};
 use super::{Spec, rng};
 
 fn shift(v: i32, amount: f32, target: f32) -> i32 {
@@ -83,7 +84,7 @@ fn noisy(blurred: &[f32], height: usize, width: usize, x: i32, y: i32, c: usize,
     (v + spec.noise_sigma * n).round_ties_even().clamp(0.0, 255.0)
 }
 
-/// Pass 3: noise, then radial distortion; returns HWC values 0..255.
+/// Pass 3: noise, then radial distortion, then the lighting change; returns HWC values 0..255.
 pub fn finish(blurred: &[f32], height: usize, width: usize, spec: &Spec) -> Vec<u8> {
     let mut out = Vec::with_capacity(blurred.len());
     let mix = |a: f32, b: f32, t: f32| a * (1.0 - t) + b * t;
@@ -108,11 +109,14 @@ pub fn finish(blurred: &[f32], height: usize, width: usize, spec: &Spec) -> Vec<
                     let bottom = mix(at(0, 1), at(1, 1), fx);
                     mix(top, bottom, fy).round_ties_even().clamp(0.0, 255.0)
                 };
-                out.push(v as u8);
+                out.push(v);
             }
         }
     }
-    out
+    if let Some(lighting) = Lighting::of_kind(spec.light) {
+        Light::new(lighting, spec.light_level, spec.noise_key, height, width).apply(&mut out);
+    }
+    out.into_iter().map(|v| v as u8).collect()
 }
 
 /// The whole pipeline on one HWC RGB u8 image.

@@ -51,7 +51,7 @@ pub struct TrainConfig {
     /// With `balance`: the most times a rare bin's frame is drawn in one epoch.
     #[serde(default = "default_balance_repeat")]
     pub balance_repeat: f32,
-    /// Op names the schedule draws from (empty: all 15).
+    /// Op names (or the groups `paper`, `lighting`) the schedule draws from (empty: the paper's 15).
     pub ops: Vec<String>,
     /// Intensities are uniform in [intensity_min, c), c the curriculum level.
     pub intensity_min: f32,
@@ -383,16 +383,7 @@ impl TrainConfig {
     pub(super) fn schedule(&self) -> Result<Schedule> {
         let mut s = Schedule::autojoin(self.seed as u32);
         if !self.ops.is_empty() {
-            s.ops = self
-                .ops
-                .iter()
-                .map(|n| {
-                    Perturbation::by_name(n).ok_or_else(|| {
-                        let names: Vec<String> = Perturbation::ALL.iter().map(|o| o.name()).collect();
-                        Error::setting("--ops", format!("--ops: unknown op {n:?}; valid: {}", names.join(", ")))
-                    })
-                })
-                .collect::<Result<_>>()?;
+            s.ops = Perturbation::parse_set(&self.ops).map_err(|e| Error::setting("--ops", format!("--ops: {e}")))?;
         }
         s.random_ops = self.no_fs;
         s.level_intensities = self.no_ri;

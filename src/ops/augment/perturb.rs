@@ -27,7 +27,13 @@ pub static BLUR: Kernel = Kernel {
 };
 pub static FINISH: Kernel = Kernel {
     name: "perturb_finish",
-    sources: &[shaders::RNG, shaders::PERTURB, shaders::TILE, shaders::wgsl!("augment/perturb_finish.wgsl")],
+    sources: &[
+        shaders::RNG,
+        shaders::PERTURB,
+        shaders::TILE,
+        shaders::LIGHT,
+        shaders::wgsl!("augment/perturb_finish.wgsl"),
+    ],
     entry: "perturb_finish",
     bindings: &[Access::Uniform(size_of::<Shape>() as u64), R, R, RW, RW, R],
 };
