@@ -143,6 +143,45 @@ fn perturb_writes_an_image_of_the_input_size_and_the_gallery() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A lighting change takes --severity s as the lighting suite's intensity s / 5, or --intensity;
+/// its gallery is a row per change (clean and five severities); the wrong mix of knobs is refused.
+#[test]
+fn perturb_lights_an_image_by_severity_or_intensity_and_draws_the_lighting_gallery() {
+    let dir = temp_dir("perturb-light");
+    let input = dir.join("in.png");
+    write_test_png(&input, 45, 31);
+    let i = input.to_str().unwrap();
+    let lit = |name: &str, knob: &[&str]| {
+        let out = dir.join(name);
+        let args = [&["perturb", "--image", i, "--op", "night", "--seed", "4", "--out", out.to_str().unwrap()], knob].concat();
+        let run = autojoin(&args);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        image::open(&out).unwrap().to_rgb8()
+    };
+    let by_severity = lit("s3.png", &["--severity", "3"]);
+    assert_eq!(by_severity, lit("i06.png", &["--intensity", "0.6"]), "severity 3 is intensity 0.6");
+    assert_ne!(by_severity, lit("s5.png", &["--severity", "5"]));
+    assert_ne!(by_severity, image::open(&input).unwrap().to_rgb8(), "night changes the image");
+    let gallery = dir.join("lighting.png");
+    let run = autojoin(&["perturb", "--image", i, "--gallery", "--lighting", "--out", gallery.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let g = image::open(&gallery).unwrap();
+    assert!(g.width() > 6 * 45 && g.width() < 7 * 45 + 60, "six columns: {}", g.width());
+    assert!(g.height() > 4 * 31 && g.height() < 4 * (31 + 30) + 40, "four rows: {}", g.height());
+    let refused = |args: &[&str], wanted: &str| {
+        let r = autojoin(args);
+        let e = String::from_utf8_lossy(&r.stderr).to_string();
+        assert!(!r.status.success() && e.contains(wanted), "{args:?}: {e}");
+    };
+    let o = dir.join("o.png");
+    let o = o.to_str().unwrap();
+    refused(&["perturb", "--image", i, "--op", "glare", "--severity", "2", "--intensity", "0.4", "--out", o], "not both");
+    refused(&["perturb", "--image", i, "--op", "shadow", "--severity", "6", "--out", o], "severity 6");
+    refused(&["perturb", "--image", i, "--gallery", "--lighting", "--severity", "2", "--out", o], "--severity");
+    refused(&["perturb", "--image", i, "--gallery", "--lighting", "--unseen", "--out", o], "--unseen");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn perturb_refuses_bad_requests_with_a_useful_message() {
     let dir = temp_dir("perturb-bad");

@@ -67,6 +67,7 @@ fn every_bad_setting_is_refused_before_any_work_and_names_its_flag() {
         (&["train", "--crop", "40,40", "--out", o], "--crop 40,40 leaves no pixels of a 200 x 66 frame"),
         (&["data", "stats", "--balance", "0"], "--balance 0"),
         (&["train", "--ops", "sepia", "--out", o], "sepia"),
+        (&["train", "--ops", "shadow,lighting", "--out", o], "--ops: shadow is named twice"),
         (&["train", "--eval-limit", "0", "--out", o], "--eval-limit"),
         (&["train", "--data", "synthetic:100000000", "--out", o], "GB"),
         (&["train", "--data", "/nonexistent/index.csv", "--out", o], "/nonexistent/index.csv"),

@@ -130,6 +130,23 @@ fn a_balanced_flipped_run_resumes_exactly() {
     std::fs::remove_dir_all(plain).unwrap();
 }
 
+/// Training on the lighting changes beside the paper's ops (`--ops paper,lighting`: 19 ops, past
+/// the schedule's 16 counter indices per block of 15) resumes exactly and trains another model.
+#[test]
+fn a_run_on_the_lighting_ops_resumes_exactly() {
+    let lit = |out: &Path, epochs| TrainConfig {
+        ops: vec!["paper".into(), "lighting".into()],
+        ..tiny(method("autojoin"), epochs, out)
+    };
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    let mut first = None;
+    resumes_exactly_on(DeviceChoice::Cpu, "lighting-ops", lit, &[], |b| first = Some(model(b)));
+    let plain = run_dir("lighting-ops-plain");
+    train::train(&tiny(method("autojoin"), 1, &plain), None, DeviceChoice::Cpu, Start::New, &mut Quiet).unwrap();
+    assert!(first != Some(model(&plain)), "--ops paper,lighting trained what the paper's 15 train");
+    std::fs::remove_dir_all(plain).unwrap();
+}
+
 #[test]
 fn resuming_on_the_native_cpu_backend_continues_exactly() {
     let config = |out: &Path, epochs| tiny(method("autojoin"), epochs, out);
@@ -279,8 +296,9 @@ fn train_then_evaluate_end_to_end() {
         ..EvalRequest::default()
     };
     let report = eval::evaluate(&out, request, DeviceChoice::Gpu, &mut |_, _, _| {}).unwrap();
-    assert_eq!(report.cases.len(), 1 + 75 + 6 + 35 + 5 + 2 + 2);
+    assert_eq!(report.cases.len(), 1 + 75 + 6 + 35 + 5 + 20 + 2 + 2);
     assert!(report.cases.iter().any(|c| c.name == "snow@5") && report.category(Suite::Rain).is_some());
+    assert!(report.cases.iter().any(|c| c.name == "overexposure@5") && report.category(Suite::Lighting).is_some());
     assert_eq!(report.attacked_by.as_deref(), Some("white-box"));
     let ma = |name: &str| report.cases.iter().find(|c| c.name == name).unwrap().ma;
     assert_eq!(ma("fgsm@0"), ma("clean"), "an attack of radius 0 changes nothing");
