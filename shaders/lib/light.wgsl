@@ -19,6 +19,7 @@ const GHOST_COLOUR: array<vec3<f32>, 3> =
 const GHOST_PEAK: f32 = 90.0;
 const NIGHT_SIGMA: f32 = 12.0;
 const NIGHT_CAST_LOG2: vec3<f32> = vec3<f32>(-0.3219281, -0.1520031, 0.0);
+const HEADLIGHT_PEAK: f32 = 0.85;
 const EXPOSURE_GAMMA: f32 = 2.2;
 const EXPOSURE_KEEP_LOG2: f32 = -0.7369656; // log2(0.6)
 
@@ -71,16 +72,17 @@ fn glare(rgb: vec3<f32>, key: u32, p: vec2<f32>, w: f32, h: f32, t: f32) -> vec3
 }
 
 fn night(rgb: vec3<f32>, key: u32, p: vec2<f32>, pixel: u32, w: f32, h: f32, t: f32) -> vec3<f32> {
-    var lit = exp2(-t);
+    let dim = exp2(-t);
+    var beam = 0.0;
     if (pcg_hash(rng_key(key, STREAM_LIGHT, 20u)) & 1u) == 1u {
-        let down = p.y / h;
-        let dx = (p.x - 0.5 * w) / (w * (0.15 + 0.35 * down));
-        lit = max(lit, 0.9 * down * down * exp(-dx * dx));
+        let dx = (p.x - 0.5 * w) / (w * (0.15 + 0.35 * p.y / h));
+        beam = HEADLIGHT_PEAK * light_step(0.35, 1.0, p.y / h) * exp(-dx * dx);
     }
     var out: vec3<f32>;
     for (var c = 0u; c < 3u; c++) {
         let noise = rng_gaussian(rng_key(key, 3u * pixel + c, STREAM_LIGHT));
-        out[c] = 255.0 * pow(rgb[c] / 255.0, 1.0 + t) * lit * exp2(t * NIGHT_CAST_LOG2[c]) + NIGHT_SIGMA * t * noise;
+        let ambient = 255.0 * pow(rgb[c] / 255.0, 1.0 + t) * dim;
+        out[c] = max(ambient, rgb[c] * beam) * exp2(t * NIGHT_CAST_LOG2[c]) + NIGHT_SIGMA * t * noise;
     }
     return out;
 }

@@ -22,7 +22,7 @@ pub enum Study {
 }
 
 crate::named::impl_named!(Study {
-    Ops = "ops": "subsets of the 15 training ops (without RGB, without HSV, RGB only, ...) against all",
+    Ops = "ops": "subsets of the 15 training ops (without RGB, without HSV, RGB only, ...) and the 15 with the four lighting changes, against all 15",
     Intensity = "intensity": "wider intensity ranges: c_max 1.1 .. 1.4 and c_min 0.1 .. 0.4 against [0, c)",
     Fsri = "fsri": "with and without the full set of ops per block (FS) and random intensities (RI)",
     Dae = "dae": "with and without the decoder (AutoJoin against Standard (FSRI))",
@@ -53,7 +53,7 @@ pub fn variants(study: Study, shared: &Shared) -> Result<Vec<Variant>> {
     let blur_noise_distort: &[&str] = &["blur", "noise", "distort"];
     match study {
         Study::Ops => {
-            let sets: [(&str, Vec<String>); 8] = [
+            let sets: [(&str, Vec<String>); 9] = [
                 ("without RGB", ops(&[&HSV, blur_noise_distort])),
                 ("without HSV", ops(&[&RGB, blur_noise_distort])),
                 ("without blur noise distort", ops(&[&RGB, &HSV])),
@@ -62,6 +62,7 @@ pub fn variants(study: Study, shared: &Shared) -> Result<Vec<Variant>> {
                 ("RGB and noise", ops(&[&RGB, &["noise"]])),
                 ("HSV and noise", ops(&[&HSV, &["noise"]])),
                 ("without blur and distort", ops(&[&RGB, &HSV, &["noise"]])),
+                ("with lighting", ops(&[&["paper", "lighting"]])),
             ];
             for (name, set) in sets {
                 out.push(variant(shared, "autojoin", name, |c| c.ops = set)?);

@@ -13,7 +13,8 @@ pub enum Lighting {
     Shadow,
     /// A sun near the horizon: a saturating bloom, a veil over the frame and three ghost discs.
     Glare,
-    /// A gamma-darkened frame with a blue cast and sensor noise, lit by headlights in half of them.
+    /// A gamma-darkened, dimmed frame with a blue cast and sensor noise; in half of them
+    /// headlights light the road ahead.
     Night,
     /// Strong sun: exposure raised in linear light, highlights clipped, the shadows veiled.
     Overexposure,
@@ -72,6 +73,9 @@ const GHOST_PEAK: f32 = 90.0;
 /// (red 0.8^t, green 0.9^t).
 const NIGHT_SIGMA: f32 = 12.0;
 const NIGHT_CAST_LOG2: [f32; 3] = [-0.321_928_1, -0.152_003_1, 0.0];
+/// The headlights' share of the day's light at the centre of their beam (which lights the
+/// lower frame, widening towards the car); the frame elsewhere gets the dimmed ambient light.
+const HEADLIGHT_PEAK: f32 = 0.85;
 
 /// Over-exposure: the sRGB-like gamma it works in, and the contrast kept, 0.6^t.
 const EXPOSURE_GAMMA: f32 = 2.2;
@@ -202,17 +206,18 @@ impl Light {
                 out
             }
             Lighting::Night => {
-                let mut lit = (-t).exp2();
-                if self.headlights {
-                    let down = p[1] / h;
-                    let dx = (p[0] - 0.5 * w) / (w * (0.15 + 0.35 * down));
-                    lit = lit.max(0.9 * down * down * (-dx * dx).exp());
-                }
+                let dim = (-t).exp2();
+                let beam = if self.headlights {
+                    let dx = (p[0] - 0.5 * w) / (w * (0.15 + 0.35 * p[1] / h));
+                    HEADLIGHT_PEAK * step(0.35, 1.0, p[1] / h) * (-dx * dx).exp()
+                } else {
+                    0.0
+                };
                 let pixel = (y * self.width as usize + x) as u32;
                 std::array::from_fn(|c| {
                     let noise = rng::gaussian(rng_key(self.key, 3 * pixel + c as u32, STREAM_LIGHT));
-                    255.0 * (rgb[c] / 255.0).powf(1.0 + t) * lit * (t * NIGHT_CAST_LOG2[c]).exp2()
-                        + NIGHT_SIGMA * t * noise
+                    let ambient = 255.0 * (rgb[c] / 255.0).powf(1.0 + t) * dim;
+                    ambient.max(rgb[c] * beam) * (t * NIGHT_CAST_LOG2[c]).exp2() + NIGHT_SIGMA * t * noise
                 })
             }
             Lighting::Overexposure => {

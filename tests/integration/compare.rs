@@ -157,7 +157,7 @@ fn ablation_studies_list_their_variants() {
     let out = out_dir("ablate");
     let s = shared(1, &out);
     let count = |study| ablate::variants(study, &s).unwrap().len();
-    assert_eq!([Study::Ops, Study::Intensity, Study::Fsri, Study::Dae, Study::Feedback].map(count), [9, 9, 4, 2, 4]);
+    assert_eq!([Study::Ops, Study::Intensity, Study::Fsri, Study::Dae, Study::Feedback].map(count), [10, 9, 4, 2, 4]);
     for study in [Study::Ops, Study::Intensity, Study::Fsri, Study::Dae, Study::Feedback] {
         let variants = ablate::variants(study, &s).unwrap();
         assert_eq!(variants[0].name, "autojoin");
@@ -170,6 +170,8 @@ fn ablation_studies_list_their_variants() {
     let ops = ablate::variants(Study::Ops, &s).unwrap();
     let rgb_only = ops.iter().find(|v| v.name == "RGB only").unwrap();
     assert_eq!(rgb_only.config.ops.len(), 6);
+    let lit = ops.iter().find(|v| v.name == "with lighting").unwrap();
+    assert_eq!(lit.config.ops, ["paper", "lighting"], "the paper's 15 and the four lighting changes");
     let feedback = ablate::variants(Study::Feedback, &s).unwrap();
     assert_eq!((feedback[3].config.joint.lambda1, feedback[3].config.joint.lambda3), (1.0, 10.0));
     assert_eq!(ablate::variants(Study::Dae, &s).unwrap()[1].config.method.name(), "fsri");
