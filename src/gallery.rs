@@ -6,9 +6,9 @@ use crate::error::{Error, Result};
 use crate::ops::Backend;
 use crate::ops::augment::{perturb, unseen};
 use crate::perturb::choice::Choice;
+use crate::perturb::light::{LEVELS, Lighting};
 use crate::perturb::rng::rng_key;
 use crate::perturb::unseen::{Corruption, frost::Textures};
-use crate::perturb::light::{LEVELS, Lighting};
 use crate::perturb::{Perturbation, Spec};
 use crate::plot::{BLACK, CHAR_HEIGHT, Canvas, WHITE};
 

@@ -123,7 +123,7 @@ fn glare_grows_with_severity_near_its_sun() {
     let mut backend = Backend::gpu(gpu()).unwrap();
     for key in [11u32, 12, 13] {
         let specs: Vec<Spec> = LEVELS.iter().map(|&t| spec(Lighting::Glare, t, key)).collect();
-        let outs = apply(&mut backend, 66, 200, &vec![img.as_slice(); 5], &specs).unwrap();
+        let outs = apply(&mut backend, 66, 200, &[img.as_slice(); 5], &specs).unwrap();
         let [sx, sy] = Light::new(Lighting::Glare, 1.0, key, 66, 200).sun();
         let near: Vec<usize> = (0..66 * 200)
             .filter(|&i| ((i % 200) as f32 + 0.5 - sx).hypot((i / 200) as f32 + 0.5 - sy) < 0.16 * 200.0)
@@ -157,15 +157,14 @@ fn night_darkens_and_overexposure_brightens_with_severity() {
     let without = (0..64).find(|&k| !Light::new(Lighting::Night, 1.0, k, 66, 200).headlights()).unwrap();
     for mut backend in [Backend::cpu(), Backend::gpu(gpu()).unwrap()] {
         for key in [with_headlights, without] {
-            let specs: Vec<Spec> =
-                std::iter::once(0.0).chain(LEVELS).map(|t| spec(Lighting::Night, t, key)).collect();
-            let outs = apply(&mut backend, 66, 200, &vec![img.as_slice(); 6], &specs).unwrap();
+            let specs: Vec<Spec> = std::iter::once(0.0).chain(LEVELS).map(|t| spec(Lighting::Night, t, key)).collect();
+            let outs = apply(&mut backend, 66, 200, &[img.as_slice(); 6], &specs).unwrap();
             let means: Vec<f64> = outs.iter().map(|o| luminance(o)).collect();
             assert!(means.windows(2).all(|w| w[1] < w[0] - 1.0), "night, key {key}: {means:?}");
             assert!((means[0] - luminance(&img)).abs() < 0.5, "night at 0 changes nothing: {means:?}");
         }
         let specs: Vec<Spec> = LEVELS.iter().map(|&t| spec(Lighting::Overexposure, t, 9)).collect();
-        let outs = apply(&mut backend, 66, 200, &vec![img.as_slice(); 5], &specs).unwrap();
+        let outs = apply(&mut backend, 66, 200, &[img.as_slice(); 5], &specs).unwrap();
         let spread = |o: &[u8]| {
             let m = o.iter().map(|&v| v as f64).sum::<f64>() / o.len() as f64;
             (o.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / o.len() as f64).sqrt()

@@ -268,7 +268,7 @@ mod tests {
 
     /// A hand case: a 1x1 grey image over-exposed at t = 1: 128/255 = 0.502, linear 0.2195,
     /// x3 = 0.6586, back 0.8271 -> 210.9, contrast 0.6 kept: 255 - 44.1 x 0.6 = 228.55 -> 229;
-/// black becomes 255 x 0.4 = 102 (the veil), white stays.
+    /// black becomes 255 x 0.4 = 102 (the veil), white stays.
     #[test]
     fn overexposure_by_hand() {
         let light = Light::new(Lighting::Overexposure, 1.0, 7, 1, 1);

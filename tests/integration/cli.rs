@@ -153,7 +153,8 @@ fn perturb_lights_an_image_by_severity_or_intensity_and_draws_the_lighting_galle
     let i = input.to_str().unwrap();
     let lit = |name: &str, knob: &[&str]| {
         let out = dir.join(name);
-        let args = [&["perturb", "--image", i, "--op", "night", "--seed", "4", "--out", out.to_str().unwrap()], knob].concat();
+        let args =
+            [&["perturb", "--image", i, "--op", "night", "--seed", "4", "--out", out.to_str().unwrap()], knob].concat();
         let run = autojoin(&args);
         assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
         image::open(&out).unwrap().to_rgb8()
@@ -175,7 +176,10 @@ fn perturb_lights_an_image_by_severity_or_intensity_and_draws_the_lighting_galle
     };
     let o = dir.join("o.png");
     let o = o.to_str().unwrap();
-    refused(&["perturb", "--image", i, "--op", "glare", "--severity", "2", "--intensity", "0.4", "--out", o], "not both");
+    refused(
+        &["perturb", "--image", i, "--op", "glare", "--severity", "2", "--intensity", "0.4", "--out", o],
+        "not both",
+    );
     refused(&["perturb", "--image", i, "--op", "shadow", "--severity", "6", "--out", o], "severity 6");
     refused(&["perturb", "--image", i, "--gallery", "--lighting", "--severity", "2", "--out", o], "--severity");
     refused(&["perturb", "--image", i, "--gallery", "--lighting", "--unseen", "--out", o], "--unseen");
