@@ -19,6 +19,7 @@ fn main() -> autojoin::Result<()> {
             batch_size: None,
             lr: None,
             seed: None,
+            seeds: Vec::new(),
             model: autojoin::models::Model::Pilotnet,
             suites: "clean,single,combined".into(),
             limit: Some(64),

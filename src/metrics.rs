@@ -13,10 +13,20 @@ pub const ERROR_SCALE: f64 = 15.0;
 /// Accuracy within each of [`THRESHOLDS`], in %: 100 P(e <= tau), e = 15 |y' - y|.
 pub type Within = [f64; THRESHOLDS.len()];
 
+/// Each frame's error e = 15 |y' - y|.
+pub fn errors(predictions: &[f32], labels: &[f32]) -> Vec<f64> {
+    predictions.iter().zip(labels).map(|(&p, &l)| ERROR_SCALE * (p as f64 - l as f64).abs()).collect()
+}
+
+/// One frame's share of MA: 100 x the share of [`THRESHOLDS`] its error e is within (MA is the
+/// mean of these over the frames), so two models' MA differ by the mean of their frames' differences.
+pub fn frame_ma(e: f64) -> f64 {
+    100.0 * THRESHOLDS.iter().filter(|&&t| e <= t as f64).count() as f64 / THRESHOLDS.len() as f64
+}
+
 /// (MA, MAE, accuracy within each threshold): MA = the mean of the accuracies, MAE = mean e.
 pub fn scores(predictions: &[f32], labels: &[f32]) -> (f64, f64, Within) {
-    let errors: Vec<f64> =
-        predictions.iter().zip(labels).map(|(&p, &l)| ERROR_SCALE * (p as f64 - l as f64).abs()).collect();
+    let errors = errors(predictions, labels);
     let n = errors.len().max(1) as f64;
     let within = THRESHOLDS.map(|t| 100.0 * errors.iter().filter(|&&e| e <= t as f64).count() as f64 / n);
     (within.iter().sum::<f64>() / within.len() as f64, errors.iter().sum::<f64>() / n, within)

@@ -106,7 +106,7 @@ pub enum BenchCommand {
         /// Images per batch.
         #[arg(long, default_value_t = 128)]
         batch_size: usize,
-        /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
+        /// Comma-separated: clean, single, combined, unseen, rain, lighting, fgsm, pgd.
         #[arg(long, default_value = autojoin::eval::Suite::DEFAULT)]
         suites: String,
     },

@@ -17,7 +17,7 @@ pub struct EvalArgs {
     /// Evaluate on all of this source instead of the run's own test split.
     #[arg(long)]
     data: Option<String>,
-    /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
+    /// Comma-separated: clean, single, combined, unseen, rain, lighting, fgsm, pgd.
     #[arg(long, default_value = Suite::DEFAULT)]
     suite: String,
     /// A folder with ImageNet-C's frost1.png .. frost5.jpg (e.g. an installed imagecorruptions

@@ -258,12 +258,16 @@ pub struct SharedFlags {
     #[arg(long)]
     lr: Option<f32>,
     /// Seed of every run (train's default).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "seeds")]
     seed: Option<u64>,
+    /// Train every method once per seed (comma-separated: `--seeds 0,1,2`), into
+    /// DIR/<method>-seed<S>/, and table each method's mean over them ± its standard error.
+    #[arg(long, value_delimiter = ',')]
+    seeds: Vec<u64>,
     /// The backbone every run trains.
     #[arg(long, value_parser = choice::<Model>(), default_value = Shared::default().model.name())]
     model: Model,
-    /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
+    /// Comma-separated: clean, single, combined, unseen, rain, lighting, fgsm, pgd.
     #[arg(long, default_value_t = Shared::default().suites)]
     suites: String,
     /// At most this many test frames per evaluation (default: the whole test split).
@@ -294,6 +298,7 @@ impl SharedFlags {
             batch_size: f.batch_size,
             lr: f.lr,
             seed: f.seed,
+            seeds: f.seeds,
             model: f.model,
             suites: f.suites,
             limit: f.limit,

@@ -9,6 +9,7 @@
 
 pub mod ablate;
 mod report;
+pub mod stats;
 
 use std::path::{Path, PathBuf};
 
@@ -18,6 +19,7 @@ use crate::eval::{self, EvalRequest, Report, Suite};
 use crate::run::{self, RunDir};
 use crate::train::{self, Method, Start, TrainConfig};
 pub use report::{render_chart, render_csv, render_markdown};
+pub use stats::{Estimate, Paired};
 
 /// What to compare: methods (or run folders) and the settings they share.
 #[derive(Clone, Debug)]
@@ -45,9 +47,12 @@ pub struct Shared {
     pub lr: Option<f32>,
     /// Seed of every run (train's default).
     pub seed: Option<u64>,
+    /// Train every row once per seed, into `DIR/<name>-seed<S>/`, and table each method's mean
+    /// over them with its standard error (empty: one run of `seed`).
+    pub seeds: Vec<u64>,
     /// The backbone every run trains.
     pub model: crate::models::Model,
-    /// Comma-separated: clean, single, combined, unseen, rain, fgsm, pgd.
+    /// Comma-separated: clean, single, combined, unseen, rain, lighting, fgsm, pgd.
     pub suites: String,
     /// At most this many test frames per evaluation (default: the whole test split).
     pub limit: Option<usize>,
@@ -80,6 +85,7 @@ impl Default for Shared {
             batch_size: None,
             lr: None,
             seed: None,
+            seeds: Vec::new(),
             model: crate::models::Model::Pilotnet,
             suites: Suite::DEFAULT.to_string(),
             limit: None,
@@ -106,10 +112,12 @@ pub const COMPARISON_FILES: [&str; 4] = ["comparison.md", "comparison.json", "co
 /// A method's evaluation, kept beside its run to be read back by the next `compare`.
 const EVALUATION: &str = "compare-evaluation.json";
 
-/// One method's line of the table.
+/// One run's line of the table (a method's, or with seeds one seed's of it).
 #[derive(Clone, Debug)]
 pub struct Row {
     pub name: String,
+    /// The seed of a comparison over seeds (rows of one name are one method's seeds).
+    pub seed: Option<u64>,
     pub report: Report,
     /// Epochs the run trained.
     pub epochs: usize,
@@ -129,14 +137,60 @@ impl Comparison {
     /// Share of Standard's loss under `suite` that row `row` wins back:
     /// (MA_row(K) - MA_standard(K)) / (MA_standard(clean) - MA_standard(K)); `None` without a
     /// Standard row, for the clean category, or when Standard loses less than `MIN_GAP` there
-    /// (a ratio of small differences says nothing).
+    /// (a ratio of small differences says nothing). Over seeds, against Standard's run of the
+    /// row's seed.
     pub fn gap_closed(&self, row: &Row, suite: Suite) -> Option<f64> {
-        let standard = self.rows.iter().find(|r| r.report.method == "standard")?;
+        let standard = self.rows.iter().find(|r| r.report.method == "standard" && r.seed == row.seed)?;
         let (clean, _) = standard.report.category(Suite::Clean)?;
         let (base, _) = standard.report.category(suite)?;
         let (ma, _) = row.report.category(suite)?;
         let gap = clean - base;
         (suite != Suite::Clean && gap >= MIN_GAP).then(|| (ma - base) / gap)
+    }
+
+    /// The rows by name, in the table's order: each method with its runs over the seeds.
+    pub fn groups(&self) -> Vec<Group<'_>> {
+        let mut groups: Vec<Group> = Vec::new();
+        for row in &self.rows {
+            match groups.iter_mut().find(|g| g.name == row.name) {
+                Some(g) => g.rows.push(row),
+                None => groups.push(Group { name: &row.name, rows: vec![row] }),
+            }
+        }
+        groups
+    }
+
+    /// A method's (MA, MAE) under `suite` over its seeds.
+    pub fn category(&self, group: &Group, suite: Suite) -> Option<(Estimate, Estimate)> {
+        let values: Vec<(f64, f64)> = group.rows.iter().map(|r| r.report.category(suite)).collect::<Option<_>>()?;
+        let (ma, mae): (Vec<f64>, Vec<f64>) = values.into_iter().unzip();
+        Some((Estimate::of(&ma)?, Estimate::of(&mae)?))
+    }
+
+    /// A method's gap closed under `suite` over its seeds (each against Standard's of that seed).
+    pub fn gap(&self, group: &Group, suite: Suite) -> Option<Estimate> {
+        let gaps: Vec<f64> = group.rows.iter().map(|r| self.gap_closed(r, suite)).collect::<Option<_>>()?;
+        Estimate::of(&gaps)
+    }
+
+    /// Method `a`'s MA under `suite` against `b`'s on the same test frames, over the seeds both
+    /// ran (None where a report kept no per-frame errors or their cases differ).
+    pub fn paired(&self, a: &Group, b: &Group, suite: Suite) -> Option<Paired> {
+        fn errors(row: &Row, suite: Suite) -> Option<Vec<(&str, &[f32])>> {
+            let cases = row.report.cases.iter().filter(|c| c.suite == suite);
+            cases.map(|c| Some((c.name.as_str(), c.errors.as_deref()?))).collect()
+        }
+        let (mut side_a, mut side_b) = (Vec::new(), Vec::new());
+        for ra in &a.rows {
+            let Some(rb) = b.rows.iter().find(|rb| rb.seed == ra.seed) else { continue };
+            let (ea, eb) = (errors(ra, suite)?, errors(rb, suite)?);
+            if ea.iter().map(|(n, _)| n).ne(eb.iter().map(|(n, _)| n)) {
+                return None;
+            }
+            side_a.push(ea.into_iter().map(|(_, e)| e).collect::<Vec<_>>());
+            side_b.push(eb.into_iter().map(|(_, e)| e).collect::<Vec<_>>());
+        }
+        Paired::of(&side_a, &side_b)
     }
 
     pub fn to_json(&self) -> serde_json::Value {
@@ -157,6 +211,7 @@ impl Comparison {
                     .collect();
                 serde_json::json!({
                     "name": r.name,
+                    "seed": r.seed,
                     "method": r.report.method,
                     "run": r.report.run.display().to_string(),
                     "test_frames": r.report.frames,
@@ -167,8 +222,57 @@ impl Comparison {
                 })
             })
             .collect();
-        serde_json::json!({ "suites": self.suites.iter().map(|s| s.name()).collect::<Vec<_>>(), "rows": rows })
+        let estimate = |e: Option<Estimate>| e.map(|e| serde_json::json!({"mean": e.mean, "se": e.se, "n": e.n}));
+        let methods: Vec<serde_json::Value> = self
+            .groups()
+            .iter()
+            .map(|g| {
+                let categories: serde_json::Map<String, serde_json::Value> = self
+                    .suites
+                    .iter()
+                    .filter_map(|&s| {
+                        let (ma, mae) = self.category(g, s)?;
+                        let figures = serde_json::json!({
+                            "ma": estimate(Some(ma)), "mae": estimate(Some(mae)), "gap_closed": estimate(self.gap(g, s))
+                        });
+                        Some((s.name().to_string(), figures))
+                    })
+                    .collect();
+                let seeds: Vec<Option<u64>> = g.rows.iter().map(|r| r.seed).collect();
+                serde_json::json!({
+                    "name": g.name, "seeds": seeds, "seconds_per_epoch": g.seconds_per_epoch(), "categories": categories
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "suites": self.suites.iter().map(|s| s.name()).collect::<Vec<_>>(),
+            "rows": rows,
+            "methods": methods,
+        })
     }
+}
+
+/// The rows of one name: a method's runs, one per seed.
+#[derive(Clone, Debug)]
+pub struct Group<'a> {
+    pub name: &'a str,
+    pub rows: Vec<&'a Row>,
+}
+
+impl Group<'_> {
+    /// The median of its runs' median seconds per epoch.
+    pub fn seconds_per_epoch(&self) -> Option<f64> {
+        median(self.rows.iter().filter_map(|r| r.seconds_per_epoch).collect())
+    }
+
+    pub fn images_per_second(&self) -> Option<f64> {
+        median(self.rows.iter().filter_map(|r| r.images_per_second).collect())
+    }
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    (!v.is_empty()).then(|| v[v.len() / 2])
 }
 
 /// Where `compare` reports what it is doing.
@@ -303,14 +407,11 @@ fn epoch_times(run: &RunDir) -> (Option<f64>, Option<f64>) {
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let column = |name: &str| header.iter().position(|h| *h == name);
     let rows: Vec<Vec<&str>> = lines.filter(|l| !l.is_empty()).map(|l| l.split(',').collect()).collect();
-    let median = |name: &str| -> Option<f64> {
+    let of = |name: &str| -> Option<f64> {
         let c = column(name)?;
-        let mut v: Vec<f64> =
-            rows.iter().skip(usize::from(rows.len() > 1)).filter_map(|r| r.get(c)?.parse().ok()).collect();
-        v.sort_by(f64::total_cmp);
-        (!v.is_empty()).then(|| v[v.len() / 2])
+        median(rows.iter().skip(usize::from(rows.len() > 1)).filter_map(|r| r.get(c)?.parse().ok()).collect())
     };
-    (median("seconds"), median("images_per_s"))
+    (of("seconds"), of("images_per_s"))
 }
 
 /// The model file's size and modification time: an evaluation read back must be of this model.
@@ -330,10 +431,12 @@ fn evaluation(
     progress: &mut dyn Progress,
 ) -> Result<(Report, bool)> {
     let dir = RunDir::new(run);
+    // `errors`: kept evaluations hold each frame's error (older ones, without, are redone).
     let key = serde_json::json!({
         "suites": request.suites.iter().map(|s| s.name()).collect::<Vec<_>>(),
         "limit": request.limit,
         "model": model_stamp(&dir)?,
+        "errors": true,
     });
     let kept = dir.file(EVALUATION);
     if let Ok(v) = crate::fsutil::read_json::<serde_json::Value>(&kept)
@@ -348,7 +451,7 @@ fn evaluation(
         return Ok((report, true));
     }
     let report = eval::evaluate(run, request.clone(), device, &mut |k, n, name| progress.case(k, n, name))?;
-    let text = serde_json::to_string_pretty(&serde_json::json!({ "request": key, "report": report.to_json() }))
+    let text = serde_json::to_string(&serde_json::json!({ "request": key, "report": report.to_json_with_errors() }))
         .expect("reports serialise");
     eval::write_reports_with(&report, &[(&kept, text.as_bytes())])?;
     // The table is made from the report as it is kept (JSON text, parsed back), so a rerun that
@@ -362,6 +465,9 @@ fn evaluation(
 /// folder is checked before any training starts.
 pub fn run(config: &CompareConfig, device: DeviceChoice, progress: &mut dyn Progress) -> Result<Comparison> {
     if !config.runs.is_empty() {
+        if !config.shared.seeds.is_empty() {
+            return Err(Error::setting("--seeds", "--seeds trains each method per seed; with --runs, list every run"));
+        }
         let mut rows = Vec::new();
         for dir in &config.runs {
             let run = RunDir::new(dir);
@@ -369,8 +475,8 @@ pub fn run(config: &CompareConfig, device: DeviceChoice, progress: &mut dyn Prog
                 return Err(Error::setting("--runs", format!("--runs: {} holds no trained model", dir.display())));
             }
             let method = run.settings()?.method;
-            let name = if rows.iter().any(|(n, _, _)| *n == method) { dir.display().to_string() } else { method };
-            rows.push((name, dir.clone(), None));
+            let name = if rows.iter().any(|(n, _, _, _)| *n == method) { dir.display().to_string() } else { method };
+            rows.push((name, None, dir.clone(), None));
         }
         return run_rows(&config.shared, rows, device, progress);
     }
@@ -396,24 +502,50 @@ pub fn run_variants(
     progress: &mut dyn Progress,
 ) -> Result<Comparison> {
     let mut rows = Vec::with_capacity(variants.len());
-    for v in variants {
+    for (v, seed) in seeded(shared, variants)? {
         let plan = plan(&v.config)?;
-        rows.push((v.name, v.config.out.clone(), Some(plan)));
+        rows.push((v.name, seed, v.config.out.clone(), Some(plan)));
     }
     run_rows(shared, rows, device, progress)
+}
+
+/// Each variant once per seed of `shared.seeds`, into its folder's name with `-seed<S>`; or
+/// once as it is, without them.
+fn seeded(shared: &Shared, variants: Vec<Variant>) -> Result<Vec<(Variant, Option<u64>)>> {
+    let seeds = &shared.seeds;
+    if seeds.is_empty() {
+        return Ok(variants.into_iter().map(|v| (v, None)).collect());
+    }
+    if shared.seed.is_some() {
+        return Err(Error::setting("--seeds", "--seeds and --seed both name the runs' seeds: give one"));
+    }
+    if let Some((i, s)) = seeds.iter().enumerate().find(|(i, s)| seeds[..*i].contains(s)) {
+        return Err(Error::setting("--seeds", format!("--seeds names {s} twice (at {} and {})", i, i + 1)));
+    }
+    let mut out = Vec::new();
+    for v in variants {
+        for &seed in seeds {
+            let mut config = v.config.clone();
+            config.seed = seed;
+            let folder = config.out.file_name().map_or("run".into(), |f| f.to_string_lossy().into_owned());
+            config.out = config.out.with_file_name(format!("{folder}-seed{seed}"));
+            out.push((Variant { name: v.name.clone(), config }, Some(seed)));
+        }
+    }
+    Ok(out)
 }
 
 /// Train what each row's plan says, evaluate every row alike, and write the comparison.
 fn run_rows(
     shared: &Shared,
-    rows_to_do: Vec<(String, PathBuf, Option<Plan>)>,
+    rows_to_do: Vec<(String, Option<u64>, PathBuf, Option<Plan>)>,
     device: DeviceChoice,
     progress: &mut dyn Progress,
 ) -> Result<Comparison> {
     let request = shared.request()?;
     request.attacks.validate()?;
     crate::fsutil::check_writable_folder(&shared.out)?;
-    let dirs: Vec<&PathBuf> = rows_to_do.iter().map(|(_, dir, _)| dir).collect();
+    let dirs: Vec<&PathBuf> = rows_to_do.iter().map(|(_, _, dir, _)| dir).collect();
     check_comparison_folder(&shared.out, &dirs)?;
     if shared.precision == crate::graph::Precision::F16 {
         // Refused here rather than at the first run's start, before any folder exists.
@@ -427,27 +559,32 @@ fn run_rows(
     folder.remove_stale_temporaries()?;
     let n = rows_to_do.len();
     let mut rows = Vec::with_capacity(n);
-    for (k, (name, dir, plan)) in rows_to_do.into_iter().enumerate() {
+    for (k, (name, seed, dir, plan)) in rows_to_do.into_iter().enumerate() {
         if let Some(Plan::Train(train_config, start)) = plan {
             let what = match start {
                 Start::Resume => format!("resuming to {} epochs", train_config.total_epochs()),
                 _ => format!("training {} epochs", train_config.total_epochs()),
             };
-            progress.stage(k, n, &name, &what);
+            progress.stage(k, n, &label(&name, seed), &what);
             train::train(&train_config, None, device, start, progress)?;
         }
-        progress.stage(k, n, &name, "evaluating");
+        progress.stage(k, n, &label(&name, seed), "evaluating");
         let (report, kept) = evaluation(&dir, &request, device, progress)?;
         if kept {
-            progress.stage(k, n, &name, "evaluation read back (same model, same request)");
+            progress.stage(k, n, &label(&name, seed), "evaluation read back (same model, same request)");
         }
         let run = RunDir::new(&dir);
         let (seconds_per_epoch, images_per_second) = epoch_times(&run);
-        rows.push(Row { name, report, epochs: logged_epochs(&run), seconds_per_epoch, images_per_second });
+        rows.push(Row { name, seed, report, epochs: logged_epochs(&run), seconds_per_epoch, images_per_second });
     }
     let comparison = Comparison { rows, suites: request.suites };
     write(&comparison, &shared.out)?;
     Ok(comparison)
+}
+
+/// A row's name in progress lines: `autojoin`, or `autojoin seed 2`.
+fn label(name: &str, seed: Option<u64>) -> String {
+    seed.map_or(name.to_string(), |s| format!("{name} seed {s}"))
 }
 
 /// Write `comparison.md`, `.json`, `.csv` and `.png` into `dir`.

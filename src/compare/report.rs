@@ -1,17 +1,17 @@
-//! The comparison as Markdown (the paper's main table, best of each column in bold, and the gap
-//! each method closes), CSV, and a grouped bar chart.
+//! The comparison as Markdown (the paper's main table, best of each column in bold, the gap
+//! each method closes, and over seeds each mean with its standard error and which differences
+//! the frames resolve), CSV, and a grouped bar chart.
 
-use super::Comparison;
+use super::{Comparison, Group};
 use crate::eval::Suite;
 use crate::plot::{BLACK, CHAR_HEIGHT, CHAR_WIDTH, Canvas, PALETTE, WHITE};
 
-/// The best row index of each (suite, MA or MAE) column: highest MA, lowest MAE.
-fn best(c: &Comparison, suite: Suite, ma: bool) -> Option<usize> {
-    let values: Vec<(usize, f64)> = c
-        .rows
+/// The best method's index of each (suite, MA or MAE) column: highest mean MA, lowest mean MAE.
+fn best(c: &Comparison, groups: &[Group], suite: Suite, ma: bool) -> Option<usize> {
+    let values: Vec<(usize, f64)> = groups
         .iter()
         .enumerate()
-        .filter_map(|(i, r)| r.report.category(suite).map(|(a, e)| (i, if ma { a } else { -e })))
+        .filter_map(|(i, g)| c.category(g, suite).map(|(a, e)| (i, if ma { a.mean } else { -e.mean })))
         .collect();
     values.into_iter().max_by(|a, b| a.1.total_cmp(&b.1)).map(|(i, _)| i)
 }
@@ -20,8 +20,15 @@ fn optional(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".to_string(), |v| format!("{v:.digits$}"))
 }
 
+/// Whether some method has runs over several seeds.
+fn over_seeds(groups: &[Group]) -> bool {
+    groups.iter().any(|g| g.rows.len() > 1)
+}
+
 pub fn render_markdown(c: &Comparison) -> String {
-    let frames: Vec<String> = c.rows.iter().map(|r| r.report.frames.to_string()).collect();
+    let groups = c.groups();
+    let mut frames: Vec<String> = c.rows.iter().map(|r| r.report.frames.to_string()).collect();
+    frames.dedup();
     let mut s = String::from("# Comparison\n\n");
     s += &format!(
         "Test frames per method: {}. MA (%): higher is better; MAE: lower is better; the best of each \
@@ -29,6 +36,14 @@ pub fn render_markdown(c: &Comparison) -> String {
          compiles every pipeline), or the first alone.\n\n",
         frames.join(", ")
     );
+    if over_seeds(&groups) {
+        let seeds: Vec<String> = groups[0].rows.iter().filter_map(|r| r.seed).map(|s| s.to_string()).collect();
+        s += &format!(
+            "Each method trained once per seed ({}): figures are the mean over its seeds ± the standard \
+             error of that mean (the spread of the seeds over the square root of their number).\n\n",
+            seeds.join(", ")
+        );
+    }
     let mut best_possible: Vec<_> = c.rows.iter().filter_map(|r| r.report.best_possible).collect();
     best_possible.dedup();
     if let [b] = best_possible[..] {
@@ -41,18 +56,22 @@ pub fn render_markdown(c: &Comparison) -> String {
     s += " epochs | s/epoch | img/s |\n|---|";
     s += &"---|---|".repeat(c.suites.len());
     s += "---|---|---|\n";
-    for (i, r) in c.rows.iter().enumerate() {
-        s += &format!("| {} |", r.name);
+    for (i, g) in groups.iter().enumerate() {
+        s += &format!("| {} |", g.name);
         for &suite in &c.suites {
-            for (ma, value) in
-                [(true, r.report.category(suite).map(|v| v.0)), (false, r.report.category(suite).map(|v| v.1))]
-            {
-                let text = optional(value, 2);
-                s += &if best(c, suite, ma) == Some(i) { format!(" **{text}** |") } else { format!(" {text} |") };
+            let figures = c.category(g, suite);
+            for (ma, value) in [(true, figures.map(|v| v.0)), (false, figures.map(|v| v.1))] {
+                let text = value.map_or("-".to_string(), |v| v.text(2));
+                s += &if best(c, &groups, suite, ma) == Some(i) {
+                    format!(" **{text}** |")
+                } else {
+                    format!(" {text} |")
+                };
             }
         }
+        let epochs = g.rows[0].epochs;
         s +=
-            &format!(" {} | {} | {} |\n", r.epochs, optional(r.seconds_per_epoch, 1), optional(r.images_per_second, 1));
+            &format!(" {epochs} | {} | {} |\n", optional(g.seconds_per_epoch(), 1), optional(g.images_per_second(), 1));
     }
     let perturbed: Vec<Suite> = c.suites.iter().copied().filter(|&s| s != Suite::Clean).collect();
     if c.rows.iter().any(|r| r.report.method == "standard") && !perturbed.is_empty() {
@@ -66,23 +85,63 @@ pub fn render_markdown(c: &Comparison) -> String {
         s += "\n|---|";
         s += &"---|".repeat(perturbed.len());
         s += "\n";
-        for r in &c.rows {
-            s += &format!("| {} |", r.name);
+        for g in &groups {
+            s += &format!("| {} |", g.name);
             for &suite in &perturbed {
-                s += &format!(
-                    " {} |",
-                    c.gap_closed(r, suite).map_or("-".to_string(), |g| format!("{:.0}%", (100.0 * g).round() + 0.0))
-                );
+                let text = c.gap(g, suite).map_or("-".to_string(), |e| {
+                    let pct = |v: f64| (100.0 * v).round() + 0.0;
+                    match e.se {
+                        Some(se) => format!("{:.0}% ± {:.0}%", pct(e.mean), pct(se)),
+                        None => format!("{:.0}%", pct(e.mean)),
+                    }
+                });
+                s += &format!(" {text} |");
             }
             s += "\n";
         }
     }
-    s + &clean_within(c) + &by_perturbation(c)
+    s + &paired(c, &groups) + &clean_within(c) + &by_perturbation(c)
+}
+
+/// Each method's MA against the reference method's (AutoJoin where it is compared, else the
+/// first) on the same test frames: the mean of the frames' differences ± its standard error
+/// over the frames, starred where at least twice that.
+fn paired(c: &Comparison, groups: &[Group]) -> String {
+    let Some(reference) = groups.iter().find(|g| g.name == "autojoin").or(groups.first()) else {
+        return String::new();
+    };
+    let others: Vec<&Group> = groups.iter().filter(|g| g.name != reference.name).collect();
+    let any = others.iter().any(|g| c.suites.iter().any(|&s| c.paired(reference, g, s).is_some()));
+    if !any {
+        return String::new();
+    }
+    let mut s = format!(
+        "\n## Paired on the same frames\n\n{0}'s MA minus each method's: per test frame, its share of MA \
+         (100 × the thresholds its error is within, over six) under {0} less under the method, averaged over \
+         the category's cases and the seeds both ran; then the mean over the frames ± its standard error. \
+         `*`: at least twice the error — a difference these frames resolve (about 95%); without a star the \
+         frames cannot tell the two apart.\n\n| {0} against |",
+        reference.name
+    );
+    for suite in &c.suites {
+        s += &format!(" {} |", suite.name());
+    }
+    s += "\n|---|";
+    s += &"---|".repeat(c.suites.len());
+    s += "\n";
+    for g in others {
+        s += &format!("| {} |", g.name);
+        for &suite in &c.suites {
+            s += &format!(" {} |", c.paired(reference, g, suite).map_or("-".to_string(), |p| p.text()));
+        }
+        s += "\n";
+    }
+    s
 }
 
 /// Each method's clean accuracy within each error threshold: which errors a clean deficit is.
 fn clean_within(c: &Comparison) -> String {
-    let rows: Vec<_> = c.rows.iter().map(|r| (r.name.clone(), r.report.within(Suite::Clean))).collect();
+    let rows: Vec<_> = c.rows.iter().map(|r| (row_label(r), r.report.within(Suite::Clean))).collect();
     if rows.iter().all(|(_, w)| w.is_none()) {
         return String::new();
     }
@@ -97,22 +156,41 @@ fn clean_within(c: &Comparison) -> String {
     s
 }
 
-/// MA of each method per Single op and Unseen corruption (mean over the levels) and per
-/// Combined or attack case, the best of each row in bold: where the category means come from.
+/// A run's name: the method's, with its seed where there are several.
+fn row_label(r: &super::Row) -> String {
+    r.seed.map_or(r.name.clone(), |s| format!("{} seed {s}", r.name))
+}
+
+/// Each method's MA per perturbation (the mean over its seeds).
+fn group_by_perturbation(g: &Group) -> Vec<(Suite, String, f64)> {
+    let tables: Vec<_> = g.rows.iter().map(|r| r.report.by_perturbation()).collect();
+    let mut out = tables[0].clone();
+    for (suite, name, ma) in &mut out {
+        let values: Vec<f64> =
+            tables.iter().filter_map(|t| t.iter().find(|(s, n, _)| s == suite && n == name).map(|e| e.2)).collect();
+        *ma = values.iter().sum::<f64>() / values.len() as f64;
+    }
+    out
+}
+
+/// MA of each method per Single op, Unseen corruption and lighting change (mean over the
+/// levels) and per Combined or attack case, the best of each row in bold: where the category
+/// means come from.
 fn by_perturbation(c: &Comparison) -> String {
-    let tables: Vec<Vec<(Suite, String, f64)>> = c.rows.iter().map(|r| r.report.by_perturbation()).collect();
+    let groups = c.groups();
+    let tables: Vec<Vec<(Suite, String, f64)>> = groups.iter().map(group_by_perturbation).collect();
     let Some(first) = tables.first().filter(|t| !t.is_empty()) else {
         return String::new();
     };
     let mut s = String::from(
-        "\n## By perturbation\n\nMA (%) per Single op and Unseen corruption (the mean over its five \
+        "\n## By perturbation\n\nMA (%) per Single op, Unseen corruption and lighting change (the mean over its five \
          levels) and per Combined or attack case; the best of each row in bold.\n\n| suite | case |",
     );
-    for r in &c.rows {
-        s += &format!(" {} |", r.name);
+    for g in &groups {
+        s += &format!(" {} |", g.name);
     }
     s += "\n|---|---|";
-    s += &"---|".repeat(c.rows.len());
+    s += &"---|".repeat(groups.len());
     s += "\n";
     for (suite, name, _) in first {
         let values: Vec<Option<f64>> =
@@ -128,16 +206,18 @@ fn by_perturbation(c: &Comparison) -> String {
     s
 }
 
+/// One line per run (each seed its own), its figures as measured.
 pub fn render_csv(c: &Comparison) -> String {
-    let mut s = String::from("method,run,test_frames,epochs,seconds_per_epoch,images_per_s");
+    let mut s = String::from("method,seed,run,test_frames,epochs,seconds_per_epoch,images_per_s");
     for suite in &c.suites {
         s += &format!(",{0}_ma,{0}_mae", suite.name());
     }
     s += "\n";
     for r in &c.rows {
         s += &format!(
-            "{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{}",
             r.name,
+            r.seed.map_or(String::new(), |v| v.to_string()),
             r.report.run.display(),
             r.report.frames,
             r.epochs,
@@ -155,15 +235,16 @@ pub fn render_csv(c: &Comparison) -> String {
     s
 }
 
-/// MA per category as grouped vertical bars (one bar per method, with its value), a legend, and
-/// below them MA per perturbation (the rows of the Markdown's last table) as horizontal bars,
-/// one per method.
+/// MA per category as grouped vertical bars (one bar per method, with its value; over seeds the
+/// mean, with a bar of ± its standard error), a legend, and below them MA per perturbation (the
+/// rows of the Markdown's last table) as horizontal bars, one per method.
 pub fn render_chart(c: &Comparison) -> Canvas {
-    let methods = c.rows.len().max(1);
+    let groups = c.groups();
+    let methods = groups.len().max(1);
     let (bar_w, gap, left, top, plot_h) = (22, 26, 36, 48, 240);
     let group_w = methods * bar_w + gap;
-    let legend_w = 16 + c.rows.iter().map(|r| r.name.len()).max().unwrap_or(0) * CHAR_WIDTH;
-    let cases = c.rows.first().map(|r| r.report.by_perturbation()).unwrap_or_default();
+    let legend_w = 16 + groups.iter().map(|g| g.name.len()).max().unwrap_or(0) * CHAR_WIDTH;
+    let cases = groups.first().map(group_by_perturbation).unwrap_or_default();
     let (label_w, cases_bar_w, bar_h, case_gap) = (150, 320, 5, 6);
     let case_h = methods * bar_h + case_gap;
     let cases_top = top + plot_h + 56;
@@ -179,15 +260,25 @@ pub fn render_chart(c: &Comparison) -> Canvas {
     }
     for (g, &suite) in c.suites.iter().enumerate() {
         let x0 = left + g * group_w + gap / 2;
-        for (m, row) in c.rows.iter().enumerate() {
-            let Some((ma, _)) = row.report.category(suite) else { continue };
+        for (m, group) in groups.iter().enumerate() {
+            let Some((ma, _)) = c.category(group, suite) else { continue };
             let x = x0 + m * bar_w;
-            let y = y_of(ma);
+            let y = y_of(ma.mean);
             canvas.fill_rect(x + 1, y, bar_w - 2, top + plot_h - y, PALETTE[m % PALETTE.len()]);
-            let label = format!("{ma:.0}");
+            let mut label_y = y;
+            if let Some(se) = ma.se {
+                // The error bar: a line from mean - se to mean + se with caps, in black.
+                let (hi, lo) = (y_of(ma.mean + se), y_of(ma.mean - se));
+                let mid = x + bar_w / 2;
+                canvas.fill_rect(mid, hi, 1, lo - hi + 1, BLACK);
+                canvas.fill_rect(mid - 3, hi, 7, 1, BLACK);
+                canvas.fill_rect(mid - 3, lo, 7, 1, BLACK);
+                label_y = hi;
+            }
+            let label = format!("{:.0}", ma.mean);
             canvas.text(
                 x + (bar_w.saturating_sub(label.len() * CHAR_WIDTH)) / 2,
-                y.saturating_sub(CHAR_HEIGHT + 2),
+                label_y.saturating_sub(CHAR_HEIGHT + 2),
                 &label,
                 BLACK,
                 1,
@@ -198,10 +289,10 @@ pub fn render_chart(c: &Comparison) -> Canvas {
         canvas.text(label_x, top + plot_h + 8, name, BLACK, 1);
     }
     let legend_x = left + c.suites.len() * group_w + 12;
-    for (m, row) in c.rows.iter().enumerate() {
+    for (m, group) in groups.iter().enumerate() {
         let y = top + m * 14;
         canvas.fill_rect(legend_x, y, 10, 10, PALETTE[m % PALETTE.len()]);
-        canvas.text(legend_x + 14, y + 2, &row.name, BLACK, 1);
+        canvas.text(legend_x + 14, y + 2, group.name, BLACK, 1);
     }
     if !cases.is_empty() {
         draw_cases(&mut canvas, c, &cases, (label_w, cases_bar_w, bar_h, case_h), cases_top);
@@ -218,7 +309,7 @@ fn draw_cases(
     top: usize,
 ) {
     canvas.text(8, top, "MA (%) by perturbation", BLACK, 2);
-    let tables: Vec<_> = c.rows.iter().map(|r| r.report.by_perturbation()).collect();
+    let tables: Vec<_> = c.groups().iter().map(group_by_perturbation).collect();
     let y0 = top + 24;
     let axis_y = y0 + cases.len() * case_h;
     for pct in [0, 25, 50, 75, 100] {
@@ -254,11 +345,12 @@ mod tests {
                 mae: 1.0,
                 within: None,
                 throttle_mae: None,
+                errors: None,
             })
             .collect();
         let report =
             Report { run: name.into(), method: name.into(), frames: 16, cases, attacked_by: None, best_possible: None };
-        Row { name: name.into(), report, epochs: 1, seconds_per_epoch: None, images_per_second: None }
+        Row { name: name.into(), seed: None, report, epochs: 1, seconds_per_epoch: None, images_per_second: None }
     }
 
     /// Clean accuracies by threshold: a method evaluated before they were recorded gets dashes

@@ -158,6 +158,9 @@ pub struct CaseResult {
     /// The throttle's mean absolute error, where the model predicts one and the frames record
     /// it (the recording's unit).
     pub throttle_mae: Option<f64>,
+    /// Each test frame's error e, in the test split's order (what a paired comparison of two
+    /// models on the same frames needs); None where not kept.
+    pub errors: Option<Vec<f32>>,
 }
 
 /// All case results plus category means (Single = mean of its 75 cases, Combined of 6).
@@ -211,7 +214,17 @@ impl Report {
         groups.into_iter().map(|(s, n, v)| (s, n.to_string(), v.iter().sum::<f64>() / v.len() as f64)).collect()
     }
 
+    /// As `report.json` holds it: categories and cases, without each frame's error.
     pub fn to_json(&self) -> serde_json::Value {
+        self.json(false)
+    }
+
+    /// [`Report::to_json`] with each case's per-frame errors (what `compare` keeps).
+    pub fn to_json_with_errors(&self) -> serde_json::Value {
+        self.json(true)
+    }
+
+    fn json(&self, errors: bool) -> serde_json::Value {
         let cats: serde_json::Map<String, serde_json::Value> = Suite::ALL
             .into_iter()
             .filter_map(|s| {
@@ -237,6 +250,9 @@ impl Report {
                 });
                 if let Some(t) = c.throttle_mae {
                     case["throttle_mae"] = t.into();
+                }
+                if let Some(e) = c.errors.as_ref().filter(|_| errors) {
+                    case["errors"] = e.clone().into();
                 }
                 case
             }).collect::<Vec<_>>(),
@@ -264,6 +280,7 @@ impl Report {
                     mae: number("mae")?,
                     within: serde_json::from_value(c.get("within").cloned().unwrap_or_default()).ok().flatten(),
                     throttle_mae: c.get("throttle_mae").and_then(|x| x.as_f64()),
+                    errors: serde_json::from_value(c.get("errors").cloned().unwrap_or_default()).ok().flatten(),
                 })
             })
             .collect::<Result<Vec<_>>>()?;
@@ -440,12 +457,13 @@ pub fn evaluate(
             }
         }
         let (ma, mae, within) = scores(&predictions, &test_set.labels);
+        let errors = crate::metrics::errors(&predictions, &test_set.labels).into_iter().map(|e| e as f32).collect();
         let throttle_mae = match &test_set.throttle {
             Some(recorded) if !throttles.is_empty() => Some(crate::metrics::mean_absolute_error(&throttles, recorded)),
             _ => None,
         };
         let (suite, name) = (case.suite, case.name.clone());
-        results.push(CaseResult { suite, name, ma, mae, within: Some(within), throttle_mae });
+        results.push(CaseResult { suite, name, ma, mae, within: Some(within), throttle_mae, errors: Some(errors) });
     }
     let attacked_by = attacked.then(|| match &request.attacks.from {
         Some(from) => format!("transfer from {}", from.display()),

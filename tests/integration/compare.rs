@@ -21,6 +21,7 @@ fn shared(epochs: usize, out: &Path) -> Shared {
         batch_size: Some(16),
         lr: None,
         seed: None,
+        seeds: Vec::new(),
         model: autojoin::models::Model::Pilotnet,
         suites: "clean,combined".into(),
         limit: Some(16),
@@ -87,6 +88,62 @@ fn a_comparison_writes_every_file_and_a_rerun_reproduces_it_without_work() {
     assert_eq!(again.0.iter().filter(|s| s.contains("read back")).count(), 2, "{:?}", again.0);
     assert_eq!(modified(&checkpoint), before, "the finished run was not touched");
     assert_eq!(std::fs::read_to_string(out.join("comparison.md")).unwrap(), table);
+    std::fs::remove_dir_all(out).unwrap();
+}
+
+/// Over seeds: each method trains once per seed into `<method>-seed<S>/`; the table gives each
+/// method's mean ± its standard error; the paired difference on the same frames equals the
+/// difference of the means (a mean of per-frame differences); a rerun reads everything back; the
+/// wrong mix of seed settings is refused before any work.
+#[test]
+fn a_comparison_over_seeds_tables_means_errors_and_paired_differences() {
+    use autojoin::eval::Suite;
+    let out = out_dir("seeds");
+    let mut config = tiny(&["standard", "autojoin"], 1, &out);
+    config.shared.seeds = vec![0, 1];
+    let mut stages = Stages::default();
+    let c = compare::run(&config, DeviceChoice::Cpu, &mut stages).unwrap();
+    let names: Vec<(&str, Option<u64>)> = c.rows.iter().map(|r| (r.name.as_str(), r.seed)).collect();
+    assert_eq!(names, [("standard", Some(0)), ("standard", Some(1)), ("autojoin", Some(0)), ("autojoin", Some(1))]);
+    for (method, seed) in [("standard", 0), ("autojoin", 1)] {
+        let saved: autojoin::train::TrainConfig =
+            autojoin::run::RunDir::new(out.join(format!("{method}-seed{seed}"))).read_config().unwrap();
+        assert_eq!(saved.seed, seed);
+    }
+    assert!(stages.0.iter().any(|s| s == "autojoin seed 1: training 1 epochs"), "{:?}", stages.0);
+    let groups = c.groups();
+    assert_eq!(groups.len(), 2);
+    let (ma, _) = c.category(&groups[1], Suite::Combined).unwrap();
+    let each: Vec<f64> = c.rows[2..].iter().map(|r| r.report.category(Suite::Combined).unwrap().0).collect();
+    assert_eq!((ma.n, ma.mean), (2, (each[0] + each[1]) / 2.0));
+    assert!((ma.se.unwrap() - (each[0] - each[1]).abs() / 2.0).abs() < 1e-9, "the se of two values");
+    let paired = c.paired(&groups[1], &groups[0], Suite::Combined).unwrap();
+    let (standard, _) = c.category(&groups[0], Suite::Combined).unwrap();
+    assert!((paired.diff - (ma.mean - standard.mean)).abs() < 1e-9, "{paired:?} against {ma:?} {standard:?}");
+    assert_eq!((paired.frames, paired.seeds), (16, 2));
+    let table = std::fs::read_to_string(out.join("comparison.md")).unwrap();
+    assert!(table.contains("once per seed (0, 1)") && table.contains(&ma.text(2)), "{table}");
+    assert!(table.contains("## Paired on the same frames") && table.contains(&paired.text()), "{table}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("comparison.json")).unwrap()).unwrap();
+    assert_eq!(json["methods"][1]["categories"]["combined"]["ma"]["n"], 2);
+    let csv = std::fs::read_to_string(out.join("comparison.csv")).unwrap();
+    assert!(csv.starts_with("method,seed,") && csv.contains("\nautojoin,1,"), "{csv}");
+
+    let mut again = Stages::default();
+    compare::run(&config, DeviceChoice::Cpu, &mut again).unwrap();
+    assert_eq!(again.0.iter().filter(|s| s.contains("read back")).count(), 4, "{:?}", again.0);
+    assert_eq!(std::fs::read_to_string(out.join("comparison.md")).unwrap(), table);
+
+    let refused = |change: &dyn Fn(&mut CompareConfig), wanted: &str| {
+        let mut bad = config.clone();
+        change(&mut bad);
+        let e = compare::run(&bad, DeviceChoice::Cpu, &mut Stages::default()).unwrap_err().to_string();
+        assert!(e.contains(wanted), "{e}");
+    };
+    refused(&|c| c.shared.seed = Some(3), "--seeds and --seed");
+    refused(&|c| c.shared.seeds = vec![2, 2], "--seeds names 2 twice");
+    refused(&|c| c.runs = vec![out.join("standard-seed0")], "with --runs");
     std::fs::remove_dir_all(out).unwrap();
 }
 

@@ -82,6 +82,7 @@ fn accuracies_within_thresholds_round_trip_and_average_by_category() {
         mae: 1.0,
         within,
         throttle_mae: None,
+        errors: None,
     };
     let report = Report {
         run: "run".into(),
