@@ -356,20 +356,51 @@ pub struct PerturbFigures {
     pub unseen_gpu_seconds: Option<f64>,
     pub unseen_native_seconds: f64,
     pub unseen_cpu_seconds: f64,
+    /// The lighting mix: the four lighting changes at every severity in turn.
+    pub lighting_gpu_seconds: Option<f64>,
+    pub lighting_native_seconds: f64,
+    pub lighting_cpu_seconds: f64,
+}
+
+/// One `Perturb` of `batch` packed images `source` by the spec words `specs`, into the network
+/// input and the clean target.
+fn perturb_ops(backend: &mut Backend, source: &[u32], specs: &[u32], batch: usize) -> Result<Vec<Op>> {
+    use crate::ops::augment::perturb::Perturb;
+    let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
+    let src = backend.alloc(source.len(), DType::U32, "bench source")?;
+    let sp = backend.alloc(specs.len(), DType::U32, "bench specs")?;
+    let net = backend.alloc(batch * h * w * 3, DType::F32, "bench network input")?;
+    let clean = backend.alloc(batch * h * w * 3, DType::F32, "bench clean")?;
+    backend.write_u32(src, 0, source)?;
+    backend.write_u32(sp, 0, specs)?;
+    let op = Perturb {
+        batch,
+        height: h,
+        width: w,
+        specs: View::whole(sp),
+        source: View::whole(src),
+        unpacked_source: false,
+        only: None,
+        network: Some(View::whole(net)),
+        bytes: None,
+        clean: Some(View::whole(clean)),
+    };
+    Ok(vec![op.op()])
 }
 
 /// Time of perturbing a mixed batch of random 66x200 images, by the training ops (the AutoJoin
-/// schedule at c = 1) and by the Unseen mix: the GPU median of 5 after a warm-up, and one run
-/// each on the native CPU backend and the CPU reference.
+/// schedule at c = 1), by the Unseen mix and by the lighting mix: the GPU median of 5 after a
+/// warm-up, and one run each on the native CPU backend and the CPU reference.
 pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFigures> {
-    use crate::ops::augment::perturb::{Perturb, image_words};
+    use crate::ops::augment::perturb::image_words;
     use crate::ops::augment::unseen::Corrupt;
-    use crate::perturb::SPEC_WORDS;
+    use crate::perturb::light::{LEVELS, Lighting};
     use crate::perturb::unseen::{self, Corruption, SEVERITIES, Tables, UNSEEN_SPEC_WORDS, UnseenSpec};
+    use crate::perturb::{Perturbation, Spec};
     let (h, w) = (crate::frame::HEIGHT, crate::frame::WIDTH);
     let mut schedule = crate::perturb::Schedule::autojoin(1);
     schedule.hi = 1.0;
-    let specs = crate::perturb::Spec::words(&schedule.specs(0, 0, batch as u32, crate::perturb::Draw::Schedule));
+    let specs = Spec::words(&schedule.specs(0, 0, batch as u32, crate::perturb::Draw::Schedule));
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     let source: Vec<u32> = (0..batch * image_words(h, w)).map(|_| rng.random()).collect();
     let tables = Tables::new(h, w)?;
@@ -381,29 +412,15 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
             UnseenSpec::draw(c, s, i as u32, &tables, &textures)
         })
         .collect();
-    let training = |backend: &mut Backend| -> Result<Vec<Op>> {
-        let src = backend.alloc(source.len(), DType::U32, "bench source")?;
-        let sp = backend.alloc(batch * SPEC_WORDS, DType::U32, "bench specs")?;
-        let net = backend.alloc(batch * h * w * 3, DType::F32, "bench network input")?;
-        let clean = backend.alloc(batch * h * w * 3, DType::F32, "bench clean")?;
-        backend.write_u32(src, 0, &source)?;
-        backend.write_u32(sp, 0, &specs)?;
-        Ok(vec![
-            Perturb {
-                batch,
-                height: h,
-                width: w,
-                specs: View::whole(sp),
-                source: View::whole(src),
-                unpacked_source: false,
-                only: None,
-                network: Some(View::whole(net)),
-                bytes: None,
-                clean: Some(View::whole(clean)),
-            }
-            .op(),
-        ])
-    };
+    let lit: Vec<Spec> = (0..batch)
+        .map(|i| {
+            let (l, t) = (Lighting::ALL[i % 4], LEVELS[(i / 4) % LEVELS.len()]);
+            Perturbation::Light(l).spec(t).with_noise_key(i as u32)
+        })
+        .collect();
+    let lit = Spec::words(&lit);
+    let training = |backend: &mut Backend| perturb_ops(backend, &source, &specs, batch);
+    let lighting = |backend: &mut Backend| perturb_ops(backend, &source, &lit, batch);
     let corruptions = |backend: &mut Backend| -> Result<Vec<Op>> {
         let src = backend.alloc(source.len(), DType::U32, "bench source")?;
         let sp = backend.alloc(batch * UNSEEN_SPEC_WORDS, DType::U32, "bench unseen specs")?;
@@ -453,11 +470,14 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
     };
     let gpu_seconds = on_gpu(&training)?;
     let unseen_gpu_seconds = on_gpu(&corruptions)?;
+    let lighting_gpu_seconds = on_gpu(&lighting)?;
     let native = crate::ops::native::Threads::new(None)?;
     let native_seconds = time_on(&mut Backend::native(native.clone()), 1, &training)?;
-    let unseen_native_seconds = time_on(&mut Backend::native(native), 1, &corruptions)?;
+    let unseen_native_seconds = time_on(&mut Backend::native(native.clone()), 1, &corruptions)?;
+    let lighting_native_seconds = time_on(&mut Backend::native(native), 1, &lighting)?;
     let cpu_seconds = time_on(&mut Backend::cpu(), 1, &training)?;
     let unseen_cpu_seconds = time_on(&mut Backend::cpu(), 1, &corruptions)?;
+    let lighting_cpu_seconds = time_on(&mut Backend::cpu(), 1, &lighting)?;
     Ok(PerturbFigures {
         gpu_seconds,
         native_seconds,
@@ -465,6 +485,9 @@ pub fn perturb(mut gpu: Option<&mut Backend>, batch: usize) -> Result<PerturbFig
         unseen_gpu_seconds,
         unseen_native_seconds,
         unseen_cpu_seconds,
+        lighting_gpu_seconds,
+        lighting_native_seconds,
+        lighting_cpu_seconds,
     })
 }
 

@@ -244,6 +244,9 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
             "unseen_gpu_ms": figures.unseen_gpu_seconds.map(|s| s * 1e3),
             "unseen_cpu_img_per_s": batch as f64 / figures.unseen_cpu_seconds,
             "unseen_cpu_ms": figures.unseen_cpu_seconds * 1e3,
+            "lighting_gpu_img_per_s": figures.lighting_gpu_seconds.map(|s| batch as f64 / s),
+            "lighting_native_img_per_s": batch as f64 / figures.lighting_native_seconds,
+            "lighting_cpu_img_per_s": batch as f64 / figures.lighting_cpu_seconds,
         });
         return pretty(&j);
     }
@@ -251,6 +254,7 @@ pub fn perturb_report(device: DeviceChoice, json: bool, batch: usize) -> Result<
     for (mix, gpu_s, native_s, cpu_s) in [
         ("training ops", figures.gpu_seconds, figures.native_seconds, figures.cpu_seconds),
         ("unseen mix", figures.unseen_gpu_seconds, figures.unseen_native_seconds, figures.unseen_cpu_seconds),
+        ("lighting mix", figures.lighting_gpu_seconds, figures.lighting_native_seconds, figures.lighting_cpu_seconds),
     ] {
         if let Some(s) = gpu_s {
             put!(
