@@ -1,4 +1,5 @@
-//! The perturbation catalogue (docs/method.md): the 15 training ops with stable names, the mapping
+//! The perturbation catalogue (docs/method.md): the 15 training ops with stable names (and the
+//! four lighting changes of [`light`], which train only where `--ops` names them), the mapping
 //! from intensity to parameters, the five Single-test levels per op, the six Combined cases,
 //! the AutoJoin schedule, and the CPU reference of the GPU perturbation passes.
 //!
@@ -241,7 +242,7 @@ pub fn combined(case: usize) -> Result<Spec> {
     Ok(spec)
 }
 
-/// A named perturbation a user can ask for: one of the 15 ops or `combined_1` ... `combined_6`.
+/// A named perturbation a user can ask for: one of the 19 ops or `combined_1` ... `combined_6`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Named {
     Perturbation(Perturbation),
@@ -296,7 +297,7 @@ pub struct Schedule {
     /// Intensities uniform in [lo, hi); hi is the curriculum level c.
     pub lo: f32,
     pub hi: f32,
-    /// `--no-fs`: ops at random instead of every block of 15 holding each once.
+    /// `--no-fs`: ops at random instead of every block of n images (n ops) holding each once.
     pub random_ops: bool,
     /// `--no-ri`: intensities from the five Single levels instead of uniform.
     pub level_intensities: bool,
