@@ -26,7 +26,11 @@ pub fn frame_ma(e: f64) -> f64 {
 
 /// (MA, MAE, accuracy within each threshold): MA = the mean of the accuracies, MAE = mean e.
 pub fn scores(predictions: &[f32], labels: &[f32]) -> (f64, f64, Within) {
-    let errors = errors(predictions, labels);
+    scores_of(&errors(predictions, labels))
+}
+
+/// [`scores`] of the frames' errors e.
+pub fn scores_of(errors: &[f64]) -> (f64, f64, Within) {
     let n = errors.len().max(1) as f64;
     let within = THRESHOLDS.map(|t| 100.0 * errors.iter().filter(|&&e| e <= t as f64).count() as f64 / n);
     (within.iter().sum::<f64>() / within.len() as f64, errors.iter().sum::<f64>() / n, within)

@@ -72,9 +72,8 @@ fn every_lighting_matches_the_cpu_at_odd_sizes() {
     // The reference's passes agree with the lighting's own per-pixel function.
     for (k, sp) in specs.iter().enumerate().skip(2) {
         let l = Lighting::of_kind(sp.light).unwrap();
-        let mut direct: Vec<f32> = images[k].iter().map(|&v| v as f32).collect();
+        let mut direct = images[k].clone();
         Light::new(l, sp.light_level, sp.noise_key, HEIGHT, WIDTH).apply(&mut direct);
-        let direct: Vec<u8> = direct.into_iter().map(|v| v as u8).collect();
         assert_eq!(reference::perturb(&images[k], HEIGHT, WIDTH, sp), direct, "spec {k}");
         assert_eq!(cpu[k], direct, "spec {k}");
     }

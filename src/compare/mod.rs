@@ -519,8 +519,8 @@ fn seeded(shared: &Shared, variants: Vec<Variant>) -> Result<Vec<(Variant, Optio
     if shared.seed.is_some() {
         return Err(Error::setting("--seeds", "--seeds and --seed both name the runs' seeds: give one"));
     }
-    if let Some((i, s)) = seeds.iter().enumerate().find(|(i, s)| seeds[..*i].contains(s)) {
-        return Err(Error::setting("--seeds", format!("--seeds names {s} twice (at {} and {})", i, i + 1)));
+    if let Some((_, s)) = seeds.iter().enumerate().find(|(i, s)| seeds[..*i].contains(s)) {
+        return Err(Error::setting("--seeds", format!("--seeds names {s} twice; give each seed once")));
     }
     let mut out = Vec::new();
     for v in variants {

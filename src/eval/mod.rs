@@ -15,7 +15,7 @@ use crate::device::DeviceChoice;
 use crate::error::{Error, Result};
 use crate::graph::Mode;
 use crate::input::{InputStage, UnseenStage};
-use crate::metrics::{BestPossible, Within, scores, synthetic_best_possible};
+use crate::metrics::{BestPossible, Within, scores_of, synthetic_best_possible};
 use crate::models::{self, EVALUATE, Session, TRAIN};
 use crate::named::Named;
 use crate::perturb::unseen::{self, Corruption, frost::Textures};
@@ -456,8 +456,9 @@ pub fn evaluate(
                 throttles.extend_from_slice(&session.read(t)?[..*real]);
             }
         }
-        let (ma, mae, within) = scores(&predictions, &test_set.labels);
-        let errors = crate::metrics::errors(&predictions, &test_set.labels).into_iter().map(|e| e as f32).collect();
+        let errors = crate::metrics::errors(&predictions, &test_set.labels);
+        let (ma, mae, within) = scores_of(&errors);
+        let errors = errors.into_iter().map(|e| e as f32).collect();
         let throttle_mae = match &test_set.throttle {
             Some(recorded) if !throttles.is_empty() => Some(crate::metrics::mean_absolute_error(&throttles, recorded)),
             _ => None,

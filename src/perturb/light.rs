@@ -231,13 +231,13 @@ impl Light {
         }
     }
 
-    /// Relight an HWC image of 0..255 values in place, rounded and clamped as the GPU does.
-    pub fn apply(&self, image: &mut [f32]) {
+    /// Relight an 8-bit HWC image in place, rounded and clamped as the GPU does.
+    pub fn apply(&self, image: &mut [u8]) {
         let width = self.width as usize;
         for (i, px) in image.chunks_exact_mut(3).enumerate() {
-            let out = self.pixel([px[0], px[1], px[2]], i % width, i / width);
+            let out = self.pixel([px[0], px[1], px[2]].map(f32::from), i % width, i / width);
             for c in 0..3 {
-                px[c] = out[c].round_ties_even().clamp(0.0, 255.0);
+                px[c] = out[c].round_ties_even().clamp(0.0, 255.0) as u8;
             }
         }
     }
@@ -272,8 +272,8 @@ mod tests {
     #[test]
     fn overexposure_by_hand() {
         let light = Light::new(Lighting::Overexposure, 1.0, 7, 1, 1);
-        let mut px = [128.0, 0.0, 255.0];
+        let mut px = [128, 0, 255];
         light.apply(&mut px);
-        assert_eq!(px, [229.0, 102.0, 255.0]);
+        assert_eq!(px, [229, 102, 255]);
     }
 }

@@ -109,14 +109,14 @@ pub fn finish(blurred: &[f32], height: usize, width: usize, spec: &Spec) -> Vec<
                     let bottom = mix(at(0, 1), at(1, 1), fx);
                     mix(top, bottom, fy).round_ties_even().clamp(0.0, 255.0)
                 };
-                out.push(v);
+                out.push(v as u8);
             }
         }
     }
     if let Some(lighting) = Lighting::of_kind(spec.light) {
         Light::new(lighting, spec.light_level, spec.noise_key, height, width).apply(&mut out);
     }
-    out.into_iter().map(|v| v as u8).collect()
+    out
 }
 
 /// The whole pipeline on one HWC RGB u8 image.
