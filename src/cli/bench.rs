@@ -85,7 +85,7 @@ pub enum BenchCommand {
         count: usize,
     },
     /// Perturbed images/s at 66x200 for a mixed batch (every image its own op and intensity),
-    /// by the training ops and by the Unseen corruptions.
+    /// by the training ops, by the Unseen corruptions and by the lighting changes.
     Perturb {
         /// Print one JSON object instead of a table.
         #[arg(long)]
