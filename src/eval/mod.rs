@@ -1,7 +1,7 @@
 //! Evaluation (docs/method.md): MA and MAE on the test split, clean and under the Single (15 ops x 5
 //! levels), Combined (6), Unseen (7 corruptions x 5 severities; rain as an extra 5), Lighting (4
-//! lighting changes x 5 severities) and attack suites, with every perturbed test image made on the fly on the GPU from the clean one, batch
-//! by batch, never written to disk.
+//! lighting changes x 5 severities) and attack suites, with every perturbed test image made on
+//! the fly on the GPU from the clean one, batch by batch, never written to disk.
 
 mod attack;
 mod explain;
@@ -101,11 +101,6 @@ pub struct Case {
     pub input: CaseInput,
 }
 
-/// The `lighting` suite's ops: shadow, glare, night, overexposure.
-fn lighting_ops() -> Vec<Perturbation> {
-    perturb::light::Lighting::ALL.map(Perturbation::Light).to_vec()
-}
-
 pub fn cases(suites: &[Suite], attacks: &AttackSettings) -> Vec<Case> {
     let mut out = Vec::new();
     let perturbed = |suite, name: String, spec| Case { suite, name, input: CaseInput::Perturb(spec) };
@@ -113,8 +108,9 @@ pub fn cases(suites: &[Suite], attacks: &AttackSettings) -> Vec<Case> {
         match suite {
             Suite::Clean => out.push(perturbed(suite, "clean".into(), Spec::IDENTITY)),
             Suite::Single | Suite::Lighting => {
-                let ops = if suite == Suite::Single { Perturbation::PAPER.to_vec() } else { lighting_ops() };
-                for op in ops {
+                let ops: &[Perturbation] =
+                    if suite == Suite::Single { &Perturbation::PAPER } else { &Perturbation::LIGHTING };
+                for &op in ops {
                     for (level, c) in op.levels().into_iter().enumerate() {
                         out.push(perturbed(suite, format!("{}@{}", op.name(), level + 1), op.spec(c)));
                     }

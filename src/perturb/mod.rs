@@ -114,7 +114,14 @@ impl Perturbation {
         Perturbation::Blur,
         Perturbation::Distort,
     ];
-    /// Every op: the paper's 15, then shadow, glare, night, overexposure.
+    /// The lighting changes as training ops (the `lighting` group of `--ops`, the lighting suite).
+    pub const LIGHTING: [Perturbation; 4] = [
+        Perturbation::Light(Lighting::Shadow),
+        Perturbation::Light(Lighting::Glare),
+        Perturbation::Light(Lighting::Night),
+        Perturbation::Light(Lighting::Overexposure),
+    ];
+    /// Every op: the paper's 15, then the lighting changes.
     pub const ALL: [Perturbation; 19] = {
         let mut all = [Perturbation::Noise; 19];
         let mut i = 0;
@@ -123,7 +130,7 @@ impl Perturbation {
             i += 1;
         }
         while i < 19 {
-            all[i] = Perturbation::Light(Lighting::ALL[i - 15]);
+            all[i] = Perturbation::LIGHTING[i - 15];
             i += 1;
         }
         all
@@ -155,7 +162,7 @@ impl Perturbation {
         for name in names.iter().map(|n| n.trim()) {
             let group: Vec<Perturbation> = match name {
                 "paper" => Perturbation::PAPER.to_vec(),
-                "lighting" => Lighting::ALL.map(Perturbation::Light).to_vec(),
+                "lighting" => Perturbation::LIGHTING.to_vec(),
                 _ => vec![Perturbation::by_name(name).ok_or_else(|| {
                     let names: Vec<String> = Perturbation::ALL.iter().map(|o| o.name()).collect();
                     format!("unknown op {name:?}; valid: {}, or the groups paper, lighting", names.join(", "))
@@ -555,6 +562,7 @@ mod tests {
     #[test]
     fn every_op_is_numbered_after_the_papers_15() {
         assert_eq!(&Perturbation::ALL[..15], &Perturbation::PAPER);
+        assert_eq!(Perturbation::LIGHTING, Lighting::ALL.map(Perturbation::Light));
         let names: Vec<String> = Perturbation::ALL[15..].iter().map(|o| o.name()).collect();
         assert_eq!(names, ["shadow", "glare", "night", "overexposure"]);
         for (i, op) in Perturbation::ALL.into_iter().enumerate() {
