@@ -43,6 +43,9 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     let settings = dir.settings()?;
     let net = settings.inference_net(1)?;
     let weights = dir.load_model(&net.graph.params)?;
+    if let Some(imported) = settings.backbone().imported()? {
+        return imported_model(&settings, &imported, &net, &weights, out);
+    }
     let mut outputs = vec![(net.tensors.angle, "angle")];
     outputs.extend(net.tensors.throttle.map(|t| (t, THROTTLE_OUTPUT)));
     let mut inputs = vec![(net.tensors.image, INPUT)];
@@ -57,6 +60,7 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
         name: "to_wheel_degrees".into(),
         op_type: "Mul".into(),
         attribute: Vec::<AttributeProto>::new(),
+        domain: String::new(),
     });
     graph.output[0] = crate::onnx::ValueInfoProto::batched_floats(OUTPUT, "batch", &[1]);
     let config: serde_json::Value = dir.read_config()?;
@@ -81,12 +85,24 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
         let scale = crate::models::SPEED_SCALE;
         metadata.push(("speed".into(), format!("{SPEED_INPUT}: N x 1, the recorded speed (mph) divided by {scale}")));
     }
+    let doc = format!("{} {} trained by autojoin", settings.method, settings.model.name());
+    write_model(graph, metadata, doc, &net, out)
+}
+
+/// The model file of `graph` with `metadata`, written to `out`.
+fn write_model(
+    graph: crate::onnx::GraphProto,
+    metadata: Vec<(String, String)>,
+    doc_string: String,
+    net: &crate::models::Net,
+    out: &Path,
+) -> Result<Exported> {
     let (nodes, parameters) = (graph.node.len(), net.graph.params.total());
     let model = ModelProto {
         ir_version: crate::onnx::IR_VERSION,
         producer_name: "autojoin".into(),
         producer_version: env!("CARGO_PKG_VERSION").into(),
-        doc_string: format!("{} {} trained by autojoin", settings.method, settings.model.name()),
+        doc_string,
         graph: Some(graph),
         opset_import: vec![OperatorSetIdProto { domain: String::new(), version: crate::onnx::OPSET }],
         metadata_props: metadata.into_iter().map(|(key, value)| StringStringEntryProto { key, value }).collect(),
@@ -96,4 +112,54 @@ pub fn onnx(run: &Path, out: &Path, replace: bool) -> Result<Exported> {
     crate::fsutil::write_atomic(out, &bytes)?;
     let (throttle, speed) = (net.tensors.throttle.is_some(), net.tensors.speed.is_some());
     Ok(Exported { nodes, throttle, speed, parameters, bytes: bytes.len() })
+}
+
+/// A model that came from an ONNX file, back out in its own units: its input and output under
+/// their original names, read and written as the contract says (the scale, normalisation and
+/// angle unit taken back out of the weights; an NHWC input through a Transpose again).
+fn imported_model(
+    settings: &crate::run::RunSettings,
+    imported: &crate::models::Imported,
+    net: &crate::models::Net,
+    weights: &[f32],
+    out: &Path,
+) -> Result<Exported> {
+    let mut own = imported.net.clone();
+    own.set_values(&net.graph.params, weights);
+    own.fold(&imported.units, true)?;
+    let values = own.values(&net.graph.params)?;
+    let input = if own.nhwc { format!("{}.nchw", own.input) } else { own.input.clone() };
+    let mut graph = net.graph.export(&values, &[(net.tensors.image, &input)], &[(net.tensors.angle, &own.output)])?;
+    if own.nhwc {
+        let [c, h, w] = crate::frame::SHAPE;
+        graph.node.insert(0, crate::onnx::NodeProto {
+            input: vec![own.input.clone()],
+            output: vec![input.clone()],
+            name: "to_nchw".into(),
+            op_type: "Transpose".into(),
+            attribute: vec![AttributeProto::ints("perm", &[0, 3, 1, 2])],
+            domain: String::new(),
+        });
+        graph.input[0] = crate::onnx::ValueInfoProto::batched_floats(&own.input, "batch", &[h, w, c]);
+    }
+    let contract = &settings.onnx;
+    let unit = crate::named::Named::name(contract.angle_unit);
+    let metadata = vec![
+        ("method".to_string(), settings.method.clone()),
+        ("source".to_string(), contract.path.as_ref().map_or("?".into(), |p| p.display().to_string())),
+        (
+            "input".to_string(),
+            format!(
+                "{}: ({} x - {:?}) / {:?} of RGB x in [0, 1]{}",
+                own.input,
+                contract.input_scale,
+                contract.input_mean,
+                contract.input_std,
+                if own.nhwc { ", N x H x W x C" } else { ", N x C x H x W" }
+            ),
+        ),
+        ("output".to_string(), format!("{}: the steering angle in {unit}", own.output)),
+    ];
+    let doc = format!("{} model from {} trained by autojoin", settings.method, metadata[1].1);
+    write_model(graph, metadata, doc, net, out)
 }

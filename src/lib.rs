@@ -26,6 +26,7 @@ pub mod gallery;
 pub mod gpu;
 pub mod graph;
 pub mod host;
+pub mod import;
 pub mod input;
 pub mod metrics;
 pub mod models;

@@ -1,6 +1,7 @@
-//! The ONNX file format's messages that an exported model uses, as prost encodes them (field
-//! numbers from the ONNX specification's `onnx.proto`), and the few builders around them. No
-//! knowledge of networks: `graph` turns a network into these.
+//! The ONNX file format's messages that an exported model uses and an imported one is read
+//! from, as prost encodes them (field numbers from the ONNX specification's `onnx.proto`), and
+//! the few builders and readers around them. No knowledge of networks: `graph` turns a network
+//! into these and these into a network.
 
 use prost::Message;
 
@@ -56,6 +57,18 @@ pub struct GraphProto {
     pub output: Vec<ValueInfoProto>,
 }
 
+impl ModelProto {
+    /// The model a `.onnx` file's bytes hold.
+    pub fn from_bytes(bytes: &[u8]) -> Result<ModelProto, prost::DecodeError> {
+        ModelProto::decode(bytes)
+    }
+
+    /// The version of the default (`ai.onnx`) operator set the model imports.
+    pub fn default_opset(&self) -> Option<i64> {
+        self.opset_import.iter().find(|o| o.domain.is_empty() || o.domain == "ai.onnx").map(|o| o.version)
+    }
+}
+
 #[derive(Clone, PartialEq, Message)]
 pub struct NodeProto {
     #[prost(string, repeated, tag = "1")]
@@ -68,12 +81,25 @@ pub struct NodeProto {
     pub op_type: String,
     #[prost(message, repeated, tag = "5")]
     pub attribute: Vec<AttributeProto>,
+    /// The operator set's domain; empty for ONNX's own.
+    #[prost(string, tag = "7")]
+    pub domain: String,
+}
+
+impl NodeProto {
+    /// The attribute `name`, if the node has it.
+    pub fn attribute(&self, name: &str) -> Option<&AttributeProto> {
+        self.attribute.iter().find(|a| a.name == name)
+    }
 }
 
 /// `AttributeProto.type`'s values for the kinds exported models use.
 pub mod attribute_type {
     pub const FLOAT: i32 = 1;
     pub const INT: i32 = 2;
+    pub const STRING: i32 = 3;
+    pub const TENSOR: i32 = 4;
+    pub const FLOATS: i32 = 6;
     pub const INTS: i32 = 7;
 }
 
@@ -85,6 +111,12 @@ pub struct AttributeProto {
     pub f: f32,
     #[prost(int64, tag = "3")]
     pub i: i64,
+    #[prost(bytes = "vec", tag = "4")]
+    pub s: Vec<u8>,
+    #[prost(message, optional, tag = "5")]
+    pub t: Option<TensorProto>,
+    #[prost(float, repeated, tag = "7")]
+    pub floats: Vec<f32>,
     #[prost(int64, repeated, tag = "8")]
     pub ints: Vec<i64>,
     #[prost(int32, tag = "20")]
@@ -106,6 +138,7 @@ impl AttributeProto {
 /// `TensorProto.data_type`'s values for the element types exported models use.
 pub mod data_type {
     pub const FLOAT: i32 = 1;
+    pub const INT32: i32 = 6;
     pub const INT64: i32 = 7;
 }
 
@@ -115,11 +148,20 @@ pub struct TensorProto {
     pub dims: Vec<i64>,
     #[prost(int32, tag = "2")]
     pub data_type: i32,
+    #[prost(float, repeated, tag = "4")]
+    pub float_data: Vec<f32>,
+    #[prost(int32, repeated, tag = "5")]
+    pub int32_data: Vec<i32>,
+    #[prost(int64, repeated, tag = "7")]
+    pub int64_data: Vec<i64>,
     #[prost(string, tag = "8")]
     pub name: String,
     /// Little-endian element bytes.
     #[prost(bytes = "vec", tag = "9")]
     pub raw_data: Vec<u8>,
+    /// Where the values are stored: 0 in this message, 1 in a file beside the model.
+    #[prost(int32, tag = "14")]
+    pub data_location: i32,
 }
 
 impl TensorProto {
@@ -129,6 +171,7 @@ impl TensorProto {
             data_type: data_type::FLOAT,
             name: name.into(),
             raw_data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ..Default::default()
         }
     }
     pub fn int64s(name: &str, values: &[i64]) -> TensorProto {
@@ -137,7 +180,56 @@ impl TensorProto {
             data_type: data_type::INT64,
             name: name.into(),
             raw_data: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ..Default::default()
         }
+    }
+
+    /// Its dimensions, refusing a negative one.
+    pub fn shape(&self) -> Result<Vec<usize>, String> {
+        self.dims.iter().map(|&d| usize::try_from(d).map_err(|_| format!("dimension {d}"))).collect()
+    }
+
+    /// Its values as f32 (a float tensor, stored in the message).
+    pub fn to_f32(&self) -> Result<Vec<f32>, String> {
+        if self.data_location != 0 {
+            return Err("its values are in an external file (save the model with its weights inside)".into());
+        }
+        if self.data_type != data_type::FLOAT {
+            return Err(format!("element type {} (floats, type 1, are read)", self.data_type));
+        }
+        let values = if self.raw_data.is_empty() {
+            self.float_data.clone()
+        } else {
+            self.raw_data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+        };
+        self.checked_len(values)
+    }
+
+    /// Its values as i64 (an int64 or int32 tensor, such as a Reshape's shape).
+    pub fn to_i64(&self) -> Result<Vec<i64>, String> {
+        if self.data_location != 0 {
+            return Err("its values are in an external file".into());
+        }
+        let values = match (self.data_type, self.raw_data.is_empty()) {
+            (data_type::INT64, true) => self.int64_data.clone(),
+            (data_type::INT64, false) => {
+                self.raw_data.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes"))).collect()
+            }
+            (data_type::INT32, true) => self.int32_data.iter().map(|&v| v as i64).collect(),
+            (data_type::INT32, false) => {
+                self.raw_data.chunks_exact(4).map(|b| i32::from_le_bytes(b.try_into().expect("4 bytes")) as i64).collect()
+            }
+            (other, _) => return Err(format!("element type {other} (integers, types 6 and 7, are read)")),
+        };
+        self.checked_len(values)
+    }
+
+    fn checked_len<T>(&self, values: Vec<T>) -> Result<Vec<T>, String> {
+        let expected: usize = self.shape()?.iter().product();
+        if values.len() != expected {
+            return Err(format!("{} values for dimensions {:?}", values.len(), self.dims));
+        }
+        Ok(values)
     }
 }
 
@@ -178,6 +270,12 @@ pub struct Dimension {
 }
 
 impl ValueInfoProto {
+    /// Its dimensions, a symbolic or unknown one as `None`.
+    pub fn dims(&self) -> Vec<Option<i64>> {
+        let shape = self.r#type.as_ref().and_then(|t| t.tensor_type.as_ref()).and_then(|t| t.shape.as_ref());
+        shape.map_or_else(Vec::new, |s| s.dim.iter().map(|d| d.dim_value).collect())
+    }
+
     /// A float tensor `name` whose first axis is the symbolic `batch` and whose others are
     /// `sample`.
     pub fn batched_floats(name: &str, batch: &str, sample: &[usize]) -> ValueInfoProto {

@@ -11,10 +11,12 @@ use super::progress::EvalBar;
 /// `autojoin eval` flags.
 #[derive(clap::Args)]
 pub struct EvalArgs {
-    /// The run folder (`train --out`) whose best model is evaluated.
-    #[arg(long)]
-    run: PathBuf,
-    /// Evaluate on all of this source instead of the run's own test split.
+    /// The run whose best model is evaluated (`--run`), or a model from elsewhere (`--model
+    /// onnx:PATH`).
+    #[command(flatten)]
+    model: super::flags::ModelFlags,
+    /// Evaluate on all of this source instead of the run's own test split (with --model: on
+    /// this source's test split, the frames `train --init-from onnx:PATH --data` tests on).
     #[arg(long)]
     data: Option<String>,
     /// Comma-separated: clean, single, combined, unseen, rain, lighting, fgsm, pgd.
@@ -54,9 +56,11 @@ pub fn run(device: DeviceChoice, a: EvalArgs) -> Result<()> {
             ));
         }
     }
+    let imported = a.model.imports();
+    let run = a.model.run_folder(a.data.as_deref(), &a.load.options())?;
     let request = EvalRequest {
         data: None,
-        source: a.data,
+        source: if imported { None } else { a.data },
         suites: Suite::parse_list(&a.suite)?,
         limit: a.limit,
         load: a.load.options(),
@@ -64,7 +68,7 @@ pub fn run(device: DeviceChoice, a: EvalArgs) -> Result<()> {
         frost_textures: a.frost_textures,
     };
     request.attacks.validate()?;
-    evaluate_and_report(device, &a.run, request, a.json.as_deref())
+    evaluate_and_report(device, &run, request, a.json.as_deref())
 }
 
 /// Evaluate with its progress shown (see [`EvalBar`]), write the reports, print the table.

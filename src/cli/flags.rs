@@ -11,6 +11,7 @@ use autojoin::frame::Crop;
 use autojoin::graph::Precision;
 use autojoin::models::{Model, Output};
 use autojoin::named::Named;
+use autojoin::run::{AngleUnit, Contract};
 use autojoin::train::{
     AdvBnSettings, AugMixSettings, JointSettings, Method, Preset, RegressionLoss, ShenSettings, TrainConfig,
 };
@@ -192,10 +193,15 @@ pub struct TrainFlags {
     /// AdvBN only: epochs of phase 2 (frozen features, adversarial feature statistics).
     #[arg(long, default_value_t = train().advbn.epochs)]
     advbn_epochs: usize,
-    /// AdvBN only: skip phase 1 and start phase 2 from this run's best weights (a Standard run
-    /// of the same backbone; BatchNorms it lacks start as the identity).
+    /// `onnx:PATH`: start from a model trained elsewhere (its layers and weights; with
+    /// --input-scale, --input-mean, --input-std, --angle-unit saying how it reads images and
+    /// writes angles); any method but AdvBN, a decoder attached at --encoder-output for
+    /// AutoJoin. AdvBN only, a run folder: skip phase 1 and start phase 2 from that run's best
+    /// weights (a Standard run of the same backbone; BatchNorms it lacks start as the identity).
     #[arg(long)]
-    init_from: Option<PathBuf>,
+    init_from: Option<String>,
+    #[command(flatten)]
+    contract: ContractFlags,
     /// How activations are stored: f16 halves their memory (arithmetic, gradients, weights and
     /// Adam's state stay f32); needs an adapter with SHADER_F16. Evaluation runs f32.
     #[arg(long, value_parser = choice::<Precision>(), default_value = train().precision.name())]
@@ -205,6 +211,11 @@ pub struct TrainFlags {
 impl TrainFlags {
     pub fn config(&self) -> TrainConfig {
         let f = self.clone();
+        let (onnx_from, advbn_from) = match f.init_from.as_deref().map(|v| (v.strip_prefix(ONNX_PREFIX), v)) {
+            Some((Some(model), _)) => (Some(PathBuf::from(model)), None),
+            Some((None, run)) => (None, Some(PathBuf::from(run))),
+            None => (None, None),
+        };
         TrainConfig {
             data: f.data,
             method: f.method,
@@ -234,7 +245,53 @@ impl TrainFlags {
             joint: JointSettings { lambda1: f.lambda1, lambda2: f.lambda2, lambda3: f.lambda3 },
             augmix: AugMixSettings { jsd: f.augmix_jsd },
             shen: ShenSettings { rounds: f.rounds, round_epochs: f.round_epochs },
-            advbn: AdvBnSettings { pretrain: f.advbn_pretrain, epochs: f.advbn_epochs, init_from: f.init_from },
+            advbn: AdvBnSettings { pretrain: f.advbn_pretrain, epochs: f.advbn_epochs, init_from: advbn_from },
+            onnx: f.contract.contract(onnx_from),
+            imported: None,
+        }
+    }
+}
+
+/// The prefix of a model file in place of a run folder.
+pub const ONNX_PREFIX: &str = "onnx:";
+
+/// How a model trained elsewhere reads images and writes angles (see docs/models.md, "Models
+/// from elsewhere").
+#[derive(clap::Args, Clone, Debug)]
+pub struct ContractFlags {
+    /// The model's input is (scale x - mean) / std of RGB x in [0, 1]: 255 for a model fed
+    /// 8-bit pixels.
+    #[arg(long, default_value_t = Contract::default().input_scale)]
+    input_scale: f32,
+    /// The mean subtracted after --input-scale: one value or R,G,B.
+    #[arg(long, value_delimiter = ',', default_value = "0", allow_negative_numbers = true)]
+    input_mean: Vec<f32>,
+    /// The deviation divided by after the mean: one value or R,G,B.
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    input_std: Vec<f32>,
+    /// What the model's output means.
+    #[arg(long, value_parser = choice::<AngleUnit>(), default_value = Contract::default().angle_unit.name())]
+    angle_unit: AngleUnit,
+    /// With --angle-unit normalised: the road-wheel degrees of an output of 1.
+    #[arg(long)]
+    angle_max: Option<f32>,
+    /// The tensor where the model's encoder ends and its regression head begins (AutoJoin's
+    /// decoder reads it); default: the input of its first Flatten or Reshape.
+    #[arg(long)]
+    encoder_output: Option<String>,
+}
+
+impl ContractFlags {
+    /// The contract of the model at `path`.
+    pub fn contract(&self, path: Option<PathBuf>) -> Contract {
+        Contract {
+            path,
+            input_scale: self.input_scale,
+            input_mean: self.input_mean.clone(),
+            input_std: self.input_std.clone(),
+            angle_unit: self.angle_unit,
+            angle_max: self.angle_max,
+            encoder_output: self.encoder_output.clone(),
         }
     }
 }
@@ -326,5 +383,67 @@ pub struct CompareFlags {
 impl CompareFlags {
     pub fn config(&self) -> CompareConfig {
         CompareConfig { methods: self.methods.clone(), runs: self.runs.clone(), shared: self.shared.shared() }
+    }
+}
+
+/// The model a command uses: a run folder's, or one trained elsewhere, imported into a run
+/// folder that every command then takes as `--run`.
+#[derive(clap::Args, Clone, Debug)]
+pub struct ModelFlags {
+    /// The run folder (`train --out`) whose best model is used.
+    #[arg(long, required_unless_present = "model", conflicts_with = "model")]
+    run: Option<PathBuf>,
+    /// `onnx:PATH`: a model trained elsewhere (PyTorch's `torch.onnx.export`, Keras through
+    /// tf2onnx), read with --input-scale, --input-mean, --input-std and --angle-unit and
+    /// imported into a run folder (--import-to); see docs/models.md.
+    #[arg(long)]
+    model: Option<String>,
+    /// With --model: the run folder it is imported into (default runs/<file stem>; a folder
+    /// holding the same import is taken as it is, any other run refused).
+    #[arg(long, requires = "model")]
+    import_to: Option<PathBuf>,
+    #[command(flatten)]
+    contract: ContractFlags,
+}
+
+impl ModelFlags {
+    /// Whether the model comes from elsewhere (`--model`).
+    pub fn imports(&self) -> bool {
+        self.model.is_some()
+    }
+
+    /// The run folder: `--run`, or `--model` imported (its test split that of `data`, the
+    /// synthetic set by default, as `train` splits it).
+    pub fn run_folder(&self, data: Option<&str>, load: &LoadOptions) -> autojoin::Result<PathBuf> {
+        let given = self.contract.contract(None) != Contract::default();
+        let Some(model) = &self.model else {
+            if given {
+                return Err(autojoin::Error::setting(
+                    "--input-scale",
+                    "--input-scale, --input-mean, --input-std, --angle-unit, --angle-max and --encoder-output describe an imported model (--model onnx:PATH); a run keeps its own",
+                ));
+            }
+            return Ok(self.run.clone().expect("clap requires --run or --model"));
+        };
+        let path = model.strip_prefix(ONNX_PREFIX).ok_or_else(|| {
+            autojoin::Error::setting("--model", format!("--model {model}: a model file is given as onnx:PATH"))
+        })?;
+        let path = PathBuf::from(path);
+        if !path.is_file() {
+            return Err(autojoin::Error::setting("--model", format!("--model onnx:{}: no such file", path.display())));
+        }
+        let defaults = TrainConfig::default();
+        let request = autojoin::import::ImportRequest {
+            out: self.import_to.clone().unwrap_or_else(|| autojoin::import::default_folder(&path)),
+            contract: self.contract.contract(Some(path)),
+            data: data.map_or(defaults.data.clone(), String::from),
+            load: load.clone(),
+            seed: defaults.seed,
+            split: defaults.split,
+            batch_size: defaults.batch_size,
+        };
+        let run = autojoin::import::onnx(&request)?;
+        eprintln!("imported {model} into {} (its test split: {}'s, seed {})", run.display(), request.data, request.seed);
+        Ok(run)
     }
 }

@@ -10,9 +10,10 @@ use autojoin::named::Named;
 
 #[derive(clap::Args)]
 pub struct PredictArgs {
-    /// The run folder (`train --out`) whose best model predicts.
-    #[arg(long)]
-    run: PathBuf,
+    /// The run whose best model predicts (`--run`), or a model from elsewhere (`--model
+    /// onnx:PATH`).
+    #[command(flatten)]
+    model: super::flags::ModelFlags,
     /// Every .jpg, .jpeg and .png image in this folder, in name order.
     #[arg(long, conflicts_with_all = ["images", "list", "data"])]
     folder: Option<PathBuf>,
@@ -45,9 +46,10 @@ pub struct PredictArgs {
 
 #[derive(clap::Args)]
 pub struct AttackArgs {
-    /// The run whose model crafts the image.
-    #[arg(long)]
-    run: PathBuf,
+    /// The run whose model crafts the image (`--run`), or a model from elsewhere (`--model
+    /// onnx:PATH`).
+    #[command(flatten)]
+    model: super::flags::ModelFlags,
     /// The clean image to attack (PNG, JPEG, ...; resized to 200x66).
     #[arg(long)]
     image: PathBuf,
@@ -91,12 +93,13 @@ pub fn predict(device: DeviceChoice, a: PredictArgs) -> Result<()> {
         let inputs = frames.paths();
         autojoin::fsutil::check_not_an_input(out, &inputs.iter().map(|p| p.as_path()).collect::<Vec<_>>())?;
     }
-    let (set, report) = frames.load(&a.run, &a.load.options())?;
+    let run = a.model.run_folder(None, &a.load.options())?;
+    let (set, report) = frames.load(&run, &a.load.options())?;
     if let Some(summary) = report.summary() {
         eprintln!("warning: {summary}");
     }
     let loaded = started.elapsed().as_secs_f64();
-    let predictions = eval::predict_frames(&a.run, &set, a.batch_size, device)?;
+    let predictions = eval::predict_frames(&run, &set, a.batch_size, device)?;
     let table = eval::PredictionTable::new(&set, &predictions, frames.has_labels());
     match (&a.out, format) {
         (Some(out), Some(format)) => table.write(out, format)?,
@@ -120,7 +123,8 @@ pub fn predict(device: DeviceChoice, a: PredictArgs) -> Result<()> {
 pub fn attack(device: DeviceChoice, a: AttackArgs) -> Result<()> {
     autojoin::plot::image_format(&a.out)?;
     autojoin::fsutil::check_not_an_input(&a.out, &[&a.image])?;
-    let attacked = eval::attack_image(&a.run, &a.image, a.label, a.method, a.epsilon, a.pgd_steps, a.seed, device)?;
+    let run = a.model.run_folder(None, &autojoin::data::LoadOptions::default())?;
+    let attacked = eval::attack_image(&run, &a.image, a.label, a.method, a.epsilon, a.pgd_steps, a.seed, device)?;
     autojoin::plot::save_rgb(&a.out, autojoin::frame::WIDTH, autojoin::frame::HEIGHT, &attacked.image)?;
     let (before, after) = (attacked.before, attacked.after);
     if a.json {

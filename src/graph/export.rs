@@ -77,6 +77,7 @@ impl ExportNode<'_, '_> {
             name: format!("{}#{}", outputs[0], self.ex.nodes.len()),
             op_type: op_type.into(),
             attribute,
+            domain: String::new(),
         });
     }
 }

@@ -13,6 +13,7 @@
 
 mod built;
 mod export;
+mod import;
 mod layer;
 pub mod layers;
 mod params;
@@ -27,6 +28,7 @@ pub use layers::{Bias, Route};
 pub use built::{Built, LossSlots, ParamBuffers, Part};
 use built::{Parameters, SharedParams};
 pub use export::ExportNode;
+pub use import::{OPSETS, OnnxNet, SUPPORTED, Side, Units};
 pub use params::{Init, Param, ParamId, ParamSet};
 
 use crate::error::Result;

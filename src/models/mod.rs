@@ -2,6 +2,7 @@
 //! a [`Session`] that owns one built network on a backend and runs training steps.
 
 mod checkpoint;
+mod imported;
 pub mod resnet;
 pub mod saliency;
 mod session;
@@ -9,6 +10,7 @@ mod session;
 pub use checkpoint::{
     load_params, load_safetensors, load_tensors, load_tensors_metadata, not_finite, save_safetensors, save_tensors,
 };
+pub use imported::{Imported, ModelKey, loaded};
 pub use session::{EVALUATE, Session, TRAIN, Twin};
 
 use crate::error::Result;
@@ -55,13 +57,15 @@ pub fn steering_only() -> Vec<Output> {
 }
 
 /// A backbone's layers: PilotNet (plain, or with BatchNorm after each convolution as AdvBN
-/// trains it), or a ResNet of some shape (ResNet-50, or a narrow one in tests that follows the
-/// same code path).
+/// trains it), a ResNet of some shape (ResNet-50, or a narrow one in tests that follows the
+/// same code path), or a model read from an ONNX file ([`Imported`]; `None` in a run's settings
+/// before the run folder's copy of the file is read).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Backbone {
     PilotNet,
     PilotNetBn,
     ResNet(resnet::ResNetShape),
+    Onnx(Option<ModelKey>),
 }
 
 impl Backbone {
@@ -75,9 +79,29 @@ impl Backbone {
 
     /// Its name in `config.json`; `None` for a shape only tests build.
     pub fn name(self) -> Option<&'static str> {
+        if let Backbone::Onnx(_) = self {
+            return Some(ONNX);
+        }
         Self::NAMED.iter().find(|(_, b)| *b == self).map(|(n, _)| *n)
     }
+
+    /// The imported model, for a backbone read from an ONNX file.
+    pub fn imported(self) -> Result<Option<std::sync::Arc<Imported>>> {
+        match self {
+            Backbone::Onnx(Some(key)) => Ok(Some(loaded(key))),
+            Backbone::Onnx(None) => Err(crate::Error::invalid("the run's ONNX model (source.onnx) was not read")),
+            _ => Ok(None),
+        }
+    }
+
+    /// The imported model, which `what` needs.
+    fn onnx_model(self) -> Result<std::sync::Arc<Imported>> {
+        self.imported()?.ok_or_else(|| crate::Error::invalid("not an imported model"))
+    }
 }
+
+/// The backbone name of a model read from an ONNX file.
+pub const ONNX: &str = "onnx";
 
 impl serde::Serialize for Backbone {
     fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
@@ -89,6 +113,9 @@ impl serde::Serialize for Backbone {
 impl<'de> serde::Deserialize<'de> for Backbone {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Backbone, D::Error> {
         let name = String::deserialize(d)?;
+        if name == ONNX {
+            return Ok(Backbone::Onnx(None));
+        }
         Self::NAMED.iter().find(|(n, _)| *n == name).map(|(_, b)| *b).ok_or_else(|| {
             let names: Vec<&str> = Self::NAMED.iter().map(|(n, _)| *n).collect();
             serde::de::Error::custom(format!("unknown backbone {name:?}; one of {}", names.join(", ")))
@@ -224,7 +251,15 @@ pub fn head(g: &mut Graph, z: TensorId) -> TensorId {
 }
 
 /// Decoder: fc 50 -> 4160, ReLU, 64x5x13, four stride-2 ConvTranspose2d to 3x66x200, Sigmoid.
+/// An encoder output that is a map (an imported model's last convolution) is read flattened.
 pub fn decoder(g: &mut Graph, z: TensorId) -> Result<TensorId> {
+    let z = match g.shape(z).len() {
+        1 => z,
+        _ => {
+            let len = g.sample_len(z);
+            g.reshape(z, &[len])?
+        }
+    };
     let h = g.linear("decoder.fc", z, 64 * 5 * 13, Bias::Yes);
     let h = g.activation(Kind::Relu, h);
     let mut h = g.reshape(h, &[64, 5, 13])?;
@@ -258,6 +293,7 @@ impl Backbone {
                 Ok(h)
             }
             Backbone::ResNet(shape) => resnet::features(g, x, shape),
+            Backbone::Onnx(_) => Err(no_cut()),
         }
     }
 
@@ -268,6 +304,7 @@ impl Backbone {
         match self {
             Backbone::PilotNet | Backbone::PilotNetBn => pilotnet_after_cut(g, f, self.norm(bn_suffix)),
             Backbone::ResNet(shape) => resnet::after_cut(g, f, shape, bn_suffix),
+            Backbone::Onnx(_) => Err(no_cut()),
         }
     }
 
@@ -279,14 +316,18 @@ impl Backbone {
     /// The encoder to z (PilotNet, docs/method.md, Models: five convs and two linear layers, ELU after
     /// every layer).
     fn encoder(self, g: &mut Graph, x: TensorId) -> Result<TensorId> {
+        if let Backbone::Onnx(_) = self {
+            return self.onnx_model()?.net.build(g, crate::graph::Side::Below, x);
+        }
         let f = self.features(g, x)?;
         self.after_cut(g, f, "")
     }
 
-    pub fn head(self, g: &mut Graph, z: TensorId) -> TensorId {
+    pub fn head(self, g: &mut Graph, z: TensorId) -> Result<TensorId> {
         match self {
-            Backbone::PilotNet | Backbone::PilotNetBn => head(g, z),
-            Backbone::ResNet(_) => resnet::head(g, z),
+            Backbone::PilotNet | Backbone::PilotNetBn => Ok(head(g, z)),
+            Backbone::ResNet(_) => Ok(resnet::head(g, z)),
+            Backbone::Onnx(_) => self.onnx_model()?.net.build(g, crate::graph::Side::Above, z),
         }
     }
 
@@ -305,13 +346,20 @@ impl Backbone {
         if throttle { net.with_throttle(1.0, speed) } else { Ok(net) }
     }
 
-    /// The least value of the activation at the cut (ELU: -1, ReLU: 0).
-    pub fn feature_floor(self) -> f32 {
+    /// The least value of the activation at the cut (ELU: -1, ReLU: 0); none for an imported
+    /// model, which has no cut (AdvBN does not train one).
+    pub fn feature_floor(self) -> Option<f32> {
         match self {
-            Backbone::PilotNet | Backbone::PilotNetBn => -1.0,
-            Backbone::ResNet(_) => 0.0,
+            Backbone::PilotNet | Backbone::PilotNetBn => Some(-1.0),
+            Backbone::ResNet(_) => Some(0.0),
+            Backbone::Onnx(_) => None,
         }
     }
+}
+
+/// The refusal of AdvBN's cut in an imported model.
+fn no_cut() -> crate::Error {
+    crate::Error::invalid("an imported model has no AdvBN cut (features below it, the rest above)")
 }
 
 fn build_net(backbone: Backbone, batch: usize, objective: Objective, loss: LossKind, per_sample: bool) -> Result<Net> {
@@ -319,7 +367,7 @@ fn build_net(backbone: Backbone, batch: usize, objective: Objective, loss: LossK
     let image = g.input("image", &frame::SHAPE);
     let label = g.input("label", &[1]);
     let z = backbone.encoder(&mut g, image)?;
-    let angle = backbone.head(&mut g, z);
+    let angle = backbone.head(&mut g, z)?;
     let regression = |g: &mut Graph, weight: f32| {
         if per_sample {
             g.loss_per_sample("regression", loss, weight, angle, label)
@@ -337,7 +385,7 @@ fn build_net(backbone: Backbone, batch: usize, objective: Objective, loss: LossK
             if lambda3 > 0.0 {
                 let fed_back = g.sharing_parameters(|g| -> Result<TensorId> {
                     let z = backbone.encoder(g, recon)?;
-                    Ok(backbone.head(g, z))
+                    backbone.head(g, z)
                 })?;
                 g.loss("feedback", loss, lambda3, fed_back, label)?;
             }

@@ -31,6 +31,7 @@ impl Backbone {
                 })
                 .collect(),
             Backbone::ResNet(shape) => resnet_taps(g, shape),
+            Backbone::Onnx(_) => imported_taps(g, self),
         }
     }
 }
@@ -43,6 +44,21 @@ fn resnet_taps(g: &Graph, shape: ResNetShape) -> Result<Vec<Tap>> {
     for (stage, blocks) in shape.blocks.iter().enumerate() {
         let tensor = activation_after(g, &format!("layer{}.{}.add", stage + 1, blocks - 1))?;
         taps.push(Tap { tensor, window: square(3, 2, 1) });
+    }
+    Ok(taps)
+}
+
+/// The first activation after each convolution below an imported model's encoder output, with
+/// the convolution's window.
+fn imported_taps(g: &Graph, backbone: Backbone) -> Result<Vec<Tap>> {
+    let imported = backbone.imported()?.ok_or_else(|| Error::invalid("not an imported model"))?;
+    let mut taps = Vec::new();
+    for (name, kernel, stride, [top, bottom, left, right]) in imported.net.convolutions()? {
+        if top != bottom || left != right {
+            return Err(Error::invalid(format!("VisualBackProp: {name} pads unevenly")));
+        }
+        let window = Window { kernel, stride: [stride; 2], padding: [top, left] };
+        taps.push(Tap { tensor: activation_after(g, &name)?, window });
     }
     Ok(taps)
 }

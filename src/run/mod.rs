@@ -6,6 +6,8 @@
 //! written to a temporary file and renamed into place, so a crash or Ctrl-C leaves the last
 //! good one.
 
+mod contract;
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 
@@ -17,10 +19,15 @@ use crate::graph::ParamSet;
 use crate::models::{self, Session};
 use crate::named::Named;
 
+pub use contract::{AngleUnit, Contract};
+
 pub const CONFIG: &str = "config.json";
 pub const LOG: &str = "log.csv";
 pub const MODEL: &str = "model.safetensors";
 pub const CHECKPOINT: &str = "checkpoint.safetensors";
+/// A copy of the ONNX file a run's model was read from (its layers; `model.safetensors` holds
+/// the weights).
+pub const SOURCE_ONNX: &str = "source.onnx";
 /// The checkpoint metadata key of the loss scale's state (`--precision f16`).
 const LOSS_SCALE_KEY: &str = "loss_scale";
 /// Held by the one process that writes the run; holds its pid.
@@ -28,7 +35,7 @@ pub const LOCK: &str = "lock";
 /// Files a finished or interrupted run leaves (a folder holding any of them holds a run).
 /// The losses (and c) per epoch as a chart, redrawn after every epoch.
 pub const CURVES: &str = "curves.png";
-pub const RUN_FILES: [&str; 5] = [CONFIG, LOG, MODEL, CHECKPOINT, CURVES];
+pub const RUN_FILES: [&str; 6] = [CONFIG, LOG, MODEL, CHECKPOINT, CURVES, SOURCE_ONNX];
 /// The folder of TensorBoard's event files (one per training process; see `train`).
 pub const BOARD: &str = "tb";
 /// What evaluation adds.
@@ -39,7 +46,7 @@ pub const REPORT_FILES: [&str; 3] = ["report.md", "report.json", "report.png"];
 /// method's own settings as `section.key`) and the facts `train` adds about the run. Every
 /// reader checks every key's shape, not only those it uses, so a file a resume would refuse is
 /// not evaluated either.
-pub const CONFIG_KEYS: [(&str, Shape); 42] = [
+pub const CONFIG_KEYS: [(&str, Shape); 49] = [
     ("data", Shape::Text),
     ("method", Shape::Text),
     ("model", Shape::Text),
@@ -78,6 +85,13 @@ pub const CONFIG_KEYS: [(&str, Shape); 42] = [
     ("advbn.pretrain", Shape::Count),
     ("advbn.epochs", Shape::Count),
     ("advbn.init_from", Shape::Text.or_null()),
+    ("onnx.path", Shape::Text.or_null()),
+    ("onnx.input_scale", Shape::Number),
+    ("onnx.input_mean", Shape::Numbers),
+    ("onnx.input_std", Shape::Numbers),
+    ("onnx.angle_unit", Shape::Text),
+    ("onnx.angle_max", Shape::Number.or_null()),
+    ("onnx.encoder_output", Shape::Text.or_null()),
     ("backbone", Shape::Text),
     ("adapter", Shape::Text),
     ("version", Shape::Text),
@@ -94,6 +108,8 @@ pub enum Shape {
     Flag,
     /// A list of strings.
     Texts,
+    /// A list of numbers.
+    Numbers,
     Object,
     /// The shape, or `null` (a setting not given).
     OrNull(&'static Shape),
@@ -119,6 +135,7 @@ impl Shape {
             (Shape::Number, Value::Number(_)) => true,
             (Shape::Count, Value::Number(n)) => n.is_u64(),
             (Shape::Texts, Value::Array(items)) => items.iter().all(Value::is_string),
+            (Shape::Numbers, Value::Array(items)) => items.iter().all(Value::is_number),
             _ => false,
         }
     }
@@ -130,6 +147,7 @@ impl Shape {
             Shape::Count => "a whole number >= 0".into(),
             Shape::Flag => "true or false".into(),
             Shape::Texts => "a list of strings".into(),
+            Shape::Numbers => "a list of numbers".into(),
             Shape::Object => "an object".into(),
             Shape::OrNull(shape) => format!("{} or null", shape.describe()),
         }
@@ -231,6 +249,9 @@ pub struct RunSettings {
     /// autojoin recorded it (December 2026).
     #[serde(default, rename = "backbone")]
     pub recorded_backbone: Option<models::Backbone>,
+    /// How an imported model reads images and writes angles.
+    #[serde(default)]
+    pub onnx: Contract,
 }
 
 pub(crate) fn random_split() -> crate::data::SplitMode {
@@ -467,8 +488,21 @@ impl RunDir {
         })
     }
 
+    /// The run's settings; for a model read from an ONNX file, with the run's copy of the
+    /// file read as its backbone.
     pub fn settings(&self) -> Result<RunSettings> {
-        self.read_config()
+        let mut settings: RunSettings = self.read_config()?;
+        if settings.recorded_backbone == Some(models::Backbone::Onnx(None)) {
+            settings.recorded_backbone = Some(self.imported_backbone(&settings.onnx)?);
+        }
+        Ok(settings)
+    }
+
+    /// The backbone of the run's copy of its ONNX model, read under `contract`.
+    pub fn imported_backbone(&self, contract: &Contract) -> Result<models::Backbone> {
+        let path = self.file(SOURCE_ONNX);
+        let bytes = std::fs::read(&path).map_err(|e| crate::Error::io(&path, e))?;
+        Ok(contract.read(&bytes, &path)?.load())
     }
 
     pub fn write_log(&self, csv: &str) -> Result<()> {

@@ -201,6 +201,8 @@ pub fn train(
     config.validate()?;
     let run = RunDir::new(&config.out);
     let start = effective_start(config, &run, start)?;
+    let (config, source) = config.reading_model(&run, start)?;
+    let config = &config;
     let data = match data {
         Some(d) => d,
         None => {
@@ -253,7 +255,7 @@ pub fn train(
         }
     };
     let mut saved_any = false;
-    let result = run_training(config, &run, data, splits, backend, start, progress, &mut saved_any);
+    let result = run_training(config, &run, data, splits, backend, start, source.as_deref(), progress, &mut saved_any);
     if result.is_err() && !saved_any && start != Start::Resume {
         // A start that failed before its first checkpoint leaves nothing behind.
         let _ = run.clear();
@@ -332,6 +334,18 @@ fn auxiliary_tensors(
     Ok(params.filter(|(_, p)| names.by_name(&p.name).is_none()).map(|(_, p)| p.name.clone()).collect())
 }
 
+/// The imported model's weights into `session`'s network; its other parameters (a decoder)
+/// keep their initial values.
+fn start_from_imported(imported: &crate::models::Imported, session: &mut Session) -> Result<()> {
+    let params = &session.built.graph.params;
+    let given = imported.net.values(params)?;
+    let mut values = session.parameters()?;
+    for (_, p) in params.iter().filter(|(_, p)| imported.net.has_param(&p.name)) {
+        values[p.offset..p.offset + p.len].copy_from_slice(&given[p.offset..p.offset + p.len]);
+    }
+    session.set_parameters(&values)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn run_training(
     config: &TrainConfig,
@@ -340,6 +354,7 @@ fn run_training(
     splits: Splits,
     backend: crate::ops::Backend,
     start: Start,
+    source: Option<&[u8]>,
     progress: &mut dyn Progress,
     saved_any: &mut bool,
 ) -> Result<TrainOutcome> {
@@ -365,7 +380,7 @@ fn run_training(
     recipe.compile(config, &mut session, &input)?;
     recipe.compile_validation(&mut session, &input)?;
     let gpu_storage_bytes = session.backend.gpu_storage_bytes();
-    let backbone = recipe.backbone(config.model);
+    let backbone = recipe.backbone(config)?;
     let identity = crate::run::Identity { method: config.method.name().into(), model: config.model, backbone };
     let auxiliary = auxiliary_tensors(&session, backbone, config)?;
 
@@ -385,12 +400,18 @@ fn run_training(
         write_log(run, &state)?;
     } else {
         recipe.start(config, &mut session)?;
+        if let Some(imported) = backbone.imported()? {
+            start_from_imported(&imported, &mut session)?;
+        }
     }
     let frames = std::collections::BTreeMap::from([
         ("train", splits.train.len()),
         ("validation", splits.validation.len()),
         ("test", splits.test.len()),
     ]);
+    if let Some(bytes) = source {
+        crate::fsutil::write_atomic(&run.file(crate::run::SOURCE_ONNX), bytes)?;
+    }
     run.write_config(&ConfigFile {
         settings: config,
         backbone,

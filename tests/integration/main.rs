@@ -21,6 +21,7 @@ mod fixtures;
 mod folders;
 mod fuzz;
 mod limits;
+mod onnx;
 mod predict;
 mod pure;
 mod recordings;

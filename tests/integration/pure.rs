@@ -157,6 +157,7 @@ fn the_run_config_round_trips_and_names_bad_files() {
             outputs: autojoin::models::steering_only(),
             speed_input: false,
             recorded_backbone: None,
+            onnx: autojoin::run::Contract::default(),
         }
     );
     std::fs::write(run.file(autojoin::run::CONFIG), "{\"method\": \"nope\"").unwrap();

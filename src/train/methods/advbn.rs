@@ -99,14 +99,14 @@ pub fn dual(model: Model, batch: usize, loss: LossKind) -> Result<Dual> {
     let label = g.input("label", &[1]);
     let features = backbone.features(&mut g, image)?;
     let z = backbone.after_cut(&mut g, features, "")?;
-    let angle = backbone.head(&mut g, z);
+    let angle = backbone.head(&mut g, z)?;
     let regression_loss = g.loss("regression", loss, 1.0, angle, label)?;
     let shape = g.shape(features).to_vec();
     let shifted = g.input("shifted features", &shape);
     g.want_grad(shifted);
     let adversarial_angle = g.sharing_parameters(|g| -> Result<TensorId> {
         let z = backbone.after_cut(g, shifted, ADVERSARIAL)?;
-        Ok(backbone.head(g, z))
+        backbone.head(g, z)
     })?;
     let adversarial_loss = g.loss("adversarial", loss, 1.0, adversarial_angle, label)?;
     let tensors = NetTensors {
@@ -122,7 +122,7 @@ pub fn dual(model: Model, batch: usize, loss: LossKind) -> Result<Dual> {
         throttle_label: None,
         speed: None,
     };
-    Ok(Dual { net: Net { graph: g, tensors }, features, shifted, adversarial_loss, floor: backbone.feature_floor() })
+    Ok(Dual { net: Net { graph: g, tensors }, features, shifted, adversarial_loss, floor: backbone.feature_floor().ok_or_else(|| Error::setting("--init-from", "AdvBN trains PilotNet or ResNet-50, not an imported model"))? })
 }
 
 /// The clean path: the whole encoder and head to the task loss.
@@ -276,8 +276,8 @@ impl Recipe for AdvBn {
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         Ok(dual(config.model, batch, config.loss_kind())?.net)
     }
-    fn backbone(&self, model: Model) -> Backbone {
-        backbone(model)
+    fn backbone(&self, config: &TrainConfig) -> Result<Backbone> {
+        Ok(backbone(config.model))
     }
     /// The run's model is chosen among phase 2's epochs.
     fn epochs(&self, config: &TrainConfig) -> Epochs {

@@ -19,7 +19,7 @@ use crate::error::{Error, Result};
 use crate::frame;
 use crate::graph::{Mode, Route};
 use crate::input::InputStage;
-use crate::models::{Backbone, Model, Net, Objective, Session, TRAIN};
+use crate::models::{Backbone, Net, Objective, Session, TRAIN};
 use crate::ops::augment::augmax::{AUGMAX_STATE, AugMaxAscend, AugMaxStart};
 use crate::ops::augment::augmix::{MIX_WEIGHTS, Mix, MixWeights};
 use crate::ops::nn::elementwise::Elementwise;
@@ -43,12 +43,12 @@ const MAX_VIEW: usize = 2;
 const TRAINING: Route = Route { main: 2, of: VIEWS };
 const INNER: Route = Route::AUX;
 
-/// The network AugMax trains on `model`, its DualBNs routed by `route`: ResNet with DuBIN.
-fn backbone(model: Model, route: Route) -> Backbone {
-    match model.backbone() {
+/// The network AugMax trains for `config`, its DualBNs routed by `route`: ResNet with DuBIN.
+fn backbone(config: &TrainConfig, route: Route) -> Result<Backbone> {
+    Ok(match config.backbone()? {
         Backbone::ResNet(shape) => Backbone::ResNet(shape.dubin(route)),
         other => other,
-    }
+    })
 }
 
 /// The twin the inner steps run on.
@@ -67,7 +67,7 @@ fn worst_mix_ops(
     steps: usize,
 ) -> Result<(Vec<Op>, Mix)> {
     let b = input.batch;
-    let mut attacker = backbone(config.model, INNER).net(b, Objective::Regression, config.loss_kind(), false)?;
+    let mut attacker = backbone(config, INNER)?.net(b, Objective::Regression, config.loss_kind(), false)?;
     attacker.graph.want_grad(attacker.tensors.image);
     let main_labels = session.built.value(session.net.label);
     let twin = session.add_twin(ATTACKER, attacker)?;
@@ -115,10 +115,10 @@ impl Recipe for AugMax {
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         let objective = Objective::Consistency { lambda: LAMBDA, views: VIEWS };
-        backbone(config.model, TRAINING).net(VIEWS * batch, objective, config.loss_kind(), false)
+        backbone(config, TRAINING)?.net(VIEWS * batch, objective, config.loss_kind(), false)
     }
-    fn backbone(&self, model: Model) -> Backbone {
-        backbone(model, Route::MAIN)
+    fn backbone(&self, config: &TrainConfig) -> Result<Backbone> {
+        backbone(config, Route::MAIN)
     }
 
     fn compile(&self, config: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {
@@ -163,11 +163,14 @@ mod tests {
             assert!(params.by_name(name).is_none(), "{name}");
         }
         let names = |net: &Net| net.graph.params.iter().map(|(_, p)| p.name.clone()).collect::<Vec<_>>();
-        let evaluated = AugMax.backbone(Model::Resnet50).net(5, Objective::Regression, LossKind::L1, false).unwrap();
+        let config = |model| TrainConfig { model, ..TrainConfig::default() };
+        let evaluated =
+            AugMax.backbone(&config(Model::Resnet50)).unwrap().net(5, Objective::Regression, LossKind::L1, false).unwrap();
         assert_eq!(names(&train), names(&evaluated));
-        assert_eq!(AugMax.backbone(Model::Pilotnet), Backbone::PilotNet);
+        assert_eq!(AugMax.backbone(&config(Model::Pilotnet)).unwrap(), Backbone::PilotNet);
     }
     use crate::device::DeviceChoice;
+    use crate::models::Model;
     use crate::perturb::Schedule;
 
     /// On a model trained for a few steps, the inner steps raise the task loss of the mixed

@@ -63,9 +63,9 @@ impl Recipe for AugMix {
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         if config.augmix.jsd {
             let objective = Objective::Consistency { lambda: LAMBDA, views: VIEWS };
-            config.model.net(VIEWS * batch, objective, config.loss_kind(), false)
+            config.backbone()?.net(VIEWS * batch, objective, config.loss_kind(), false)
         } else {
-            config.model.net(batch, Objective::Regression, config.loss_kind(), false)
+            config.backbone()?.net(batch, Objective::Regression, config.loss_kind(), false)
         }
     }
 

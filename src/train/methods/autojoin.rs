@@ -26,7 +26,7 @@ impl Recipe for AutoJoin {
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
         let JointSettings { lambda1, lambda2, lambda3 } = config.joint;
-        config.model.net(batch, Objective::Joint { lambda1, lambda2, lambda3 }, config.loss_kind(), false)
+        config.backbone()?.net(batch, Objective::Joint { lambda1, lambda2, lambda3 }, config.loss_kind(), false)
     }
     fn check(&self, config: &TrainConfig) -> Result<()> {
         check_weights(config)

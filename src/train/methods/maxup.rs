@@ -47,11 +47,11 @@ impl Recipe for MaxUp {
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        let scored = config.model.net(batch, Objective::Regression, config.loss_kind(), true)?;
+        let scored = config.backbone()?.net(batch, Objective::Regression, config.loss_kind(), true)?;
         if !scored.graph.has_batch_statistics() {
             return Ok(scored);
         }
-        config.model.net(COPIES * batch, Objective::WorstOf { views: COPIES }, config.loss_kind(), false)
+        config.backbone()?.net(COPIES * batch, Objective::WorstOf { views: COPIES }, config.loss_kind(), false)
     }
 
     fn compile(&self, _: &TrainConfig, session: &mut Session, input: &InputStage) -> Result<()> {

@@ -78,9 +78,9 @@ pub trait Recipe: Sync {
         session.compile(EVALUATE, &ops)
     }
 
-    /// The backbone's layers this method trains on `model` (what evaluation builds).
-    fn backbone(&self, model: crate::models::Model) -> crate::models::Backbone {
-        model.backbone()
+    /// The backbone's layers this method trains for `config` (what evaluation builds).
+    fn backbone(&self, config: &TrainConfig) -> Result<crate::models::Backbone> {
+        config.backbone()
     }
 
     /// The epochs a run of `config` trains.

@@ -142,7 +142,7 @@ impl Recipe for Shen {
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        config.model.net(batch, Objective::Regression, config.loss_kind(), false)
+        config.backbone()?.net(batch, Objective::Regression, config.loss_kind(), false)
     }
     fn epochs(&self, config: &TrainConfig) -> Epochs {
         Epochs { total: config.shen.rounds * config.shen.round_epochs, selection_starts: 0 }

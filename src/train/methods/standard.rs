@@ -21,7 +21,7 @@ impl Recipe for Standard {
         }
     }
     fn network(&self, config: &TrainConfig, batch: usize) -> Result<Net> {
-        config.model.net(batch, Objective::Regression, config.loss_kind(), false)
+        config.backbone()?.net(batch, Objective::Regression, config.loss_kind(), false)
     }
 }
 
