@@ -132,14 +132,17 @@ fn imported_model(
     let mut graph = net.graph.export(&values, &[(net.tensors.image, &input)], &[(net.tensors.angle, &own.output)])?;
     if own.nhwc {
         let [c, h, w] = crate::frame::SHAPE;
-        graph.node.insert(0, crate::onnx::NodeProto {
-            input: vec![own.input.clone()],
-            output: vec![input.clone()],
-            name: "to_nchw".into(),
-            op_type: "Transpose".into(),
-            attribute: vec![AttributeProto::ints("perm", &[0, 3, 1, 2])],
-            domain: String::new(),
-        });
+        graph.node.insert(
+            0,
+            crate::onnx::NodeProto {
+                input: vec![own.input.clone()],
+                output: vec![input.clone()],
+                name: "to_nchw".into(),
+                op_type: "Transpose".into(),
+                attribute: vec![AttributeProto::ints("perm", &[0, 3, 1, 2])],
+                domain: String::new(),
+            },
+        );
         graph.input[0] = crate::onnx::ValueInfoProto::batched_floats(&own.input, "batch", &[h, w, c]);
     }
     let contract = &settings.onnx;

@@ -58,11 +58,14 @@ pub fn onnx(request: &ImportRequest) -> Result<PathBuf> {
             if same_import(&dir, &settings, &bytes)? {
                 return Ok(request.out.clone());
             }
-            return Err(Error::run_folder(&request.out, format!(
-                "{} holds another run (not this import of {}); choose another folder for the import",
-                request.out.display(),
-                path.display()
-            )));
+            return Err(Error::run_folder(
+                &request.out,
+                format!(
+                    "{} holds another run (not this import of {}); choose another folder for the import",
+                    request.out.display(),
+                    path.display()
+                ),
+            ));
         }
     }
     dir.create()?;

@@ -216,9 +216,11 @@ impl TensorProto {
                 self.raw_data.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().expect("8 bytes"))).collect()
             }
             (data_type::INT32, true) => self.int32_data.iter().map(|&v| v as i64).collect(),
-            (data_type::INT32, false) => {
-                self.raw_data.chunks_exact(4).map(|b| i32::from_le_bytes(b.try_into().expect("4 bytes")) as i64).collect()
-            }
+            (data_type::INT32, false) => self
+                .raw_data
+                .chunks_exact(4)
+                .map(|b| i32::from_le_bytes(b.try_into().expect("4 bytes")) as i64)
+                .collect(),
             (other, _) => return Err(format!("element type {other} (integers, types 6 and 7, are read)")),
         };
         self.checked_len(values)

@@ -264,10 +264,10 @@ pub struct ContractFlags {
     #[arg(long, default_value_t = Contract::default().input_scale)]
     input_scale: f32,
     /// The mean subtracted after --input-scale: one value or R,G,B.
-    #[arg(long, value_delimiter = ',', default_value = "0", allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', default_value = "0,0,0", allow_negative_numbers = true)]
     input_mean: Vec<f32>,
     /// The deviation divided by after the mean: one value or R,G,B.
-    #[arg(long, value_delimiter = ',', default_value = "1")]
+    #[arg(long, value_delimiter = ',', default_value = "1,1,1")]
     input_std: Vec<f32>,
     /// What the model's output means.
     #[arg(long, value_parser = choice::<AngleUnit>(), default_value = Contract::default().angle_unit.name())]
@@ -443,7 +443,12 @@ impl ModelFlags {
             batch_size: defaults.batch_size,
         };
         let run = autojoin::import::onnx(&request)?;
-        eprintln!("imported {model} into {} (its test split: {}'s, seed {})", run.display(), request.data, request.seed);
+        eprintln!(
+            "imported {model} into {} (its test split: {}'s, seed {})",
+            run.display(),
+            request.data,
+            request.seed
+        );
         Ok(run)
     }
 }

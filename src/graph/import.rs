@@ -9,9 +9,9 @@ use std::collections::{HashMap, HashSet};
 
 use super::{Bias, Graph, ParamSet, TensorId};
 use crate::error::{Error, Result};
+use crate::onnx::{ModelProto, NodeProto, TensorProto};
 use crate::ops::nn::activation::Kind;
 use crate::ops::nn::batchnorm::EPS;
-use crate::onnx::{ModelProto, NodeProto, TensorProto};
 
 /// The operator-set versions read: those whose semantics of the ops below are the ones
 /// implemented (opset 7 made broadcasting standard; 21 is the newest checked).
@@ -25,13 +25,28 @@ Reshape (to a vector), Identity, Dropout, Constant, and Transpose of an NHWC inp
 /// What a node computes, in this graph's layer kinds.
 #[derive(Clone, Debug, PartialEq)]
 enum Form {
-    Conv { co: usize, kernel: [usize; 2], stride: usize, pad: [usize; 4], bias: bool },
-    Linear { outputs: usize, bias: bool },
+    Conv {
+        co: usize,
+        kernel: [usize; 2],
+        stride: usize,
+        pad: [usize; 4],
+        bias: bool,
+    },
+    Linear {
+        outputs: usize,
+        bias: bool,
+    },
     Activation(Kind),
     BatchNorm,
-    MaxPool { k: usize, stride: usize, pad: usize },
+    MaxPool {
+        k: usize,
+        stride: usize,
+        pad: usize,
+    },
     /// AveragePool with this window, valid only where it covers the whole map.
-    AveragePool { kernel: [usize; 2] },
+    AveragePool {
+        kernel: [usize; 2],
+    },
     GlobalAveragePool,
     Add,
     Flatten,
@@ -64,6 +79,16 @@ pub struct OnnxNet {
     steps: Vec<Step>,
     /// Parameter values by their names in the built graph.
     weights: HashMap<String, Vec<f32>>,
+}
+
+/// A convolution's window: its layer's name, size, stride and padding `[top, bottom, left,
+/// right]`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Window {
+    pub layer: String,
+    pub kernel: [usize; 2],
+    pub stride: usize,
+    pub pad: [usize; 4],
 }
 
 /// The part of an [`OnnxNet`] a build adds.
@@ -128,7 +153,9 @@ impl Constants {
     }
 
     fn floats(&self, node: &NodeProto, name: &str) -> Result<(Vec<usize>, Vec<f32>)> {
-        let t = self.get(name).ok_or_else(|| refuse(node, format!("{name} is not a constant (weights are read from initializers)")))?;
+        let t = self
+            .get(name)
+            .ok_or_else(|| refuse(node, format!("{name} is not a constant (weights are read from initializers)")))?;
         let values = t.to_f32().map_err(|e| refuse(node, format!("{name}: {e}")))?;
         let shape = t.shape().map_err(|e| refuse(node, format!("{name}: {e}")))?;
         Ok((shape, values))
@@ -197,18 +224,20 @@ impl OnnxNet {
         net.cut = match cut {
             Some(name) => {
                 if !net.steps.iter().any(|s| s.output == name) {
-                    return Err(Error::setting("--encoder-output", format!(
-                        "--encoder-output {name}: no node of the model computes a tensor of that name"
-                    )));
+                    return Err(Error::setting(
+                        "--encoder-output",
+                        format!("--encoder-output {name}: no node of the model computes a tensor of that name"),
+                    ));
                 }
                 name.to_string()
             }
-            None => net
-                .steps
-                .iter()
-                .find(|s| s.kind == Form::Flatten)
-                .map(|s| s.inputs[0].clone())
-                .ok_or_else(|| Error::invalid("the model has no Flatten or Reshape to a vector; name the encoder's output (--encoder-output)"))?,
+            None => {
+                net.steps.iter().find(|s| s.kind == Form::Flatten).map(|s| s.inputs[0].clone()).ok_or_else(|| {
+                    Error::invalid(
+                        "the model has no Flatten or Reshape to a vector; name the encoder's output (--encoder-output)",
+                    )
+                })?
+            }
         };
         net.check_split()?;
         Ok(net)
@@ -228,19 +257,34 @@ impl OnnxNet {
                 if node.output.iter().skip(1).any(|o| uses.contains_key(o.as_str())) {
                     return Err(refuse(node, "its second output is used (only the first is read)"));
                 }
-                return self.read_node(&NodeProto { output: node.output[..1].to_vec(), ..node.clone() }, index, constants, uses, taken);
+                return self.read_node(
+                    &NodeProto { output: node.output[..1].to_vec(), ..node.clone() },
+                    index,
+                    constants,
+                    uses,
+                    taken,
+                );
             }
             return Err(refuse(node, format!("{} outputs (one is read)", node.output.len())));
         };
         let x = node.input.first().cloned().unwrap_or_default();
         let mut step = |kind: Form, inputs: Vec<String>, this: &mut OnnxNet| {
             let name = layer_name(node, index, taken);
-            this.steps.push(Step { onnx: format!("{} ({})", node.name, node.op_type), name, kind, inputs, output: output.clone() });
+            this.steps.push(Step {
+                onnx: format!("{} ({})", node.name, node.op_type),
+                name,
+                kind,
+                inputs,
+                output: output.clone(),
+            });
             this.steps.last().map(|s| s.name.clone()).unwrap_or_default()
         };
         match node.op_type.as_str() {
             "Constant" => {
-                let value = node.attribute("value").and_then(|a| a.t.clone()).ok_or_else(|| refuse(node, "a Constant without a tensor `value`"))?;
+                let value = node
+                    .attribute("value")
+                    .and_then(|a| a.t.clone())
+                    .ok_or_else(|| refuse(node, "a Constant without a tensor `value`"))?;
                 constants.0.insert(output.clone(), TensorProto { name: output.clone(), ..value });
             }
             "Conv" => {
@@ -250,7 +294,8 @@ impl OnnxNet {
                 let (shape, w) = constants.floats(node, &node.input[1])?;
                 let [co, _, kh, kw] = shape[..] else { return Err(refuse(node, format!("weight {shape:?}"))) };
                 let (kernel, stride, pad) = window(node, &[kh, kw])?;
-                let bias = node.input.get(2).filter(|b| !b.is_empty()).map(|b| constants.floats(node, b)).transpose()?;
+                let bias =
+                    node.input.get(2).filter(|b| !b.is_empty()).map(|b| constants.floats(node, b)).transpose()?;
                 let name = step(Form::Conv { co, kernel, stride, pad, bias: bias.is_some() }, vec![x], self);
                 self.weights.insert(format!("{name}.weight"), w);
                 if let Some((_, b)) = bias {
@@ -263,7 +308,9 @@ impl OnnxNet {
                     return Err(refuse(node, "transA 1 (the input as rows is read)"));
                 }
                 let (shape, b) = constants.floats(node, &node.input[1])?;
-                let [rows, cols] = shape[..] else { return Err(refuse(node, format!("weight {shape:?} (a matrix is read)"))) };
+                let [rows, cols] = shape[..] else {
+                    return Err(refuse(node, format!("weight {shape:?} (a matrix is read)")));
+                };
                 let transposed = gemm && int(node, "transB", 0) != 0;
                 let (outputs, inputs) = if transposed { (rows, cols) } else { (cols, rows) };
                 let alpha = if gemm { float(node, "alpha", 1.0) } else { 1.0 };
@@ -274,7 +321,12 @@ impl OnnxNet {
                         alpha * if transposed { b[o * inputs + k] } else { b[k * outputs + o] }
                     })
                     .collect();
-                let c = node.input.get(2).filter(|c| !c.is_empty() && gemm).map(|c| constants.floats(node, c)).transpose()?;
+                let c = node
+                    .input
+                    .get(2)
+                    .filter(|c| !c.is_empty() && gemm)
+                    .map(|c| constants.floats(node, c))
+                    .transpose()?;
                 let beta = float(node, "beta", 1.0);
                 let bias = c
                     .map(|(shape, c)| match shape.iter().product::<usize>() {
@@ -315,7 +367,8 @@ impl OnnxNet {
                     return Err(refuse(node, "training_mode 1 (an inference graph is read)"));
                 }
                 let eps = float(node, "epsilon", 1e-5);
-                let [scale, bias, mean, var] = [1, 2, 3, 4].map(|i| node.input.get(i).map(|n| constants.floats(node, n)));
+                let [scale, bias, mean, var] =
+                    [1, 2, 3, 4].map(|i| node.input.get(i).map(|n| constants.floats(node, n)));
                 let (Some(scale), Some(bias), Some(mean), Some(var)) = (scale, bias, mean, var) else {
                     return Err(refuse(node, "fewer than five inputs"));
                 };
@@ -325,7 +378,9 @@ impl OnnxNet {
                     return Err(refuse(node, format!("epsilon {eps} with a variance below {EPS} - epsilon")));
                 }
                 let name = step(Form::BatchNorm, vec![x], self);
-                for (what, values) in [("weight", scale?.1), ("bias", bias?.1), ("running_mean", mean?.1), ("running_var", var)] {
+                for (what, values) in
+                    [("weight", scale?.1), ("bias", bias?.1), ("running_mean", mean?.1), ("running_var", var)]
+                {
                     self.weights.insert(format!("{name}.{what}"), values);
                 }
                 self.weights.insert(format!("{name}.num_batches_tracked"), vec![0.0]);
@@ -343,8 +398,15 @@ impl OnnxNet {
                     Form::AveragePool { kernel }
                 } else {
                     match (kernel, pad) {
-                        ([kh, kw], [p, q, r, s]) if kh == kw && p == q && q == r && r == s => Form::MaxPool { k: kh, stride, pad: p },
-                        _ => return Err(refuse(node, format!("window {kernel:?}, pads {pad:?} (square windows, equal pads are read)"))),
+                        ([kh, kw], [p, q, r, s]) if kh == kw && p == q && q == r && r == s => {
+                            Form::MaxPool { k: kh, stride, pad: p }
+                        }
+                        _ => {
+                            return Err(refuse(
+                                node,
+                                format!("window {kernel:?}, pads {pad:?} (square windows, equal pads are read)"),
+                            ));
+                        }
                     }
                 };
                 step(kind, vec![x], self);
@@ -359,9 +421,12 @@ impl OnnxNet {
                 step(Form::Flatten, vec![x], self);
             }
             "Reshape" => {
-                let shape = constants.get(&node.input[1]).ok_or_else(|| refuse(node, "a shape computed at run time (a constant shape is read)"))?;
+                let shape = constants
+                    .get(&node.input[1])
+                    .ok_or_else(|| refuse(node, "a shape computed at run time (a constant shape is read)"))?;
                 let shape = shape.to_i64().map_err(|e| refuse(node, e))?;
-                if !matches!(shape[..], [first, rest] if (first == 0 || first == -1 || first > 0) && (rest == -1 || rest > 0)) {
+                if !matches!(shape[..], [first, rest] if (first == 0 || first == -1 || first > 0) && (rest == -1 || rest > 0))
+                {
                     return Err(refuse(node, format!("shape {shape:?} (each sample to a vector, [N, -1], is read)")));
                 }
                 step(Form::Flatten, vec![x], self);
@@ -383,7 +448,14 @@ impl OnnxNet {
 
     /// A bias `bias` added to `x`: into the bias-less linear layer that computes `x` and feeds
     /// nothing else (PyTorch's MatMul + Add).
-    fn fold_bias(&mut self, node: &NodeProto, x: &str, bias: &str, constants: &Constants, uses: &HashMap<&str, usize>) -> Result<()> {
+    fn fold_bias(
+        &mut self,
+        node: &NodeProto,
+        x: &str,
+        bias: &str,
+        constants: &Constants,
+        uses: &HashMap<&str, usize>,
+    ) -> Result<()> {
         let (_, values) = constants.floats(node, bias)?;
         let step = self.steps.iter_mut().rev().find(|s| s.output == x);
         match step {
@@ -405,15 +477,21 @@ impl OnnxNet {
         let mut known: HashSet<&str> = HashSet::from([self.cut.as_str()]);
         for step in self.steps.iter().filter(|s| !below.contains(&s.output)) {
             if let Some(input) = step.inputs.iter().find(|i| !known.contains(i.as_str())) {
-                return Err(Error::setting("--encoder-output", format!(
-                    "node {}, above the encoder's output {}, reads {input} from below it; choose another --encoder-output",
-                    step.onnx, self.cut
-                )));
+                return Err(Error::setting(
+                    "--encoder-output",
+                    format!(
+                        "node {}, above the encoder's output {}, reads {input} from below it; choose another --encoder-output",
+                        step.onnx, self.cut
+                    ),
+                ));
             }
             known.insert(&step.output);
         }
         if !known.contains(self.output.as_str()) {
-            return Err(Error::invalid(format!("the output {} is not computed from the encoder's output {}", self.output, self.cut)));
+            return Err(Error::invalid(format!(
+                "the output {} is not computed from the encoder's output {}",
+                self.output, self.cut
+            )));
         }
         Ok(())
     }
@@ -426,7 +504,8 @@ impl OnnxNet {
                 needed.extend(step.inputs.iter().cloned());
             }
         }
-        let below: HashSet<String> = self.steps.iter().filter(|s| needed.contains(&s.output)).map(|s| s.output.clone()).collect();
+        let below: HashSet<String> =
+            self.steps.iter().filter(|s| needed.contains(&s.output)).map(|s| s.output.clone()).collect();
         match side {
             Side::Below => below,
             Side::Above => self.steps.iter().filter(|s| !below.contains(&s.output)).map(|s| s.output.clone()).collect(),
@@ -437,8 +516,17 @@ impl OnnxNet {
     /// output (where the input's and the output's units are folded in, see
     /// [`OnnxNet::fold`]).
     fn ends(&self) -> Result<(&Step, &Step)> {
-        let first = self.steps.iter().find(|s| s.inputs.contains(&self.first)).ok_or_else(|| Error::invalid("no node reads the input"))?;
-        let last = self.steps.iter().rev().find(|s| s.output == self.output).ok_or_else(|| Error::invalid("no node computes the output"))?;
+        let first = self
+            .steps
+            .iter()
+            .find(|s| s.inputs.contains(&self.first))
+            .ok_or_else(|| Error::invalid("no node reads the input"))?;
+        let last = self
+            .steps
+            .iter()
+            .rev()
+            .find(|s| s.output == self.output)
+            .ok_or_else(|| Error::invalid("no node computes the output"))?;
         Ok((first, last))
     }
 
@@ -455,17 +543,21 @@ impl OnnxNet {
         Ok(values)
     }
 
-    /// The convolutions below the cut, shallowest first: each layer's name, window, stride and
-    /// padding `[top, bottom, left, right]`. Refused where a pool shrinks the map between them
-    /// (VisualBackProp follows convolutions' windows only).
-    pub fn convolutions(&self) -> Result<Vec<(String, [usize; 2], usize, [usize; 4])>> {
+    /// The convolutions below the cut, shallowest first. Refused where a pool shrinks the map
+    /// between them (VisualBackProp follows convolutions' windows only).
+    pub fn convolutions(&self) -> Result<Vec<Window>> {
         let below = self.side(Side::Below);
         let mut convs = Vec::new();
         for step in self.steps.iter().filter(|s| below.contains(&s.output)) {
             match step.kind {
-                Form::Conv { kernel, stride, pad, .. } => convs.push((step.name.clone(), kernel, stride, pad)),
+                Form::Conv { kernel, stride, pad, .. } => {
+                    convs.push(Window { layer: step.name.clone(), kernel, stride, pad })
+                }
                 Form::MaxPool { .. } | Form::AveragePool { .. } | Form::GlobalAveragePool => {
-                    return Err(Error::invalid(format!("node {} pools below the encoder's output; VisualBackProp follows convolutions only", step.onnx)));
+                    return Err(Error::invalid(format!(
+                        "node {} pools below the encoder's output; VisualBackProp follows convolutions only",
+                        step.onnx
+                    )));
                 }
                 _ => {}
             }
@@ -486,16 +578,23 @@ impl OnnxNet {
         let mut tensors: HashMap<&str, TensorId> = HashMap::from([(start.as_str(), from)]);
         for step in self.steps.iter().filter(|s| on_side.contains(&s.output)) {
             let input = |i: usize| {
-                tensors.get(step.inputs[i].as_str()).copied().ok_or_else(|| Error::invalid(format!("node {}: input {} is not computed", step.onnx, step.inputs[i])))
+                tensors.get(step.inputs[i].as_str()).copied().ok_or_else(|| {
+                    Error::invalid(format!("node {}: input {} is not computed", step.onnx, step.inputs[i]))
+                })
             };
             let x = input(0)?;
             let at = |e: Error| Error::invalid(format!("node {}: {e}", step.onnx));
             let bias = |b: bool| if b { Bias::Yes } else { Bias::No };
             let y = match step.kind {
-                Form::Conv { co, kernel, stride, pad, bias: b } => g.conv2d(&step.name, x, co, kernel, stride, pad, bias(b)).map_err(at)?,
+                Form::Conv { co, kernel, stride, pad, bias: b } => {
+                    g.conv2d(&step.name, x, co, kernel, stride, pad, bias(b)).map_err(at)?
+                }
                 Form::Linear { outputs, bias: b } => {
                     if g.shape(x).len() != 1 {
-                        return Err(at(Error::invalid(format!("a linear layer of a {:?} input (flatten it first)", g.shape(x)))));
+                        return Err(at(Error::invalid(format!(
+                            "a linear layer of a {:?} input (flatten it first)",
+                            g.shape(x)
+                        ))));
                     }
                     g.linear(&step.name, x, outputs, bias(b))
                 }
@@ -504,7 +603,11 @@ impl OnnxNet {
                 Form::MaxPool { k, stride, pad } => g.max_pool2d(&step.name, x, k, stride, pad).map_err(at)?,
                 Form::AveragePool { kernel } => match *g.shape(x) {
                     [_, h, w] if kernel == [h, w] => g.global_avg_pool(&step.name, x).map_err(at)?,
-                    ref shape => return Err(at(Error::invalid(format!("a {kernel:?} average of a {shape:?} map (one over the whole map is read)")))),
+                    ref shape => {
+                        return Err(at(Error::invalid(format!(
+                            "a {kernel:?} average of a {shape:?} map (one over the whole map is read)"
+                        ))));
+                    }
                 },
                 Form::GlobalAveragePool => g.global_avg_pool(&step.name, x).map_err(at)?,
                 Form::Add => g.add(&step.name, x, input(1)?).map_err(at)?,
@@ -545,15 +648,25 @@ impl OnnxNet {
         let (first, last) = (first.clone(), last.clone());
         if !identity_input {
             let Form::Conv { co, kernel: [kh, kw], pad, bias, .. } = first.kind else {
-                return Err(Error::invalid(format!("the input's scale and normalisation fold into a first convolution; {} is not one", first.onnx)));
+                return Err(Error::invalid(format!(
+                    "the input's scale and normalisation fold into a first convolution; {} is not one",
+                    first.onnx
+                )));
             };
             if pad != [0; 4] {
-                return Err(Error::invalid(format!("the input's scale and normalisation fold into a first convolution without padding; {} pads {pad:?}", first.onnx)));
+                return Err(Error::invalid(format!(
+                    "the input's scale and normalisation fold into a first convolution without padding; {} pads {pad:?}",
+                    first.onnx
+                )));
             }
             let w = self.weights.get_mut(&format!("{}.weight", first.name)).expect("a convolution has a weight");
             let k = kh * kw;
             if w.len() != co * 3 * k {
-                return Err(Error::invalid(format!("{} reads {} channels; images have 3", first.onnx, w.len() / (co * k).max(1))));
+                return Err(Error::invalid(format!(
+                    "{} reads {} channels; images have 3",
+                    first.onnx,
+                    w.len() / (co * k).max(1)
+                )));
             }
             // x' = a_c x + b_c with a_c = scale / std_c, b_c = -mean_c / std_c.
             let a = units.std.map(|s| units.scale / s);
@@ -577,7 +690,10 @@ impl OnnxNet {
         }
         if units.gain != 1.0 {
             let (Form::Linear { bias, .. } | Form::Conv { bias, .. }) = last.kind else {
-                return Err(Error::invalid(format!("the output's unit folds into a last linear layer; {} is not one", last.onnx)));
+                return Err(Error::invalid(format!(
+                    "the output's unit folds into a last linear layer; {} is not one",
+                    last.onnx
+                )));
             };
             let gain = if inverse { 1.0 / units.gain } else { units.gain };
             let keys = [Some(format!("{}.weight", last.name)), bias.then(|| format!("{}.bias", last.name))];

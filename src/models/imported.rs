@@ -45,7 +45,10 @@ impl Imported {
         let z = imported.net.build(&mut g, Side::Below, image).map_err(at)?;
         let angle = imported.net.build(&mut g, Side::Above, z).map_err(at)?;
         if g.shape(angle) != [1] {
-            return Err(Error::bad_file(path, format!("the output {} is {:?} per image; one angle is read", imported.net.output, g.shape(angle))));
+            return Err(Error::bad_file(
+                path,
+                format!("the output {} is {:?} per image; one angle is read", imported.net.output, g.shape(angle)),
+            ));
         }
         Ok(imported)
     }
@@ -70,11 +73,14 @@ fn check_input(net: &OnnxNet, bytes: &[u8], path: &std::path::Path) -> Result<()
     let fits = dims.len() == 4 && dims[1..].iter().zip(&expected).all(|(d, e)| d.is_none() || d == e);
     if !fits {
         let shown: Vec<String> = dims.iter().map(|d| d.map_or("?".into(), |d| d.to_string())).collect();
-        return Err(Error::bad_file(path, format!(
-            "input {} is [{}]; autojoin feeds frames of 3 x {h} x {w} (N x 3 x {h} x {w}, or N x {h} x {w} x 3 with a Transpose to NCHW)",
-            net.input,
-            shown.join(", ")
-        )));
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "input {} is [{}]; autojoin feeds frames of 3 x {h} x {w} (N x 3 x {h} x {w}, or N x {h} x {w} x 3 with a Transpose to NCHW)",
+                net.input,
+                shown.join(", ")
+            ),
+        ));
     }
     Ok(())
 }

@@ -53,12 +53,13 @@ fn resnet_taps(g: &Graph, shape: ResNetShape) -> Result<Vec<Tap>> {
 fn imported_taps(g: &Graph, backbone: Backbone) -> Result<Vec<Tap>> {
     let imported = backbone.imported()?.ok_or_else(|| Error::invalid("not an imported model"))?;
     let mut taps = Vec::new();
-    for (name, kernel, stride, [top, bottom, left, right]) in imported.net.convolutions()? {
+    for conv in imported.net.convolutions()? {
+        let [top, bottom, left, right] = conv.pad;
         if top != bottom || left != right {
-            return Err(Error::invalid(format!("VisualBackProp: {name} pads unevenly")));
+            return Err(Error::invalid(format!("VisualBackProp: {} pads unevenly", conv.layer)));
         }
-        let window = Window { kernel, stride: [stride; 2], padding: [top, left] };
-        taps.push(Tap { tensor: activation_after(g, &name)?, window });
+        let window = Window { kernel: conv.kernel, stride: [conv.stride; 2], padding: [top, left] };
+        taps.push(Tap { tensor: activation_after(g, &conv.layer)?, window });
     }
     Ok(taps)
 }

@@ -70,25 +70,32 @@ impl Contract {
             match values {
                 [v] => Ok([*v; 3]),
                 [r, g, b] => Ok([*r, *g, *b]),
-                _ => Err(Error::setting(flag, format!("{flag} takes one value or three (R,G,B), not {}", values.len()))),
+                _ => {
+                    Err(Error::setting(flag, format!("{flag} takes one value or three (R,G,B), not {}", values.len())))
+                }
             }
         };
         let std = three("--input-std", &self.input_std)?;
         three("--input-mean", &self.input_mean)?;
-        if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || !(self.input_scale.is_finite() && self.input_scale > 0.0) {
+        if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || !(self.input_scale.is_finite() && self.input_scale > 0.0)
+        {
             return Err(Error::setting("--input-std", "--input-scale and --input-std must be positive numbers"));
         }
         match (self.angle_unit, self.angle_max) {
-            (AngleUnit::Normalised, None) => {
-                Err(Error::setting("--angle-max", "--angle-unit normalised needs --angle-max DEGREES (the angle of an output of 1)"))
-            }
+            (AngleUnit::Normalised, None) => Err(Error::setting(
+                "--angle-max",
+                "--angle-unit normalised needs --angle-max DEGREES (the angle of an output of 1)",
+            )),
             (AngleUnit::Normalised, Some(m)) if !(m.is_finite() && m > 0.0) => {
                 Err(Error::setting("--angle-max", format!("--angle-max {m}: a positive number of degrees")))
             }
             (AngleUnit::Normalised, Some(_)) | (_, None) => Ok(()),
             (unit, Some(_)) => Err(Error::setting(
                 "--angle-max",
-                format!("--angle-max is for --angle-unit normalised; this model's unit is {}", crate::named::Named::name(unit)),
+                format!(
+                    "--angle-max is for --angle-unit normalised; this model's unit is {}",
+                    crate::named::Named::name(unit)
+                ),
             )),
         }
     }
@@ -115,4 +122,3 @@ impl Contract {
         Units { scale: self.input_scale, mean: three(&self.input_mean), std: three(&self.input_std), gain: self.gain() }
     }
 }
-

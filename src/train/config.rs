@@ -168,7 +168,8 @@ const SECTIONS: [(&str, &[(&str, &str)]); 5] = [
 impl Section for Contract {
     const NAME: &'static str = "onnx";
     const FLAGS: &'static [(&'static str, &'static str)] = &[
-        ("--init-from", "path"),
+        // The flag with the prefix that tells it from AdvBN's `--init-from RUN`.
+        ("--init-from onnx:", "path"),
         ("--input-scale", "input_scale"),
         ("--input-mean", "input_mean"),
         ("--input-std", "input_std"),
@@ -574,18 +575,30 @@ impl TrainConfig {
         let Some(path) = &self.onnx.path else {
             let defaults = TrainConfig { onnx: Contract::default(), ..self.clone() };
             return match self.differences(&defaults)?.first() {
-                Some((flag, _, _)) => Err(Error::setting(flag, format!("{flag} describes an imported model; give one with --init-from onnx:PATH"))),
+                Some((flag, _, _)) => Err(Error::setting(
+                    flag,
+                    format!("{flag} describes an imported model; give one with --init-from onnx:PATH"),
+                )),
                 None => Ok(()),
             };
         };
         if self.method.name() == "advbn" {
-            return Err(Error::setting("--init-from", "--method advbn trains PilotNet or ResNet-50 with BatchNorm after every convolution; it does not start from an imported model"));
+            return Err(Error::setting(
+                "--init-from",
+                "--method advbn trains PilotNet or ResNet-50 with BatchNorm after every convolution; it does not start from an imported model",
+            ));
         }
         if self.throttle() {
-            return Err(Error::setting("--outputs", "--outputs steering,throttle: an imported model predicts steering alone here"));
+            return Err(Error::setting(
+                "--outputs",
+                "--outputs steering,throttle: an imported model predicts steering alone here",
+            ));
         }
         if self.model != crate::models::Model::default() {
-            return Err(Error::setting("--model", "--model names autojoin's own layers; an imported model brings its own (drop --model)"));
+            return Err(Error::setting(
+                "--model",
+                "--model names autojoin's own layers; an imported model brings its own (drop --model)",
+            ));
         }
         if !path.is_file() {
             return Err(Error::setting("--init-from", format!("--init-from onnx:{}: no such file", path.display())));
@@ -601,11 +614,14 @@ impl TrainConfig {
         if start == Start::Resume {
             let copy = run.file(crate::run::SOURCE_ONNX);
             if std::fs::read(&copy).map_err(|e| Error::io(&copy, e))? != bytes {
-                return Err(Error::setting("--init-from", format!(
-                    "--init-from onnx:{}: the file differs from the one the run started from ({}); a resume keeps the run's model",
-                    path.display(),
-                    copy.display()
-                )));
+                return Err(Error::setting(
+                    "--init-from",
+                    format!(
+                        "--init-from onnx:{}: the file differs from the one the run started from ({}); a resume keeps the run's model",
+                        path.display(),
+                        copy.display()
+                    ),
+                ));
             }
         }
         let imported = self.onnx.read(&bytes, path)?.load();
@@ -617,7 +633,9 @@ impl TrainConfig {
         match (&self.onnx.path, self.imported) {
             (None, _) => Ok(self.model.backbone()),
             (Some(_), Some(imported)) => Ok(imported),
-            (Some(path), None) => Err(Error::invalid(format!("the model of --init-from onnx:{} was not read", path.display()))),
+            (Some(path), None) => {
+                Err(Error::invalid(format!("the model of --init-from onnx:{} was not read", path.display())))
+            }
         }
     }
 
@@ -661,8 +679,18 @@ mod tests {
             assert!(shape.holds(v), "{key}: {v} is not {shape:?}");
         }
         // And a null only where the setting may be absent: every other shape refuses one.
-        let nullable =
-            ["angle_scale", "crop", "balance", "intensity_max", "curriculum_round", "loss", "advbn.init_from"];
+        let nullable = [
+            "angle_scale",
+            "crop",
+            "balance",
+            "intensity_max",
+            "curriculum_round",
+            "loss",
+            "advbn.init_from",
+            "onnx.path",
+            "onnx.angle_max",
+            "onnx.encoder_output",
+        ];
         for (key, shape) in crate::run::CONFIG_KEYS {
             assert_eq!(shape.holds(&serde_json::Value::Null), nullable.contains(&key), "{key}");
         }

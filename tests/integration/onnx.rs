@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 
 use autojoin::device::DeviceChoice;
 use autojoin::models::Session;
-use autojoin::onnx::{AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, ValueInfoProto};
+use autojoin::onnx::{
+    AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, ValueInfoProto,
+};
 use autojoin::run::{AngleUnit, Contract};
 use rand::{Rng, SeedableRng};
 use tract_onnx::prelude::*;
@@ -93,7 +95,10 @@ fn predicts_as_tract(what: &str, bytes: &[u8], contract: &Contract, nhwc: bool) 
         let ours = our_angles(bytes, contract, &x, n, device);
         assert_eq!(ours.len(), n);
         for (a, b) in ours.iter().zip(&theirs) {
-            assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{what} on {device:?} (seed {seed}): ours {ours:?}, tract {theirs:?}");
+            assert!(
+                (a - b).abs() <= 1e-4 * b.abs().max(1.0),
+                "{what} on {device:?} (seed {seed}): ours {ours:?}, tract {theirs:?}"
+            );
         }
     }
 }
@@ -172,11 +177,27 @@ fn ints(name: &str, v: &[i64]) -> AttributeProto {
 fn convolutions_and_pools() -> Vec<u8> {
     let mut b = Builder::new(1);
     let (w, bias) = (b.weight("w1", &[5, 3, 3, 3]), b.weight("b1", &[5]));
-    let h = b.node("Conv", &["x", &w, &bias], "c1", vec![ints("kernel_shape", &[3, 3]), ints("strides", &[2, 2]), ints("pads", &[1, 2, 0, 1])]);
-    let (scale, shift, mean, var) = (b.positive("g", 5), b.weight("beta", &[5]), b.weight("mean", &[5]), b.positive("var", 5));
-    let h = b.node("BatchNormalization", &[&h, &scale, &shift, &mean, &var], "bn", vec![AttributeProto::float("epsilon", 1e-3)]);
+    let h = b.node(
+        "Conv",
+        &["x", &w, &bias],
+        "c1",
+        vec![ints("kernel_shape", &[3, 3]), ints("strides", &[2, 2]), ints("pads", &[1, 2, 0, 1])],
+    );
+    let (scale, shift, mean, var) =
+        (b.positive("g", 5), b.weight("beta", &[5]), b.weight("mean", &[5]), b.positive("var", 5));
+    let h = b.node(
+        "BatchNormalization",
+        &[&h, &scale, &shift, &mean, &var],
+        "bn",
+        vec![AttributeProto::float("epsilon", 1e-3)],
+    );
     let h = b.node("Elu", &[&h], "elu", vec![AttributeProto::float("alpha", 1.0)]);
-    let h = b.node("MaxPool", &[&h], "pool", vec![ints("kernel_shape", &[3, 3]), ints("strides", &[2, 2]), ints("pads", &[1, 1, 1, 1])]);
+    let h = b.node(
+        "MaxPool",
+        &[&h],
+        "pool",
+        vec![ints("kernel_shape", &[3, 3]), ints("strides", &[2, 2]), ints("pads", &[1, 1, 1, 1])],
+    );
     let w2 = b.weight("w2", &[6, 5, 3, 3]);
     let h = b.node("Conv", &[&h, &w2], "c2", vec![ints("kernel_shape", &[3, 3])]);
     let h = b.node("Sigmoid", &[&h], "sig", vec![]);
@@ -274,13 +295,17 @@ fn a_model_that_cannot_be_read_is_refused_naming_the_node_and_what_is_read() {
     let said = refusal(&b.model(&autojoin::frame::SHAPE, "y", 13), "tanh", &[]);
     assert!(said.contains("n1_Tanh") && said.contains("op type Tanh") && said.contains("Conv, Gemm, MatMul"), "{said}");
     // Another opset, another input size, a contract that cannot fold, a flag without a model.
-    let said = refusal(&{
-        let mut b = Builder::new(5);
-        let (w, bias) = (b.weight("w", &[1, 3 * 66 * 200]), b.weight("b", &[1]));
-        let h = b.node("Flatten", &["x"], "flat", vec![]);
-        b.node("Gemm", &[&h, &w, &bias], "y", vec![AttributeProto::int("transB", 1)]);
-        b.model(&autojoin::frame::SHAPE, "y", 5)
-    }, "opset", &[]);
+    let said = refusal(
+        &{
+            let mut b = Builder::new(5);
+            let (w, bias) = (b.weight("w", &[1, 3 * 66 * 200]), b.weight("b", &[1]));
+            let h = b.node("Flatten", &["x"], "flat", vec![]);
+            b.node("Gemm", &[&h, &w, &bias], "y", vec![AttributeProto::int("transB", 1)]);
+            b.model(&autojoin::frame::SHAPE, "y", 5)
+        },
+        "opset",
+        &[],
+    );
     assert!(said.contains("operator set 5") && said.contains("7 to 21"), "{said}");
     let mut small = Builder::new(6);
     let (w, bias) = (small.weight("w", &[2, 3, 5, 5]), small.weight("b", &[2]));
@@ -310,8 +335,34 @@ fn a_fine_tuned_import_exports_back_under_its_own_names_and_units() {
     let keras = fixture("keras-style.onnx");
     let model = format!("onnx:{}", keras.display());
     let run = dir.join("run");
-    let contract = ["--input-scale", "255", "--input-mean", "123.675,116.28,103.53", "--input-std", "58.395,57.12,57.375", "--angle-unit", "radians"];
-    let mut args = vec!["train", "--method", "autojoin", "--init-from", &model, "--data", "synthetic:24", "--batch-size", "4", "--epochs", "1", "--lr", "1e-12", "--no-eval", "--out", run.to_str().unwrap()];
+    let contract = [
+        "--input-scale",
+        "255",
+        "--input-mean",
+        "123.675,116.28,103.53",
+        "--input-std",
+        "58.395,57.12,57.375",
+        "--angle-unit",
+        "radians",
+    ];
+    let mut args = vec![
+        "train",
+        "--method",
+        "autojoin",
+        "--init-from",
+        &model,
+        "--data",
+        "synthetic:24",
+        "--batch-size",
+        "4",
+        "--epochs",
+        "1",
+        "--lr",
+        "1e-12",
+        "--no-eval",
+        "--out",
+        run.to_str().unwrap(),
+    ];
     args.extend(contract);
     let trained = autojoin(&args, &[]);
     assert!(trained.status.success(), "{}", text(&trained));
@@ -340,6 +391,14 @@ fn a_fine_tuned_import_exports_back_under_its_own_names_and_units() {
     for (a, b) in again.iter().zip(&predicted) {
         assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "re-imported {again:?}, the run {predicted:?}");
     }
+    // VisualBackProp follows the imported convolutions.
+    let figure = dir.join("explained");
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/sample-frame.jpg");
+    let explained = autojoin(
+        &["explain", "--run", run.to_str().unwrap(), sample.to_str().unwrap(), "--out", figure.to_str().unwrap()],
+        &[],
+    );
+    assert!(explained.status.success(), "{}", text(&explained));
     // An import over the fine-tuned run is refused, the run untouched.
     let config = std::fs::read(run.join("config.json")).unwrap();
     let mut args = vec!["eval", "--model", &model, "--import-to", run.to_str().unwrap()];
