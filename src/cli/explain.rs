@@ -13,8 +13,11 @@ use super::perturb::Knobs;
 pub struct ExplainArgs {
     /// A run folder (`train --out`) whose best model is explained; repeat it to put several
     /// runs' maps one above the other (Standard's beside AutoJoin's).
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "model")]
     run: Vec<PathBuf>,
+    /// A model from elsewhere (`--model onnx:PATH`), explained below the runs.
+    #[command(flatten)]
+    imported: super::flags::ImportFlags,
     /// The folder for the figures, one `NAME.png` per image (made if missing).
     #[arg(long)]
     out: PathBuf,
@@ -44,7 +47,9 @@ pub fn run(device: DeviceChoice, a: ExplainArgs) -> Result<()> {
         }
         None => None,
     };
-    let request = ExplainRequest { runs: a.run, images: a.images, perturbation, seed, frost_textures };
+    let mut runs = a.run;
+    runs.extend(a.imported.run_folder(None, &autojoin::data::LoadOptions::default())?);
+    let request = ExplainRequest { runs, images: a.images, perturbation, seed, frost_textures };
     for out in request.write(&a.out, a.force, device)? {
         eprintln!("wrote {}", out.display());
     }

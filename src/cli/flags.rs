@@ -386,13 +386,10 @@ impl CompareFlags {
     }
 }
 
-/// The model a command uses: a run folder's, or one trained elsewhere, imported into a run
-/// folder that every command then takes as `--run`.
+/// A model trained elsewhere, imported into a run folder that every command then takes as
+/// `--run`.
 #[derive(clap::Args, Clone, Debug)]
-pub struct ModelFlags {
-    /// The run folder (`train --out`) whose best model is used.
-    #[arg(long, required_unless_present = "model", conflicts_with = "model")]
-    run: Option<PathBuf>,
+pub struct ImportFlags {
     /// `onnx:PATH`: a model trained elsewhere (PyTorch's `torch.onnx.export`, Keras through
     /// tf2onnx), read with --input-scale, --input-mean, --input-std and --angle-unit and
     /// imported into a run folder (--import-to); see docs/models.md.
@@ -406,24 +403,25 @@ pub struct ModelFlags {
     contract: ContractFlags,
 }
 
-impl ModelFlags {
-    /// Whether the model comes from elsewhere (`--model`).
+impl ImportFlags {
+    /// Whether a model comes from elsewhere (`--model`).
     pub fn imports(&self) -> bool {
         self.model.is_some()
     }
 
-    /// The run folder: `--run`, or `--model` imported (its test split that of `data`, the
-    /// synthetic set by default, as `train` splits it).
-    pub fn run_folder(&self, data: Option<&str>, load: &LoadOptions) -> autojoin::Result<PathBuf> {
-        let given = self.contract.contract(None) != Contract::default();
+    /// The run folder `--model` is imported into (its test split that of `data`, the synthetic
+    /// set by default, as `train` splits it); none without `--model`, where the contract's flags
+    /// are refused.
+    pub fn run_folder(&self, data: Option<&str>, load: &LoadOptions) -> autojoin::Result<Option<PathBuf>> {
         let Some(model) = &self.model else {
-            if given {
+            if self.contract.contract(None) != Contract::default() {
                 return Err(autojoin::Error::setting(
                     "--input-scale",
-                    "--input-scale, --input-mean, --input-std, --angle-unit, --angle-max and --encoder-output describe an imported model (--model onnx:PATH); a run keeps its own",
+                    "--input-scale, --input-mean, --input-std, --angle-unit, --angle-max and --encoder-output describe an \
+                     imported model (--model onnx:PATH); a run keeps its own",
                 ));
             }
-            return Ok(self.run.clone().expect("clap requires --run or --model"));
+            return Ok(None);
         };
         let path = model.strip_prefix(ONNX_PREFIX).ok_or_else(|| {
             autojoin::Error::setting("--model", format!("--model {model}: a model file is given as onnx:PATH"))
@@ -449,6 +447,31 @@ impl ModelFlags {
             request.data,
             request.seed
         );
-        Ok(run)
+        Ok(Some(run))
+    }
+}
+
+/// The model a command uses: a run folder's (`--run`), or one trained elsewhere (`--model`).
+#[derive(clap::Args, Clone, Debug)]
+pub struct ModelFlags {
+    /// The run folder (`train --out`) whose best model is used.
+    #[arg(long, required_unless_present = "model", conflicts_with = "model")]
+    run: Option<PathBuf>,
+    #[command(flatten)]
+    imported: ImportFlags,
+}
+
+impl ModelFlags {
+    /// Whether the model comes from elsewhere (`--model`).
+    pub fn imports(&self) -> bool {
+        self.imported.imports()
+    }
+
+    /// The run folder: `--run`, or `--model` imported (see [`ImportFlags::run_folder`]).
+    pub fn run_folder(&self, data: Option<&str>, load: &LoadOptions) -> autojoin::Result<PathBuf> {
+        Ok(match self.imported.run_folder(data, load)? {
+            Some(run) => run,
+            None => self.run.clone().expect("clap requires --run or --model"),
+        })
     }
 }

@@ -394,11 +394,15 @@ fn a_fine_tuned_import_exports_back_under_its_own_names_and_units() {
     // VisualBackProp follows the imported convolutions.
     let figure = dir.join("explained");
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/sample-frame.jpg");
-    let explained = autojoin(
-        &["explain", "--run", run.to_str().unwrap(), sample.to_str().unwrap(), "--out", figure.to_str().unwrap()],
-        &[],
-    );
+    let import_to = dir.join("imported");
+    let mut args = vec!["explain", "--run", run.to_str().unwrap(), "--model", &model];
+    args.extend(["--import-to", import_to.to_str().unwrap()]);
+    args.extend(contract);
+    args.extend([sample.to_str().unwrap(), "--out", figure.to_str().unwrap()]);
+    let explained = autojoin(&args, &[]);
     assert!(explained.status.success(), "{}", text(&explained));
+    let made = figure.join("sample-frame.png").exists() && import_to.join("source.onnx").exists();
+    assert!(made, "{}", text(&explained));
     // An import over the fine-tuned run is refused, the run untouched.
     let config = std::fs::read(run.join("config.json")).unwrap();
     let mut args = vec!["eval", "--model", &model, "--import-to", run.to_str().unwrap()];
