@@ -1,12 +1,13 @@
-// Activations (lib/activate.wgsl) and their backward passes. Backward uses the forward *output* y, which determines
-// the derivative for all three (ELU with alpha = 1: y > 0 ? 1 : y + 1).
+// Activations (lib/activate.wgsl; Tanh and LeakyReLU here, no epilogue applies them) and their backward passes.
+// Backward uses the forward *output* y, which determines the derivative of each (ELU with alpha = 1: y > 0 ? 1 : y + 1;
+// tanh: 1 - y^2; LeakyReLU with a positive slope: y > 0 ? 1 : slope).
 struct Params {
     n: u32,
     out_off: u32,
     x_off: u32,     // forward: input x; backward: forward output y
     dy_off: u32,
     accumulate: u32, // backward: add into out instead of overwriting
-    _pad0: u32,
+    slope: f32,      // LeakyReLU's slope below zero
     _pad1: u32,
     _pad2: u32,
 }
@@ -83,4 +84,36 @@ fn scale_by_derivative(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workg
                        @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = index(wid, nwg, lid);
     if i < p.n { store_out(i, f32(out[p.out_off + i]) * derivative(KIND, x_at(i))); }
+}
+
+// tanh saturates to +-1 in f32 beyond |v| = 9; the clamp keeps exp-based implementations finite.
+fn tanh_of(v: f32) -> f32 { return tanh(clamp(v, -9.0, 9.0)); }
+fn leaky_relu(v: f32) -> f32 { return select(p.slope * v, v, v > 0.0); }
+
+@compute @workgroup_size(WG)
+fn tanh_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { store_out(i, tanh_of(x_at(i))); }
+}
+
+@compute @workgroup_size(WG)
+fn tanh_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { let y = x_at(i); store_grad(i, dy_at(i) * (1.0 - y * y)); }
+}
+
+@compute @workgroup_size(WG)
+fn leaky_relu_forward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                      @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { store_out(i, leaky_relu(x_at(i))); }
+}
+
+@compute @workgroup_size(WG)
+fn leaky_relu_backward(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                       @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = index(wid, nwg, lid);
+    if i < p.n { store_grad(i, dy_at(i) * select(p.slope, 1.0, x_at(i) > 0.0)); }
 }

@@ -188,7 +188,7 @@ impl Graph {
             producer[node.output.0] = Some(index);
         }
         for a in 0..self.nodes.len() {
-            let Some(kind) = self.nodes[a].layer.activation() else {
+            let Some(kind) = self.nodes[a].layer.activation().filter(|k| k.fusable()) else {
                 continue;
             };
             let x = self.nodes[a].inputs[0];

@@ -4,6 +4,7 @@
 mod board;
 mod config;
 mod curves;
+mod imported;
 mod methods;
 
 use std::collections::HashMap;

@@ -209,8 +209,8 @@ fn convolutions_and_pools() -> Vec<u8> {
     b.model(&autojoin::frame::SHAPE, "y", 13)
 }
 
-/// Two convolutions added, Relu, Dropout, an AveragePool over the whole map, a Reshape to
-/// `[0, -1]` from a Constant node, MatMul + Add, Gemm with transB 1.
+/// Two convolutions added, Relu, LeakyRelu, Dropout, an AveragePool over the whole map, a Reshape to
+/// `[0, -1]` from a Constant node, MatMul + Add, Tanh, Gemm with transB 1.
 fn branches_and_reshapes() -> Vec<u8> {
     let mut b = Builder::new(2);
     let conv = vec![ints("kernel_shape", &[5, 5]), ints("strides", &[3, 3])];
@@ -219,6 +219,7 @@ fn branches_and_reshapes() -> Vec<u8> {
     let a = b.node("Relu", &[&a], "relu", vec![]);
     let c = b.node("Conv", &["x", &wb], "c", conv);
     let h = b.node("Add", &[&a, &c], "sum", vec![]);
+    let h = b.node("LeakyRelu", &[&h], "leaky", vec![AttributeProto::float("alpha", 0.2)]);
     let h = b.node("Dropout", &[&h], "drop", vec![]);
     // (66 - 5) / 3 + 1 = 21 rows, (200 - 5) / 3 + 1 = 66 columns.
     let h = b.node("AveragePool", &[&h], "avg", vec![ints("kernel_shape", &[21, 66])]);
@@ -234,6 +235,7 @@ fn branches_and_reshapes() -> Vec<u8> {
     let (wm, bm) = (b.weight("wm", &[4, 3]), b.weight("bm", &[3]));
     let h = b.node("MatMul", &[&h, &wm], "mm", vec![]);
     let h = b.node("Add", &[&h, &bm], "fc", vec![]);
+    let h = b.node("Tanh", &[&h], "tanh", vec![]);
     let (wg, bg) = (b.weight("wg", &[1, 3]), b.weight("bg", &[1]));
     b.node("Gemm", &[&h, &wg, &bg], "y", vec![AttributeProto::int("transB", 1)]);
     b.model(&autojoin::frame::SHAPE, "y", 17)
@@ -288,12 +290,15 @@ fn a_model_that_cannot_be_read_is_refused_naming_the_node_and_what_is_read() {
     let mut b = Builder::new(4);
     let (w, bias) = (b.weight("w", &[2, 3, 5, 5]), b.weight("b", &[2]));
     let h = b.node("Conv", &["x", &w, &bias], "c", vec![ints("kernel_shape", &[5, 5]), ints("strides", &[4, 4])]);
-    let h = b.node("Tanh", &[&h], "t", vec![]);
+    let h = b.node("Concat", &[&h, &h], "both", vec![AttributeProto::int("axis", 1)]);
     let h = b.node("Flatten", &[&h], "flat", vec![]);
-    let (wg, bg) = (b.weight("wg", &[1, 2 * 16 * 49]), b.weight("bg", &[1]));
+    let (wg, bg) = (b.weight("wg", &[1, 4 * 16 * 49]), b.weight("bg", &[1]));
     b.node("Gemm", &[&h, &wg, &bg], "y", vec![AttributeProto::int("transB", 1)]);
-    let said = refusal(&b.model(&autojoin::frame::SHAPE, "y", 13), "tanh", &[]);
-    assert!(said.contains("n1_Tanh") && said.contains("op type Tanh") && said.contains("Conv, Gemm, MatMul"), "{said}");
+    let said = refusal(&b.model(&autojoin::frame::SHAPE, "y", 13), "concat", &[]);
+    assert!(
+        said.contains("n1_Concat") && said.contains("op type Concat") && said.contains("Conv, Gemm, MatMul"),
+        "{said}"
+    );
     // Another opset, another input size, a contract that cannot fold, a flag without a model.
     let said = refusal(
         &{

@@ -1,4 +1,4 @@
-//! ELU, ReLU and Sigmoid; the backward pass reads the forward output.
+//! ELU, ReLU, Sigmoid, Tanh and LeakyReLU; the backward pass reads the forward output.
 
 use crate::graph::{Backward, Forward, Graph, Layer, Macs, ParamId, TensorId};
 use crate::ops::nn::activation::{Activation as ActivationOp, Kind};
@@ -40,12 +40,16 @@ pub(super) fn export_activation(cx: &mut crate::graph::ExportNode<'_, '_>, kind:
         Kind::Elu => cx.push("Elu", &[x], &[y], vec![crate::onnx::AttributeProto::float("alpha", 1.0)]),
         Kind::Relu => cx.push("Relu", &[x], &[y], Vec::new()),
         Kind::Sigmoid => cx.push("Sigmoid", &[x], &[y], Vec::new()),
+        Kind::Tanh => cx.push("Tanh", &[x], &[y], Vec::new()),
+        Kind::LeakyRelu(slope) => {
+            cx.push("LeakyRelu", &[x], &[y], vec![crate::onnx::AttributeProto::float("alpha", slope.get())])
+        }
     }
 }
 
 impl Graph {
     pub fn activation(&mut self, kind: Kind, x: TensorId) -> TensorId {
         let shape = self.shape(x).to_vec();
-        self.push(&format!("{kind:?}").to_lowercase(), Activation(kind), vec![x], shape)
+        self.push(kind.name(), Activation(kind), vec![x], shape)
     }
 }

@@ -1,6 +1,7 @@
-//! ELU (alpha = 1), ReLU and Sigmoid, forward and backward.
+//! ELU (alpha = 1), ReLU, Sigmoid, Tanh and LeakyReLU, forward and backward.
 //!
-//! Backward reads the forward output `y`: for all three the derivative is a function of it.
+//! Backward reads the forward output `y`: for each the derivative is a function of it (for
+//! LeakyReLU with a positive slope, whose outputs keep their inputs' signs).
 
 use crate::error::Result;
 use crate::gpu::{Access, Dispatch, Kernel};
@@ -22,7 +23,11 @@ pub static ELU_BACKWARD: Kernel = kernel("elu_backward");
 pub static RELU_BACKWARD: Kernel = kernel("relu_backward");
 pub static SIGMOID_BACKWARD: Kernel = kernel("sigmoid_backward");
 pub static SCALE_BY_DERIVATIVE: Kernel = kernel("scale_by_derivative");
-pub static KERNELS: [&Kernel; 7] = [
+pub static TANH_FORWARD: Kernel = kernel("tanh_forward");
+pub static TANH_BACKWARD: Kernel = kernel("tanh_backward");
+pub static LEAKY_RELU_FORWARD: Kernel = kernel("leaky_relu_forward");
+pub static LEAKY_RELU_BACKWARD: Kernel = kernel("leaky_relu_backward");
+pub static KERNELS: [&Kernel; 11] = [
     &ELU_FORWARD,
     &RELU_FORWARD,
     &SIGMOID_FORWARD,
@@ -30,6 +35,10 @@ pub static KERNELS: [&Kernel; 7] = [
     &RELU_BACKWARD,
     &SIGMOID_BACKWARD,
     &SCALE_BY_DERIVATIVE,
+    &TANH_FORWARD,
+    &TANH_BACKWARD,
+    &LEAKY_RELU_FORWARD,
+    &LEAKY_RELU_BACKWARD,
 ];
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,9 +46,50 @@ pub enum Kind {
     Elu,
     Relu,
     Sigmoid,
+    Tanh,
+    /// max(x, 0) + slope min(x, 0), the slope positive (see [`Slope`]).
+    LeakyRelu(Slope),
+}
+
+/// LeakyReLU's slope below zero, kept as its bits so that a kind compares exactly.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct Slope(u32);
+
+impl Slope {
+    /// `slope` if it is positive and finite (a negative one would flip the signs the backward
+    /// pass reads).
+    pub fn new(slope: f32) -> Option<Slope> {
+        (slope.is_finite() && slope > 0.0).then(|| Slope(slope.to_bits()))
+    }
+    pub fn get(self) -> f32 {
+        f32::from_bits(self.0)
+    }
+}
+
+impl std::fmt::Debug for Slope {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.get())
+    }
 }
 
 impl Kind {
+    /// Its name as a graph node.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Elu => "elu",
+            Kind::Relu => "relu",
+            Kind::Sigmoid => "sigmoid",
+            Kind::Tanh => "tanh",
+            Kind::LeakyRelu(_) => "leaky_relu",
+        }
+    }
+
+    /// Whether a GEMM epilogue can apply it (`lib/activate.wgsl` knows it by a code): ELU, ReLU
+    /// and Sigmoid; the others run as passes of their own.
+    pub fn fusable(self) -> bool {
+        matches!(self, Kind::Elu | Kind::Relu | Kind::Sigmoid)
+    }
+
     /// The number `lib/activate.wgsl` knows this activation by (0 is none).
     pub fn code(kind: Option<Kind>) -> u32 {
         match kind {
@@ -47,6 +97,7 @@ impl Kind {
             Some(Kind::Elu) => 1,
             Some(Kind::Relu) => 2,
             Some(Kind::Sigmoid) => 3,
+            Some(Kind::Tanh | Kind::LeakyRelu(_)) => panic!("{kind:?} has no epilogue code (see Kind::fusable)"),
         }
     }
 
@@ -66,6 +117,14 @@ impl Kind {
             }
             Kind::Relu => x.max(0.0),
             Kind::Sigmoid => 1.0 / (1.0 + (-x).exp()),
+            Kind::Tanh => x.tanh(),
+            Kind::LeakyRelu(slope) => {
+                if x > 0.0 {
+                    x
+                } else {
+                    slope.get() * x
+                }
+            }
         }
     }
 
@@ -87,6 +146,14 @@ impl Kind {
                 }
             }
             Kind::Sigmoid => y * (1.0 - y),
+            Kind::Tanh => 1.0 - y * y,
+            Kind::LeakyRelu(slope) => {
+                if y > 0.0 {
+                    1.0
+                } else {
+                    slope.get()
+                }
+            }
         }
     }
 }
@@ -198,7 +265,9 @@ struct Params {
     x_off: u32,
     dy_off: u32,
     accumulate: u32,
-    _pad: [u32; 3],
+    /// LeakyReLU's slope.
+    slope: f32,
+    _pad: [u32; 2],
 }
 
 impl OpImpl for Activation {
@@ -279,6 +348,12 @@ impl OpImpl for Activation {
             (Direction::Backward { y, dy, accumulate }, Kind::Elu) => (&ELU_BACKWARD, y, Some(dy), accumulate),
             (Direction::Backward { y, dy, accumulate }, Kind::Relu) => (&RELU_BACKWARD, y, Some(dy), accumulate),
             (Direction::Backward { y, dy, accumulate }, Kind::Sigmoid) => (&SIGMOID_BACKWARD, y, Some(dy), accumulate),
+            (Direction::Forward { x }, Kind::Tanh) => (&TANH_FORWARD, x, None, false),
+            (Direction::Backward { y, dy, accumulate }, Kind::Tanh) => (&TANH_BACKWARD, y, Some(dy), accumulate),
+            (Direction::Forward { x }, Kind::LeakyRelu(_)) => (&LEAKY_RELU_FORWARD, x, None, false),
+            (Direction::Backward { y, dy, accumulate }, Kind::LeakyRelu(_)) => {
+                (&LEAKY_RELU_BACKWARD, y, Some(dy), accumulate)
+            }
             (Direction::Scale { y }, _) => (&SCALE_BY_DERIVATIVE, y, None, false),
         };
         if let Direction::Scale { y } = self.direction
@@ -292,7 +367,8 @@ impl OpImpl for Activation {
             x_off: u32_of(x.offset, "offset")?,
             dy_off: u32_of(dy.map_or(0, |v| v.offset), "offset")?,
             accumulate: accumulate as u32,
-            _pad: [0; 3],
+            slope: if let Kind::LeakyRelu(slope) = self.kind { slope.get() } else { 0.0 },
+            _pad: [0; 2],
         };
         let uniform = mem.gpu.uniform(&params, kernel.entry);
         let dy_buf = dy.map_or(mem.dummy(), |v| mem.buffer(v.buf));

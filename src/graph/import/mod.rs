@@ -10,15 +10,19 @@ use std::collections::{HashMap, HashSet};
 use super::{Bias, Graph, ParamSet, TensorId};
 use crate::error::{Error, Result};
 use crate::onnx::{ModelProto, NodeProto, TensorProto};
-use crate::ops::nn::activation::Kind;
+
+mod fold;
+
+use crate::ops::nn::activation::{Kind, Slope};
 use crate::ops::nn::batchnorm::EPS;
+pub use fold::Units;
 
 /// The operator-set versions read: those whose semantics of the ops below are the ones
 /// implemented (opset 7 made broadcasting standard; 21 is the newest checked).
 pub const OPSETS: std::ops::RangeInclusive<i64> = 7..=21;
 
 /// The ONNX op types read.
-pub const SUPPORTED: &str = "Conv, Gemm, MatMul (+ Add of a bias), Relu, Elu (alpha 1), Sigmoid, \
+pub const SUPPORTED: &str = "Conv, Gemm, MatMul (+ Add of a bias), Relu, Elu (alpha 1), Sigmoid, Tanh, LeakyRelu, \
 BatchNormalization, MaxPool, AveragePool (over the whole map), GlobalAveragePool, Add, Flatten, \
 Reshape (to a vector), Identity, Dropout, Constant, and Transpose of an NHWC input to NCHW";
 
@@ -355,6 +359,15 @@ impl OnnxNet {
             "Sigmoid" => {
                 step(Form::Activation(Kind::Sigmoid), vec![x], self);
             }
+            "Tanh" => {
+                step(Form::Activation(Kind::Tanh), vec![x], self);
+            }
+            "LeakyRelu" => {
+                let alpha = float(node, "alpha", 0.01);
+                let slope = Slope::new(alpha)
+                    .ok_or_else(|| refuse(node, format!("alpha {alpha} (a positive slope is read)")))?;
+                step(Form::Activation(Kind::LeakyRelu(slope)), vec![x], self);
+            }
             "Elu" => {
                 let alpha = float(node, "alpha", 1.0);
                 if alpha != 1.0 {
@@ -622,104 +635,5 @@ impl OnnxNet {
         }
         let end = if side == Side::Below { &self.cut } else { &self.output };
         tensors.get(end.as_str()).copied().ok_or_else(|| Error::invalid(format!("{end} is not computed")))
-    }
-}
-
-/// An affine map of a network's input per channel, `x' = (scale x - mean) / std`, and of its
-/// output, `y' = gain y`: folded into the weights of the first convolution and the last linear
-/// layer so that the network reads and writes autojoin's units (images in [0, 1], angles in the
-/// label unit) with the same function.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Units {
-    pub scale: f32,
-    pub mean: [f32; 3],
-    pub std: [f32; 3],
-    pub gain: f32,
-}
-
-impl OnnxNet {
-    /// Fold `units` into the weights (`inverse`: take them out again, for export). The first
-    /// layer must be a convolution without padding over 3 channels (a padded border would be
-    /// zero in the model's units, not in ours) unless the input map is the identity; the output
-    /// must come from a linear layer or convolution unless the gain is 1.
-    pub fn fold(&mut self, units: &Units, inverse: bool) -> Result<()> {
-        let identity_input = units.scale == 1.0 && units.mean == [0.0; 3] && units.std == [1.0; 3];
-        let (first, last) = self.ends()?;
-        let (first, last) = (first.clone(), last.clone());
-        if !identity_input {
-            let Form::Conv { co, kernel: [kh, kw], pad, bias, .. } = first.kind else {
-                return Err(Error::invalid(format!(
-                    "the input's scale and normalisation fold into a first convolution; {} is not one",
-                    first.onnx
-                )));
-            };
-            if pad != [0; 4] {
-                return Err(Error::invalid(format!(
-                    "the input's scale and normalisation fold into a first convolution without padding; {} pads {pad:?}",
-                    first.onnx
-                )));
-            }
-            let w = self.weights.get_mut(&format!("{}.weight", first.name)).expect("a convolution has a weight");
-            let k = kh * kw;
-            if w.len() != co * 3 * k {
-                return Err(Error::invalid(format!(
-                    "{} reads {} channels; images have 3",
-                    first.onnx,
-                    w.len() / (co * k).max(1)
-                )));
-            }
-            // x' = a_c x + b_c with a_c = scale / std_c, b_c = -mean_c / std_c.
-            let a = units.std.map(|s| units.scale / s);
-            let b: Vec<f32> = (0..3).map(|c| -units.mean[c] / units.std[c]).collect();
-            let mut shift = vec![0.0f32; co];
-            for (i, v) in w.iter_mut().enumerate() {
-                let (o, c) = (i / (3 * k), (i / k) % 3);
-                if inverse {
-                    *v /= a[c];
-                    shift[o] -= *v * b[c];
-                } else {
-                    shift[o] += *v * b[c];
-                    *v *= a[c];
-                }
-            }
-            if !bias {
-                self.set_bias(&first.name);
-            }
-            let bias = self.weights.get_mut(&format!("{}.bias", first.name)).expect("a bias was just made");
-            bias.iter_mut().zip(&shift).for_each(|(b, s)| *b += s);
-        }
-        if units.gain != 1.0 {
-            let (Form::Linear { bias, .. } | Form::Conv { bias, .. }) = last.kind else {
-                return Err(Error::invalid(format!(
-                    "the output's unit folds into a last linear layer; {} is not one",
-                    last.onnx
-                )));
-            };
-            let gain = if inverse { 1.0 / units.gain } else { units.gain };
-            let keys = [Some(format!("{}.weight", last.name)), bias.then(|| format!("{}.bias", last.name))];
-            for key in keys.into_iter().flatten() {
-                self.weights.get_mut(&key).expect("a layer's parameters").iter_mut().for_each(|v| *v *= gain);
-            }
-        }
-        Ok(())
-    }
-
-    /// Give the convolution `name` a zero bias.
-    fn set_bias(&mut self, name: &str) {
-        let step = self.steps.iter_mut().find(|s| s.name == name).expect("a step of this net");
-        if let Form::Conv { co, ref mut bias, .. } = step.kind {
-            *bias = true;
-            self.weights.insert(format!("{name}.bias"), vec![0.0; co]);
-        }
-    }
-
-    /// The parameter values of `params` (a built graph's, laid out as its [`ParamSet`]) as this
-    /// net's weights: those of a trained copy, for export.
-    pub fn set_values(&mut self, params: &ParamSet, values: &[f32]) {
-        for (_, p) in params.iter() {
-            if let Some(w) = self.weights.get_mut(&p.name) {
-                w.copy_from_slice(&values[p.offset..p.offset + p.len]);
-            }
-        }
     }
 }
