@@ -372,8 +372,10 @@ impl OpImpl for Activation {
         };
         let uniform = mem.gpu.uniform(&params, kernel.entry);
         let dy_buf = dy.map_or(mem.dummy(), |v| mem.buffer(v.buf));
-        let code = [("KIND", Kind::code(Some(self.kind)) as f64)];
-        let overrides: &[(&str, f64)] = if matches!(self.direction, Direction::Scale { .. }) { &code } else { &[] };
+        // Only the derivative pass reads the code (of a fusable kind: it follows an epilogue).
+        let scale = matches!(self.direction, Direction::Scale { .. });
+        let code = [("KIND", if scale { Kind::code(Some(self.kind)) } else { 0 } as f64)];
+        let overrides: &[(&str, f64)] = if scale { &code } else { &[] };
         let d = mem.gpu.dispatch(
             kernel,
             overrides,
