@@ -22,6 +22,9 @@ pub const SPEED_INPUT: &str = "speed";
 #[derive(Clone, Debug)]
 pub struct Exported {
     pub nodes: usize,
+    /// What the model reads and writes, as its metadata says (`name: shape and unit`).
+    pub input: String,
+    pub output: String,
     /// Whether the model has the throttle output beside steering.
     pub throttle: bool,
     /// Whether it takes the speed as a second input.
@@ -111,7 +114,10 @@ fn write_model(
     crate::fsutil::remove_killed_temporaries(out)?;
     crate::fsutil::write_atomic(out, &bytes)?;
     let (throttle, speed) = (net.tensors.throttle.is_some(), net.tensors.speed.is_some());
-    Ok(Exported { nodes, throttle, speed, parameters, bytes: bytes.len() })
+    let said =
+        |key: &str| model.metadata_props.iter().find(|p| p.key == key).map_or(String::new(), |p| p.value.clone());
+    let (input, output) = (said("input"), said("output"));
+    Ok(Exported { nodes, input, output, throttle, speed, parameters, bytes: bytes.len() })
 }
 
 /// A model that came from an ONNX file, back out in its own units: its input and output under
@@ -158,7 +164,7 @@ fn imported_model(
                 contract.input_scale,
                 contract.input_mean,
                 contract.input_std,
-                if own.nhwc { ", N x H x W x C" } else { ", N x C x H x W" }
+                if own.nhwc { ", N x 66 x 200 x 3" } else { ", N x 3 x 66 x 200" }
             ),
         ),
         ("output".to_string(), format!("{}: the steering angle in {unit}", own.output)),

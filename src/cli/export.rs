@@ -20,14 +20,13 @@ pub struct ExportArgs {
 pub fn run(a: ExportArgs) -> Result<()> {
     let done = autojoin::export::onnx(&a.run, &a.out, a.force)?;
     eprintln!(
-        "wrote {} ({} ONNX nodes, {} parameters, {:.1} MiB): input `{}` N x 3 x 66 x 200 in [0, 1], output `{}` in \
-         steering-wheel degrees",
+        "wrote {} ({} ONNX nodes, {} parameters, {:.1} MiB): input {}; output {}",
         a.out.display(),
         done.nodes,
         done.parameters,
         done.bytes as f64 / (1u64 << 20) as f64,
-        autojoin::export::INPUT,
-        autojoin::export::OUTPUT
+        done.input,
+        done.output
     );
     if done.throttle {
         eprintln!("and output `{}`: the throttle, in the recording's unit", autojoin::export::THROTTLE_OUTPUT);
