@@ -295,3 +295,42 @@ impl ModelProto {
         self.encode_to_vec()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Values stored as raw little-endian bytes or in the typed fields read alike; a count
+    /// that does not fit the dimensions and external data are refused.
+    #[test]
+    fn tensor_values_read_from_raw_bytes_or_typed_fields() {
+        let raw = TensorProto::floats("w", &[2, 2], &[1.0, -2.0, 0.5, 3.0]);
+        let typed = TensorProto { raw_data: Vec::new(), float_data: vec![1.0, -2.0, 0.5, 3.0], ..raw.clone() };
+        assert_eq!(raw.to_f32().unwrap(), typed.to_f32().unwrap());
+        let short = TensorProto { float_data: vec![1.0], ..typed.clone() };
+        assert!(short.to_f32().unwrap_err().contains("1 values"));
+        let external = TensorProto { data_location: 1, ..raw.clone() };
+        assert!(external.to_f32().unwrap_err().contains("external"));
+        assert!(TensorProto::int64s("s", &[0, -1]).to_f32().unwrap_err().contains("element type 7"));
+        let shape = TensorProto::int64s("s", &[0, -1]);
+        assert_eq!(shape.to_i64().unwrap(), [0, -1]);
+        let typed = TensorProto { raw_data: Vec::new(), int64_data: vec![0, -1], ..shape.clone() };
+        assert_eq!(typed.to_i64().unwrap(), [0, -1]);
+        let int32 = TensorProto { data_type: data_type::INT32, raw_data: Vec::new(), int32_data: vec![4, -1], ..shape };
+        assert_eq!(int32.to_i64().unwrap(), [4, -1]);
+    }
+
+    /// A model's bytes read back as the model; its default opset found under either spelling.
+    #[test]
+    fn a_model_reads_back_with_its_opset() {
+        let model = ModelProto {
+            ir_version: IR_VERSION,
+            opset_import: vec![OperatorSetIdProto { domain: "ai.onnx".into(), version: 13 }],
+            ..Default::default()
+        };
+        let back = ModelProto::from_bytes(&model.to_bytes()).unwrap();
+        assert_eq!(back, model);
+        assert_eq!(back.default_opset(), Some(13));
+        assert!(ModelProto::from_bytes(b"not a model at all").is_err());
+    }
+}
