@@ -78,7 +78,7 @@ pub struct OnnxNet {
     /// The tensor the network's first layer reads: `input`, or the Transpose's output.
     first: String,
     pub output: String,
-    /// The tensor where the network splits (see [`OnnxNet::split_at`]).
+    /// The tensor where the network splits into the part below it and the part above it.
     pub cut: String,
     steps: Vec<Step>,
     /// Parameter values by their names in the built graph.
