@@ -525,9 +525,8 @@ impl OnnxNet {
         }
     }
 
-    /// The name of the layer that reads the input first, and that of the one computing the
-    /// output (where the input's and the output's units are folded in, see
-    /// [`OnnxNet::fold`]).
+    /// The step that reads the input first and the one that computes the output (where the
+    /// input's and the output's units are folded in, see [`OnnxNet::fold`]).
     fn ends(&self) -> Result<(&Step, &Step)> {
         let first = self
             .steps
