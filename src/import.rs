@@ -61,7 +61,8 @@ pub fn onnx(request: &ImportRequest) -> Result<PathBuf> {
             return Err(Error::run_folder(
                 &request.out,
                 format!(
-                    "{} holds another run (not this import of {}); choose another folder for the import",
+                    "{} holds another run (not this import of {} with these settings and data); choose another \
+                 --import-to",
                     request.out.display(),
                     path.display()
                 ),
