@@ -322,6 +322,8 @@ fn a_model_that_cannot_be_read_is_refused_naming_the_node_and_what_is_read() {
     assert!(said.contains("input x is [?, 3, 64, 64]") && said.contains("3 x 66 x 200"), "{said}");
     let said = refusal(&convolutions_and_pools(), "padded", &["--input-scale", "255"]);
     assert!(said.contains("without padding") && said.contains("n0_Conv"), "{said}");
+    let said = refusal(&branches_and_reshapes(), "two-readers", &["--input-std", "0.5"]);
+    assert!(said.contains("2 nodes read it"), "{said}");
     let said = refusal(&nhwc(), "unit", &["--angle-unit", "normalised"]);
     assert!(said.contains("--angle-max"), "{said}");
     let out = autojoin(&["eval", "--run", "runs/none", "--input-scale", "255"], &[]);

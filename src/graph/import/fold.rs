@@ -26,6 +26,13 @@ impl OnnxNet {
         let (first, last) = self.ends()?;
         let (first, last) = (first.clone(), last.clone());
         if !identity_input {
+            let readers = self.steps.iter().filter(|s| s.inputs.contains(&self.first)).count();
+            if readers > 1 {
+                return Err(Error::invalid(format!(
+                    "the input's scale and normalisation fold into the one convolution that reads it; {readers} nodes \
+                     read it"
+                )));
+            }
             let Form::Conv { co, kernel: [kh, kw], pad, bias, .. } = first.kind else {
                 return Err(Error::invalid(format!(
                     "the input's scale and normalisation fold into a first convolution; {} is not one",
