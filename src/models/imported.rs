@@ -19,6 +19,9 @@ pub struct Imported {
     pub net: OnnxNet,
     /// The maps folded into its weights.
     pub units: Units,
+    /// What it was read from (the file's bytes, the cut, the units): a second read of the same
+    /// model takes the one already loaded.
+    source: u64,
 }
 
 /// A loaded model's number in this process.
@@ -39,7 +42,13 @@ impl Imported {
         let mut net = OnnxNet::parse(bytes, encoder_output).map_err(at)?;
         check_input(&net, bytes, path)?;
         net.fold(&units, false).map_err(at)?;
-        let imported = Imported { net, units };
+        let source = {
+            use std::hash::{Hash, Hasher};
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            (bytes, encoder_output, format!("{units:?}")).hash(&mut h);
+            h.finish()
+        };
+        let imported = Imported { net, units, source };
         let mut g = crate::graph::Graph::new(1);
         let image = g.input("image", &crate::frame::SHAPE);
         let z = imported.net.build(&mut g, Side::Below, image).map_err(at)?;
@@ -56,8 +65,14 @@ impl Imported {
     /// Keep the model for the life of the process: the backbone of its networks.
     pub fn load(self) -> Backbone {
         let mut loaded = LOADED.lock().unwrap_or_else(|e| e.into_inner());
-        loaded.push(Arc::new(self));
-        Backbone::Onnx(Some(ModelKey(loaded.len() - 1)))
+        let at = match loaded.iter().position(|m| m.source == self.source) {
+            Some(at) => at,
+            None => {
+                loaded.push(Arc::new(self));
+                loaded.len() - 1
+            }
+        };
+        Backbone::Onnx(Some(ModelKey(at)))
     }
 }
 
